@@ -1,0 +1,124 @@
+"""Stage `collect`: roll a policy in N parallel envs inside one jitted scan and keep every transition.
+
+The true s_t+1 is recorded before any reset (Brax's auto-reset wrapper would overwrite it with the
+next episode's first observation), episodes end on termination or at `episode_length`, and a
+finished env is reset in place with a fresh key so the data covers many initial states.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from c2net_jax.data import Transitions, discounted_returns
+from envs.base import reward_components
+
+# A policy is a pure function (obs [obs_size], key) -> action [action_size] in [-1, 1].
+Policy = Callable[[jax.Array, jax.Array], jax.Array]
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectConfig:
+  num_transitions: int = 20_000
+  num_envs: int = 64
+  noise_std: float = 0.1
+  gamma: float = 0.99
+  episode_length: int | None = None  # None: the env spec's default
+  seed: int = 0
+
+  def __post_init__(self):
+    if self.num_transitions < 1 or self.num_envs < 1:
+      raise ValueError("collect needs num_transitions >= 1 and num_envs >= 1")
+    if self.noise_std < 0:
+      raise ValueError("collect needs noise_std >= 0")
+    if not 0.0 <= self.gamma <= 1.0:
+      raise ValueError("collect needs 0 <= gamma <= 1")
+
+
+def random_policy(action_size: int) -> Policy:
+  """Uniform actions in [-1, 1]: the behaviour policy before any baseline is trained."""
+  def policy(obs, key):
+    del obs
+    return jax.random.uniform(key, (action_size,), minval=-1.0, maxval=1.0)
+  return policy
+
+
+def make_rollout(env, policy: Policy, num_envs: int, num_steps: int, noise_std: float, episode_length: int):
+  """A jitted function key -> per-step arrays [T, E, ...] of a noisy-policy rollout with resets."""
+
+  def reset_one(key):
+    state = env.reset(key)
+    return state, jnp.zeros((), jnp.int32)
+
+  def step_one(carry, key):
+    state, t = carry
+    k_pol, k_noise, k_reset = jax.random.split(key, 3)
+    action = policy(state.obs, k_pol)
+    action = jnp.clip(action + noise_std * jax.random.normal(k_noise, action.shape), -1.0, 1.0)
+    next_state = env.step(state, action)
+    t = t + 1
+    terminated = next_state.done > 0.5
+    ended = terminated | (t >= episode_length)
+    record = dict(obs=state.obs, action=action, next_obs=next_state.obs,
+                  rewards=reward_components(next_state), done=terminated.astype(jnp.float32), ended=ended)
+    fresh, t0 = reset_one(k_reset)
+    next_state = jax.tree.map(lambda a, b: jnp.where(ended, a, b), fresh, next_state)
+    t = jnp.where(ended, t0, t)
+    return (next_state, t), record
+
+  def rollout(key):
+    k_init, k_steps = jax.random.split(key)
+    carry = jax.vmap(reset_one)(jax.random.split(k_init, num_envs))
+    keys = jax.random.split(k_steps, num_steps * num_envs).reshape(num_steps, num_envs, -1)
+
+    def scan_step(carry, keys_t):
+      return jax.vmap(step_one)(carry, keys_t)
+
+    _, records = jax.lax.scan(scan_step, carry, keys)
+    return records
+
+  return jax.jit(rollout)
+
+
+def collect_transitions(env, policy: Policy, config: CollectConfig = CollectConfig(),
+                        progress_fn: Callable[[str, dict[str, Any]], None] | None = None,
+                        meta: dict[str, Any] | None = None) -> Transitions:
+  """Collects `config.num_transitions` transitions (rounded up to a multiple of `num_envs`)."""
+  spec = env.spec
+  episode_length = config.episode_length or spec.episode_length
+  num_steps = math.ceil(config.num_transitions / config.num_envs)
+  rollout = make_rollout(env, policy, config.num_envs, num_steps, config.noise_std, episode_length)
+  key = jax.random.PRNGKey(config.seed)
+  t0 = time.perf_counter()
+  compiled = rollout.lower(key).compile()
+  compile_s = time.perf_counter() - t0
+  if progress_fn:
+    progress_fn("compiled", {"compile_s": compile_s})
+  t0 = time.perf_counter()
+  rec = jax.device_get(jax.block_until_ready(compiled(key)))
+  run_s = time.perf_counter() - t0
+  if progress_fn:
+    progress_fn("collected", {"run_s": run_s, "steps_per_s": num_steps * config.num_envs / max(run_s, 1e-9)})
+  if not np.all(np.isfinite(rec["next_obs"])):
+    raise FloatingPointError(f"{spec.name}: the rollout produced non-finite observations")
+  ended = np.asarray(rec["ended"])
+  returns = discounted_returns(np.asarray(rec["rewards"]), ended, config.gamma)
+  # Episode ids: per env, count episodes ended before each step.
+  starts = np.concatenate([np.zeros((1, config.num_envs), np.int64), np.cumsum(ended, axis=0)[:-1]], axis=0)
+  episode_id = starts * config.num_envs + np.arange(config.num_envs)[None, :]
+
+  def flat(x):  # [T, E, ...] -> [E*T, ...] env-major, so each env's stream stays contiguous
+    x = np.asarray(x)
+    return np.swapaxes(x, 0, 1).reshape((-1,) + x.shape[2:])[: config.num_transitions]
+
+  info = dict(meta or {})
+  info.update(collect=dataclasses.asdict(config), episode_length=episode_length, compile_s=compile_s, run_s=run_s)
+  return Transitions(obs=flat(rec["obs"]), action=flat(rec["action"]), next_obs=flat(rec["next_obs"]),
+                     rewards=flat(rec["rewards"]), done=flat(rec["done"]), episode_id=flat(episode_id),
+                     returns=flat(returns), spec=spec, meta=info)

@@ -1,0 +1,92 @@
+"""Atomic, resumable file output: a killed run never leaves a half-written result behind."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _jsonable(x: Any) -> Any:
+  if dataclasses.is_dataclass(x) and not isinstance(x, type):
+    return _jsonable(dataclasses.asdict(x))
+  if isinstance(x, dict):
+    return {str(k): _jsonable(v) for k, v in x.items()}
+  if isinstance(x, (list, tuple)):
+    return [_jsonable(v) for v in x]
+  if isinstance(x, (np.generic,)):
+    return x.item()
+  if isinstance(x, np.ndarray):
+    return x.tolist()
+  if hasattr(x, "__array__") and hasattr(x, "shape"):
+    return np.asarray(x).tolist()
+  if isinstance(x, Path):
+    return str(x)
+  if isinstance(x, float) and not np.isfinite(x):
+    return str(x)
+  return x
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+  """Writes `data` to a temp file beside `path`, fsyncs it, then renames it over `path`."""
+  path = Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+  try:
+    with os.fdopen(fd, "wb") as f:
+      f.write(data)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.unlink(tmp)
+    raise
+  return path
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> Path:
+  """Atomically writes `obj` (dataclasses, numpy and JAX arrays allowed) as indented JSON."""
+  return atomic_write_bytes(path, (json.dumps(_jsonable(obj), indent=2) + "\n").encode())
+
+
+def read_json(path: str | os.PathLike) -> Any:
+  with open(path) as f:
+    return json.load(f)
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+  return atomic_write_bytes(path, text.encode())
+
+
+def write_npz(path: str | os.PathLike, **arrays: Any) -> Path:
+  """Atomically writes arrays to an .npz file."""
+  import io as _io
+  buf = _io.BytesIO()
+  np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+  return atomic_write_bytes(path, buf.getvalue())
+
+
+def append_jsonl(path: str | os.PathLike, record: dict[str, Any]) -> None:
+  """Appends one JSON line (line-buffered; a torn last line is skipped by `read_jsonl`)."""
+  path = Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  with open(path, "a") as f:
+    f.write(json.dumps(_jsonable(record)) + "\n")
+    f.flush()
+
+
+def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
+  out = []
+  with open(path) as f:
+    for line in f:
+      try:
+        out.append(json.loads(line))
+      except json.JSONDecodeError:
+        continue
+  return out

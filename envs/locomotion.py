@@ -1,0 +1,119 @@
+"""Hopper, Walker2d and Humanoid (the Gym-v4 tasks) on the MJX backend.
+
+Brax's implementations are the reference; they are wrapped, not rewritten. What is added is the
+reward split as a vector and a human-readable name for every observation and action dimension,
+derived from the MJCF's joint and body names and from the layout of each env's `_get_obs`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import io
+import warnings
+from typing import Any
+
+import mujoco
+
+# MJX prints "Failed to import warp" when the optional warp backend is absent, and Brax warns that
+# its own pipelines are unmaintained; neither applies here (we use the MJX backend).
+with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+  warnings.simplefilter("ignore")
+  from brax.envs import hopper as brax_hopper
+  from brax.envs import humanoid as brax_humanoid
+  from brax.envs import walker2d as brax_walker2d
+
+from envs.base import ComponentEnv
+from envs.spec import EnvSpec
+
+# Planar root joints of hopper/walker2d: names that say what the coordinate is.
+_PLANAR_ROOT = {"rootx": "torso_x", "rootz": "torso_z", "rooty": "torso_angle"}
+
+
+def _joint_names(model: mujoco.MjModel) -> list[str]:
+  return [model.joint(i).name for i in range(model.njnt)]
+
+
+def planar_names(model: mujoco.MjModel) -> tuple[str, ...]:
+  """Observation names of Brax's hopper/walker2d: qpos[1:] (z replaced by torso height), clipped qvel."""
+  joints = _joint_names(model)
+  pos = [_PLANAR_ROOT.get(j, f"{j}_angle") for j in joints][1:]
+  vel = [_PLANAR_ROOT.get(j, j) + "_vel" for j in joints]
+  return tuple(pos + vel)
+
+
+def humanoid_names(model: mujoco.MjModel) -> tuple[str, ...]:
+  """Observation names of Brax's humanoid (244 dims): qpos[2:], qvel, com inertia, com velocity, actuator forces."""
+  joints = _joint_names(model)[1:]  # after the free joint
+  bodies = [model.body(i).name for i in range(1, model.nbody)]
+  pos = ["torso_z", "torso_qw", "torso_qx", "torso_qy", "torso_qz"] + [f"{j}_angle" for j in joints]
+  root_vel = ["torso_vx", "torso_vy", "torso_vz", "torso_wx", "torso_wy", "torso_wz"]
+  vel = root_vel + [f"{j}_vel" for j in joints]
+  inertia = [f"{b}_cinert_{k}" for b in bodies for k in ("ixx", "ixy", "ixz", "iyx", "iyy", "iyz", "izx", "izy", "izz", "mass")]
+  com_vel = [f"{b}_cvel_{k}" for b in bodies for k in ("vx", "vy", "vz", "wx", "wy", "wz")]
+  force = [f"{d}_qfrc_actuator" for d in root_vel + joints]
+  return tuple(pos + vel + inertia + com_vel + force)
+
+
+def _actuator_names(model: mujoco.MjModel) -> tuple[str, ...]:
+  names = []
+  for i in range(model.nu):
+    name = model.actuator(i).name
+    if not name:  # walker2d's actuators are unnamed: use the joint they drive
+      name = model.joint(model.actuator_trnid[i, 0]).name
+    names.append(name + "_torque")
+  return tuple(names)
+
+
+def _options(cls) -> dict[str, Any]:
+  sig = inspect.signature(cls.__init__)
+  return {k: p.default for k, p in sig.parameters.items() if k not in ("self", "kwargs")}
+
+
+def _check_overrides(name: str, cls, overrides: dict[str, Any], extra: tuple[str, ...] = ("n_frames", "debug")) -> dict[str, Any]:
+  allowed = set(_options(cls)) | set(extra)
+  unknown = sorted(set(overrides) - allowed)
+  if unknown:
+    raise ValueError(f"{name}: unknown option(s) {unknown}; known options: {sorted(allowed)}")
+  resolved = {k: v for k, v in _options(cls).items()}
+  resolved.update(overrides)
+  resolved.setdefault("backend", "mjx")
+  return resolved
+
+
+def _make(name: str, cls, metric_keys, reward_names, names_fn, **overrides) -> ComponentEnv:
+  resolved = _check_overrides(name, cls, overrides)
+  with warnings.catch_warnings():
+    warnings.filterwarnings("ignore", message="Brax System, piplines")
+    env = cls(**resolved)
+  model = env.sys.mj_model
+  spec = EnvSpec(
+      name=name,
+      obs_size=int(env.observation_size),
+      action_size=int(env.action_size),
+      dt=float(env.dt),
+      state_names=names_fn(model),
+      action_names=_actuator_names(model),
+      reward_names=reward_names,
+      episode_length=1000,
+      config={k: v for k, v in resolved.items() if isinstance(v, (int, float, str, bool, tuple, list, type(None)))},
+  )
+  return ComponentEnv(env, spec, metric_keys)
+
+
+def make_hopper(**overrides) -> ComponentEnv:
+  """Hopper-v4 on MJX: reward = forward + healthy + ctrl (ctrl is the negative control cost)."""
+  return _make("hopper", brax_hopper.Hopper, ("reward_forward", "reward_healthy", "reward_ctrl"),
+               ("forward", "healthy", "ctrl"), planar_names, **overrides)
+
+
+def make_walker2d(**overrides) -> ComponentEnv:
+  """Walker2d-v4 on MJX: reward = forward + healthy + ctrl."""
+  return _make("walker2d", brax_walker2d.Walker2d, ("reward_forward", "reward_healthy", "reward_ctrl"),
+               ("forward", "healthy", "ctrl"), planar_names, **overrides)
+
+
+def make_humanoid(**overrides) -> ComponentEnv:
+  """Humanoid-v4 on MJX (Brax's 244-dim observation): reward = forward + healthy + ctrl."""
+  return _make("humanoid", brax_humanoid.Humanoid, ("reward_linvel", "reward_alive", "reward_quadctrl"),
+               ("forward", "healthy", "ctrl"), humanoid_names, **overrides)
