@@ -1,0 +1,131 @@
+"""`CausalGraph`: the discovered structural causal model over one transition.
+
+Inputs are the state s_t then the action a_t; outputs are the next state s_t+1 then the reward
+components r_t (names as in `EnvSpec.input_names` / `output_names`). Edges only point from inputs to
+outputs (time order), so the graph is a bipartite adjacency matrix. Chaining it over several steps
+(output `next_x` of step t is input `x` of step t+1) gives the multi-step graph the NCM uses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from c2net_jax import io
+from envs.spec import EnvSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class CausalGraph:
+  """Edges input j -> output i with an influence score in [0, 1] and a p-value.
+
+  Attributes:
+    input_names: s_t names then a_t names (len n_state + n_action).
+    output_names: `next_`-prefixed s_t+1 names then reward names (len n_state + n_reward).
+    n_state: number of state variables (inputs[:n_state] are states, inputs[n_state:] actions).
+    adjacency: bool [n_inputs, n_outputs], True where the edge was kept.
+    score: float [n_inputs, n_outputs] influence score in [0, 1] (see `discover` for its definition).
+    pvalue: float [n_inputs, n_outputs] p-value of the conditional-independence test (1.0 = untested).
+    meta: the test, alpha, threshold, sample count, excluded columns, ...
+  """
+
+  input_names: tuple[str, ...]
+  output_names: tuple[str, ...]
+  n_state: int
+  adjacency: np.ndarray
+  score: np.ndarray
+  pvalue: np.ndarray
+  meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+  def __post_init__(self):
+    shape = (len(self.input_names), len(self.output_names))
+    for name in ("adjacency", "score", "pvalue"):
+      if np.shape(getattr(self, name)) != shape:
+        raise ValueError(f"CausalGraph: {name} has shape {np.shape(getattr(self, name))}, expected {shape}")
+    if not 0 <= self.n_state <= min(shape):
+      raise ValueError("CausalGraph: n_state out of range")
+
+  # --- views -----------------------------------------------------------------------------------
+  @property
+  def n_action(self) -> int:
+    return len(self.input_names) - self.n_state
+
+  @property
+  def n_reward(self) -> int:
+    return len(self.output_names) - self.n_state
+
+  @property
+  def action_names(self) -> tuple[str, ...]:
+    return self.input_names[self.n_state:]
+
+  @property
+  def reward_names(self) -> tuple[str, ...]:
+    return self.output_names[self.n_state:]
+
+  @property
+  def num_edges(self) -> int:
+    return int(np.sum(self.adjacency))
+
+  def edges(self) -> list[tuple[str, str, float, float]]:
+    """(input, output, score, p-value) of every kept edge, strongest first."""
+    ji = np.argwhere(self.adjacency)
+    out = [(self.input_names[j], self.output_names[i], float(self.score[j, i]), float(self.pvalue[j, i])) for j, i in ji]
+    return sorted(out, key=lambda e: -e[2])
+
+  def parents(self, output: str) -> list[str]:
+    i = self.output_names.index(output)
+    return [self.input_names[j] for j in np.flatnonzero(self.adjacency[:, i])]
+
+  def children(self, input_name: str) -> list[str]:
+    j = self.input_names.index(input_name)
+    return [self.output_names[i] for i in np.flatnonzero(self.adjacency[j])]
+
+  @classmethod
+  def for_spec(cls, spec: EnvSpec, adjacency, score, pvalue, meta=None) -> "CausalGraph":
+    return cls(spec.input_names, spec.output_names, spec.obs_size, np.asarray(adjacency, bool),
+               np.asarray(score, np.float32), np.asarray(pvalue, np.float64), dict(meta or {}))
+
+  # --- files -----------------------------------------------------------------------------------
+  def to_dict(self) -> dict[str, Any]:
+    return {"input_names": list(self.input_names), "output_names": list(self.output_names),
+            "n_state": self.n_state, "adjacency": self.adjacency.astype(int).tolist(),
+            "score": np.round(self.score.astype(np.float64), 6).tolist(), "pvalue": self.pvalue.tolist(),
+            "edges": [list(e) for e in self.edges()], "meta": self.meta}
+
+  def save(self, path: str | os.PathLike) -> Path:
+    return io.write_json(path, self.to_dict())
+
+  @classmethod
+  def load(cls, path: str | os.PathLike) -> "CausalGraph":
+    path = Path(path)
+    if not path.exists():
+      raise FileNotFoundError(f"no causal graph at {path}")
+    try:
+      d = io.read_json(path)
+      return cls(tuple(d["input_names"]), tuple(d["output_names"]), int(d["n_state"]),
+                 np.asarray(d["adjacency"], bool), np.asarray(d["score"], np.float32),
+                 np.asarray(d["pvalue"], np.float64), d.get("meta", {}))
+    except (KeyError, TypeError, ValueError) as e:
+      raise ValueError(f"{path} is not a c2net causal graph ({e})") from None
+
+  def to_dot(self) -> str:
+    """Graphviz DOT: states blue, actions orange, rewards green; edge width by score."""
+    def q(s):
+      return '"' + s.replace('"', "'") + '"'
+    lines = ["digraph causal {", "  rankdir=LR;", "  node [style=filled, fontname=Helvetica];"]
+    used_in = set(np.flatnonzero(self.adjacency.any(axis=1)))
+    used_out = set(np.flatnonzero(self.adjacency.any(axis=0)))
+    for j in sorted(used_in):
+      color = "lightblue" if j < self.n_state else "orange"
+      lines.append(f"  {q(self.input_names[j])} [fillcolor={color}];")
+    for i in sorted(used_out):
+      color = "lightblue" if i < self.n_state else "palegreen"
+      lines.append(f"  {q(self.output_names[i])} [fillcolor={color}, shape=box];")
+    for src, dst, s, _ in self.edges():
+      lines.append(f"  {q(src)} -> {q(dst)} [penwidth={0.5 + 3 * s:.2f}, label=\"{s:.2f}\"];")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
