@@ -1,0 +1,301 @@
+"""Stage `discover`: which input (s_t, a_t) drives which output (s_t+1, reward components).
+
+Every candidate edge input j -> output i is one conditional-independence (CI) test of
+x_j ⟂ y_i | Z_ji. Edges only point from inputs to outputs (time order), so the graph is bipartite and
+no orientation step is needed: an edge is kept when the test rejects independence (p < alpha) and
+the influence score exceeds `threshold`. All pairs are tested at once in JAX; the data enter once,
+through one Gram matrix, and everything after that is small batched linear algebra.
+
+Tests (`DiscoverConfig.test`):
+
+* `fisherz` (linear-Gaussian): Z_ji = all other inputs. One Cholesky solve of the input correlation
+  matrix gives every standardised regression coefficient b_ji of y_i on all inputs, and with it
+  every partial correlation r_ji = t / sqrt(t^2 + dof) = b_ji / sqrt(b_ji^2 + rss_i * P_jj)
+  (P = inverse input correlation, rss_i = 1 - R_i^2); the p-value is causal-learn's Fisher z:
+  z = atanh(r), X = sqrt(n - |Z| - 3) |z|, p = 2 (1 - Phi(X)). Runs in float64 so p-values match
+  causal-learn's `fisherz` CIT to ~1e-12.
+* `rff` (nonlinear, RCIT-style; Strobl, Zhang & Visweswaran 2019): each variable gets a block of
+  features [x, sqrt(2) cos(w x + b)] with random Fourier frequencies w ~ N(0, 1/sigma^2), sigma the
+  median pairwise distance of 500 samples (as in RCIT). The features of x_j and y_i are
+  ridge-residualised on the feature blocks of the conditioning set and the statistic is
+  T = n ||Cov(res_x, res_y)||_F^2. Its null (a weighted sum of chi-square_1 with weights
+  eig(Sigma_x|Z) x eig(Sigma_y|Z), exact when the residuals are independent) is approximated by a
+  gamma with the same mean and variance (RCIT's Satterthwaite-Welch option; needs only traces, so it
+  vectorises). Reduction, documented: the conditioning set of output i is not all other inputs but
+  its candidate parents, the (at most `max_condition`) inputs marginally dependent on y_i at
+  `screen_alpha`, ranked by the marginal statistic; conditioning features are additive (one block
+  per variable), which is exact for additive structural equations and removes no interaction
+  between conditioning variables. Leaving x_j out of its own conditioning set costs one small
+  partitioned inverse per pair, not one regression per pair.
+
+`conditioning="backward"` (both tests) is a PC-style variant: start from the full conditioning set
+and repeatedly drop, in one vectorised sweep per round, every input that tests independent of y_i
+given the current parent set, until nothing changes; each surviving edge is tested given the final
+parents of its output (smaller conditioning sets, more power when inputs are strongly correlated).
+
+Influence score in [0, 1] (what `threshold` cuts): for `fisherz` |r_ji|, the partial correlation;
+for `rff` the normalised partial cross-covariance ||C_xy|Z||_F / sqrt(||C_xx|Z||_F ||C_yy|Z||_F),
+which is <= 1 by Cauchy-Schwarz and equals |r| for one linear feature per side. Both say how much of
+the output's variation left after the conditioning set goes with this input, independent of the
+sample count (unlike the p-value, which at 20k samples rejects for tiny effects).
+
+Degenerate data never reach a matrix inverse: non-finite values and fewer than
+`max(min_samples, n_inputs + 10)` rows are ValueErrors; constant inputs/outputs and inputs that are
+an exact linear combination of earlier inputs (duplicates) are excluded, listed with the reason in
+`graph.meta`, and get no edges (p-value 1, score 0). An output that is an exact linear function of
+the inputs (residual variance < 1e-8 of its variance) is listed in `meta["deterministic_outputs"]`;
+its residual variance is floored so its true parents get r ~ 1 instead of 0/0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import cho_solve, solve_triangular
+from jax.scipy.special import erfc, gammaincc
+
+from c2net_jax.data import Transitions
+from c2net_jax.graph import CausalGraph
+
+TESTS = ("fisherz", "rff")
+CONDITIONINGS = ("all", "backward")
+_RSS_FLOOR = 1e-10  # residual-variance floor (fraction of the output variance) for deterministic outputs
+_DETERMINISTIC = 1e-8  # below this residual fraction an output is reported as deterministic
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscoverConfig:
+  """Options of `discover_graph`.
+
+  Attributes:
+    test: "fisherz" (linear, partial correlation) or "rff" (nonlinear, RCIT-style random features).
+    alpha: significance level of each CI test; an edge needs p < alpha. It is per test, with no
+      multiple-testing correction: of the m true non-edges about alpha * m pass this step, and the
+      score threshold removes those whose effect is negligible.
+    threshold: minimum influence score (in [0, 1], see the module docstring) of a kept edge.
+    conditioning: "all" (fisherz: all other inputs; rff: the screened candidate parents) or
+      "backward" (PC-style iterative pruning of the conditioning set, see the module docstring).
+    max_prune_iters: rounds of the backward pruning at most.
+    num_features: rff: random Fourier features per variable in the test (plus the variable itself).
+    num_condition_features: rff: random Fourier features per conditioning variable (>= num_features;
+      the test features are the first `num_features` of them).
+    max_condition: rff: at most this many candidate parents per output are conditioned on; inputs
+      marginally dependent on the output but ranked below that are left untested (p = 1, counted in
+      meta["untested_pairs"]).
+    screen_alpha: rff: significance level of the marginal screen that picks the candidate parents
+      (looser than alpha so weak parents still enter the conditioning set).
+    ridge: rff: ridge added to the feature covariance (features have unit scale) before residualising.
+    bandwidth_samples: rff: rows used by the median heuristic for each variable's kernel width.
+    chunk_size: rff: rows per chunk when accumulating the feature Gram matrix (bounds memory).
+    min_samples: fewer rows than max(min_samples, n_inputs + 10) is a ValueError.
+    collinear_tol: an input whose residual variance given the earlier kept inputs is below this
+      fraction of its variance is excluded as a duplicate / linear combination.
+    seed: seed of the random Fourier features and of the bandwidth subsample.
+  """
+
+  test: str = "fisherz"
+  alpha: float = 0.01
+  threshold: float = 0.1
+  conditioning: str = "all"
+  max_prune_iters: int = 20
+  num_features: int = 5
+  num_condition_features: int = 10
+  max_condition: int = 16
+  screen_alpha: float = 0.1
+  ridge: float = 1e-3
+  bandwidth_samples: int = 500
+  chunk_size: int = 4096
+  min_samples: int = 100
+  collinear_tol: float = 1e-8
+  seed: int = 0
+
+  def __post_init__(self):
+    if self.test not in TESTS:
+      raise ValueError(f"discover: unknown test {self.test!r}; choose one of {', '.join(TESTS)}")
+    if self.conditioning not in CONDITIONINGS:
+      raise ValueError(f"discover: unknown conditioning {self.conditioning!r}; choose one of {', '.join(CONDITIONINGS)}")
+    if not 0.0 < self.alpha < 1.0:
+      raise ValueError("discover needs 0 < alpha < 1")
+    if not 0.0 <= self.threshold < 1.0:
+      raise ValueError("discover needs 0 <= threshold < 1 (scores lie in [0, 1])")
+    if not self.alpha <= self.screen_alpha < 1.0:
+      raise ValueError("discover needs alpha <= screen_alpha < 1")
+    if self.num_features < 1 or self.num_condition_features < self.num_features:
+      raise ValueError("discover needs 1 <= num_features <= num_condition_features")
+    if self.max_condition < 1 or self.max_prune_iters < 1 or self.chunk_size < 1 or self.bandwidth_samples < 2:
+      raise ValueError("discover needs max_condition, max_prune_iters, chunk_size >= 1 and bandwidth_samples >= 2")
+    if self.ridge <= 0 or not 0 < self.collinear_tol < 1 or self.min_samples < 1:
+      raise ValueError("discover needs ridge > 0, 0 < collinear_tol < 1 and min_samples >= 1")
+
+
+# --- shared statistics --------------------------------------------------------------------------------
+def fisherz_pvalue(r: jax.Array, n: float, k: jax.Array | float) -> jax.Array:
+  """causal-learn's Fisher-z p-value of partial correlation `r` given `k` conditioning variables, n rows."""
+  eps = jnp.finfo(r.dtype).eps
+  r = jnp.where(jnp.abs(r) >= 1.0, (1.0 - eps) * jnp.sign(r), r)
+  z = 0.5 * jnp.log((1.0 + r) / (1.0 - r))
+  stat = jnp.sqrt(jnp.maximum(n - k - 3.0, 1.0)) * jnp.abs(z)
+  return erfc(stat / math.sqrt(2.0))  # = 2 (1 - Phi(stat)), without the cancellation
+
+
+@jax.jit
+def _moments(z: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """Mean, population sd and correlation matrix of the columns of z (constant columns: zero rows)."""
+  mean = jnp.mean(z, axis=0)
+  zc = z - mean
+  sd = jnp.sqrt(jnp.mean(zc * zc, axis=0))
+  zs = zc / jnp.where(sd > 0, sd, 1.0)
+  return mean, sd, zs.T @ zs / z.shape[0]
+
+
+def _collinear_columns(corr: np.ndarray, candidates: Sequence[int], tol: float) -> dict[int, int]:
+  """Columns (of `candidates`, in order) in the span of earlier kept ones -> the kept column most like it.
+
+  An incremental Cholesky factorisation of the correlation matrix: the squared pivot of column j is
+  its residual variance given the columns kept before it.
+  """
+  kept: list[int] = []
+  factor = np.zeros((0, 0))
+  dropped: dict[int, int] = {}
+  for j in candidates:
+    if kept:
+      row = np.linalg.solve(factor, corr[kept, j]) if len(kept) < 64 else _tri_solve(factor, corr[kept, j])
+      pivot2 = corr[j, j] - row @ row
+    else:
+      row, pivot2 = np.zeros(0), corr[j, j]
+    if pivot2 < tol * corr[j, j]:
+      dropped[j] = kept[int(np.argmax(np.abs(corr[kept, j])))]
+      continue
+    m = len(kept)
+    new = np.zeros((m + 1, m + 1))
+    new[:m, :m] = factor
+    new[m, :m] = row
+    new[m, m] = math.sqrt(pivot2)
+    factor = new
+    kept.append(j)
+  return dropped
+
+
+def _tri_solve(lower: np.ndarray, b: np.ndarray) -> np.ndarray:
+  import scipy.linalg
+  return scipy.linalg.solve_triangular(lower, b, lower=True)
+
+
+# --- fisherz ------------------------------------------------------------------------------------------
+def _inv_diag(chol: jax.Array) -> jax.Array:
+  """diag(A^-1) from the lower Cholesky factor of A (batched over leading axes)."""
+  eye = jnp.broadcast_to(jnp.eye(chol.shape[-1], dtype=chol.dtype), chol.shape)
+  linv = solve_triangular(chol, eye, lower=True)
+  return jnp.sum(linv * linv, axis=-2)
+
+
+@jax.jit
+def _fisherz_all(sxx, sxy, syy, n):
+  """Partial correlation and p-value of every (input, output) pair given all other inputs."""
+  p = sxx.shape[0]
+  chol = jnp.linalg.cholesky(sxx)
+  coef = cho_solve((chol, True), sxy)  # [p, q] standardised regression coefficients
+  rss = jnp.maximum(syy - jnp.sum(sxy * coef, axis=0), _RSS_FLOOR * syy)
+  r = coef / jnp.sqrt(coef * coef + rss[None, :] * _inv_diag(chol)[:, None])
+  return r, fisherz_pvalue(r, n, p - 1.0), rss / syy
+
+
+@jax.jit
+def _fisherz_masked(sxx, sxy, syy, mask, n):
+  """As `_fisherz_all` with output i regressed only on the inputs in mask[:, i]; untested pairs get p = 1."""
+  p = sxx.shape[0]
+  m = mask.T.astype(sxx.dtype)  # [q, p]
+  eye = jnp.eye(p, dtype=sxx.dtype)
+  a = sxx[None] * m[:, :, None] * m[:, None, :] + eye[None] * (1.0 - m)[:, :, None]
+  rhs = sxy.T * m  # [q, p]
+  chol = jnp.linalg.cholesky(a)
+  coef = cho_solve((chol, True), rhs[..., None])[..., 0]
+  rss = jnp.maximum(syy - jnp.sum(rhs * coef, axis=1), _RSS_FLOOR * syy)
+  r = m * coef / jnp.sqrt(coef * coef + rss[:, None] * _inv_diag(chol))
+  k = jnp.sum(m, axis=1, keepdims=True) - 1.0
+  pval = jnp.where(m > 0, fisherz_pvalue(r, n, k), 1.0)
+  return r.T, pval.T, rss / syy
+
+
+def fisherz_all_pairs(inputs: np.ndarray, outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """(p-value, partial correlation), both [n_inputs, n_outputs], of x_j ⟂ y_i | all other inputs.
+
+  The low-level kernel of `discover_graph(test="fisherz")` on clean data (no exclusions, no checks).
+  """
+  with jax.enable_x64(True):
+    z = jnp.asarray(np.concatenate([inputs, outputs], axis=1), jnp.float64)
+    p = inputs.shape[1]
+    _, _, corr = _moments(z)
+    r, pval, _ = _fisherz_all(corr[:p, :p], corr[:p, p:], jnp.diagonal(corr)[p:], float(z.shape[0]))
+    return np.asarray(pval), np.asarray(r)
+
+
+# --- rff (RCIT-style) ---------------------------------------------------------------------------------
+def _median_bandwidth(key: jax.Array, xs: jax.Array, num: int) -> jax.Array:
+  """Per column, the median pairwise distance of `num` random rows (1 where that is 0)."""
+  num = min(num, xs.shape[0])
+  rows = jax.random.choice(key, xs.shape[0], (num,), replace=False)
+  iu = jnp.triu_indices(num, 1)
+
+  def med(col):
+    return jnp.median(jnp.abs(col[:, None] - col[None, :])[iu])
+
+  sigma = jax.lax.map(med, xs[rows].T)
+  return jnp.where(sigma > 0, sigma, 1.0)
+
+
+def _features(x: jax.Array, freq: jax.Array, phase: jax.Array) -> jax.Array:
+  """[rows, d] -> [rows, d, 1 + F]: each variable itself, then sqrt(2) cos(w x + b)."""
+  return jnp.concatenate([x[..., None], math.sqrt(2.0) * jnp.cos(x[..., None] * freq + phase)], axis=-1)
+
+
+@jax.jit
+def _feature_grams(xs, ys, fx, px, fy, py, weight):
+  """Centred feature covariances, accumulated over row chunks.
+
+  xs [c, rows, p], ys [c, rows, q] (chunked, zero-padded; weight [c, rows] is 1 on real rows).
+  Returns G_in [p*Fc, p*Fc], G_io [p*Fc, q*Ft] and the outputs' own blocks G_oo [q, Ft, Ft].
+  """
+  p, q = xs.shape[-1], ys.shape[-1]
+  fc, ft = fx.shape[-1] + 1, fy.shape[-1] + 1
+
+  def body(acc, chunk):
+    x, y, w = chunk
+    phi = _features(x, fx, px).reshape(x.shape[0], p * fc) * w[:, None]
+    psi = _features(y, fy, py) * w[:, None, None]
+    s_in, s_out, g_in, g_io, g_oo = acc
+    return (s_in + phi.sum(0), s_out + psi.sum(0), g_in + phi.T @ phi,
+            g_io + phi.T @ psi.reshape(x.shape[0], q * ft), g_oo + jnp.einsum("nqa,nqb->qab", psi, psi)), None
+
+  dt = xs.dtype
+  init = (jnp.zeros(p * fc, dt), jnp.zeros((q, ft), dt), jnp.zeros((p * fc, p * fc), dt),
+          jnp.zeros((p * fc, q * ft), dt), jnp.zeros((q, ft, ft), dt))
+  (s_in, s_out, g_in, g_io, g_oo), _ = jax.lax.scan(body, init, (xs, ys, weight))
+  n = jnp.sum(weight)
+  m_in, m_out = s_in / n, s_out / n
+  g_in = g_in / n - jnp.outer(m_in, m_in)
+  g_io = g_io / n - jnp.outer(m_in, m_out.reshape(-1))
+  g_oo = g_oo / n - m_out[:, :, None] * m_out[:, None, :]
+  return g_in, g_io, g_oo
+
+
+def _gamma_test(cxy, cxx, cyy, n):
+  """RCIT statistic, gamma-approximated p-value and normalised score from (partial) covariance blocks."""
+  stat = n * jnp.sum(cxy * cxy, axis=(-2, -1))
+  tx, ty = jnp.trace(cxx, axis1=-2, axis2=-1), jnp.trace(cyy, axis1=-2, axis2=-1)
+  fx, fy = jnp.sqrt(jnp.sum(cxx * cxx, axis=(-2, -1))), jnp.sqrt(jnp.sum(cyy * cyy, axis=(-2, -1)))
+  tiny = jnp.finfo(cxy.dtype).tiny
+  mean = jnp.maximum(tx * ty, tiny)
+  var = jnp.maximum(2.0 * (fx * fy) ** 2, tiny)
+  pval = gammaincc(mean * mean / var, stat * mean / var)
+  score = jnp.sqrt(jnp.sum(cxy * cxy, axis=(-2, -1))) / jnp.sqrt(jnp.maximum(fx * fy, tiny))
+  return pval, jnp.clip(score, 0.0, 1.0)
+
+

@@ -1,0 +1,553 @@
+"""AzureLoong (OpenLoong) full-size humanoid on MJX: stepping in place, walking forward, and teams.
+
+The robot model is `envs/assets/azureloong/azureloong.xml` (Apache-2.0, derived from the upstream
+MJCF; see CHANGES.md there). As in the Isaac Gym training setup it stands in for
+(loongOpen/Openloong-gymloong), only the 12 leg joints move: the 19 waist, arm and head joints are
+removed when the model is loaded, which welds those links at the zero pose, and the legs are driven
+by PD torques computed here at every physics step (so the torques, and with them the mechanical
+energy, are exact). Policy rate 50 Hz; actions are joint-position offsets from the default pose.
+
+Observation (173 per robot, SOURCE layout): 47 current = command 4 (vx, vy, yaw rate, height), gait
+phase 1, base angular velocity 3 (base frame), projected gravity 3, last action 12, joint positions
+12 (relative to the default pose), joint velocities 12; then 126 history = the angular velocity,
+gravity, action, joint position and joint velocity of the 3 previous policy steps (hist1 = one step
+back), grouped by quantity. Base linear velocity is not observed. A team env concatenates the
+robots' observations (and actions) in robot order r0, r1, ...
+
+Reward components (per step; a team sums each over its robots and adds `formation`):
+  forward_distance   forward: w_forward * dx (base progress along +x this step);
+                     stepping: -w_forward * |dx| (drift is penalised; the command is zero).
+  velocity_tracking  w_tracking * exp(-((vx - cmd_vx)^2 + vy^2) / 0.25), world-frame base velocity.
+  energy             -w_energy * sum_j |tau_j * qdot_j| * dt over the physics steps (joules).
+  healthy            w_healthy while the robot has not fallen.
+  orientation        -w_orientation * (g_x^2 + g_y^2), projected gravity in the base frame.
+  base_height        -w_height * (z - z_home)^2.
+  gait               w_gait * fraction of feet whose contact matches the phase schedule
+                     (left stance in the first half of the gait period, right in the second).
+  action_rate        -w_action_rate * |a_t - a_{t-1}|^2.
+  formation (team)   -w_formation * mean_i ((y_i - y_i0)^2 + (x_i - mean x)^2).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import warnings
+import xml.etree.ElementTree as ET
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+  warnings.simplefilter("ignore")
+  from brax.envs.base import PipelineEnv, State
+  from brax.io import mjcf as brax_mjcf
+
+from envs.base import REWARD_COMPONENTS
+from envs.spec import EnvSpec
+
+ASSET = Path(__file__).parent / "assets" / "azureloong" / "azureloong.xml"
+
+# Leg joints in action / observation order: upstream joint name -> readable name.
+LEG_JOINTS = tuple((f"J_{part}_{side}_{dof}", f"{side}_{label}") for side in ("l", "r") for part, dof, label in (
+    ("hip", "roll", "hip_roll"), ("hip", "yaw", "hip_yaw"), ("hip", "pitch", "hip_pitch"),
+    ("knee", "pitch", "knee"), ("ankle", "pitch", "ankle_pitch"), ("ankle", "roll", "ankle_roll")))
+LEG_NAMES = tuple(n for _, n in LEG_JOINTS)
+# Default pose and PD gains of the gymloong AzureLoong config (SOURCE.md), per leg joint.
+_DEFAULT = {"hip_pitch": 0.306, "knee": -0.670, "ankle_pitch": 0.371}
+DEFAULT_POSE = np.array([_DEFAULT.get(n[2:], 0.0) for n in LEG_NAMES])
+KP = np.array([300.0, 200.0, 200.0, 400.0, 120.0, 120.0] * 2)
+KD = np.array([1.0, 0.5, 1.0, 4.0, 1.0, 1.0] * 2)
+FOOT_GEOMS = ("l_foot", "r_foot")
+
+NUM_CURRENT = 47
+NUM_HISTORY = 3
+OBS_PER_ROBOT = NUM_CURRENT + NUM_HISTORY * 42  # 173
+_FRAME = 42  # ang vel 3, gravity 3, action 12, joint pos 12, joint vel 12
+
+REWARD_NAMES = ("forward_distance", "velocity_tracking", "energy", "healthy", "orientation", "base_height",
+                "gait", "action_rate")
+
+
+@dataclasses.dataclass(frozen=True)
+class AzureLoongConfig:
+  """Construction options (every field can be overridden through `envs.make(name, **overrides)`).
+
+  Domain randomisation is off by default; a range of None disables that term. Ranges are sampled
+  uniformly per env at reset: friction scales the foot-floor friction, mass scales every link's
+  mass and inertia, gain scales Kp and Kd per joint; pushes add a random horizontal base velocity
+  of up to `push_velocity` m/s every `push_interval_s` seconds.
+  """
+
+  task: str = "forward"  # "forward" or "stepping"
+  num_robots: int = 1
+  spacing: float = 1.0  # team: lateral distance between robots (m)
+  command_vx: float = 0.8  # forward speed command (m/s); stepping uses 0
+  action_scale: float = 0.5  # rad of target offset per unit action
+  action_filter: float = 0.05  # exponential smoothing of targets, per millisecond (SOURCE: 0.05 per 1 ms step)
+  physics_dt: float = 0.004
+  n_substeps: int = 5  # physics steps per policy step: 0.004 x 5 = 20 ms (50 Hz)
+  gait_period: float = 0.8  # s
+  episode_length: int = 1000
+  init_joint_noise: float = 0.05  # rad, uniform
+  init_vel_noise: float = 0.05  # rad/s and m/s, uniform
+  init_yaw_noise: float = 0.2  # rad, uniform
+  max_tilt: float = 0.7  # fallen when |g_x| or |g_y| exceeds this (SOURCE)
+  min_base_height: float = 0.6  # m; fallen below
+  w_forward: float = 50.0
+  w_tracking: float = 1.0
+  w_energy: float = 0.01
+  w_healthy: float = 1.0
+  w_orientation: float = 2.0
+  w_height: float = 10.0
+  w_gait: float = 0.5
+  w_action_rate: float = 0.01
+  w_formation: float = 1.0
+  friction_range: tuple[float, float] | None = None  # e.g. (0.3, 3.0)
+  mass_range: tuple[float, float] | None = None  # e.g. (0.8, 1.2)
+  gain_range: tuple[float, float] | None = None  # e.g. (0.7, 1.3)
+  push_interval_s: float = 0.0  # 0 disables pushes
+  push_velocity: float = 0.5
+
+  def __post_init__(self):
+    if self.task not in ("forward", "stepping"):
+      raise ValueError(f"task must be 'forward' or 'stepping', not {self.task!r}")
+    if self.num_robots < 1:
+      raise ValueError("num_robots must be >= 1")
+    for name in ("friction_range", "mass_range", "gain_range"):
+      r = getattr(self, name)
+      if r is not None and (len(r) != 2 or r[0] > r[1]):
+        raise ValueError(f"{name} must be (low, high), got {r!r}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Model construction (host side)
+
+
+def robot_xml(lock_upper_body: bool = True) -> str:
+  """The single-robot scene as MJCF text; with `lock_upper_body` the non-leg joints are removed (welded)."""
+  root = ET.parse(ASSET).getroot()
+  if lock_upper_body:
+    legs = {j for j, _ in LEG_JOINTS}
+    for body in root.iter("body"):
+      for j in list(body.findall("joint")):
+        if j.get("name") not in legs:
+          body.remove(j)
+  return ET.tostring(root, encoding="unicode")
+
+
+def team_xml(num_robots: int, spacing: float = 1.0) -> str:
+  """A scene of `num_robots` robots, names prefixed `r{i}_`, robot i at y = (i - (n-1)/2) * spacing.
+
+  Built from the single-robot scene: the floor, light and assets are shared; each robot's body tree,
+  foot-floor pairs and motors are copied with prefixed names. Robots do not collide with each other.
+  """
+  root = ET.fromstring(robot_xml())
+  world, contact, act = root.find("worldbody"), root.find("contact"), root.find("actuator")
+  robot = world.find("body")
+  pairs, motors = list(contact), list(act)
+  world.remove(robot)
+  for el in pairs:
+    contact.remove(el)
+  for el in motors:
+    act.remove(el)
+  for i in range(num_robots):
+    p = f"r{i}_"
+    body = _copy_prefixed(robot, p, ("name",))
+    x, y, z = (float(v) for v in body.get("pos").split())
+    body.set("pos", f"{x:g} {y + (i - (num_robots - 1) / 2) * spacing:g} {z:g}")
+    world.append(body)
+    for el in pairs:
+      contact.append(_copy_prefixed(el, p, ("name", "geom2")))
+    for el in motors:
+      act.append(_copy_prefixed(el, p, ("name", "joint")))
+  return ET.tostring(root, encoding="unicode")
+
+
+def _copy_prefixed(el: ET.Element, prefix: str, attrs: tuple[str, ...]) -> ET.Element:
+  import copy
+  el = copy.deepcopy(el)
+  for sub in el.iter():
+    for a in attrs:
+      if sub.get(a):
+        sub.set(a, prefix + sub.get(a))
+  return el
+
+
+@lru_cache(maxsize=8)
+def load_model(num_robots: int = 1, spacing: float = 1.0) -> mujoco.MjModel:
+  """The compiled MuJoCo model of a single robot (num_robots=1, unprefixed names) or a team."""
+  xml = robot_xml() if num_robots == 1 else team_xml(num_robots, spacing)
+  return mujoco.MjModel.from_xml_string(xml)
+
+
+def _prefixes(num_robots: int) -> tuple[str, ...]:
+  return ("",) if num_robots == 1 else tuple(f"r{i}_" for i in range(num_robots))
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+  """Static indices of each robot's base, legs, motors and feet in a model (numpy, shape [N, ...])."""
+
+  base_qadr: np.ndarray  # [N] qpos address of the free joint
+  base_dadr: np.ndarray  # [N] qvel address of the free joint
+  leg_qadr: np.ndarray  # [N, 12]
+  leg_dadr: np.ndarray  # [N, 12]
+  leg_ctrl: np.ndarray  # [N, 12] actuator index driving each leg joint
+  foot_geom: np.ndarray  # [N, 2]
+  base_body: np.ndarray  # [N]
+  torque_limit: np.ndarray  # [N, 12]
+
+
+def layout(model: mujoco.MjModel, num_robots: int) -> Layout:
+  """Reads the index layout from the compiled model by name (nothing is assumed about ordering)."""
+  jid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
+  act_of_joint = {int(model.actuator_trnid[a, 0]): a for a in range(model.nu)}
+  pre = _prefixes(num_robots)
+  legs = np.array([[jid(p + j) for j, _ in LEG_JOINTS] for p in pre])
+  base = np.array([jid(p + "float_base") for p in pre])
+  ctrl = np.vectorize(act_of_joint.__getitem__)(legs)
+  return Layout(
+      base_qadr=model.jnt_qposadr[base], base_dadr=model.jnt_dofadr[base],
+      leg_qadr=model.jnt_qposadr[legs], leg_dadr=model.jnt_dofadr[legs], leg_ctrl=ctrl,
+      foot_geom=np.array([[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, p + f) for f in FOOT_GEOMS] for p in pre]),
+      base_body=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p + "base_link") for p in pre]),
+      torque_limit=model.actuator_ctrlrange[ctrl, 1])
+
+
+def home_qpos(model: mujoco.MjModel, num_robots: int) -> np.ndarray:
+  """qpos with every robot in the default leg pose and its lowest foot corner on the floor."""
+  lay = layout(model, num_robots)
+  data = mujoco.MjData(model)
+  qpos = model.qpos0.copy()
+  qpos[lay.leg_qadr] = DEFAULT_POSE
+  data.qpos[:] = qpos
+  mujoco.mj_kinematics(model, data)
+  for i in range(num_robots):
+    lowest = min(_foot_bottom(data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), model.geom_size[g])
+                 for g in lay.foot_geom[i])
+    qpos[lay.base_qadr[i] + 2] -= lowest
+  return qpos
+
+
+def _foot_bottom(pos, mat, size):
+  """Height of the lowest corner of a box geom (works for numpy and jax arrays)."""
+  return pos[..., 2] - (abs(mat[..., 2, 0]) * size[..., 0] + abs(mat[..., 2, 1]) * size[..., 1]
+                        + abs(mat[..., 2, 2]) * size[..., 2])
+
+
+def total_mass(model: mujoco.MjModel) -> float:
+  return float(model.body_mass.sum())
+
+
+# ----------------------------------------------------------------------------------------------
+# Names
+
+
+def _frame_names(prefix: str, tag: str) -> dict[str, list[str]]:
+  return {
+      "ang_vel": [f"{prefix}{tag}base_ang_vel_{a}" for a in "xyz"],
+      "gravity": [f"{prefix}{tag}gravity_{a}" for a in "xyz"],
+      "action": [f"{prefix}{tag}last_action_{j}" for j in LEG_NAMES],
+      "pos": [f"{prefix}{tag}{j}_pos" for j in LEG_NAMES],
+      "vel": [f"{prefix}{tag}{j}_vel" for j in LEG_NAMES],
+  }
+
+
+def robot_state_names(prefix: str = "") -> tuple[str, ...]:
+  """The 173 observation names of one robot, in observation order."""
+  cur = _frame_names(prefix, "")
+  names = [f"{prefix}cmd_{c}" for c in ("vx", "vy", "yaw_rate", "height")] + [f"{prefix}gait_phase"]
+  names += cur["ang_vel"] + cur["gravity"] + cur["action"] + cur["pos"] + cur["vel"]
+  hist = [_frame_names(prefix, f"hist{k}_") for k in range(1, NUM_HISTORY + 1)]
+  for key in ("ang_vel", "gravity", "action", "pos", "vel"):
+    for h in hist:
+      names += h[key]
+  return tuple(names)
+
+
+# ----------------------------------------------------------------------------------------------
+# Math helpers (batched over robots)
+
+
+def _quat_rotate_inv(q: jax.Array, v: jax.Array) -> jax.Array:
+  """Rotates world vectors v [..., 3] into the frame of unit quaternions q [..., 4] (w, x, y, z)."""
+  w, u = q[..., :1], -q[..., 1:]
+  t = 2.0 * jnp.cross(u, v)
+  return v + w * t + jnp.cross(u, t)
+
+
+# ----------------------------------------------------------------------------------------------
+# The env
+
+
+class AzureLoongEnv(PipelineEnv):
+  """N AzureLoong robots (N=1 for the single-robot tasks) on flat ground; a Brax PipelineEnv (MJX)."""
+
+  def __init__(self, config: AzureLoongConfig, name: str):
+    model = load_model(config.num_robots, config.spacing)
+    model = _copy_model(model)
+    model.opt.timestep = config.physics_dt
+    with warnings.catch_warnings():
+      warnings.simplefilter("ignore")
+      sys = brax_mjcf.load_model(model)
+    super().__init__(sys, backend="mjx", n_frames=config.n_substeps)
+    self.config = config
+    self._n = config.num_robots
+    self._lay = layout(model, self._n)
+    self._home = home_qpos(model, self._n)
+    self._home_z = self._home[self._lay.base_qadr + 2]
+    self._home_y = self._home[self._lay.base_qadr + 1]
+    self._alpha = 1.0 - (1.0 - config.action_filter) ** (config.physics_dt / 0.001)
+    self._cmd_vx = config.command_vx if config.task == "forward" else 0.0
+    self._nbody = model.nbody
+    self._dt = config.physics_dt * config.n_substeps
+    self.spec = self._make_spec(name)
+
+  # -- spec -------------------------------------------------------------------------------------
+
+  def _make_spec(self, name: str) -> EnvSpec:
+    pre = _prefixes(self._n)
+    state = sum((robot_state_names(p) for p in pre), ())
+    action = tuple(f"{p}{j}_target" for p in pre for j in LEG_NAMES)
+    rewards = REWARD_NAMES + (("formation",) if self._n > 1 else ())
+    cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self.config).items()}
+    return EnvSpec(name=name, obs_size=len(state), action_size=len(action), dt=float(self._dt),
+                   state_names=state, action_names=action, reward_names=rewards,
+                   episode_length=self.config.episode_length, config=cfg)
+
+  @property
+  def observation_size(self) -> int:
+    return self._n * OBS_PER_ROBOT
+
+  @property
+  def action_size(self) -> int:
+    return self._n * 12
+
+  # -- reset ------------------------------------------------------------------------------------
+
+  def reset(self, rng: jax.Array) -> State:
+    cfg, lay, n = self.config, self._lay, self._n
+    rng, k_q, k_v, k_yaw, k_dr = jax.random.split(rng, 5)
+    qpos = jnp.asarray(self._home)
+    qpos = qpos.at[lay.leg_qadr].add(jax.random.uniform(k_q, (n, 12), minval=-1, maxval=1) * cfg.init_joint_noise)
+    yaw = jax.random.uniform(k_yaw, (n,), minval=-1, maxval=1) * cfg.init_yaw_noise
+    quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(n), jnp.zeros(n), jnp.sin(yaw / 2)], axis=-1)
+    qpos = qpos.at[lay.base_qadr[:, None] + jnp.arange(3, 7)].set(quat)
+    qvel = jax.random.uniform(k_v, (self.sys.nv,), minval=-1, maxval=1) * cfg.init_vel_noise
+    pipeline_state = self.pipeline_init(qpos, qvel, ctrl=jnp.zeros(self.sys.nu))
+    # The joint noise can lift or sink the feet: put the lowest foot corner of each robot on the floor.
+    lift = -jnp.min(self._foot_bottoms(pipeline_state), axis=-1)
+    qpos = qpos.at[lay.base_qadr + 2].add(lift)
+    pipeline_state = self.pipeline_init(qpos, qvel, ctrl=jnp.zeros(self.sys.nu))
+
+    zeros = jnp.zeros((n, 12))
+    frame = self._frame(pipeline_state, zeros)
+    info = {
+        "rng": rng,
+        "step": jnp.zeros((), jnp.int32),
+        "last_action": zeros,
+        "target": jnp.asarray(np.broadcast_to(DEFAULT_POSE, (n, 12))),
+        "history": jnp.repeat(frame[:, None], NUM_HISTORY, axis=1),  # [N, 3, 42], hist1 first
+        "dr": self._sample_dr(k_dr),
+    }
+    obs = self._obs(frame, info["history"], jnp.zeros(()))
+    comps = jnp.zeros(len(self.spec.reward_names))
+    info[REWARD_COMPONENTS] = comps
+    metrics = {k: jnp.zeros(()) for k in self.spec.reward_names}
+    return State(pipeline_state, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+  def _sample_dr(self, rng: jax.Array) -> dict[str, jax.Array]:
+    cfg, n = self.config, self._n
+    k_f, k_m, k_g = jax.random.split(rng, 3)
+    u = lambda k, r, shape: jax.random.uniform(k, shape, minval=r[0], maxval=r[1]) if r is not None else jnp.ones(shape)
+    return {"friction": u(k_f, cfg.friction_range, (self.sys.npair,)),
+            "mass": u(k_m, cfg.mass_range, (self._nbody,)),
+            "gain": u(k_g, cfg.gain_range, (n, 12))}
+
+  def _randomised_sys(self, dr: dict[str, jax.Array]):
+    cfg, sys = self.config, self.sys
+    if cfg.friction_range is not None:
+      sys = sys.replace(pair_friction=sys.pair_friction.at[:, :2].multiply(dr["friction"][:, None]))
+    if cfg.mass_range is not None:
+      scale = dr["mass"].at[0].set(1.0)
+      sys = sys.replace(body_mass=sys.body_mass * scale, body_inertia=sys.body_inertia * scale[:, None])
+    return sys
+
+  # -- step -------------------------------------------------------------------------------------
+
+  def step(self, state: State, action: jax.Array) -> State:
+    cfg, lay, n = self.config, self._lay, self._n
+    info = dict(state.info)
+    action = jnp.clip(action, -1.0, 1.0).reshape(n, 12)
+    target = jnp.asarray(DEFAULT_POSE) + cfg.action_scale * action
+    sys = self._randomised_sys(info["dr"])
+    kp = jnp.asarray(KP) * info["dr"]["gain"]
+    kd = jnp.asarray(KD) * info["dr"]["gain"]
+    limit = jnp.asarray(lay.torque_limit)
+
+    ps = state.pipeline_state
+    rng = info["rng"]
+    if cfg.push_interval_s > 0:
+      rng, k_push = jax.random.split(rng)
+      every = max(1, round(cfg.push_interval_s / self._dt))
+      push = jax.random.uniform(k_push, (n, 2), minval=-1, maxval=1) * cfg.push_velocity
+      push = push * ((info["step"] + 1) % every == 0)
+      ps = ps.replace(qvel=ps.qvel.at[lay.base_dadr[:, None] + jnp.arange(2)].add(push))
+
+    x_before = ps.qpos[lay.base_qadr]
+
+    def substep(carry, _):
+      ps, filt, energy = carry
+      filt = filt + self._alpha * (target - filt)
+      tau = jnp.clip(kp * (filt - ps.qpos[lay.leg_qadr]) - kd * ps.qvel[lay.leg_dadr], -limit, limit)
+      ctrl = jnp.zeros(sys.nu).at[lay.leg_ctrl].set(tau)
+      ps = self._pipeline.step(sys, ps, ctrl, self._debug)
+      energy = energy + jnp.sum(jnp.abs(tau * ps.qvel[lay.leg_dadr]), axis=-1) * cfg.physics_dt
+      return (ps, filt, energy), None
+
+    (ps, filt, energy), _ = jax.lax.scan(substep, (ps, info["target"], jnp.zeros(n)), (), cfg.n_substeps)
+
+    frame = self._frame(ps, action)
+    phase = jnp.mod((info["step"] + 1) * self._dt / cfg.gait_period, 1.0)
+    obs = self._obs(frame, info["history"], phase)
+    fallen = self._fallen(ps, frame)
+    comps = self._rewards(ps, x_before, energy, fallen, action, info["last_action"], phase)
+
+    info.update(rng=rng, step=info["step"] + 1, last_action=action, target=filt,
+                history=jnp.concatenate([frame[:, None], info["history"][:, :-1]], axis=1))
+    info[REWARD_COMPONENTS] = comps
+    metrics = dict(zip(self.spec.reward_names, comps))
+    done = jnp.any(fallen).astype(jnp.float32)
+    return state.replace(pipeline_state=ps, obs=obs, reward=jnp.sum(comps), done=done, metrics=metrics, info=info)
+
+  # -- observation pieces ------------------------------------------------------------------------
+
+  def _foot_bottoms(self, ps) -> jax.Array:
+    g = self._lay.foot_geom
+    return _foot_bottom(ps.geom_xpos[g], ps.geom_xmat[g], self.sys.geom_size[g])  # [N, 2]
+
+  def _base(self, ps):
+    lay = self._lay
+    quat = ps.qpos[lay.base_qadr[:, None] + jnp.arange(3, 7)]
+    ang_vel = ps.qvel[lay.base_dadr[:, None] + jnp.arange(3, 6)]  # free-joint angular velocity is in the body frame
+    gravity = _quat_rotate_inv(quat, jnp.array([0.0, 0.0, -1.0]))
+    return quat, ang_vel, gravity
+
+  def _frame(self, ps, last_action: jax.Array) -> jax.Array:
+    """One policy step's observed quantities per robot: [N, 42]."""
+    _, ang_vel, gravity = self._base(ps)
+    q = ps.qpos[self._lay.leg_qadr] - jnp.asarray(DEFAULT_POSE)
+    qd = ps.qvel[self._lay.leg_dadr]
+    return jnp.concatenate([ang_vel, gravity, last_action, q, qd], axis=-1)
+
+  def _obs(self, frame: jax.Array, history: jax.Array, phase: jax.Array) -> jax.Array:
+    n = self._n
+    cmd = jnp.broadcast_to(jnp.array([self._cmd_vx, 0.0, 0.0, 0.0]), (n, 4)).at[:, 3].set(jnp.asarray(self._home_z))
+    cur = jnp.concatenate([cmd, jnp.broadcast_to(phase, (n, 1)), frame], axis=-1)  # [N, 47]
+    cuts = np.cumsum([0, 3, 3, 12, 12, 12])
+    hist = [history[:, :, a:b].reshape(n, -1) for a, b in zip(cuts[:-1], cuts[1:])]  # each [N, 3*k], hist1 first
+    return jnp.concatenate([cur] + hist, axis=-1).reshape(-1)
+
+  def _fallen(self, ps, frame: jax.Array) -> jax.Array:
+    z = ps.qpos[self._lay.base_qadr + 2]
+    tilt = jnp.max(jnp.abs(frame[:, 3:5]), axis=-1) > self.config.max_tilt
+    bad = ~jnp.all(jnp.isfinite(ps.qpos)) | ~jnp.all(jnp.isfinite(ps.qvel))
+    return tilt | (z < self.config.min_base_height) | bad
+
+  def _rewards(self, ps, x_before, energy, fallen, action, last_action, phase) -> jax.Array:
+    cfg, lay = self.config, self._lay
+    pos = ps.qpos[lay.base_qadr[:, None] + jnp.arange(3)]
+    vel = ps.qvel[lay.base_dadr[:, None] + jnp.arange(3)]
+    dx = pos[:, 0] - x_before[:, 0]
+    progress = dx if cfg.task == "forward" else -jnp.abs(dx)
+    _, _, gravity = self._base(ps)
+    contact = self._foot_bottoms(ps) < 0.01
+    stance = jnp.stack([phase < 0.5, phase >= 0.5])
+    per_robot = jnp.stack([
+        cfg.w_forward * progress,
+        cfg.w_tracking * jnp.exp(-((vel[:, 0] - self._cmd_vx) ** 2 + vel[:, 1] ** 2) / 0.25),
+        -cfg.w_energy * energy,
+        cfg.w_healthy * (1.0 - fallen),
+        -cfg.w_orientation * jnp.sum(gravity[:, :2] ** 2, axis=-1),
+        -cfg.w_height * (pos[:, 2] - jnp.asarray(self._home_z)) ** 2,
+        cfg.w_gait * jnp.mean(contact == stance[None], axis=-1),
+        -cfg.w_action_rate * jnp.sum((action - last_action) ** 2, axis=-1),
+    ], axis=-1)  # [N, K]
+    comps = jnp.sum(per_robot, axis=0)
+    if self._n > 1:
+      formation = (pos[:, 1] - jnp.asarray(self._home_y)) ** 2 + (pos[:, 0] - jnp.mean(pos[:, 0])) ** 2
+      comps = jnp.concatenate([comps, -cfg.w_formation * jnp.mean(formation)[None]])
+    return comps.astype(jnp.float32)
+
+
+def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
+  import copy
+  return copy.copy(model)
+
+
+# ----------------------------------------------------------------------------------------------
+# A MuJoCo C reference of the same controller (for the MJX-vs-C check and for rendering)
+
+
+def mujoco_rollout(env: AzureLoongEnv, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray,
+                   target: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+  """Steps MuJoCo C with the env's PD controller from (qpos, qvel) through `actions` [T, N*12].
+
+  Returns qpos [T+1, nq] and qvel [T+1, nv]. Domain randomisation and pushes are not applied.
+  """
+  cfg, lay = env.config, env._lay
+  model = env.sys.mj_model
+  data = mujoco.MjData(model)
+  data.qpos[:], data.qvel[:] = qpos, qvel
+  mujoco.mj_forward(model, data)
+  filt = np.broadcast_to(DEFAULT_POSE, (env._n, 12)).copy() if target is None else np.array(target)
+  qs, vs = [data.qpos.copy()], [data.qvel.copy()]
+  for a in np.asarray(actions):
+    tgt = DEFAULT_POSE + cfg.action_scale * np.clip(a, -1, 1).reshape(env._n, 12)
+    for _ in range(cfg.n_substeps):
+      filt = filt + env._alpha * (tgt - filt)
+      tau = np.clip(KP * (filt - data.qpos[lay.leg_qadr]) - KD * data.qvel[lay.leg_dadr], -lay.torque_limit, lay.torque_limit)
+      data.ctrl[lay.leg_ctrl] = tau
+      mujoco.mj_step(model, data)
+    qs.append(data.qpos.copy())
+    vs.append(data.qvel.copy())
+  return np.stack(qs), np.stack(vs)
+
+
+# ----------------------------------------------------------------------------------------------
+# Registry factories
+
+
+def _build(name: str, fixed: dict[str, Any], overrides: dict[str, Any]) -> AzureLoongEnv:
+  allowed = {f.name for f in dataclasses.fields(AzureLoongConfig)} - set(fixed)
+  unknown = sorted(set(overrides) - allowed)
+  if unknown:
+    raise ValueError(f"{name}: unknown option(s) {unknown}; known options: {sorted(allowed)}")
+  kwargs = {**overrides, **fixed}
+  for key in ("friction_range", "mass_range", "gain_range"):
+    if kwargs.get(key) is not None:
+      kwargs[key] = tuple(float(v) for v in kwargs[key])
+  return AzureLoongEnv(AzureLoongConfig(**kwargs), name)
+
+
+def make_azureloong_forward(**overrides) -> AzureLoongEnv:
+  """Walk forward at `command_vx` (default 0.8 m/s)."""
+  return _build("azureloong_forward", {"task": "forward", "num_robots": 1}, overrides)
+
+
+def make_azureloong_stepping(**overrides) -> AzureLoongEnv:
+  """Step in place: zero velocity command, drift penalised, gait contact schedule rewarded."""
+  return _build("azureloong_stepping", {"task": "stepping", "num_robots": 1}, overrides)
+
+
+def make_azureloong_team(**overrides) -> AzureLoongEnv:
+  """`num_robots` robots (default 2) side by side walk forward together keeping their formation."""
+  overrides = {"num_robots": 2, **overrides}
+  return _build("azureloong_team", {"task": "forward"}, overrides)

@@ -1,0 +1,134 @@
+"""Every registered env: jit(vmap) reset/step for 64 envs, shapes, finiteness, reward split, determinism.
+
+One compiled function per env (reset + a 100-step random-action scan) keeps the MJX compile cost to
+one trace per env for the whole module.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+
+NUM_ENVS = 64
+NUM_STEPS = 100
+
+
+@functools.lru_cache(maxsize=None)
+def _rollout_fn(name: str):
+  env = envs.make(name)
+
+  def rollout(key):
+    k_reset, k_act = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(k_reset, NUM_ENVS))
+
+    def step(state, key):
+      action = jax.random.uniform(key, (NUM_ENVS, env.action_size), minval=-1.0, maxval=1.0)
+      state = jax.vmap(env.step)(state, action)
+      return state, (state.obs, state.reward, envs.reward_components(state), state.done)
+
+    _, traj = jax.lax.scan(step, state, jax.random.split(k_act, NUM_STEPS))
+    return state.obs, traj
+
+  return env, jax.jit(rollout)
+
+
+@functools.lru_cache(maxsize=None)
+def _run(name: str, seed: int):
+  env, fn = _rollout_fn(name)
+  return jax.device_get(fn(jax.random.PRNGKey(seed)))
+
+
+@pytest.mark.parametrize("name", envs.names())
+def test_env_contract(name):
+  env, _ = _rollout_fn(name)
+  spec = env.spec
+  obs0, (obs, reward, comps, done) = _run(name, 0)
+  assert spec.name == name
+  assert obs0.shape == (NUM_ENVS, spec.obs_size)
+  assert obs.shape == (NUM_STEPS, NUM_ENVS, spec.obs_size)
+  assert comps.shape == (NUM_STEPS, NUM_ENVS, spec.num_rewards)
+  assert np.isfinite(obs).all() and np.isfinite(reward).all() and np.isfinite(comps).all()
+  np.testing.assert_allclose(comps.sum(-1), reward, rtol=1e-5, atol=1e-5)
+  assert env.action_size == spec.action_size
+  assert set(np.unique(done)).issubset({0.0, 1.0})
+
+
+@pytest.mark.parametrize("name", envs.names())
+def test_env_deterministic(name):
+  a = _run(name, 0)
+  env, fn = _rollout_fn(name)
+  b = jax.device_get(fn(jax.random.PRNGKey(0)))
+  c = jax.device_get(fn(jax.random.PRNGKey(1)))
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+    np.testing.assert_array_equal(x, y)
+  assert not np.array_equal(a[0], c[0]), "different keys should give different initial states"
+
+
+def test_unknown_env_lists_known():
+  with pytest.raises(ValueError, match="known envs: .*hopper"):
+    envs.make("nope")
+
+
+def test_unknown_option_lists_known():
+  with pytest.raises(ValueError, match="unknown option"):
+    envs.make("causal_chain", bogus=1)
+  with pytest.raises(ValueError, match="unknown option.*ctrl_cost_weight"):
+    envs.make("hopper", ctrl_cost=1)
+
+
+def test_spec_names_are_readable():
+  spec = envs.spec("hopper")
+  assert spec.state_names[:2] == ("torso_z", "torso_angle")
+  assert "thigh_joint_vel" in spec.state_names and "torso_x_vel" in spec.state_names
+  assert spec.action_names == ("thigh_joint_torque", "leg_joint_torque", "foot_joint_torque")
+  assert spec.output_names[0] == "next_torso_z" and spec.output_names[-3:] == spec.reward_names
+  assert len(envs.spec("humanoid").state_names) == 244
+
+
+def test_spec_round_trip():
+  spec = envs.spec("causal_chain")
+  assert envs.EnvSpec.from_dict(spec.to_dict()) == spec
+
+
+class TestCausalChainGroundTruth:
+  """The exposed ground truth must be consistent with the transition itself."""
+
+  @pytest.mark.parametrize("name", ["causal_chain", "causal_chain_nonlinear"])
+  def test_intervention_on_non_parent_changes_nothing(self, name):
+    env = envs.make(name)
+    adj = env.true_adjacency()
+    n_in = env.observation_size + env.action_size
+    rng = np.random.default_rng(0)
+    f = jax.jit(lambda x: env.mean_outputs(x[: env.observation_size], x[env.observation_size:]))
+    for _ in range(20):
+      x = rng.uniform(-1, 1, n_in).astype(np.float32)
+      base = np.asarray(f(x))
+      for j in range(n_in):
+        x2 = x.copy()
+        x2[j] += rng.uniform(0.3, 1.0)
+        moved = np.abs(np.asarray(f(x2)) - base) > 1e-6
+        assert not (moved & ~adj[j]).any(), f"input {j} moved an output it has no edge to"
+        # every true edge can be seen moving under some intervention (checked in aggregate below)
+
+  @pytest.mark.parametrize("name", ["causal_chain", "causal_chain_nonlinear"])
+  def test_every_true_edge_is_active(self, name):
+    env = envs.make(name)
+    adj = env.true_adjacency()
+    jac = jax.vmap(jax.jacfwd(lambda x: env.mean_outputs(x[: env.observation_size], x[env.observation_size:])))
+    xs = jax.random.uniform(jax.random.PRNGKey(0), (64, adj.shape[0]), minval=-1, maxval=1)
+    active = (np.abs(np.asarray(jac(xs))) > 1e-6).any(axis=0).T  # [n_in, n_out]
+    np.testing.assert_array_equal(active, adj)
+
+  def test_action_influence_signs(self):
+    env = envs.make("causal_chain")
+    total = env.true_action_influence().sum(axis=1)
+    roles = np.array(env.action_roles)
+    assert (total[roles == "help"] > 0).all()
+    assert (total[roles == "harm"] < 0).all()
+    assert (total[roles == "idle"] == 0).all()
