@@ -1,0 +1,185 @@
+"""Stage `evaluate`: corrected and uncorrected policies side by side in one jitted, paired rollout.
+
+`make_paired_rollout` builds one compiled function: `lax.scan` over time of
+(policy -> correction -> env.step), `vmap`ped over envs and over K correction settings ("arms", each a
+(lambda, tau) pair). Every arm starts from the same initial states and uses the same per-step policy
+keys, so arms differ only by the correction (a paired design). Each env plays one episode of up to
+`num_steps` steps; after a termination (a fall) its rewards are masked. Per-episode returns by
+component, fall flags and times, short-window returns, action statistics and per-step mean curves
+are reduced on the device; nothing crosses to the host inside the rollout.
+
+A sweep over lambda x tau is the same call with more arms: one compilation for the whole grid.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from c2net_jax import correct as correct_lib
+from c2net_jax import stats
+from envs.base import reward_components
+from envs.spec import EnvSpec
+
+PolicyFn = Callable[[Any, jax.Array, jax.Array], jax.Array]
+WeightsFn = Callable[[Any, jax.Array], jax.Array]  # (ncm_params, obs) -> W [action, reward]
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+  """Rollout settings shared by evaluate and sweep."""
+
+  num_envs: int = 64
+  num_steps: int | None = None  # None: the env spec's episode length
+  windows: tuple[int, ...] = (300, 500)
+  seed: int = 0
+  mode: str = "precomputed"
+  reward: Any = "total"
+  weighting: str = "effect"
+  variant: str = "gain"
+  additive_scale: float = 0.1
+
+  def __post_init__(self):
+    if self.num_envs < 2:
+      raise ValueError("evaluate needs num_envs >= 2 (statistics need at least two episodes)")
+    if self.mode not in correct_lib.MODES:
+      raise ValueError(f"unknown correction mode {self.mode!r}; modes: {', '.join(correct_lib.MODES)}")
+    if self.weighting not in correct_lib.WEIGHTINGS:
+      raise ValueError(f"unknown weighting {self.weighting!r}; weightings: {', '.join(correct_lib.WEIGHTINGS)}")
+    if self.variant not in correct_lib.VARIANTS:
+      raise ValueError(f"unknown variant {self.variant!r}; variants: {', '.join(correct_lib.VARIANTS)}")
+
+
+def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig,
+                        weights_fn: WeightsFn | None = None) -> Callable[..., dict[str, jax.Array]]:
+  """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
+
+  `W` [action, reward] is the precomputed weight matrix (used in mode "precomputed"); in mode
+  "state", `weights_fn(ncm_params, obs)` gives W at every step; in mode "none" no correction code
+  runs at all (the plain policy rollout).
+  """
+  num_steps = config.num_steps or spec.episode_length
+  windows = tuple(w for w in config.windows if w <= num_steps) or (num_steps,)
+  mix = jnp.asarray(correct_lib.reward_mix(spec, config.reward))
+  if config.mode == "state" and weights_fn is None:
+    raise ValueError("mode 'state' needs the NCM's weights_fn")
+  low, high = spec.action_low, spec.action_high
+  fwd_index = _forward_index(spec)
+
+  def act(policy_params, W, ncm_params, lam, tau, obs, key):
+    raw = policy_fn(policy_params, obs, key)
+    if config.mode == "none":
+      return raw, raw, jnp.ones_like(raw)
+    W_t = weights_fn(ncm_params, obs) if config.mode == "state" else W
+    c = correct_lib.causal_weight_vector(W_t, mix, raw, config.weighting)
+    gains = correct_lib.action_gains(c, lam, tau)
+    action = correct_lib.correct_action(raw, c, lam, tau, low, high, config.variant, config.additive_scale)
+    return action, raw, gains
+
+  def rollout(policy_params, W, ncm_params, lams, taus, key):
+    k_reset, k_steps = jax.random.split(key)
+    state0 = jax.vmap(env.reset)(jax.random.split(k_reset, config.num_envs))
+    K = lams.shape[0]
+    states = jax.tree.map(lambda x: jnp.broadcast_to(x[None], (K,) + x.shape), state0)
+    E, R, A = config.num_envs, spec.num_rewards, spec.action_size
+    zeros = lambda *s: jnp.zeros((K, E) + s)  # noqa: E731
+    carry0 = dict(state=states, alive=jnp.ones((K, E), bool), ret=zeros(R), win=zeros(len(windows)),
+                  length=zeros(), abs_raw=zeros(A), abs_act=zeros(A), gain=zeros(A), dH=zeros())
+
+    def step(carry, inputs):
+      t, key_t = inputs
+      env_keys = jax.random.split(key_t, E)  # shared by all arms: paired noise
+
+      def per_env(params_lam_tau, state, k):
+        lam, tau = params_lam_tau
+        action, raw, gains = act(policy_params, W, ncm_params, lam, tau, state.obs, k)
+        return env.step(state, action), action, raw, gains
+
+      per_arm = jax.vmap(per_env, in_axes=(None, 0, 0))
+      nxt, action, raw, gains = jax.vmap(per_arm, in_axes=((0, 0), 0, None))((lams, taus), carry["state"], env_keys)
+      alive = carry["alive"]
+      live = alive.astype(jnp.float32)
+      comps = reward_components(nxt) * live[..., None]
+      total = comps.sum(-1)
+      in_win = jnp.asarray([t < w for w in windows], jnp.float32)
+      out = dict(
+          state=nxt, alive=alive & (nxt.done < 0.5),
+          ret=carry["ret"] + comps, win=carry["win"] + total[..., None] * in_win,
+          length=carry["length"] + live,
+          abs_raw=carry["abs_raw"] + jnp.abs(raw) * live[..., None],
+          abs_act=carry["abs_act"] + jnp.abs(action) * live[..., None],
+          gain=carry["gain"] + gains * live[..., None],
+          dH=carry["dH"] + correct_lib.entropy_change(gains) * live)
+      curve = dict(reward_mean=total.mean(-1), reward_std=total.std(-1), alive=live.mean(-1),
+                   forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)))
+      return out, curve
+
+    ts = jnp.arange(num_steps)
+    final, curves = jax.lax.scan(step, carry0, (ts, jax.random.split(k_steps, num_steps)))
+    n = jnp.maximum(final["length"], 1.0)
+    return dict(returns=final["ret"], window_returns=final["win"], length=final["length"],
+                fell=~final["alive"], mean_abs_raw=final["abs_raw"] / n[..., None],
+                mean_abs_action=final["abs_act"] / n[..., None], mean_gain=final["gain"] / n[..., None],
+                entropy_change=final["dH"] / n,
+                curve_reward_mean=curves["reward_mean"].T, curve_reward_std=curves["reward_std"].T,
+                curve_alive=curves["alive"].T, curve_forward=jnp.cumsum(curves["forward"], axis=0).T)
+
+  rollout.windows = windows  # type: ignore[attr-defined]
+  jitted = jax.jit(rollout)
+  jitted.windows = windows  # type: ignore[attr-defined]
+  jitted.num_steps = num_steps  # type: ignore[attr-defined]
+  return jitted
+
+
+def _forward_index(spec: EnvSpec) -> int | None:
+  for name in ("forward", "forward_distance", "progress"):
+    if name in spec.reward_names:
+      return spec.reward_names.index(name)
+  return None
+
+
+def run_arms(rollout, policy_params, W, ncm_params, lams: Sequence[float], taus: Sequence[float],
+             key: jax.Array) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+  """Runs the compiled paired rollout; returns host arrays and timing (compile apart from run)."""
+  lams = jnp.asarray(lams, jnp.float32)
+  taus = jnp.asarray(taus, jnp.float32)
+  W = jnp.asarray(W, jnp.float32)
+  t0 = time.perf_counter()
+  compiled = rollout.lower(policy_params, W, ncm_params, lams, taus, key).compile()
+  compile_s = time.perf_counter() - t0
+  t0 = time.perf_counter()
+  out = jax.block_until_ready(compiled(policy_params, W, ncm_params, lams, taus, key))
+  run_s = time.perf_counter() - t0
+  host = jax.device_get(out)
+  env_steps = float(np.sum(host["length"]))
+  return host, {"compile_s": compile_s, "run_s": run_s, "env_steps": env_steps,
+                "env_steps_per_s": env_steps / max(run_s, 1e-9)}
+
+
+def summarize(results: dict[str, np.ndarray], spec: EnvSpec, baseline_arm: int, treated_arm: int,
+              windows: Sequence[int]) -> dict[str, Any]:
+  """Statistics of arm `treated_arm` against `baseline_arm` (same initial states)."""
+  ret = results["returns"]
+  base_total, treat_total = ret[baseline_arm].sum(-1), ret[treated_arm].sum(-1)
+  out: dict[str, Any] = {"return": stats.compare(base_total, treat_total)}
+  out["components"] = {name: stats.compare(ret[baseline_arm][:, k], ret[treated_arm][:, k])
+                       for k, name in enumerate(spec.reward_names)}
+  out["windows"] = {str(w): stats.compare(results["window_returns"][baseline_arm][:, i],
+                                          results["window_returns"][treated_arm][:, i])
+                    for i, w in enumerate(windows)}
+  fell_b, fell_t = results["fell"][baseline_arm], results["fell"][treated_arm]
+  out["fall_rate"] = {"baseline": float(fell_b.mean()), "treated": float(fell_t.mean())}
+  out["episode_length"] = {"baseline": float(results["length"][baseline_arm].mean()),
+                           "treated": float(results["length"][treated_arm].mean())}
+  out["actions"] = {
+      "mean_gain": dict(zip(spec.action_names, np.mean(results["mean_gain"][treated_arm], 0).tolist())),
+      "mean_abs_raw": dict(zip(spec.action_names, np.mean(results["mean_abs_raw"][treated_arm], 0).tolist())),
+      "mean_abs_corrected": dict(zip(spec.action_names, np.mean(results["mean_abs_action"][treated_arm], 0).tolist())),
+  }
+  out["policy_entropy_change"] = float(np.mean(results["entropy_change"][treated_arm]))
+  return out

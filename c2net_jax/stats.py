@@ -1,0 +1,55 @@
+"""Statistics for corrected-vs-uncorrected comparisons: Welch and paired t-tests, Cohen's d, CIs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy import stats as sps
+
+
+def mean_ci(x: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+  """Student-t confidence interval of the mean."""
+  x = np.asarray(x, np.float64)
+  if x.size < 2:
+    return (float("nan"), float("nan"))
+  half = sps.t.ppf(0.5 + confidence / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size)
+  return (float(x.mean() - half), float(x.mean() + half))
+
+
+def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
+  """(mean(b) - mean(a)) / pooled standard deviation."""
+  a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+  pooled = np.sqrt(((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / max(a.size + b.size - 2, 1))
+  return float((b.mean() - a.mean()) / pooled) if pooled > 0 else 0.0
+
+
+def compare(baseline: np.ndarray, treated: np.ndarray, confidence: float = 0.95) -> dict[str, Any]:
+  """Compares per-episode values of two arms run on the same initial states (paired by index).
+
+  Reports both Welch's t-test (the paper's unpaired view) and the paired t-test (the design here:
+  both arms share initial states and noise), Cohen's d, and a CI of the mean difference.
+  """
+  a, b = np.asarray(baseline, np.float64), np.asarray(treated, np.float64)
+  if a.shape != b.shape or a.ndim != 1 or a.size < 2:
+    raise ValueError("compare needs two 1-D arrays of equal length >= 2")
+  diff = b - a
+  with np.errstate(all="ignore"):
+    welch = sps.ttest_ind(b, a, equal_var=False)
+    paired = sps.ttest_rel(b, a) if np.any(diff != diff[0]) else None
+  lo, hi = mean_ci(diff, confidence)
+  base_mean = a.mean()
+  return {
+      "n": int(a.size),
+      "baseline_mean": float(base_mean), "baseline_std": float(a.std(ddof=1)),
+      "treated_mean": float(b.mean()), "treated_std": float(b.std(ddof=1)),
+      "baseline_ci": mean_ci(a, confidence), "treated_ci": mean_ci(b, confidence),
+      "diff_mean": float(diff.mean()), "diff_ci": (lo, hi),
+      "pct_change": float(100.0 * diff.mean() / abs(base_mean)) if base_mean != 0 else float("nan"),
+      "variance_change_pct": float(100.0 * (b.var(ddof=1) / a.var(ddof=1) - 1.0)) if a.var(ddof=1) > 0 else float("nan"),
+      "welch_t": float(welch.statistic), "welch_p": float(welch.pvalue),
+      "paired_t": float(paired.statistic) if paired is not None else 0.0,
+      "paired_p": float(paired.pvalue) if paired is not None else 1.0,
+      "cohens_d": cohens_d(a, b),
+      "confidence": confidence,
+  }
