@@ -50,6 +50,7 @@ its residual variance is floored so its true parents get r ~ 1 instead of 0/0.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from pathlib import Path
@@ -58,6 +59,7 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 from jax.scipy.linalg import cho_solve, solve_triangular
 from jax.scipy.special import erfc, gammaincc
 
@@ -166,7 +168,7 @@ def _collinear_columns(corr: np.ndarray, candidates: Sequence[int], tol: float) 
   dropped: dict[int, int] = {}
   for j in candidates:
     if kept:
-      row = np.linalg.solve(factor, corr[kept, j]) if len(kept) < 64 else _tri_solve(factor, corr[kept, j])
+      row = scipy.linalg.solve_triangular(factor, corr[kept, j], lower=True)
       pivot2 = corr[j, j] - row @ row
     else:
       row, pivot2 = np.zeros(0), corr[j, j]
@@ -181,11 +183,6 @@ def _collinear_columns(corr: np.ndarray, candidates: Sequence[int], tol: float) 
     factor = new
     kept.append(j)
   return dropped
-
-
-def _tri_solve(lower: np.ndarray, b: np.ndarray) -> np.ndarray:
-  import scipy.linalg
-  return scipy.linalg.solve_triangular(lower, b, lower=True)
 
 
 # --- fisherz ------------------------------------------------------------------------------------------
@@ -299,3 +296,277 @@ def _gamma_test(cxy, cxx, cyy, n):
   return pval, jnp.clip(score, 0.0, 1.0)
 
 
+
+@functools.partial(jax.jit, static_argnames=("fc", "ft"))
+def _rff_marginal(g_in, g_io, g_oo, n, *, fc: int, ft: int):
+  """Unconditional test of every pair on the test features: p-value and score, [p, q]."""
+  pin, q = g_in.shape[0] // fc, g_oo.shape[0]
+  blocks = g_in.reshape(pin, fc, pin, fc)
+  cxx = jnp.diagonal(blocks, axis1=0, axis2=2).transpose(2, 0, 1)[:, :ft, :ft]  # [p, ft, ft]
+  cxy = g_io.reshape(pin, fc, q, ft)[:, :ft].transpose(0, 2, 1, 3)  # [p, q, ft, ft]
+  return _gamma_test(cxy, cxx[:, None], g_oo[None], n)
+
+
+@functools.partial(jax.jit, static_argnames=("fc", "ft"))
+def _rff_conditional(g_in, g_io, g_oo, cand, cmask, n, ridge, *, fc: int, ft: int):
+  """x_c ⟂ y_i | the other valid candidates of output i, for every slot of cand [q, K].
+
+  Per output, one inverse of the ridge-regularised joint covariance of (candidate blocks, y block);
+  the partial covariance of (block c, y) given the rest is the inverse of its (block c, y) sub-block.
+  Returns p-value and score, [q, K] (p = 1, score = 0 where cmask is False).
+  """
+  pin, (q, k) = g_in.shape[0] // fc, cand.shape
+  dt = g_in.dtype
+  gin4 = g_in.reshape(pin, fc, pin, fc)
+  gio4 = g_io.reshape(pin, fc, q, ft)
+  size = k * fc + ft
+  eye = jnp.eye(size, dtype=dt)
+  eye_sub = jnp.eye(fc + ft, dtype=dt)
+
+  def one_output(i, c, m):
+    s_in = gin4[c[:, None], :, c[None, :], :].transpose(0, 2, 1, 3).reshape(k * fc, k * fc)
+    s_iy = gio4[c, :, i, :].reshape(k * fc, ft)
+    mm = jnp.repeat(m.astype(dt), fc)
+    s_in = s_in * mm[:, None] * mm[None, :] + jnp.diag(1.0 - mm)  # unused slots: decoupled unit blocks
+    s_iy = s_iy * mm[:, None]
+    joint = jnp.block([[s_in, s_iy], [s_iy.T, g_oo[i]]]) + ridge * eye
+    omega = cho_solve((jnp.linalg.cholesky(joint), True), eye)
+
+    def one_slot(s):
+      idx = jnp.concatenate([s * fc + jnp.arange(fc), k * fc + jnp.arange(ft)])
+      sub = omega[idx[:, None], idx[None, :]]
+      cond = cho_solve((jnp.linalg.cholesky(sub), True), eye_sub) - ridge * eye_sub
+      return cond[:ft, fc:], cond[:ft, :ft], cond[fc:, fc:]
+
+    cxy, cxx, cyy = jax.vmap(one_slot)(jnp.arange(k))
+    return _gamma_test(cxy, cxx, cyy, n)
+
+  pval, score = jax.vmap(one_output)(jnp.arange(q), cand, cmask)
+  return jnp.where(cmask, pval, 1.0), jnp.where(cmask, score, 0.0)
+
+
+def _rff_grams(key: jax.Array, xs: jax.Array, ys: jax.Array, config: DiscoverConfig):
+  """Random Fourier features of standardised inputs / outputs and their centred covariances."""
+  k_bx, k_by, k_fx, k_fy, k_px, k_py = jax.random.split(key, 6)
+  (n, p), q = xs.shape, ys.shape[1]
+  dc, dtest = config.num_condition_features, config.num_features
+  sx = _median_bandwidth(k_bx, xs, config.bandwidth_samples)
+  sy = _median_bandwidth(k_by, ys, config.bandwidth_samples)
+  fx = jax.random.normal(k_fx, (p, dc), xs.dtype) / sx[:, None]
+  fy = jax.random.normal(k_fy, (q, dtest), xs.dtype) / sy[:, None]
+  px = jax.random.uniform(k_px, (p, dc), xs.dtype, 0.0, 2 * math.pi)
+  py = jax.random.uniform(k_py, (q, dtest), xs.dtype, 0.0, 2 * math.pi)
+  chunk = min(config.chunk_size, n)
+  nc = -(-n // chunk)
+  pad = nc * chunk - n
+  weight = jnp.concatenate([jnp.ones(n, xs.dtype), jnp.zeros(pad, xs.dtype)]).reshape(nc, chunk)
+  xs_c = jnp.pad(xs, ((0, pad), (0, 0))).reshape(nc, chunk, p)
+  ys_c = jnp.pad(ys, ((0, pad), (0, 0))).reshape(nc, chunk, q)
+  return _feature_grams(xs_c, ys_c, fx, px, fy, py, weight)
+
+
+def _rff_core(xs, ys, key, config: DiscoverConfig) -> dict[str, np.ndarray]:
+  """The rff test on clean standardised data: p-value, score [p, q] and bookkeeping."""
+  (n, p), q = xs.shape, ys.shape[1]
+  fc, ft = config.num_condition_features + 1, config.num_features + 1
+  g_in, g_io, g_oo = _rff_grams(key, xs, ys, config)
+  mp, ms = _rff_marginal(g_in, g_io, g_oo, float(n), fc=fc, ft=ft)
+  mp, ms = np.asarray(mp), np.asarray(ms)
+  k = min(config.max_condition, p)
+  rank = np.where(mp < config.screen_alpha, ms, -1.0)
+  cand = np.argsort(-rank, axis=0, kind="stable")[:k].T  # [q, K]
+  cmask = np.take_along_axis(rank.T, cand, axis=1) >= 0.0
+  screened = mp < config.screen_alpha
+  untested = screened.copy()
+  untested[cand[cmask], np.nonzero(cmask)[0]] = False
+  pval = np.where(screened, 1.0, mp)
+  score = np.where(screened, 0.0, ms)
+  rounds = 0
+  for rounds in range(1, (config.max_prune_iters if config.conditioning == "backward" else 1) + 1):
+    cp, cs = _rff_conditional(g_in, g_io, g_oo, jnp.asarray(cand), jnp.asarray(cmask), float(n), config.ridge,
+                              fc=fc, ft=ft)
+    cp, cs = np.asarray(cp), np.asarray(cs)
+    rows, cols = cand[cmask], np.nonzero(cmask)[0]
+    pval[rows, cols], score[rows, cols] = cp[cmask], cs[cmask]
+    keep = cmask & (cp < config.alpha)
+    if config.conditioning != "backward" or np.array_equal(keep, cmask):
+      break
+    cmask = keep
+  return {"pvalue": pval, "score": score, "untested": untested, "rounds": rounds,
+          "candidates_per_output": cmask.sum(1)}
+
+
+def rff_all_pairs(inputs: np.ndarray, outputs: np.ndarray, key: jax.Array,
+                  config: DiscoverConfig = DiscoverConfig(test="rff")) -> tuple[np.ndarray, np.ndarray]:
+  """(p-value, score), both [n_inputs, n_outputs], of the rff test on clean data (no checks)."""
+  with jax.enable_x64(True):
+    z = jnp.asarray(np.concatenate([inputs, outputs], axis=1), jnp.float64)
+    mean, sd, _ = _moments(z)
+    zs = (z - mean) / jnp.where(sd > 0, sd, 1.0)
+    out = _rff_core(zs[:, : inputs.shape[1]], zs[:, inputs.shape[1]:], key, config)
+  return out["pvalue"], out["score"]
+
+
+# --- the stage ----------------------------------------------------------------------------------------
+def _check_finite(x: np.ndarray, names: Sequence[str], what: str) -> None:
+  bad = ~np.isfinite(x)
+  if bad.any():
+    cols = [names[j] for j in np.flatnonzero(bad.any(axis=0))]
+    raise ValueError(f"discover: {int(bad.any(axis=1).sum())} rows have NaN/inf {what} "
+                     f"(columns: {', '.join(cols[:10])}{' ...' if len(cols) > 10 else ''}); clean the data first")
+
+
+def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequence[str],
+                    output_names: Sequence[str], n_state: int, config: DiscoverConfig = DiscoverConfig(),
+                    meta: dict[str, Any] | None = None) -> CausalGraph:
+  """`discover_graph` on raw arrays: inputs [N, n_in], outputs [N, n_out] with their names."""
+  t0 = time.perf_counter()
+  inputs, outputs = np.asarray(inputs, np.float64), np.asarray(outputs, np.float64)
+  n, p = inputs.shape
+  q = outputs.shape[1]
+  if outputs.shape[0] != n or len(input_names) != p or len(output_names) != q:
+    raise ValueError("discover: inputs, outputs and their names disagree in size")
+  _check_finite(inputs, input_names, "inputs")
+  _check_finite(outputs, output_names, "outputs")
+  need = max(config.min_samples, p + 10)
+  if n < need:
+    raise ValueError(f"discover: {n} samples is too few for {p} inputs (need at least {need})")
+
+  excluded_in: dict[str, str] = {}
+  excluded_out: dict[str, str] = {}
+  with jax.enable_x64(True):
+    z = jnp.asarray(np.concatenate([inputs, outputs], axis=1))
+    mean, sd, corr = _moments(z)
+    mean_np, sd_np, corr_np = np.asarray(mean), np.asarray(sd), np.asarray(corr)
+    const = (np.ptp(np.concatenate([inputs, outputs], axis=1), axis=0) == 0) | (sd_np <= 1e-12 * np.abs(mean_np))
+    for j in np.flatnonzero(const[:p]):
+      excluded_in[input_names[j]] = "constant"
+    for i in np.flatnonzero(const[p:]):
+      excluded_out[output_names[i]] = "constant"
+    dup = _collinear_columns(corr_np, [j for j in range(p) if not const[j]], config.collinear_tol)
+    for j, like in dup.items():
+      same = abs(corr_np[j, like]) > 1 - config.collinear_tol
+      excluded_in[input_names[j]] = (f"duplicate of {input_names[like]}" if same
+                                     else "linear combination of earlier inputs")
+    kin = np.array([j for j in range(p) if input_names[j] not in excluded_in], int)
+    kout = np.array([i for i in range(q) if not const[p + i]], int)
+    pval = np.ones((p, q))
+    score = np.zeros((p, q))
+    extra: dict[str, Any] = {}
+    if len(kin) and len(kout):
+      cols_in, cols_out = jnp.asarray(kin), jnp.asarray(p + kout)
+      sxx = corr[cols_in[:, None], cols_in[None, :]]
+      sxy = corr[cols_in[:, None], cols_out[None, :]]
+      syy = jnp.diagonal(corr)[cols_out]
+      rss = None
+      if config.test == "fisherz":
+        if config.conditioning == "all":
+          r, pv, rss = _fisherz_all(sxx, sxy, syy, float(n))
+          rounds = 1
+        else:
+          mask = np.ones((len(kin), len(kout)), bool)
+          pv_acc, r_acc = np.ones(mask.shape), np.zeros(mask.shape)
+          for rounds in range(1, config.max_prune_iters + 1):
+            r, pv, rss = _fisherz_masked(sxx, sxy, syy, jnp.asarray(mask), float(n))
+            r, pv = np.asarray(r), np.asarray(pv)
+            pv_acc[mask], r_acc[mask] = pv[mask], r[mask]
+            keep = mask & (pv < config.alpha)
+            if np.array_equal(keep, mask):
+              break
+            mask = keep
+          r, pv = r_acc, pv_acc
+        sub_p, sub_s = np.asarray(pv), np.abs(np.asarray(r))
+        rss = np.asarray(rss)
+        extra["prune_rounds"] = rounds
+      else:
+        _, _, rss = _fisherz_all(sxx, sxy, syy, float(n))  # only to flag deterministic outputs
+        rss = np.asarray(rss)
+        zs = (z - mean) / jnp.where(sd > 0, sd, 1.0)
+        out = _rff_core(zs[:, cols_in], zs[:, cols_out], jax.random.PRNGKey(config.seed), config)
+        sub_p, sub_s = out["pvalue"], out["score"]
+        extra.update(untested_pairs=int(out["untested"].sum()), prune_rounds=out["rounds"],
+                     max_candidates=int(out["candidates_per_output"].max(initial=0)))
+      pval[np.ix_(kin, kout)] = sub_p
+      score[np.ix_(kin, kout)] = sub_s
+      extra["deterministic_outputs"] = [output_names[kout[i]] for i in np.flatnonzero(rss < _DETERMINISTIC)]
+  adjacency = (pval < config.alpha) & (score > config.threshold)
+  info = dict(meta or {})
+  info.update(test=config.test, alpha=config.alpha, threshold=config.threshold, conditioning=config.conditioning,
+              n_samples=n, excluded_inputs=excluded_in, excluded_outputs=excluded_out,
+              config=dataclasses.asdict(config), seconds=round(time.perf_counter() - t0, 3), **extra)
+  return CausalGraph(tuple(input_names), tuple(output_names), n_state, adjacency,
+                     score.astype(np.float32), pval.astype(np.float64), info)
+
+
+def discover_graph(data: Transitions, config: DiscoverConfig = DiscoverConfig()) -> CausalGraph:
+  """The causal graph inputs [s_t, a_t] -> outputs [s_t+1, reward components] of a transitions set."""
+  spec = data.spec
+  meta = {"env": spec.name, "data_meta": {k: v for k, v in data.meta.items() if k in ("policy", "collect", "seed")}}
+  return discover_arrays(data.inputs(), data.outputs(), spec.input_names, spec.output_names, spec.obs_size,
+                         config, meta)
+
+
+def edge_metrics(adjacency: np.ndarray, true_adjacency: np.ndarray) -> dict[str, float]:
+  """Precision, recall and F1 of predicted edges against the true bipartite adjacency."""
+  pred, true = np.asarray(adjacency, bool), np.asarray(true_adjacency, bool)
+  if pred.shape != true.shape:
+    raise ValueError(f"edge_metrics: shapes {pred.shape} and {true.shape} differ")
+  tp = int(np.sum(pred & true))
+  precision = tp / max(int(pred.sum()), 1)
+  recall = tp / max(int(true.sum()), 1)
+  f1 = 2 * precision * recall / max(precision + recall, 1e-12)
+  return {"precision": precision, "recall": recall, "f1": f1, "true_positives": tp,
+          "false_positives": int(np.sum(pred & ~true)), "false_negatives": int(np.sum(~pred & true))}
+
+
+# --- figure -------------------------------------------------------------------------------------------
+def draw_graph(graph: CausalGraph, path_png: str | Path, max_edges: int = 150, title: str | None = None) -> Path:
+  """A bipartite drawing (inputs left, outputs right) of the strongest `max_edges` kept edges.
+
+  States are blue, actions orange, rewards green; line width and opacity follow the score. Only
+  variables touched by a drawn edge are shown, so humanoid-sized graphs stay legible. Uses
+  matplotlib's Agg backend (no display, no graphviz binary) and writes atomically.
+  """
+  import io as _io
+
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  from c2net_jax import io
+
+  edges = graph.edges()[:max_edges]
+  ins = sorted({graph.input_names.index(e[0]) for e in edges})
+  outs = sorted({graph.output_names.index(e[1]) for e in edges})
+  rows = max(len(ins), len(outs), 1)
+  fig, ax = plt.subplots(figsize=(9, max(3.0, 0.28 * rows + 1.2)))
+  y_in = {j: 1 - (k + 0.5) / max(len(ins), 1) for k, j in enumerate(ins)}
+  y_out = {i: 1 - (k + 0.5) / max(len(outs), 1) for k, i in enumerate(outs)}
+  for src, dst, s, _ in edges:
+    j, i = graph.input_names.index(src), graph.output_names.index(dst)
+    ax.plot([0.3, 0.7], [y_in[j], y_out[i]], color="0.25", lw=0.4 + 2.6 * s, alpha=0.25 + 0.65 * s,
+            solid_capstyle="round", zorder=1)
+  font = 8 if rows < 40 else 6
+  for j, y in y_in.items():
+    color = "#9ecae1" if j < graph.n_state else "#fdae6b"
+    ax.scatter([0.3], [y], s=40, color=color, edgecolors="k", linewidths=0.5, zorder=2)
+    ax.text(0.28, y, graph.input_names[j], ha="right", va="center", fontsize=font)
+  for i, y in y_out.items():
+    color = "#9ecae1" if i < graph.n_state else "#a1d99b"
+    ax.scatter([0.7], [y], s=40, marker="s", color=color, edgecolors="k", linewidths=0.5, zorder=2)
+    ax.text(0.72, y, graph.output_names[i], ha="left", va="center", fontsize=font)
+  shown = f"{len(edges)} of {graph.num_edges} edges" if graph.num_edges > len(edges) else f"{graph.num_edges} edges"
+  meta = graph.meta
+  ax.set_title(title or f"{meta.get('env', 'causal graph')}: {meta.get('test', '')} "
+               f"(alpha={meta.get('alpha', '')}, threshold={meta.get('threshold', '')}), {shown}", fontsize=10)
+  ax.text(0.3, 1.02, "inputs  s_t, a_t", ha="center", fontsize=9, transform=ax.transAxes)
+  ax.text(0.7, 1.02, "outputs  s_t+1, r_t", ha="center", fontsize=9, transform=ax.transAxes)
+  ax.set_xlim(0, 1)
+  ax.set_ylim(-0.02, 1.02)
+  ax.axis("off")
+  if not edges:
+    ax.text(0.5, 0.5, "no edges kept", ha="center", va="center")
+  buf = _io.BytesIO()
+  fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+  plt.close(fig)
+  return io.atomic_write_bytes(path_png, buf.getvalue())
