@@ -183,3 +183,75 @@ def summarize(results: dict[str, np.ndarray], spec: EnvSpec, baseline_arm: int, 
   }
   out["policy_entropy_change"] = float(np.mean(results["entropy_change"][treated_arm]))
   return out
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+  """The lambda x tau grid, and the seeds that choose a setting versus those that report it."""
+
+  lams: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)
+  taus: tuple[float, ...] = (0.1, 0.5, 1.0, 5.0)
+  validation_seed: int = 1000
+  heldout_seed: int = 2000
+  min_validation_gain_p: float = 0.05  # a setting is chosen only if it beats lambda=0 at this p (paired)
+
+  def __post_init__(self):
+    if not self.lams or not self.taus:
+      raise ValueError("sweep needs at least one lambda and one tau")
+    if any(not 0.0 < l <= 1.0 for l in self.lams):
+      raise ValueError("sweep lambdas must be in (0, 1] (lambda = 0 is always included as the baseline)")
+    if any(t <= 0 for t in self.taus):
+      raise ValueError("sweep taus must be > 0")
+    if self.validation_seed == self.heldout_seed:
+      raise ValueError("validation and held-out seeds must differ")
+
+  def arms(self) -> tuple[list[float], list[float]]:
+    """Arm 0 is the uncorrected policy (lambda = 0); the rest is the grid."""
+    lams, taus = [0.0], [1.0]
+    for lam in self.lams:
+      for tau in self.taus:
+        lams.append(float(lam))
+        taus.append(float(tau))
+    return lams, taus
+
+
+def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep: SweepConfig) -> dict[str, Any]:
+  """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds.
+
+  Both runs evaluate the whole grid in one compiled call (the same executable: only the key
+  differs). The chosen arm is the best validation mean *if* it beats lambda = 0 with paired p <
+  `min_validation_gain_p`; otherwise lambda = 0 is chosen and the report says correction did not help.
+  The headline statistics come from the held-out run only.
+  """
+  lams, taus = sweep.arms()
+  val, val_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
+  val_total = val["returns"].sum(-1)  # [K, E]
+  grid = []
+  for k in range(len(lams)):
+    cmp = stats.compare(val_total[0], val_total[k]) if k else None
+    grid.append({"lam": lams[k], "tau": taus[k], "val_mean": float(val_total[k].mean()),
+                 "val_paired_p": cmp["paired_p"] if cmp else None,
+                 "val_pct_change": cmp["pct_change"] if cmp else 0.0})
+  best = int(np.argmax(val_total.mean(-1)))
+  helps = best != 0 and grid[best]["val_paired_p"] is not None and grid[best]["val_paired_p"] < sweep.min_validation_gain_p
+  chosen = best if helps else 0
+  test, test_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
+  test_total = test["returns"].sum(-1)
+  for k in range(len(lams)):
+    grid[k]["heldout_mean"] = float(test_total[k].mean())
+  windows = rollout.windows
+  # When lambda = 0 is chosen, the held-out report compares the best validation arm anyway, so the
+  # reader sees what correction would have done, clearly marked as not chosen.
+  reported = chosen if chosen else best
+  return {
+      "chosen": {"lam": lams[chosen], "tau": taus[chosen], "arm": chosen, "correction_helps_on_validation": bool(helps)},
+      "best_validation": {"lam": lams[best], "tau": taus[best], "arm": best},
+      "heldout": summarize(test, spec, 0, reported, windows),
+      "heldout_arm": {"lam": lams[reported], "tau": taus[reported], "is_chosen": reported == chosen},
+      "grid": grid,
+      "timing": {"validation": val_t, "heldout": test_t},
+      "curves": {key: test[key][[0, reported]].tolist() for key in ("curve_reward_mean", "curve_reward_std",
+                                                                   "curve_alive", "curve_forward")},
+      "fall_steps": {"baseline": test["length"][0][test["fell"][0]].tolist(),
+                     "treated": test["length"][reported][test["fell"][reported]].tolist()},
+  }

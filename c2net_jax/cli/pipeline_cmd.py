@@ -1,0 +1,51 @@
+"""`c2net pipeline`: the whole method in one resumable command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+  @app.command("pipeline")
+  def pipeline_command(
+      env: str = typer.Option("hopper", "--env", help="Registered env name (see `c2net envs`)."),
+      algo: str = typer.Option("ppo", "--algo", help="Baseline algorithm: ppo or sac."),
+      preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes) or paper (GPU budget)."),
+      out: Path = typer.Option(None, "--out", help="Output directory (default runs/pipeline-<env>-<algo>-<preset>)."),
+      seed: int = typer.Option(0, "--seed"),
+      mode: str = typer.Option("precomputed", "--mode", help="Correction mode: precomputed or state."),
+      reward: str = typer.Option("total", "--reward", help="Reward variable to correct for: total or a component."),
+      weighting: str = typer.Option("effect", "--weighting", help="effect (the paper's reading) or aligned."),
+      test: str = typer.Option("fisherz", "--test", help="Conditional-independence test: fisherz or rff."),
+  ) -> None:
+    """Train -> collect -> discover -> fit -> sweep lambda/tau (held-out) -> evaluate -> summary."""
+    from c2net_jax.cli.common import setup_jax
+    setup_jax()
+    import envs
+    from c2net_jax.pipeline import PipelineConfig, run_pipeline
+    envs.spec(env)
+    config = PipelineConfig.for_preset(env, algo, preset, seed=seed, mode=mode, reward=reward,
+                                       weighting=weighting, discover_test=test)
+    from c2net_jax.correct import reward_mix
+    reward_mix(envs.spec(env), reward)  # an unknown component fails before training
+    out = out or Path("runs") / f"pipeline-{env}-{algo}-{preset}"
+    from rich.console import Console
+    console = Console(stderr=True)
+
+    def progress(stage, event, info):
+      if event == "progress":
+        ret = info.get("eval/episode_reward")
+        console.print(f"  [dim]{stage}[/] step {info.get('step', 0):,}" + (f"  eval return {ret:.1f}" if ret is not None else ""))
+      elif event in ("start", "skipped", "done"):
+        extra = f" ({info['wall_s']:.1f} s)" if event == "done" else ""
+        console.print(f"[bold]{stage}[/] {event}{extra}")
+
+    summary = run_pipeline(config, out, progress_fn=progress)
+    h = summary["heldout"]["return"]
+    chosen = summary["chosen"]
+    verdict = (f"lambda={chosen['lam']:g}, tau={chosen['tau']:g} chosen on validation seeds"
+               if chosen["correction_helps_on_validation"] else "no correction helped on validation seeds (lambda=0 chosen)")
+    print(f"{env}/{algo}: {verdict}; held-out return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
+          f"({h['pct_change']:+.1f} %, paired p={h['paired_p']:.3g}); summary in {out / 'summary.md'}")

@@ -1,0 +1,239 @@
+"""`c2net pipeline`: train -> collect -> discover -> fit -> sweep (held-out selection) -> report.
+
+Each stage's output lives in `OUT/stages/<stage>-<key>/`, where the key hashes the stage's resolved
+config and the keys of its inputs. A stage is done once its `done.json` exists (written atomically
+last), so a rerun skips finished stages, a killed run resumes at the stage it was in (a partial
+stage directory is cleared and that stage starts over), and changing one option changes the keys of
+that stage and everything downstream of it only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import numpy as np
+
+from c2net_jax import io
+
+STAGES = ("train", "collect", "discover", "fit", "sweep", "report")
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineConfig:
+  """The whole method's options; `preset` picks CPU-sized (`smoke`) or GPU-sized (`paper`) budgets."""
+
+  env: str = "hopper"
+  algo: str = "ppo"
+  preset: str = "smoke"
+  seed: int = 0
+  train_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+  num_transitions: int = 20_000
+  collect_envs: int = 64
+  collect_noise: float = 0.1
+  discover_test: str = "fisherz"
+  discover_alpha: float = 0.01
+  discover_threshold: float = 0.1
+  ncm_model: str = "gnn"
+  ncm_epochs: int = 20
+  ncm_hidden: int = 64
+  ncm_seeds: int = 1
+  eval_envs: int = 64
+  eval_steps: int | None = None
+  mode: str = "precomputed"
+  reward: str = "total"
+  weighting: str = "effect"
+  lams: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)
+  taus: tuple[float, ...] = (0.1, 0.5, 1.0, 5.0)
+
+  @classmethod
+  def for_preset(cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides) -> "PipelineConfig":
+    if preset == "paper":
+      base = dict(num_transitions=20_000, collect_envs=1024, ncm_epochs=50, ncm_hidden=128, ncm_seeds=4,
+                  eval_envs=4096)
+    elif preset == "smoke":
+      base = dict(num_transitions=20_000, collect_envs=64, ncm_epochs=20, ncm_hidden=64, ncm_seeds=1,
+                  eval_envs=64, eval_steps=None)
+      if env in ("hopper", "walker2d", "humanoid") or env.startswith("azureloong"):
+        base["eval_steps"] = 500  # CPU budget: the paper's 500-step window
+    else:
+      raise ValueError(f"unknown preset {preset!r}; presets: smoke, paper")
+    base.update(overrides)
+    return cls(env=env, algo=algo, preset=preset, **base)
+
+
+def _key(payload: Any) -> str:
+  return hashlib.sha256(json.dumps(io._jsonable(payload), sort_keys=True).encode()).hexdigest()[:12]
+
+
+class _Stage:
+  def __init__(self, root: Path, name: str, payload: dict[str, Any]):
+    self.name = name
+    self.key = _key(payload)
+    self.dir = root / "stages" / f"{name}-{self.key}"
+    self.payload = payload
+
+  @property
+  def done(self) -> bool:
+    return (self.dir / "done.json").exists()
+
+  def start(self) -> Path:
+    if self.dir.exists():  # a killed earlier attempt: start this stage over
+      shutil.rmtree(self.dir)
+    self.dir.mkdir(parents=True)
+    io.write_json(self.dir / "config.json", self.payload)
+    return self.dir
+
+  def finish(self, info: dict[str, Any]) -> None:
+    io.write_json(self.dir / "done.json", {"stage": self.name, "key": self.key, **info})
+
+  def info(self) -> dict[str, Any]:
+    return io.read_json(self.dir / "done.json")
+
+
+ProgressFn = Callable[[str, str, dict[str, Any]], None]  # (stage, event, info)
+
+
+def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressFn | None = None) -> dict[str, Any]:
+  """Runs (or resumes) the pipeline into `out`; returns the summary dict (also written as JSON)."""
+  import envs
+  from c2net_jax import report
+  from c2net_jax.collect import CollectConfig, collect_transitions
+  from c2net_jax.data import Transitions
+  from c2net_jax.discover import DiscoverConfig, discover_graph, draw_graph
+  from c2net_jax.evaluate import EvalConfig, SweepConfig, make_paired_rollout, sweep_and_select
+  from c2net_jax.graph import CausalGraph
+  from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
+  from c2net_jax.train import TrainConfig, load_policy, train_baseline
+
+  out = Path(out)
+  out.mkdir(parents=True, exist_ok=True)
+  emit = progress_fn or (lambda *a: None)
+  spec = envs.spec(config.env)
+  io.write_json(out / "pipeline_config.json", config)
+  timings: dict[str, float] = {}
+
+  def run_stage(stage: _Stage, body: Callable[[Path], dict[str, Any]]) -> dict[str, Any]:
+    if stage.done:
+      emit(stage.name, "skipped", {"dir": str(stage.dir)})
+      return stage.info()
+    emit(stage.name, "start", {"dir": str(stage.dir)})
+    t0 = time.perf_counter()
+    d = stage.start()
+    info = body(d)
+    info["wall_s"] = time.perf_counter() - t0
+    stage.finish(info)
+    timings[stage.name] = info["wall_s"]
+    emit(stage.name, "done", info)
+    return info
+
+  # 1. train
+  train_cfg = TrainConfig(env=config.env, algo=config.algo, preset=config.preset, seed=config.seed,
+                          overrides=dict(config.train_overrides))
+  s_train = _Stage(out, "train", {"train": train_cfg, "brax": train_cfg.brax_kwargs()})
+
+  def do_train(d: Path):
+    run = d / "run"
+    train_baseline(train_cfg, run, progress_fn=lambda step, rec: emit("train", "progress", {"step": step, **rec}))
+    r = io.read_json(run / "run.json")
+    return {"final_eval_return": r["final_eval_return"], "final_step": r["final_step"]}
+
+  train_info = run_stage(s_train, do_train)
+  run_dir = s_train.dir / "run"
+  env = envs.make(config.env)
+  policy_fn, policy_params, _ = load_policy(run_dir, expect_spec=env.spec)
+
+  # 2. collect
+  collect_cfg = CollectConfig(num_transitions=config.num_transitions, num_envs=config.collect_envs,
+                              noise_std=config.collect_noise, seed=config.seed)
+  s_collect = _Stage(out, "collect", {"collect": collect_cfg, "train": s_train.key})
+
+  def do_collect(d: Path):
+    pol = lambda obs, key: policy_fn(policy_params, obs, key)  # noqa: E731
+    data = collect_transitions(env, pol, collect_cfg, meta={"policy": str(run_dir)},
+                               progress_fn=lambda ev, i: emit("collect", ev, i))
+    data.save(d / "transitions.npz")
+    return {"transitions": len(data), "steps_per_s": len(data) / max(data.meta["run_s"], 1e-9)}
+
+  run_stage(s_collect, do_collect)
+  data = Transitions.load(s_collect.dir / "transitions.npz")
+
+  # 3. discover
+  disc_cfg = DiscoverConfig(test=config.discover_test, alpha=config.discover_alpha, threshold=config.discover_threshold)
+  s_disc = _Stage(out, "discover", {"discover": disc_cfg, "collect": s_collect.key})
+
+  def do_discover(d: Path):
+    graph = discover_graph(data, disc_cfg)
+    graph.save(d / "graph.json")
+    io.write_text(d / "graph.dot", graph.to_dot())
+    draw_graph(graph, d / "graph.png")
+    return {"edges": graph.num_edges}
+
+  run_stage(s_disc, do_discover)
+  graph = CausalGraph.load(s_disc.dir / "graph.json")
+
+  # 4. fit
+  ncm_cfg = NCMConfig(model=config.ncm_model, hidden=config.ncm_hidden, epochs=config.ncm_epochs, seed=config.seed)
+  s_fit = _Stage(out, "fit", {"ncm": ncm_cfg, "seeds": config.ncm_seeds, "discover": s_disc.key})
+
+  def do_fit(d: Path):
+    fitted = fit_ncm(data, graph, ncm_cfg, seeds=config.ncm_seeds,
+                     progress_fn=lambda ev, i: emit("fit", ev, i))
+    fitted.save(d / "ncm")
+    return {"W": np.asarray(fitted.precomputed_weights).tolist()}
+
+  run_stage(s_fit, do_fit)
+  fitted = FittedNCM.load(s_fit.dir / "ncm")
+
+  # 5. sweep: choose (lambda, tau) on validation seeds, report on held-out seeds
+  eval_cfg = EvalConfig(num_envs=config.eval_envs, num_steps=config.eval_steps, mode=config.mode,
+                        reward=config.reward, weighting=config.weighting, seed=config.seed)
+  sweep_cfg = SweepConfig(lams=tuple(config.lams), taus=tuple(config.taus))
+  s_sweep = _Stage(out, "sweep", {"eval": eval_cfg, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key})
+
+  def do_sweep(d: Path):
+    weights_fn = fitted.weights_fn if config.mode == "state" else None
+    rollout = make_paired_rollout(env, policy_fn, env.spec, eval_cfg, weights_fn=weights_fn)
+    result = sweep_and_select(rollout, env.spec, policy_params, fitted.precomputed_weights,
+                              fitted.params if config.mode == "state" else None, sweep_cfg)
+    result["num_steps"] = rollout.num_steps
+    io.write_json(d / "sweep.json", result)
+    return {"chosen": result["chosen"], "heldout_pct_change": result["heldout"]["return"]["pct_change"]}
+
+  run_stage(s_sweep, do_sweep)
+  sweep = io.read_json(s_sweep.dir / "sweep.json")
+
+  # 6. report
+  s_report = _Stage(out, "report", {"sweep": s_sweep.key, "discover": s_disc.key})
+
+  def do_report(d: Path):
+    title = f"C2-Net on {config.env} ({config.algo}, {config.preset})"
+    report.plot_reward_curves(sweep, out / "reward_curves.png", title)
+    report.plot_heatmap(sweep["grid"], out / "lambda_tau_heatmap.png")
+    report.plot_forward(sweep, out / "forward_displacement.png")
+    report.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
+    report.plot_bars([{"label": f"{config.env}/{config.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png")
+    shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
+    stage_times = {s.name: s.info().get("wall_s") for s in (s_train, s_collect, s_disc, s_fit, s_sweep)}
+    extra = {"device": jax.devices()[0].device_kind, "baseline final eval return": f"{train_info['final_eval_return']:.2f}",
+             "graph edges": graph.num_edges,
+             **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None}}
+    io.write_text(out / "summary.md", report.summary_markdown(title, sweep, extra))
+    summary = {"config": config, "device": jax.devices()[0].device_kind, "jax": jax.__version__,
+               "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in (s_train, s_collect, s_disc, s_fit, s_sweep)},
+               "baseline_final_eval_return": train_info["final_eval_return"], "graph_edges": graph.num_edges,
+               "precomputed_weights": {"actions": list(spec.action_names), "rewards": list(spec.reward_names),
+                                       "W": np.asarray(fitted.precomputed_weights).tolist()},
+               "chosen": sweep["chosen"], "heldout_arm": sweep["heldout_arm"], "heldout": sweep["heldout"],
+               "grid": sweep["grid"], "sweep_timing": sweep["timing"]}
+    io.write_json(out / "summary.json", summary)
+    return {"summary": str(out / "summary.json")}
+
+  run_stage(s_report, do_report)
+  return io.read_json(out / "summary.json")

@@ -1,0 +1,140 @@
+"""Stage `report`: plots and markdown of corrected-vs-uncorrected results (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+import io as _io
+from pathlib import Path
+from typing import Any, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from c2net_jax import io  # noqa: E402
+
+
+def _save(fig, path: str | Path) -> Path:
+  buf = _io.BytesIO()
+  fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+  plt.close(fig)
+  return io.atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_reward_curves(sweep: dict[str, Any], path: str | Path, title: str = "") -> Path:
+  """Per-step mean reward (over envs) with a 95% band, uncorrected vs the reported corrected arm."""
+  mean = np.asarray(sweep["curves"]["curve_reward_mean"])
+  std = np.asarray(sweep["curves"]["curve_reward_std"])
+  n = sweep["heldout"]["return"]["n"]
+  fig, ax = plt.subplots(figsize=(7, 3.5))
+  arm = sweep["heldout_arm"]
+  for k, label in enumerate(("uncorrected", f"corrected (lambda={arm['lam']:g}, tau={arm['tau']:g})")):
+    t = np.arange(mean.shape[1])
+    half = 1.96 * std[k] / np.sqrt(n)
+    ax.plot(t, mean[k], label=label)
+    ax.fill_between(t, mean[k] - half, mean[k] + half, alpha=0.25)
+  ax.set_xlabel("step")
+  ax.set_ylabel("reward per step (fallen envs count 0)")
+  ax.set_title(title or "reward over time, held-out seeds")
+  ax.legend()
+  return _save(fig, path)
+
+
+def plot_bars(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+  """Raw-vs-corrected mean return with 95% CIs, one pair of bars per (env, algo) row."""
+  fig, ax = plt.subplots(figsize=(max(4, 1.6 * len(rows)), 3.5))
+  x = np.arange(len(rows))
+  for off, key, label in ((-0.2, "baseline", "uncorrected"), (0.2, "treated", "corrected")):
+    means = [r["return"][f"{key}_mean"] for r in rows]
+    cis = np.asarray([r["return"][f"{key}_ci"] for r in rows])
+    err = np.abs(cis.T - np.asarray(means)[None])
+    ax.bar(x + off, means, width=0.4, yerr=err, capsize=3, label=label)
+  ax.set_xticks(x, [r["label"] for r in rows])
+  ax.set_ylabel("episode return")
+  ax.legend()
+  return _save(fig, path)
+
+
+def plot_heatmap(grid: Sequence[dict[str, Any]], path: str | Path, key: str = "val_pct_change") -> Path:
+  """% change of validation return over the lambda x tau grid (arm 0, lambda = 0, is the reference)."""
+  cells = [g for g in grid if g["lam"] > 0]
+  lams = sorted({g["lam"] for g in cells})
+  taus = sorted({g["tau"] for g in cells})
+  z = np.full((len(lams), len(taus)), np.nan)
+  for g in cells:
+    z[lams.index(g["lam"]), taus.index(g["tau"])] = g[key]
+  fig, ax = plt.subplots(figsize=(1.2 * len(taus) + 2, 0.8 * len(lams) + 1.5))
+  lim = np.nanmax(np.abs(z)) or 1.0
+  im = ax.imshow(z, cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto")
+  for i in range(len(lams)):
+    for j in range(len(taus)):
+      ax.text(j, i, f"{z[i, j]:+.1f}%", ha="center", va="center", fontsize=8)
+  ax.set_xticks(range(len(taus)), [f"{t:g}" for t in taus])
+  ax.set_yticks(range(len(lams)), [f"{l:g}" for l in lams])
+  ax.set_xlabel("tau")
+  ax.set_ylabel("lambda")
+  ax.set_title("return change vs lambda = 0 (validation seeds)")
+  fig.colorbar(im, ax=ax)
+  return _save(fig, path)
+
+
+def plot_forward(sweep: dict[str, Any], path: str | Path, dt: float = 1.0) -> Path:
+  """Cumulative forward (or progress) reward over time, mean over envs."""
+  fwd = np.asarray(sweep["curves"]["curve_forward"])
+  fig, ax = plt.subplots(figsize=(7, 3.5))
+  t = np.arange(fwd.shape[1]) * dt
+  ax.plot(t, fwd[0], label="uncorrected")
+  ax.plot(t, fwd[1], label="corrected")
+  ax.set_xlabel("time (s)" if dt != 1.0 else "step")
+  ax.set_ylabel("cumulative forward reward")
+  ax.legend()
+  return _save(fig, path)
+
+
+def plot_fall_hist(sweep: dict[str, Any], path: str | Path, num_steps: int) -> Path:
+  """Histogram of the step at which episodes terminated early (falls)."""
+  fig, ax = plt.subplots(figsize=(6, 3.2))
+  bins = np.linspace(0, num_steps, 21)
+  for key, label in (("baseline", "uncorrected"), ("treated", "corrected")):
+    ax.hist(sweep["fall_steps"][key], bins=bins, alpha=0.55, label=f"{label} ({len(sweep['fall_steps'][key])} falls)")
+  ax.set_xlabel("fall step")
+  ax.set_ylabel("episodes")
+  ax.legend()
+  return _save(fig, path)
+
+
+def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | None = None) -> str:
+  """A plain-language markdown summary of a sweep's held-out result."""
+  h = sweep["heldout"]["return"]
+  chosen = sweep["chosen"]
+  arm = sweep["heldout_arm"]
+  lines = [f"# {title}", ""]
+  if chosen["correction_helps_on_validation"]:
+    lines.append(f"Chosen on validation seeds: lambda = {chosen['lam']:g}, tau = {chosen['tau']:g}.")
+  else:
+    lines.append("On validation seeds no (lambda, tau) beat the uncorrected policy significantly, so lambda = 0 "
+                 f"(no correction) is chosen. Shown below for reference: the best validation arm "
+                 f"(lambda = {arm['lam']:g}, tau = {arm['tau']:g}), not chosen.")
+  sig = h["paired_p"] < 0.05
+  direction = "higher" if h["diff_mean"] > 0 else "lower"
+  lines += ["", f"Held-out seeds ({h['n']} paired episodes): corrected return {h['treated_mean']:.2f} vs "
+            f"{h['baseline_mean']:.2f} uncorrected ({h['pct_change']:+.1f} %, {direction}; paired p = {h['paired_p']:.3g}, "
+            f"Welch p = {h['welch_p']:.3g}, Cohen's d = {h['cohens_d']:.3f}; 95 % CI of the difference "
+            f"[{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}]). " +
+            ("The difference is significant." if sig else "The difference is not significant."), ""]
+  fr = sweep["heldout"]["fall_rate"]
+  lines += ["| metric | uncorrected | corrected |", "|---|---|---|",
+            f"| mean return | {h['baseline_mean']:.2f} | {h['treated_mean']:.2f} |",
+            f"| return std | {h['baseline_std']:.2f} | {h['treated_std']:.2f} |",
+            f"| fall rate | {fr['baseline']:.3f} | {fr['treated']:.3f} |"]
+  for w, c in sweep["heldout"]["windows"].items():
+    lines.append(f"| return, first {w} steps | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |")
+  for name, c in sweep["heldout"]["components"].items():
+    lines.append(f"| component `{name}` | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |")
+  lines += ["", f"Policy entropy change implied by the correction: {sweep['heldout']['policy_entropy_change']:+.3f} nats/step.", ""]
+  gains = sweep["heldout"]["actions"]["mean_gain"]
+  lines.append("Mean action gains: " + ", ".join(f"`{k}` {v:.2f}" for k, v in gains.items()))
+  if extra:
+    lines += ["", "| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in extra.items()]
+  return "\n".join(lines) + "\n"
