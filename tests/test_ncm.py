@@ -1,0 +1,148 @@
+"""The neural causal model: signed causal weights on causal_chain, training, sparsity, vmapped seeds,
+graph validation and save/load. Small models and short training keep each test to seconds."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.stats
+
+import envs
+from c2net_jax.data import discounted_returns
+from c2net_jax.graph import CausalGraph
+from c2net_jax.ncm import FittedNCM, NCMConfig, build_model, fit_ncm, make_train_fn, member_keys
+
+SMALL = NCMConfig(hidden=16, layers=3, epochs=6, batch_size=128, lr=3e-3, lambda_sparse=1e-3, val_fraction=0.1)
+
+
+def _with_gamma(data, gamma: float):
+  """`data` with its returns recomputed at discount `gamma` (episodes are contiguous row blocks)."""
+  ended = np.append(data.episode_id[1:] != data.episode_id[:-1], True)
+  returns = discounted_returns(data.rewards[:, None, :], ended[:, None], gamma)[:, 0]
+  return dataclasses.replace(data, returns=returns)
+
+
+def _graph(spec, adjacency) -> CausalGraph:
+  adjacency = np.asarray(adjacency, bool)
+  return CausalGraph.for_spec(spec, adjacency, adjacency.astype(np.float32), np.where(adjacency, 0.0, 1.0))
+
+
+@pytest.fixture(scope="module")
+def chain():
+  return envs.make("causal_chain")
+
+
+@pytest.fixture(scope="module")
+def short_data(chain_data):
+  # With gamma = 0.5 the return is dominated by the immediate effect that true_action_influence()
+  # reports (with gamma = 0.99 the chain s0 -> ... -> s5 makes helpful actions raise `drift` too).
+  return _with_gamma(chain_data.subset(np.arange(8000)), 0.5)
+
+
+@pytest.fixture(scope="module")
+def fitted_gnn(chain, short_data):
+  return fit_ncm(short_data, _graph(chain.spec, chain.true_adjacency()), SMALL)
+
+
+def test_gnn_weights_rank_with_true_influence(chain, fitted_gnn):
+  truth = chain.true_action_influence()
+  w = fitted_gnn.precomputed_weights
+  assert w.shape == (chain.action_size, 2)
+  rho = scipy.stats.spearmanr(w.sum(axis=1), truth.sum(axis=1)).statistic
+  assert rho >= 0.9, (rho, w)
+  roles = np.asarray(chain.action_roles)
+  harm, help_, idle = roles == "harm", roles == "help", roles == "idle"
+  assert w.sum(axis=1)[harm].max() < w.sum(axis=1)[~harm].min()  # harmful actions lowest
+  assert w[help_, 0].min() > 0 and w[harm, 1].max() < 0  # signed: help raises progress, harm lowers drift
+  assert np.allclose(w[idle], 0.0)  # no edge in the true graph: exactly no effect
+  # The state-dependent weights agree in sign with the dataset average at a typical state.
+  w_s = fitted_gnn.weights(np.zeros(chain.observation_size, np.float32))
+  assert np.all(np.sign(w_s[help_, 0]) > 0) and np.all(w_s[harm, 1] < 0)
+
+
+def test_loss_decreases(fitted_gnn):
+  for key in ("train_mse", "val_mse"):
+    curve = fitted_gnn.curve[key][0]
+    assert curve.shape == (SMALL.epochs,)
+    assert curve[-1] < curve[0], (key, curve)
+
+
+def test_sparsity_drives_irrelevant_edges_to_zero(chain, short_data):
+  adj = chain.true_adjacency().copy()
+  idle = chain.spec.obs_size + chain.action_roles.index("idle")
+  adj[idle, :] = True  # spurious edges: the idle action -> every output
+  graph = _graph(chain.spec, adj)
+  true_edges = chain.true_adjacency()
+
+  def ratio(lam):
+    f = fit_ncm(short_data, graph, dataclasses.replace(SMALL, lambda_sparse=lam))
+    e = f.edge_weights
+    return e[idle].mean() / e[true_edges].mean()
+
+  dense, sparse = ratio(0.0), ratio(0.05)
+  assert sparse < 0.5 * dense and sparse < 0.2, (dense, sparse)
+
+
+def test_vmapped_seeds_match_separate_runs(chain, short_data):
+  cfg = dataclasses.replace(SMALL, epochs=2)
+  data = short_data.subset(np.arange(2000))
+  graph = _graph(chain.spec, chain.true_adjacency())
+  model = build_model(graph, cfg)
+  x = jnp.asarray(np.concatenate([data.obs, data.action], 1))
+  y = jnp.asarray(data.returns)
+  train = make_train_fn(model, cfg, len(data))
+  keys = member_keys(0, 3)
+  lam, lr = jnp.full(3, cfg.lambda_sparse), jnp.full(3, cfg.lr)
+  p_all, c_all = jax.jit(jax.vmap(train, in_axes=(0, 0, 0, None, None, None, None)))(keys, lam, lr, x, y, x[:256], y[:256])
+  single = jax.jit(train)
+  for i in range(3):
+    p_i, c_i = single(keys[i], lam[i], lr[i], x, y, x[:256], y[:256])
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=2e-4, atol=2e-5), p_all, p_i)
+    np.testing.assert_allclose(c_all["loss"][i], c_i["loss"], rtol=2e-4)
+  # Members differ (distinct keys) and the ensemble API averages them.
+  assert not np.allclose(c_all["loss"][0], c_all["loss"][1])
+  f = fit_ncm(data, graph, cfg, seeds=2)
+  assert f.seeds == 2 and f.curve["loss"].shape == (2, cfg.epochs)
+
+
+def test_graph_without_action_reward_path_is_rejected(chain, short_data):
+  adj = chain.true_adjacency().copy()
+  n = chain.spec.obs_size
+  adj[n:, n:] = False  # no action -> reward edge; actions still drive next states
+  with pytest.raises(ValueError, match="no path from any action to any reward within horizon 1"):
+    fit_ncm(short_data, _graph(chain.spec, adj), SMALL)
+  adj[n:, :] = False
+  with pytest.raises(ValueError, match="no path from any action"):
+    build_model(_graph(chain.spec, adj), dataclasses.replace(SMALL, horizon=2))
+  # With horizon 2 the action -> state -> reward chain is a path.
+  adj2 = chain.true_adjacency().copy()
+  adj2[n:, n:] = False
+  build_model(_graph(chain.spec, adj2), dataclasses.replace(SMALL, horizon=2))
+
+
+@pytest.mark.parametrize("model", ["attention", "mlp"])
+def test_baselines_share_the_interface(chain, short_data, model):
+  f = fit_ncm(short_data.subset(np.arange(3000)), _graph(chain.spec, chain.true_adjacency()),
+              dataclasses.replace(SMALL, model=model, epochs=2))
+  assert f.precomputed_weights.shape == (chain.action_size, 2)
+  assert f.edge_weights.shape == (chain.spec.obs_size + chain.action_size, chain.spec.obs_size + 2)
+  assert np.all(f.edge_weights[~chain.true_adjacency()] == 0)
+  assert np.isfinite(f.weights(np.zeros(chain.observation_size))).all()
+
+
+def test_save_load_round_trip(tmp_path, fitted_gnn):
+  fitted_gnn.save(tmp_path / "ncm")
+  loaded = FittedNCM.load(tmp_path / "ncm")
+  assert loaded.config == fitted_gnn.config
+  np.testing.assert_array_equal(loaded.graph.adjacency, fitted_gnn.graph.adjacency)
+  np.testing.assert_allclose(loaded.precomputed_weights, fitted_gnn.precomputed_weights)
+  obs = jnp.asarray(np.linspace(-1, 1, fitted_gnn.graph.n_state), jnp.float32)
+  w0 = jax.jit(fitted_gnn.weights_fn)(fitted_gnn.params, obs)
+  w1 = jax.jit(loaded.weights_fn)(loaded.params, obs)
+  np.testing.assert_allclose(np.asarray(w0), np.asarray(w1), rtol=1e-6, atol=1e-7)
+  with pytest.raises(FileNotFoundError):
+    FittedNCM.load(tmp_path / "missing")
