@@ -16,8 +16,8 @@ Tests (`DiscoverConfig.test`):
   causal-learn's `fisherz` CIT to ~1e-12.
 * `rff` (nonlinear, RCIT-style; Strobl, Zhang & Visweswaran 2019): each variable gets a block of
   features [x, sqrt(2) cos(w x + b)] with random Fourier frequencies w ~ N(0, 1/sigma^2), sigma the
-  median pairwise distance of 500 samples (as in RCIT). The features of x_j and y_i are
-  ridge-residualised on the feature blocks of the conditioning set and the statistic is
+  median pairwise distance (RCIT's heuristic, over 5000 random row pairs). The features of x_j and
+  y_i are ridge-residualised on the feature blocks of the conditioning set and the statistic is
   T = n ||Cov(res_x, res_y)||_F^2. Its null (a weighted sum of chi-square_1 with weights
   eig(Sigma_x|Z) x eig(Sigma_y|Z), exact when the residuals are independent) is approximated by a
   gamma with the same mean and variance (RCIT's Satterthwaite-Welch option; needs only traces, so it
@@ -94,7 +94,7 @@ class DiscoverConfig:
     screen_alpha: rff: significance level of the marginal screen that picks the candidate parents
       (looser than alpha so weak parents still enter the conditioning set).
     ridge: rff: ridge added to the feature covariance (features have unit scale) before residualising.
-    bandwidth_samples: rff: rows used by the median heuristic for each variable's kernel width.
+    bandwidth_pairs: rff: random row pairs of the median heuristic for each variable's kernel width.
     chunk_size: rff: rows per chunk when accumulating the feature Gram matrix (bounds memory).
     min_samples: fewer rows than max(min_samples, n_inputs + 10) is a ValueError.
     collinear_tol: an input whose residual variance given the earlier kept inputs is below this
@@ -112,7 +112,7 @@ class DiscoverConfig:
   max_condition: int = 16
   screen_alpha: float = 0.1
   ridge: float = 1e-3
-  bandwidth_samples: int = 500
+  bandwidth_pairs: int = 5000
   chunk_size: int = 4096
   min_samples: int = 100
   collinear_tol: float = 1e-8
@@ -131,8 +131,8 @@ class DiscoverConfig:
       raise ValueError("discover needs alpha <= screen_alpha < 1")
     if self.num_features < 1 or self.num_condition_features < self.num_features:
       raise ValueError("discover needs 1 <= num_features <= num_condition_features")
-    if self.max_condition < 1 or self.max_prune_iters < 1 or self.chunk_size < 1 or self.bandwidth_samples < 2:
-      raise ValueError("discover needs max_condition, max_prune_iters, chunk_size >= 1 and bandwidth_samples >= 2")
+    if self.max_condition < 1 or self.max_prune_iters < 1 or self.chunk_size < 1 or self.bandwidth_pairs < 1:
+      raise ValueError("discover needs max_condition, max_prune_iters, chunk_size >= 1 and bandwidth_pairs >= 1")
     if self.ridge <= 0 or not 0 < self.collinear_tol < 1 or self.min_samples < 1:
       raise ValueError("discover needs ridge > 0, 0 < collinear_tol < 1 and min_samples >= 1")
 
@@ -235,17 +235,18 @@ def fisherz_all_pairs(inputs: np.ndarray, outputs: np.ndarray) -> tuple[np.ndarr
 
 
 # --- rff (RCIT-style) ---------------------------------------------------------------------------------
-def _median_bandwidth(key: jax.Array, xs: jax.Array, num: int) -> jax.Array:
-  """Per column, the median pairwise distance of `num` random rows (1 where that is 0)."""
-  num = min(num, xs.shape[0])
-  rows = jax.random.choice(key, xs.shape[0], (num,), replace=False)
-  iu = jnp.triu_indices(num, 1)
+def _median_bandwidth(key: jax.Array, xs: jax.Array, num_pairs: int) -> jax.Array:
+  """Per column, the median |x_a - x_b| over `num_pairs` random pairs of distinct rows (1 where 0).
 
-  def med(col):
-    return jnp.median(jnp.abs(col[:, None] - col[None, :])[iu])
-
-  sigma = jax.lax.map(med, xs[rows].T)
-  return jnp.where(sigma > 0, sigma, 1.0)
+  RCIT's median heuristic, estimated from random pairs instead of all pairs of 500 rows (same
+  target, no O(500^2) sort per column; the partition-based median runs on the host).
+  """
+  n = xs.shape[0]
+  k_a, k_b = jax.random.split(key)
+  a = jax.random.randint(k_a, (num_pairs,), 0, n)
+  b = (a + jax.random.randint(k_b, (num_pairs,), 1, n)) % n
+  sigma = np.median(np.abs(np.asarray(xs[a] - xs[b])), axis=0)
+  return jnp.asarray(np.where(sigma > 0, sigma, 1.0), xs.dtype)
 
 
 def _features(x: jax.Array, freq: jax.Array, phase: jax.Array) -> jax.Array:
@@ -265,22 +266,19 @@ def _feature_grams(xs, ys, fx, px, fy, py, weight):
 
   def body(acc, chunk):
     x, y, w = chunk
-    phi = _features(x, fx, px).reshape(x.shape[0], p * fc) * w[:, None]
-    psi = _features(y, fy, py) * w[:, None, None]
-    s_in, s_out, g_in, g_io, g_oo = acc
-    return (s_in + phi.sum(0), s_out + psi.sum(0), g_in + phi.T @ phi,
-            g_io + phi.T @ psi.reshape(x.shape[0], q * ft), g_oo + jnp.einsum("nqa,nqb->qab", psi, psi)), None
+    phi = jnp.concatenate([_features(x, fx, px).reshape(x.shape[0], p * fc),
+                           _features(y, fy, py).reshape(x.shape[0], q * ft)], axis=1) * w[:, None]
+    s, g = acc
+    return (s + phi.sum(0), g + phi.T @ phi), None
 
-  dt = xs.dtype
-  init = (jnp.zeros(p * fc, dt), jnp.zeros((q, ft), dt), jnp.zeros((p * fc, p * fc), dt),
-          jnp.zeros((p * fc, q * ft), dt), jnp.zeros((q, ft, ft), dt))
-  (s_in, s_out, g_in, g_io, g_oo), _ = jax.lax.scan(body, init, (xs, ys, weight))
+  d = p * fc + q * ft
+  init = (jnp.zeros(d, xs.dtype), jnp.zeros((d, d), xs.dtype))
+  (s, g), _ = jax.lax.scan(body, init, (xs, ys, weight))
   n = jnp.sum(weight)
-  m_in, m_out = s_in / n, s_out / n
-  g_in = g_in / n - jnp.outer(m_in, m_in)
-  g_io = g_io / n - jnp.outer(m_in, m_out.reshape(-1))
-  g_oo = g_oo / n - m_out[:, :, None] * m_out[:, None, :]
-  return g_in, g_io, g_oo
+  g = g / n - jnp.outer(s / n, s / n)
+  m = p * fc
+  g_oo = jnp.diagonal(g[m:, m:].reshape(q, ft, q, ft), axis1=0, axis2=2).transpose(2, 0, 1)
+  return g[:m, :m], g[:m, m:], g_oo
 
 
 def _gamma_test(cxy, cxx, cyy, n):
@@ -350,8 +348,8 @@ def _rff_grams(key: jax.Array, xs: jax.Array, ys: jax.Array, config: DiscoverCon
   k_bx, k_by, k_fx, k_fy, k_px, k_py = jax.random.split(key, 6)
   (n, p), q = xs.shape, ys.shape[1]
   dc, dtest = config.num_condition_features, config.num_features
-  sx = _median_bandwidth(k_bx, xs, config.bandwidth_samples)
-  sy = _median_bandwidth(k_by, ys, config.bandwidth_samples)
+  sx = _median_bandwidth(k_bx, xs, config.bandwidth_pairs)
+  sy = _median_bandwidth(k_by, ys, config.bandwidth_pairs)
   fx = jax.random.normal(k_fx, (p, dc), xs.dtype) / sx[:, None]
   fy = jax.random.normal(k_fy, (q, dtest), xs.dtype) / sy[:, None]
   px = jax.random.uniform(k_px, (p, dc), xs.dtype, 0.0, 2 * math.pi)
@@ -558,7 +556,7 @@ def draw_graph(graph: CausalGraph, path_png: str | Path, max_edges: int = 150, t
   shown = f"{len(edges)} of {graph.num_edges} edges" if graph.num_edges > len(edges) else f"{graph.num_edges} edges"
   meta = graph.meta
   ax.set_title(title or f"{meta.get('env', 'causal graph')}: {meta.get('test', '')} "
-               f"(alpha={meta.get('alpha', '')}, threshold={meta.get('threshold', '')}), {shown}", fontsize=10)
+               f"(alpha={meta.get('alpha', '')}, threshold={meta.get('threshold', '')}), {shown}", fontsize=10, pad=18)
   ax.text(0.3, 1.02, "inputs  s_t, a_t", ha="center", fontsize=9, transform=ax.transAxes)
   ax.text(0.7, 1.02, "outputs  s_t+1, r_t", ha="center", fontsize=9, transform=ax.transAxes)
   ax.set_xlim(0, 1)
