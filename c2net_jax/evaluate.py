@@ -240,9 +240,10 @@ def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep
   for k in range(len(lams)):
     grid[k]["heldout_mean"] = float(test_total[k].mean())
   windows = rollout.windows
-  # When lambda = 0 is chosen, the held-out report compares the best validation arm anyway, so the
-  # reader sees what correction would have done, clearly marked as not chosen.
-  reported = chosen if chosen else best
+  # When lambda = 0 is chosen, the held-out report compares the best corrected validation arm anyway,
+  # so the reader sees what correction would have done, clearly marked as not chosen.
+  best_corrected = 1 + int(np.argmax(val_total[1:].mean(-1)))
+  reported = chosen if chosen else best_corrected
   return {
       "chosen": {"lam": lams[chosen], "tau": taus[chosen], "arm": chosen, "correction_helps_on_validation": bool(helps)},
       "best_validation": {"lam": lams[best], "tau": taus[best], "arm": best},

@@ -61,7 +61,8 @@ class PipelineConfig:
       base = dict(num_transitions=20_000, collect_envs=64, ncm_epochs=20, ncm_hidden=64, ncm_seeds=1,
                   eval_envs=64, eval_steps=None)
       if env in ("hopper", "walker2d", "humanoid") or env.startswith("azureloong"):
-        base["eval_steps"] = 500  # CPU budget: the paper's 500-step window
+        # CPU budget: the paper's 500-step window and a 3 x 2 grid (7 arms with lambda = 0).
+        base.update(eval_steps=500, lams=(0.25, 0.5, 1.0), taus=(0.5, 2.0))
     else:
       raise ValueError(f"unknown preset {preset!r}; presets: smoke, paper")
     base.update(overrides)

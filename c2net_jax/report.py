@@ -117,7 +117,7 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
                  f"(no correction) is chosen. Shown below for reference: the best validation arm "
                  f"(lambda = {arm['lam']:g}, tau = {arm['tau']:g}), not chosen.")
   sig = h["paired_p"] < 0.05
-  direction = "higher" if h["diff_mean"] > 0 else "lower"
+  direction = "higher" if h["diff_mean"] > 0 else ("lower" if h["diff_mean"] < 0 else "unchanged")
   lines += ["", f"Held-out seeds ({h['n']} paired episodes): corrected return {h['treated_mean']:.2f} vs "
             f"{h['baseline_mean']:.2f} uncorrected ({h['pct_change']:+.1f} %, {direction}; paired p = {h['paired_p']:.3g}, "
             f"Welch p = {h['welch_p']:.3g}, Cohen's d = {h['cohens_d']:.3f}; 95 % CI of the difference "

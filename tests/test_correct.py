@@ -1,0 +1,138 @@
+"""Properties of the C2-Net correction, and the fused paired rollout."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import envs
+from c2net_jax import correct
+from c2net_jax.evaluate import EvalConfig, SweepConfig, make_paired_rollout, run_arms, summarize, sweep_and_select
+
+# XLA flushes subnormals to zero on CPU, so they are excluded (policies never emit them).
+floats = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False, width=32)
+dims = st.integers(1, 12)
+
+
+@st.composite
+def case(draw):
+  d = draw(dims)
+  a = np.asarray(draw(st.lists(floats, min_size=d, max_size=d)), np.float32)
+  c = np.asarray(draw(st.lists(st.floats(-20, 20, allow_subnormal=False, width=32), min_size=d, max_size=d)), np.float32)
+  lam = draw(st.floats(0.0, 1.0))
+  tau = draw(st.floats(0.01, 10.0))
+  return a, c, lam, tau
+
+
+@settings(max_examples=200, deadline=None)
+@given(case())
+def test_lambda_zero_is_identity(x):
+  a, c, _, tau = x
+  np.testing.assert_array_equal(np.asarray(correct.correct_action(a, c, 0.0, tau)), a)
+
+
+@settings(max_examples=200, deadline=None)
+@given(case(), st.floats(-5, 5))
+def test_uniform_weights_are_identity(x, value):
+  a, _, lam, tau = x
+  c = np.full_like(a, value)
+  np.testing.assert_allclose(np.asarray(correct.correct_action(a, c, lam, tau)), a, rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(np.asarray(correct.correct_action(a, c, lam, tau, variant="additive")), a, atol=1e-6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(case(), st.sampled_from(["gain", "additive"]))
+def test_outputs_within_bounds(x, variant):
+  a, c, lam, tau = x
+  out = np.asarray(correct.correct_action(a * 3, c, lam, tau, -0.5, 0.7, variant=variant))
+  assert (out >= -0.5).all() and (out <= 0.7).all()
+
+
+@settings(max_examples=100, deadline=None)
+@given(case())
+def test_gains_mean_one_and_sign_kept(x):
+  a, c, lam, tau = x
+  g = np.asarray(correct.action_gains(jnp.asarray(c), lam, tau))
+  assert abs(g.mean() - 1.0) < 1e-4
+  assert (g >= 0).all()
+  out = np.asarray(correct.correct_action(a, c, lam, tau))
+  assert (np.sign(out) * np.sign(a) >= 0).all()
+
+
+def test_aligned_weighting_flips_with_action_sign():
+  W = np.array([[1.0], [-1.0]], np.float32)
+  c = correct.causal_weight_vector(W, np.ones(1), np.array([-0.5, 0.5]), "aligned")
+  np.testing.assert_array_equal(np.asarray(c), [-1.0, -1.0])
+
+
+def test_bad_config_is_clear():
+  with pytest.raises(ValueError, match="lambda must be in"):
+    correct.CorrectionConfig(lam=2.0)
+  with pytest.raises(ValueError, match="unknown correction mode"):
+    correct.CorrectionConfig(mode="bogus")
+  with pytest.raises(ValueError, match="components: progress, drift"):
+    correct.reward_mix(envs.spec("causal_chain"), "nope")
+
+
+def _timid_policy(spec):
+  """An under-trained policy: the same small push on every action dimension."""
+  return lambda params, obs, key: jnp.full((spec.action_size,), 0.3) + 0.0 * obs[0]
+
+
+def test_mode_none_matches_plain_rollout():
+  env = envs.make("causal_chain")
+  spec = env.spec
+  rng_policy = lambda params, obs, key: jnp.tanh(params @ obs) + 0.1 * jax.random.normal(key, (spec.action_size,))
+  params = jax.random.normal(jax.random.PRNGKey(3), (spec.action_size, spec.obs_size))
+  cfg = EvalConfig(num_envs=8, num_steps=50, mode="none")
+  rollout = make_paired_rollout(env, rng_policy, spec, cfg)
+  res, _ = run_arms(rollout, params, np.zeros((4, 2)), None, [0.0], [1.0], jax.random.PRNGKey(0))
+
+  # The same episodes written the plain way: reset, then policy -> env.step, with the same keys.
+  k_reset, k_steps = jax.random.split(jax.random.PRNGKey(0))
+  state = jax.vmap(env.reset)(jax.random.split(k_reset, 8))
+  total = np.zeros((8, 2), np.float32)
+  for key_t in jax.random.split(k_steps, 50):
+    keys = jax.random.split(key_t, 8)
+    action = jax.vmap(lambda o, k: rng_policy(params, o, k))(state.obs, keys)
+    state = jax.vmap(env.step)(state, action)
+    total += np.asarray(envs.reward_components(state))
+  np.testing.assert_allclose(res["returns"][0], total, rtol=1e-5, atol=1e-4)
+
+
+def test_correction_helps_on_causal_chain():
+  """Up-weighting helpful and down-weighting harmful actions must raise the return of a timid policy."""
+  env = envs.make("causal_chain")
+  spec = env.spec
+  W = env.true_action_influence()
+  rollout = make_paired_rollout(env, _timid_policy(spec), spec, EvalConfig(num_envs=64, num_steps=100))
+  res, timing = run_arms(rollout, None, W, None, [0.0, 0.5], [1.0, 0.2], jax.random.PRNGKey(0))
+  s = summarize(res, spec, 0, 1, rollout.windows)
+  assert s["return"]["diff_mean"] > 0
+  assert s["return"]["paired_p"] < 1e-6 and s["return"]["welch_p"] < 1e-6
+  gains = s["actions"]["mean_gain"]
+  assert gains["help_0"] > 1 and gains["harm_0"] < 1
+  # Arms are paired: lambda = 0 reproduces the uncorrected arm of any other call with the same key.
+  res2, _ = run_arms(rollout, None, W, None, [0.0, 1.0], [1.0, 1.0], jax.random.PRNGKey(0))
+  np.testing.assert_array_equal(res["returns"][0], res2["returns"][0])
+
+
+def test_sweep_selects_on_validation_and_reports_heldout():
+  env = envs.make("causal_chain")
+  spec = env.spec
+  rollout = make_paired_rollout(env, _timid_policy(spec), spec, EvalConfig(num_envs=16, num_steps=60))
+  out = sweep_and_select(rollout, spec, None, env.true_action_influence(), None,
+                         SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)))
+  assert out["chosen"]["correction_helps_on_validation"]
+  assert out["chosen"]["lam"] > 0
+  assert out["heldout"]["return"]["diff_mean"] > 0
+  assert len(out["grid"]) == 5 and all("heldout_mean" in g for g in out["grid"])
+  # A harmful weight matrix (signs flipped) must lead to lambda = 0 being chosen.
+  bad = sweep_and_select(rollout, spec, None, -env.true_action_influence(), None,
+                         SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)))
+  assert not bad["chosen"]["correction_helps_on_validation"] and bad["chosen"]["lam"] == 0.0
+  assert bad["heldout_arm"]["is_chosen"] is False
