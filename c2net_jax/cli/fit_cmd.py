@@ -1,0 +1,69 @@
+"""`c2net fit`: fit the neural causal model(s) on a dataset through a discovered graph."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+  @app.command("fit")
+  def fit_command(
+      data: Path = typer.Option(..., "--data", help="Transitions .npz written by `c2net collect`."),
+      graph: Path = typer.Option(..., "--graph", help="Causal graph JSON written by `c2net discover`."),
+      model: str = typer.Option("gnn", "--model", help="gnn | attention | mlp | all"),
+      seeds: int = typer.Option(1, "--seeds", help="Ensemble members, trained together (vmapped)."),
+      out: Path = typer.Option(Path("runs/fit"), "--out", help="Output directory."),
+      hidden: int = typer.Option(128, "--hidden"),
+      layers: int = typer.Option(3, "--layers"),
+      horizon: int = typer.Option(1, "--horizon", help="Time steps the graph is unrolled over (gnn)."),
+      epochs: int = typer.Option(30, "--epochs"),
+      batch_size: int = typer.Option(256, "--batch-size"),
+      lr: float = typer.Option(1e-3, "--lr"),
+      lambda_sparse: float = typer.Option(1e-3, "--lambda-sparse"),
+      state_conditioned: bool = typer.Option(False, "--state-conditioned/--static-edges"),
+      holdout: float = typer.Option(0.2, "--holdout", help="Fraction of episodes held out for the RMSE table."),
+      threshold: float = typer.Option(0.1, "--threshold", help="Normalised edge weight above which an edge is significant."),
+      seed: int = typer.Option(0, "--seed"),
+  ) -> None:
+    """Fit GNN-NCM (and/or the baselines) on the training split; write each model, its causal weights
+    W (JSON), its learning curve, and the held-out linear-RMSE table (JSON + markdown)."""
+    from c2net_jax.cli.common import setup_jax
+    setup_jax()
+    from c2net_jax import io
+    from c2net_jax.data import Transitions
+    from c2net_jax.graph import CausalGraph
+    from c2net_jax.ncm import MODELS, NCMConfig
+    from c2net_jax.ncm_eval import block_markdown, evaluate_models, verdict
+
+    names = list(MODELS) if model == "all" else [model]
+    if any(m not in MODELS for m in names):
+      raise ValueError(f"--model must be one of {', '.join(MODELS)} or all, got {model!r}")
+    if not 0.0 < holdout < 1.0:
+      raise ValueError("--holdout must be in (0, 1)")
+    dataset = Transitions.load(data)
+    causal_graph = CausalGraph.load(graph)
+    configs = {m: NCMConfig(model=m, hidden=hidden, layers=layers, horizon=horizon if m == "gnn" else 1,
+                            epochs=epochs, batch_size=batch_size, lr=lr, lambda_sparse=lambda_sparse,
+                            state_conditioned=state_conditioned, seed=seed) for m in names}
+    train, test = dataset.split(holdout, seed=seed)
+
+    def progress(event, info):
+      print(f"[fit] {event} " + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in info.items()), flush=True)
+
+    block, fitted = evaluate_models(train, test, causal_graph, configs, seeds=seeds, threshold=threshold, progress_fn=progress)
+    for name, f in fitted.items():
+      f.save(out / name)
+      io.write_json(out / name / "weights.json", {"action_names": list(f.graph.action_names),
+                                                   "reward_names": list(f.graph.reward_names),
+                                                   "W": f.precomputed_weights, "by_name": f.weights_dict()})
+      io.write_json(out / name / "curve.json", {k: v for k, v in f.curve.items()})
+      print(f"[fit] {name}: W written to {out / name / 'weights.json'}")
+    io.write_json(out / "table.json", block)
+    md = block_markdown(block)
+    line = verdict(block)
+    io.write_text(out / "table.md", md + ("\n" + line + "\n" if line else ""))
+    print(md)
+    if line:
+      print(line)

@@ -1,0 +1,118 @@
+"""Table 1 of the paper: how good a world model do each NCM's significant edges make?
+
+For every model (GNN-NCM, attention, MLP-scored) fitted on the training split:
+
+1. Significant edges: the model's `edge_weights` (>= 0) are normalised to [0, 1] per output by dividing
+   each output's column by its largest candidate-parent weight (so every output with any weight keeps
+   its strongest parent, and the cut is relative to it, not to the scale of a model's weights); an
+   edge is kept when its normalised weight exceeds `threshold` (0.1).
+2. For each output (every next-state variable and reward component) an ordinary least-squares
+   regression with intercept is fitted from its kept parents on the training split (no parent: the
+   training mean).
+3. Held-out RMSE on the test split (`Transitions.split`, by episode). Outputs have very different
+   scales (LunarLander's landing reward is +-100, its leg contacts 0/1), so the table reports the
+   normalised RMSE (RMSE / training std of that output), averaged over next-state outputs, over reward
+   outputs and over all; raw per-output RMSEs are in the JSON.
+
+Two reference rows frame the numbers: the discovered graph with all its edges, and no edges at all
+(predict the mean; normalised RMSE ~ 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from c2net_jax.data import Transitions
+from c2net_jax.graph import CausalGraph
+from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
+
+MODEL_LABELS = {"gnn": "GNN-NCM", "attention": "Attention (Yu et al. 2023)", "mlp": "MLP-scored"}
+
+
+def normalized_edge_weights(edge_weights: np.ndarray, adjacency: np.ndarray) -> np.ndarray:
+  """Edge weights scaled to [0, 1] per output (column / its max over candidate parents; 0 off-graph)."""
+  w = np.where(np.asarray(adjacency, bool), np.abs(np.asarray(edge_weights, np.float64)), 0.0)
+  top = w.max(axis=0, keepdims=True)
+  return np.divide(w, top, out=np.zeros_like(w), where=top > 0)
+
+
+def significant_adjacency(edge_weights: np.ndarray, adjacency: np.ndarray, threshold: float = 0.1) -> np.ndarray:
+  """Bool [n_in, n_out]: edges whose per-output normalised weight exceeds `threshold`."""
+  return normalized_edge_weights(edge_weights, adjacency) > threshold
+
+
+def linear_rmse(train: Transitions, test: Transitions, adjacency: np.ndarray, n_state: int) -> dict[str, Any]:
+  """Held-out RMSE of per-output OLS (with intercept) from the parents in `adjacency`."""
+  x_tr, y_tr, x_te, y_te = train.inputs(), train.outputs(), test.inputs(), test.outputs()
+  rmse, nrmse = [], []
+  for i in range(y_tr.shape[1]):
+    parents = np.flatnonzero(adjacency[:, i])
+    a_tr = np.concatenate([np.ones((len(x_tr), 1)), x_tr[:, parents]], axis=1).astype(np.float64)
+    a_te = np.concatenate([np.ones((len(x_te), 1)), x_te[:, parents]], axis=1).astype(np.float64)
+    coef, *_ = np.linalg.lstsq(a_tr, y_tr[:, i].astype(np.float64), rcond=None)
+    err = float(np.sqrt(np.mean((a_te @ coef - y_te[:, i]) ** 2)))
+    scale = float(y_tr[:, i].std())
+    rmse.append(err)
+    nrmse.append(err / scale if scale > 1e-12 else 0.0)
+  nrmse_a = np.asarray(nrmse)
+  return {"rmse": rmse, "nrmse": nrmse, "nrmse_all": float(nrmse_a.mean()),
+          "nrmse_state": float(nrmse_a[:n_state].mean()), "nrmse_reward": float(nrmse_a[n_state:].mean()),
+          "edges": int(np.sum(adjacency))}
+
+
+def evaluate_models(train: Transitions, test: Transitions, graph: CausalGraph, configs: dict[str, NCMConfig],
+                    seeds: int = 1, threshold: float = 0.1,
+                    progress_fn: Callable[[str, dict[str, Any]], None] | None = None) -> tuple[dict[str, Any], dict[str, FittedNCM]]:
+  """Fits every config on `train` and scores its significant edges on `test` (one Table 1 block)."""
+  rows = [dict(model="graph (all discovered edges)", **linear_rmse(train, test, graph.adjacency, graph.n_state)),
+          dict(model="no edges (mean)", **linear_rmse(train, test, np.zeros_like(graph.adjacency), graph.n_state))]
+  fitted: dict[str, FittedNCM] = {}
+  for name, cfg in configs.items():
+    t0 = time.perf_counter()
+    f = fit_ncm(train, graph, cfg, seeds=seeds, progress_fn=progress_fn)
+    kept = significant_adjacency(f.edge_weights, graph.adjacency, threshold)
+    row = dict(model=MODEL_LABELS.get(cfg.model, cfg.model), key=name, **linear_rmse(train, test, kept, graph.n_state))
+    row.update(fit_s=time.perf_counter() - t0, final_val_mse=float(np.mean(f.curve["val_mse"][:, -1])),
+               weights=f.weights_dict(), kept_edges=[[graph.input_names[j], graph.output_names[i]] for j, i in np.argwhere(kept)])
+    rows.append(row)
+    fitted[name] = f
+  block = {"env": train.spec.name, "n_train": len(train), "n_test": len(test), "threshold": threshold,
+           "graph_edges": graph.num_edges, "output_names": list(graph.output_names), "rows": rows,
+           "configs": {k: dataclasses.asdict(c) for k, c in configs.items()}, "seeds": seeds}
+  return block, fitted
+
+
+def block_markdown(block: dict[str, Any]) -> str:
+  """One env's Table 1 block as a markdown table."""
+  lines = [f"### {block['env']} (train {block['n_train']}, held-out {block['n_test']} transitions; "
+           f"discovered graph: {block['graph_edges']} edges)", "",
+           "| model | edges kept | nRMSE next state | nRMSE reward | nRMSE all | held-out return MSE (std.) |",
+           "|---|---:|---:|---:|---:|---:|"]
+  for r in block["rows"]:
+    val = f"{r['final_val_mse']:.3f}" if "final_val_mse" in r else "-"
+    lines.append(f"| {r['model']} | {r['edges']} | {r['nrmse_state']:.4f} | {r['nrmse_reward']:.4f} | {r['nrmse_all']:.4f} | {val} |")
+  return "\n".join(lines) + "\n"
+
+
+def verdict(block: dict[str, Any]) -> str:
+  """An honest one-line comparison of GNN-NCM with the baselines on one block (by nRMSE all)."""
+  models = [r for r in block["rows"] if "key" in r]
+  gnn = [r for r in models if r["key"] == "gnn"]
+  base = [r for r in models if r["key"] != "gnn"]
+  if not gnn or not base:
+    return ""
+  g = gnn[0]
+  best = min(base, key=lambda r: r["nrmse_all"])
+  diff = g["nrmse_all"] - best["nrmse_all"]
+  if abs(diff) < 1e-3:
+    word = "ties with"
+  elif diff < 0:
+    word = "beats"
+  else:
+    word = "does not beat"
+  return (f"{block['env']}: GNN-NCM {word} the best baseline ({best['model']}): nRMSE {g['nrmse_all']:.4f} with "
+          f"{g['edges']} edges vs {best['nrmse_all']:.4f} with {best['edges']} edges.")
