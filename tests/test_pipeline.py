@@ -1,0 +1,98 @@
+"""The pipeline end to end on causal_chain, and resuming a run killed during the fit stage."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from c2net_jax.pipeline import PipelineConfig, run_pipeline
+
+# CPU-test budgets: small training, short fit, a 2 x 2 grid.
+SMALL = dict(train_overrides={"num_timesteps": 20_000}, num_transitions=4096, ncm_epochs=3, ncm_hidden=16,
+             eval_envs=16, eval_steps=100, lams=(0.5, 1.0), taus=(0.5, 2.0))
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+  out = tmp_path_factory.mktemp("pipeline")
+  events = []
+  summary = run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL), out,
+                         progress_fn=lambda stage, event, info: events.append((stage, event)))
+  return out, summary, events
+
+
+def test_pipeline_end_to_end(finished):
+  out, summary, events = finished
+  for name in ("summary.md", "summary.json", "causal_graph.png", "reward_curves.png", "lambda_tau_heatmap.png",
+               "forward_displacement.png", "fall_times.png", "raw_vs_corrected.png", "pipeline_config.json"):
+    assert (out / name).stat().st_size > 0, name
+  assert [s for s, e in events if e == "done"] == ["train", "collect", "discover", "fit", "sweep", "report"]
+  assert summary["graph_edges"] > 0
+  assert len(summary["grid"]) == 5
+  assert "held-out" in (out / "summary.md").read_text().lower()
+
+
+def test_rerun_skips_everything(finished):
+  out, _, _ = finished
+  events = []
+  run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL), out,
+               progress_fn=lambda stage, event, info: events.append((stage, event)))
+  assert {e for _, e in events} == {"skipped"}
+
+
+def test_changed_option_reruns_only_downstream(finished):
+  out, _, _ = finished
+  events = []
+  run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "taus": (0.5, 3.0)}), out,
+               progress_fn=lambda stage, event, info: events.append((stage, event)))
+  done = [s for s, e in events if e == "done"]
+  skipped = [s for s, e in events if e == "skipped"]
+  assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
+
+
+_CHILD = """
+import sys, json
+from c2net_jax.pipeline import PipelineConfig, run_pipeline
+small = json.loads(sys.argv[2])
+small = {k: tuple(v) if isinstance(v, list) else v for k, v in small.items()}
+run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **small), sys.argv[1],
+             progress_fn=lambda s, e, i: print(s, e, flush=True))
+"""
+
+
+def test_killed_during_fit_resumes_without_redoing(finished, tmp_path):
+  """Start a run in a subprocess, kill it once the fit stage starts, rerun: earlier stages are skipped."""
+  src, _, _ = finished
+  out = tmp_path / "killed"
+  # Reuse the finished train stage so the child reaches `fit` quickly; collect/discover run anew.
+  (out / "stages").mkdir(parents=True)
+  for d in (src / "stages").iterdir():
+    if d.name.startswith("train-"):
+      os.symlink(d, out / "stages" / d.name)
+  small = {**SMALL, "ncm_epochs": 200, "seed": 0}
+  child = subprocess.Popen([sys.executable, "-c", _CHILD, str(out), json.dumps(small)],
+                           stdout=subprocess.PIPE, text=True)
+  deadline = time.time() + 600
+  for line in child.stdout:
+    if line.strip() == "fit start":
+      time.sleep(2.0)
+      child.send_signal(signal.SIGKILL)
+      break
+    assert time.time() < deadline
+  child.wait(timeout=60)
+  assert child.returncode != 0
+  fit_dirs = list((out / "stages").glob("fit-*"))
+  assert fit_dirs and not (fit_dirs[0] / "done.json").exists(), "fit must have been interrupted"
+  events = []
+  run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**small, "ncm_epochs": 3}), out,
+               progress_fn=lambda stage, event, info: events.append((stage, event)))
+  skipped = [s for s, e in events if e == "skipped"]
+  assert skipped == ["train", "collect", "discover"]
+  assert (out / "summary.json").exists()
