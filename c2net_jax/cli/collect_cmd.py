@@ -1,0 +1,47 @@
+"""`c2net collect`: transitions from a trained (or random) policy, one jitted scan over N envs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+  @app.command("collect")
+  def collect_command(
+      policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory, or 'random'."),
+      env: str = typer.Option(None, "--env", help="Env name (required with --policy random)."),
+      step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction (e.g. 0.25)."),
+      transitions: int = typer.Option(20_000, "--transitions"),
+      num_envs: int = typer.Option(64, "--envs"),
+      noise: float = typer.Option(0.1, "--noise", help="Gaussian exploration noise added to actions."),
+      gamma: float = typer.Option(0.99, "--gamma", help="Discount of the Monte Carlo returns."),
+      seed: int = typer.Option(0, "--seed"),
+      out: Path = typer.Option(Path("transitions.npz"), "--out"),
+  ) -> None:
+    """Collect (s_t, a_t) -> (s_t+1, reward components) with Monte Carlo returns into an .npz."""
+    from c2net_jax.cli.common import setup_jax
+    setup_jax()
+    import envs
+    from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
+    from c2net_jax import io
+    config = CollectConfig(num_transitions=transitions, num_envs=num_envs, noise_std=noise, gamma=gamma, seed=seed)
+    if policy == "random":
+      if env is None:
+        raise ValueError("--policy random needs --env")
+      e = envs.make(env)
+      pol = random_policy(e.action_size)
+    else:
+      from c2net_jax.train import load_policy
+      policy_fn, params, spec = load_policy(policy, step)
+      if env is not None and env != spec.name:
+        raise ValueError(f"policy {policy} was trained on {spec.name}, not {env}")
+      e = envs.make(spec.name)
+      load_policy(policy, step, expect_spec=e.spec)
+      pol = lambda obs, key: policy_fn(params, obs, key)  # noqa: E731
+    data = collect_transitions(e, pol, config, meta={"policy": policy, "step": step})
+    data.save(out)
+    io.write_json(Path(str(out) + ".config.json"), {"collect": config, "policy": policy, "step": step, "env": e.spec.name})
+    print(f"collected {len(data):,} transitions of {e.spec.name} "
+          f"({data.meta['run_s']:.1f} s, compile {data.meta['compile_s']:.1f} s) -> {out}")

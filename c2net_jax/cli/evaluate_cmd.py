@@ -1,0 +1,98 @@
+"""`c2net evaluate` and `c2net sweep`: corrected vs uncorrected, paired, with statistics and plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def _load(policy: str, ncm: str, step: str | None):
+  import envs
+  from c2net_jax.ncm import FittedNCM
+  from c2net_jax.train import load_policy
+  policy_fn, params, spec = load_policy(policy, step)
+  env = envs.make(spec.name)
+  fitted = FittedNCM.load(ncm)
+  if tuple(fitted.graph.action_names) != tuple(spec.action_names):
+    raise ValueError(f"NCM {ncm} was fitted on other actions than the policy's env {spec.name}")
+  return env, policy_fn, params, fitted
+
+
+def _floats(text: str) -> tuple[float, ...]:
+  try:
+    return tuple(float(x) for x in text.split(","))
+  except ValueError:
+    raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def register(app: typer.Typer) -> None:
+  @app.command("evaluate")
+  def evaluate_command(
+      policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory."),
+      ncm: str = typer.Option(..., "--ncm", help="A `c2net fit` model directory."),
+      step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction."),
+      num_envs: int = typer.Option(4096, "--envs"),
+      steps: int = typer.Option(1000, "--steps"),
+      lam: float = typer.Option(0.5, "--lambda"),
+      tau: float = typer.Option(1.0, "--tau"),
+      mode: str = typer.Option("precomputed", "--mode", help="precomputed or state."),
+      reward: str = typer.Option("total", "--reward", help="total or one reward component."),
+      weighting: str = typer.Option("effect", "--weighting", help="effect or aligned."),
+      seed: int = typer.Option(0, "--seed"),
+      out: Path = typer.Option(Path("evaluation"), "--out"),
+  ) -> None:
+    """One (lambda, tau) against the uncorrected policy on identical initial states."""
+    from c2net_jax.cli.common import setup_jax
+    setup_jax()
+    import jax
+    from c2net_jax import io
+    from c2net_jax.correct import CorrectionConfig
+    from c2net_jax.evaluate import EvalConfig, make_paired_rollout, run_arms, summarize
+    CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=weighting)  # validates
+    env, policy_fn, params, fitted = _load(policy, ncm, step)
+    cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting, seed=seed)
+    rollout = make_paired_rollout(env, policy_fn, env.spec, cfg, fitted.weights_fn if mode == "state" else None)
+    res, timing = run_arms(rollout, params, fitted.precomputed_weights, fitted.params if mode == "state" else None,
+                           [0.0, lam], [1.0, tau], jax.random.PRNGKey(seed))
+    summary = summarize(res, env.spec, 0, 1, rollout.windows)
+    summary.update(timing=timing, device=jax.devices()[0].device_kind, config=cfg, lam=lam, tau=tau,
+                   policy=policy, ncm=ncm)
+    io.write_json(out / "evaluation.json", summary)
+    h = summary["return"]
+    print(f"{env.spec.name}: return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} ({h['pct_change']:+.1f} %), "
+          f"paired p={h['paired_p']:.3g}, d={h['cohens_d']:.3f}, falls {summary['fall_rate']['baseline']:.3f} -> "
+          f"{summary['fall_rate']['treated']:.3f}; {timing['env_steps_per_s']:,.0f} env steps/s -> {out}")
+
+  @app.command("sweep")
+  def sweep_command(
+      policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory."),
+      ncm: str = typer.Option(..., "--ncm", help="A `c2net fit` model directory."),
+      step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction."),
+      num_envs: int = typer.Option(1024, "--envs"),
+      steps: int = typer.Option(1000, "--steps"),
+      lams: str = typer.Option("0.1,0.25,0.5,1.0", "--lambdas"),
+      taus: str = typer.Option("0.1,0.5,1.0,5.0", "--taus"),
+      mode: str = typer.Option("precomputed", "--mode"),
+      reward: str = typer.Option("total", "--reward"),
+      weighting: str = typer.Option("effect", "--weighting"),
+      out: Path = typer.Option(Path("sweep"), "--out"),
+  ) -> None:
+    """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
+    from c2net_jax.cli.common import setup_jax
+    setup_jax()
+    from c2net_jax import io, report
+    from c2net_jax.evaluate import EvalConfig, SweepConfig, make_paired_rollout, sweep_and_select
+    sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
+    env, policy_fn, params, fitted = _load(policy, ncm, step)
+    cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting)
+    rollout = make_paired_rollout(env, policy_fn, env.spec, cfg, fitted.weights_fn if mode == "state" else None)
+    result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
+                              fitted.params if mode == "state" else None, sweep_cfg)
+    result["num_steps"] = rollout.num_steps
+    io.write_json(out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg})
+    report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
+    report.plot_reward_curves(result, out / "reward_curves.png")
+    report.plot_fall_hist(result, out / "fall_times.png", rollout.num_steps)
+    io.write_text(out / "summary.md", report.summary_markdown(f"C2-Net sweep on {env.spec.name}", result))
+    print((out / "summary.md").read_text())
