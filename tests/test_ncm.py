@@ -14,7 +14,7 @@ import scipy.stats
 import envs
 from c2net_jax.data import discounted_returns
 from c2net_jax.graph import CausalGraph
-from c2net_jax.ncm import FittedNCM, NCMConfig, build_model, fit_ncm, make_train_fn, member_keys
+from c2net_jax.ncm import FittedNCM, NCMConfig, build_model, fit_ncm, fit_ncm_sweep, make_train_fn, member_keys
 
 SMALL = NCMConfig(hidden=16, layers=3, epochs=6, batch_size=128, lr=3e-3, lambda_sparse=1e-3, val_fraction=0.1)
 
@@ -45,7 +45,7 @@ def short_data(chain_data):
 
 @pytest.fixture(scope="module")
 def fitted_gnn(chain, short_data):
-  return fit_ncm(short_data, _graph(chain.spec, chain.true_adjacency()), SMALL)
+  return fit_ncm(short_data, _graph(chain.spec, chain.true_adjacency()), SMALL, seeds=2)
 
 
 def test_gnn_weights_rank_with_true_influence(chain, fitted_gnn):
@@ -68,6 +68,7 @@ def test_loss_decreases(fitted_gnn):
   for key in ("train_mse", "val_mse"):
     curve = fitted_gnn.curve[key][0]
     assert curve.shape == (SMALL.epochs,)
+    assert np.all(np.isfinite(curve))
     assert curve[-1] < curve[0], (key, curve)
 
 
@@ -78,12 +79,10 @@ def test_sparsity_drives_irrelevant_edges_to_zero(chain, short_data):
   graph = _graph(chain.spec, adj)
   true_edges = chain.true_adjacency()
 
-  def ratio(lam):
-    f = fit_ncm(short_data, graph, dataclasses.replace(SMALL, lambda_sparse=lam))
-    e = f.edge_weights
-    return e[idle].mean() / e[true_edges].mean()
-
-  dense, sparse = ratio(0.0), ratio(0.05)
+  # Both lambdas are trained in one vmapped call.
+  fits = fit_ncm_sweep(short_data.subset(np.arange(4000)), graph, SMALL, lambdas=[0.0, 0.05])
+  assert [f.config.lambda_sparse for f in fits] == [0.0, 0.05]
+  dense, sparse = (f.edge_weights[idle].mean() / f.edge_weights[true_edges].mean() for f in fits)
   assert sparse < 0.5 * dense and sparse < 0.2, (dense, sparse)
 
 
@@ -103,10 +102,14 @@ def test_vmapped_seeds_match_separate_runs(chain, short_data):
     p_i, c_i = single(keys[i], lam[i], lr[i], x, y, x[:256], y[:256])
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=2e-4, atol=2e-5), p_all, p_i)
     np.testing.assert_allclose(c_all["loss"][i], c_i["loss"], rtol=2e-4)
-  # Members differ (distinct keys) and the ensemble API averages them.
-  assert not np.allclose(c_all["loss"][0], c_all["loss"][1])
-  f = fit_ncm(data, graph, cfg, seeds=2)
-  assert f.seeds == 2 and f.curve["loss"].shape == (2, cfg.epochs)
+  assert not np.allclose(c_all["loss"][0], c_all["loss"][1])  # members differ (distinct keys)
+
+
+def test_ensemble_weights_are_member_mean(fitted_gnn):
+  assert fitted_gnn.seeds == 2 and fitted_gnn.curve["loss"].shape == (2, SMALL.epochs)
+  obs = jnp.zeros(fitted_gnn.graph.n_state)
+  members = [fitted_gnn.member_weights_fn(jax.tree.map(lambda a: a[i], fitted_gnn.params), obs) for i in range(2)]
+  np.testing.assert_allclose(fitted_gnn.weights(obs), np.mean(members, axis=0), rtol=1e-5, atol=1e-6)
 
 
 def test_graph_without_action_reward_path_is_rejected(chain, short_data):

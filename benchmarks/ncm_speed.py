@@ -1,0 +1,105 @@
+"""NCM speed: training time of 1 vs K vmapped seeds (compile time separate) and the per-call cost of
+state-dependent causal weights W(s) for a batch of states.
+
+    python benchmarks/ncm_speed.py [--model gnn] [--hidden 128] [--epochs 3] [--seeds 1,8] [--states 4096]
+
+Data: 20k causal_chain transitions (random policy) through the env's true graph, so the benchmark
+needs no discovery and runs the same on CPU and GPU. Target: 8 vmapped seeds in <= 2x the time of
+one (this holds where the device is not saturated by one member, i.e. on a GPU; on a small CPU the
+members share the same cores). Writes benchmarks/results/ncm_speed_<device>.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from c2net_jax.cli.common import setup_jax  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+import envs  # noqa: E402
+from c2net_jax import io  # noqa: E402
+from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
+from c2net_jax.graph import CausalGraph  # noqa: E402
+from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_train_fn, make_weights_fn, member_keys  # noqa: E402
+
+
+def timed(fn, *args, reps: int = 1) -> float:
+  jax.block_until_ready(fn(*args))  # warm-up (also the first-call transfer)
+  t0 = time.perf_counter()
+  for _ in range(reps):
+    jax.block_until_ready(fn(*args))
+  return (time.perf_counter() - t0) / reps
+
+
+def main() -> None:
+  ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  ap.add_argument("--model", default="gnn")
+  ap.add_argument("--hidden", type=int, default=128)
+  ap.add_argument("--epochs", type=int, default=3)
+  ap.add_argument("--batch-size", type=int, default=256)
+  ap.add_argument("--seeds", default="1,8")
+  ap.add_argument("--states", type=int, default=4096)
+  ap.add_argument("--state-conditioned", action="store_true")
+  ap.add_argument("--no-cache", action="store_true", help="Disable the persistent compilation cache (honest compile times).")
+  ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+  args = ap.parse_args()
+  if not args.no_cache:
+    setup_jax()
+  env = envs.make("causal_chain")
+  data = collect_transitions(env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64))
+  adj = env.true_adjacency()
+  graph = CausalGraph.for_spec(env.spec, adj, adj.astype(np.float32), np.where(adj, 0.0, 1.0))
+  cfg = NCMConfig(model=args.model, hidden=args.hidden, epochs=args.epochs, batch_size=args.batch_size,
+                  state_conditioned=args.state_conditioned)
+  model = build_model(graph, cfg)
+  nz = Normalizer.fit(data)
+  x, y = jnp.asarray(nz.x(data)), jnp.asarray(nz.y(data))
+  xv, yv = x[:2048], y[:2048]
+  train = jax.jit(jax.vmap(make_train_fn(model, cfg, len(data)), in_axes=(0, 0, 0, None, None, None, None)))
+  steps = cfg.epochs * (len(data) // cfg.batch_size)
+  results = {"model": args.model, "hidden": args.hidden, "epochs": args.epochs, "batch_size": args.batch_size,
+             "optimizer_steps": steps, "n_train": len(data), "state_conditioned": args.state_conditioned,
+             "device_kind": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
+             "jax": jax.__version__, "persistent_cache": not args.no_cache, "training": {}}
+  params = None
+  for s in (int(v) for v in args.seeds.split(",")):
+    call = (member_keys(0, s), jnp.full(s, cfg.lambda_sparse), jnp.full(s, cfg.lr), x, y, xv, yv)
+    t0 = time.perf_counter()
+    compiled = train.lower(*call).compile()
+    compile_s = time.perf_counter() - t0
+    run_s = timed(compiled, *call)
+    results["training"][str(s)] = {"compile_s": compile_s, "train_s": run_s, "ms_per_step": 1e3 * run_s / steps}
+    print(f"seeds={s}: compile {compile_s:.2f}s, train {run_s:.2f}s ({1e3 * run_s / steps:.2f} ms/step)", flush=True)
+    if params is None:
+      params = compiled(*call)[0]
+  t = results["training"]
+  ks = sorted(t, key=int)
+  if len(ks) > 1:
+    results["ratio_train_s"] = t[ks[-1]]["train_s"] / t[ks[0]]["train_s"]
+    results["target_met"] = results["ratio_train_s"] <= 2.0
+  obs = jnp.asarray(data.obs[: args.states])
+  wfn = jax.jit(jax.vmap(make_weights_fn(model, nz, graph.n_state), in_axes=(None, 0)))
+  t0 = time.perf_counter()
+  wfn_c = wfn.lower(params, obs).compile()
+  w_compile = time.perf_counter() - t0
+  w_s = timed(wfn_c, params, obs, reps=5)
+  results["state_weights"] = {"states": int(obs.shape[0]), "compile_s": w_compile, "call_s": w_s,
+                              "us_per_state": 1e6 * w_s / obs.shape[0], "ensemble_members": 1}
+  print(f"W(s) for {obs.shape[0]} states: {1e3 * w_s:.2f} ms per call ({1e6 * w_s / obs.shape[0]:.2f} us/state)")
+  kind = results["device_kind"].replace(" ", "_").lower()
+  path = io.write_json(args.out / f"ncm_speed_{kind}.json", results)
+  print(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
+
+
+if __name__ == "__main__":
+  main()
