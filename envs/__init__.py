@@ -59,5 +59,8 @@ register("causal_chain_nonlinear", _lazy("envs.causal_chain", "make_causal_chain
 register("hopper", _lazy("envs.locomotion", "make_hopper"))
 register("walker2d", _lazy("envs.locomotion", "make_walker2d"))
 register("humanoid", _lazy("envs.locomotion", "make_humanoid"))
+register("azureloong_forward", _lazy("envs.azureloong", "make_azureloong_forward"))
+register("azureloong_stepping", _lazy("envs.azureloong", "make_azureloong_stepping"))
+register("azureloong_team", _lazy("envs.azureloong", "make_azureloong_team"))
 
 __all__ = ["EnvSpec", "make", "names", "spec", "register", "reward_components", "REWARD_COMPONENTS", "ComponentEnv"]

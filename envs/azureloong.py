@@ -43,11 +43,15 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from mujoco import mjx
 
 with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
   warnings.simplefilter("ignore")
   from brax.envs.base import PipelineEnv, State
+  from brax.base import Motion, Transform
   from brax.io import mjcf as brax_mjcf
+  from brax.mjx import pipeline as brax_mjx_pipeline
+  from brax.mjx.base import State as MjxState
 
 from envs.base import REWARD_COMPONENTS
 from envs.spec import EnvSpec
@@ -59,7 +63,11 @@ LEG_JOINTS = tuple((f"J_{part}_{side}_{dof}", f"{side}_{label}") for side in ("l
     ("hip", "roll", "hip_roll"), ("hip", "yaw", "hip_yaw"), ("hip", "pitch", "hip_pitch"),
     ("knee", "pitch", "knee"), ("ankle", "pitch", "ankle_pitch"), ("ankle", "roll", "ankle_roll")))
 LEG_NAMES = tuple(n for _, n in LEG_JOINTS)
-# Default pose and PD gains of the gymloong AzureLoong config (SOURCE.md), per leg joint.
+# Default pose and PD gains of the gymloong AzureLoong config (SOURCE.md), per leg joint. The env
+# multiplies the gains by `kp_scale`/`kd_scale` (default 5): with the gymloong gains alone the
+# zero-action pose is not statically stable (the knees sag and the robot tips backwards within about
+# 2 s in every MuJoCo trial; 4x still loses 30% of 10 s trials, 5x holds them all). A policy balances
+# actively there; here the zero action has to stand.
 _DEFAULT = {"hip_pitch": 0.306, "knee": -0.670, "ankle_pitch": 0.371}
 DEFAULT_POSE = np.array([_DEFAULT.get(n[2:], 0.0) for n in LEG_NAMES])
 KP = np.array([300.0, 200.0, 200.0, 400.0, 120.0, 120.0] * 2)
@@ -93,8 +101,11 @@ class AzureLoongConfig:
   action_filter: float = 0.05  # exponential smoothing of targets, per millisecond (SOURCE: 0.05 per 1 ms step)
   physics_dt: float = 0.004
   n_substeps: int = 5  # physics steps per policy step: 0.004 x 5 = 20 ms (50 Hz)
+  kp_scale: float = 5.0  # x the gymloong Kp (see KP)
+  kd_scale: float = 5.0  # x the gymloong Kd
   gait_period: float = 0.8  # s
   episode_length: int = 1000
+  settle_s: float = 2.0  # resets start from the pose the zero action settles to after this long
   init_joint_noise: float = 0.05  # rad, uniform
   init_vel_noise: float = 0.05  # rad/s and m/s, uniform
   init_yaw_noise: float = 0.2  # rad, uniform
@@ -283,6 +294,14 @@ def _quat_rotate_inv(q: jax.Array, v: jax.Array) -> jax.Array:
   return v + w * t + jnp.cross(u, t)
 
 
+def _quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
+  """Hamilton product of quaternions [..., 4] (w, x, y, z)."""
+  aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
+  bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
+  return jnp.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                    aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
 # ----------------------------------------------------------------------------------------------
 # The env
 
@@ -301,14 +320,29 @@ class AzureLoongEnv(PipelineEnv):
     self.config = config
     self._n = config.num_robots
     self._lay = layout(model, self._n)
-    self._home = home_qpos(model, self._n)
+    self._dt = config.physics_dt * config.n_substeps
+    self._alpha = 1.0 - (1.0 - config.action_filter) ** (config.physics_dt / 0.001)
+    self._home = self._settle(home_qpos(model, self._n), config.settle_s)
     self._home_z = self._home[self._lay.base_qadr + 2]
     self._home_y = self._home[self._lay.base_qadr + 1]
-    self._alpha = 1.0 - (1.0 - config.action_filter) ** (config.physics_dt / 0.001)
     self._cmd_vx = config.command_vx if config.task == "forward" else 0.0
     self._nbody = model.nbody
-    self._dt = config.physics_dt * config.n_substeps
     self.spec = self._make_spec(name)
+
+  def _settle(self, qpos: np.ndarray, seconds: float) -> np.ndarray:
+    """The pose the zero action settles to from `qpos` after `seconds` (MuJoCo C, deterministic).
+
+    Resets start near this equilibrium (knees sagged under the PD, both feet flat), not at the
+    nominal joint angles, so an episode does not begin with a drop onto the floor.
+    """
+    steps = int(round(seconds / self._dt))
+    if steps == 0:
+      return qpos
+    qs, _ = mujoco_rollout(self, qpos, np.zeros(self.sys.nv), np.zeros((steps, self.action_size)))
+    settled = qs[-1].copy()
+    xy = self._lay.base_qadr[:, None] + np.arange(2)
+    settled[xy] = qpos[xy]
+    return settled
 
   # -- spec -------------------------------------------------------------------------------------
 
@@ -338,14 +372,15 @@ class AzureLoongEnv(PipelineEnv):
     qpos = jnp.asarray(self._home)
     qpos = qpos.at[lay.leg_qadr].add(jax.random.uniform(k_q, (n, 12), minval=-1, maxval=1) * cfg.init_joint_noise)
     yaw = jax.random.uniform(k_yaw, (n,), minval=-1, maxval=1) * cfg.init_yaw_noise
-    quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(n), jnp.zeros(n), jnp.sin(yaw / 2)], axis=-1)
-    qpos = qpos.at[lay.base_qadr[:, None] + jnp.arange(3, 7)].set(quat)
+    yaw_quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(n), jnp.zeros(n), jnp.sin(yaw / 2)], axis=-1)
+    quat_adr = lay.base_qadr[:, None] + jnp.arange(3, 7)
+    qpos = qpos.at[quat_adr].set(_quat_mul(yaw_quat, qpos[quat_adr]))
     qvel = jax.random.uniform(k_v, (self.sys.nv,), minval=-1, maxval=1) * cfg.init_vel_noise
-    pipeline_state = self.pipeline_init(qpos, qvel, ctrl=jnp.zeros(self.sys.nu))
     # The joint noise can lift or sink the feet: put the lowest foot corner of each robot on the floor.
-    lift = -jnp.min(self._foot_bottoms(pipeline_state), axis=-1)
+    kin = mjx.kinematics(self.sys, mjx.make_data(self.sys).replace(qpos=qpos))
+    lift = -jnp.min(self._foot_bottoms(kin), axis=-1)
     qpos = qpos.at[lay.base_qadr + 2].add(lift)
-    pipeline_state = self.pipeline_init(qpos, qvel, ctrl=jnp.zeros(self.sys.nu))
+    pipeline_state = self._kinematic_init(qpos, qvel)
 
     zeros = jnp.zeros((n, 12))
     frame = self._frame(pipeline_state, zeros)
@@ -362,6 +397,22 @@ class AzureLoongEnv(PipelineEnv):
     info[REWARD_COMPONENTS] = comps
     metrics = {k: jnp.zeros(()) for k in self.spec.reward_names}
     return State(pipeline_state, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+  def _kinematic_init(self, qpos: jax.Array, qvel: jax.Array):
+    """Brax's MJX `pipeline.init` without its `mjx.forward`: positions and velocities only.
+
+    `mjx.step` recomputes everything it uses from qpos/qvel/ctrl (the solver warm start is zero
+    either way), so the dynamics are unchanged; skipping collision and the constraint solve here
+    halves the compile time of `reset`. Contact and constraint fields of the reset state are empty.
+    """
+    data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel)
+    data = mjx.com_vel(self.sys, mjx.com_pos(self.sys, mjx.kinematics(self.sys, data)))
+    x = Transform(pos=data.xpos[1:], rot=data.xquat[1:])
+    cvel = Motion(vel=data.cvel[1:, 3:], ang=data.cvel[1:, :3])
+    offset = Transform.create(pos=data.xpos[1:] - data.subtree_com[self.sys.body_rootid[1:]])
+    args = dict(data.__dict__)
+    args["contact"] = brax_mjx_pipeline._reformat_contact(self.sys, data.contact)
+    return MjxState(q=data.qpos, qd=data.qvel, x=x, xd=offset.vmap().do(cvel), **args)
 
   def _sample_dr(self, rng: jax.Array) -> dict[str, jax.Array]:
     cfg, n = self.config, self._n
@@ -388,8 +439,8 @@ class AzureLoongEnv(PipelineEnv):
     action = jnp.clip(action, -1.0, 1.0).reshape(n, 12)
     target = jnp.asarray(DEFAULT_POSE) + cfg.action_scale * action
     sys = self._randomised_sys(info["dr"])
-    kp = jnp.asarray(KP) * info["dr"]["gain"]
-    kd = jnp.asarray(KD) * info["dr"]["gain"]
+    kp = jnp.asarray(KP * cfg.kp_scale) * info["dr"]["gain"]
+    kd = jnp.asarray(KD * cfg.kd_scale) * info["dr"]["gain"]
     limit = jnp.asarray(lay.torque_limit)
 
     ps = state.pipeline_state
@@ -401,7 +452,7 @@ class AzureLoongEnv(PipelineEnv):
       push = push * ((info["step"] + 1) % every == 0)
       ps = ps.replace(qvel=ps.qvel.at[lay.base_dadr[:, None] + jnp.arange(2)].add(push))
 
-    x_before = ps.qpos[lay.base_qadr]
+    x_before = ps.qpos[lay.base_qadr]  # base x of each robot
 
     def substep(carry, _):
       ps, filt, energy = carry
@@ -465,7 +516,7 @@ class AzureLoongEnv(PipelineEnv):
     cfg, lay = self.config, self._lay
     pos = ps.qpos[lay.base_qadr[:, None] + jnp.arange(3)]
     vel = ps.qvel[lay.base_dadr[:, None] + jnp.arange(3)]
-    dx = pos[:, 0] - x_before[:, 0]
+    dx = pos[:, 0] - x_before
     progress = dx if cfg.task == "forward" else -jnp.abs(dx)
     _, _, gravity = self._base(ps)
     contact = self._foot_bottoms(ps) < 0.01
@@ -513,7 +564,8 @@ def mujoco_rollout(env: AzureLoongEnv, qpos: np.ndarray, qvel: np.ndarray, actio
     tgt = DEFAULT_POSE + cfg.action_scale * np.clip(a, -1, 1).reshape(env._n, 12)
     for _ in range(cfg.n_substeps):
       filt = filt + env._alpha * (tgt - filt)
-      tau = np.clip(KP * (filt - data.qpos[lay.leg_qadr]) - KD * data.qvel[lay.leg_dadr], -lay.torque_limit, lay.torque_limit)
+      tau = np.clip(KP * cfg.kp_scale * (filt - data.qpos[lay.leg_qadr]) - KD * cfg.kd_scale * data.qvel[lay.leg_dadr],
+                    -lay.torque_limit, lay.torque_limit)
       data.ctrl[lay.leg_ctrl] = tau
       mujoco.mj_step(model, data)
     qs.append(data.qpos.copy())

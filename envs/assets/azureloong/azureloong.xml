@@ -7,7 +7,7 @@
 -->
 <mujoco model="azureloong">
   <compiler angle="radian" autolimits="true" />
-  <option timestep="0.004" iterations="2" ls_iterations="4" solver="Newton" cone="pyramidal" jacobian="dense" gravity="0 0 -9.81">
+  <option timestep="0.004" iterations="4" ls_iterations="6" solver="Newton" cone="pyramidal" jacobian="dense" gravity="0 0 -9.81">
     <flag eulerdamp="disable" />
   </option>
   <default>
@@ -17,7 +17,7 @@
       <geom group="1" material="limb" />
     </default>
     <default class="foot">
-      <geom type="box" group="0" condim="3" friction="1 0.02 0.01" material="foot" />
+      <geom type="box" group="1" material="foot" />
     </default>
   </default>
   <asset>
@@ -143,6 +143,10 @@
                         <inertial pos="0.041078 -8.9152e-08 -0.043909" quat="0 0.735951 0 0.677035" mass="0.75229" diaginertia="0.00365937 0.0036465 0.000416828" />
                         <joint name="J_ankle_r_roll" pos="0 0 0" axis="1 0 0" limited="true" range="-0.43633 0.43633" armature="0.013173" />
                         <geom name="r_foot" class="foot" pos="0.04750461363863139 8.266688098764184e-05 -0.02654531035541249" size="0.1225  0.0400  0.0435 " />
+                        <geom name="r_sole0" type="sphere" size="0.01" pos="0.160005 0.0300827 -0.0600453" group="3" rgba="0.2 0.2 0.2 1" />
+                        <geom name="r_sole1" type="sphere" size="0.01" pos="0.160005 -0.0299173 -0.0600453" group="3" rgba="0.2 0.2 0.2 1" />
+                        <geom name="r_sole2" type="sphere" size="0.01" pos="-0.0649954 0.0300827 -0.0600453" group="3" rgba="0.2 0.2 0.2 1" />
+                        <geom name="r_sole3" type="sphere" size="0.01" pos="-0.0649954 -0.0299173 -0.0600453" group="3" rgba="0.2 0.2 0.2 1" />
                       </body>
                     </body>
                     <geom type="capsule" fromto="0 0 0 0 0 -0.387" size="0.05" class="visual" />
@@ -172,6 +176,10 @@
                         <inertial pos="0.041077 -2.9318e-08 -0.043909" quat="0 0.735951 0 0.677035" mass="0.752288" diaginertia="0.00365937 0.0036465 0.000416828" />
                         <joint name="J_ankle_l_roll" pos="0 0 0" axis="1 0 0" limited="true" range="-0.43633 0.43633" armature="0.013173" />
                         <geom name="l_foot" class="foot" pos="0.04749999940395355 0.0012208642475975968 -0.02722398766749333" size="0.1225 0.0402  0.0442 " />
+                        <geom name="l_sole0" type="sphere" size="0.01" pos="0.16 0.0314209 -0.061424" group="3" rgba="0.2 0.2 0.2 1" />
+                        <geom name="l_sole1" type="sphere" size="0.01" pos="0.16 -0.0289791 -0.061424" group="3" rgba="0.2 0.2 0.2 1" />
+                        <geom name="l_sole2" type="sphere" size="0.01" pos="-0.065 0.0314209 -0.061424" group="3" rgba="0.2 0.2 0.2 1" />
+                        <geom name="l_sole3" type="sphere" size="0.01" pos="-0.065 -0.0289791 -0.061424" group="3" rgba="0.2 0.2 0.2 1" />
                       </body>
                     </body>
                     <geom type="capsule" fromto="0 0 0 0 0 -0.387" size="0.05" class="visual" />
@@ -197,8 +205,14 @@
     <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" />
   </visual>
   <contact>
-    <pair name="floor_l_foot" geom1="floor" geom2="l_foot" condim="3" friction="1 1 0.005 0.0001 0.0001" />
-    <pair name="floor_r_foot" geom1="floor" geom2="r_foot" condim="3" friction="1 1 0.005 0.0001 0.0001" />
+    <pair name="floor_l_sole0" geom1="floor" geom2="l_sole0" condim="3" friction="1 1 0.005 0.0001 0.0001" />
+    <pair name="floor_l_sole1" geom1="floor" geom2="l_sole1" condim="3" friction="1 1 0.005 0.0001 0.0001" />
+    <pair name="floor_l_sole2" geom1="floor" geom2="l_sole2" condim="3" friction="1 1 0.005 0.0001 0.0001" />
+    <pair name="floor_l_sole3" geom1="floor" geom2="l_sole3" condim="3" friction="1 1 0.005 0.0001 0.0001" />
+    <pair name="floor_r_sole0" geom1="floor" geom2="r_sole0" condim="3" friction="1 1 0.005 0.0001 0.0001" />
+    <pair name="floor_r_sole1" geom1="floor" geom2="r_sole1" condim="3" friction="1 1 0.005 0.0001 0.0001" />
+    <pair name="floor_r_sole2" geom1="floor" geom2="r_sole2" condim="3" friction="1 1 0.005 0.0001 0.0001" />
+    <pair name="floor_r_sole3" geom1="floor" geom2="r_sole3" condim="3" friction="1 1 0.005 0.0001 0.0001" />
   </contact>
   <actuator>
     <motor name="M_hip_l_roll" joint="J_hip_l_roll" gear="1" ctrlrange="-320 320" />

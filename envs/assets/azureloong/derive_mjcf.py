@@ -3,8 +3,8 @@
   python envs/assets/azureloong/derive_mjcf.py --source PATH/TO/AzureLoong.xml
 
 What it changes and why is listed in CHANGES.md: meshes are replaced by primitive visual geoms (the
-STL files are not redistributed), only the two foot boxes collide (with the floor, through explicit
-pairs), the options are tuned for MJX, and the leg motors become direct-torque motors with the
+STL files are not redistributed), only the feet collide (4 sole spheres each, with the floor,
+through explicit pairs), the options are tuned for MJX, and the leg motors become direct-torque motors with the
 effort limits of the upstream gear x ctrl ranges. Body tree, joint axes, ranges and inertials are
 copied unchanged.
 """
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+_SOLE_R = 0.01  # radius of the sole contact spheres (m)
 LEG_JOINTS = tuple(f"J_{part}_{side}_{dof}" for side in ("l", "r") for part, dof in (
     ("hip", "roll"), ("hip", "yaw"), ("hip", "pitch"), ("knee", "pitch"), ("ankle", "pitch"), ("ankle", "roll")))
 
@@ -89,7 +90,7 @@ def derive(source: Path) -> str:
     for el in root.findall(tag):
       root.remove(el)
   opt = root.find("option")
-  opt.attrib = {"timestep": "0.004", "iterations": "2", "ls_iterations": "4", "solver": "Newton",
+  opt.attrib = {"timestep": "0.004", "iterations": "4", "ls_iterations": "6", "solver": "Newton",
                 "cone": "pyramidal", "jacobian": "dense", "gravity": "0 0 -9.81"}
   for el in list(opt):
     opt.remove(el)
@@ -101,7 +102,7 @@ def derive(source: Path) -> str:
   vis = ET.SubElement(default, "default", {"class": "visual"})
   ET.SubElement(vis, "geom", {"group": "1", "material": "limb"})
   foot = ET.SubElement(default, "default", {"class": "foot"})
-  ET.SubElement(foot, "geom", {"type": "box", "group": "0", "condim": "3", "friction": "1 0.02 0.01", "material": "foot"})
+  ET.SubElement(foot, "geom", {"type": "box", "group": "1", "material": "foot"})  # visual; the sole spheres collide
   asset = ET.Element("asset")
   ET.SubElement(asset, "texture", {"name": "grid", "type": "2d", "builtin": "checker", "rgb1": "0.22 0.25 0.3",
                                    "rgb2": "0.32 0.35 0.4", "width": "512", "height": "512"})
@@ -136,17 +137,26 @@ def derive(source: Path) -> str:
     if j is not None and j.get("name") in LEG_JOINTS:
       j.set("armature", f"{float(j.get('armature')) * gear[j.get('name')] ** 2:.5g}")
     for g in body.findall("geom"):
-      if g.get("type") == "box" and g.get("class") is None:  # the foot collision box
+      if g.get("type") == "box" and g.get("class") is None:  # the upstream foot collision box
         side = "l" if "_l_" in body.get("name") else "r"
         g.attrib = {"name": f"{side}_foot", "class": "foot", "pos": g.get("pos"), "size": g.get("size")}
+        # Collide through 4 spheres in the sole's corners instead of the box: MJX's plane-box collider
+        # keeps only the corners within 1 mm of the deepest one, so a slightly tilted box foot rocks on
+        # an edge in MJX but not in MuJoCo C; sphere-plane contacts are the same in both.
+        pos, size = _floats(g.get("pos")), _floats(g.get("size"))
+        for k, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
+          c = pos + np.array([sx * (size[0] - _SOLE_R), sy * (size[1] - _SOLE_R), -size[2] + _SOLE_R])
+          ET.SubElement(body, "geom", {"name": f"{side}_sole{k}", "type": "sphere", "size": f"{_SOLE_R:g}",
+                                       "pos": _fmt(c), "group": "3", "rgba": "0.2 0.2 0.2 1"})
     for s in body.findall("site"):
       if s.get("name") != "imu":
         body.remove(s)
 
   contact = ET.SubElement(root, "contact")
   for side in ("l", "r"):
-    ET.SubElement(contact, "pair", {"name": f"floor_{side}_foot", "geom1": "floor", "geom2": f"{side}_foot", "condim": "3",
-                                    "friction": "1 1 0.005 0.0001 0.0001"})
+    for k in range(4):
+      ET.SubElement(contact, "pair", {"name": f"floor_{side}_sole{k}", "geom1": "floor", "geom2": f"{side}_sole{k}",
+                                      "condim": "3", "friction": "1 1 0.005 0.0001 0.0001"})
   act = ET.SubElement(root, "actuator")
   for jn in LEG_JOINTS:
     ET.SubElement(act, "motor", {"name": jn.replace("J_", "M_"), "joint": jn, "gear": "1",
