@@ -22,8 +22,9 @@ Tests (`DiscoverConfig.test`):
   eig(Sigma_x|Z) x eig(Sigma_y|Z), exact when the residuals are independent) is approximated by a
   gamma with the same mean and variance (RCIT's Satterthwaite-Welch option; needs only traces, so it
   vectorises). Reduction, documented: the conditioning set of output i is not all other inputs but
-  its candidate parents, the (at most `max_condition`) inputs marginally dependent on y_i at
-  `screen_alpha`, ranked by the marginal statistic; conditioning features are additive (one block
+  its candidate parents, the (at most `max_condition`) inputs dependent on y_i at `screen_alpha`
+  either marginally (rff) or linearly given all inputs (fisherz), ranked by the larger of the two
+  scores; conditioning features are additive (one block
   per variable), which is exact for additive structural equations and removes no interaction
   between conditioning variables. Leaving x_j out of its own conditioning set costs one small
   partitioned inverse per pair, not one regression per pair.
@@ -88,11 +89,10 @@ class DiscoverConfig:
     num_features: rff: random Fourier features per variable in the test (plus the variable itself).
     num_condition_features: rff: random Fourier features per conditioning variable (>= num_features;
       the test features are the first `num_features` of them).
-    max_condition: rff: at most this many candidate parents per output are conditioned on; inputs
-      marginally dependent on the output but ranked below that are left untested (p = 1, counted in
-      meta["untested_pairs"]).
-    screen_alpha: rff: significance level of the marginal screen that picks the candidate parents
-      (looser than alpha so weak parents still enter the conditioning set).
+    max_condition: rff: at most this many candidate parents per output are conditioned on; screened
+      inputs ranked below that are left untested (p = 1, counted in meta["untested_pairs"]).
+    screen_alpha: rff: significance level of the screen (marginal rff or fisherz) that picks the
+      candidate parents (looser than alpha so weak parents still enter the conditioning set).
     ridge: rff: ridge added to the feature covariance (features have unit scale) before residualising.
     bandwidth_pairs: rff: random row pairs of the median heuristic for each variable's kernel width.
     chunk_size: rff: rows per chunk when accumulating the feature Gram matrix (bounds memory).
@@ -109,7 +109,7 @@ class DiscoverConfig:
   max_prune_iters: int = 20
   num_features: int = 5
   num_condition_features: int = 10
-  max_condition: int = 16
+  max_condition: int = 24
   screen_alpha: float = 0.1
   ridge: float = 1e-3
   bandwidth_pairs: int = 5000
@@ -363,18 +363,26 @@ def _rff_grams(key: jax.Array, xs: jax.Array, ys: jax.Array, config: DiscoverCon
   return _feature_grams(xs_c, ys_c, fx, px, fy, py, weight)
 
 
-def _rff_core(xs, ys, key, config: DiscoverConfig) -> dict[str, np.ndarray]:
-  """The rff test on clean standardised data: p-value, score [p, q] and bookkeeping."""
+def _rff_core(xs, ys, key, config: DiscoverConfig, linear: tuple[np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
+  """The rff test on clean standardised data: p-value, score [p, q] and bookkeeping.
+
+  `linear` = (p-value, |partial correlation|) of fisherz given all inputs: an input enters the
+  screen if it is marginally (rff) or linearly-partially dependent on the output at screen_alpha,
+  and candidates are ranked by the larger of the two scores (the partial correlation keeps direct
+  drivers, such as an actuator's torque, ahead of inputs that are merely correlated with the output
+  through redundant observations).
+  """
   (n, p), q = xs.shape, ys.shape[1]
   fc, ft = config.num_condition_features + 1, config.num_features + 1
   g_in, g_io, g_oo = _rff_grams(key, xs, ys, config)
   mp, ms = _rff_marginal(g_in, g_io, g_oo, float(n), fc=fc, ft=ft)
   mp, ms = np.asarray(mp), np.asarray(ms)
+  lp, lr = linear
   k = min(config.max_condition, p)
-  rank = np.where(mp < config.screen_alpha, ms, -1.0)
+  screened = (mp < config.screen_alpha) | (lp < config.screen_alpha)
+  rank = np.where(screened, np.maximum(ms, lr), -1.0)
   cand = np.argsort(-rank, axis=0, kind="stable")[:k].T  # [q, K]
   cmask = np.take_along_axis(rank.T, cand, axis=1) >= 0.0
-  screened = mp < config.screen_alpha
   untested = screened.copy()
   untested[cand[cmask], np.nonzero(cmask)[0]] = False
   pval = np.where(screened, 1.0, mp)
@@ -399,9 +407,11 @@ def rff_all_pairs(inputs: np.ndarray, outputs: np.ndarray, key: jax.Array,
   """(p-value, score), both [n_inputs, n_outputs], of the rff test on clean data (no checks)."""
   with jax.enable_x64(True):
     z = jnp.asarray(np.concatenate([inputs, outputs], axis=1), jnp.float64)
-    mean, sd, _ = _moments(z)
+    mean, sd, corr = _moments(z)
+    p = inputs.shape[1]
+    r, lin_p, _ = _fisherz_all(corr[:p, :p], corr[:p, p:], jnp.diagonal(corr)[p:], float(z.shape[0]))
     zs = (z - mean) / jnp.where(sd > 0, sd, 1.0)
-    out = _rff_core(zs[:, : inputs.shape[1]], zs[:, inputs.shape[1]:], key, config)
+    out = _rff_core(zs[:, :p], zs[:, p:], key, config, (np.asarray(lin_p), np.abs(np.asarray(r))))
   return out["pvalue"], out["score"]
 
 
@@ -477,10 +487,11 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
         rss = np.asarray(rss)
         extra["prune_rounds"] = rounds
       else:
-        _, _, rss = _fisherz_all(sxx, sxy, syy, float(n))  # only to flag deterministic outputs
+        r, lin_p, rss = _fisherz_all(sxx, sxy, syy, float(n))  # screen + deterministic-output flags
         rss = np.asarray(rss)
         zs = (z - mean) / jnp.where(sd > 0, sd, 1.0)
-        out = _rff_core(zs[:, cols_in], zs[:, cols_out], jax.random.PRNGKey(config.seed), config)
+        out = _rff_core(zs[:, cols_in], zs[:, cols_out], jax.random.PRNGKey(config.seed), config,
+                        (np.asarray(lin_p), np.abs(np.asarray(r))))
         sub_p, sub_s = out["pvalue"], out["score"]
         extra.update(untested_pairs=int(out["untested"].sum()), prune_rounds=out["rounds"],
                      max_candidates=int(out["candidates_per_output"].max(initial=0)))
