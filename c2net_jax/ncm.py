@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 import os
 import time
@@ -634,7 +633,3 @@ def fit_ncm(data: Transitions, graph: CausalGraph, config: NCMConfig = NCMConfig
   """Fits an ensemble of `seeds` NCMs (vmapped, one jitted call) on `data` through `graph`."""
   return fit_ncm_sweep(data, graph, config, seeds=seeds, progress_fn=progress_fn)[0]
 
-
-def describe_weights(fitted: FittedNCM) -> str:
-  """A one-line-per-action text view of `precomputed_weights`."""
-  return "\n".join(f"{a}: " + json.dumps({r: round(v, 4) for r, v in row.items()}) for a, row in fitted.weights_dict().items())

@@ -114,5 +114,10 @@ def verdict(block: dict[str, Any]) -> str:
     word = "beats"
   else:
     word = "does not beat"
-  return (f"{block['env']}: GNN-NCM {word} the best baseline ({best['model']}): nRMSE {g['nrmse_all']:.4f} with "
+  line = (f"{block['env']}: GNN-NCM {word} the best baseline ({best['model']}) on nRMSE: {g['nrmse_all']:.4f} with "
           f"{g['edges']} edges vs {best['nrmse_all']:.4f} with {best['edges']} edges.")
+  if g["edges"] == block["graph_edges"]:
+    line += " GNN-NCM kept every discovered edge, so its row equals the full graph's: it wins by pruning nothing."
+  elif g["edges"] > best["edges"] and diff < 0:
+    line += " It keeps more edges than that baseline, so part of the gap is the larger parent sets."
+  return line

@@ -63,7 +63,14 @@ def main() -> None:
   ap.add_argument("--epochs", type=int, default=15)
   ap.add_argument("--seeds", type=int, default=1)
   ap.add_argument("--out", type=Path, default=ROOT / "experiments" / "results")
+  ap.add_argument("--render-only", action="store_true", help="Rewrite table1.md from the existing table1.json.")
   args = ap.parse_args()
+  if args.render_only:
+    result = io.read_json(args.out / "table1.json")
+    result["command"] = _command(result["command"].split()[2:])
+    io.write_json(args.out / "table1.json", result)
+    io.write_text(args.out / "table1.md", render_markdown(result))
+    return
   configs = {m: NCMConfig(model=m, hidden=args.hidden, epochs=args.epochs, seed=0) for m in MODELS}
   blocks, lines = [], []
   for name in args.envs.split(","):
@@ -84,22 +91,48 @@ def main() -> None:
     print(block_markdown(block), flush=True)
   result = {"blocks": blocks, "verdicts": lines, "jax": jax.__version__, "device": jax.devices()[0].device_kind,
             "configs": {k: c.to_dict() for k, c in configs.items()}, "seeds": args.seeds,
-            "command": "python experiments/table1.py " + " ".join(sys.argv[1:])}
+            "command": _command(sys.argv[1:])}
   io.write_json(args.out / "table1.json", result)
+  io.write_text(args.out / "table1.md", render_markdown(result))
+  print(render_markdown(result))
+
+
+def render_markdown(result: dict) -> str:
+  """table1.md from table1.json's content (verdicts recomputed from the rows)."""
+  gnn = result["configs"]["gnn"]
   md = ["# Table 1: world-model quality of each NCM's significant edges", "",
         "Edges with per-output normalised weight > 0.1 are kept; each next-state variable and reward is",
         "regressed (OLS) on its kept parents on the training split; the numbers are held-out RMSE divided",
-        "by the output's training std (nRMSE; lower is better). `graph` and `no edges` are reference rows.",
-        f"Models: hidden {args.hidden}, {args.epochs} epochs, {args.seeds} seed(s), lambda_sparse "
-        f"{configs['gnn'].lambda_sparse}; device {result['device']}, jax {jax.__version__}.", ""]
-  for b in blocks:
+        "by the output's training std (nRMSE; lower is better). `graph` and `no edges` are reference rows;",
+        "the last column is each NCM's own validation MSE of the standardised Monte Carlo return.",
+        f"Models: hidden {gnn['hidden']}, {gnn['epochs']} epochs, {result['seeds']} seed(s), lambda_sparse "
+        f"{gnn['lambda_sparse']}; device {result['device']}, jax {result['jax']}. Command: `{result['command']}`.", ""]
+  for b in result["blocks"]:
     md.append(block_markdown(b))
     if "spearman_vs_true_influence" in b:
-      md.append("Spearman of sum_k W[:, k] with the true immediate influence: " +
+      md.append("Spearman of sum_k W[:, k] with the true immediate influence (true_action_influence): " +
                 ", ".join(f"{k} {v:.3f}" for k, v in b["spearman_vs_true_influence"].items()) + "\n")
-  md += ["## Verdict", ""] + [f"- {l}" for l in lines] + [""]
-  io.write_text(args.out / "table1.md", "\n".join(md))
-  print("\n".join(md))
+  md += ["## Verdict", ""] + [f"- {verdict(b)}" for b in result["blocks"]]
+  for b in result["blocks"]:
+    models = sorted((r for r in b["rows"] if "final_val_mse" in r), key=lambda r: r["final_val_mse"])
+    md.append(f"- {b['env']}: return prediction (validation MSE, standardised): " +
+              ", ".join(f"{r['model']} {r['final_val_mse']:.3f}" for r in models) + f" (best: {models[0]['model']}).")
+  md += ["", "At the 0.1 cut the GNN-NCM prunes least (its edge weights are the most uniform), so its edge-based",
+         "RMSE is close to the full graph's; an equal-edge-count comparison is not part of this table.", ""]
+  return "\n".join(md)
+
+
+def _command(argv: list[str]) -> str:
+  """The command line, with the (machine-specific) cache directory left out."""
+  out, skip = [], False
+  for a in argv:
+    if skip:
+      out.append("DIR")
+      skip = False
+      continue
+    skip = a == "--cache-dir"
+    out.append(a.split("=")[0] + "=DIR" if a.startswith("--cache-dir=") else a)
+  return " ".join(["python experiments/table1.py"] + out)
 
 
 if __name__ == "__main__":
