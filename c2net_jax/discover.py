@@ -568,14 +568,15 @@ def draw_graph(graph: CausalGraph, path_png: str | Path, max_edges: int = 150, t
   meta = graph.meta
   ax.set_title(title or f"{meta.get('env', 'causal graph')}: {meta.get('test', '')} "
                f"(alpha={meta.get('alpha', '')}, threshold={meta.get('threshold', '')}), {shown}", fontsize=10, pad=18)
-  ax.text(0.3, 1.02, "inputs  s_t, a_t", ha="center", fontsize=9, transform=ax.transAxes)
-  ax.text(0.7, 1.02, "outputs  s_t+1, r_t", ha="center", fontsize=9, transform=ax.transAxes)
+  for x, label in ((0.3, "inputs  s_t, a_t"), (0.7, "outputs  s_t+1, r_t")):
+    ax.annotate(label, xy=(x, 1.0), xycoords="axes fraction", xytext=(0, 6), textcoords="offset points",
+                ha="center", fontsize=9)
   ax.set_xlim(0, 1)
   ax.set_ylim(-0.02, 1.02)
   ax.axis("off")
   if not edges:
     ax.text(0.5, 0.5, "no edges kept", ha="center", va="center")
   buf = _io.BytesIO()
-  fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+  fig.savefig(buf, format="png", dpi=min(110, 2400 / fig.get_figheight()), bbox_inches="tight")
   plt.close(fig)
   return io.atomic_write_bytes(path_png, buf.getvalue())

@@ -11,7 +11,7 @@ next velocity, plus the plausibility checks below (computed, not assumed):
 * each action `<joint>_torque` drives `next_<joint>_vel`.
 
   python experiments/discover_envs.py [--envs hopper walker2d humanoid] [--tests fisherz rff]
-      [--policy hopper=runs/hopper_ppo] [--transitions 20000]
+      [--policy hopper=runs/hopper_ppo] [--transitions 20000] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import envs  # noqa: E402
 from c2net_jax import io  # noqa: E402
 from c2net_jax.cli.common import setup_jax  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
+from c2net_jax.data import Transitions  # noqa: E402
 from c2net_jax.discover import DiscoverConfig, discover_graph, draw_graph  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
 
@@ -52,8 +53,10 @@ def checks(graph: CausalGraph, env_name: str) -> list[tuple[str, bool, str]]:
     parents = _ranked_parents(graph, "forward")
     names = [p for p, _, _ in parents]
     rank = names.index(vel) + 1 if vel in names else None
+    j, i = graph.input_names.index(vel), graph.output_names.index("forward")
     out.append((f"forward <- {vel}", rank is not None,
-                f"rank {rank} of {len(names)} parents" if rank else f"not a parent ({len(names)} parents)"))
+                f"rank {rank} of {len(names)} parents" if rank else
+                f"not kept: p = {graph.pvalue[j, i]:.2g}, score = {graph.score[j, i]:.3f} ({len(names)} parents)"))
   hits = []
   for a in graph.action_names:
     target = f"next_{a.removesuffix('_torque')}_vel"
@@ -102,15 +105,23 @@ def summary_markdown(env_name: str, graphs: dict[str, CausalGraph], policy_desc:
 
 
 def run_env(env_name: str, tests: list[str], policy_dir: str | None, transitions: int, alpha: float,
-            threshold: float, out_root: Path, seed: int) -> dict:
+            threshold: float, out_root: Path, seed: int, cache: Path | None = None) -> dict:
   env = envs.make(env_name)
   policy, policy_desc = make_policy(env, policy_dir)
+  cached = cache / f"{env_name}_{transitions}_{seed}_{Path(policy_dir).name if policy_dir else 'random'}.npz" \
+      if cache else None
   t0 = time.perf_counter()
-  data = collect_transitions(env, policy, CollectConfig(num_transitions=transitions, num_envs=64, seed=seed),
-                             meta={"policy": policy_desc})
+  if cached is not None and cached.exists():
+    data = Transitions.load(cached)
+    print(f"{env_name}: loaded {len(data)} transitions from {cached}", flush=True)
+  else:
+    data = collect_transitions(env, policy, CollectConfig(num_transitions=transitions, num_envs=64, seed=seed),
+                               meta={"policy": policy_desc})
+    print(f"{env_name}: collected {len(data)} transitions in {time.perf_counter() - t0:.0f} s "
+          f"(compile {data.meta['compile_s']:.0f} s), policy {policy_desc}", flush=True)
+    if cached is not None:
+      data.save(cached)
   collect_s = time.perf_counter() - t0
-  print(f"{env_name}: collected {len(data)} transitions in {collect_s:.0f} s "
-        f"(compile {data.meta['compile_s']:.0f} s), policy {policy_desc}", flush=True)
   out = out_root / env_name
   graphs = {}
   for k, test in enumerate(tests):
@@ -138,6 +149,8 @@ def main(argv=None) -> None:
   ap.add_argument("--threshold", type=float, default=0.1)
   ap.add_argument("--seed", type=int, default=0)
   ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "graphs")
+  ap.add_argument("--cache", type=Path, default=None,
+                  help="keep collected transitions here (outside the repo) and reuse them on reruns")
   args = ap.parse_args(argv)
   policies = dict(p.split("=", 1) for p in args.policy)
   unknown = sorted(set(policies) - set(args.envs))
@@ -146,7 +159,7 @@ def main(argv=None) -> None:
   setup_jax()
   for env_name in args.envs:
     run_env(env_name, args.tests, policies.get(env_name), args.transitions, args.alpha, args.threshold,
-            args.out, args.seed)
+            args.out, args.seed, args.cache)
 
 
 if __name__ == "__main__":
