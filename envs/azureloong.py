@@ -444,6 +444,15 @@ class AzureLoongEnv(PipelineEnv):
     limit = jnp.asarray(lay.torque_limit)
 
     ps = state.pipeline_state
+    # A state at time 0 has just been reset, possibly by Brax's AutoResetWrapper, which restores only
+    # pipeline_state and obs: restart the episode's own memory (filter, last action, history, clock).
+    fresh = ps.time == 0
+    zeros = jnp.zeros((n, 12))
+    frame0 = self._frame(ps, zeros)
+    info["target"] = jnp.where(fresh, jnp.asarray(np.broadcast_to(DEFAULT_POSE, (n, 12))), info["target"])
+    info["last_action"] = jnp.where(fresh, zeros, info["last_action"])
+    info["history"] = jnp.where(fresh, jnp.repeat(frame0[:, None], NUM_HISTORY, axis=1), info["history"])
+    info["step"] = jnp.where(fresh, 0, info["step"])
     rng = info["rng"]
     if cfg.push_interval_s > 0:
       rng, k_push = jax.random.split(rng)
@@ -545,6 +554,17 @@ def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
 
 # ----------------------------------------------------------------------------------------------
 # A MuJoCo C reference of the same controller (for the MJX-vs-C check and for rendering)
+
+
+def fallen(env: AzureLoongEnv, qpos: np.ndarray) -> bool:
+  """The env's termination test on a host-side qpos: any robot tilted past max_tilt or too low."""
+  lay, cfg = env._lay, env.config
+  for adr in lay.base_qadr:
+    w, x, y, z = qpos[adr + 3: adr + 7]
+    g_x, g_y = 2 * (w * y - x * z), -2 * (w * x + y * z)  # projected gravity (of -z) in the base frame
+    if max(abs(g_x), abs(g_y)) > cfg.max_tilt or qpos[adr + 2] < cfg.min_base_height or not np.isfinite(qpos).all():
+      return True
+  return False
 
 
 def mujoco_rollout(env: AzureLoongEnv, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray,

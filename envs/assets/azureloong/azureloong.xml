@@ -195,7 +195,7 @@
           <geom type="capsule" fromto="0 0 0.05 0 0 -0.06" size="0.07" material="body" class="visual" />
         </body>
       </body>
-      <camera name="track" mode="trackcom" pos="0.6 -3.2 0.2" xyaxes="1 0.19 0 0 0 1" />
+      <camera name="track" mode="trackcom" pos="2.3 -2.3 -0.25" xyaxes="0.707 0.707 0 -0.03 0.03 1" />
       <geom type="box" pos="-0.01 0 0.25" size="0.09 0.13 0.16" material="body" class="visual" />
       <geom type="capsule" fromto="0 -0.16 0.39 0 0.16 0.39" size="0.05" material="body" class="visual" />
     </body>

@@ -130,7 +130,7 @@ def derive(source: Path) -> str:
   base = world.find("body")
   base.set("pos", "0 0 1.1")
   base.find("freejoint").set("name", "float_base")
-  ET.SubElement(base, "camera", {"name": "track", "mode": "trackcom", "pos": "0.6 -3.2 0.2", "xyaxes": "1 0.19 0 0 0 1"})
+  ET.SubElement(base, "camera", {"name": "track", "mode": "trackcom", "pos": "2.3 -2.3 -0.25", "xyaxes": "0.707 0.707 0 -0.03 0.03 1"})
   for body in base.iter("body"):
     _decorate(body)
     j = body.find("joint")
