@@ -411,7 +411,8 @@ class AzureLoongEnv(PipelineEnv):
     cvel = Motion(vel=data.cvel[1:, 3:], ang=data.cvel[1:, :3])
     offset = Transform.create(pos=data.xpos[1:] - data.subtree_com[self.sys.body_rootid[1:]])
     args = dict(data.__dict__)
-    args["contact"] = brax_mjx_pipeline._reformat_contact(self.sys, data.contact)
+    contact = data._impl.contact if hasattr(data, "_impl") else data.contact
+    args["contact"] = brax_mjx_pipeline._reformat_contact(self.sys, contact)
     return MjxState(q=data.qpos, qd=data.qvel, x=x, xd=offset.vmap().do(cvel), **args)
 
   def _sample_dr(self, rng: jax.Array) -> dict[str, jax.Array]:

@@ -12,7 +12,7 @@
   </option>
   <default>
     <joint damping="0.1" frictionloss="2" armature="0.01" />
-    <geom contype="0" conaffinity="0" density="0" rgba="0.784 0.784 0.784 1" />
+    <geom contype="0" conaffinity="0" density="0" />
     <default class="visual">
       <geom group="1" material="limb" />
     </default>

@@ -98,7 +98,7 @@ def derive(source: Path) -> str:
 
   default = ET.Element("default")
   ET.SubElement(default, "joint", {"damping": "0.1", "frictionloss": "2", "armature": "0.01"})
-  ET.SubElement(default, "geom", {"contype": "0", "conaffinity": "0", "density": "0", "rgba": "0.784 0.784 0.784 1"})
+  ET.SubElement(default, "geom", {"contype": "0", "conaffinity": "0", "density": "0"})
   vis = ET.SubElement(default, "default", {"class": "visual"})
   ET.SubElement(vis, "geom", {"group": "1", "material": "limb"})
   foot = ET.SubElement(default, "default", {"class": "foot"})
