@@ -87,10 +87,11 @@ REWARD_NAMES = ("forward_distance", "velocity_tracking", "energy", "healthy", "o
 class AzureLoongConfig:
   """Construction options (every field can be overridden through `envs.make(name, **overrides)`).
 
-  Domain randomisation is off by default; a range of None disables that term. Ranges are sampled
-  uniformly per env at reset: friction scales the foot-floor friction, mass scales every link's
-  mass and inertia, gain scales Kp and Kd per joint; pushes add a random horizontal base velocity
-  of up to `push_velocity` m/s every `push_interval_s` seconds.
+  Domain randomisation is off by default; a range of None disables that term. Scales are drawn
+  uniformly from the ranges at reset, per env: one factor on the sliding friction of all foot-floor
+  pairs, one per link on its mass and inertia, one per leg joint on its Kp and Kd. Pushes add a
+  random horizontal base velocity of up to `push_velocity` m/s every `push_interval_s` seconds.
+  Under Brax's auto-reset the scales drawn at the first reset are kept for the env's lifetime.
   """
 
   task: str = "forward"  # "forward" or "stepping"
@@ -419,14 +420,14 @@ class AzureLoongEnv(PipelineEnv):
     cfg, n = self.config, self._n
     k_f, k_m, k_g = jax.random.split(rng, 3)
     u = lambda k, r, shape: jax.random.uniform(k, shape, minval=r[0], maxval=r[1]) if r is not None else jnp.ones(shape)
-    return {"friction": u(k_f, cfg.friction_range, (self.sys.npair,)),
+    return {"friction": u(k_f, cfg.friction_range, ()),
             "mass": u(k_m, cfg.mass_range, (self._nbody,)),
             "gain": u(k_g, cfg.gain_range, (n, 12))}
 
   def _randomised_sys(self, dr: dict[str, jax.Array]):
     cfg, sys = self.config, self.sys
     if cfg.friction_range is not None:
-      sys = sys.replace(pair_friction=sys.pair_friction.at[:, :2].multiply(dr["friction"][:, None]))
+      sys = sys.replace(pair_friction=sys.pair_friction.at[:, :2].multiply(dr["friction"]))
     if cfg.mass_range is not None:
       scale = dr["mass"].at[0].set(1.0)
       sys = sys.replace(body_mass=sys.body_mass * scale, body_inertia=sys.body_inertia * scale[:, None])

@@ -102,6 +102,21 @@ def test_unknown_or_fixed_option_is_a_value_error():
     envs.make("azureloong_forward", friction_range=(2.0, 1.0))
 
 
+def test_domain_randomisation_is_off_by_default_and_scales_the_model():
+  plain = envs.make("azureloong_forward")
+  dr = plain._sample_dr(jax.random.PRNGKey(0))
+  assert all(bool(jnp.all(v == 1.0)) for v in dr.values())
+  assert plain._randomised_sys(dr) is plain.sys
+  env = envs.make("azureloong_forward", friction_range=(0.3, 3.0), mass_range=(0.8, 1.2), gain_range=(0.7, 1.3))
+  dr = env._sample_dr(jax.random.PRNGKey(1))
+  assert 0.3 <= float(dr["friction"]) <= 3.0
+  assert bool(jnp.all((dr["mass"] >= 0.8) & (dr["mass"] <= 1.2))) and bool(jnp.all((dr["gain"] >= 0.7) & (dr["gain"] <= 1.3)))
+  sys = env._randomised_sys(dr)
+  np.testing.assert_allclose(sys.pair_friction[:, 0], env.sys.pair_friction[:, 0] * dr["friction"], rtol=1e-6)
+  np.testing.assert_allclose(sys.body_mass[1:], env.sys.body_mass[1:] * dr["mass"][1:], rtol=1e-6)
+  assert env.spec.config["friction_range"] == [0.3, 3.0]
+
+
 # ---- the MJX env ------------------------------------------------------------------------------
 
 
@@ -142,8 +157,10 @@ def test_zero_action_stands_for_5s(forward, standing):
 def test_mjx_agrees_with_mujoco_c_over_50_steps(forward, forward_reset):
   """Same start state, same actions (uniform in [-0.2, 0.2]), 50 steps = 1 s.
 
-  Measured (4 envs): base position differs by at most about 1 cm and joint angles by at most
-  about 0.05 rad after 50 steps; the limits leave a margin for float32 and contact-timing noise.
+  Measured on this CPU over 16 envs: the largest base-position difference along the 50 steps is
+  2.5 mm in the median env and 9 mm in the worst, the largest joint-angle difference 0.026 rad
+  (median) and 0.064 rad (worst); MJX runs in float32, and contact timing amplifies that. The
+  limits leave a margin above the worst case.
   """
   acts = np.asarray(jax.random.uniform(jax.random.PRNGKey(2), (50, B, 12), minval=-0.2, maxval=0.2))
   state, qs = forward_reset, [np.asarray(forward_reset.pipeline_state.qpos)]
