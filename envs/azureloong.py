@@ -485,7 +485,7 @@ class AzureLoongEnv(PipelineEnv):
     info.update(rng=rng, step=info["step"] + 1, last_action=action, target=filt,
                 history=jnp.concatenate([frame[:, None], info["history"][:, :-1]], axis=1))
     info[REWARD_COMPONENTS] = comps
-    metrics = dict(zip(self.spec.reward_names, comps))
+    metrics = {**state.metrics, **dict(zip(self.spec.reward_names, comps))}  # keep keys wrappers added
     done = jnp.any(fallen).astype(jnp.float32)
     return state.replace(pipeline_state=ps, obs=obs, reward=jnp.sum(comps), done=done, metrics=metrics, info=info)
 
