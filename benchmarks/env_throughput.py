@@ -1,78 +1,109 @@
 """Env steps/s of every registered env (or those named) at several batch sizes, compile time apart.
 
-Random actions in a jitted `lax.scan` over `vmap(env.step)`, as in the reference figures of Brax's
-own envs. Writes JSON (with the device name) and prints a table.
+Random actions in one jitted `lax.scan` over `vmap(env.step)`, as in the reference figures of Brax's
+own envs. With `--auto-reset` the env runs inside Brax's training wrappers (episode limit and
+auto-reset), as PPO steps it: a humanoid under random actions falls within a second, and without
+resets the rest of the rollout would be a contact-free free fall, cheaper than real training steps.
+Writes JSON (with the device name) and prints a table.
 
   python benchmarks/env_throughput.py [--envs hopper walker2d] [--batch 1 64 1024] [--steps 100]
+  python benchmarks/env_throughput.py --envs humanoid --batch 1024 4096 8192 --parallel-compile 8  # GPU
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
-import time
+import sys
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import best_of, compile_all, device_name  # noqa: E402
 
 
-def measure(name: str, batch: int, steps: int, repeats: int = 2) -> dict:
+def build(name: str, batch: int, steps: int, auto_reset: bool = False, action_scale: float = 1.0):
+  """(jitted run(key) -> (mean reward sum, done rate), env) for `batch` envs and `steps` steps."""
   import envs
   env = envs.make(name)
+  if auto_reset:
+    from brax.envs.wrappers import training
+    stepper = training.wrap(env, episode_length=env.spec.episode_length)
+    reset, step_fn = stepper.reset, stepper.step
+  else:
+    reset, step_fn = jax.vmap(env.reset), jax.vmap(env.step)
 
   def run(key):
-    state = jax.vmap(env.reset)(jax.random.split(key, batch))
+    k_reset, k_run = jax.random.split(key)
+    state = reset(jax.random.split(k_reset, batch))
 
-    def step(state, k):
-      action = jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
-      state = jax.vmap(env.step)(state, action)
-      return state, state.reward.mean()
+    def body(state, k):
+      action = action_scale * jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
+      state = step_fn(state, action)
+      return state, (state.reward.mean(), state.done.mean())
 
-    state, rewards = jax.lax.scan(step, state, jax.random.split(key, steps))
-    return rewards.sum()
+    state, (rewards, dones) = jax.lax.scan(body, state, jax.random.split(k_run, steps))
+    return rewards.sum(), dones.mean()
 
-  fn = jax.jit(run)
+  return jax.jit(run), env
+
+
+def measure_all(cases: list[tuple[str, int]], steps: int, repeats: int = 2, auto_reset: bool = False,
+                action_scale: float = 1.0, parallel_compile: int = 1) -> list[dict]:
+  """One row per (env, batch): compile seconds, best run seconds, env (and physics) steps/s."""
+  built = [build(name, batch, steps, auto_reset, action_scale) for name, batch in cases]
   key = jax.random.PRNGKey(0)
-  t0 = time.perf_counter()
-  compiled = fn.lower(key).compile()
-  compile_s = time.perf_counter() - t0
-  jax.block_until_ready(compiled(key))  # warm-up
-  best = float("inf")
-  for r in range(repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(jax.random.PRNGKey(r + 1)))
-    best = min(best, time.perf_counter() - t0)
-  return {"env": name, "num_envs": batch, "steps": steps, "compile_s": compile_s, "run_s": best,
-          "env_steps_per_s": batch * steps / best}
+  compiled = compile_all([(fn, (key,)) for fn, _ in built], parallel_compile)
+  rows = []
+  for (name, batch), (_, env), (fn, compile_s) in zip(cases, built, compiled):
+    best, (_, done_rate) = best_of(fn, lambda r: (jax.random.PRNGKey(r),), repeats)
+    row = {"env": name, "num_envs": batch, "steps": steps, "compile_s": round(compile_s, 2),
+           "run_s": round(best, 4), "env_steps_per_s": round(batch * steps / best, 1),
+           "done_rate": float(done_rate)}
+    substeps = getattr(getattr(env, "config", None), "n_substeps", None)
+    if substeps:
+      row["physics_steps_per_s"] = round(batch * steps * substeps / best, 1)
+    rows.append(row)
+    print(f"{name:24s} {batch:6d} envs  {row['env_steps_per_s']:12,.0f} steps/s  "
+          f"(compile {compile_s:.1f} s, done rate {row['done_rate']:.3f})", flush=True)
+  return rows
 
 
-def main() -> None:
+def main(argv: list[str] | None = None, default_envs: list[str] | None = None, defaults: dict | None = None,
+         out_stem: str = "env_throughput") -> None:
   import envs
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-  p.add_argument("--envs", nargs="*", default=None, help="env names (default: all registered)")
+  p.add_argument("--envs", nargs="*", default=default_envs, help="env names (default: all registered)")
   p.add_argument("--batch", nargs="*", type=int, default=[1, 64, 1024])
   p.add_argument("--steps", type=int, default=100)
-  p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/env_throughput_<device>.json)")
+  p.add_argument("--repeats", type=int, default=2)
+  p.add_argument("--auto-reset", action="store_true", help="step through Brax's training wrappers (auto-reset)")
+  p.add_argument("--action-scale", type=float, default=1.0, help="actions uniform in +-this (of the [-1, 1] range)")
+  p.add_argument("--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)")
+  p.add_argument("--out", default=None, help=f"JSON path (default benchmarks/results/{out_stem}_<device>.json)")
   p.add_argument("--cache", default=None, help="JAX persistent compilation cache directory")
-  args = p.parse_args()
+  p.set_defaults(**(defaults or {}))
+  args = p.parse_args(argv)
+  from c2net_jax.cli.common import setup_jax
   if args.cache:
-    jax.config.update("jax_compilation_cache_dir", args.cache)
-  import c2net_jax  # noqa: F401
+    setup_jax(args.cache)
+  import c2net_jax  # noqa: F401  (JAX compatibility shim)
   names = args.envs or list(envs.names())
-  device = jax.devices()[0].device_kind
-  rows = []
-  for name in names:
-    for batch in args.batch:
-      row = measure(name, batch, args.steps)
-      rows.append(row)
-      print(f"{name:24s} {batch:6d} envs  {row['env_steps_per_s']:12,.0f} steps/s  (compile {row['compile_s']:.1f} s)", flush=True)
-  out = Path(args.out or Path(__file__).parent / "results" / f"env_throughput_{device.replace(' ', '_')}.json")
+  device = device_name()
+  rows = measure_all([(n, b) for n in names for b in args.batch], args.steps, args.repeats, args.auto_reset,
+                     args.action_scale, args.parallel_compile)
+  out = Path(args.out or Path(__file__).parent / "results" / f"{out_stem}_{device.replace(' ', '_')}.json")
   out.parent.mkdir(parents=True, exist_ok=True)
-  out.write_text(json.dumps({"device": device, "platform": platform.platform(), "jax": jax.__version__,
-                             "cpu_count": __import__("os").cpu_count(), "rows": rows}, indent=2) + "\n")
-  print(f"\n| env | envs | env steps/s | compile s |\n|---|---|---|---|")
+  out.write_text(json.dumps({"device": device, "platform": jax.devices()[0].platform, "host": platform.platform(),
+                             "jax": jax.__version__, "cpu_count": os.cpu_count(), "steps": args.steps,
+                             "auto_reset": args.auto_reset, "action_scale": args.action_scale,
+                             "parallel_compile": args.parallel_compile,
+                             "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
+                             "rows": rows}, indent=2) + "\n")
+  print("\n| env | envs | env steps/s | compile s |\n|---|---|---|---|")
   for r in rows:
     print(f"| {r['env']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['compile_s']:.1f} |")
   print(f"\ndevice: {device}; written {out}")

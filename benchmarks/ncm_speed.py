@@ -30,7 +30,7 @@ import envs  # noqa: E402
 from c2net_jax import io  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
-from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_train_fn, make_weights_fn, member_keys  # noqa: E402
+from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_train_fn, make_weight_vector_fn, make_weights_fn, member_keys  # noqa: E402
 
 
 def timed(fn, *args, reps: int = 1) -> float:
@@ -96,6 +96,17 @@ def main() -> None:
   results["state_weights"] = {"states": int(obs.shape[0]), "compile_s": w_compile, "call_s": w_s,
                               "us_per_state": 1e6 * w_s / obs.shape[0], "ensemble_members": 1}
   print(f"W(s) for {obs.shape[0]} states: {1e3 * w_s:.2f} ms per call ({1e6 * w_s / obs.shape[0]:.2f} us/state)")
+  # What the state-mode rollout evaluates each step: c(s) = W(s) @ mix in one VJP.
+  mix = jnp.ones(len(graph.reward_names))
+  vfn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, graph.n_state), in_axes=(None, 0, None)))
+  t0 = time.perf_counter()
+  vfn_c = vfn.lower(params, obs, mix).compile()
+  v_compile = time.perf_counter() - t0
+  v_s = timed(vfn_c, params, obs, mix, reps=5)
+  results["state_weight_vector"] = {"states": int(obs.shape[0]), "compile_s": v_compile, "call_s": v_s,
+                                    "us_per_state": 1e6 * v_s / obs.shape[0], "ensemble_members": 1,
+                                    "speedup_vs_full_W": w_s / v_s}
+  print(f"W(s) @ mix (one VJP) for {obs.shape[0]} states: {1e3 * v_s:.2f} ms per call ({w_s / v_s:.1f}x faster than full W)")
   kind = results["device_kind"].replace(" ", "_").lower()
   path = io.write_json(args.out / f"ncm_speed_{kind}.json", results)
   print(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")

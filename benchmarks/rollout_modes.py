@@ -12,12 +12,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
+import os
+import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import best_of, compile_all, device_name  # noqa: E402
 
 
 def main() -> None:
@@ -27,6 +30,8 @@ def main() -> None:
   p.add_argument("--steps", type=int, default=200)
   p.add_argument("--repeats", type=int, default=3)
   p.add_argument("--ncm-hidden", type=int, default=128)
+  p.add_argument("--ncm-seeds", type=int, default=1, help="NCM ensemble size (state mode evaluates every member)")
+  p.add_argument("--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)")
   p.add_argument("--out", default=None)
   args = p.parse_args()
   import c2net_jax  # noqa: F401
@@ -35,7 +40,7 @@ def main() -> None:
   from brax.training.agents.ppo import networks as ppo_networks
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
   from c2net_jax.discover import DiscoverConfig, discover_graph
-  from c2net_jax.evaluate import EvalConfig, make_paired_rollout
+  from c2net_jax.evaluate import EvalConfig, rollout_for
   from c2net_jax.ncm import NCMConfig, fit_ncm
 
   env = envs.make(args.env)
@@ -51,29 +56,25 @@ def main() -> None:
 
   data = collect_transitions(env, random_policy(spec.action_size), CollectConfig(num_transitions=4096, num_envs=64))
   graph = discover_graph(data, DiscoverConfig())
-  fitted = fit_ncm(data, graph, NCMConfig(hidden=args.ncm_hidden, epochs=1))
+  fitted = fit_ncm(data, graph, NCMConfig(hidden=args.ncm_hidden, epochs=1), seeds=args.ncm_seeds)
   W = jnp.asarray(fitted.precomputed_weights, jnp.float32)
 
-  device = jax.devices()[0].device_kind
+  device = device_name()
+  cases = [(n, mode) for n in args.envs for mode in ("none", "precomputed", "state")]
+  jobs = []
+  for n, mode in cases:
+    cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode)
+    rollout = rollout_for(env, policy_fn, spec, cfg, fitted)
+    lams, taus = jnp.asarray([0.0 if mode == "none" else 0.5]), jnp.asarray([1.0])
+    ncm_params = fitted.params if mode == "state" else None
+    jobs.append((rollout, (params, W, ncm_params, lams, taus, key)))
+  compiled = compile_all(jobs, args.parallel_compile)
   rows = []
-  for n in args.envs:
-    for mode in ("none", "precomputed", "state"):
-      cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode)
-      rollout = make_paired_rollout(env, policy_fn, spec, cfg, weights_fn=fitted.weights_fn if mode == "state" else None)
-      lams, taus = jnp.asarray([0.0 if mode == "none" else 0.5]), jnp.asarray([1.0])
-      ncm_params = fitted.params if mode == "state" else None
-      t0 = time.perf_counter()
-      compiled = rollout.lower(params, W, ncm_params, lams, taus, key).compile()
-      compile_s = time.perf_counter() - t0
-      jax.block_until_ready(compiled(params, W, ncm_params, lams, taus, key))
-      best = float("inf")
-      for r in range(args.repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(params, W, ncm_params, lams, taus, jax.random.PRNGKey(r + 1)))
-        best = min(best, time.perf_counter() - t0)
-      sps = n * args.steps / best
-      rows.append({"num_envs": n, "mode": mode, "compile_s": compile_s, "run_s": best, "env_steps_per_s": sps})
-      print(f"{args.env} {n:6d} envs {mode:12s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)", flush=True)
+  for (n, mode), (_, call), (fn, compile_s) in zip(cases, jobs, compiled):
+    best, _ = best_of(fn, lambda r: call[:-1] + (jax.random.PRNGKey(r),), args.repeats)
+    sps = n * args.steps / best
+    rows.append({"num_envs": n, "mode": mode, "compile_s": compile_s, "run_s": best, "env_steps_per_s": sps})
+    print(f"{args.env} {n:6d} envs {mode:12s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)", flush=True)
   for n in args.envs:
     base = next(r for r in rows if r["num_envs"] == n and r["mode"] == "none")["env_steps_per_s"]
     for r in rows:
@@ -82,6 +83,9 @@ def main() -> None:
   out = Path(args.out or Path(__file__).parent / "results" / f"rollout_modes_{args.env}_{device.replace(' ', '_')}.json")
   out.parent.mkdir(parents=True, exist_ok=True)
   out.write_text(json.dumps({"device": device, "jax": jax.__version__, "env": args.env, "steps": args.steps,
+                             "ncm_hidden": args.ncm_hidden, "ncm_seeds": args.ncm_seeds,
+                             "ncm_edges": int(graph.adjacency.sum()), "parallel_compile": args.parallel_compile,
+                             "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
                              "note": "every env steps all `steps` (masking after a fall does not skip physics)",
                              "rows": rows}, indent=2) + "\n")
   print("\n| envs | mode | env steps/s | x none | compile s |\n|---|---|---|---|---|")

@@ -113,7 +113,11 @@ def entropy_change(gains: jax.Array) -> jax.Array:
 def causal_weight_vector(W: jax.Array, mix: jax.Array, action: jax.Array | None = None,
                          weighting: str = "effect") -> jax.Array:
   """Each action's causal weight on the selected reward: W @ m ("effect") or sign(a) * W @ m ("aligned")."""
-  c = W @ mix
+  return orient_weight_vector(W @ mix, action, weighting)
+
+
+def orient_weight_vector(c: jax.Array, action: jax.Array | None = None, weighting: str = "effect") -> jax.Array:
+  """Applies the weighting to c = W @ m: unchanged ("effect") or sign-aligned with the action ("aligned")."""
   if weighting == "aligned":
     if action is None:
       raise ValueError("the 'aligned' weighting needs the action")

@@ -56,18 +56,21 @@ class EvalConfig:
 
 
 def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig,
-                        weights_fn: WeightsFn | None = None) -> Callable[..., dict[str, jax.Array]]:
+                        weights_fn: WeightsFn | None = None,
+                        weight_vector_fn: Callable[..., jax.Array] | None = None) -> Callable[..., dict[str, jax.Array]]:
   """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
 
   `W` [action, reward] is the precomputed weight matrix (used in mode "precomputed"); in mode
-  "state", `weights_fn(ncm_params, obs)` gives W at every step; in mode "none" no correction code
-  runs at all (the plain policy rollout).
+  "state", `weights_fn(ncm_params, obs)` gives W at every step, or, cheaper and equal,
+  `weight_vector_fn(ncm_params, obs, mix)` gives W @ mix directly (one VJP, see
+  `ncm.make_weight_vector_fn`); in mode "none" no correction code runs at all (the plain policy
+  rollout). `rollout_for` picks these from a `FittedNCM`.
   """
   num_steps = config.num_steps or spec.episode_length
   windows = tuple(w for w in config.windows if w <= num_steps) or (num_steps,)
   mix = jnp.asarray(correct_lib.reward_mix(spec, config.reward))
-  if config.mode == "state" and weights_fn is None:
-    raise ValueError("mode 'state' needs the NCM's weights_fn")
+  if config.mode == "state" and weights_fn is None and weight_vector_fn is None:
+    raise ValueError("mode 'state' needs the NCM's weights_fn or weight_vector_fn")
   low, high = spec.action_low, spec.action_high
   fwd_index = _forward_index(spec)
 
@@ -75,8 +78,11 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     raw = policy_fn(policy_params, obs, key)
     if config.mode == "none":
       return raw, raw, jnp.ones_like(raw)
-    W_t = weights_fn(ncm_params, obs) if config.mode == "state" else W
-    c = correct_lib.causal_weight_vector(W_t, mix, raw, config.weighting)
+    if config.mode == "state" and weight_vector_fn is not None:
+      c = correct_lib.orient_weight_vector(weight_vector_fn(ncm_params, obs, mix), raw, config.weighting)
+    else:
+      W_t = weights_fn(ncm_params, obs) if config.mode == "state" else W
+      c = correct_lib.causal_weight_vector(W_t, mix, raw, config.weighting)
     gains = correct_lib.action_gains(c, lam, tau)
     action = correct_lib.correct_action(raw, c, lam, tau, low, high, config.variant, config.additive_scale)
     return action, raw, gains
@@ -134,6 +140,16 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   jitted.windows = windows  # type: ignore[attr-defined]
   jitted.num_steps = num_steps  # type: ignore[attr-defined]
   return jitted
+
+
+def rollout_for(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig, fitted=None):
+  """`make_paired_rollout` with the NCM functions that `config.mode` needs taken from `fitted`."""
+  if config.mode == "state":
+    if fitted is None:
+      raise ValueError("mode 'state' needs a fitted NCM")
+    return make_paired_rollout(env, policy_fn, spec, config, weights_fn=fitted.weights_fn,
+                               weight_vector_fn=fitted.weight_vector_fn)
+  return make_paired_rollout(env, policy_fn, spec, config)
 
 
 def _forward_index(spec: EnvSpec) -> int | None:

@@ -455,6 +455,24 @@ def make_weights_fn(model: nn.Module, normalizer: Normalizer, n_state: int) -> C
   return weights
 
 
+def make_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_state: int) -> Callable[..., jax.Array]:
+  """Pure (params [S, ...], obs, mix [R], action or None) -> ensemble-mean W @ mix [A], in one VJP.
+
+  Equal to `weights_fn(params, obs, action) @ mix` by linearity of the derivative, but it costs one
+  reverse pass per member instead of one forward-mode pass per action dimension: this is what the
+  state-dependent correction evaluates at every rollout step.
+  """
+  predict, a_mean = make_predict_fn(model, normalizer), jnp.asarray(normalizer.x_mean[n_state:])
+
+  def member(params, obs, mix, action):
+    return jax.grad(lambda a: jnp.dot(predict(params, obs, a), mix))(action)
+
+  def vector(params, obs, mix, action=None):
+    action = a_mean if action is None else action
+    return jnp.mean(jax.vmap(member, in_axes=(0, None, None, None))(params, obs, mix, action), axis=0)
+  return vector
+
+
 # --- the fitted model -------------------------------------------------------------------------------
 
 @dataclasses.dataclass(frozen=True)
@@ -502,6 +520,11 @@ class FittedNCM:
   def weights_fn(self) -> Callable[..., jax.Array]:
     """Pure, jittable (params [S, ...], obs [O], action [A] or None) -> ensemble-mean W [A, R]."""
     return make_weights_fn(self.model, self.normalizer, self.graph.n_state)
+
+  @functools.cached_property
+  def weight_vector_fn(self) -> Callable[..., jax.Array]:
+    """Pure, jittable (params [S, ...], obs [O], mix [R], action or None) -> W @ mix [A] (one VJP)."""
+    return make_weight_vector_fn(self.model, self.normalizer, self.graph.n_state)
 
   def weights(self, obs, action=None) -> np.ndarray:
     """W [A, R] at one state (numpy convenience around `weights_fn`)."""

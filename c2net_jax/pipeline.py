@@ -108,7 +108,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   from c2net_jax.collect import CollectConfig, collect_transitions
   from c2net_jax.data import Transitions
   from c2net_jax.discover import DiscoverConfig, discover_graph, draw_graph
-  from c2net_jax.evaluate import EvalConfig, SweepConfig, make_paired_rollout, sweep_and_select
+  from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
   from c2net_jax.graph import CausalGraph
   from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
   from c2net_jax.train import TrainConfig, load_policy, train_baseline
@@ -199,8 +199,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   s_sweep = _Stage(out, "sweep", {"eval": eval_cfg, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key})
 
   def do_sweep(d: Path):
-    weights_fn = fitted.weights_fn if config.mode == "state" else None
-    rollout = make_paired_rollout(env, policy_fn, env.spec, eval_cfg, weights_fn=weights_fn)
+    rollout = rollout_for(env, policy_fn, env.spec, eval_cfg, fitted)
     result = sweep_and_select(rollout, env.spec, policy_params, fitted.precomputed_weights,
                               fitted.params if config.mode == "state" else None, sweep_cfg)
     result["num_steps"] = rollout.num_steps

@@ -112,6 +112,18 @@ def test_ensemble_weights_are_member_mean(fitted_gnn):
   np.testing.assert_allclose(fitted_gnn.weights(obs), np.mean(members, axis=0), rtol=1e-5, atol=1e-6)
 
 
+def test_weight_vector_equals_weights_times_mix(fitted_gnn):
+  """The one-VJP vector the state-mode rollout uses equals W(s) @ mix (and at a given action too)."""
+  n_state, n_act = fitted_gnn.graph.n_state, len(fitted_gnn.graph.action_names)
+  obs = jnp.asarray(np.linspace(-1, 1, n_state), jnp.float32)
+  mix = jnp.asarray([1.0, -0.5])
+  for action in (None, jnp.full(n_act, 0.3)):
+    W = jax.jit(fitted_gnn.weights_fn)(fitted_gnn.params, obs, action)
+    c = jax.jit(fitted_gnn.weight_vector_fn)(fitted_gnn.params, obs, mix, action)
+    assert np.abs(np.asarray(W)).max() > 0
+    np.testing.assert_allclose(np.asarray(c), np.asarray(W @ mix), rtol=1e-5, atol=1e-6)
+
+
 def test_graph_without_action_reward_path_is_rejected(chain, short_data):
   adj = chain.true_adjacency().copy()
   n = chain.spec.obs_size

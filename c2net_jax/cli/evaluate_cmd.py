@@ -48,11 +48,11 @@ def register(app: typer.Typer) -> None:
     import jax
     from c2net_jax import io
     from c2net_jax.correct import CorrectionConfig
-    from c2net_jax.evaluate import EvalConfig, make_paired_rollout, run_arms, summarize
+    from c2net_jax.evaluate import EvalConfig, rollout_for, run_arms, summarize
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=weighting)  # validates
     env, policy_fn, params, fitted = _load(policy, ncm, step)
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting, seed=seed)
-    rollout = make_paired_rollout(env, policy_fn, env.spec, cfg, fitted.weights_fn if mode == "state" else None)
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, fitted)
     res, timing = run_arms(rollout, params, fitted.precomputed_weights, fitted.params if mode == "state" else None,
                            [0.0, lam], [1.0, tau], jax.random.PRNGKey(seed))
     summary = summarize(res, env.spec, 0, 1, rollout.windows)
@@ -82,11 +82,11 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.cli.common import setup_jax
     setup_jax()
     from c2net_jax import io, report
-    from c2net_jax.evaluate import EvalConfig, SweepConfig, make_paired_rollout, sweep_and_select
+    from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
     sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
     env, policy_fn, params, fitted = _load(policy, ncm, step)
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting)
-    rollout = make_paired_rollout(env, policy_fn, env.spec, cfg, fitted.weights_fn if mode == "state" else None)
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, fitted)
     result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
                               fitted.params if mode == "state" else None, sweep_cfg)
     result["num_steps"] = rollout.num_steps

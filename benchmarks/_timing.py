@@ -1,0 +1,47 @@
+"""Shared timing helpers for the benchmark scripts: compile apart from run, best of N, device name.
+
+`compile_all` can compile several jitted functions at once from a thread pool: XLA compiles in C++
+without the GIL, so on a many-core host (the GPU machines have 16 cores) a batch of MJX programs
+compiles in about the time of the slowest one. Compile times measured that way are wall times under
+that concurrency (an upper bound for each); the timed runs themselves always run one at a time.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import time
+from typing import Any, Callable, Sequence
+
+import jax
+
+
+def device_name() -> str:
+  """The first device's kind, e.g. 'NVIDIA H100 80GB HBM3' or 'cpu'."""
+  return jax.devices()[0].device_kind
+
+
+def compile_one(fn: Callable[..., Any], args: Sequence[Any]) -> tuple[Any, float]:
+  """(compiled, seconds) for `jax.jit`-wrapped `fn` lowered at `args`."""
+  t0 = time.perf_counter()
+  compiled = fn.lower(*args).compile()
+  return compiled, time.perf_counter() - t0
+
+
+def compile_all(jobs: Sequence[tuple[Callable[..., Any], Sequence[Any]]], parallel: int = 1) -> list[tuple[Any, float]]:
+  """`compile_one` for every (fn, args) job, `parallel` at a time; results in job order."""
+  if parallel <= 1 or len(jobs) <= 1:
+    return [compile_one(fn, args) for fn, args in jobs]
+  with concurrent.futures.ThreadPoolExecutor(max_workers=parallel) as pool:
+    return list(pool.map(lambda job: compile_one(*job), jobs))
+
+
+def best_of(compiled: Callable[..., Any], make_args: Callable[[int], Sequence[Any]], repeats: int) -> tuple[float, Any]:
+  """Warm-up call on make_args(0), then the best wall time of `repeats` calls on make_args(1..)."""
+  first = jax.block_until_ready(compiled(*make_args(0)))
+  best = float("inf")
+  for r in range(repeats):
+    args = make_args(r + 1)
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    best = min(best, time.perf_counter() - t0)
+  return best, first

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Every GPU benchmark of the project in one device call (about 9 minutes on an H100/H200).
+# Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
+# are packed into results.tgz. On the offline GPU host, install the carried wheels first (README).
+# Each step has its own time limit so that one slow step cannot take the rest down with it.
+set -u
+cd "$(dirname "$0")/../.."
+R="${OUT:-benchmarks/results/gpu}"
+mkdir -p "$R"
+export PYTHONUNBUFFERED=1
+LOG="$R/log.txt"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$LOG"
+python3 -c "import jax; print('jax', jax.__version__, jax.devices())" 2>&1 | tee -a "$LOG"
+step() {  # step SECONDS NAME COMMAND...
+  local limit=$1 name=$2; shift 2
+  local t0=$SECONDS
+  echo "=== $name (limit ${limit}s)" | tee -a "$LOG"
+  timeout "$limit" "$@" 2>&1 | grep -v "Failed to import warp" | tee -a "$LOG"
+  echo "=== $name: rc ${PIPESTATUS[0]} in $((SECONDS - t0)) s" | tee -a "$LOG"
+}
+step 150 azureloong python3 benchmarks/env_throughput_azureloong.py --batch 1024 4096 8192 --steps 100 \
+  --parallel-compile 3 --out "$R/env_throughput_azureloong_gpu.json"
+step 210 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 64 1024 4096 --steps 200 \
+  --parallel-compile 9 --out "$R/rollout_modes_humanoid_gpu.json"
+step 80 ncm_speed python3 benchmarks/ncm_speed.py --out "$R"
+step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
+step 120 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid \
+  --batch 1024 4096 8192 --steps 200 --parallel-compile 9 --out "$R/env_throughput_gpu.json"
+(cd "$R" && tar czf results.tgz --exclude results.tgz ./*.json log.txt)
+ls -la "$R"
