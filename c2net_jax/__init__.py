@@ -1,6 +1,10 @@
 """c2net-jax: causal correction of RL policies (C2-Net) in JAX, with MJX environments."""
 
-from c2net_jax import compat as _compat
+from envs._quiet import import_mjx_quietly as _import_mjx_quietly
+
+_import_mjx_quietly()
+
+from c2net_jax import compat as _compat  # noqa: E402
 
 _compat.install()
 

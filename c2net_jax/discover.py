@@ -372,7 +372,7 @@ def _rff_core(xs, ys, key, config: DiscoverConfig, linear: tuple[np.ndarray, np.
   drivers, such as an actuator's torque, ahead of inputs that are merely correlated with the output
   through redundant observations).
   """
-  (n, p), q = xs.shape, ys.shape[1]
+  n, p = xs.shape
   fc, ft = config.num_condition_features + 1, config.num_features + 1
   g_in, g_io, g_oo = _rff_grams(key, xs, ys, config)
   mp, ms = _rff_marginal(g_in, g_io, g_oo, float(n), fc=fc, ft=ft)

@@ -32,12 +32,25 @@ def _jsonable(x: Any) -> Any:
   return x
 
 
+def _umask() -> int:
+  mask = os.umask(0)
+  os.umask(mask)
+  return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() would give: mkstemp's temp files are 0600
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-  """Writes `data` to a temp file beside `path`, fsyncs it, then renames it over `path`."""
+  """Writes `data` to a temp file beside `path`, fsyncs it, then renames it over `path`.
+
+  The file gets the mode a plain `open(path, "w")` would give (0666 less the umask at import).
+  """
   path = Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
   fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
   try:
+    os.fchmod(fd, _FILE_MODE)
     with os.fdopen(fd, "wb") as f:
       f.write(data)
       f.flush()

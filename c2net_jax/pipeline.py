@@ -163,14 +163,19 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     return {"transitions": len(data), "steps_per_s": len(data) / max(data.meta["run_s"], 1e-9)}
 
   run_stage(s_collect, do_collect)
-  data = Transitions.load(s_collect.dir / "transitions.npz")
+  _data: list[Transitions] = []
+
+  def data() -> Transitions:  # read only by stages that still have to run (runs can travel without it)
+    if not _data:
+      _data.append(Transitions.load(s_collect.dir / "transitions.npz"))
+    return _data[0]
 
   # 3. discover
   disc_cfg = DiscoverConfig(test=config.discover_test, alpha=config.discover_alpha, threshold=config.discover_threshold)
   s_disc = _Stage(out, "discover", {"discover": disc_cfg, "collect": s_collect.key})
 
   def do_discover(d: Path):
-    graph = discover_graph(data, disc_cfg)
+    graph = discover_graph(data(), disc_cfg)
     graph.save(d / "graph.json")
     io.write_text(d / "graph.dot", graph.to_dot())
     draw_graph(graph, d / "graph.png")
@@ -184,7 +189,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   s_fit = _Stage(out, "fit", {"ncm": ncm_cfg, "seeds": config.ncm_seeds, "discover": s_disc.key})
 
   def do_fit(d: Path):
-    fitted = fit_ncm(data, graph, ncm_cfg, seeds=config.ncm_seeds,
+    fitted = fit_ncm(data(), graph, ncm_cfg, seeds=config.ncm_seeds,
                      progress_fn=lambda ev, i: emit("fit", ev, i))
     fitted.save(d / "ncm")
     return {"W": np.asarray(fitted.precomputed_weights).tolist()}

@@ -54,7 +54,7 @@ with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
   from brax.mjx.base import State as MjxState
 
 from envs.base import REWARD_COMPONENTS
-from envs.spec import EnvSpec
+from envs.spec import EnvSpec, check_options
 
 ASSET = Path(__file__).parent / "assets" / "azureloong" / "azureloong.xml"
 
@@ -601,9 +601,7 @@ def mujoco_rollout(env: AzureLoongEnv, qpos: np.ndarray, qvel: np.ndarray, actio
 
 def _build(name: str, fixed: dict[str, Any], overrides: dict[str, Any]) -> AzureLoongEnv:
   allowed = {f.name for f in dataclasses.fields(AzureLoongConfig)} - set(fixed)
-  unknown = sorted(set(overrides) - allowed)
-  if unknown:
-    raise ValueError(f"{name}: unknown option(s) {unknown}; known options: {sorted(allowed)}")
+  check_options(name, overrides, allowed)
   kwargs = {**overrides, **fixed}
   for key in ("friction_range", "mass_range", "gain_range"):
     if kwargs.get(key) is not None:

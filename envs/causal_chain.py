@@ -26,7 +26,7 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from envs.base import REWARD_COMPONENTS
-from envs.spec import EnvSpec
+from envs.spec import EnvSpec, check_options
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,7 +180,5 @@ def make_causal_chain_nonlinear(**overrides: Any) -> CausalChain:
 
 def _make(name: str, defaults: dict[str, Any], overrides: dict[str, Any]) -> CausalChain:
   known = {f.name for f in dataclasses.fields(CausalChainConfig)}
-  unknown = sorted(set(overrides) - known)
-  if unknown:
-    raise ValueError(f"causal_chain: unknown option(s) {unknown}; known options: {sorted(known)}")
+  check_options(name, overrides, known)
   return CausalChain(CausalChainConfig(**{**defaults, **overrides}), name=name)

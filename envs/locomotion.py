@@ -24,7 +24,7 @@ with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
   from brax.envs import walker2d as brax_walker2d
 
 from envs.base import ComponentEnv
-from envs.spec import EnvSpec
+from envs.spec import EnvSpec, check_options
 
 # Planar root joints of hopper/walker2d: names that say what the coordinate is.
 _PLANAR_ROOT = {"rootx": "torso_x", "rootz": "torso_z", "rooty": "torso_angle"}
@@ -72,9 +72,7 @@ def _options(cls) -> dict[str, Any]:
 
 def _check_overrides(name: str, cls, overrides: dict[str, Any], extra: tuple[str, ...] = ("n_frames", "debug")) -> dict[str, Any]:
   allowed = set(_options(cls)) | set(extra)
-  unknown = sorted(set(overrides) - allowed)
-  if unknown:
-    raise ValueError(f"{name}: unknown option(s) {unknown}; known options: {sorted(allowed)}")
+  check_options(name, overrides, allowed)
   resolved = {k: v for k, v in _options(cls).items()}
   resolved.update(overrides)
   resolved.setdefault("backend", "mjx")

@@ -82,3 +82,10 @@ class EnvSpec:
         else:
           problems.append(f"{field}: {a!r} != {b!r}")
     return problems
+
+
+def check_options(env_name: str, overrides: dict, allowed) -> None:
+  """Raises a ValueError naming the unknown options of `env_name` and listing the known ones."""
+  unknown = sorted(set(overrides) - set(allowed))
+  if unknown:
+    raise ValueError(f"{env_name}: unknown option(s) {unknown}; known options: {sorted(allowed)}")

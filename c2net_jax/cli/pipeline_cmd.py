@@ -19,6 +19,8 @@ def register(app: typer.Typer) -> None:
       reward: str = typer.Option("total", "--reward", help="Reward variable to correct for: total or a component."),
       weighting: str = typer.Option("effect", "--weighting", help="effect (the paper's reading) or aligned."),
       test: str = typer.Option("fisherz", "--test", help="Conditional-independence test: fisherz or rff."),
+      eval_envs: int = typer.Option(None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."),
+      eval_steps: int = typer.Option(None, "--eval-steps", help="Steps per evaluation episode (default: the preset's)."),
   ) -> None:
     """Train -> collect -> discover -> fit -> sweep lambda/tau (held-out) -> evaluate -> summary."""
     from c2net_jax.cli.common import setup_jax
@@ -26,8 +28,11 @@ def register(app: typer.Typer) -> None:
     import envs
     from c2net_jax.pipeline import PipelineConfig, run_pipeline
     envs.spec(env)
+    sizes = {k: v for k, v in (("eval_envs", eval_envs), ("eval_steps", eval_steps)) if v is not None}
+    if any(v < 1 for v in sizes.values()):
+      raise ValueError("--eval-envs and --eval-steps must be >= 1")
     config = PipelineConfig.for_preset(env, algo, preset, seed=seed, mode=mode, reward=reward,
-                                       weighting=weighting, discover_test=test)
+                                       weighting=weighting, discover_test=test, **sizes)
     from c2net_jax.correct import reward_mix
     reward_mix(envs.spec(env), reward)  # an unknown component fails before training
     out = out or Path("runs") / f"pipeline-{env}-{algo}-{preset}"

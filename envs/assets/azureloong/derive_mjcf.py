@@ -12,7 +12,6 @@ copied unchanged.
 from __future__ import annotations
 
 import argparse
-import copy
 import xml.etree.ElementTree as ET
 from pathlib import Path
 

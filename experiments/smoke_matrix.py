@@ -1,0 +1,104 @@
+"""Corrected vs uncorrected for hopper, walker2d and humanoid with PPO and SAC baselines (issue 7).
+
+Runs `c2net pipeline --preset smoke` for every (env, algo) into RUNS/<env>-<algo> (resumable: a
+rerun skips finished stages), then copies each summary (JSON, markdown, figures) into
+RESULTS/<label>/<env>-<algo>/ and writes RESULTS/<label>/table.{json,md}: the baseline's final eval
+return, the (lambda, tau) chosen on validation seeds, and held-out statistics of the reported arm
+(the chosen one, or the best corrected arm when lambda = 0 was chosen, marked as not chosen).
+
+  python experiments/smoke_matrix.py                                  # CPU smoke, label cpu-smoke
+  python experiments/smoke_matrix.py --eval-envs 4096 --label gpu-4096 # re-evaluates the same runs
+
+With `--eval-envs`, only the sweep and report stages rerun (their keys include the eval config); a
+runs directory carried without its transitions (`stages/collect-*/transitions.npz`) still works
+once discovery and fitting are done.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+FIGURES = ("causal_graph.png", "raw_vs_corrected.png", "reward_curves.png", "lambda_tau_heatmap.png")
+
+
+def row(env: str, algo: str, summary: dict) -> dict:
+  h, arm = summary["heldout"], summary["heldout_arm"]
+  r = h["return"]
+  return {"env": env, "algo": algo, "device": summary["device"],
+          "baseline_final_eval_return": summary["baseline_final_eval_return"],
+          "graph_edges": summary["graph_edges"], "chosen": summary["chosen"],
+          "reported_arm": arm, "n_episodes": r["n"],
+          "baseline_mean": r["baseline_mean"], "treated_mean": r["treated_mean"],
+          "pct_change": r["pct_change"], "diff_ci": r["diff_ci"], "paired_p": r["paired_p"],
+          "welch_p": r["welch_p"], "cohens_d": r["cohens_d"], "variance_change_pct": r["variance_change_pct"],
+          "fall_rate": h["fall_rate"], "policy_entropy_change": h["policy_entropy_change"],
+          "windows": {w: {"pct_change": v["pct_change"], "paired_p": v["paired_p"]} for w, v in h["windows"].items()},
+          "stage_wall_s": summary["stage_wall_s"]}
+
+
+def markdown(rows: list[dict], label: str) -> str:
+  lines = [f"# Corrected vs uncorrected ({label})", "",
+           "Held-out seeds; the (lambda, tau) was chosen on validation seeds. When no setting beat lambda = 0 "
+           "there (paired p < 0.05), lambda = 0 is the choice and the row shows the best corrected arm, "
+           "marked `not chosen`.", "",
+           "| env | algo | device | baseline eval return | chosen (lambda, tau) | reported arm | episodes | "
+           "uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | falls unc. / corr. |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+  for r in rows:
+    c, a = r["chosen"], r["reported_arm"]
+    chosen = f"({c['lam']:g}, {c['tau']:g})" if c["correction_helps_on_validation"] else "lambda = 0 (no gain)"
+    arm = f"({a['lam']:g}, {a['tau']:g})" + ("" if a["is_chosen"] else " not chosen")
+    lo, hi = r["diff_ci"]
+    lines.append(f"| {r['env']} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
+                 f"{r['n_episodes']} | {r['baseline_mean']:.1f} | {r['treated_mean']:.1f} | {r['pct_change']:+.2f} % | "
+                 f"[{lo:.2f}, {hi:.2f}] | {r['paired_p']:.3g} | {r['welch_p']:.3g} | {r['cohens_d']:+.3f} | "
+                 f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} |")
+  return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("--envs", nargs="+", default=["hopper", "walker2d", "humanoid"])
+  p.add_argument("--algos", nargs="+", default=["ppo", "sac"])
+  p.add_argument("--runs", type=Path, default=ROOT / "runs" / "smoke")
+  p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "smoke")
+  p.add_argument("--label", default="cpu-smoke")
+  p.add_argument("--eval-envs", type=int, default=None, help="parallel envs per arm (default: the smoke preset's)")
+  args = p.parse_args(argv)
+  from c2net_jax.cli.common import setup_jax
+  setup_jax()
+  from c2net_jax import io
+  from c2net_jax.pipeline import PipelineConfig, run_pipeline
+
+  out_dir = args.results / args.label
+  rows = []
+  for env in args.envs:
+    for algo in args.algos:
+      overrides = {"eval_envs": args.eval_envs} if args.eval_envs else {}
+      config = PipelineConfig.for_preset(env, algo, "smoke", **overrides)
+      t0 = time.perf_counter()
+      progress = lambda stage, event, info: print(f"[{env}/{algo}] {stage} {event}", flush=True) \
+          if event != "progress" else None  # noqa: E731
+      summary = run_pipeline(config, args.runs / f"{env}-{algo}", progress_fn=progress)
+      print(f"[{env}/{algo}] done in {time.perf_counter() - t0:.0f} s", flush=True)
+      dest = out_dir / f"{env}-{algo}"
+      dest.mkdir(parents=True, exist_ok=True)
+      for name in ("summary.json", "summary.md", *FIGURES):
+        src = args.runs / f"{env}-{algo}" / name
+        if src.exists():
+          shutil.copyfile(src, dest / name)
+      rows.append(row(env, algo, summary))
+      io.write_json(out_dir / "table.json", rows)  # after every run: a killed matrix keeps what finished
+      io.write_text(out_dir / "table.md", markdown(rows, args.label))
+  print(markdown(rows, args.label))
+
+
+if __name__ == "__main__":
+  main()

@@ -1,0 +1,40 @@
+"""Atomic result files: what a killed run leaves behind is either the old file or the new one."""
+
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from c2net_jax import io
+
+
+def test_atomic_write_gives_normal_mode_and_leaves_no_temp(tmp_path):
+  path = io.write_json(tmp_path / "sub" / "a.json", {"x": np.float32(1.5), "v": np.arange(3), "p": tmp_path})
+  assert io.read_json(path) == {"x": 1.5, "v": [0, 1, 2], "p": str(tmp_path)}
+  mask = os.umask(0)
+  os.umask(mask)
+  assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask  # not mkstemp's 0600
+  assert [p.name for p in path.parent.iterdir()] == ["a.json"]
+
+
+def test_failed_write_keeps_the_old_file(tmp_path):
+  path = io.write_text(tmp_path / "r.txt", "old")
+
+  class Boom:
+    def __array__(self, *a, **k):
+      raise RuntimeError("killed mid-serialisation")
+
+  with pytest.raises(RuntimeError):
+    io.write_npz(path, a=Boom())
+  assert path.read_text() == "old"
+  assert [p.name for p in tmp_path.iterdir()] == ["r.txt"]
+
+
+def test_jsonl_skips_a_torn_last_line(tmp_path):
+  path = tmp_path / "m.jsonl"
+  io.append_jsonl(path, {"step": 1})
+  io.append_jsonl(path, {"step": 2, "v": float("nan")})
+  with open(path, "a") as f:
+    f.write('{"step": 3, "tor')  # a kill in the middle of a write
+  assert [r["step"] for r in io.read_jsonl(path)] == [1, 2]
