@@ -55,8 +55,10 @@ class PipelineConfig:
   @classmethod
   def for_preset(cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides) -> "PipelineConfig":
     if preset == "paper":
+      # GPU budget: 4096 envs per arm over full 1000-step episodes; a 3 x 3 grid (10 arms with
+      # lambda = 0) keeps validation + held-out at ~80M env steps.
       base = dict(num_transitions=20_000, collect_envs=1024, ncm_epochs=50, ncm_hidden=128, ncm_seeds=4,
-                  eval_envs=4096)
+                  eval_envs=4096, lams=(0.25, 0.5, 1.0), taus=(0.5, 1.0, 2.0))
     elif preset == "smoke":
       base = dict(num_transitions=20_000, collect_envs=64, ncm_epochs=20, ncm_hidden=64, ncm_seeds=1,
                   eval_envs=64, eval_steps=None)
