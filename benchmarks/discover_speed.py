@@ -58,18 +58,17 @@ def synthetic_scm(n: int, n_state: int, n_action: int, n_out: int, parents: int,
 def time_ours(x: np.ndarray, y: np.ndarray, repeats: int) -> dict:
   n, p = x.shape
   with jax.enable_x64(True):
-    z = jax.device_put(jnp.asarray(np.concatenate([x, y], axis=1)))
+    xj, yj = jax.device_put(jnp.asarray(x)), jax.device_put(jnp.asarray(y))
     t0 = time.perf_counter()
-    moments = disc._moments.lower(z).compile()
-    _, _, corr = moments(z)
-    args = (corr[:p, :p], corr[:p, p:], jnp.diagonal(corr)[p:], float(n))
-    fisherz = disc._fisherz_all.lower(*args).compile()
+    moments = disc._moments_blocks.lower(xj, yj).compile()
+    m = moments(xj, yj)
+    fisherz = disc._fisherz_all.lower(m["cxx"], m["cxy"], m["cyy"], float(n)).compile()
     compile_s = time.perf_counter() - t0
     runs = []
     for _ in range(repeats):
       t0 = time.perf_counter()
-      _, _, corr = moments(z)
-      r, pval, _ = fisherz(corr[:p, :p], corr[:p, p:], jnp.diagonal(corr)[p:], float(n))
+      m = moments(xj, yj)
+      r, pval, _ = fisherz(m["cxx"], m["cxy"], m["cyy"], float(n))
       jax.block_until_ready(pval)
       runs.append(time.perf_counter() - t0)
     pval = np.asarray(pval)

@@ -148,13 +148,23 @@ def fisherz_pvalue(r: jax.Array, n: float, k: jax.Array | float) -> jax.Array:
 
 
 @jax.jit
-def _moments(z: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-  """Mean, population sd and correlation matrix of the columns of z (constant columns: zero rows)."""
-  mean = jnp.mean(z, axis=0)
-  zc = z - mean
-  sd = jnp.sqrt(jnp.mean(zc * zc, axis=0))
-  zs = zc / jnp.where(sd > 0, sd, 1.0)
-  return mean, sd, zs.T @ zs / z.shape[0]
+def _moments_blocks(x: jax.Array, y: jax.Array) -> dict[str, jax.Array]:
+  """Column means, population sds and the correlation blocks the tests need: inputs x inputs
+  (`cxx`), inputs x outputs (`cxy`) and the outputs' diagonal (`cyy`, 1 or 0 for constants).
+
+  Skipping the outputs x outputs block makes this ~2x cheaper than the full correlation matrix of
+  [x, y], and these two products are most of discovery's cost at humanoid size.
+  """
+  def standardise(a):
+    mean = jnp.mean(a, axis=0)
+    ac = a - mean
+    sd = jnp.sqrt(jnp.mean(ac * ac, axis=0))
+    return mean, sd, ac / jnp.where(sd > 0, sd, 1.0)
+
+  (mx, sx, xs), (my, sy, ys) = standardise(x), standardise(y)
+  n = x.shape[0]
+  return {"mean_x": mx, "sd_x": sx, "mean_y": my, "sd_y": sy, "cxx": xs.T @ xs / n, "cxy": xs.T @ ys / n,
+          "cyy": jnp.sum(ys * ys, axis=0) / n}
 
 
 def _collinear_columns(corr: np.ndarray, candidates: Sequence[int], tol: float) -> dict[int, int]:
@@ -227,10 +237,8 @@ def fisherz_all_pairs(inputs: np.ndarray, outputs: np.ndarray) -> tuple[np.ndarr
   The low-level kernel of `discover_graph(test="fisherz")` on clean data (no exclusions, no checks).
   """
   with jax.enable_x64(True):
-    z = jnp.asarray(np.concatenate([inputs, outputs], axis=1), jnp.float64)
-    p = inputs.shape[1]
-    _, _, corr = _moments(z)
-    r, pval, _ = _fisherz_all(corr[:p, :p], corr[:p, p:], jnp.diagonal(corr)[p:], float(z.shape[0]))
+    m = _moments_blocks(jnp.asarray(inputs, jnp.float64), jnp.asarray(outputs, jnp.float64))
+    r, pval, _ = _fisherz_all(m["cxx"], m["cxy"], m["cyy"], float(inputs.shape[0]))
     return np.asarray(pval), np.asarray(r)
 
 
@@ -406,12 +414,12 @@ def rff_all_pairs(inputs: np.ndarray, outputs: np.ndarray, key: jax.Array,
                   config: DiscoverConfig = DiscoverConfig(test="rff")) -> tuple[np.ndarray, np.ndarray]:
   """(p-value, score), both [n_inputs, n_outputs], of the rff test on clean data (no checks)."""
   with jax.enable_x64(True):
-    z = jnp.asarray(np.concatenate([inputs, outputs], axis=1), jnp.float64)
-    mean, sd, corr = _moments(z)
-    p = inputs.shape[1]
-    r, lin_p, _ = _fisherz_all(corr[:p, :p], corr[:p, p:], jnp.diagonal(corr)[p:], float(z.shape[0]))
-    zs = (z - mean) / jnp.where(sd > 0, sd, 1.0)
-    out = _rff_core(zs[:, :p], zs[:, p:], key, config, (np.asarray(lin_p), np.abs(np.asarray(r))))
+    x, y = jnp.asarray(inputs, jnp.float64), jnp.asarray(outputs, jnp.float64)
+    m = _moments_blocks(x, y)
+    r, lin_p, _ = _fisherz_all(m["cxx"], m["cxy"], m["cyy"], float(inputs.shape[0]))
+    xs = (x - m["mean_x"]) / jnp.where(m["sd_x"] > 0, m["sd_x"], 1.0)
+    ys = (y - m["mean_y"]) / jnp.where(m["sd_y"] > 0, m["sd_y"], 1.0)
+    out = _rff_core(xs, ys, key, config, (np.asarray(lin_p), np.abs(np.asarray(r))))
   return out["pvalue"], out["score"]
 
 
@@ -443,10 +451,12 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
   excluded_in: dict[str, str] = {}
   excluded_out: dict[str, str] = {}
   with jax.enable_x64(True):
-    z = jnp.asarray(np.concatenate([inputs, outputs], axis=1))
-    mean, sd, corr = _moments(z)
-    mean_np, sd_np, corr_np = np.asarray(mean), np.asarray(sd), np.asarray(corr)
-    const = (np.ptp(np.concatenate([inputs, outputs], axis=1), axis=0) == 0) | (sd_np <= 1e-12 * np.abs(mean_np))
+    x, y = jnp.asarray(inputs), jnp.asarray(outputs)
+    mom = _moments_blocks(x, y)
+    mean_np = np.concatenate([np.asarray(mom["mean_x"]), np.asarray(mom["mean_y"])])
+    sd_np = np.concatenate([np.asarray(mom["sd_x"]), np.asarray(mom["sd_y"])])
+    corr_np = np.asarray(mom["cxx"])
+    const = (np.concatenate([np.ptp(inputs, axis=0), np.ptp(outputs, axis=0)]) == 0) | (sd_np <= 1e-12 * np.abs(mean_np))
     for j in np.flatnonzero(const[:p]):
       excluded_in[input_names[j]] = "constant"
     for i in np.flatnonzero(const[p:]):
@@ -462,10 +472,10 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
     score = np.zeros((p, q))
     extra: dict[str, Any] = {}
     if len(kin) and len(kout):
-      cols_in, cols_out = jnp.asarray(kin), jnp.asarray(p + kout)
-      sxx = corr[cols_in[:, None], cols_in[None, :]]
-      sxy = corr[cols_in[:, None], cols_out[None, :]]
-      syy = jnp.diagonal(corr)[cols_out]
+      cols_in, cols_out = jnp.asarray(kin), jnp.asarray(kout)
+      sxx = mom["cxx"][cols_in[:, None], cols_in[None, :]]
+      sxy = mom["cxy"][cols_in[:, None], cols_out[None, :]]
+      syy = mom["cyy"][cols_out]
       rss = None
       if config.test == "fisherz":
         if config.conditioning == "all":
@@ -489,8 +499,9 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
       else:
         r, lin_p, rss = _fisherz_all(sxx, sxy, syy, float(n))  # screen + deterministic-output flags
         rss = np.asarray(rss)
-        zs = (z - mean) / jnp.where(sd > 0, sd, 1.0)
-        out = _rff_core(zs[:, cols_in], zs[:, cols_out], jax.random.PRNGKey(config.seed), config,
+        xs = (x[:, cols_in] - mom["mean_x"][cols_in]) / mom["sd_x"][cols_in]  # kept columns: sd > 0
+        ys = (y[:, cols_out] - mom["mean_y"][cols_out]) / mom["sd_y"][cols_out]
+        out = _rff_core(xs, ys, jax.random.PRNGKey(config.seed), config,
                         (np.asarray(lin_p), np.abs(np.asarray(r))))
         sub_p, sub_s = out["pvalue"], out["score"]
         extra.update(untested_pairs=int(out["untested"].sum()), prune_rounds=out["rounds"],
