@@ -38,10 +38,11 @@ def test_pipeline_end_to_end(finished):
   assert "held-out" in (out / "summary.md").read_text().lower()
 
 
-def test_rerun_skips_everything(finished):
+def test_rerun_skips_everything(finished, monkeypatch):
   out, _, _ = finished
   events = []
-  run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL), out,
+  monkeypatch.chdir(out.parent)  # a relative --out, as in the README's main job (orbax needs absolute paths)
+  run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL), out.relative_to(out.parent),
                progress_fn=lambda stage, event, info: events.append((stage, event)))
   assert {e for _, e in events} == {"skipped"}
 
