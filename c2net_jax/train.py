@@ -232,7 +232,7 @@ def load_policy(run_dir: str | Path, step: int | str | None = None,
   Returns:
     (policy_fn, params, spec): `policy_fn(params, obs, key)` is deterministic and jittable.
   """
-  run_dir = Path(run_dir)
+  run_dir = Path(run_dir).resolve()  # orbax restores from absolute paths only
   if not (run_dir / "spec.json").exists() or not (run_dir / "config.json").exists():
     raise FileNotFoundError(f"{run_dir} is not a c2net train run (no spec.json/config.json)")
   spec = EnvSpec.from_dict(io.read_json(run_dir / "spec.json"))
