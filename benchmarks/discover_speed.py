@@ -58,9 +58,11 @@ def synthetic_scm(n: int, n_state: int, n_action: int, n_out: int, parents: int,
 def time_ours(x: np.ndarray, y: np.ndarray, repeats: int) -> dict:
   n, p = x.shape
   with jax.enable_x64(True):
-    xj, yj = jax.device_put(jnp.asarray(x)), jax.device_put(jnp.asarray(y))
+    # Data already in memory (on the device for GPUs); on CPU the moments go through NumPy's BLAS.
+    on_cpu = jax.default_backend() == "cpu"
+    xj, yj = (x, y) if on_cpu else (jax.device_put(jnp.asarray(x)), jax.device_put(jnp.asarray(y)))
     t0 = time.perf_counter()
-    moments = disc._moments_blocks.lower(xj, yj).compile()
+    moments = disc.moments_blocks if on_cpu else disc._moments_blocks.lower(xj, yj).compile()
     m = moments(xj, yj)
     fisherz = disc._fisherz_all.lower(m["cxx"], m["cxy"], m["cyy"], float(n)).compile()
     compile_s = time.perf_counter() - t0
@@ -133,7 +135,7 @@ def main(argv=None) -> dict:
   ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   ap.add_argument("--samples", type=int, default=20_000)
   ap.add_argument("--pairs", type=int, default=300, help="causal-learn tests timed (then extrapolated)")
-  ap.add_argument("--repeats", type=int, default=3)
+  ap.add_argument("--repeats", type=int, default=5)
   ap.add_argument("--alpha", type=float, default=0.01)
   ap.add_argument("--rff", action="store_true", help="also time our rff test end to end (slow on CPU)")
   ap.add_argument("--seed", type=int, default=0)

@@ -147,6 +147,25 @@ def fisherz_pvalue(r: jax.Array, n: float, k: jax.Array | float) -> jax.Array:
   return erfc(stat / math.sqrt(2.0))  # = 2 (1 - Phi(stat)), without the cancellation
 
 
+def moments_blocks(x, y) -> dict[str, jax.Array]:
+  """`_moments_blocks` (float64) on the default backend; on CPU through NumPy's BLAS, whose float64
+  matrix products run about 2x faster there than XLA's. Returns JAX arrays either way."""
+  if jax.default_backend() != "cpu":
+    return _moments_blocks(jnp.asarray(x, jnp.float64), jnp.asarray(y, jnp.float64))
+  x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+  n = x.shape[0]
+  out = {}
+  for a, tag in ((x, "x"), (y, "y")):
+    mean = a.mean(axis=0)
+    ac = a - mean
+    sd = np.sqrt(np.mean(ac * ac, axis=0))
+    ac /= np.where(sd > 0, sd, 1.0)
+    out[f"mean_{tag}"], out[f"sd_{tag}"], out[tag] = mean, sd, ac
+  xs, ys = out.pop("x"), out.pop("y")
+  out.update(cxx=xs.T @ xs / n, cxy=xs.T @ ys / n, cyy=np.einsum("ni,ni->i", ys, ys) / n)
+  return {k: jnp.asarray(v) for k, v in out.items()}
+
+
 @jax.jit
 def _moments_blocks(x: jax.Array, y: jax.Array) -> dict[str, jax.Array]:
   """Column means, population sds and the correlation blocks the tests need: inputs x inputs
@@ -173,6 +192,14 @@ def _collinear_columns(corr: np.ndarray, candidates: Sequence[int], tol: float) 
   An incremental Cholesky factorisation of the correlation matrix: the squared pivot of column j is
   its residual variance given the columns kept before it.
   """
+  idx = np.asarray(list(candidates), int)
+  if idx.size:  # fast path: one factorisation; its squared pivots are the same residual variances
+    try:
+      pivots2 = np.diagonal(np.linalg.cholesky(corr[np.ix_(idx, idx)])) ** 2
+      if np.all(pivots2 >= tol * np.diagonal(corr)[idx]):
+        return {}
+    except np.linalg.LinAlgError:
+      pass
   kept: list[int] = []
   factor = np.zeros((0, 0))
   dropped: dict[int, int] = {}
@@ -237,7 +264,7 @@ def fisherz_all_pairs(inputs: np.ndarray, outputs: np.ndarray) -> tuple[np.ndarr
   The low-level kernel of `discover_graph(test="fisherz")` on clean data (no exclusions, no checks).
   """
   with jax.enable_x64(True):
-    m = _moments_blocks(jnp.asarray(inputs, jnp.float64), jnp.asarray(outputs, jnp.float64))
+    m = moments_blocks(inputs, outputs)
     r, pval, _ = _fisherz_all(m["cxx"], m["cxy"], m["cyy"], float(inputs.shape[0]))
     return np.asarray(pval), np.asarray(r)
 
@@ -415,7 +442,7 @@ def rff_all_pairs(inputs: np.ndarray, outputs: np.ndarray, key: jax.Array,
   """(p-value, score), both [n_inputs, n_outputs], of the rff test on clean data (no checks)."""
   with jax.enable_x64(True):
     x, y = jnp.asarray(inputs, jnp.float64), jnp.asarray(outputs, jnp.float64)
-    m = _moments_blocks(x, y)
+    m = moments_blocks(inputs, outputs)
     r, lin_p, _ = _fisherz_all(m["cxx"], m["cxy"], m["cyy"], float(inputs.shape[0]))
     xs = (x - m["mean_x"]) / jnp.where(m["sd_x"] > 0, m["sd_x"], 1.0)
     ys = (y - m["mean_y"]) / jnp.where(m["sd_y"] > 0, m["sd_y"], 1.0)
@@ -452,7 +479,7 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
   excluded_out: dict[str, str] = {}
   with jax.enable_x64(True):
     x, y = jnp.asarray(inputs), jnp.asarray(outputs)
-    mom = _moments_blocks(x, y)
+    mom = moments_blocks(inputs, outputs)
     mean_np = np.concatenate([np.asarray(mom["mean_x"]), np.asarray(mom["mean_y"])])
     sd_np = np.concatenate([np.asarray(mom["sd_x"]), np.asarray(mom["sd_y"])])
     corr_np = np.asarray(mom["cxx"])
