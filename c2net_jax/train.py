@@ -1,10 +1,16 @@
-"""Stage `train`: baseline policies with Brax's own PPO and SAC (`brax.training.agents`).
+"""Stage `train`: baseline policies with Brax's PPO and SAC, trained by `c2net_jax.train_loop`.
+
+The loop mirrors Brax's `ppo.train` / `sac.train` (same arguments, math and key splitting, single
+device) but checkpoints its whole state, so `resume(run_dir)` (`c2net train --resume DIR`) continues
+a killed run to the same final params as an uninterrupted one.
 
 A run directory holds:
-  config.json     the resolved `TrainConfig` (preset + overrides) and the Brax keyword arguments
+  config.json     the resolved `TrainConfig` (preset + overrides) and the loop's keyword arguments
   spec.json       the env spec the policy was trained on (checked again at load time)
-  checkpoints/    Brax/orbax checkpoints, one per evaluation (`{step:012d}/`)
+  checkpoints/    one per evaluation (`{step:012d}/`, every `checkpoint_every`-th): Brax/orbax params
+                  plus the loop state (see `train_loop`); written to a temp dir and renamed
   metrics.jsonl   one line per evaluation (Brax's namespaced metric keys)
+  tensorboard/    the same scalars as tensorboard events (when tensorboardX is installed)
   run.json        written last: final step, eval curve, snapshot steps, wall time
 
 Under-converged snapshots: evaluations are spaced so that checkpoints exist at the fractions in
@@ -17,17 +23,18 @@ import dataclasses
 import functools
 import json
 import math
+import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import c2net_jax  # noqa: F401  (installs the JAX compatibility shim before Brax trains)
 import envs
-from c2net_jax import io
+from c2net_jax import io, train_loop
 from envs.spec import EnvSpec
 
 ALGOS = ("ppo", "sac")
@@ -85,13 +92,18 @@ PRESETS: dict[tuple[str, str, str], dict[str, Any]] = {
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-  """What to train. `overrides` replace preset entries (Brax `ppo.train` / `sac.train` arguments)."""
+  """What to train. `overrides` replace preset entries (Brax `ppo.train` / `sac.train` argument names).
+
+  `checkpoint_every`: save a checkpoint every that many evaluations (and always at the last one);
+  snapshots are picked among the saved steps.
+  """
 
   env: str
   algo: str = "ppo"
   preset: str = "smoke"
   seed: int = 0
   num_evals: int = 11
+  checkpoint_every: int = 1
   snapshot_fractions: tuple[float, ...] = (0.1, 0.25, 0.5)
   overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
   env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -101,9 +113,18 @@ class TrainConfig:
       raise ValueError(f"unknown algo {self.algo!r}; known algos: {', '.join(ALGOS)}")
     if self.num_evals < 2:
       raise ValueError("num_evals must be >= 2 (one initial, one final evaluation)")
+    if self.checkpoint_every < 1:
+      raise ValueError("checkpoint_every must be >= 1")
+
+  @classmethod
+  def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+    """The inverse of `io.write_json(..., config)` (as stored in a run's config.json)."""
+    d = dict(d)
+    d["snapshot_fractions"] = tuple(d.get("snapshot_fractions", cls.snapshot_fractions))
+    return cls(**d)
 
   def brax_kwargs(self) -> dict[str, Any]:
-    """The resolved keyword arguments for Brax's train function."""
+    """The resolved keyword arguments of the training loop (Brax's names; see `train_loop`)."""
     base_env = "causal_chain" if self.env.startswith("causal_chain") else self.env
     key = (base_env, self.algo, self.preset)
     if key not in PRESETS:
@@ -115,22 +136,11 @@ class TrainConfig:
       base["num_timesteps"] = 100_000 if self.algo == "ppo" else 20_000
     else:
       base = dict(PRESETS[key])
-    known = set(_brax_train_fn(self.algo).__code__.co_varnames)
-    unknown = sorted(set(self.overrides) - known)
-    if unknown:
-      raise ValueError(f"unknown {self.algo} option(s) {unknown}")
+    train_loop.check_options(self.algo, self.overrides)
     base.update(self.overrides)
     base["seed"] = self.seed
     base["num_evals"] = self.num_evals
     return base
-
-
-def _brax_train_fn(algo: str) -> Callable[..., Any]:
-  if algo == "ppo":
-    from brax.training.agents.ppo import train as ppo
-    return ppo.train
-  from brax.training.agents.sac import train as sac
-  return sac.train
 
 
 def _network_factory(algo: str):
@@ -141,33 +151,134 @@ def _network_factory(algo: str):
   return networks.make_sac_networks, networks.make_inference_fn
 
 
-def train_baseline(config: TrainConfig, out_dir: str | Path,
-                   progress_fn: Callable[[int, dict[str, float]], None] | None = None) -> Path:
-  """Trains a baseline and writes the run directory (see module docstring). Returns its path."""
+@functools.lru_cache(maxsize=4)
+def _program_cached(env: str, env_overrides: str, algo: str, kwargs: str) -> train_loop.Program:
+  return train_loop.make_program(envs.make(env, **json.loads(env_overrides)), algo, json.loads(kwargs))
+
+
+def _program(config: TrainConfig, kwargs: dict[str, Any]) -> train_loop.Program:
+  """The compiled loop for (env, kwargs), shared by runs in one process (e.g. a run and its resume)."""
+  dump = lambda d: json.dumps(io._jsonable(d), sort_keys=True)
+  return _program_cached(config.env, dump(config.env_overrides), config.algo, dump(kwargs))
+
+
+ProgressFn = Callable[[int, dict[str, float]], None]
+
+
+def train_baseline(config: TrainConfig, out_dir: str | Path, progress_fn: ProgressFn | None = None, *,
+                   stop_after: int | None = None) -> Path:
+  """Trains a baseline and writes the run directory (see module docstring). Returns its path.
+
+  `stop_after`: return after that many training epochs (their checkpoints written, no run.json);
+  `resume` continues such a run, as it does a killed one.
+  """
   out = Path(out_dir)
-  if (out / "run.json").exists():
-    raise FileExistsError(f"{out} already holds a finished run; choose another --out")
-  env = envs.make(config.env, **config.env_overrides)
-  spec: EnvSpec = env.spec
+  check_new_run_dir(out)
+  spec: EnvSpec = envs.spec(config.env, **config.env_overrides)
   kwargs = config.brax_kwargs()
   kwargs.setdefault("episode_length", spec.episode_length)
+  program = _program(config, kwargs)
+  for stale in ("checkpoints", "tensorboard"):  # a run killed before its first checkpoint: start over
+    shutil.rmtree(out / stale, ignore_errors=True)
+  (out / "metrics.jsonl").unlink(missing_ok=True)
   io.write_json(out / "config.json", {"train": config, "brax_kwargs": kwargs})
   io.write_json(out / "spec.json", spec.to_dict())
-  ckpt_dir = (out / "checkpoints").resolve()
-  curve: list[dict[str, Any]] = []
-  t_start = time.perf_counter()
+  return _train(config, kwargs, out, program, None, {}, progress_fn, stop_after)
 
-  def on_progress(step: int, metrics: dict[str, Any]) -> None:
+
+def check_new_run_dir(out: str | Path) -> None:
+  """Refuses a directory holding a finished or resumable run (FileExistsError naming what to do)."""
+  out = Path(out)
+  if (out / "run.json").exists():
+    raise FileExistsError(f"{out} already holds a finished run; choose another --out")
+  resumable = train_loop.resumable_steps(out / "checkpoints")
+  if resumable:
+    raise FileExistsError(f"{out} holds an unfinished run (checkpoint at step {resumable[-1]}); continue it with "
+                          f"`c2net train --resume {out}` or choose another --out")
+
+
+def resume(run_dir: str | Path, progress_fn: ProgressFn | None = None, *, stop_after: int | None = None) -> Path:
+  """Continues an unfinished run from its latest complete checkpoint; ends as `train_baseline` does.
+
+  With the same seed it reaches the same params as an uninterrupted run (the checkpoint holds the
+  optimiser state, env state, normaliser, PRNG keys and, for SAC, the replay buffer).
+  """
+  run_dir = Path(run_dir)
+  step = resume_point(run_dir)
+  saved = io.read_json(run_dir / "config.json")
+  config, kwargs = TrainConfig.from_dict(saved["train"]), saved["brax_kwargs"]
+  ckpt = run_dir / "checkpoints"
+  train_loop.clear_partial(ckpt)
+  program = _program(config, kwargs)
+  state, meta = train_loop.load_checkpoint(ckpt / f"{step:012d}", program)
+  for later in checkpoint_steps(run_dir):  # params-only checkpoints past the resumed one are redone
+    if later > step:
+      shutil.rmtree(ckpt / f"{later:012d}")
+  return _train(config, kwargs, run_dir, program, state, meta, progress_fn, stop_after)
+
+
+def resume_point(run_dir: str | Path) -> int:
+  """The step `resume(run_dir)` would continue from; a clear error when there is none."""
+  run_dir = Path(run_dir)
+  if not (run_dir / "config.json").exists() or not (run_dir / "spec.json").exists():
+    raise FileNotFoundError(f"{run_dir} is not a c2net train run (no config.json/spec.json)")
+  if (run_dir / "run.json").exists():
+    raise FileExistsError(f"{run_dir} is a finished run (run.json exists); nothing to resume")
+  steps = train_loop.resumable_steps(run_dir / "checkpoints")
+  if not steps:
+    why = ("its checkpoints hold no loop state (written by Brax's own train)" if checkpoint_steps(run_dir)
+           else "it stopped before its first checkpoint")
+    raise FileNotFoundError(f"{run_dir} has no checkpoint to resume from: {why}; start it again with `c2net train`")
+  return steps[-1]
+
+
+def _tensorboard(log_dir: Path, purge_step: int | None):
+  """A tensorboardX writer, or None (with a note) when tensorboardX is not installed."""
+  try:
+    from tensorboardX import SummaryWriter
+  except ImportError:
+    print("c2net: note: tensorboardX is not installed; no tensorboard scalars are written", file=sys.stderr)
+    return None
+  return SummaryWriter(logdir=str(log_dir), purge_step=purge_step)
+
+
+def _train(config: TrainConfig, kwargs: dict[str, Any], out: Path, program: train_loop.Program,
+           state: train_loop.LoopState | None, meta: dict[str, Any], progress_fn: ProgressFn | None,
+           stop_after: int | None) -> Path:
+  """Runs (or continues) the loop, writing metrics, tensorboard scalars, checkpoints and run.json."""
+  curve: list[dict[str, Any]] = list(meta.get("curve", []))
+  if state is not None:  # metrics logged after the resumed checkpoint are dropped and redone
+    io.write_text(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in curve))
+  t_start = time.perf_counter() - meta.get("wall_s", 0.0)
+  writer = _tensorboard(out / "tensorboard", None if state is None else train_loop.env_steps(state) + 1)
+
+  def on_eval(step: int, metrics: dict[str, Any]) -> None:
     record = {"step": int(step), "wall_s": time.perf_counter() - t_start,
               **{k: float(np.asarray(v)) for k, v in metrics.items() if np.ndim(v) == 0}}
     curve.append(record)
     io.append_jsonl(out / "metrics.jsonl", record)
+    if writer is not None:
+      for k, v in record.items():
+        if k != "step" and math.isfinite(v):
+          writer.add_scalar(k, v, global_step=record["step"])
+      writer.flush()
     if progress_fn:
       progress_fn(int(step), record)
 
-  train_fn = _brax_train_fn(config.algo)
-  ckpt_arg = {"save_checkpoint_path": str(ckpt_dir)} if config.algo == "ppo" else {"checkpoint_logdir": str(ckpt_dir)}
-  _, params, _ = train_fn(environment=env, progress_fn=on_progress, **ckpt_arg, **kwargs)
+  def on_checkpoint(step: int, state: train_loop.LoopState, clock: dict[str, float]) -> None:
+    train_loop.save_checkpoint(out / "checkpoints", step, program, state,
+                               {"curve": curve, "wall_s": time.perf_counter() - t_start, "clock": clock})
+
+  try:
+    state = train_loop.run(program, state, clock=meta.get("clock"), on_eval=on_eval, on_checkpoint=on_checkpoint,
+                           checkpoint_every=config.checkpoint_every, stop_after=stop_after)
+  finally:
+    if writer is not None:
+      writer.close()
+  if int(state.iteration) < program.num_iterations:
+    return out  # stopped early (`stop_after`): resumable, no run.json yet
+  if train_loop.env_steps(state) < kwargs["num_timesteps"]:
+    raise AssertionError(f"trained {train_loop.env_steps(state)} steps, fewer than num_timesteps")
   steps = checkpoint_steps(out)
   total = kwargs["num_timesteps"]
   snapshots = {str(f): _nearest(steps, f * total) for f in config.snapshot_fractions}

@@ -1,4 +1,5 @@
-"""Brax PPO and SAC baselines on causal_chain: they learn, checkpoints load, a wrong env is refused."""
+"""PPO and SAC baselines on causal_chain: they learn, checkpoints load, a wrong env is refused, and a
+run stopped after its first checkpoint resumes to the same final state as an uninterrupted one."""
 
 from __future__ import annotations
 
@@ -8,17 +9,33 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import io
-from c2net_jax.train import TrainConfig, load_policy, train_baseline
+from c2net_jax import io, train_loop
+from c2net_jax.train import TrainConfig, load_policy, resume, train_baseline
+
+BUDGET = {"ppo": 60_000, "sac": 12_000}
+
+
+def _config(algo: str) -> TrainConfig:
+  return TrainConfig(env="causal_chain", algo=algo, num_evals=4, overrides={"num_timesteps": BUDGET[algo]})
+
+
+def _full_run(algo, tmp_path_factory):
+  return algo, train_baseline(_config(algo), tmp_path_factory.mktemp(algo) / "run")
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+  return _full_run("ppo", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def sac_run(tmp_path_factory):
+  return _full_run("sac", tmp_path_factory)
 
 
 @pytest.fixture(scope="module", params=["ppo", "sac"])
-def run(request, tmp_path_factory):
-  algo = request.param
-  budget = {"ppo": 60_000, "sac": 12_000}[algo]
-  out = train_baseline(TrainConfig(env="causal_chain", algo=algo, num_evals=4, overrides={"num_timesteps": budget}),
-                       tmp_path_factory.mktemp(algo) / "run")
-  return algo, out
+def run(request):
+  return request.getfixturevalue(f"{request.param}_run")
 
 
 def test_baseline_improves(run):
@@ -27,6 +44,8 @@ def test_baseline_improves(run):
   first, last = r["eval_curve"][0][1], r["eval_curve"][-1][1]
   assert last > first + 100, f"{algo}: eval return {first:.1f} -> {last:.1f}"
   assert set(r["snapshots"]) == {"0.1", "0.25", "0.5"}
+  assert len(io.read_jsonl(out / "metrics.jsonl")) == 4
+  assert any((out / "tensorboard").iterdir())
 
 
 def test_load_policy_is_pure_and_matches_spec(run):
@@ -46,6 +65,55 @@ def test_wrong_env_is_refused(run):
   _, out = run
   with pytest.raises(ValueError, match="trained on causal_chain, not usable on causal_chain_nonlinear"):
     load_policy(out, expect_spec=envs.spec("causal_chain_nonlinear", n_state=7))
+
+
+def _loop_state(out, step):
+  with np.load(out / "checkpoints" / f"{step:012d}" / train_loop.LOOP_STATE) as z:
+    return [z[f"arr_{i}"] for i in range(len(z.files))]
+
+
+def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
+  """Stopped after its first checkpoint (as if killed), then resumed: the final loop state (params,
+  optimiser state, normaliser, env state, keys; SAC's replay buffer) equals the uninterrupted run's."""
+  algo, full = run
+  out = tmp_path / "run"
+  train_baseline(_config(algo), out, stop_after=1)
+  first = train_loop.resumable_steps(out / "checkpoints")
+  assert len(first) == 1 and not (out / "run.json").exists()
+  (out / "checkpoints" / f".tmp-{first[0] * 2:012d}-1" / f"{first[0] * 2:012d}").mkdir(parents=True)  # killed mid-write
+  io.append_jsonl(out / "metrics.jsonl", {"step": first[0] * 2})  # logged after the checkpoint, before the kill
+  with pytest.raises(FileExistsError, match="--resume"):
+    train_baseline(_config(algo), out)
+  resume(out)
+  final = io.read_json(full / "run.json")
+  resumed = io.read_json(out / "run.json")
+  assert resumed["checkpoint_steps"] == final["checkpoint_steps"]
+  assert [s for s, _ in resumed["eval_curve"]] == [r["step"] for r in io.read_jsonl(out / "metrics.jsonl")]
+  np.testing.assert_allclose([r for _, r in resumed["eval_curve"]], [r for _, r in final["eval_curve"]], atol=1e-6)
+  a, b = _loop_state(out, final["final_step"]), _loop_state(full, final["final_step"])
+  assert len(a) == len(b)
+  for x, y in zip(a, b):
+    np.testing.assert_allclose(x, y, atol=1e-6, rtol=0)
+  _, p_resumed, _ = load_policy(out)
+  _, p_full, _ = load_policy(full)
+  diff = max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64)), initial=0.0))
+             for x, y in zip(jax.tree.leaves(p_resumed), jax.tree.leaves(p_full)))
+  print(f"{algo}: max |resumed - uninterrupted| over final params = {diff:g}")
+  assert diff <= 1e-6
+  with pytest.raises(FileExistsError, match="finished run"):
+    resume(out)
+
+
+def test_resume_needs_a_checkpoint(ppo_run, tmp_path):
+  from c2net_jax.cli import app
+  from c2net_jax.cli.common import run_app
+  out = tmp_path / "run"
+  train_baseline(_config("ppo"), out, stop_after=0)  # the initial evaluation only
+  with pytest.raises(FileNotFoundError, match="stopped before its first checkpoint"):
+    resume(out)
+  assert run_app(app, ["train", "--resume", str(out)]) == 2
+  assert run_app(app, ["train", "--resume", str(ppo_run[1])]) == 2  # finished
+  assert run_app(app, ["train", "--resume", str(ppo_run[1]), "--env", "hopper"]) == 2
 
 
 def test_bad_train_config():

@@ -1,4 +1,4 @@
-"""`c2net train`: a Brax PPO/SAC baseline with checkpoints, metrics and a progress bar."""
+"""`c2net train`: a Brax PPO/SAC baseline with checkpoints, metrics and a progress bar; `--resume DIR`."""
 
 from __future__ import annotations
 
@@ -25,29 +25,46 @@ def parse_overrides(items: list[str]) -> dict:
 def register(app: typer.Typer) -> None:
   @app.command("train")
   def train_command(
-      env: str = typer.Option(..., "--env", help="Registered env name (see `c2net envs`)."),
+      env: str = typer.Option(None, "--env", help="Registered env name (see `c2net envs`)."),
       algo: str = typer.Option("ppo", "--algo", help="ppo or sac (Brax's implementations)."),
       preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes) or paper (GPU budget)."),
       seed: int = typer.Option(0, "--seed"),
       out: Path = typer.Option(None, "--out", help="Run directory (default runs/<env>-<algo>-<preset>-s<seed>)."),
-      num_evals: int = typer.Option(11, "--num-evals", help="Evaluations (and checkpoints) over the budget."),
-      overrides: list[str] = typer.Argument(None, help="Brax train options as key=value, e.g. num_timesteps=50000."),
+      num_evals: int = typer.Option(11, "--num-evals", help="Evaluations over the budget."),
+      checkpoint_every: int = typer.Option(1, "--checkpoint-every", help="Save a checkpoint every N evaluations."),
+      resume: Path = typer.Option(None, "--resume", help="Continue the unfinished run in this directory "
+                                  "(from its latest checkpoint, with its saved config)."),
+      overrides: list[str] = typer.Argument(None, help="Training options as key=value, e.g. num_timesteps=50000."),
   ) -> None:
-    """Train a baseline policy; writes config, spec, checkpoints, metrics.jsonl and run.json."""
+    """Train a baseline policy; writes config, spec, checkpoints, metrics (JSONL, tensorboard) and run.json."""
     from c2net_jax.cli.common import setup_jax
+    if resume is not None:
+      if env is not None or overrides or out is not None:
+        raise ValueError("--resume DIR continues a run with its saved config; drop --env, --out and key=value options")
+      from c2net_jax import io
+      from c2net_jax.train import resume_point
+      start = resume_point(resume)  # a finished run or one without checkpoints: a clear error before anything else
+      saved = io.read_json(resume / "config.json")
+      env, algo, total = saved["train"]["env"], saved["train"]["algo"], saved["brax_kwargs"]["num_timesteps"]
+    elif env is None:
+      raise ValueError("give --env ENV to start a run, or --resume DIR to continue one")
+    else:
+      start = 0
     setup_jax()
-    from c2net_jax.train import TrainConfig, train_baseline
+    from c2net_jax.train import TrainConfig, check_new_run_dir, resume as resume_run, train_baseline
     import envs
-    envs.spec(env)  # unknown env -> clear error before anything else
-    config = TrainConfig(env=env, algo=algo, preset=preset, seed=seed, num_evals=num_evals,
-                         overrides=parse_overrides(overrides))
-    total = config.brax_kwargs()["num_timesteps"]
-    out = out or Path("runs") / f"{env}-{algo}-{preset}-s{seed}"
+    if resume is None:
+      envs.spec(env)  # unknown env -> clear error before anything else
+      config = TrainConfig(env=env, algo=algo, preset=preset, seed=seed, num_evals=num_evals,
+                           checkpoint_every=checkpoint_every, overrides=parse_overrides(overrides))
+      total = config.brax_kwargs()["num_timesteps"]
+      out = out or Path("runs") / f"{env}-{algo}-{preset}-s{seed}"
+      check_new_run_dir(out)
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
     with Progress(TextColumn("[bold]train[/] {task.description}"), BarColumn(), TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
                   TextColumn("{task.fields[sps]}"), TextColumn("eval {task.fields[ret]}"), TimeElapsedColumn(),
                   TimeRemainingColumn()) as bar:
-      task = bar.add_task(f"{env}/{algo}", total=total, sps="", ret="-")
+      task = bar.add_task(f"{env}/{algo}", total=total, completed=start, sps="", ret="-")
 
       def progress(step, record):
         sps = record.get("training/sps")
@@ -55,6 +72,9 @@ def register(app: typer.Typer) -> None:
         bar.update(task, completed=step, sps=f"{sps:,.0f} steps/s" if sps else "",
                    ret=f"{ret:.1f}" if ret is not None else "-")
 
-      run_dir = train_baseline(config, out, progress_fn=progress)
+      if resume is not None:
+        run_dir = resume_run(resume, progress_fn=progress)
+      else:
+        run_dir = train_baseline(config, out, progress_fn=progress)
     run = json.loads((run_dir / "run.json").read_text())
     print(f"trained {env}/{algo} to step {run['final_step']}: final eval return {run['final_eval_return']:.2f} -> {run_dir}")
