@@ -11,6 +11,7 @@ evaluation cost matters here.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -56,6 +57,12 @@ def main() -> None:
 
   data = collect_transitions(env, random_policy(spec.action_size), CollectConfig(num_transitions=4096, num_envs=64))
   graph = discover_graph(data, DiscoverConfig())
+  # A random policy's short data need not show an action -> reward edge (humanoid's are quadratic or
+  # pass through the next state); only the NCM's size matters here, so every action -> reward edge
+  # is added to the discovered ones.
+  adj = graph.adjacency.copy()
+  adj[graph.n_state:, graph.n_state:] = True
+  graph = dataclasses.replace(graph, adjacency=adj)
   fitted = fit_ncm(data, graph, NCMConfig(hidden=args.ncm_hidden, epochs=1), seeds=args.ncm_seeds)
   W = jnp.asarray(fitted.precomputed_weights, jnp.float32)
 

@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Every GPU benchmark of the project in one device call (about 9 minutes on an H100/H200).
+# Every GPU benchmark of the project in one device call (about 10 minutes on an H100/H200).
+#   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong rollout_modes ncm_speed ncm_sizes
+#                                             discover_speed env_throughput; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
 # are packed into results.tgz. On the offline GPU host, install the carried wheels first (README).
 # Each step has its own time limit so that one slow step cannot take the rest down with it.
@@ -11,8 +13,10 @@ export PYTHONUNBUFFERED=1
 LOG="$R/log.txt"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$LOG"
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())" 2>&1 | tee -a "$LOG"
+ONLY=" $* "  # step names to run (default: all)
 step() {  # step SECONDS NAME COMMAND...
   local limit=$1 name=$2; shift 2
+  [ "$ONLY" = "  " ] || [[ "$ONLY" == *" $name "* ]] || return 0
   local t0=$SECONDS
   echo "=== $name (limit ${limit}s)" | tee -a "$LOG"
   timeout "$limit" "$@" 2>&1 | grep -v "Failed to import warp" | tee -a "$LOG"
@@ -23,8 +27,9 @@ step 150 azureloong python3 benchmarks/env_throughput_azureloong.py --batch 1024
 step 210 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 64 1024 4096 --steps 200 \
   --parallel-compile 9 --out "$R/rollout_modes_humanoid_gpu.json"
 step 80 ncm_speed python3 benchmarks/ncm_speed.py --out "$R"
+step 120 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
 step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
-step 120 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid \
+step 200 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid \
   --batch 1024 4096 8192 --steps 200 --parallel-compile 9 --out "$R/env_throughput_gpu.json"
-(cd "$R" && tar czf results.tgz --exclude results.tgz ./*.json log.txt)
+(cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 2>/dev/null) log.txt)
 ls -la "$R"
