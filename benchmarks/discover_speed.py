@@ -150,6 +150,9 @@ def main(argv=None) -> dict:
         f"data: {args.samples} x ({p} inputs -> {q} outputs) = {p * q} tests, each given {p - 1} inputs")
 
   ours = time_ours(x, y, args.repeats)
+  if device.platform == "cpu":  # one core against causal-learn's one core: robust to a loaded host
+    with _blas_limits(1):
+      ours_1 = time_ours(x, y, args.repeats)
   config = disc.DiscoverConfig(test="fisherz", alpha=args.alpha)
   e2e_runs, graph = time_end_to_end(x, y, config, args.repeats)
   metrics = disc.edge_metrics(graph.adjacency, true)
@@ -180,6 +183,9 @@ def main(argv=None) -> dict:
       "speedup_run": cl_total / ours["run_s"], "speedup_end_to_end": cl_total / statistics.median(e2e_runs),
       "speedup_incl_compile": cl_total / (ours["compile_s"] + ours["run_s"]),
   }
+  if device.platform == "cpu":
+    result["ours_one_thread"] = {"run_s": ours_1["run_s"], "run_s_all": ours_1["run_s_all"],
+                                 "speedup_run_vs_causallearn_one_thread": cl_total / ours_1["run_s"]}
   if args.rff:
     rff_runs, rff_graph = time_end_to_end(x, y, disc.DiscoverConfig(test="rff", alpha=args.alpha), 2)
     m = disc.edge_metrics(rff_graph.adjacency, true)
@@ -201,6 +207,9 @@ def main(argv=None) -> dict:
     print(f"{name:56s}{s:12.3f}")
   print(f"speedup (run): {result['speedup_run']:.0f}x; end to end: {result['speedup_end_to_end']:.0f}x; "
         f"incl. compile: {result['speedup_incl_compile']:.0f}x")
+  if "ours_one_thread" in result:
+    o1 = result["ours_one_thread"]
+    print(f"one BLAS thread each: ours {o1['run_s']:.3f} s, speedup (run) {o1['speedup_run_vs_causallearn_one_thread']:.0f}x")
   print(f"sampled decisions identical: {result['sampled_decisions_identical']} "
         f"(max |p diff| {result['sampled_max_abs_pvalue_diff']:.2e}); ours vs true graph: "
         f"precision {metrics['precision']:.3f}, recall {metrics['recall']:.3f}, {graph.num_edges} edges")
