@@ -93,11 +93,13 @@ class CausalGraph:
   def to_dict(self) -> dict[str, Any]:
     return {"input_names": list(self.input_names), "output_names": list(self.output_names),
             "n_state": self.n_state, "adjacency": self.adjacency.astype(int).tolist(),
-            "score": np.round(self.score.astype(np.float64), 6).tolist(), "pvalue": self.pvalue.tolist(),
+            "score": np.round(self.score.astype(np.float64), 6).tolist(),
+            "pvalue": [[float(f"{v:.6g}") for v in row] for row in np.asarray(self.pvalue, np.float64)],
             "edges": [list(e) for e in self.edges()], "meta": self.meta}
 
   def save(self, path: str | os.PathLike) -> Path:
-    return io.write_json(path, self.to_dict())
+    """Compact JSON (scores to 6 decimals, p-values to 6 significant digits); DOT/PNG are for reading."""
+    return io.write_json(path, self.to_dict(), indent=None)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "CausalGraph":

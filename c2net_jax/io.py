@@ -63,9 +63,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
   return path
 
 
-def write_json(path: str | os.PathLike, obj: Any) -> Path:
-  """Atomically writes `obj` (dataclasses, numpy and JAX arrays allowed) as indented JSON."""
-  return atomic_write_bytes(path, (json.dumps(_jsonable(obj), indent=2) + "\n").encode())
+def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2) -> Path:
+  """Atomically writes `obj` (dataclasses, numpy and JAX arrays allowed) as JSON (`indent=None`: compact)."""
+  separators = None if indent is not None else (",", ":")
+  return atomic_write_bytes(path, (json.dumps(_jsonable(obj), indent=indent, separators=separators) + "\n").encode())
 
 
 def read_json(path: str | os.PathLike) -> Any:
