@@ -1,5 +1,6 @@
-"""PPO and SAC baselines on causal_chain: they learn, checkpoints load, a wrong env is refused, and a
-run stopped after its first checkpoint resumes to the same final state as an uninterrupted one."""
+"""PPO and SAC baselines on causal_chain: they learn, match Brax's own `ppo.train` / `sac.train`,
+checkpoints load, a wrong env is refused, and a run stopped after its first checkpoint resumes to
+the same final state as an uninterrupted one."""
 
 from __future__ import annotations
 
@@ -114,6 +115,66 @@ def test_resume_needs_a_checkpoint(ppo_run, tmp_path):
   assert run_app(app, ["train", "--resume", str(out)]) == 2
   assert run_app(app, ["train", "--resume", str(ppo_run[1])]) == 2  # finished
   assert run_app(app, ["train", "--resume", str(ppo_run[1]), "--env", "hopper"]) == 2
+
+
+# Our loop vs Brax's own train, same seed and kwargs: equal up to float rounding (different XLA
+# programs: jit on one device vs pmap). Measured on causal_chain (max |diff| / max |param|): PPO
+# 4e-7 after 3 epochs (60k steps), eval returns 3e-7 relative; SAC 2e-8 after 18 gradient steps with
+# identical eval returns. SAC's differences grow smoothly with training (5e-8 after 100 steps, 7e-7
+# after 145, 2e-4 after 200, 3e-3 after 690), so SAC is compared over a few gradient steps only.
+PARAM_RTOL, PARAM_ATOL, RETURN_RTOL = 1e-4, 1e-5, 1e-4
+SAC_GRAD_STEPS = 18
+
+
+def _brax_train(algo: str, kwargs: dict):
+  """Brax's own `train` on causal_chain: (final params, [(step, eval return), ...])."""
+  if algo == "ppo":
+    from brax.training.agents.ppo.train import train
+  else:
+    from brax.training.agents.sac.train import train
+  curve = []
+  _, params, _ = train(envs.make("causal_chain"), **kwargs,
+                       progress_fn=lambda step, m: curve.append((int(step), float(m["eval/episode_reward"]))))
+  return params, curve
+
+
+def _assert_params_close(algo: str, ours, theirs) -> None:
+  assert jax.tree.structure(ours) == jax.tree.structure(theirs)
+  worst = 0.0  # the largest |ours - theirs| / (atol + rtol |theirs|); <= 1 passes
+  for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs)):
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    worst = max(worst, float(np.max(np.abs(x - y) / (PARAM_ATOL + PARAM_RTOL * np.abs(y)), initial=0.0)))
+  print(f"{algo}: params vs Brax use {worst:.3g} of the tolerance (rtol {PARAM_RTOL}, atol {PARAM_ATOL})")
+  assert worst <= 1.0
+
+
+def _assert_curves_close(algo: str, ours, theirs) -> None:
+  assert [s for s, _ in ours] == [s for s, _ in theirs]
+  a, b = np.array([r for _, r in ours]), np.array([r for _, r in theirs])
+  print(f"{algo}: eval returns {a.round(3).tolist()} (ours) vs {b.round(3).tolist()} (Brax)")
+  np.testing.assert_allclose(a, b, rtol=RETURN_RTOL, atol=1e-3)
+
+
+def test_ppo_matches_brax_train(ppo_run):
+  """The fixture's run (60k steps, 3 epochs) against `brax.training.agents.ppo.train.train`."""
+  _, out = ppo_run
+  params, curve = _brax_train("ppo", io.read_json(out / "config.json")["brax_kwargs"])
+  _, ours, _ = load_policy(out)
+  _assert_params_close("ppo", tuple(ours), params)  # orbax restores the params tuple as a list
+  _assert_curves_close("ppo", io.read_json(out / "run.json")["eval_curve"], curve)
+
+
+def test_sac_matches_brax_train():
+  """SAC over a few gradient steps after the replay prefill, against `brax...sac.train.train`."""
+  kwargs = TrainConfig(env="causal_chain", algo="sac", num_evals=2).brax_kwargs()
+  kwargs["num_timesteps"] = kwargs["min_replay_size"] + SAC_GRAD_STEPS * kwargs["num_envs"]
+  program = train_loop.make_program(envs.make("causal_chain"), "sac", kwargs)
+  curve = []
+  state = train_loop.run(program, on_eval=lambda step, m: curve.append((step, float(m["eval/episode_reward"]))))
+  assert int(state.training_state.gradient_steps) == SAC_GRAD_STEPS
+  params, brax_curve = _brax_train("sac", kwargs)
+  _assert_params_close("sac", jax.device_get(program.policy_params(state.training_state)), params)
+  _assert_curves_close("sac", curve, brax_curve)
 
 
 def test_bad_train_config():
