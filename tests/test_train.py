@@ -177,6 +177,29 @@ def test_sac_matches_brax_train():
   _assert_curves_close("sac", curve, brax_curve)
 
 
+# Hopper smoke (issue 4): the smallest budgets that improved the eval return over step 0 for seeds
+# 0, 1 and 2 by a margin (measured with 16 eval envs: PPO 26/15/21 -> 81/91/87 at 20k steps, 10k
+# gained only +10 for seed 1; SAC 33/13/7 -> 159/167/110 at 16k steps, 12k gained only +36 for seed 1).
+# Marked slow: on the shared 2-core CPU both take 7.4 min with a cold compilation cache (1.9 min warm).
+HOPPER_SMOKE = {"ppo": 20_480, "sac": 16_384}
+
+
+@pytest.mark.slow
+@pytest.mark.mjx
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_hopper_smoke_improves(algo, tmp_path):
+  """PPO and SAC on MJX Hopper run end to end and beat the untrained policy's eval return."""
+  config = TrainConfig(env="hopper", algo=algo, num_evals=2,
+                       overrides={"num_timesteps": HOPPER_SMOKE[algo], "num_eval_envs": 16})
+  out = train_baseline(config, tmp_path / "run")
+  r = io.read_json(out / "run.json")
+  (_, first), (step, last) = r["eval_curve"]
+  print(f"hopper {algo}: eval return {first:.1f} at step 0 -> {last:.1f} at step {step}")
+  assert step >= HOPPER_SMOKE[algo] and r["checkpoint_steps"] == [step]
+  assert last > first + 20, f"hopper {algo}: eval return {first:.1f} -> {last:.1f}"
+  load_policy(out, expect_spec=envs.spec("hopper"))
+
+
 def test_bad_train_config():
   with pytest.raises(ValueError, match="unknown algo"):
     TrainConfig(env="hopper", algo="dqn")
