@@ -575,6 +575,14 @@ def _sample_rows(n: int, limit: int | None, seed: int) -> np.ndarray:
   return np.sort(np.random.default_rng(seed).choice(n, limit, replace=False))
 
 
+def _weights_chunk(graph: CausalGraph, config: "NCMConfig", members: int, budget_bytes: float = 2e9) -> int:
+  """Rows per call of the Jacobian W(s): forward mode over A actions keeps A tangents of every edge
+  message and node state per row and member (a humanoid-sized graph needs ~0.3 GB a row at hidden 128)."""
+  elements = (int(np.sum(graph.adjacency)) + len(graph.input_names) + len(graph.output_names)) * config.horizon
+  per_row = 4.0 * max(graph.n_action, 1) * max(members, 1) * elements * config.hidden * config.layers
+  return int(np.clip(budget_bytes // max(per_row, 1.0), 16, 4096))
+
+
 def _summaries(model: nn.Module, params: Any, normalizer: Normalizer, graph: CausalGraph,
                data: Transitions, rows: np.ndarray, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
   """(precomputed W [A, R], edge strength [n_in, n_out]) averaged over `rows` and the ensemble."""
@@ -643,7 +651,7 @@ def fit_ncm_sweep(data: Transitions, graph: CausalGraph, config: NCMConfig, seed
   for p in range(n_pairs):
     members = jax.tree.map(lambda a: a[p * seeds:(p + 1) * seeds], params)
     cfg = dataclasses.replace(config, lambda_sparse=float(lambdas[p]), lr=float(lrs[p]))
-    w, edge = _summaries(model, members, normalizer, graph, train, rows)
+    w, edge = _summaries(model, members, normalizer, graph, train, rows, chunk=_weights_chunk(graph, config, seeds))
     meta = {"compile_s": compile_s, "train_s": train_s, "members_trained_together": seeds * n_pairs,
             "n_train": len(train), "n_val": len(val), "env": data.spec.name, "weight_rows": len(rows)}
     out.append(FittedNCM(cfg, graph, members, normalizer,
