@@ -89,6 +89,36 @@ PRESETS: dict[tuple[str, str, str], dict[str, Any]] = {
                                        min_replay_size=8192, reward_scaling=1.0),
 }
 
+# AzureLoong PPO (forward, stepping, team); episode_length is the env's (default 1000 policy steps, 20 s
+# at 50 Hz). Sources: [G] the Isaac Gym setup in loongOpen/Openloong-gymloong (AzureLoong config, as
+# summarised in the shared SOURCE.md of the model); [P] MuJoCo Playground's Brax PPO configs for
+# humanoid joysticks (`locomotion_params.brax_ppo_config`: G1/T1 and BerkeleyHumanoid JoystickFlatTerrain).
+_AZURELOONG_PPO_PAPER = dict(
+    num_timesteps=150_000_000,  # [P] BerkeleyHumanoid 150M (G1/T1 200M)
+    num_envs=4096,  # [G]
+    unroll_length=24,  # [G] 24 steps per env per update
+    batch_size=128, num_minibatches=32,  # 128 x 32 = 4096 unrolls: one per env per update, as [G]; 32 minibatches [P]
+    num_updates_per_batch=4,  # [P]
+    discounting=0.98, gae_lambda=0.95,  # [G] gamma, lambda
+    # [G] trains with lr 1e-5 under rsl_rl's adaptive-KL schedule, which moves the rate every update;
+    # this loop has a fixed rate (adaptive schedules are refused), and [P] trains its humanoids with
+    # Brax PPO at a fixed 3e-4, so we take [P]'s.
+    learning_rate=3e-4,
+    entropy_cost=5e-3, clipping_epsilon=0.2, max_grad_norm=1.0,  # [P] humanoid joysticks
+    normalize_observations=True, reward_scaling=1.0, action_repeat=1,  # [P]; the env acts at 50 Hz itself
+    policy_hidden_layer_sizes=(256, 256, 256), value_hidden_layer_sizes=(256, 256, 256),  # [G] 256x3 (ELU there,
+                                                                                          # Brax's swish here)
+)
+# CPU minutes (~1.1k env steps/s at 64 envs on a 2-core CPU, ~1 min of compiling per program): the
+# paper preset at 64 envs (16 x 4 = one unroll per env per update) and 61k steps; 16 eval envs keep
+# each evaluation to 16k env steps (~10 s). Measured on azureloong_forward, 3 evals, cold compilation
+# cache: 3.6 min, eval return -49 -> 7.
+_AZURELOONG_PPO_SMOKE = {**_AZURELOONG_PPO_PAPER, "num_timesteps": 61_440, "num_envs": 64, "batch_size": 16,
+                         "num_minibatches": 4, "num_eval_envs": 16}
+for _env in ("azureloong_forward", "azureloong_stepping", "azureloong_team"):
+  PRESETS[(_env, "ppo", "paper")] = _AZURELOONG_PPO_PAPER
+  PRESETS[(_env, "ppo", "smoke")] = _AZURELOONG_PPO_SMOKE
+
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
@@ -128,14 +158,11 @@ class TrainConfig:
     base_env = "causal_chain" if self.env.startswith("causal_chain") else self.env
     key = (base_env, self.algo, self.preset)
     if key not in PRESETS:
-      fallback = (base_env, self.algo, "smoke")
-      if self.preset != "smoke" and fallback in PRESETS:
-        raise ValueError(f"no {self.preset!r} preset for {self.env}/{self.algo}; "
-                         f"presets: {sorted({p for (e, a, p) in PRESETS if e == base_env and a == self.algo})}")
-      base = dict(_PPO_BASE if self.algo == "ppo" else _SAC_BASE)
-      base["num_timesteps"] = 100_000 if self.algo == "ppo" else 20_000
-    else:
-      base = dict(PRESETS[key])
+      have = sorted(f"{a}/{p}" for (e, a, p) in PRESETS if e == base_env)
+      raise ValueError(f"no {self.preset!r} preset for {self.env} with {self.algo}; "
+                       + (f"presets for {self.env}: {', '.join(have)}" if have else
+                          f"envs with presets: {', '.join(sorted({e for e, _, _ in PRESETS}))}"))
+    base = dict(PRESETS[key])
     train_loop.check_options(self.algo, self.overrides)
     base.update(self.overrides)
     base["seed"] = self.seed

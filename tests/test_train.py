@@ -200,6 +200,24 @@ def test_hopper_smoke_improves(algo, tmp_path):
   load_policy(out, expect_spec=envs.spec("hopper"))
 
 
+def test_azureloong_presets_and_missing_presets():
+  """AzureLoong envs have PPO smoke and paper presets; a preset that does not exist is an error."""
+  for env in ("azureloong_forward", "azureloong_stepping", "azureloong_team"):
+    for preset in ("smoke", "paper"):
+      kwargs = TrainConfig(env=env, preset=preset).brax_kwargs()
+      c = train_loop.make_config("ppo", {"episode_length": 1000, **kwargs})
+      assert c.batch_size * c.num_minibatches == c.num_envs  # one unroll per env per update
+      assert (c.discounting, c.gae_lambda, c.unroll_length) == (0.98, 0.95, 24)
+      assert c.policy_hidden_layer_sizes == c.value_hidden_layer_sizes == (256, 256, 256)
+      if preset == "paper":
+        assert c.num_envs == 4096 and 100e6 <= c.num_timesteps <= 200e6
+  assert TrainConfig(env="causal_chain_nonlinear", algo="sac").brax_kwargs()["num_timesteps"] == 20_000
+  with pytest.raises(ValueError, match="no 'smoke' preset for azureloong_forward with sac; .*ppo/paper, ppo/smoke"):
+    TrainConfig(env="azureloong_forward", algo="sac").brax_kwargs()
+  with pytest.raises(ValueError, match="no 'paper' preset for causal_chain_nonlinear with ppo"):
+    TrainConfig(env="causal_chain_nonlinear", preset="paper").brax_kwargs()
+
+
 def test_bad_train_config():
   with pytest.raises(ValueError, match="unknown algo"):
     TrainConfig(env="hopper", algo="dqn")
