@@ -2,9 +2,10 @@
 
 Each stage's output lives in `OUT/stages/<stage>-<key>/`, where the key hashes the stage's resolved
 config and the keys of its inputs. A stage is done once its `done.json` exists (written atomically
-last), so a rerun skips finished stages, a killed run resumes at the stage it was in (a partial
-stage directory is cleared and that stage starts over), and changing one option changes the keys of
-that stage and everything downstream of it only.
+last), so a rerun skips finished stages, a killed run resumes at the stage it was in, and changing
+one option changes the keys of that stage and everything downstream of it only. A killed train stage
+whose run has a complete checkpoint continues from it (`train.resume`, the same final params as an
+uninterrupted run); any other partial stage directory is cleared and that stage starts over.
 """
 
 from __future__ import annotations
@@ -86,10 +87,11 @@ class _Stage:
   def done(self) -> bool:
     return (self.dir / "done.json").exists()
 
-  def start(self) -> Path:
-    if self.dir.exists():  # a killed earlier attempt: start this stage over
+  def start(self, keep: bool = False) -> Path:
+    """The stage's directory; what a killed earlier attempt left is cleared unless `keep`."""
+    if self.dir.exists() and not keep:  # a killed earlier attempt: start this stage over
       shutil.rmtree(self.dir)
-    self.dir.mkdir(parents=True)
+    self.dir.mkdir(parents=True, exist_ok=True)
     io.write_json(self.dir / "config.json", self.payload)
     return self.dir
 
@@ -103,6 +105,16 @@ class _Stage:
 ProgressFn = Callable[[str, str, dict[str, Any]], None]  # (stage, event, info)
 
 
+def _train_resume_step(run: Path) -> int | None:
+  """The step a killed train stage's run continues from: its latest complete checkpoint when it has
+  one and no run.json; else None (the stage starts over, or it is done)."""
+  from c2net_jax import train_loop
+  if (run / "run.json").exists() or not (run / "config.json").exists() or not (run / "spec.json").exists():
+    return None
+  steps = train_loop.resumable_steps(run / "checkpoints")
+  return steps[-1] if steps else None
+
+
 def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressFn | None = None) -> dict[str, Any]:
   """Runs (or resumes) the pipeline into `out`; returns the summary dict (also written as JSON)."""
   import envs
@@ -113,7 +125,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
   from c2net_jax.graph import CausalGraph
   from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
-  from c2net_jax.train import TrainConfig, load_policy, train_baseline
+  from c2net_jax.train import TrainConfig, load_policy, resume, train_baseline
 
   out = Path(out)
   out.mkdir(parents=True, exist_ok=True)
@@ -122,13 +134,13 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   io.write_json(out / "pipeline_config.json", config)
   timings: dict[str, float] = {}
 
-  def run_stage(stage: _Stage, body: Callable[[Path], dict[str, Any]]) -> dict[str, Any]:
+  def run_stage(stage: _Stage, body: Callable[[Path], dict[str, Any]], keep: bool = False) -> dict[str, Any]:
     if stage.done:
       emit(stage.name, "skipped", {"dir": str(stage.dir)})
       return stage.info()
     emit(stage.name, "start", {"dir": str(stage.dir)})
     t0 = time.perf_counter()
-    d = stage.start()
+    d = stage.start(keep=keep)
     info = body(d)
     info["wall_s"] = time.perf_counter() - t0
     stage.finish(info)
@@ -141,13 +153,21 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
                           overrides=dict(config.train_overrides))
   s_train = _Stage(out, "train", {"train": train_cfg, "brax": train_cfg.brax_kwargs()})
 
+  resume_step = _train_resume_step(s_train.dir / "run")
+
   def do_train(d: Path):
     run = d / "run"
-    train_baseline(train_cfg, run, progress_fn=lambda step, rec: emit("train", "progress", {"step": step, **rec}))
+    progress = lambda step, rec: emit("train", "progress", {"step": step, **rec})  # noqa: E731
+    if resume_step is not None:
+      emit("train", "resume", {"dir": str(run), "step": resume_step})
+      resume(run, progress_fn=progress)
+    else:
+      train_baseline(train_cfg, run, progress_fn=progress)
     r = io.read_json(run / "run.json")
-    return {"final_eval_return": r["final_eval_return"], "final_step": r["final_step"]}
+    return {"final_eval_return": r["final_eval_return"], "final_step": r["final_step"],
+            "resumed_from_step": resume_step}
 
-  train_info = run_stage(s_train, do_train)
+  train_info = run_stage(s_train, do_train, keep=resume_step is not None)
   run_dir = s_train.dir / "run"
   env = envs.make(config.env)
   policy_fn, policy_params, _ = load_policy(run_dir, expect_spec=env.spec)

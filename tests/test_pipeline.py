@@ -1,4 +1,5 @@
-"""The pipeline end to end on causal_chain, and resuming a run killed during the fit stage."""
+"""The pipeline end to end on causal_chain, resuming a run killed during the fit stage, and a killed
+train stage continuing from its checkpoint."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import time
 
 import pytest
 
+from c2net_jax import io
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 
 # CPU-test budgets: small training, short fit, a 2 x 2 grid.
@@ -96,3 +98,49 @@ def test_killed_during_fit_resumes_without_redoing(finished, tmp_path):
   skipped = [s for s, e in events if e == "skipped"]
   assert skipped == ["train", "collect", "discover"]
   assert (out / "summary.json").exists()
+
+
+class _Killed(Exception):
+  """Raised from a progress callback: the run stops there, as if killed."""
+
+
+def test_killed_train_stage_resumes_from_its_checkpoint(finished, tmp_path):
+  """Killed after the train stage's first checkpoint, the rerun resumes it: fewer epochs, and the same
+  final eval return and curve as the uninterrupted run (in-process, so the compiled loop is reused)."""
+  src, _, uninterrupted_events = finished
+  out = tmp_path / "killed"
+  config = PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL)
+  trained = []
+
+  def kill_in_second_epoch(stage, event, info):
+    if stage == "train" and event == "progress" and info["step"] > 0:
+      trained.append(info["step"])
+      if len(trained) == 2:  # epoch 1's checkpoint is written; epoch 2's is not
+        raise _Killed
+
+  with pytest.raises(_Killed):
+    run_pipeline(config, out, progress_fn=kill_in_second_epoch)
+  (train_dir,) = (out / "stages").glob("train-*")
+  assert not (train_dir / "done.json").exists()
+  events = []
+
+  def stop_at_collect(stage, event, info):
+    events.append((stage, event, info))
+    if stage == "collect":
+      raise _Killed
+
+  with pytest.raises(_Killed):
+    run_pipeline(config, out, progress_fn=stop_at_collect)
+  resumed = [i for s, e, i in events if (s, e) == ("train", "resume")]
+  assert len(resumed) == 1 and resumed[0]["step"] == trained[0]
+  rerun_steps = [i["step"] for s, e, i in events if (s, e) == ("train", "progress")]
+  full_steps = sum(1 for s, e in uninterrupted_events if (s, e) == ("train", "progress"))
+  assert rerun_steps[0] == trained[1] and len(rerun_steps) == full_steps - 2  # not step 0, not epoch 1
+  (full_dir,) = (src / "stages").glob("train-*")
+  assert full_dir.name == train_dir.name
+  done, full = io.read_json(train_dir / "done.json"), io.read_json(full_dir / "done.json")
+  assert done["resumed_from_step"] == trained[0] and done["final_step"] == full["final_step"]
+  assert done["final_eval_return"] == pytest.approx(full["final_eval_return"], abs=1e-6)
+  a, b = io.read_json(train_dir / "run" / "run.json"), io.read_json(full_dir / "run" / "run.json")
+  assert [s for s, _ in a["eval_curve"]] == [s for s, _ in b["eval_curve"]]
+  assert [r for _, r in a["eval_curve"]] == pytest.approx([r for _, r in b["eval_curve"]], abs=1e-6)
