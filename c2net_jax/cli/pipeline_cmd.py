@@ -43,6 +43,8 @@ def register(app: typer.Typer) -> None:
       if event == "progress":
         ret = info.get("eval/episode_reward")
         console.print(f"  [dim]{stage}[/] step {info.get('step', 0):,}" + (f"  eval return {ret:.1f}" if ret is not None else ""))
+      elif event == "resume":
+        console.print(f"[bold]{stage}[/] resuming from the checkpoint at step {info['step']:,}")
       elif event in ("start", "skipped", "done"):
         extra = f" ({info['wall_s']:.1f} s)" if event == "done" else ""
         console.print(f"[bold]{stage}[/] {event}{extra}")
