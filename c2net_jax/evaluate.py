@@ -110,17 +110,20 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
       nxt, action, raw, gains = jax.vmap(per_arm, in_axes=((0, 0), 0, None))((lams, taus), carry["state"], env_keys)
       alive = carry["alive"]
       live = alive.astype(jnp.float32)
-      comps = reward_components(nxt) * live[..., None]
+      # Masked with `where`, not a product: a terminated env keeps stepping (no reset) and its
+      # physics may diverge to NaN, and NaN * 0 is NaN.
+      masked = lambda x: jnp.where(alive.reshape(alive.shape + (1,) * (x.ndim - alive.ndim)), x, 0.0)  # noqa: E731
+      comps = masked(reward_components(nxt))
       total = comps.sum(-1)
       in_win = jnp.asarray([t < w for w in windows], jnp.float32)
       out = dict(
           state=nxt, alive=alive & (nxt.done < 0.5),
           ret=carry["ret"] + comps, win=carry["win"] + total[..., None] * in_win,
           length=carry["length"] + live,
-          abs_raw=carry["abs_raw"] + jnp.abs(raw) * live[..., None],
-          abs_act=carry["abs_act"] + jnp.abs(action) * live[..., None],
-          gain=carry["gain"] + gains * live[..., None],
-          dH=carry["dH"] + correct_lib.entropy_change(gains) * live)
+          abs_raw=carry["abs_raw"] + masked(jnp.abs(raw)),
+          abs_act=carry["abs_act"] + masked(jnp.abs(action)),
+          gain=carry["gain"] + masked(gains),
+          dH=carry["dH"] + masked(correct_lib.entropy_change(gains)))
       curve = dict(reward_mean=total.mean(-1), reward_std=total.std(-1), alive=live.mean(-1),
                    forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)))
       return out, curve

@@ -24,8 +24,8 @@ def _save(fig, path: str | Path) -> Path:
 
 def plot_reward_curves(sweep: dict[str, Any], path: str | Path, title: str = "") -> Path:
   """Per-step mean reward (over envs) with a 95% band, uncorrected vs the reported corrected arm."""
-  mean = np.asarray(sweep["curves"]["curve_reward_mean"])
-  std = np.asarray(sweep["curves"]["curve_reward_std"])
+  mean = np.asarray(sweep["curves"]["curve_reward_mean"], float)  # JSON keeps nan/inf as strings
+  std = np.asarray(sweep["curves"]["curve_reward_std"], float)
   n = sweep["heldout"]["return"]["n"]
   fig, ax = plt.subplots(figsize=(7, 3.5))
   arm = sweep["heldout_arm"]
@@ -47,7 +47,7 @@ def plot_bars(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
   x = np.arange(len(rows))
   for off, key, label in ((-0.2, "baseline", "uncorrected"), (0.2, "treated", "corrected")):
     means = [r["return"][f"{key}_mean"] for r in rows]
-    cis = np.asarray([r["return"][f"{key}_ci"] for r in rows])
+    cis = np.asarray([r["return"][f"{key}_ci"] for r in rows], float)
     err = np.abs(cis.T - np.asarray(means)[None])
     ax.bar(x + off, means, width=0.4, yerr=err, capsize=3, label=label)
   ax.set_xticks(x, [r["label"] for r in rows])
@@ -81,7 +81,7 @@ def plot_heatmap(grid: Sequence[dict[str, Any]], path: str | Path, key: str = "v
 
 def plot_forward(sweep: dict[str, Any], path: str | Path, dt: float = 1.0) -> Path:
   """Cumulative forward (or progress) reward over time, mean over envs."""
-  fwd = np.asarray(sweep["curves"]["curve_forward"])
+  fwd = np.asarray(sweep["curves"]["curve_forward"], float)
   fig, ax = plt.subplots(figsize=(7, 3.5))
   t = np.arange(fwd.shape[1]) * dt
   ax.plot(t, fwd[0], label="uncorrected")

@@ -13,7 +13,7 @@ from envs._quiet import import_mjx_quietly
 
 import_mjx_quietly()  # before anything else imports mujoco.mjx
 
-from envs.base import REWARD_COMPONENTS  # noqa: E402, ComponentEnv, reward_components
+from envs.base import REWARD_COMPONENTS, ComponentEnv, reward_components  # noqa: E402
 from envs.spec import EnvSpec  # noqa: E402
 
 _REGISTRY: dict[str, Callable[..., Any]] = {}

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import envs
+from brax.envs.base import Wrapper
 from c2net_jax import correct
 from c2net_jax.evaluate import EvalConfig, SweepConfig, make_paired_rollout, run_arms, summarize, sweep_and_select
 
@@ -102,6 +103,34 @@ def test_mode_none_matches_plain_rollout():
     state = jax.vmap(env.step)(state, action)
     total += np.asarray(envs.reward_components(state))
   np.testing.assert_allclose(res["returns"][0], total, rtol=1e-5, atol=1e-4)
+
+
+class _DivergesAfterDone(Wrapper):
+  """causal_chain that terminates at step 5 and then returns NaN, as diverged physics would."""
+
+  def step(self, state, action):
+    nxt = self.env.step(state, action)
+    t = nxt.info.get("t", jnp.zeros(())) + 1.0
+    comps = jnp.where(t > 5, jnp.nan, nxt.info[envs.REWARD_COMPONENTS])
+    info = {**nxt.info, "t": t, envs.REWARD_COMPONENTS: comps}
+    return nxt.replace(obs=jnp.where(t > 5, jnp.nan, nxt.obs), done=jnp.where(t >= 5, 1.0, 0.0), info=info)
+
+  def reset(self, key):
+    state = self.env.reset(key)
+    return state.replace(info={**state.info, "t": jnp.zeros(())})
+
+
+def test_terminated_envs_that_diverge_do_not_poison_the_statistics():
+  env = envs.make("causal_chain")
+  wrapped = _DivergesAfterDone(env)
+  policy = lambda params, obs, key: jnp.tanh(obs[: env.spec.action_size])  # noqa: E731
+  cfg = EvalConfig(num_envs=4, num_steps=12, mode="precomputed")
+  res, _ = run_arms(make_paired_rollout(wrapped, policy, env.spec, cfg), None, np.ones((4, 2)), None,
+                    [0.0, 0.5], [1.0, 1.0], jax.random.PRNGKey(0))
+  for key in ("returns", "mean_abs_raw", "mean_abs_action", "mean_gain", "entropy_change"):
+    assert np.isfinite(res[key]).all(), key
+  np.testing.assert_array_equal(res["length"], 5.0)
+  assert res["fell"].all()
 
 
 def test_correction_helps_on_causal_chain():
