@@ -248,7 +248,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     report.plot_bars([{"label": f"{config.env}/{config.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png")
     shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
     stage_times = {s.name: s.info().get("wall_s") for s in (s_train, s_collect, s_disc, s_fit, s_sweep)}
-    extra = {"device": jax.devices()[0].device_kind, "baseline final eval return": f"{train_info['final_eval_return']:.2f}",
+    extra = {"device": jax.devices()[0].device_kind, "baseline final eval return (training eval: Brax default, stochastic policy)": f"{train_info['final_eval_return']:.2f}",
              "graph edges": graph.num_edges,
              **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None}}
     io.write_text(out / "summary.md", report.summary_markdown(title, sweep, extra))
