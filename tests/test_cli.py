@@ -1,0 +1,35 @@
+"""The `c2net` command line: help, the registry listing, and one-line errors with exit code 2."""
+
+import pytest
+
+import envs
+from c2net_jax.cli import app
+from c2net_jax.cli.common import run_app
+
+COMMANDS = ("envs", "train", "collect", "discover", "fit", "evaluate", "sweep", "pipeline", "render")
+
+
+def test_help_lists_every_stage(capsys):
+  assert run_app(app, ["--help"]) == 0
+  out = capsys.readouterr().out
+  for command in COMMANDS:
+    assert command in out, command
+
+
+def test_envs_lists_the_registry(capsys):
+  assert run_app(app, ["envs"]) == 0
+  out = capsys.readouterr().out
+  for name in envs.names():
+    assert name in out, name
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["envs", "nope"], "unknown env 'nope'; known envs: "),
+    (["pipeline", "--env", "nope"], "unknown env 'nope'"),
+    (["pipeline", "--env", "hopper", "--eval-envs", "0"], "--eval-envs and --eval-steps must be >= 1"),
+    (["train", "--resume", "no/such/run"], "no/such/run"),
+])
+def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):
+  assert run_app(app, argv) == 2
+  err = capsys.readouterr().err.strip()
+  assert err.startswith("c2net: error: ") and message in err and len(err.splitlines()) == 1, err
