@@ -478,7 +478,6 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
   excluded_in: dict[str, str] = {}
   excluded_out: dict[str, str] = {}
   with jax.enable_x64(True):
-    x, y = jnp.asarray(inputs), jnp.asarray(outputs)
     mom = moments_blocks(inputs, outputs)
     mean_np = np.concatenate([np.asarray(mom["mean_x"]), np.asarray(mom["mean_y"])])
     sd_np = np.concatenate([np.asarray(mom["sd_x"]), np.asarray(mom["sd_y"])])
@@ -526,6 +525,7 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
       else:
         r, lin_p, rss = _fisherz_all(sxx, sxy, syy, float(n))  # screen + deterministic-output flags
         rss = np.asarray(rss)
+        x, y = jnp.asarray(inputs), jnp.asarray(outputs)  # the raw data is needed by rff only
         xs = (x[:, cols_in] - mom["mean_x"][cols_in]) / mom["sd_x"][cols_in]  # kept columns: sd > 0
         ys = (y[:, cols_out] - mom["mean_y"][cols_out]) / mom["sd_y"][cols_out]
         out = _rff_core(xs, ys, jax.random.PRNGKey(config.seed), config,
