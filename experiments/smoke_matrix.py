@@ -8,6 +8,10 @@ return, the (lambda, tau) chosen on validation seeds, and held-out statistics of
 
   python experiments/smoke_matrix.py                                  # CPU smoke, label cpu-smoke
   python experiments/smoke_matrix.py --eval-envs 4096 --label gpu-4096 # re-evaluates the same runs
+  python experiments/smoke_matrix.py --envs humanoid --set ncm_hidden=32  # a PipelineConfig override
+
+A run of a subset of (env, algo) replaces only those rows of an existing table. `--set` values are
+parsed as JSON where they parse (numbers, lists), else kept as strings; they are recorded per row.
 
 With `--eval-envs`, only the sweep and report stages rerun (their keys include the eval config); a
 runs directory carried without its transitions (`stages/collect-*/transitions.npz`) still works
@@ -66,6 +70,22 @@ def markdown(rows: list[dict], label: str) -> str:
   return "\n".join(lines) + "\n"
 
 
+def parse_overrides(items: list[str]) -> dict:
+  """["ncm_hidden=32", "lams=[0.5,1]"] -> {"ncm_hidden": 32, "lams": (0.5, 1)}; a bad item exits with a one-line error."""
+  import json
+  out = {}
+  for item in items:
+    key, sep, value = item.partition("=")
+    if not sep or not key:
+      raise SystemExit(f"error: --set expects KEY=VALUE, got {item!r}")
+    try:
+      parsed = json.loads(value)
+    except json.JSONDecodeError:
+      parsed = value
+    out[key] = tuple(parsed) if isinstance(parsed, list) else parsed
+  return out
+
+
 def main(argv: list[str] | None = None) -> None:
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   p.add_argument("--envs", nargs="+", default=["hopper", "walker2d", "humanoid"])
@@ -74,17 +94,24 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "smoke")
   p.add_argument("--label", default="cpu-smoke")
   p.add_argument("--eval-envs", type=int, default=None, help="parallel envs per arm (default: the smoke preset's)")
+  p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                 help="a PipelineConfig field for every run of this call (repeatable)")
   args = p.parse_args(argv)
+  extra = parse_overrides(args.overrides)
   from c2net_jax.cli.common import setup_jax
   setup_jax()
   from c2net_jax import io
+  import dataclasses
   from c2net_jax.pipeline import PipelineConfig, run_pipeline
+  known = {f.name for f in dataclasses.fields(PipelineConfig)} - {"env", "algo", "preset"}
+  if set(extra) - known:
+    raise SystemExit(f"error: unknown --set field(s) {sorted(set(extra) - known)}; fields: {', '.join(sorted(known))}")
 
   out_dir = args.results / args.label
-  rows = []
+  rows = io.read_json(out_dir / "table.json") if (out_dir / "table.json").exists() else []
   for env in args.envs:
     for algo in args.algos:
-      overrides = {"eval_envs": args.eval_envs} if args.eval_envs else {}
+      overrides = {**({"eval_envs": args.eval_envs} if args.eval_envs else {}), **extra}
       config = PipelineConfig.for_preset(env, algo, "smoke", **overrides)
       t0 = time.perf_counter()
       progress = lambda stage, event, info: print(f"[{env}/{algo}] {stage} {event}", flush=True) \
@@ -97,7 +124,8 @@ def main(argv: list[str] | None = None) -> None:
         src = args.runs / f"{env}-{algo}" / name
         if src.exists():
           shutil.copyfile(src, dest / name)
-      rows.append(row(env, algo, summary))
+      rows = [r for r in rows if (r["env"], r["algo"]) != (env, algo)]
+      rows.append({**row(env, algo, summary), "overrides": extra})
       io.write_json(out_dir / "table.json", rows)  # after every run: a killed matrix keeps what finished
       io.write_text(out_dir / "table.md", markdown(rows, args.label))
   print(markdown(rows, args.label))
