@@ -1,0 +1,104 @@
+"""Training env steps/s of the baselines (Brax PPO / SAC through `c2net_jax.train_loop`), compile apart.
+
+For every (env, algo) it builds the training program of a preset, compiles one training epoch
+ahead of time (`lower().compile()`, timed as compile), then times `--epochs` epochs of about
+`--epoch-steps` env steps each (evaluations excluded; SAC's replay prefill is timed on its own).
+The preset's hyperparameters are kept; only `num_timesteps` / `num_evals` are set so that an epoch
+has the requested size, so the figure is the preset's steady training speed.
+
+    python benchmarks/train_throughput.py --envs hopper walker2d --algos ppo sac --preset smoke
+    python benchmarks/train_throughput.py --envs humanoid --algos ppo --preset paper --epoch-steps 2000000
+
+Writes benchmarks/results/train_throughput_<preset>_<device>.json (or --out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import device_name  # noqa: E402
+
+
+def measure(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
+  from c2net_jax import train, train_loop
+  import envs
+
+  base = train.TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()
+  spec = envs.spec(env)
+  kwargs = {**base, "episode_length": base.get("episode_length") or spec.episode_length,
+            "num_evals": epochs + 1, "num_timesteps": epoch_steps * epochs + base.get("min_replay_size", 0)}
+  t0 = time.perf_counter()
+  program = train_loop.make_program(envs.make(env), algo, kwargs)
+  build_s = time.perf_counter() - t0
+  state = jax.block_until_ready(program.init())
+  t0 = time.perf_counter()
+  state = jax.block_until_ready(program.start(state))
+  start_s = time.perf_counter() - t0  # SAC: compile + replay prefill; PPO: nothing
+  t0 = time.perf_counter()
+  epoch = program.epoch.lower(state).compile()
+  compile_s = time.perf_counter() - t0
+  times = []
+  for _ in range(epochs):
+    t0 = time.perf_counter()
+    state, metrics = epoch(state)
+    jax.block_until_ready((state, metrics))
+    times.append(time.perf_counter() - t0)
+  best = min(times)
+  return {"env": env, "algo": algo, "preset": preset, "num_envs": kwargs["num_envs"],
+          "env_steps_per_epoch": program.env_steps_per_epoch, "epochs": epochs,
+          "build_s": build_s, "start_s": start_s, "compile_s": compile_s, "epoch_s": times,
+          "env_steps_per_s": program.env_steps_per_epoch / best,
+          "env_steps_per_s_mean": program.env_steps_per_epoch * len(times) / sum(times)}
+
+
+def main() -> None:
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("--envs", nargs="+", default=["hopper", "walker2d", "humanoid"])
+  p.add_argument("--algos", nargs="+", default=["ppo", "sac"])
+  p.add_argument("--preset", default="smoke")
+  p.add_argument("--epoch-steps", type=int, default=20_000, help="env steps per timed epoch (approximately)")
+  p.add_argument("--sac-epoch-steps", type=int, default=None,
+                 help="env steps per timed SAC epoch (default: --epoch-steps; SAC's many gradient updates per "
+                      "env step make its epochs far slower than PPO's)")
+  p.add_argument("--epochs", type=int, default=3)
+  p.add_argument("--out", default=None)
+  args = p.parse_args()
+  from c2net_jax.cli.common import setup_jax
+  setup_jax()
+  device = device_name()
+  out = Path(args.out or ROOT / "benchmarks" / "results" / f"train_throughput_{args.preset}_{device.replace(' ', '_')}.json")
+  out.parent.mkdir(parents=True, exist_ok=True)
+  rows = []
+  for env in args.envs:
+    for algo in args.algos:
+      try:
+        steps = args.sac_epoch_steps if algo == "sac" and args.sac_epoch_steps else args.epoch_steps
+        r = measure(env, algo, args.preset, steps, args.epochs)
+      except ValueError as e:  # e.g. no preset for this (env, algo)
+        print(f"{env}/{algo}: skipped ({e})", flush=True)
+        continue
+      rows.append(r)
+      print(f"{env}/{algo} ({args.preset}, {r['num_envs']} envs): {r['env_steps_per_s']:,.0f} env steps/s "
+            f"(compile {r['compile_s']:.1f} s, start {r['start_s']:.1f} s)", flush=True)
+      out.write_text(json.dumps({"device": device, "jax": jax.__version__, "preset": args.preset,
+                                 "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
+                                 "note": "training epochs only (no evaluation); best of the timed epochs",
+                                 "rows": rows}, indent=2) + "\n")
+  print("\n| env | algo | envs | env steps/s | compile s |\n|---|---|---|---|---|")
+  for r in rows:
+    print(f"| {r['env']} | {r['algo']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['compile_s']:.1f} |")
+  print(f"device: {device}; written {out}")
+
+
+if __name__ == "__main__":
+  main()
