@@ -3,7 +3,8 @@
 `make_paired_rollout` builds one compiled function: `lax.scan` over time of
 (policy -> correction -> env.step), `vmap`ped over envs and over K correction settings ("arms", each a
 (lambda, tau) pair). Every arm starts from the same initial states and uses the same per-step policy
-keys, so arms differ only by the correction (a paired design). Each env plays one episode of up to
+keys, so arms differ only by the correction (a paired design; with a stochastic policy, see
+`EvalConfig.policy_mode`, every arm draws the same sampling noise). Each env plays one episode of up to
 `num_steps` steps; after a termination (a fall) its rewards are masked. Per-episode returns by
 component, fall flags and times, short-window returns, action statistics and per-step mean curves
 are reduced on the device; nothing crosses to the host inside the rollout.
@@ -23,6 +24,7 @@ import numpy as np
 
 from c2net_jax import correct as correct_lib
 from c2net_jax import stats
+from c2net_jax.train import check_policy_mode
 from envs.base import reward_components
 from envs.spec import EnvSpec
 
@@ -32,7 +34,13 @@ WeightsFn = Callable[[Any, jax.Array], jax.Array]  # (ncm_params, obs) -> W [act
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-  """Rollout settings shared by evaluate and sweep."""
+  """Rollout settings shared by evaluate and sweep.
+
+  `policy_mode` names the policy the rollout is given (`train.load_policy(..., policy_mode=...)`):
+  "deterministic" (the mode of Brax's policy distribution; the default) or "stochastic" (actions
+  sampled from it, as in Brax's training evaluation). It is recorded with the results, and
+  `make_paired_rollout` refuses a `policy_fn` whose own `policy_mode` says otherwise.
+  """
 
   num_envs: int = 64
   num_steps: int | None = None  # None: the env spec's episode length
@@ -43,8 +51,10 @@ class EvalConfig:
   weighting: str = "effect"
   variant: str = "gain"
   additive_scale: float = 0.1
+  policy_mode: str = "deterministic"
 
   def __post_init__(self):
+    check_policy_mode(self.policy_mode)
     if self.num_envs < 2:
       raise ValueError("evaluate needs num_envs >= 2 (statistics need at least two episodes)")
     if self.mode not in correct_lib.MODES:
@@ -65,7 +75,18 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   `weight_vector_fn(ncm_params, obs, mix)` gives W @ mix directly (one VJP, see
   `ncm.make_weight_vector_fn`); in mode "none" no correction code runs at all (the plain policy
   rollout). `rollout_for` picks these from a `FittedNCM`.
+
+  Pairing: all arms start from the same reset keys, and at every step env e of every arm calls
+  `policy_fn(policy_params, obs, k_e)` with the same key k_e; the correction is then applied to that
+  action. With a stochastic policy (`load_policy(..., policy_mode="stochastic")`) every arm thus
+  draws the same noise eps (common random numbers): the sampled raw action tanh(mean + std * eps) is
+  what gets corrected, arms with lambda = 0 give identical episodes, and corrected arms differ from
+  the uncorrected one only through the correction (and the states it leads to), not through other
+  samples.
   """
+  policy_mode = getattr(policy_fn, "policy_mode", None)
+  if policy_mode is not None and policy_mode != config.policy_mode:
+    raise ValueError(f"policy_fn is {policy_mode} but the EvalConfig says policy_mode={config.policy_mode!r}")
   num_steps = config.num_steps or spec.episode_length
   windows = tuple(w for w in config.windows if w <= num_steps) or (num_steps,)
   mix = jnp.asarray(correct_lib.reward_mix(spec, config.reward))
@@ -142,6 +163,7 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   jitted = jax.jit(rollout)
   jitted.windows = windows  # type: ignore[attr-defined]
   jitted.num_steps = num_steps  # type: ignore[attr-defined]
+  jitted.policy_mode = config.policy_mode  # type: ignore[attr-defined]
   return jitted
 
 
@@ -264,6 +286,7 @@ def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep
   best_corrected = 1 + int(np.argmax(val_total[1:].mean(-1)))
   reported = chosen if chosen else best_corrected
   return {
+      "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
       "chosen": {"lam": lams[chosen], "tau": taus[chosen], "arm": chosen, "correction_helps_on_validation": bool(helps)},
       "best_validation": {"lam": lams[best], "tau": taus[best], "arm": best},
       "heldout": summarize(test, spec, 0, reported, windows),

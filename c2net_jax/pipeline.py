@@ -3,7 +3,9 @@
 Each stage's output lives in `OUT/stages/<stage>-<key>/`, where the key hashes the stage's resolved
 config and the keys of its inputs. A stage is done once its `done.json` exists (written atomically
 last), so a rerun skips finished stages, a killed run resumes at the stage it was in, and changing
-one option changes the keys of that stage and everything downstream of it only. A killed train stage
+one option changes the keys of that stage and everything downstream of it only (`policy_mode`, the
+policy evaluated, is a sweep option: collect always uses the deterministic policy plus its own
+exploration noise, so changing it reruns sweep and report only). A killed train stage
 whose run has a complete checkpoint continues from it (`train.resume`, the same final params as an
 uninterrupted run); any other partial stage directory is cleared and that stage starts over.
 """
@@ -28,7 +30,11 @@ STAGES = ("train", "collect", "discover", "fit", "sweep", "report")
 
 @dataclasses.dataclass(frozen=True)
 class PipelineConfig:
-  """The whole method's options; `preset` picks CPU-sized (`smoke`) or GPU-sized (`paper`) budgets."""
+  """The whole method's options; `preset` picks CPU-sized (`smoke`) or GPU-sized (`paper`) budgets.
+
+  `policy_mode`: the policy the sweep evaluates, "deterministic" (tanh of the Gaussian mean, the
+  default) or "stochastic" (sampled, with noise shared by all arms); see `train.load_policy`.
+  """
 
   env: str = "hopper"
   algo: str = "ppo"
@@ -52,6 +58,11 @@ class PipelineConfig:
   weighting: str = "effect"
   lams: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)
   taus: tuple[float, ...] = (0.1, 0.5, 1.0, 5.0)
+  policy_mode: str = "deterministic"
+
+  def __post_init__(self):
+    from c2net_jax.train import check_policy_mode
+    check_policy_mode(self.policy_mode)
 
   @classmethod
   def for_preset(cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides) -> "PipelineConfig":
@@ -221,12 +232,18 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
 
   # 5. sweep: choose (lambda, tau) on validation seeds, report on held-out seeds
   eval_cfg = EvalConfig(num_envs=config.eval_envs, num_steps=config.eval_steps, mode=config.mode,
-                        reward=config.reward, weighting=config.weighting, seed=config.seed)
+                        reward=config.reward, weighting=config.weighting, seed=config.seed,
+                        policy_mode=config.policy_mode)
   sweep_cfg = SweepConfig(lams=tuple(config.lams), taus=tuple(config.taus))
-  s_sweep = _Stage(out, "sweep", {"eval": eval_cfg, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key})
+  eval_payload = io._jsonable(eval_cfg)
+  if eval_cfg.policy_mode == "deterministic":  # what every run did before the option: keep their keys
+    del eval_payload["policy_mode"]
+  s_sweep = _Stage(out, "sweep", {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key})
 
   def do_sweep(d: Path):
-    rollout = rollout_for(env, policy_fn, env.spec, eval_cfg, fitted)
+    eval_policy_fn = policy_fn if config.policy_mode == "deterministic" else \
+        load_policy(run_dir, expect_spec=env.spec, policy_mode=config.policy_mode)[0]
+    rollout = rollout_for(env, eval_policy_fn, env.spec, eval_cfg, fitted)
     result = sweep_and_select(rollout, env.spec, policy_params, fitted.precomputed_weights,
                               fitted.params if config.mode == "state" else None, sweep_cfg)
     result["num_steps"] = rollout.num_steps
@@ -252,7 +269,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
              "graph edges": graph.num_edges,
              **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None}}
     io.write_text(out / "summary.md", report.summary_markdown(title, sweep, extra))
-    summary = {"config": config, "device": jax.devices()[0].device_kind, "jax": jax.__version__,
+    summary = {"config": config, "policy_mode": sweep.get("policy_mode", "deterministic"),
+               "device": jax.devices()[0].device_kind, "jax": jax.__version__,
                "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in (s_train, s_collect, s_disc, s_fit, s_sweep)},
                "baseline_final_eval_return": train_info["final_eval_return"], "graph_edges": graph.num_edges,
                "precomputed_weights": {"actions": list(spec.action_names), "rewards": list(spec.reward_names),

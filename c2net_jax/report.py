@@ -104,12 +104,17 @@ def plot_fall_hist(sweep: dict[str, Any], path: str | Path, num_steps: int) -> P
   return _save(fig, path)
 
 
+POLICY_LABELS = {"deterministic": "deterministic (the mode of the policy distribution, tanh of the Gaussian mean)",
+                 "stochastic": "stochastic (actions sampled from the policy distribution; all arms share the noise)"}
+
+
 def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | None = None) -> str:
   """A plain-language markdown summary of a sweep's held-out result."""
   h = sweep["heldout"]["return"]
   chosen = sweep["chosen"]
   arm = sweep["heldout_arm"]
-  lines = [f"# {title}", ""]
+  mode = sweep.get("policy_mode", "deterministic")  # sweeps from before the option evaluated the mode
+  lines = [f"# {title}", "", f"Policy evaluated: {POLICY_LABELS.get(mode, mode)}.", ""]
   if chosen["correction_helps_on_validation"]:
     lines.append(f"Chosen on validation seeds: lambda = {chosen['lam']:g}, tau = {chosen['tau']:g}.")
   else:

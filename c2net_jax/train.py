@@ -355,21 +355,38 @@ def _network_from_checkpoint(path: Path, algo: str, spec: EnvSpec):
   return factory(spec.obs_size, spec.action_size, preprocess_observations_fn=normalize, **kwargs)
 
 
-# A pure, jittable deterministic policy: (params, obs, key) -> action in [-1, 1].
+# A pure, jittable policy: (params, obs, key) -> action in [-1, 1].
 PolicyFn = Callable[[Any, jax.Array, jax.Array], jax.Array]
 
+# How `load_policy` turns Brax's policy distribution (a Gaussian squashed by tanh, for PPO and SAC)
+# into actions. "deterministic": its mode, tanh(mean), the key unused (the default; what every
+# evaluation used before the option existed). "stochastic": a sample tanh(mean + std * eps), eps
+# drawn from the key, as Brax's own training evaluation does (`deterministic_eval=False`). An
+# under-trained policy can score very differently under the two (issue 7).
+POLICY_MODES = ("deterministic", "stochastic")
 
-def load_policy(run_dir: str | Path, step: int | str | None = None,
-                expect_spec: EnvSpec | None = None) -> tuple[PolicyFn, Any, EnvSpec]:
+
+def check_policy_mode(policy_mode: str) -> str:
+  if policy_mode not in POLICY_MODES:
+    raise ValueError(f"unknown policy mode {policy_mode!r}; policy modes: {', '.join(POLICY_MODES)}")
+  return policy_mode
+
+
+def load_policy(run_dir: str | Path, step: int | str | None = None, expect_spec: EnvSpec | None = None,
+                policy_mode: str = "deterministic") -> tuple[PolicyFn, Any, EnvSpec]:
   """Loads a trained policy.
 
   Args:
     run_dir: a `c2net train` run directory.
     step: a checkpoint step, a snapshot fraction such as "0.25", or None for the latest.
     expect_spec: if given, the run's env spec must match it (else ValueError naming the difference).
+    policy_mode: "deterministic" (the distribution's mode, tanh of the Gaussian mean) or
+      "stochastic" (a sample from Brax's policy distribution drawn with `key`); see `POLICY_MODES`.
   Returns:
-    (policy_fn, params, spec): `policy_fn(params, obs, key)` is deterministic and jittable.
+    (policy_fn, params, spec): `policy_fn(params, obs, key)` is pure and jittable: the same key gives
+    the same action; in mode "deterministic" the key is ignored. `policy_fn.policy_mode` names the mode.
   """
+  check_policy_mode(policy_mode)
   run_dir = Path(run_dir).resolve()  # orbax restores from absolute paths only
   if not (run_dir / "spec.json").exists() or not (run_dir / "config.json").exists():
     raise FileNotFoundError(f"{run_dir} is not a c2net train run (no spec.json/config.json)")
@@ -401,8 +418,11 @@ def load_policy(run_dir: str | Path, step: int | str | None = None,
   params = brax_checkpoint.load(path)
   make_policy = _network_factory(algo)[1](network)
 
+  deterministic = policy_mode == "deterministic"
+
   def policy_fn(params, obs, key):
-    action, _ = make_policy(params, deterministic=True)(obs, key)
+    action, _ = make_policy(params, deterministic=deterministic)(obs, key)
     return action
 
+  policy_fn.policy_mode = policy_mode  # type: ignore[attr-defined]  (checked by evaluate.make_paired_rollout)
   return policy_fn, params, spec

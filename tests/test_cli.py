@@ -28,6 +28,10 @@ def test_envs_lists_the_registry(capsys):
     (["pipeline", "--env", "nope"], "unknown env 'nope'"),
     (["pipeline", "--env", "hopper", "--eval-envs", "0"], "--eval-envs and --eval-steps must be >= 1"),
     (["train", "--resume", "no/such/run"], "no/such/run"),
+    (["pipeline", "--env", "causal_chain", "--policy-mode", "greedy"],
+     "unknown policy mode 'greedy'; policy modes: deterministic, stochastic"),
+    (["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"], "unknown policy mode"),
+    (["sweep", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"], "unknown policy mode"),
 ])
 def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):
   assert run_app(app, argv) == 2

@@ -59,6 +59,26 @@ def test_changed_option_reruns_only_downstream(finished):
   assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
 
 
+def test_policy_mode_reruns_only_sweep_and_report(finished):
+  """The stochastic policy is a sweep option (collect keeps the deterministic one): only the sweep and
+  report stages rerun, and the summary says which policy was evaluated."""
+  out, deterministic, _ = finished
+  events = []
+  config = PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "policy_mode": "stochastic"})
+  stochastic = run_pipeline(config, out, progress_fn=lambda stage, event, info: events.append((stage, event)))
+  done = [s for s, e in events if e == "done"]
+  skipped = [s for s, e in events if e == "skipped"]
+  assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
+  old, new = deterministic["stage_keys"], stochastic["stage_keys"]
+  assert [s for s in old if old[s] != new[s]] == ["sweep"]  # (the report key follows the sweep key)
+  assert (deterministic["policy_mode"], stochastic["policy_mode"]) == ("deterministic", "stochastic")
+  assert stochastic["config"]["policy_mode"] == "stochastic"
+  assert "Policy evaluated: stochastic" in (out / "summary.md").read_text()
+  assert stochastic["heldout"]["return"]["baseline_mean"] != deterministic["heldout"]["return"]["baseline_mean"]
+  # The default leaves the sweep stage's hashed config as it was before the option existed.
+  assert "policy_mode" not in io.read_json(out / "stages" / f"sweep-{old['sweep']}" / "config.json")["eval"]
+
+
 _CHILD = """
 import sys, json
 from c2net_jax.pipeline import PipelineConfig, run_pipeline

@@ -7,11 +7,15 @@ from pathlib import Path
 import typer
 
 
-def _load(policy: str, ncm: str, step: str | None):
+POLICY_MODE_HELP = ("deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
+                    "the policy distribution, as Brax's training evaluation does; all arms share the noise).")
+
+
+def _load(policy: str, ncm: str, step: str | None, policy_mode: str):
   import envs
   from c2net_jax.ncm import FittedNCM
   from c2net_jax.train import load_policy
-  policy_fn, params, spec = load_policy(policy, step)
+  policy_fn, params, spec = load_policy(policy, step, policy_mode=policy_mode)
   env = envs.make(spec.name)
   fitted = FittedNCM.load(ncm)
   if tuple(fitted.graph.action_names) != tuple(spec.action_names):
@@ -39,6 +43,7 @@ def register(app: typer.Typer) -> None:
       mode: str = typer.Option("precomputed", "--mode", help="precomputed or state."),
       reward: str = typer.Option("total", "--reward", help="total or one reward component."),
       weighting: str = typer.Option("effect", "--weighting", help="effect or aligned."),
+      policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
       seed: int = typer.Option(0, "--seed"),
       out: Path = typer.Option(Path("evaluation"), "--out"),
   ) -> None:
@@ -50,18 +55,20 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.correct import CorrectionConfig
     from c2net_jax.evaluate import EvalConfig, rollout_for, run_arms, summarize
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=weighting)  # validates
-    env, policy_fn, params, fitted = _load(policy, ncm, step)
-    cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting, seed=seed)
+    cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting, seed=seed,
+                     policy_mode=policy_mode)  # validates before anything is loaded
+    env, policy_fn, params, fitted = _load(policy, ncm, step, policy_mode)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, fitted)
     res, timing = run_arms(rollout, params, fitted.precomputed_weights, fitted.params if mode == "state" else None,
                            [0.0, lam], [1.0, tau], jax.random.PRNGKey(seed))
     summary = summarize(res, env.spec, 0, 1, rollout.windows)
     summary.update(timing=timing, device=jax.devices()[0].device_kind, config=cfg, lam=lam, tau=tau,
-                   policy=policy, ncm=ncm)
+                   policy=policy, policy_mode=policy_mode, ncm=ncm)
     io.write_json(out / "evaluation.json", summary)
     h = summary["return"]
-    print(f"{env.spec.name}: return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} ({h['pct_change']:+.1f} %), "
-          f"paired p={h['paired_p']:.3g}, d={h['cohens_d']:.3f}, falls {summary['fall_rate']['baseline']:.3f} -> "
+    print(f"{env.spec.name} ({policy_mode} policy): return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
+          f"({h['pct_change']:+.1f} %), paired p={h['paired_p']:.3g}, d={h['cohens_d']:.3f}, "
+          f"falls {summary['fall_rate']['baseline']:.3f} -> "
           f"{summary['fall_rate']['treated']:.3f}; {timing['env_steps_per_s']:,.0f} env steps/s -> {out}")
 
   @app.command("sweep")
@@ -76,6 +83,7 @@ def register(app: typer.Typer) -> None:
       mode: str = typer.Option("precomputed", "--mode"),
       reward: str = typer.Option("total", "--reward"),
       weighting: str = typer.Option("effect", "--weighting"),
+      policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
       out: Path = typer.Option(Path("sweep"), "--out"),
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
@@ -84,8 +92,9 @@ def register(app: typer.Typer) -> None:
     from c2net_jax import io, report
     from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
     sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
-    env, policy_fn, params, fitted = _load(policy, ncm, step)
-    cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting)
+    cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting,
+                     policy_mode=policy_mode)  # validates before anything is loaded
+    env, policy_fn, params, fitted = _load(policy, ncm, step, policy_mode)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, fitted)
     result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
                               fitted.params if mode == "state" else None, sweep_cfg)

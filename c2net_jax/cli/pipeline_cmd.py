@@ -18,6 +18,10 @@ def register(app: typer.Typer) -> None:
       mode: str = typer.Option("precomputed", "--mode", help="Correction mode: precomputed or state."),
       reward: str = typer.Option("total", "--reward", help="Reward variable to correct for: total or a component."),
       weighting: str = typer.Option("effect", "--weighting", help="effect (the paper's reading) or aligned."),
+      policy_mode: str = typer.Option("deterministic", "--policy-mode",
+                                      help="Policy the sweep evaluates: deterministic (tanh of the Gaussian mean, "
+                                      "the default) or stochastic (sampled, as Brax's training evaluation does; "
+                                      "all arms share the noise). Changing it reruns only sweep and report."),
       test: str = typer.Option("fisherz", "--test", help="Conditional-independence test: fisherz or rff."),
       eval_envs: int = typer.Option(None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."),
       eval_steps: int = typer.Option(None, "--eval-steps", help="Steps per evaluation episode (default: the preset's)."),
@@ -32,7 +36,7 @@ def register(app: typer.Typer) -> None:
     if any(v < 1 for v in sizes.values()):
       raise ValueError("--eval-envs and --eval-steps must be >= 1")
     config = PipelineConfig.for_preset(env, algo, preset, seed=seed, mode=mode, reward=reward,
-                                       weighting=weighting, discover_test=test, **sizes)
+                                       weighting=weighting, discover_test=test, policy_mode=policy_mode, **sizes)
     from c2net_jax.correct import reward_mix
     reward_mix(envs.spec(env), reward)  # an unknown component fails before training
     out = out or Path("runs") / f"pipeline-{env}-{algo}-{preset}"
@@ -54,5 +58,6 @@ def register(app: typer.Typer) -> None:
     chosen = summary["chosen"]
     verdict = (f"lambda={chosen['lam']:g}, tau={chosen['tau']:g} chosen on validation seeds"
                if chosen["correction_helps_on_validation"] else "no correction helped on validation seeds (lambda=0 chosen)")
-    print(f"{env}/{algo}: {verdict}; held-out return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
+    tag = "" if policy_mode == "deterministic" else f" ({policy_mode} policy)"  # the default keeps the README's line
+    print(f"{env}/{algo}{tag}: {verdict}; held-out return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
           f"({h['pct_change']:+.1f} %, paired p={h['paired_p']:.3g}); summary in {out / 'summary.md'}")
