@@ -32,6 +32,8 @@ def main() -> None:
   p.add_argument("--repeats", type=int, default=3)
   p.add_argument("--ncm-hidden", type=int, default=128)
   p.add_argument("--ncm-seeds", type=int, default=1, help="NCM ensemble size (state mode evaluates every member)")
+  p.add_argument("--state-refresh", nargs="*", type=int, default=[1],
+                 help="mode state at these refresh intervals (EvalConfig.state_refresh; 1 = every step)")
   p.add_argument("--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)")
   p.add_argument("--out", default=None)
   args = p.parse_args()
@@ -67,10 +69,12 @@ def main() -> None:
   W = jnp.asarray(fitted.precomputed_weights, jnp.float32)
 
   device = device_name()
-  cases = [(n, mode) for n in args.envs for mode in ("none", "precomputed", "state")]
+  modes = ["none", "precomputed"] + ["state" if r == 1 else f"state/{r}" for r in args.state_refresh]
+  cases = [(n, mode) for n in args.envs for mode in modes]
   jobs = []
-  for n, mode in cases:
-    cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode)
+  for n, label in cases:
+    mode, _, refresh = label.partition("/")
+    cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode, state_refresh=int(refresh or 1))
     rollout = rollout_for(env, policy_fn, spec, cfg, fitted)
     lams, taus = jnp.asarray([0.0 if mode == "none" else 0.5]), jnp.asarray([1.0])
     ncm_params = fitted.params if mode == "state" else None
@@ -81,7 +85,7 @@ def main() -> None:
     best, _ = best_of(fn, lambda r: call[:-1] + (jax.random.PRNGKey(r),), args.repeats)
     sps = n * args.steps / best
     rows.append({"num_envs": n, "mode": mode, "compile_s": compile_s, "run_s": best, "env_steps_per_s": sps})
-    print(f"{args.env} {n:6d} envs {mode:12s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)", flush=True)
+    print(f"{args.env} {n:6d} envs {mode:14s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)", flush=True)
   for n in args.envs:
     base = next(r for r in rows if r["num_envs"] == n and r["mode"] == "none")["env_steps_per_s"]
     for r in rows:

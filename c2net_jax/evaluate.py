@@ -40,6 +40,11 @@ class EvalConfig:
   "deterministic" (the mode of Brax's policy distribution; the default) or "stochastic" (actions
   sampled from it, as in Brax's training evaluation). It is recorded with the results, and
   `make_paired_rollout` refuses a `policy_fn` whose own `policy_mode` says otherwise.
+
+  `state_refresh` (mode "state" only): the NCM's weights W(s) @ m are recomputed every that many
+  steps and held in between (1, the default, is the paper's per-step weighting). The held vector is
+  still oriented by the current action under the "aligned" weighting. A refresh of k divides the
+  NCM's per-step cost by k, for weights that lag the state by up to k - 1 steps.
   """
 
   num_envs: int = 64
@@ -52,9 +57,12 @@ class EvalConfig:
   variant: str = "gain"
   additive_scale: float = 0.1
   policy_mode: str = "deterministic"
+  state_refresh: int = 1
 
   def __post_init__(self):
     check_policy_mode(self.policy_mode)
+    if self.state_refresh < 1:
+      raise ValueError(f"state_refresh must be >= 1, got {self.state_refresh}")
     if self.num_envs < 2:
       raise ValueError("evaluate needs num_envs >= 2 (statistics need at least two episodes)")
     if self.mode not in correct_lib.MODES:
@@ -95,11 +103,21 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   low, high = spec.action_low, spec.action_high
   fwd_index = _forward_index(spec)
 
-  def act(policy_params, W, ncm_params, lam, tau, obs, key):
+  refresh = config.state_refresh if config.mode == "state" else 1
+
+  def weight_vector(ncm_params, obs):
+    """W(s) @ m, not yet oriented (what a refresh interval holds)."""
+    if weight_vector_fn is not None:
+      return weight_vector_fn(ncm_params, obs, mix)
+    return weights_fn(ncm_params, obs) @ mix
+
+  def act(policy_params, W, ncm_params, lam, tau, obs, key, held=None):
     raw = policy_fn(policy_params, obs, key)
     if config.mode == "none":
       return raw, raw, jnp.ones_like(raw)
-    if config.mode == "state" and weight_vector_fn is not None:
+    if held is not None:
+      c = correct_lib.orient_weight_vector(held, raw, config.weighting)
+    elif config.mode == "state" and weight_vector_fn is not None:
       c = correct_lib.orient_weight_vector(weight_vector_fn(ncm_params, obs, mix), raw, config.weighting)
     else:
       W_t = weights_fn(ncm_params, obs) if config.mode == "state" else W
@@ -117,18 +135,27 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     zeros = lambda *s: jnp.zeros((K, E) + s)  # noqa: E731
     carry0 = dict(state=states, alive=jnp.ones((K, E), bool), ret=zeros(R), win=zeros(len(windows)),
                   length=zeros(), abs_raw=zeros(A), abs_act=zeros(A), gain=zeros(A), dH=zeros())
+    if refresh > 1:
+      carry0["held"] = zeros(A)
 
     def step(carry, inputs):
       t, key_t = inputs
       env_keys = jax.random.split(key_t, E)  # shared by all arms: paired noise
+      held = None
+      if refresh > 1:  # a scalar predicate outside the vmaps: a real branch, the NCM runs only on refresh steps
+        held = jax.lax.cond(t % refresh == 0,
+                            lambda: jax.vmap(jax.vmap(weight_vector, in_axes=(None, 0)), in_axes=(None, 0))(
+                                ncm_params, carry["state"].obs),
+                            lambda: carry["held"])
 
-      def per_env(params_lam_tau, state, k):
+      def per_env(params_lam_tau, state, k, held_e):
         lam, tau = params_lam_tau
-        action, raw, gains = act(policy_params, W, ncm_params, lam, tau, state.obs, k)
+        action, raw, gains = act(policy_params, W, ncm_params, lam, tau, state.obs, k, held_e)
         return env.step(state, action), action, raw, gains
 
-      per_arm = jax.vmap(per_env, in_axes=(None, 0, 0))
-      nxt, action, raw, gains = jax.vmap(per_arm, in_axes=((0, 0), 0, None))((lams, taus), carry["state"], env_keys)
+      per_arm = jax.vmap(per_env, in_axes=(None, 0, 0, 0 if held is not None else None))
+      nxt, action, raw, gains = jax.vmap(per_arm, in_axes=((0, 0), 0, None, 0 if held is not None else None))(
+          (lams, taus), carry["state"], env_keys, held)
       alive = carry["alive"]
       live = alive.astype(jnp.float32)
       # Masked with `where`, not a product: a terminated env keeps stepping (no reset) and its
@@ -145,6 +172,8 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
           abs_act=carry["abs_act"] + masked(jnp.abs(action)),
           gain=carry["gain"] + masked(gains),
           dH=carry["dH"] + masked(correct_lib.entropy_change(gains)))
+      if held is not None:
+        out["held"] = held
       curve = dict(reward_mean=total.mean(-1), reward_std=total.std(-1), alive=live.mean(-1),
                    forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)))
       return out, curve

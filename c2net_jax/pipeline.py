@@ -34,6 +34,8 @@ class PipelineConfig:
 
   `policy_mode`: the policy the sweep evaluates, "deterministic" (tanh of the Gaussian mean, the
   default) or "stochastic" (sampled, with noise shared by all arms); see `train.load_policy`.
+  `state_refresh`: with `mode="state"`, the NCM weights are recomputed every that many steps
+  (`evaluate.EvalConfig`); like `policy_mode`, it reruns only sweep and report.
   """
 
   env: str = "hopper"
@@ -59,10 +61,13 @@ class PipelineConfig:
   lams: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)
   taus: tuple[float, ...] = (0.1, 0.5, 1.0, 5.0)
   policy_mode: str = "deterministic"
+  state_refresh: int = 1
 
   def __post_init__(self):
     from c2net_jax.train import check_policy_mode
     check_policy_mode(self.policy_mode)
+    if self.state_refresh < 1:
+      raise ValueError(f"state_refresh must be >= 1, got {self.state_refresh}")
 
   @classmethod
   def for_preset(cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides) -> "PipelineConfig":
@@ -233,11 +238,12 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   # 5. sweep: choose (lambda, tau) on validation seeds, report on held-out seeds
   eval_cfg = EvalConfig(num_envs=config.eval_envs, num_steps=config.eval_steps, mode=config.mode,
                         reward=config.reward, weighting=config.weighting, seed=config.seed,
-                        policy_mode=config.policy_mode)
+                        policy_mode=config.policy_mode, state_refresh=config.state_refresh)
   sweep_cfg = SweepConfig(lams=tuple(config.lams), taus=tuple(config.taus))
   eval_payload = io._jsonable(eval_cfg)
-  if eval_cfg.policy_mode == "deterministic":  # what every run did before the option: keep their keys
-    del eval_payload["policy_mode"]
+  for added, default in (("policy_mode", "deterministic"), ("state_refresh", 1)):
+    if eval_payload[added] == default:  # options added later: at their default, earlier runs keep their keys
+      del eval_payload[added]
   s_sweep = _Stage(out, "sweep", {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key})
 
   def do_sweep(d: Path):

@@ -165,3 +165,28 @@ def test_sweep_selects_on_validation_and_reports_heldout():
                          SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)))
   assert not bad["chosen"]["correction_helps_on_validation"] and bad["chosen"]["lam"] == 0.0
   assert bad["heldout_arm"]["is_chosen"] is False
+
+
+def test_state_refresh_holds_the_weights_between_refreshes():
+  """`state_refresh`: a state-independent W gives the per-step result exactly; an obs-dependent W is
+  held between refreshes (so the result differs), and a refresh of 1 is the per-step path itself."""
+  env = envs.make("causal_chain")
+  spec = env.spec
+  W = jnp.asarray(env.true_action_influence(), jnp.float32)
+  mix = jnp.ones(spec.num_rewards)
+  const = lambda params, obs, m: W @ m  # noqa: E731
+  moving = lambda params, obs, m: W @ m * (1.0 + jnp.tanh(obs[: W.shape[0]]))  # noqa: E731
+  policy = _timid_policy(spec)
+
+  def returns(vector_fn, refresh):
+    cfg = EvalConfig(num_envs=8, num_steps=40, mode="state", state_refresh=refresh)
+    rollout = make_paired_rollout(env, policy, spec, cfg, weight_vector_fn=vector_fn)
+    res, _ = run_arms(rollout, None, W, None, [0.0, 1.0], [1.0, 0.3], jax.random.PRNGKey(1))
+    return res["returns"]
+
+  np.testing.assert_allclose(returns(const, 5), returns(const, 1), rtol=1e-6, atol=1e-6)
+  per_step, held = returns(moving, 1), returns(moving, 7)
+  np.testing.assert_array_equal(per_step[0], held[0])  # lambda = 0 is untouched
+  assert not np.allclose(per_step[1], held[1])
+  with pytest.raises(ValueError, match="state_refresh"):
+    EvalConfig(mode="state", state_refresh=0)

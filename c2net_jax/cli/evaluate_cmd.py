@@ -7,6 +7,8 @@ from pathlib import Path
 import typer
 
 
+STATE_REFRESH_HELP = ("Mode state: recompute the NCM weights every N steps and hold them in between "
+                      "(1: every step, the paper's; N divides the NCM's per-step cost by N).")
 POLICY_MODE_HELP = ("deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
                     "the policy distribution, as Brax's training evaluation does; all arms share the noise).")
 
@@ -44,6 +46,7 @@ def register(app: typer.Typer) -> None:
       reward: str = typer.Option("total", "--reward", help="total or one reward component."),
       weighting: str = typer.Option("effect", "--weighting", help="effect or aligned."),
       policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
+      state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
       seed: int = typer.Option(0, "--seed"),
       out: Path = typer.Option(Path("evaluation"), "--out"),
   ) -> None:
@@ -56,7 +59,7 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.evaluate import EvalConfig, rollout_for, run_arms, summarize
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=weighting)  # validates
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting, seed=seed,
-                     policy_mode=policy_mode)  # validates before anything is loaded
+                     policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
     env, policy_fn, params, fitted = _load(policy, ncm, step, policy_mode)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, fitted)
     res, timing = run_arms(rollout, params, fitted.precomputed_weights, fitted.params if mode == "state" else None,
@@ -84,6 +87,7 @@ def register(app: typer.Typer) -> None:
       reward: str = typer.Option("total", "--reward"),
       weighting: str = typer.Option("effect", "--weighting"),
       policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
+      state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
       out: Path = typer.Option(Path("sweep"), "--out"),
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
@@ -93,7 +97,7 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
     sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting,
-                     policy_mode=policy_mode)  # validates before anything is loaded
+                     policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
     env, policy_fn, params, fitted = _load(policy, ncm, step, policy_mode)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, fitted)
     result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,

@@ -22,6 +22,8 @@ def register(app: typer.Typer) -> None:
                                       help="Policy the sweep evaluates: deterministic (tanh of the Gaussian mean, "
                                       "the default) or stochastic (sampled, as Brax's training evaluation does; "
                                       "all arms share the noise). Changing it reruns only sweep and report."),
+      state_refresh: int = typer.Option(1, "--state-refresh",
+                                        help="Mode state: recompute the NCM weights every N steps (1: every step)."),
       test: str = typer.Option("fisherz", "--test", help="Conditional-independence test: fisherz or rff."),
       eval_envs: int = typer.Option(None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."),
       eval_steps: int = typer.Option(None, "--eval-steps", help="Steps per evaluation episode (default: the preset's)."),
@@ -36,7 +38,8 @@ def register(app: typer.Typer) -> None:
     if any(v < 1 for v in sizes.values()):
       raise ValueError("--eval-envs and --eval-steps must be >= 1")
     config = PipelineConfig.for_preset(env, algo, preset, seed=seed, mode=mode, reward=reward,
-                                       weighting=weighting, discover_test=test, policy_mode=policy_mode, **sizes)
+                                       weighting=weighting, discover_test=test, policy_mode=policy_mode,
+                                       state_refresh=state_refresh, **sizes)
     from c2net_jax.correct import reward_mix
     reward_mix(envs.spec(env), reward)  # an unknown component fails before training
     out = out or Path("runs") / f"pipeline-{env}-{algo}-{preset}"
