@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# `c2net train --preset paper` runs on the GPU host (issue 4), resumable across device calls.
+#   experiments/gpu/train_paper.sh LIMIT_S ENV/ALGO [ENV/ALGO ...]
+#   e.g. experiments/gpu/train_paper.sh 540 humanoid/ppo azureloong_forward/ppo
+# Runs them one after another within LIMIT_S seconds in all. A run left unfinished by an earlier
+# call travels as gpu_carry/train-ENV-ALGO-paper.tgz (carry gpu_carry/) and continues from its latest
+# checkpoint (`c2net train --resume`, the same final params as an uninterrupted run). Every run
+# directory is packed into $OUT/train-ENV-ALGO-paper.tgz afterwards, with only the newest checkpoint's
+# loop state (a SAC loop state holds the replay buffer: 1M transitions are ~100 MB, more than a call
+# can carry back, so paper SAC runs must finish within one call).
+set -u
+cd "$(dirname "$0")/../.."
+LIMIT=${1:?limit seconds}; shift
+R="${OUT:-runs/gpu-out}"; mkdir -p "$R" runs
+export PYTHONUNBUFFERED=1 JAX_DEFAULT_MATMUL_PRECISION=highest MPLBACKEND=Agg
+LOG="$R/train_paper.log"
+nvidia-smi --query-gpu=name,memory.total --format=csv | tee -a "$LOG"
+for job in "$@"; do
+  ENV_NAME=${job%/*}; ALGO=${job#*/}; NAME="train-$ENV_NAME-$ALGO-paper"
+  LEFT=$((LIMIT - SECONDS))
+  [ "$LEFT" -gt 60 ] || { echo "$NAME: no time left" | tee -a "$LOG"; continue; }
+  if [ -f "gpu_carry/$NAME.tgz" ]; then
+    tar xzf "gpu_carry/$NAME.tgz" -C runs && echo "$NAME: resumed from gpu_carry/$NAME.tgz" | tee -a "$LOG"
+  fi
+  if [ -f "runs/$NAME/run.json" ]; then
+    echo "$NAME: already finished" | tee -a "$LOG"
+  elif [ -d "runs/$NAME/checkpoints" ]; then
+    timeout "$LEFT" python3 -m c2net_jax.cli train --resume "runs/$NAME" 2>&1 | grep -v "Failed to import" | tee -a "$LOG"
+  else
+    timeout "$LEFT" python3 -m c2net_jax.cli train --env "$ENV_NAME" --algo "$ALGO" --preset paper --out "runs/$NAME" 2>&1 \
+      | grep -v "Failed to import" | tee -a "$LOG"
+  fi
+  echo "$NAME: rc ${PIPESTATUS[0]} at $SECONDS s" | tee -a "$LOG"
+  # Only the newest loop state travels back (enough to resume); older checkpoints keep their params.
+  OLD=$(ls -d runs/"$NAME"/checkpoints/0* 2>/dev/null | sort | head -n -1)
+  for d in $OLD; do rm -f "$d/loop_state.npz"; done
+  [ -d "runs/$NAME" ] && tar czf "$R/$NAME.tgz" -C runs "$NAME"
+done
+ls -la "$R"
