@@ -47,6 +47,11 @@ def row(env: str, algo: str, summary: dict) -> dict:
           "stage_wall_s": summary["stage_wall_s"]}
 
 
+def _p(p: float) -> str:
+  """A p-value; float64 underflows to 0 below ~1e-308, which is shown as such, not as 'p = 0'."""
+  return "< 1e-300" if p == 0 else f"{p:.3g}"
+
+
 def markdown(rows: list[dict], label: str) -> str:
   lines = [f"# Corrected vs uncorrected ({label})", "",
            "Held-out seeds; the (lambda, tau) was chosen on validation seeds. When no setting beat lambda = 0 "
@@ -65,7 +70,7 @@ def markdown(rows: list[dict], label: str) -> str:
     lo, hi = r["diff_ci"]
     lines.append(f"| {r['env']} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
                  f"{r['n_episodes']} | {r['baseline_mean']:.1f} | {r['treated_mean']:.1f} | {r['pct_change']:+.2f} % | "
-                 f"[{lo:.2f}, {hi:.2f}] | {r['paired_p']:.3g} | {r['welch_p']:.3g} | {r['cohens_d']:+.3f} | "
+                 f"[{lo:.2f}, {hi:.2f}] | {_p(r['paired_p'])} | {_p(r['welch_p'])} | {r['cohens_d']:+.3f} | "
                  f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} |")
   return "\n".join(lines) + "\n"
 
