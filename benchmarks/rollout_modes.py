@@ -46,6 +46,12 @@ def main() -> None:
   from c2net_jax.evaluate import EvalConfig, rollout_for
   from c2net_jax.ncm import NCMConfig, fit_ncm
 
+  import time
+  t_start = time.perf_counter()
+
+  def log(msg: str) -> None:  # phase times on stdout, so a run cut off by a time limit still says where it was
+    print(f"[{time.perf_counter() - t_start:7.1f} s] {msg}", flush=True)
+
   env = envs.make(args.env)
   spec = env.spec
   nets = ppo_networks.make_ppo_networks(spec.obs_size, spec.action_size,
@@ -58,7 +64,9 @@ def main() -> None:
   policy_fn = lambda prm, obs, k: make_policy(prm, deterministic=True)(obs, k)[0]  # noqa: E731
 
   data = collect_transitions(env, random_policy(spec.action_size), CollectConfig(num_transitions=4096, num_envs=64))
+  log("collected 4096 random-policy transitions")
   graph = discover_graph(data, DiscoverConfig())
+  log(f"discovered {graph.num_edges} edges")
   # A random policy's short data need not show an action -> reward edge (humanoid's are quadratic or
   # pass through the next state); only the NCM's size matters here, so every action -> reward edge
   # is added to the discovered ones.
@@ -67,6 +75,7 @@ def main() -> None:
   graph = dataclasses.replace(graph, adjacency=adj)
   fitted = fit_ncm(data, graph, NCMConfig(hidden=args.ncm_hidden, epochs=1), seeds=args.ncm_seeds)
   W = jnp.asarray(fitted.precomputed_weights, jnp.float32)
+  log(f"fitted the NCM (hidden {args.ncm_hidden}, {int(graph.adjacency.sum())} edges, 1 epoch)")
 
   device = device_name()
   modes = ["none", "precomputed"] + ["state" if r == 1 else f"state/{r}" for r in args.state_refresh]
@@ -80,6 +89,7 @@ def main() -> None:
     ncm_params = fitted.params if mode == "state" else None
     jobs.append((rollout, (params, W, ncm_params, lams, taus, key)))
   compiled = compile_all(jobs, args.parallel_compile)
+  log(f"compiled {len(jobs)} rollouts ({args.parallel_compile} at a time)")
   rows = []
   for (n, mode), (_, call), (fn, compile_s) in zip(cases, jobs, compiled):
     best, _ = best_of(fn, lambda r: call[:-1] + (jax.random.PRNGKey(r),), args.repeats)
