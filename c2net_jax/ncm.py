@@ -15,7 +15,10 @@ Models (`NCMConfig.model`):
   its scalar (standardised) value into the shared hidden space, a learned per-variable embedding and a
   step embedding (unobserved nodes have value 0). `layers` rounds of message passing follow, along the
   causal direction only: m_e = omega_e * Dense_l(h_src), h_v <- ReLU(Dense'_l(h_v) + sum_e m_e / sqrt(indeg v))
-  (aggregation with `jraph.segment_sum` over static senders/receivers, no padding). omega_e is the
+  (aggregation with segment_sum over static senders/receivers, no padding; only the nodes and messages
+  that the readout depends on are computed, and the first round's Dense layers in factored form, see
+  `GNN`: the same function, in 0.45x the FLOPs of a training step that evaluates every node in every
+  round on causal_chain at hidden 128). omega_e is the
   edge's learnable causal weight w_e (init `edge_init` = 0.1: Adam moves a parameter by about lr per
   step whatever its gradient, so a small start lets the L1 term take an unneeded edge to 0 within a
   few hundred steps, where from 1 it would take thousands); with `state_conditioned` it is w_e * 2 sigmoid(MLP([h0_src,
@@ -224,15 +227,102 @@ class Readout(nn.Module):
     return nn.Dense(self.n_out)(z)
 
 
+@dataclasses.dataclass(frozen=True)
+class _Round:
+  """The static indices of one message-passing round, restricted to the nodes it must compute.
+
+  The round updates the first `n_out` of the previous round's nodes (positions, see `_schedule`); it
+  needs messages from `senders` only (positions in the previous round, unique), and sums edge `e`
+  (unrolled edge `edges[e]`) from message `edge_sender[e]` into position `edge_receiver[e]` (sorted).
+  """
+
+  n_out: int
+  senders: np.ndarray
+  edges: np.ndarray
+  edge_sender: np.ndarray
+  edge_receiver: np.ndarray
+  norm: np.ndarray
+
+
+@functools.lru_cache(maxsize=64)
+def _schedule(topo: Topology, layers: int) -> tuple[np.ndarray, tuple[_Round, ...]]:
+  """(order, rounds): which nodes each of the `layers` rounds must compute for the readout.
+
+  A node's embedding after round l is needed iff it is read out (l = layers), or is needed after
+  round l + 1 (its self term), or sends a message into a node needed after round l + 1. These sets
+  shrink with l, so with the nodes ordered by the last round they are needed in (`order`: node ids by
+  position, the read-out nodes first and in readout order) each round's nodes are a prefix of the
+  previous round's. Nodes in no set (an action without edges) are never computed; no output depends
+  on them. Edges into the round's nodes are sorted by receiver.
+  """
+  snd, rcv = np.asarray(topo.senders, np.int64), np.asarray(topo.receivers, np.int64)
+  if len(rcv) and np.any(np.asarray(topo.node_input)[rcv] >= 0):
+    raise AssertionError("an observed node receives messages")  # build_topology never does this
+  needed = [set()] * layers + [set(topo.readout)]
+  for layer in range(layers, 0, -1):
+    needed[layer - 1] = needed[layer] | {int(s) for s, r in zip(snd, rcv) if r in needed[layer]}
+  last = {v: max(l for l in range(layers + 1) if v in needed[l]) for v in needed[0]}
+  order = list(topo.readout) + sorted(set(last) - set(topo.readout), key=lambda v: (-last[v], v))
+  pos = np.full(topo.n_nodes, -1, np.int64)
+  pos[order] = np.arange(len(order))
+  in_norm = np.asarray(topo.in_norm, np.float32)
+  rounds = []
+  for layer in range(1, layers + 1):
+    n_out = len(needed[layer])
+    edges = np.nonzero((pos[rcv] >= 0) & (pos[rcv] < n_out))[0] if len(rcv) else np.zeros(0, np.int64)
+    edges = edges[np.argsort(pos[rcv[edges]], kind="stable")]
+    senders, edge_sender = np.unique(pos[snd[edges]], return_inverse=True)
+    rounds.append(_Round(n_out=n_out, senders=senders.astype(np.int32), edges=edges.astype(np.int32),
+                         edge_sender=edge_sender.reshape(-1).astype(np.int32),
+                         edge_receiver=pos[rcv[edges]].astype(np.int32),
+                         norm=in_norm[np.asarray(order[:n_out], np.int64)][:, None, None]))
+  return np.asarray(order, np.int32), tuple(rounds)
+
+
+def _rows(a: jax.Array, idx: np.ndarray) -> jax.Array:
+  """a[idx] along axis 0 for static indices; a slice where they are a contiguous range."""
+  if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+    return a[int(idx[0]):int(idx[0]) + len(idx)]
+  return a[idx]
+
+
 def _message_passing(graph: jraph.GraphsTuple, msg: jax.Array, self_term: jax.Array, norm: np.ndarray) -> jraph.GraphsTuple:
-  """One round: nodes <- ReLU(self_term + sum over in-edges of omega_e * msg[sender] / sqrt(indeg))."""
+  """One round: nodes <- ReLU(self_term + sum over in-edges of omega_e * msg[sender] / sqrt(indeg)).
+
+  `graph` is the round's graph: its senders index the rows of `msg` (the nodes that send), its
+  receivers (sorted) those of `self_term` (the nodes updated). The sum is `jax.ops.segment_sum`, which
+  `jraph.segment_sum` aliases, called directly for its `mode` (the static indices are in bounds).
+  """
   n = self_term.shape[0]
-  agg = jraph.segment_sum(msg[graph.senders] * graph.edges[..., None], graph.receivers, n) * norm
-  return graph._replace(nodes=nn.relu(self_term + agg))
+  agg = jax.ops.segment_sum(msg[graph.senders] * graph.edges[..., None], graph.receivers, n, indices_are_sorted=True,
+                            mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+  return graph._replace(nodes=nn.relu(self_term + agg * norm))
+
+
+class _RankOneDense(nn.Dense):
+  """`nn.Dense` (same parameters, so the same init) of inputs that are rank one over the batch.
+
+  Inputs x[n, b] = scale[n, b] * p[n] + c[n] -> [n, B, features] as scale * (p K) + (c K + bias): one
+  [2n, D_in] matmul instead of an [n B, D_in] one; equal to nn.Dense(x) up to float rounding.
+  """
+
+  @nn.compact
+  def __call__(self, p: jax.Array, c: jax.Array, scale: jax.Array) -> jax.Array:  # type: ignore[override]
+    kernel = self.param("kernel", self.kernel_init, (p.shape[-1], self.features), self.param_dtype)
+    bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype)
+    y = jax.lax.dot_general(jnp.concatenate([p, c]), kernel, (((1,), (0,)), ((), ())), precision=self.precision)
+    return scale[..., None] * y[: p.shape[0], None] + (y[p.shape[0]:] + bias)[:, None]
 
 
 class GNN(nn.Module):
-  """GNN-NCM over the unrolled graph; node arrays are laid out [node, batch, hidden]."""
+  """GNN-NCM over the unrolled graph; node arrays are laid out [node, batch, hidden].
+
+  Computed as the module docstring's message passing, restricted to what the readout depends on (see
+  `_schedule`): each round updates only the nodes that a later round or the readout reads and
+  transforms only the nodes that send a message; the first round uses that every initial embedding
+  is rank one over the batch (h_v = value_v * p_var(v) + e_var(v) + e_step(v)), so its Dense layers
+  cost one [nodes, hidden] matmul instead of a [nodes * batch, hidden] one.
+  """
 
   topo: Topology
   hidden: int
@@ -251,22 +341,33 @@ class GNN(nn.Module):
     emb = self.param("var_embed", nn.initializers.normal(1.0), (t.n_vars, d))
     step_emb = self.param("step_embed", nn.initializers.normal(0.1), (t.horizon + 1, d))
     w = self.param("edge_weight", nn.initializers.constant(self.edge_init), (t.n_base,))
-    vals = jnp.where((inp >= 0)[:, None], x.T[np.maximum(inp, 0)], 0.0)  # [N, B]
-    h = vals[..., None] * proj[var][:, None] + (emb[var] + step_emb[step])[:, None]
-    omega = jnp.broadcast_to(w[np.asarray(t.base_edge, np.int32)][:, None], (len(snd), b))
+    # Initial embeddings h_v = vals_v * p_v + c_v (vals [N, B] is 0 at unobserved nodes), kept factored.
+    vals = jnp.where((inp >= 0)[:, None], x.T[np.maximum(inp, 0)], 0.0)
+    p, c = proj[var], emb[var] + step_emb[step]
+    omega = w[np.asarray(t.base_edge, np.int32)][:, None]  # [E, 1], or [E, B] when gated
     if self.state_conditioned and len(snd):
-      pair = jnp.concatenate([h[snd], h[rcv]], axis=-1)
-      g = nn.relu(nn.Dense(self.gate_hidden, name="gate_hidden")(pair))
-      omega = omega * 2.0 * nn.sigmoid(nn.Dense(1, kernel_init=nn.initializers.zeros, name="gate_out")(g)[..., 0])
-    graph = jraph.GraphsTuple(nodes=h, edges=omega, senders=snd, receivers=rcv, globals=None,
-                              n_node=np.asarray([t.n_nodes]), n_edge=np.asarray([len(snd)]))
-    norm = np.asarray(t.in_norm, np.float32)[:, None, None]
-    for layer in range(self.layers):
-      msg = nn.Dense(d, name=f"message_{layer}")(graph.nodes)
-      graph = _message_passing(graph, msg, nn.Dense(d, name=f"update_{layer}")(graph.nodes), norm)
-    z = jnp.transpose(graph.nodes[np.asarray(t.readout)], (1, 0, 2)).reshape(b, -1)
+      # [h_src, h_dst] is rank one too: receivers are never observed, so h_dst = c_dst.
+      pair = _RankOneDense(self.gate_hidden, name="gate_hidden")(
+          jnp.concatenate([p[snd], jnp.zeros((len(rcv), d))], axis=-1), jnp.concatenate([c[snd], c[rcv]], axis=-1), vals[snd])
+      gate = nn.Dense(1, kernel_init=nn.initializers.zeros, name="gate_out")(nn.relu(pair))[..., 0]
+      omega = omega * 2.0 * nn.sigmoid(gate)
+    order, rounds = _schedule(t, self.layers)
+    nodes = None  # the previous round's node embeddings [n, B, D] (positions as in `order`)
+    for layer, r in enumerate(rounds):
+      graph = jraph.GraphsTuple(nodes=nodes, edges=omega[r.edges], senders=r.edge_sender, receivers=r.edge_receiver,
+                                globals=None, n_node=np.asarray([r.n_out]), n_edge=np.asarray([len(r.edges)]))
+      if layer == 0:  # h_v is rank one over the batch
+        out, src = order[: r.n_out], order[r.senders]
+        self_term = _RankOneDense(d, name="update_0")(p[out], c[out], vals[out])
+        msg = _RankOneDense(d, name="message_0")(p[src], c[src], vals[src])
+      else:
+        self_term = nn.Dense(d, name=f"update_{layer}")(nodes[: r.n_out])
+        msg = nn.Dense(d, name=f"message_{layer}")(_rows(nodes, r.senders))
+      nodes = _message_passing(graph, msg, self_term, r.norm).nodes
+    z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)  # the last round's nodes are the readout's, in order
     pred = Readout(d, t.n_reward)(z)
-    return pred, {"penalty": jnp.sum(jnp.abs(w)), "strength": jnp.abs(omega[: t.n_base]).T}
+    strength = jnp.broadcast_to(jnp.abs(omega[: t.n_base]).T, (b, t.n_base))
+    return pred, {"penalty": jnp.sum(jnp.abs(w)), "strength": strength}
 
 
 def _input_embedding(module: nn.Module, x: jax.Array, n_in: int, d: int) -> jax.Array:
@@ -378,6 +479,33 @@ class Normalizer:
     return cls(**{k: np.asarray(d[k], np.float32) for k in ("x_mean", "x_std", "y_mean", "y_std")})
 
 
+def make_step_fn(model: nn.Module, config: NCMConfig) -> tuple[Callable, Callable]:
+  """(init, step), the pieces of `make_train_fn` (pure; exposed so benchmarks can cost one step).
+
+  init(key, x1, lr) -> (params, opt_state); step(params, opt_state, lambda_sparse, lr, xb, yb) ->
+  (params, opt_state, loss, mse): one AdamW step on the minibatch (xb, yb).
+  """
+
+  def loss_fn(params, lam, xb, yb):
+    pred, aux = model.apply({"params": params}, xb)
+    mse = jnp.mean((pred - yb) ** 2)
+    return mse + lam * aux["penalty"], mse
+
+  def optimizer(lr):
+    return optax.adamw(lr, weight_decay=config.weight_decay)
+
+  def init(key, x1, lr):
+    params = model.init(key, x1)["params"]
+    return params, optimizer(lr).init(params)
+
+  def step(params, opt_state, lam, lr, xb, yb):
+    (loss, mse), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, lam, xb, yb)
+    updates, opt_state = optimizer(lr).update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, loss, mse
+
+  return init, step
+
+
 def make_train_fn(model: nn.Module, config: NCMConfig, n_train: int) -> Callable:
   """A pure function (key, lambda_sparse, lr, x, y, x_val, y_val) -> (params, curve) training one member.
 
@@ -386,23 +514,15 @@ def make_train_fn(model: nn.Module, config: NCMConfig, n_train: int) -> Callable
   """
   batch = min(config.batch_size, n_train)
   steps = n_train // batch
-
-  def loss_fn(params, lam, xb, yb):
-    pred, aux = model.apply({"params": params}, xb)
-    mse = jnp.mean((pred - yb) ** 2)
-    return mse + lam * aux["penalty"], mse
+  init, train_step = make_step_fn(model, config)
 
   def train(key, lam, lr, x, y, x_val, y_val):
     k_init, k_epochs = jax.random.split(key)
-    params = model.init(k_init, x[:1])["params"]
-    tx = optax.adamw(lr, weight_decay=config.weight_decay)
-    opt_state = tx.init(params)
+    carry = init(k_init, x[:1], lr)
 
     def step(carry, idx):
-      params, opt_state = carry
-      (loss, mse), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, lam, x[idx], y[idx])
-      updates, opt_state = tx.update(grads, opt_state, params)
-      return (optax.apply_updates(params, updates), opt_state), (loss, mse)
+      params, opt_state, loss, mse = train_step(*carry, lam, lr, x[idx], y[idx])
+      return (params, opt_state), (loss, mse)
 
     def epoch(carry, k):
       perm = jax.random.permutation(k, n_train)[: steps * batch].reshape(steps, batch)
@@ -410,7 +530,7 @@ def make_train_fn(model: nn.Module, config: NCMConfig, n_train: int) -> Callable
       val_pred, _ = model.apply({"params": carry[0]}, x_val)
       return carry, {"loss": loss.mean(), "train_mse": mse.mean(), "val_mse": jnp.mean((val_pred - y_val) ** 2)}
 
-    (params, _), curve = jax.lax.scan(epoch, (params, opt_state), jax.random.split(k_epochs, config.epochs))
+    (params, _), curve = jax.lax.scan(epoch, carry, jax.random.split(k_epochs, config.epochs))
     return params, curve
 
   return train

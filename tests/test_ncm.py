@@ -14,7 +14,7 @@ import scipy.stats
 import envs
 from c2net_jax.data import discounted_returns
 from c2net_jax.graph import CausalGraph
-from c2net_jax.ncm import FittedNCM, NCMConfig, build_model, fit_ncm, fit_ncm_sweep, make_train_fn, member_keys
+from c2net_jax.ncm import FittedNCM, NCMConfig, build_model, build_topology, fit_ncm, fit_ncm_sweep, make_train_fn, member_keys
 
 SMALL = NCMConfig(hidden=16, layers=3, epochs=6, batch_size=128, lr=3e-3, lambda_sparse=1e-3, val_fraction=0.1)
 
@@ -103,6 +103,63 @@ def test_vmapped_seeds_match_separate_runs(chain, short_data):
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=2e-4, atol=2e-5), p_all, p_i)
     np.testing.assert_allclose(c_all["loss"][i], c_i["loss"], rtol=2e-4)
   assert not np.allclose(c_all["loss"][0], c_all["loss"][1])  # members differ (distinct keys)
+
+
+def _literal_gnn(topo, params, x, layers: int, state_conditioned: bool):
+  """The GNN-NCM of the module docstring computed literally: every node in every layer, per-edge messages."""
+  def dense(p, h):
+    return h @ p["kernel"] + p["bias"]
+  var, step, inp = (np.asarray(a) for a in (topo.node_var, topo.node_step, topo.node_input))
+  snd, rcv = np.asarray(topo.senders), np.asarray(topo.receivers)
+  vals = jnp.where((inp >= 0)[:, None], x.T[np.maximum(inp, 0)], 0.0)
+  h = vals[..., None] * params["value_proj"][var][:, None] + (params["var_embed"][var] + params["step_embed"][step])[:, None]
+  omega = jnp.broadcast_to(params["edge_weight"][np.asarray(topo.base_edge)][:, None], (len(snd), x.shape[0]))
+  if state_conditioned:
+    gate = dense(params["gate_out"], jax.nn.relu(dense(params["gate_hidden"], jnp.concatenate([h[snd], h[rcv]], -1))))
+    omega = omega * 2.0 * jax.nn.sigmoid(gate[..., 0])
+  norm = np.asarray(topo.in_norm, np.float32)[:, None, None]
+  for layer in range(layers):
+    agg = jax.ops.segment_sum(dense(params[f"message_{layer}"], h)[snd] * omega[..., None], rcv, topo.n_nodes)
+    h = jax.nn.relu(dense(params[f"update_{layer}"], h) + agg * norm)
+  z = jnp.transpose(h[np.asarray(topo.readout)], (1, 0, 2)).reshape(x.shape[0], -1)
+  r = params["Readout_0"]
+  z = jax.nn.relu(dense(r["Dense_1"], jax.nn.relu(dense(r["Dense_0"], z))))
+  return dense(r["Dense_2"], z), jnp.abs(omega[: topo.n_base]).T
+
+
+@pytest.mark.parametrize("kw", [{}, {"horizon": 2, "layers": 3, "state_conditioned": True}])
+def test_gnn_computes_the_literal_message_passing(chain, kw):
+  """The GNN only computes what the readout needs, the first layer factored (see GNN): its outputs and
+  gradients equal the literal every-node, every-layer computation up to float rounding."""
+  cfg = dataclasses.replace(SMALL, **kw)
+  graph = _graph(chain.spec, chain.true_adjacency())  # the idle action has no edge: its node is never used
+  model, topo = build_model(graph, cfg), build_topology(graph, cfg.horizon)
+  x = jax.random.normal(jax.random.PRNGKey(0), (32, graph.n_state + graph.n_action))
+
+  @jax.jit
+  def init(key):  # moved off the init, where biases and the gate's last layer are 0
+    leaves, tree = jax.tree.flatten(model.init(key, x[:1])["params"])
+    keys = jax.random.split(jax.random.fold_in(key, 1), len(leaves))
+    return jax.tree.unflatten(tree, [a + 0.1 * jax.random.normal(k, a.shape) for a, k in zip(leaves, keys)])
+  params = init(jax.random.PRNGKey(1))
+
+  def with_grads(forward):  # (pred, strength, d sum(pred^2) / d (params, x)), in one jitted call
+    def f(p, x):
+      pred, strength = forward(p, x)
+      return pred, strength, jax.grad(lambda p, x: jnp.sum(forward(p, x)[0] ** 2), argnums=(0, 1))(p, x)
+    return jax.jit(f)(params, x)
+
+  def gnn(p, x):
+    pred, aux = model.apply({"params": p}, x)
+    return pred, aux["strength"]
+
+  pred, strength, grad = with_grads(gnn)
+  ref_pred, ref_strength, ref_grad = with_grads(lambda p, x: _literal_gnn(topo, p, x, cfg.layers, cfg.state_conditioned))
+  assert float(jnp.std(pred)) > 1e-3
+  np.testing.assert_allclose(np.asarray(pred), np.asarray(ref_pred), rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(np.asarray(strength), np.asarray(ref_strength), rtol=1e-6, atol=1e-7)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(b)))),
+               grad, ref_grad)
 
 
 def test_ensemble_weights_are_member_mean(fitted_gnn):
