@@ -1,12 +1,16 @@
 """NCM speed: training time of 1 vs K vmapped seeds (compile time separate) and the per-call cost of
 state-dependent causal weights W(s) for a batch of states.
 
-    python benchmarks/ncm_speed.py [--model gnn] [--hidden 128] [--epochs 3] [--seeds 1,8] [--states 4096]
+    python benchmarks/ncm_speed.py [--model gnn] [--hidden 128] [--epochs N] [--repeats N] [--seeds 1,8] [--states 4096]
 
 Data: 20k causal_chain transitions (random policy) through the env's true graph, so the benchmark
 needs no discovery and runs the same on CPU and GPU. Target: 8 vmapped seeds in <= 2x the time of
 one (this holds where the device is not saturated by one member, i.e. on a GPU; on a small CPU the
-members share the same cores). Writes benchmarks/results/ncm_speed_<device>.json.
+members share the same cores). Training time is the best of `--repeats` calls after a warm-up (default
+1 on CPU, 5 elsewhere) of `--epochs` epochs (default 3 on CPU, 10 elsewhere, so that one GPU call lasts
+well over its fixed costs). Each seed count also reports XLA's cost analysis of one optimizer step
+(`make_step_fn`, vmapped): FLOPs, which do not depend on the load, and bytes accessed, as the
+compiler of the device counts them. Writes benchmarks/results/ncm_speed_<device>.json.
 """
 
 from __future__ import annotations
@@ -30,7 +34,11 @@ import envs  # noqa: E402
 from c2net_jax import io  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
-from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_train_fn, make_weight_vector_fn, make_weights_fn, member_keys  # noqa: E402
+from c2net_jax.ncm import (NCMConfig, Normalizer, build_model, make_step_fn, make_train_fn,  # noqa: E402
+                           make_weight_vector_fn, make_weights_fn, member_keys)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import best_of  # noqa: E402
 
 
 def timed(fn, *args, reps: int = 1) -> float:
@@ -41,11 +49,24 @@ def timed(fn, *args, reps: int = 1) -> float:
   return (time.perf_counter() - t0) / reps
 
 
+def step_cost(model, cfg: NCMConfig, seeds: int, x: jax.Array, y: jax.Array) -> dict[str, float]:
+  """XLA's cost analysis of one optimizer step of `seeds` vmapped members (one minibatch)."""
+  init, step = make_step_fn(model, cfg)
+  lam, lr = jnp.full(seeds, cfg.lambda_sparse), jnp.full(seeds, cfg.lr)
+  params, opt_state = jax.vmap(init, in_axes=(0, None, 0))(member_keys(0, seeds), x[:1], lr)
+  fn = jax.jit(jax.vmap(step, in_axes=(0, 0, 0, 0, None, None)))
+  cost = fn.lower(params, opt_state, lam, lr, x[:cfg.batch_size], y[:cfg.batch_size]).compile().cost_analysis()
+  cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+  return {"step_gflops": float(cost.get("flops", float("nan"))) / 1e9,
+          "step_mb_accessed": float(cost.get("bytes accessed", float("nan"))) / 1e6}
+
+
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   ap.add_argument("--model", default="gnn")
   ap.add_argument("--hidden", type=int, default=128)
-  ap.add_argument("--epochs", type=int, default=3)
+  ap.add_argument("--epochs", type=int, default=None, help="Training epochs (default: 3 on CPU, 10 elsewhere).")
+  ap.add_argument("--repeats", type=int, default=None, help="Timed training calls, best counts (default: 1 on CPU, 5 elsewhere).")
   ap.add_argument("--batch-size", type=int, default=256)
   ap.add_argument("--seeds", default="1,8")
   ap.add_argument("--states", type=int, default=4096)
@@ -55,6 +76,9 @@ def main() -> None:
   args = ap.parse_args()
   if not args.no_cache:
     setup_jax()
+  on_cpu = jax.devices()[0].platform == "cpu"
+  args.epochs = args.epochs or (3 if on_cpu else 10)
+  args.repeats = args.repeats or (1 if on_cpu else 5)
   env = envs.make("causal_chain")
   data = collect_transitions(env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64))
   adj = env.true_adjacency()
@@ -67,7 +91,7 @@ def main() -> None:
   xv, yv = x[:2048], y[:2048]
   train = jax.jit(jax.vmap(make_train_fn(model, cfg, len(data)), in_axes=(0, 0, 0, None, None, None, None)))
   steps = cfg.epochs * (len(data) // cfg.batch_size)
-  results = {"model": args.model, "hidden": args.hidden, "epochs": args.epochs, "batch_size": args.batch_size,
+  results = {"model": args.model, "hidden": args.hidden, "epochs": args.epochs, "repeats": args.repeats, "batch_size": args.batch_size,
              "optimizer_steps": steps, "n_train": len(data), "state_conditioned": args.state_conditioned,
              "device_kind": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
              "jax": jax.__version__, "persistent_cache": not args.no_cache, "training": {}}
@@ -77,11 +101,13 @@ def main() -> None:
     t0 = time.perf_counter()
     compiled = train.lower(*call).compile()
     compile_s = time.perf_counter() - t0
-    run_s = timed(compiled, *call)
-    results["training"][str(s)] = {"compile_s": compile_s, "train_s": run_s, "ms_per_step": 1e3 * run_s / steps}
-    print(f"seeds={s}: compile {compile_s:.2f}s, train {run_s:.2f}s ({1e3 * run_s / steps:.2f} ms/step)", flush=True)
+    run_s, out = best_of(compiled, lambda r: call, args.repeats)
+    cost = step_cost(model, cfg, s, x, y)
+    results["training"][str(s)] = {"compile_s": compile_s, "train_s": run_s, "ms_per_step": 1e3 * run_s / steps, **cost}
+    print(f"seeds={s}: compile {compile_s:.2f}s, train {run_s:.3f}s ({1e3 * run_s / steps:.3f} ms/step); one step: "
+          f"{cost['step_gflops']:.3f} GFLOP, {cost['step_mb_accessed']:.1f} MB accessed", flush=True)
     if params is None:
-      params = compiled(*call)[0]
+      params = out[0]
   t = results["training"]
   ks = sorted(t, key=int)
   if len(ks) > 1:
