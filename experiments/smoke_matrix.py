@@ -68,7 +68,8 @@ def markdown(rows: list[dict], label: str) -> str:
     chosen = f"({c['lam']:g}, {c['tau']:g})" if c["correction_helps_on_validation"] else "lambda = 0 (no gain)"
     arm = f"({a['lam']:g}, {a['tau']:g})" + ("" if a["is_chosen"] else " not chosen")
     lo, hi = r["diff_ci"]
-    lines.append(f"| {r['env']} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
+    over = ", ".join(f"{k}={v}" for k, v in (r.get("overrides") or {}).items())
+    lines.append(f"| {r['env']}{f' ({over})' if over else ''} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
                  f"{r['n_episodes']} | {r['baseline_mean']:.1f} | {r['treated_mean']:.1f} | {r['pct_change']:+.2f} % | "
                  f"[{lo:.2f}, {hi:.2f}] | {_p(r['paired_p'])} | {_p(r['welch_p'])} | {r['cohens_d']:+.3f} | "
                  f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} |")
