@@ -82,6 +82,11 @@ class PipelineConfig:
       if env in ("hopper", "walker2d", "humanoid") or env.startswith("azureloong"):
         # CPU budget: the paper's 500-step window and a 3 x 2 grid (7 arms with lambda = 0).
         base.update(eval_steps=500, lams=(0.25, 0.5, 1.0), taus=(0.5, 2.0))
+      if env == "humanoid" or env.startswith("azureloong"):
+        # Graphs of ~500 nodes and thousands of edges: at hidden 64 the fit alone ran > 20 min on 2
+        # cores; at 32 (4x fewer FLOPs per node) the humanoid PPO smoke fit took 46 min there under a
+        # load of 4-6, so expect ~15-25 min on an idle 2-core CPU.
+        base.update(ncm_hidden=32)
     else:
       raise ValueError(f"unknown preset {preset!r}; presets: smoke, paper")
     base.update(overrides)
