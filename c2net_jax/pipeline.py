@@ -85,7 +85,7 @@ class PipelineConfig:
       if env == "humanoid" or env.startswith("azureloong"):
         # Graphs of ~500 nodes and thousands of edges: at hidden 64 the fit alone ran > 20 min on 2
         # cores; at 32 (4x fewer FLOPs per node) the humanoid PPO smoke fit took 46 min there under a
-        # load of 4-6, so expect ~15-25 min on an idle 2-core CPU.
+        # load of 4-6 (before the GNN computed only what its readout needs).
         base.update(ncm_hidden=32)
     else:
       raise ValueError(f"unknown preset {preset!r}; presets: smoke, paper")
