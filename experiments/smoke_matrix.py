@@ -57,9 +57,11 @@ def markdown(rows: list[dict], label: str) -> str:
            "Held-out seeds; the (lambda, tau) was chosen on validation seeds. When no setting beat lambda = 0 "
            "there (paired p < 0.05), lambda = 0 is the choice and the row shows the best corrected arm, "
            "marked `not chosen`. The baseline's training eval return is Brax's default evaluation (stochastic "
-           "policy, `deterministic_eval=False`, full episodes); every other column evaluates the deterministic "
-           "policy (its mean action) over the window, which for an under-trained walker can be far lower "
-           "(walker2d PPO smoke: 235 stochastic vs 56 deterministic, measured with Brax's Evaluator).", "",
+           "policy, `deterministic_eval=False`, full 1000-step episodes); every other column evaluates the "
+           "policy named by the row's `policy_mode` (deterministic, its mean action, unless the row says "
+           "`policy_mode=stochastic`: sampled actions, the noise shared by all arms) over the window (500 steps "
+           "in the smoke preset), which for an under-trained walker can be far lower (walker2d PPO smoke: 235 "
+           "stochastic vs 56 deterministic, measured with Brax's Evaluator).", "",
            "| env | algo | device | training eval return (stochastic) | chosen (lambda, tau) | reported arm | episodes | "
            "uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | falls unc. / corr. |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
