@@ -60,17 +60,24 @@ class EvalConfig:
   state_refresh: int = 1
 
   def __post_init__(self):
-    check_policy_mode(self.policy_mode)
-    if self.state_refresh < 1:
-      raise ValueError(f"state_refresh must be >= 1, got {self.state_refresh}")
     if self.num_envs < 2:
       raise ValueError("evaluate needs num_envs >= 2 (statistics need at least two episodes)")
-    if self.mode not in correct_lib.MODES:
-      raise ValueError(f"unknown correction mode {self.mode!r}; modes: {', '.join(correct_lib.MODES)}")
-    if self.weighting not in correct_lib.WEIGHTINGS:
-      raise ValueError(f"unknown weighting {self.weighting!r}; weightings: {', '.join(correct_lib.WEIGHTINGS)}")
-    if self.variant not in correct_lib.VARIANTS:
-      raise ValueError(f"unknown variant {self.variant!r}; variants: {', '.join(correct_lib.VARIANTS)}")
+    check_options(mode=self.mode, weighting=self.weighting, variant=self.variant, policy_mode=self.policy_mode,
+                  state_refresh=self.state_refresh)
+
+
+def check_options(*, mode: str, weighting: str, variant: str = "gain", policy_mode: str = "deterministic",
+                  state_refresh: int = 1) -> None:
+  """ValueError naming the valid choices for a bad rollout option (also used before a pipeline trains)."""
+  check_policy_mode(policy_mode)
+  if state_refresh < 1:
+    raise ValueError(f"state_refresh must be >= 1, got {state_refresh}")
+  if mode not in correct_lib.MODES:
+    raise ValueError(f"unknown correction mode {mode!r}; modes: {', '.join(correct_lib.MODES)}")
+  if weighting not in correct_lib.WEIGHTINGS:
+    raise ValueError(f"unknown weighting {weighting!r}; weightings: {', '.join(correct_lib.WEIGHTINGS)}")
+  if variant not in correct_lib.VARIANTS:
+    raise ValueError(f"unknown variant {variant!r}; variants: {', '.join(correct_lib.VARIANTS)}")
 
 
 def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig,

@@ -64,10 +64,9 @@ class PipelineConfig:
   state_refresh: int = 1
 
   def __post_init__(self):
-    from c2net_jax.train import check_policy_mode
-    check_policy_mode(self.policy_mode)
-    if self.state_refresh < 1:
-      raise ValueError(f"state_refresh must be >= 1, got {self.state_refresh}")
+    from c2net_jax.evaluate import check_options
+    check_options(mode=self.mode, weighting=self.weighting, policy_mode=self.policy_mode,
+                  state_refresh=self.state_refresh)  # before anything trains
 
   @classmethod
   def for_preset(cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides) -> "PipelineConfig":
