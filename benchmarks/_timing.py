@@ -45,3 +45,23 @@ def best_of(compiled: Callable[..., Any], make_args: Callable[[int], Sequence[An
     jax.block_until_ready(compiled(*args))
     best = min(best, time.perf_counter() - t0)
   return best, first
+
+
+def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
+  """Writes {device, jax, matmul_precision, **meta, rows} as JSON (rewritten after every row by callers
+  that want a killed run to keep what finished)."""
+  import json
+  import os
+  from pathlib import Path
+  out = Path(out)
+  out.parent.mkdir(parents=True, exist_ok=True)
+  record = {"device": device_name(), "jax": jax.__version__,
+            "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"), **meta, "rows": rows}
+  out.write_text(json.dumps(record, indent=2) + "\n")
+
+
+def print_table(rows: list[dict], columns: Sequence[tuple[str, str, str]]) -> None:
+  """A markdown table of `rows`; columns are (header, row key, format spec), e.g. ("env steps/s", "sps", ",.0f")."""
+  print("\n| " + " | ".join(h for h, _, _ in columns) + " |\n|" + "---|" * len(columns))
+  for r in rows:
+    print("| " + " | ".join(format(r[k], f) for _, k, f in columns) + " |")

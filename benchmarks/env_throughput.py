@@ -22,7 +22,7 @@ from pathlib import Path
 import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of, compile_all, device_name  # noqa: E402
+from _timing import best_of, compile_all, device_name, print_table  # noqa: E402
 
 
 def build(name: str, batch: int, steps: int, auto_reset: bool = False, action_scale: float = 1.0):
@@ -103,9 +103,8 @@ def main(argv: list[str] | None = None, default_envs: list[str] | None = None, d
                              "parallel_compile": args.parallel_compile,
                              "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
                              "rows": rows}, indent=2) + "\n")
-  print("\n| env | envs | env steps/s | compile s |\n|---|---|---|---|")
-  for r in rows:
-    print(f"| {r['env']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['compile_s']:.1f} |")
+  print_table(rows, [("env", "env", ""), ("envs", "num_envs", ""), ("env steps/s", "env_steps_per_s", ",.0f"),
+                     ("compile s", "compile_s", ".1f")])
   print(f"\ndevice: {device}; written {out}")
 
 

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
 import sys
 from pathlib import Path
 
@@ -21,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of, compile_all, device_name  # noqa: E402
+from _timing import best_of, compile_all, device_name, print_table, write_results  # noqa: E402
 
 
 def main() -> None:
@@ -102,16 +100,11 @@ def main() -> None:
       if r["num_envs"] == n:
         r["ratio_vs_none"] = r["env_steps_per_s"] / base
   out = Path(args.out or Path(__file__).parent / "results" / f"rollout_modes_{args.env}_{device.replace(' ', '_')}.json")
-  out.parent.mkdir(parents=True, exist_ok=True)
-  out.write_text(json.dumps({"device": device, "jax": jax.__version__, "env": args.env, "steps": args.steps,
-                             "ncm_hidden": args.ncm_hidden, "ncm_seeds": args.ncm_seeds,
-                             "ncm_edges": int(graph.adjacency.sum()), "parallel_compile": args.parallel_compile,
-                             "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
-                             "note": "every env steps all `steps` (masking after a fall does not skip physics)",
-                             "rows": rows}, indent=2) + "\n")
-  print("\n| envs | mode | env steps/s | x none | compile s |\n|---|---|---|---|---|")
-  for r in rows:
-    print(f"| {r['num_envs']} | {r['mode']} | {r['env_steps_per_s']:,.0f} | {r['ratio_vs_none']:.3f} | {r['compile_s']:.1f} |")
+  write_results(out, rows, env=args.env, steps=args.steps, ncm_hidden=args.ncm_hidden, ncm_seeds=args.ncm_seeds,
+                ncm_edges=int(graph.adjacency.sum()), parallel_compile=args.parallel_compile,
+                note="every env steps all `steps` (masking after a fall does not skip physics)")
+  print_table(rows, [("envs", "num_envs", ""), ("mode", "mode", ""), ("env steps/s", "env_steps_per_s", ",.0f"),
+                     ("x none", "ratio_vs_none", ".3f"), ("compile s", "compile_s", ".1f")])
   print(f"device: {device}; written {out}")
 
 

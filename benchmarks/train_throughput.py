@@ -15,8 +15,6 @@ Writes benchmarks/results/train_throughput_<preset>_<device>.json (or --out).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -26,7 +24,7 @@ import jax
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import device_name  # noqa: E402
+from _timing import device_name, print_table, write_results  # noqa: E402
 
 
 def measure(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
@@ -90,13 +88,9 @@ def main() -> None:
       rows.append(r)
       print(f"{env}/{algo} ({args.preset}, {r['num_envs']} envs): {r['env_steps_per_s']:,.0f} env steps/s "
             f"(compile {r['compile_s']:.1f} s, start {r['start_s']:.1f} s)", flush=True)
-      out.write_text(json.dumps({"device": device, "jax": jax.__version__, "preset": args.preset,
-                                 "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
-                                 "note": "training epochs only (no evaluation); best of the timed epochs",
-                                 "rows": rows}, indent=2) + "\n")
-  print("\n| env | algo | envs | env steps/s | compile s |\n|---|---|---|---|---|")
-  for r in rows:
-    print(f"| {r['env']} | {r['algo']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['compile_s']:.1f} |")
+      write_results(out, rows, preset=args.preset, note="training epochs only (no evaluation); best of the timed epochs")
+  print_table(rows, [("env", "env", ""), ("algo", "algo", ""), ("envs", "num_envs", ""),
+                     ("env steps/s", "env_steps_per_s", ",.0f"), ("compile s", "compile_s", ".1f")])
   print(f"device: {device}; written {out}")
 
 
