@@ -122,13 +122,11 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     raw = policy_fn(policy_params, obs, key)
     if config.mode == "none":
       return raw, raw, jnp.ones_like(raw)
-    if held is not None:
-      c = correct_lib.orient_weight_vector(held, raw, config.weighting)
-    elif config.mode == "state" and weight_vector_fn is not None:
-      c = correct_lib.orient_weight_vector(weight_vector_fn(ncm_params, obs, mix), raw, config.weighting)
+    if held is not None:  # a refresh interval's held W(s) @ m
+      vector = held
     else:
-      W_t = weights_fn(ncm_params, obs) if config.mode == "state" else W
-      c = correct_lib.causal_weight_vector(W_t, mix, raw, config.weighting)
+      vector = weight_vector(ncm_params, obs) if config.mode == "state" else W @ mix
+    c = correct_lib.orient_weight_vector(vector, raw, config.weighting)
     gains = correct_lib.action_gains(c, lam, tau)
     action = correct_lib.correct_action(raw, c, lam, tau, low, high, config.variant, config.additive_scale)
     return action, raw, gains
