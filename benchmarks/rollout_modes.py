@@ -77,32 +77,34 @@ def main() -> None:
 
   device = device_name()
   modes = ["none", "precomputed"] + ["state" if r == 1 else f"state/{r}" for r in args.state_refresh]
-  cases = [(n, mode) for n in args.envs for mode in modes]
-  jobs = []
-  for n, label in cases:
-    mode, _, refresh = label.partition("/")
-    cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode, state_refresh=int(refresh or 1))
-    rollout = rollout_for(env, policy_fn, spec, cfg, fitted)
-    lams, taus = jnp.asarray([0.0 if mode == "none" else 0.5]), jnp.asarray([1.0])
-    ncm_params = fitted.params if mode == "state" else None
-    jobs.append((rollout, (params, W, ncm_params, lams, taus, key)))
-  compiled = compile_all(jobs, args.parallel_compile)
-  log(f"compiled {len(jobs)} rollouts ({args.parallel_compile} at a time)")
-  rows = []
-  for (n, mode), (_, call), (fn, compile_s) in zip(cases, jobs, compiled):
-    best, _ = best_of(fn, lambda r: call[:-1] + (jax.random.PRNGKey(r),), args.repeats)
-    sps = n * args.steps / best
-    rows.append({"num_envs": n, "mode": mode, "compile_s": compile_s, "run_s": best, "env_steps_per_s": sps})
-    print(f"{args.env} {n:6d} envs {mode:14s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)", flush=True)
-  for n in args.envs:
-    base = next(r for r in rows if r["num_envs"] == n and r["mode"] == "none")["env_steps_per_s"]
-    for r in rows:
-      if r["num_envs"] == n:
-        r["ratio_vs_none"] = r["env_steps_per_s"] / base
   out = Path(args.out or Path(__file__).parent / "results" / f"rollout_modes_{args.env}_{device.replace(' ', '_')}.json")
-  write_results(out, rows, env=args.env, steps=args.steps, ncm_hidden=args.ncm_hidden, ncm_seeds=args.ncm_seeds,
-                ncm_edges=int(graph.adjacency.sum()), parallel_compile=args.parallel_compile,
-                note="every env steps all `steps` (masking after a fall does not skip physics)")
+  meta = dict(env=args.env, steps=args.steps, ncm_hidden=args.ncm_hidden, ncm_seeds=args.ncm_seeds,
+              ncm_edges=int(graph.adjacency.sum()), parallel_compile=args.parallel_compile,
+              note="every env steps all `steps` (masking after a fall does not skip physics)")
+  rows = []
+  # One env count at a time (compile its modes together, time them, write): the ratios compare modes
+  # at one env count, and a run cut off by a time limit keeps every env count that finished.
+  for n in args.envs:
+    jobs = []
+    for label in modes:
+      mode, _, refresh = label.partition("/")
+      cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode, state_refresh=int(refresh or 1))
+      rollout = rollout_for(env, policy_fn, spec, cfg, fitted)
+      lams, taus = jnp.asarray([0.0 if mode == "none" else 0.5]), jnp.asarray([1.0])
+      ncm_params = fitted.params if mode == "state" else None
+      jobs.append((rollout, (params, W, ncm_params, lams, taus, key)))
+    compiled = compile_all(jobs, args.parallel_compile)
+    log(f"compiled {len(jobs)} rollouts at {n} envs ({args.parallel_compile} at a time)")
+    group = []
+    for label, (_, call), (fn, compile_s) in zip(modes, jobs, compiled):
+      best, _ = best_of(fn, lambda r: call[:-1] + (jax.random.PRNGKey(r),), args.repeats)
+      sps = n * args.steps / best
+      group.append({"num_envs": n, "mode": label, "compile_s": compile_s, "run_s": best, "env_steps_per_s": sps})
+      print(f"{args.env} {n:6d} envs {label:14s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)", flush=True)
+    for r in group:
+      r["ratio_vs_none"] = r["env_steps_per_s"] / group[0]["env_steps_per_s"]
+    rows += group
+    write_results(out, rows, **meta)
   print_table(rows, [("envs", "num_envs", ""), ("mode", "mode", ""), ("env steps/s", "env_steps_per_s", ",.0f"),
                      ("x none", "ratio_vs_none", ".3f"), ("compile s", "compile_s", ".1f")])
   print(f"device: {device}; written {out}")

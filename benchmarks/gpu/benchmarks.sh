@@ -24,7 +24,7 @@ step() {  # step SECONDS NAME COMMAND...
 }
 step 150 azureloong python3 benchmarks/env_throughput_azureloong.py --batch 1024 4096 8192 --steps 100 \
   --parallel-compile 3 --out "$R/env_throughput_azureloong_gpu.json"
-step 450 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 64 1024 4096 --steps 200 --state-refresh 1 10 \
+step 400 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 1024 64 --steps 200 --state-refresh 1 10 \
   --parallel-compile 12 --out "$R/rollout_modes_humanoid_gpu.json"
 step 110 ncm_speed python3 benchmarks/ncm_speed.py --out "$R"
 step 170 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
