@@ -1,0 +1,117 @@
+"""The baseline-training table of issue 4: final eval return against Brax's reference, training env steps/s.
+
+Reads finished `c2net train` run directories (run.json, metrics.jsonl, config.json) and writes
+OUT/train_table.{json,md}; rows of runs already in the table and not given again are kept, so runs
+finished in different device calls accumulate.
+
+  python experiments/train_table.py runs/train-hopper-ppo-paper runs/train-humanoid-ppo-paper \
+      --out experiments/results/train
+
+Columns:
+- final eval return: Brax's evaluator at the last epoch (stochastic policy unless the run set
+  `deterministic_eval`), mean over `num_eval_envs` full episodes, as Brax's notebook reports it;
+- reference: the return the issue names from Brax's published training runs (hopper PPO 2500, humanoid
+  PPO 6000); "within 15 %" is final >= 0.85 x reference. Other envs/algos have no reference here;
+- steady env steps/s: the median of `training/sps` over epochs after the first (the first epoch's
+  figure includes compiling the training step, so it is shown apart as `first-epoch steps/s`);
+- episode length: Brax's `eval/avg_episode_length` (1000 = no falls);
+- forward velocity (AzureLoong): the mean base speed along +x over the eval episodes, from the env's
+  `forward_distance` reward component (w_forward * dx per step) divided by w_forward, the episode's
+  steps and the control step dt. Issue 4 asks for > 0.3 m/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+REFERENCE = {("hopper", "ppo"): 2500.0, ("humanoid", "ppo"): 6000.0}
+
+
+def forward_velocity(env_name: str, env_overrides: dict, last: dict) -> float | None:
+  """Mean +x base speed (m/s) over the last evaluation, for envs with a `forward_distance` component."""
+  total = last.get("eval/episode_forward_distance")
+  length = last.get("eval/avg_episode_length")
+  if total is None or not length or not env_name.startswith("azureloong"):
+    return None
+  import envs
+  env = envs.make(env_name, **env_overrides)
+  return float(total) / (env.config.w_forward * float(length) * env.spec.dt)
+
+
+def row(run_dir: Path) -> dict:
+  from c2net_jax import io
+  run = json.loads((run_dir / "run.json").read_text())
+  config = json.loads((run_dir / "config.json").read_text())
+  metrics = io.read_jsonl(run_dir / "metrics.jsonl")
+  epochs = [m for m in metrics if "training/sps" in m]
+  last = metrics[-1]
+  env_name, algo = run["env"], run["algo"]
+  ref = REFERENCE.get((env_name, algo))
+  final = float(run["final_eval_return"])
+  steady = [m["training/sps"] for m in epochs[1:]]
+  return {
+      "run": run_dir.name, "env": env_name, "algo": algo, "preset": run["preset"], "seed": run["seed"],
+      "device": run.get("device"), "jax": run.get("jax"), "final_step": run["final_step"],
+      "final_eval_return": final, "reference_return": ref,
+      "within_15pct": None if ref is None else final >= 0.85 * ref,
+      "steady_env_steps_per_s": statistics.median(steady) if steady else None,
+      "first_epoch_env_steps_per_s": epochs[0]["training/sps"] if epochs else None,
+      "training_walltime_s": last.get("training/walltime"), "wall_s": run.get("wall_s"),
+      "eval_episode_length": last.get("eval/avg_episode_length"),
+      "forward_velocity_m_s": forward_velocity(env_name, config["train"].get("env_overrides", {}), last),
+      "eval_curve": run.get("eval_curve"), "brax_config": config.get("brax"),
+  }
+
+
+def _f(x, spec: str) -> str:
+  return "" if x is None else format(x, spec)
+
+
+def markdown(rows: list[dict]) -> str:
+  lines = ["# Baseline training runs (issue 4)", "",
+           "Final eval return: Brax's evaluator at the last epoch (stochastic policy, full episodes). "
+           "Reference: the return issue 4 names from Brax's published runs; within 15 % means >= 0.85 x "
+           "reference. Steady env steps/s: median over the epochs after the first (the first includes "
+           "compiling). Written by `experiments/train_table.py`.", "",
+           "| env | algo | preset | device | env steps | final eval return | reference | within 15 % | "
+           "episode length | forward m/s | steady env steps/s | first-epoch env steps/s | training s | wall s |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+  for r in rows:
+    within = "" if r["within_15pct"] is None else ("yes" if r["within_15pct"] else "**no**")
+    lines.append(f"| {r['env']} | {r['algo']} | {r['preset']} | {r['device']} | {r['final_step']:,} | "
+                 f"{r['final_eval_return']:.1f} | {_f(r['reference_return'], '.0f')} | {within} | "
+                 f"{_f(r['eval_episode_length'], '.0f')} | {_f(r['forward_velocity_m_s'], '.2f')} | "
+                 f"{_f(r['steady_env_steps_per_s'], ',.0f')} | {_f(r['first_epoch_env_steps_per_s'], ',.0f')} | "
+                 f"{_f(r['training_walltime_s'], '.0f')} | {_f(r['wall_s'], '.0f')} |")
+  return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("runs", nargs="+", type=Path, help="finished `c2net train` run directories")
+  p.add_argument("--out", type=Path, default=ROOT / "experiments" / "results" / "train")
+  args = p.parse_args()
+  unfinished = [str(d) for d in args.runs if not (d / "run.json").is_file()]
+  if unfinished:
+    sys.exit(f"error: not a finished run (no run.json): {', '.join(unfinished)}")
+  table = args.out / "train_table.json"
+  rows = {r["run"]: r for r in (json.loads(table.read_text())["rows"] if table.is_file() else [])}
+  for d in args.runs:
+    r = row(d)
+    rows[r["run"]] = r
+  ordered = sorted(rows.values(), key=lambda r: (r["env"], r["algo"], r["preset"], r["run"]))
+  from c2net_jax import io
+  io.write_json(table, {"rows": ordered})
+  io.write_text(args.out / "train_table.md", markdown(ordered))
+  print(markdown(ordered))
+
+
+if __name__ == "__main__":
+  main()
