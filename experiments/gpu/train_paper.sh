@@ -36,4 +36,7 @@ for job in "$@"; do
   for d in $OLD; do rm -f "$d/loop_state.npz"; done
   [ -d "runs/$NAME" ] && tar czf "$R/$NAME.tgz" -C runs "$NAME"
 done
+# The table rows of the finished runs (experiments/results/train/ once merged on the CPU host).
+DONE=$(for job in "$@"; do d="runs/train-${job%/*}-${job#*/}-paper"; [ -f "$d/run.json" ] && echo "$d"; done)
+[ -n "$DONE" ] && python3 experiments/train_table.py $DONE --out "$R/train" 2>&1 | grep -v "Failed to import" | tail -n 12
 ls -la "$R"
