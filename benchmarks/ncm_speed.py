@@ -71,6 +71,8 @@ def main() -> None:
   ap.add_argument("--seeds", default="1,8")
   ap.add_argument("--states", type=int, default=4096)
   ap.add_argument("--state-conditioned", action="store_true")
+  ap.add_argument("--aggregation", choices=("auto", "segment", "dense"), default="auto",
+                  help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU).")
   ap.add_argument("--no-cache", action="store_true", help="Disable the persistent compilation cache (honest compile times).")
   ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
   args = ap.parse_args()
@@ -86,6 +88,8 @@ def main() -> None:
   cfg = NCMConfig(model=args.model, hidden=args.hidden, epochs=args.epochs, batch_size=args.batch_size,
                   state_conditioned=args.state_conditioned)
   model = build_model(graph, cfg)
+  if args.model == "gnn":
+    model = model.clone(aggregation=args.aggregation)
   nz = Normalizer.fit(data)
   x, y = jnp.asarray(nz.x(data)), jnp.asarray(nz.y(data))
   xv, yv = x[:2048], y[:2048]
@@ -93,6 +97,9 @@ def main() -> None:
   steps = cfg.epochs * (len(data) // cfg.batch_size)
   results = {"model": args.model, "hidden": args.hidden, "epochs": args.epochs, "repeats": args.repeats, "batch_size": args.batch_size,
              "optimizer_steps": steps, "n_train": len(data), "state_conditioned": args.state_conditioned,
+             "aggregation": args.aggregation if args.model == "gnn" else None,
+             "resolved_aggregation": (("dense" if jax.default_backend() != "cpu" else "segment")
+                                      if args.aggregation == "auto" else args.aggregation) if args.model == "gnn" else None,
              "device_kind": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
              "jax": jax.__version__, "persistent_cache": not args.no_cache, "training": {}}
   params = None

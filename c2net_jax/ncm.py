@@ -286,16 +286,29 @@ def _rows(a: jax.Array, idx: np.ndarray) -> jax.Array:
   return a[idx]
 
 
-def _message_passing(graph: jraph.GraphsTuple, msg: jax.Array, self_term: jax.Array, norm: np.ndarray) -> jraph.GraphsTuple:
+def _message_passing(graph: jraph.GraphsTuple, msg: jax.Array, self_term: jax.Array, norm: np.ndarray,
+                     dense: bool = False) -> jraph.GraphsTuple:
   """One round: nodes <- ReLU(self_term + sum over in-edges of omega_e * msg[sender] / sqrt(indeg)).
 
   `graph` is the round's graph: its senders index the rows of `msg` (the nodes that send), its
   receivers (sorted) those of `self_term` (the nodes updated). The sum is `jax.ops.segment_sum`, which
   `jraph.segment_sum` aliases, called directly for its `mode` (the static indices are in bounds).
+
+  `dense`: the same sum as one contraction with the round's weighted adjacency M[r, s] = sum of
+  omega_e over the edges s -> r (built by a segment_sum of the E edge weights, a tiny array), so no
+  per-edge [E, B, D] message is gathered, scaled and scattered (nor its gradient). It costs
+  n_out * n_send * B * D multiply-adds against E * B * D, and reads and writes far fewer bytes: the
+  better choice where bandwidth, not arithmetic, bounds the step (a GPU; `GNN.aggregation`).
   """
   n = self_term.shape[0]
-  agg = jax.ops.segment_sum(msg[graph.senders] * graph.edges[..., None], graph.receivers, n, indices_are_sorted=True,
-                            mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+  if dense:
+    n_send = msg.shape[0]
+    flat = np.asarray(graph.receivers, np.int64) * n_send + np.asarray(graph.senders, np.int64)
+    adj = jax.ops.segment_sum(graph.edges, flat, n * n_send).reshape(n, n_send, -1)  # [r, s, 1 or B]
+    agg = jnp.einsum("rs,sbd->rbd", adj[..., 0], msg) if adj.shape[-1] == 1 else jnp.einsum("rsb,sbd->rbd", adj, msg)
+  else:
+    agg = jax.ops.segment_sum(msg[graph.senders] * graph.edges[..., None], graph.receivers, n, indices_are_sorted=True,
+                              mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
   return graph._replace(nodes=nn.relu(self_term + agg * norm))
 
 
@@ -330,10 +343,18 @@ class GNN(nn.Module):
   state_conditioned: bool
   gate_hidden: int
   edge_init: float = 0.1
+  # How each round sums its messages (`_message_passing`): "segment" (gather, scale, segment_sum per
+  # edge), "dense" (one contraction with the round's weighted adjacency), or "auto": dense on GPUs/TPUs,
+  # where the step is bound by memory traffic, segment on CPUs, where arithmetic bounds it. The same
+  # function either way (up to float summation order) and the same parameters.
+  aggregation: str = "auto"
 
   @nn.compact
   def __call__(self, x: jax.Array):
     t, d = self.topo, self.hidden
+    if self.aggregation not in ("auto", "segment", "dense"):
+      raise ValueError(f"aggregation must be 'auto', 'segment' or 'dense', not {self.aggregation!r}")
+    dense = self.aggregation == "dense" or (self.aggregation == "auto" and jax.default_backend() != "cpu")
     b = x.shape[0]
     var, step, inp = (np.asarray(a) for a in (t.node_var, t.node_step, t.node_input))
     snd, rcv = np.asarray(t.senders, np.int32), np.asarray(t.receivers, np.int32)
@@ -363,7 +384,7 @@ class GNN(nn.Module):
       else:
         self_term = nn.Dense(d, name=f"update_{layer}")(nodes[: r.n_out])
         msg = nn.Dense(d, name=f"message_{layer}")(_rows(nodes, r.senders))
-      nodes = _message_passing(graph, msg, self_term, r.norm).nodes
+      nodes = _message_passing(graph, msg, self_term, r.norm, dense).nodes
     z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)  # the last round's nodes are the readout's, in order
     pred = Readout(d, t.n_reward)(z)
     strength = jnp.broadcast_to(jnp.abs(omega[: t.n_base]).T, (b, t.n_base))

@@ -127,13 +127,15 @@ def _literal_gnn(topo, params, x, layers: int, state_conditioned: bool):
   return dense(r["Dense_2"], z), jnp.abs(omega[: topo.n_base]).T
 
 
+@pytest.mark.parametrize("aggregation", ["segment", "dense"])
 @pytest.mark.parametrize("kw", [{}, {"horizon": 2, "layers": 3, "state_conditioned": True}])
-def test_gnn_computes_the_literal_message_passing(chain, kw):
-  """The GNN only computes what the readout needs, the first layer factored (see GNN): its outputs and
-  gradients equal the literal every-node, every-layer computation up to float rounding."""
+def test_gnn_computes_the_literal_message_passing(chain, kw, aggregation):
+  """The GNN only computes what the readout needs, the first layer factored (see GNN), and sums messages
+  per edge or through the weighted adjacency: its outputs and gradients equal the literal every-node,
+  every-layer computation up to float rounding."""
   cfg = dataclasses.replace(SMALL, **kw)
   graph = _graph(chain.spec, chain.true_adjacency())  # the idle action has no edge: its node is never used
-  model, topo = build_model(graph, cfg), build_topology(graph, cfg.horizon)
+  model, topo = build_model(graph, cfg).clone(aggregation=aggregation), build_topology(graph, cfg.horizon)
   x = jax.random.normal(jax.random.PRNGKey(0), (32, graph.n_state + graph.n_action))
 
   @jax.jit

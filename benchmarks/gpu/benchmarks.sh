@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Every GPU benchmark of the project in one device call (about 10 minutes on an H100/H200).
-#   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong rollout_modes ncm_speed ncm_sizes
+#   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed rollout_modes ncm_segment ncm_sizes
 #                                             discover_speed env_throughput train_throughput; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
 # are packed into results.tgz. On the offline GPU host, install the carried wheels first (README).
@@ -24,14 +24,15 @@ step() {  # step SECONDS NAME COMMAND...
 }
 step 150 azureloong python3 benchmarks/env_throughput_azureloong.py --batch 1024 4096 8192 --steps 100 \
   --parallel-compile 3 --out "$R/env_throughput_azureloong_gpu.json"
-step 400 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 1024 64 --steps 200 --state-refresh 1 10 \
-  --parallel-compile 12 --out "$R/rollout_modes_humanoid_gpu.json"
 step 110 ncm_speed python3 benchmarks/ncm_speed.py --out "$R"
+step 360 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 1024 64 --steps 200 --state-refresh 1 10 \
+  --parallel-compile 12 --out "$R/rollout_modes_humanoid_gpu.json"
+step 100 ncm_segment python3 benchmarks/ncm_speed.py --aggregation segment --out "$R/segment"
 step 170 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
 step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
 step 200 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid \
   --batch 1024 4096 8192 --steps 200 --parallel-compile 9 --out "$R/env_throughput_gpu.json"
 step 240 train_throughput python3 benchmarks/train_throughput.py --envs hopper walker2d humanoid --algos ppo sac \
   --preset paper --epoch-steps 1000000 --sac-epoch-steps 30000 --epochs 2 --out "$R/train_throughput_paper_gpu.json"
-(cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 2>/dev/null) log.txt)
+(cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 ./segment 2>/dev/null) log.txt)
 ls -la "$R"
