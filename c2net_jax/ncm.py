@@ -15,7 +15,8 @@ Models (`NCMConfig.model`):
   its scalar (standardised) value into the shared hidden space, a learned per-variable embedding and a
   step embedding (unobserved nodes have value 0). `layers` rounds of message passing follow, along the
   causal direction only: m_e = omega_e * Dense_l(h_src), h_v <- ReLU(Dense'_l(h_v) + sum_e m_e / sqrt(indeg v))
-  (aggregation with segment_sum over static senders/receivers, no padding; only the nodes and messages
+  (aggregation with segment_sum over static senders/receivers, no padding, or off-CPU as one contraction
+  with the round's weighted adjacency, the same sum in fewer bytes: `GNN.aggregation`; only the nodes and messages
   that the readout depends on are computed, and the first round's Dense layers in factored form, see
   `GNN`: the same function, in 0.45x the FLOPs of a training step that evaluates every node in every
   round on causal_chain at hidden 128). omega_e is the
