@@ -98,8 +98,6 @@ def main() -> None:
   results = {"model": args.model, "hidden": args.hidden, "epochs": args.epochs, "repeats": args.repeats, "batch_size": args.batch_size,
              "optimizer_steps": steps, "n_train": len(data), "state_conditioned": args.state_conditioned,
              "aggregation": args.aggregation if args.model == "gnn" else None,
-             "resolved_aggregation": (("dense" if jax.default_backend() != "cpu" else "segment")
-                                      if args.aggregation == "auto" else args.aggregation) if args.model == "gnn" else None,
              "device_kind": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
              "jax": jax.__version__, "persistent_cache": not args.no_cache, "training": {}}
   params = None

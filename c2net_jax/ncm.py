@@ -328,6 +328,9 @@ class _RankOneDense(nn.Dense):
     return scale[..., None] * y[: p.shape[0], None] + (y[p.shape[0]:] + bias)[:, None]
 
 
+_DENSE_FILL = 64  # GNN.aggregation "auto": a round sums densely while n_out * n_send <= this * its edges
+
+
 class GNN(nn.Module):
   """GNN-NCM over the unrolled graph; node arrays are laid out [node, batch, hidden].
 
@@ -345,9 +348,12 @@ class GNN(nn.Module):
   gate_hidden: int
   edge_init: float = 0.1
   # How each round sums its messages (`_message_passing`): "segment" (gather, scale, segment_sum per
-  # edge), "dense" (one contraction with the round's weighted adjacency), or "auto": dense on GPUs/TPUs,
-  # where the step is bound by memory traffic, segment on CPUs, where arithmetic bounds it. The same
-  # function either way (up to float summation order) and the same parameters.
+  # edge), "dense" (one contraction with the round's weighted adjacency), or "auto": dense off-CPU
+  # (GPU/TPU steps are bound by memory traffic, and the contraction moves far fewer bytes) for rounds
+  # whose adjacency is not much larger than their edge list (n_out * n_send <= _DENSE_FILL * E) and
+  # when the edge weights are not state-gated (a gated adjacency has a batch axis); segment on CPUs,
+  # where arithmetic bounds the step. The same function either way (up to float summation order) and
+  # the same parameters.
   aggregation: str = "auto"
 
   @nn.compact
@@ -355,7 +361,7 @@ class GNN(nn.Module):
     t, d = self.topo, self.hidden
     if self.aggregation not in ("auto", "segment", "dense"):
       raise ValueError(f"aggregation must be 'auto', 'segment' or 'dense', not {self.aggregation!r}")
-    dense = self.aggregation == "dense" or (self.aggregation == "auto" and jax.default_backend() != "cpu")
+    auto_dense = self.aggregation == "auto" and jax.default_backend() != "cpu" and not self.state_conditioned
     b = x.shape[0]
     var, step, inp = (np.asarray(a) for a in (t.node_var, t.node_step, t.node_input))
     snd, rcv = np.asarray(t.senders, np.int32), np.asarray(t.receivers, np.int32)
@@ -385,6 +391,7 @@ class GNN(nn.Module):
       else:
         self_term = nn.Dense(d, name=f"update_{layer}")(nodes[: r.n_out])
         msg = nn.Dense(d, name=f"message_{layer}")(_rows(nodes, r.senders))
+      dense = self.aggregation == "dense" or (auto_dense and r.n_out * len(r.senders) <= _DENSE_FILL * len(r.edges))
       nodes = _message_passing(graph, msg, self_term, r.norm, dense).nodes
     z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)  # the last round's nodes are the readout's, in order
     pred = Readout(d, t.n_reward)(z)
