@@ -7,7 +7,8 @@
 # checkpoint (`c2net train --resume`, the same final params as an uninterrupted run). Every run
 # directory is packed into $OUT/train-ENV-ALGO-paper.tgz afterwards, with only the newest checkpoint's
 # loop state (a SAC loop state holds the replay buffer: 1M transitions are ~100 MB, more than a call
-# can carry back, so paper SAC runs must finish within one call).
+# can carry back, so paper SAC runs must finish within one call). A finished run travels back with
+# only its snapshot and final checkpoints (`run.json` still lists every step that was saved).
 set -u
 cd "$(dirname "$0")/../.."
 LIMIT=${1:?limit seconds}; shift
@@ -32,8 +33,21 @@ for job in "$@"; do
   fi
   echo "$NAME: rc ${PIPESTATUS[0]} at $SECONDS s" | tee -a "$LOG"
   # Only the newest loop state travels back (enough to resume); older checkpoints keep their params.
+  # A finished run keeps only its snapshot and final checkpoints, params only (files from $OUT are
+  # limited to 16 MiB each: ten humanoid PPO checkpoints and a loop state are ~18 MB).
   OLD=$(ls -d runs/"$NAME"/checkpoints/0* 2>/dev/null | sort | head -n -1)
   for d in $OLD; do rm -f "$d/loop_state.npz"; done
+  [ -f "runs/$NAME/run.json" ] && python3 - "runs/$NAME" <<'PY'
+import json, shutil, sys
+from pathlib import Path
+run = Path(sys.argv[1]); info = json.loads((run / "run.json").read_text())
+keep = {int(s) for s in info["snapshots"].values()} | {int(info["final_step"])}
+for d in (run / "checkpoints").iterdir():
+  if d.name.isdigit() and int(d.name) not in keep:
+    shutil.rmtree(d)
+  elif d.name.isdigit():
+    (d / "loop_state.npz").unlink(missing_ok=True)
+PY
   [ -d "runs/$NAME" ] && tar czf "$R/$NAME.tgz" -C runs "$NAME"
 done
 # The table rows of the finished runs (experiments/results/train/ once merged on the CPU host).
