@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Every GPU benchmark of the project in one device call (about 10 minutes on an H100/H200).
-#   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed rollout_modes rollout_modes_h32 ncm_segment ncm_sizes
+#   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed rollout_modes ncm_segment rollout_modes_h32 ncm_sizes
 #                                             discover_speed env_throughput train_throughput; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
 # are packed into results.tgz. On the offline GPU host, install the carried wheels first (README).
@@ -27,10 +27,10 @@ step 150 azureloong python3 benchmarks/env_throughput_azureloong.py --batch 1024
 step 110 ncm_speed python3 benchmarks/ncm_speed.py --out "$R"
 step 360 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 1024 64 --steps 200 --state-refresh 1 10 \
   --parallel-compile 12 --out "$R/rollout_modes_humanoid_gpu.json"
+step 100 ncm_segment python3 benchmarks/ncm_speed.py --aggregation segment --out "$R/segment"
 # The humanoid smoke preset's NCM size (hidden 32; its discovered graphs have 3.4k-4.3k edges).
 step 150 rollout_modes_h32 python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 --steps 200 --state-refresh 1 10 \
   --ncm-hidden 32 --parallel-compile 4 --out "$R/rollout_modes_humanoid_h32_gpu.json"
-step 100 ncm_segment python3 benchmarks/ncm_speed.py --aggregation segment --out "$R/segment"
 step 170 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
 step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
 step 200 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid \
