@@ -13,7 +13,6 @@ Writes JSON (with the device name) and prints a table.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -22,7 +21,7 @@ from pathlib import Path
 import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of, compile_all, device_name, print_table  # noqa: E402
+from _timing import best_of, compile_all, device_name, print_table, write_results  # noqa: E402
 
 
 def build(name: str, batch: int, steps: int, auto_reset: bool = False, action_scale: float = 1.0):
@@ -96,13 +95,9 @@ def main(argv: list[str] | None = None, default_envs: list[str] | None = None, d
   rows = measure_all([(n, b) for n in names for b in args.batch], args.steps, args.repeats, args.auto_reset,
                      args.action_scale, args.parallel_compile)
   out = Path(args.out or Path(__file__).parent / "results" / f"{out_stem}_{device.replace(' ', '_')}.json")
-  out.parent.mkdir(parents=True, exist_ok=True)
-  out.write_text(json.dumps({"device": device, "platform": jax.devices()[0].platform, "host": platform.platform(),
-                             "jax": jax.__version__, "cpu_count": os.cpu_count(), "steps": args.steps,
-                             "auto_reset": args.auto_reset, "action_scale": args.action_scale,
-                             "parallel_compile": args.parallel_compile,
-                             "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
-                             "rows": rows}, indent=2) + "\n")
+  write_results(out, rows, platform=jax.devices()[0].platform, host=platform.platform(), cpu_count=os.cpu_count(),
+                steps=args.steps, auto_reset=args.auto_reset, action_scale=args.action_scale,
+                parallel_compile=args.parallel_compile)
   print_table(rows, [("env", "env", ""), ("envs", "num_envs", ""), ("env steps/s", "env_steps_per_s", ",.0f"),
                      ("compile s", "compile_s", ".1f")])
   print(f"\ndevice: {device}; written {out}")

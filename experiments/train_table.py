@@ -23,13 +23,14 @@ Columns:
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from c2net_jax import io  # noqa: E402
 
 REFERENCE = {("hopper", "ppo"): 2500.0, ("humanoid", "ppo"): 6000.0}
 
@@ -46,9 +47,8 @@ def forward_velocity(env_name: str, env_overrides: dict, last: dict) -> float | 
 
 
 def row(run_dir: Path) -> dict:
-  from c2net_jax import io
-  run = json.loads((run_dir / "run.json").read_text())
-  config = json.loads((run_dir / "config.json").read_text())
+  run = io.read_json(run_dir / "run.json")
+  config = io.read_json(run_dir / "config.json")
   metrics = io.read_jsonl(run_dir / "metrics.jsonl")
   epochs = [m for m in metrics if "training/sps" in m]
   last = metrics[-1]
@@ -102,12 +102,11 @@ def main() -> None:
   if unfinished:
     sys.exit(f"error: not a finished run (no run.json): {', '.join(unfinished)}")
   table = args.out / "train_table.json"
-  rows = {r["run"]: r for r in (json.loads(table.read_text())["rows"] if table.is_file() else [])}
+  rows = {r["run"]: r for r in (io.read_json(table)["rows"] if table.is_file() else [])}
   for d in args.runs:
     r = row(d)
     rows[r["run"]] = r
   ordered = sorted(rows.values(), key=lambda r: (r["env"], r["algo"], r["preset"], r["run"]))
-  from c2net_jax import io
   io.write_json(table, {"rows": ordered})
   io.write_text(args.out / "train_table.md", markdown(ordered))
   print(markdown(ordered))
