@@ -2,7 +2,8 @@
 
 Reads finished `c2net train` run directories (run.json, metrics.jsonl, config.json) and writes
 OUT/train_table.{json,md}; rows of runs already in the table and not given again are kept, so runs
-finished in different device calls accumulate.
+finished in different device calls accumulate (a row is replaced by the same run directory name,
+env, algo, preset and seed).
 
   python experiments/train_table.py runs/train-hopper-ppo-paper runs/train-humanoid-ppo-paper \
       --out experiments/results/train
@@ -93,6 +94,11 @@ def markdown(rows: list[dict]) -> str:
   return "\n".join(lines) + "\n"
 
 
+def _key(r: dict) -> tuple:
+  """A row is replaced only by the same run again (directory name, env, algo, preset and seed)."""
+  return (r["run"], r["env"], r["algo"], r["preset"], r["seed"])
+
+
 def main() -> None:
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   p.add_argument("runs", nargs="+", type=Path, help="finished `c2net train` run directories")
@@ -102,10 +108,10 @@ def main() -> None:
   if unfinished:
     sys.exit(f"error: not a finished run (no run.json): {', '.join(unfinished)}")
   table = args.out / "train_table.json"
-  rows = {r["run"]: r for r in (io.read_json(table)["rows"] if table.is_file() else [])}
+  rows = {_key(r): r for r in (io.read_json(table)["rows"] if table.is_file() else [])}
   for d in args.runs:
     r = row(d)
-    rows[r["run"]] = r
+    rows[_key(r)] = r
   ordered = sorted(rows.values(), key=lambda r: (r["env"], r["algo"], r["preset"], r["run"]))
   io.write_json(table, {"rows": ordered})
   io.write_text(args.out / "train_table.md", markdown(ordered))

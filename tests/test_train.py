@@ -117,6 +117,29 @@ def test_resume_needs_a_checkpoint(ppo_run, tmp_path):
   assert run_app(app, ["train", "--resume", str(ppo_run[1]), "--env", "hopper"]) == 2
 
 
+def test_train_table_reads_finished_runs(ppo_run, sac_run, tmp_path):
+  """experiments/train_table.py (the GPU host's table of issue 4) over two finished runs, merged."""
+  import subprocess
+  import sys
+  from pathlib import Path
+  root = Path(__file__).resolve().parents[1]
+  script = [sys.executable, str(root / "experiments" / "train_table.py")]
+  for run_dir in (ppo_run[1], sac_run[1]):  # one call per run: rows accumulate across calls
+    proc = subprocess.run(script + [str(run_dir), "--out", str(tmp_path)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+  rows = {r["algo"]: r for r in io.read_json(tmp_path / "train_table.json")["rows"]}
+  assert set(rows) == {"ppo", "sac"}
+  for algo, run_dir in (("ppo", ppo_run[1]), ("sac", sac_run[1])):
+    run = io.read_json(run_dir / "run.json")
+    r = rows[algo]
+    assert r["env"] == "causal_chain" and r["final_eval_return"] == pytest.approx(run["final_eval_return"])
+    assert r["reference_return"] is None and r["within_15pct"] is None and r["forward_velocity_m_s"] is None
+    assert r["steady_env_steps_per_s"] > 0 and r["final_step"] == run["final_step"]
+  assert (tmp_path / "train_table.md").read_text().count("| causal_chain |") == 2
+  proc = subprocess.run(script + [str(tmp_path), "--out", str(tmp_path)], capture_output=True, text=True)
+  assert proc.returncode == 1 and "not a finished run" in proc.stderr and "Traceback" not in proc.stderr
+
+
 # Our loop vs Brax's own train, same seed and kwargs: equal up to float rounding (different XLA
 # programs: jit on one device vs pmap). Measured on causal_chain (max |diff| / max |param|): PPO
 # 4e-7 after 3 epochs (60k steps), eval returns 3e-7 relative; SAC 2e-8 after 18 gradient steps with

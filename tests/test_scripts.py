@@ -1,0 +1,54 @@
+"""The benchmark and experiment scripts the GPU calls run, exercised at toy sizes on causal_chain.
+
+Device time is scarce (a broken script wastes a whole call), so each script the GPU plan depends on
+runs here end to end in its own process, as the device host runs it, and its JSON is checked.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+  env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+  proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+  assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+  return proc
+
+
+def test_rollout_modes_benchmark(tmp_path):
+  out = tmp_path / "rollout_modes.json"
+  _run("benchmarks/rollout_modes.py", "--env", "causal_chain", "--envs", "8", "4", "--steps", "5",
+       "--repeats", "1", "--ncm-hidden", "8", "--state-refresh", "1", "5", "--out", str(out))
+  result = json.loads(out.read_text())
+  assert result["env"] == "causal_chain" and result["device"]
+  rows = result["rows"]
+  assert [(r["num_envs"], r["mode"]) for r in rows] == [
+      (n, m) for n in (8, 4) for m in ("none", "precomputed", "state", "state/5")]
+  for r in rows:
+    assert r["env_steps_per_s"] > 0 and r["compile_s"] > 0
+    assert r["ratio_vs_none"] == pytest.approx(
+        r["env_steps_per_s"] / next(x for x in rows if x["num_envs"] == r["num_envs"] and x["mode"] == "none")
+        ["env_steps_per_s"])
+
+
+@pytest.mark.parametrize("aggregation", ["auto", "dense"])
+def test_ncm_speed_benchmark(tmp_path, aggregation):
+  _run("benchmarks/ncm_speed.py", "--hidden", "8", "--epochs", "1", "--repeats", "1", "--states", "16",
+       "--seeds", "1,2", "--aggregation", aggregation, "--out", str(tmp_path))
+  (path,) = tmp_path.glob("ncm_speed_*.json")
+  result = json.loads(path.read_text())
+  assert result["aggregation"] == aggregation
+  assert set(result["training"]) == {"1", "2"}
+  ratio = result["training"]["2"]["train_s"] / result["training"]["1"]["train_s"]
+  assert result["ratio_train_s"] == pytest.approx(ratio)
+  assert result["target_met"] == (ratio <= 2.0)
+  assert result["state_weights"]["states"] == 16 and result["state_weight_vector"]["us_per_state"] > 0
