@@ -55,9 +55,12 @@ def local_effects(env, num_states: int, steps: int, seed: int) -> tuple[np.ndarr
     return states, actions
 
   def jac_and_next(state, action):
-    f = lambda a: env.step(state, a).obs  # noqa: E731
-    nxt, jvps = jax.vmap(lambda v: jax.jvp(f, (action,), (v,)), out_axes=(None, 0))(jnp.eye(A))
-    return jvps, nxt, env.step(state, action).done  # jvps [A, obs]
+    def f(a):  # the next obs, with `done` as an auxiliary output (one env.step, not two)
+      nxt = env.step(state, a)
+      return nxt.obs, nxt.done
+    nxt, jvps, done = jax.vmap(lambda v: jax.jvp(f, (action,), (v,), has_aux=True),
+                               out_axes=(None, 0, None))(jnp.eye(A))
+    return jvps, nxt, done  # jvps [A, obs]
 
   t0 = time.perf_counter()
   states, actions = jax.jit(rollout)(jax.random.PRNGKey(seed))
