@@ -280,6 +280,67 @@ def _schedule(topo: Topology, layers: int) -> tuple[np.ndarray, tuple[_Round, ..
   return np.asarray(order, np.int32), tuple(rounds)
 
 
+@dataclasses.dataclass(frozen=True)
+class _SplitRound:
+  """One round of `_schedule` with its nodes split into group 0 (depends on the step-0 actions) and
+  group 1 (does not). `k_out[g]`: the round updates the first k_out[g] nodes of group g; `senders[g]`:
+  the group-g nodes (indices in the group) that send; `parts[(g_recv, g_send)]` = (round edge indices,
+  sender index in `senders[g_send]`, receiver index in group g_recv) for the edge classes (0, 0),
+  (0, 1), (1, 1) (a node that hears an action-dependent node depends on the actions itself)."""
+
+  k_out: tuple[int, int]
+  senders: tuple[np.ndarray, np.ndarray]
+  parts: dict
+  norm: tuple[np.ndarray, np.ndarray]
+
+
+@functools.lru_cache(maxsize=64)
+def _split_schedule(topo: Topology, layers: int) -> tuple[tuple[np.ndarray, np.ndarray], tuple[_SplitRound, ...], np.ndarray]:
+  """`_schedule` with every round's nodes split by whether they depend on the step-0 actions.
+
+  Returns (node ids of each group in position order, the rounds, `readout`: the index of each
+  read-out node in the concatenation [group 0 nodes, group 1 nodes] of the last round). Group 0 is
+  the step-0 action nodes and their descendants in the unrolled graph; every other node's embedding
+  is a function of the state alone. See `GNN` (the split evaluation).
+  """
+  order, rounds = _schedule(topo, layers)
+  inp = np.asarray(topo.node_input)
+  dep_node = inp >= topo.n_state  # the step-0 action nodes
+  children: dict[int, list[int]] = {}
+  for snd, rcv in zip(topo.senders, topo.receivers):
+    children.setdefault(snd, []).append(rcv)
+  frontier = list(np.nonzero(dep_node)[0])
+  while frontier:
+    frontier = [c for v in frontier for c in children.get(int(v), []) if not dep_node[c]]
+    dep_node[frontier] = True
+  if np.any(dep_node & (inp >= 0) & (inp < topo.n_state)):
+    raise AssertionError("an observed state node depends on the actions")  # observed nodes receive nothing
+  group = np.where(dep_node[order], 0, 1)  # per position
+  rank = np.zeros(len(order), np.int64)  # a position's index within its group
+  for g in (0, 1):
+    rank[group == g] = np.arange(int(np.sum(group == g)))
+  split = []
+  for r in rounds:
+    k_out = tuple(int(np.sum(group[: r.n_out] == g)) for g in (0, 1))
+    send_pos = [r.senders[group[r.senders] == g] for g in (0, 1)]
+    e_send = r.senders[r.edge_sender]
+    g_send, g_recv = group[e_send], group[r.edge_receiver]
+    if np.any((g_recv == 1) & (g_send == 0)):
+      raise AssertionError("an action-independent node hears an action-dependent one")
+    parts = {}
+    for gr, gs in ((0, 0), (0, 1), (1, 1)):
+      e = np.nonzero((g_recv == gr) & (g_send == gs))[0]
+      parts[(gr, gs)] = (e.astype(np.int32), np.searchsorted(send_pos[gs], e_send[e]).astype(np.int32),
+                         rank[r.edge_receiver[e]].astype(np.int32))
+    out_pos = [np.nonzero(group[: r.n_out] == g)[0] for g in (0, 1)]
+    split.append(_SplitRound(k_out=k_out, senders=tuple(rank[sp].astype(np.int32) for sp in send_pos), parts=parts,
+                             norm=tuple(r.norm[op] for op in out_pos)))
+  n_ro = rounds[-1].n_out
+  readout = np.where(group[:n_ro] == 0, rank[:n_ro], split[-1].k_out[0] + rank[:n_ro]).astype(np.int32)
+  ids = tuple(np.asarray(order)[group == g] for g in (0, 1))
+  return ids, tuple(split), readout
+
+
 def _rows(a: jax.Array, idx: np.ndarray) -> jax.Array:
   """a[idx] along axis 0 for static indices; a slice where they are a contiguous range."""
   if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
@@ -301,16 +362,20 @@ def _message_passing(graph: jraph.GraphsTuple, msg: jax.Array, self_term: jax.Ar
   n_out * n_send * B * D multiply-adds against E * B * D, and reads and writes far fewer bytes: the
   better choice where bandwidth, not arithmetic, bounds the step (a GPU; `GNN.aggregation`).
   """
-  n = self_term.shape[0]
+  agg = _aggregate(graph.edges, graph.senders, graph.receivers, msg, self_term.shape[0], dense)
+  return graph._replace(nodes=nn.relu(self_term + agg * norm))
+
+
+def _aggregate(omega: jax.Array, senders: np.ndarray, receivers: np.ndarray, msg: jax.Array, n: int,
+               dense: bool, sorted_receivers: bool = True) -> jax.Array:
+  """[n, B, D]: sum over edges e of omega_e * msg[senders[e]] into row receivers[e] (see `_message_passing`)."""
   if dense:
     n_send = msg.shape[0]
-    flat = np.asarray(graph.receivers, np.int64) * n_send + np.asarray(graph.senders, np.int64)
-    adj = jax.ops.segment_sum(graph.edges, flat, n * n_send).reshape(n, n_send, -1)  # [r, s, 1 or B]
-    agg = jnp.einsum("rs,sbd->rbd", adj[..., 0], msg) if adj.shape[-1] == 1 else jnp.einsum("rsb,sbd->rbd", adj, msg)
-  else:
-    agg = jax.ops.segment_sum(msg[graph.senders] * graph.edges[..., None], graph.receivers, n, indices_are_sorted=True,
-                              mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
-  return graph._replace(nodes=nn.relu(self_term + agg * norm))
+    flat = np.asarray(receivers, np.int64) * n_send + np.asarray(senders, np.int64)
+    adj = jax.ops.segment_sum(omega, flat, n * n_send).reshape(n, n_send, -1)  # [r, s, 1 or B]
+    return jnp.einsum("rs,sbd->rbd", adj[..., 0], msg) if adj.shape[-1] == 1 else jnp.einsum("rsb,sbd->rbd", adj, msg)
+  return jax.ops.segment_sum(msg[senders] * omega[..., None], receivers, n, indices_are_sorted=sorted_receivers,
+                             mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
 
 
 class _RankOneDense(nn.Dense):
@@ -357,7 +422,16 @@ class GNN(nn.Module):
   aggregation: str = "auto"
 
   @nn.compact
-  def __call__(self, x: jax.Array):
+  def __call__(self, x: jax.Array, x_action: jax.Array | None = None):
+    """x [B, n_in] (standardised [s, a]) -> (returns [B, R], aux); or, split, x [B, n_state] and x_action [B, n_action].
+
+    The split call is the same function of the same parameters, evaluated with the nodes that depend
+    on the actions (the step-0 action nodes and their descendants) held apart from those that do not
+    (`_split_schedule`). Differentiated w.r.t. the actions only, as the causal weights are, JAX then
+    carries tangents for the action-dependent nodes alone: the state-only nodes and their messages are
+    computed once, without the backward pass that the joint [node, batch, hidden] arrays would force
+    on every node. Ungated edges only (a gate reads its sender's value, an action's included).
+    """
     t, d = self.topo, self.hidden
     if self.aggregation not in ("auto", "segment", "dense"):
       raise ValueError(f"aggregation must be 'auto', 'segment' or 'dense', not {self.aggregation!r}")
@@ -380,6 +454,41 @@ class GNN(nn.Module):
       gate = nn.Dense(1, kernel_init=nn.initializers.zeros, name="gate_out")(nn.relu(pair))[..., 0]
       omega = omega * 2.0 * nn.sigmoid(gate)
     order, rounds = _schedule(t, self.layers)
+    if x_action is not None:
+      if self.state_conditioned:
+        raise ValueError("GNN: the split (state, action) call needs ungated edges (state_conditioned=False)")
+      ids, split_rounds, readout = _split_schedule(t, self.layers)
+      n_s = t.n_state
+      ia, ist = inp[ids[0]] - n_s, inp[ids[1]]  # group 0's observed nodes are actions, group 1's states
+      vals = (jnp.where((ia >= 0)[:, None], x_action.T[np.clip(ia, 0, None)], 0.0),
+              jnp.where((ist >= 0)[:, None], x.T[np.clip(ist, 0, None)], 0.0))
+      hs = None  # per group, the previous round's node embeddings [n_g, B, D]
+      for layer, (r, sr) in enumerate(zip(rounds, split_rounds)):
+        if layer == 0:  # rank one over the batch, per group
+          upd, mes = _RankOneDense(d, name="update_0"), _RankOneDense(d, name="message_0")
+          factors = [(p[ids[g]], c[ids[g]], vals[g]) for g in (0, 1)]
+          self_terms = [upd(*(f[: sr.k_out[g]] for f in factors[g])) for g in (0, 1)]
+          msgs = [mes(*(f[sr.senders[g]] for f in factors[g])) for g in (0, 1)]
+        else:
+          upd, mes = nn.Dense(d, name=f"update_{layer}"), nn.Dense(d, name=f"message_{layer}")
+          self_terms = [upd(hs[g][: sr.k_out[g]]) for g in (0, 1)]
+          msgs = [mes(_rows(hs[g], sr.senders[g])) for g in (0, 1)]
+        om = omega[r.edges]
+        new = []
+        for g in (0, 1):
+          agg = 0.0
+          for gs in (0, 1):
+            e, snd_g, rcv_g = sr.parts.get((g, gs), (np.zeros(0, np.int32),) * 3)
+            if len(e):
+              dense = self.aggregation == "dense" or (auto_dense and sr.k_out[g] * len(sr.senders[gs]) <= _DENSE_FILL * len(e))
+              agg = agg + _aggregate(om[e], snd_g, rcv_g, msgs[gs], sr.k_out[g], dense)
+          new.append(nn.relu(self_terms[g] + agg * sr.norm[g]))
+        hs = new
+      nodes = jnp.concatenate(hs, axis=0)[readout]
+      z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)
+      pred = Readout(d, t.n_reward)(z)
+      strength = jnp.broadcast_to(jnp.abs(omega[: t.n_base]).T, (b, t.n_base))
+      return pred, {"penalty": jnp.sum(jnp.abs(w)), "strength": strength}
     nodes = None  # the previous round's node embeddings [n, B, D] (positions as in `order`)
     for layer, r in enumerate(rounds):
       graph = jraph.GraphsTuple(nodes=nodes, edges=omega[r.edges], senders=r.edge_sender, receivers=r.edge_receiver,
@@ -571,12 +680,27 @@ def member_keys(seed: int, n: int) -> jax.Array:
   return jnp.stack([jax.random.fold_in(base, i) for i in range(n)])
 
 
-def make_predict_fn(model: nn.Module, normalizer: Normalizer) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
-  """Pure (member params, obs [O], action [A]) -> predicted returns [R], de-standardised."""
+def make_predict_fn(model: nn.Module, normalizer: Normalizer,
+                    split: bool | None = None) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
+  """Pure (member params, obs [O], action [A]) -> predicted returns [R], de-standardised.
+
+  An ungated GNN is called split (`GNN.__call__`): the same function, but its derivative w.r.t. the
+  action, which every causal weight is, then skips the nodes that do not depend on the action.
+  `split=False` forces the joint call (benchmarks compare the two); True is an error where it cannot apply.
+  """
   x_mean, x_std, y_mean, y_std = (jnp.asarray(a) for a in (normalizer.x_mean, normalizer.x_std,
                                                             normalizer.y_mean, normalizer.y_std))
+  can_split = isinstance(model, GNN) and not model.state_conditioned
+  if split and not can_split:
+    raise ValueError("split evaluation needs an ungated GNN")
+  split = can_split if split is None else split
+  n_state = model.topo.n_state if split else None
 
   def predict(params, obs, action):
+    if split:
+      xs = (obs - x_mean[:n_state]) / x_std[:n_state]
+      xa = (action - x_mean[n_state:]) / x_std[n_state:]
+      return y_mean + y_std * model.apply({"params": params}, xs[None], xa[None])[0][0]
     x = (jnp.concatenate([obs, action]) - x_mean) / x_std
     return y_mean + y_std * model.apply({"params": params}, x[None])[0][0]
   return predict
@@ -604,14 +728,15 @@ def make_weights_fn(model: nn.Module, normalizer: Normalizer, n_state: int) -> C
   return weights
 
 
-def make_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_state: int) -> Callable[..., jax.Array]:
+def make_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_state: int,
+                          split: bool | None = None) -> Callable[..., jax.Array]:
   """Pure (params [S, ...], obs, mix [R], action or None) -> ensemble-mean W @ mix [A], in one VJP.
 
   Equal to `weights_fn(params, obs, action) @ mix` by linearity of the derivative, but it costs one
   reverse pass per member instead of one forward-mode pass per action dimension: this is what the
-  state-dependent correction evaluates at every rollout step.
+  state-dependent correction evaluates at every rollout step. `split`: see `make_predict_fn`.
   """
-  predict, a_mean = make_predict_fn(model, normalizer), jnp.asarray(normalizer.x_mean[n_state:])
+  predict, a_mean = make_predict_fn(model, normalizer, split), jnp.asarray(normalizer.x_mean[n_state:])
 
   def member(params, obs, mix, action):
     return jax.grad(lambda a: jnp.dot(predict(params, obs, a), mix))(action)

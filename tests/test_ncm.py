@@ -164,6 +164,55 @@ def test_gnn_computes_the_literal_message_passing(chain, kw, aggregation):
                grad, ref_grad)
 
 
+
+@pytest.mark.parametrize("aggregation", ["segment", "dense"])
+@pytest.mark.parametrize("horizon", [1, 2])
+def test_split_call_is_the_same_function(chain, horizon, aggregation):
+  """GNN(x_state, x_action), the call the causal weights differentiate, equals the literal GNN in its
+  outputs and in its gradients w.r.t. the actions and the params, and does less work for the former."""
+  cfg = dataclasses.replace(SMALL, horizon=horizon, layers=3)
+  graph = _graph(chain.spec, chain.true_adjacency())
+  model, topo = build_model(graph, cfg).clone(aggregation=aggregation), build_topology(graph, cfg.horizon)
+  ns = graph.n_state
+  x = jax.random.normal(jax.random.PRNGKey(0), (32, ns + graph.n_action))
+  leaves, tree = jax.tree.flatten(model.init(jax.random.PRNGKey(1), x[:1])["params"])
+  keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
+  params = jax.tree.unflatten(tree, [a + 0.1 * jax.random.normal(k, a.shape) for a, k in zip(leaves, keys)])
+
+  def split(p, a):
+    return model.apply({"params": p}, x[:, :ns], a)[0]
+
+  def literal(p, a):
+    return _literal_gnn(topo, p, jnp.concatenate([x[:, :ns], a], axis=1), cfg.layers, False)[0]
+
+  def joint(p, a):
+    return model.apply({"params": p}, jnp.concatenate([x[:, :ns], a], axis=1))[0]
+
+  a = x[:, ns:]
+  loss = lambda f: (lambda p, a: jnp.sum(f(p, a) ** 2))  # noqa: E731
+  for f_ref in (literal, joint):
+    np.testing.assert_allclose(np.asarray(jax.jit(split)(params, a)), np.asarray(jax.jit(f_ref)(params, a)), rtol=1e-5, atol=1e-6)
+    g, g_ref = (jax.jit(jax.grad(loss(f), argnums=(0, 1)))(params, a) for f in (split, f_ref))
+    jax.tree.map(lambda u, v: np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=1e-4,
+                                                         atol=1e-5 * float(jnp.max(jnp.abs(v)))), g, g_ref)
+  flops = [jax.jit(jax.grad(loss(f), argnums=1)).lower(params, a).cost_analysis()["flops"] for f in (split, joint)]
+  assert flops[0] < flops[1], flops  # the action-independent nodes are not differentiated
+
+
+def test_weight_functions_use_the_split_call(fitted_gnn):
+  """weight_vector_fn (split by default) equals the joint evaluation; a gated GNN cannot be split."""
+  from c2net_jax.ncm import make_predict_fn, make_weight_vector_fn
+  ns = fitted_gnn.graph.n_state
+  obs = jnp.asarray(np.linspace(-1, 1, ns), jnp.float32)
+  mix = jnp.asarray([1.0, -0.5])
+  c = [jax.jit(make_weight_vector_fn(fitted_gnn.model, fitted_gnn.normalizer, ns, split=s))(fitted_gnn.params, obs, mix)
+       for s in (None, False)]
+  assert np.abs(np.asarray(c[1])).max() > 0
+  np.testing.assert_allclose(np.asarray(c[0]), np.asarray(c[1]), rtol=1e-5, atol=1e-6)
+  gated = build_model(fitted_gnn.graph, dataclasses.replace(SMALL, state_conditioned=True))
+  with pytest.raises(ValueError, match="ungated"):
+    make_predict_fn(gated, fitted_gnn.normalizer, split=True)
+
 def test_ensemble_weights_are_member_mean(fitted_gnn):
   assert fitted_gnn.seeds == 2 and fitted_gnn.curve["loss"].shape == (2, SMALL.epochs)
   obs = jnp.zeros(fitted_gnn.graph.n_state)

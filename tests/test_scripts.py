@@ -52,3 +52,16 @@ def test_ncm_speed_benchmark(tmp_path, aggregation):
   assert result["ratio_train_s"] == pytest.approx(ratio)
   assert result["target_met"] == (ratio <= 2.0)
   assert result["state_weights"]["states"] == 16 and result["state_weight_vector"]["us_per_state"] > 0
+
+
+def test_state_weight_cost_benchmark(tmp_path):
+  out = tmp_path / "state_weight_cost.json"
+  _run("benchmarks/state_weight_cost.py", "--hidden", "4", "--seeds", "1", "2", "--states", "4", "--repeats", "1",
+       "--out", str(out))
+  result = json.loads(out.read_text())
+  assert result["edges"] == 4344 and result["n_state"] == 244
+  rows = result["rows"]
+  assert [(r["seeds"], r["path"]) for r in rows] == [(1, "joint"), (1, "split"), (2, "joint"), (2, "split")]
+  for split in rows[1::2]:
+    assert split["max_rel_diff_vs_joint"] < 1e-4  # the same weights either way
+    assert split["flop_ratio_vs_joint"] < 1.0

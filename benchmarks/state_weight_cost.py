@@ -1,0 +1,109 @@
+"""Cost of the state-dependent causal weights W(s) @ m (what `--mode state` evaluates every step).
+
+For a humanoid-sized discovered graph (`benchmarks/data/humanoid_smoke_graph.json`, 4,344 edges, from
+the humanoid PPO smoke pipeline), evaluates c(s) = W(s) @ m for a batch of states in one VJP per state
+and ensemble member, once with the GNN called joint (one [node, batch, hidden] array) and once split
+(`GNN.__call__`: the nodes that depend on the action apart from those that do not, so that the
+derivative skips the latter). Reports XLA's cost analysis of the call: FLOPs (device
+independent: the HLO before optimisation) and bytes accessed (after fusion, as this device's
+compiler counts them), its best wall time, and checks that both paths give the same weights.
+The params are a random init (cost does not depend on their values).
+
+  python benchmarks/state_weight_cost.py [--hidden 128 32] [--seeds 1 4] [--states 4096] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from c2net_jax.cli.common import setup_jax  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from _timing import best_of, device_name, print_table, write_results  # noqa: E402
+from c2net_jax.graph import CausalGraph  # noqa: E402
+from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_weight_vector_fn, member_keys  # noqa: E402
+
+
+def load_graph(path: Path) -> CausalGraph:
+  d = json.loads(path.read_text())
+  adj = np.zeros((len(d["input_names"]), len(d["output_names"])), bool)
+  for i, o in d["edges"]:
+    adj[i, o] = True
+  return CausalGraph(tuple(d["input_names"]), tuple(d["output_names"]), int(d["n_state"]), adj,
+                     adj.astype(np.float32), np.where(adj, 0.0, 1.0), {"source": path.name})
+
+
+def main() -> None:
+  ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  ap.add_argument("--graph", type=Path, default=ROOT / "benchmarks" / "data" / "humanoid_smoke_graph.json")
+  ap.add_argument("--hidden", nargs="+", type=int, default=[128, 32])
+  ap.add_argument("--seeds", nargs="+", type=int, default=[1], help="NCM ensemble sizes (state mode evaluates every member)")
+  ap.add_argument("--states", type=int, default=4096)
+  ap.add_argument("--repeats", type=int, default=5)
+  ap.add_argument("--no-time", action="store_true", help="cost analysis only (no compile, no run)")
+  ap.add_argument("--out", type=Path, default=None)
+  args = ap.parse_args()
+  setup_jax()
+  graph = load_graph(args.graph)
+  ns, n_in = graph.n_state, len(graph.input_names)
+  n_out = len(graph.output_names) - ns
+  nz = Normalizer(np.zeros(n_in, np.float32), np.ones(n_in, np.float32), np.zeros(n_out, np.float32), np.ones(n_out, np.float32))
+  obs = jax.random.normal(jax.random.PRNGKey(0), (args.states, ns))
+  mix = jnp.ones(n_out)
+  device = device_name()
+  out = args.out or ROOT / "benchmarks" / "results" / f"state_weight_cost_{device.replace(' ', '_').lower()}.json"
+  meta = dict(graph=args.graph.name, n_state=ns, n_action=graph.n_action, edges=int(graph.adjacency.sum()),
+              states=args.states, note="one call = W(s) @ m for every state and member (one VJP each), vmapped over states")
+  rows = []
+  for hidden in args.hidden:
+    for seeds in args.seeds:
+      model = build_model(graph, NCMConfig(hidden=hidden))
+      params = jax.vmap(lambda k: model.init(k, jnp.zeros((1, n_in)))["params"])(member_keys(0, seeds))
+      results = {}
+      for path in ("joint", "split"):
+        fn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, ns, split=path == "split"), in_axes=(None, 0, None)))
+        lowered = fn.lower(params, obs, mix)
+        cost = lowered.cost_analysis()
+        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+        row = {"hidden": hidden, "seeds": seeds, "path": path, "gflop": float(cost["flops"]) / 1e9}
+        if not args.no_time:
+          t0 = time.perf_counter()
+          compiled = lowered.compile()
+          row["compile_s"] = time.perf_counter() - t0
+          cc = compiled.cost_analysis()
+          cc = cc[0] if isinstance(cc, (list, tuple)) else cc
+          row["gb_accessed"] = float(cc.get("bytes accessed", float("nan"))) / 1e9  # after fusion, this device's compiler
+          row["call_ms"], value = best_of(compiled, lambda r: (params, obs, mix), args.repeats)
+          row["call_ms"] *= 1e3
+          row["us_per_state"] = 1e3 * row["call_ms"] / args.states
+          results[path] = np.asarray(value)
+        rows.append(row)
+        print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
+      joint, split = rows[-2], rows[-1]
+      split["flop_ratio_vs_joint"] = split["gflop"] / joint["gflop"]
+      if results:
+        split["speedup_vs_joint"] = joint["call_ms"] / split["call_ms"]
+        scale = float(np.max(np.abs(results["joint"])))
+        split["max_rel_diff_vs_joint"] = float(np.max(np.abs(results["split"] - results["joint"]))) / max(scale, 1e-30)
+      write_results(out, rows, **meta)
+  cols = [("hidden", "hidden", "d"), ("seeds", "seeds", "d"), ("path", "path", ""), ("GFLOP per call", "gflop", ".1f")]
+  if not args.no_time:
+    cols += [("GB accessed", "gb_accessed", ".2f"), ("ms per call", "call_ms", ".2f")]
+  print_table(rows, cols)
+  print(f"device: {device}; written {out}")
+
+
+if __name__ == "__main__":
+  main()
