@@ -52,6 +52,8 @@ def main() -> None:
   ap.add_argument("--seeds", nargs="+", type=int, default=[1], help="NCM ensemble sizes (state mode evaluates every member)")
   ap.add_argument("--states", type=int, default=4096)
   ap.add_argument("--repeats", type=int, default=5)
+  ap.add_argument("--aggregation", choices=("auto", "segment", "dense"), default="auto",
+                  help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU)")
   ap.add_argument("--no-time", action="store_true", help="cost analysis only (no compile, no run)")
   ap.add_argument("--out", type=Path, default=None)
   args = ap.parse_args()
@@ -64,12 +66,12 @@ def main() -> None:
   mix = jnp.ones(n_out)
   device = device_name()
   out = args.out or ROOT / "benchmarks" / "results" / f"state_weight_cost_{device.replace(' ', '_').lower()}.json"
-  meta = dict(graph=args.graph.name, n_state=ns, n_action=graph.n_action, edges=int(graph.adjacency.sum()),
+  meta = dict(graph=args.graph.name, aggregation=args.aggregation, n_state=ns, n_action=graph.n_action, edges=int(graph.adjacency.sum()),
               states=args.states, note="one call = W(s) @ m for every state and member (one VJP each), vmapped over states")
   rows = []
   for hidden in args.hidden:
     for seeds in args.seeds:
-      model = build_model(graph, NCMConfig(hidden=hidden))
+      model = build_model(graph, NCMConfig(hidden=hidden)).clone(aggregation=args.aggregation)
       params = jax.vmap(lambda k: model.init(k, jnp.zeros((1, n_in)))["params"])(member_keys(0, seeds))
       results = {}
       for path in ("joint", "split"):

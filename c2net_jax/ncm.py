@@ -371,14 +371,23 @@ def _message_passing(graph: jraph.GraphsTuple, msg: jax.Array, self_term: jax.Ar
 
 def _aggregate(omega: jax.Array, senders: np.ndarray, receivers: np.ndarray, msg: jax.Array, n: int,
                dense: bool, sorted_receivers: bool = True) -> jax.Array:
-  """[n, B, D]: sum over edges e of omega_e * msg[senders[e]] into row receivers[e] (see `_message_passing`)."""
+  """[n, B, D]: sum over edges e of omega_e * msg[senders[e]] into row receivers[e] (see `_message_passing`).
+
+  Only rows up to the last receiver are summed (the rest are zero, padded): a round's nodes put the
+  latent ones, which receive, before the observed ones, which never do.
+  """
+  n_sum = int(np.max(receivers)) + 1 if len(receivers) else 0
+  if n_sum == 0:
+    return jnp.zeros((n,) + msg.shape[1:], msg.dtype)
   if dense:
     n_send = msg.shape[0]
     flat = np.asarray(receivers, np.int64) * n_send + np.asarray(senders, np.int64)
-    adj = jax.ops.segment_sum(omega, flat, n * n_send).reshape(n, n_send, -1)  # [r, s, 1 or B]
-    return jnp.einsum("rs,sbd->rbd", adj[..., 0], msg) if adj.shape[-1] == 1 else jnp.einsum("rsb,sbd->rbd", adj, msg)
-  return jax.ops.segment_sum(msg[senders] * omega[..., None], receivers, n, indices_are_sorted=sorted_receivers,
-                             mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+    adj = jax.ops.segment_sum(omega, flat, n_sum * n_send).reshape(n_sum, n_send, -1)  # [r, s, 1 or B]
+    agg = jnp.einsum("rs,sbd->rbd", adj[..., 0], msg) if adj.shape[-1] == 1 else jnp.einsum("rsb,sbd->rbd", adj, msg)
+  else:
+    agg = jax.ops.segment_sum(msg[senders] * omega[..., None], receivers, n_sum, indices_are_sorted=sorted_receivers,
+                              mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+  return agg if n_sum == n else jnp.pad(agg, ((0, n - n_sum),) + ((0, 0),) * (agg.ndim - 1))
 
 
 class _RankOneDense(nn.Dense):
