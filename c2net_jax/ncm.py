@@ -405,7 +405,13 @@ class _RankOneDense(nn.Dense):
     return scale[..., None] * y[: p.shape[0], None] + (y[p.shape[0]:] + bias)[:, None]
 
 
-_DENSE_FILL = 64  # GNN.aggregation "auto": a round sums densely while n_out * n_send <= this * its edges
+_DENSE_FILL = 64  # GNN.aggregation "auto": a round sums densely while n_sum * n_send <= this * its edges
+
+
+def _dense_pays(receivers: np.ndarray, n_send: int, n_edges: int) -> bool:
+  """`auto`'s rule: the summed adjacency (rows up to the last receiver, see `_aggregate`) x senders is
+  at most _DENSE_FILL times the edge list."""
+  return n_edges > 0 and (int(np.max(receivers)) + 1) * n_send <= _DENSE_FILL * n_edges
 
 
 class GNN(nn.Module):
@@ -427,7 +433,7 @@ class GNN(nn.Module):
   # How each round sums its messages (`_message_passing`): "segment" (gather, scale, segment_sum per
   # edge), "dense" (one contraction with the round's weighted adjacency), or "auto": dense off-CPU
   # (GPU/TPU steps are bound by memory traffic, and the contraction moves far fewer bytes) for rounds
-  # whose adjacency is not much larger than their edge list (n_out * n_send <= _DENSE_FILL * E) and
+  # whose adjacency is not much larger than their edge list (n_sum * n_send <= _DENSE_FILL * E) and
   # when the edge weights are not state-gated (a gated adjacency has a batch axis); segment on CPUs,
   # where arithmetic bounds the step. The same function either way (up to float summation order) and
   # the same parameters.
@@ -492,7 +498,7 @@ class GNN(nn.Module):
           for gs in (0, 1):
             e, snd_g, rcv_g = sr.parts.get((g, gs), (np.zeros(0, np.int32),) * 3)
             if len(e):
-              dense = self.aggregation == "dense" or (auto_dense and sr.k_out[g] * len(sr.senders[gs]) <= _DENSE_FILL * len(e))
+              dense = self.aggregation == "dense" or (auto_dense and _dense_pays(rcv_g, len(sr.senders[gs]), len(e)))
               agg = agg + _aggregate(om[e], snd_g, rcv_g, msgs[gs], sr.k_out[g], dense)
           new.append(nn.relu(self_terms[g] + agg * sr.norm[g]))
         hs = new
@@ -512,7 +518,7 @@ class GNN(nn.Module):
       else:
         self_term = nn.Dense(d, name=f"update_{layer}")(nodes[: r.n_out])
         msg = nn.Dense(d, name=f"message_{layer}")(_rows(nodes, r.senders))
-      dense = self.aggregation == "dense" or (auto_dense and r.n_out * len(r.senders) <= _DENSE_FILL * len(r.edges))
+      dense = self.aggregation == "dense" or (auto_dense and _dense_pays(r.edge_receiver, len(r.senders), len(r.edges)))
       nodes = _message_passing(graph, msg, self_term, r.norm, dense).nodes
     z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)  # the last round's nodes are the readout's, in order
     pred = Readout(d, t.n_reward)(z)
