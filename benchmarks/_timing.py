@@ -47,6 +47,13 @@ def best_of(compiled: Callable[..., Any], make_args: Callable[[int], Sequence[An
   return best, first
 
 
+def xla_cost(lowered_or_compiled: Any) -> dict[str, float]:
+  """XLA's cost analysis (flops, bytes accessed, ...) of a lowered or compiled jitted function, as one
+  dict (some JAX versions return a list with one dict per device program)."""
+  cost = lowered_or_compiled.cost_analysis()
+  return cost[0] if isinstance(cost, (list, tuple)) else cost
+
+
 def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
   """Writes {device, jax, matmul_precision, **meta, rows} as JSON (rewritten after every row by callers
   that want a killed run to keep what finished)."""

@@ -38,7 +38,7 @@ from c2net_jax.ncm import (NCMConfig, Normalizer, build_model, make_step_fn, mak
                            make_weight_vector_fn, make_weights_fn, member_keys)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of  # noqa: E402
+from _timing import best_of, xla_cost  # noqa: E402
 
 
 def timed(fn, *args, reps: int = 1) -> float:
@@ -55,8 +55,7 @@ def step_cost(model, cfg: NCMConfig, seeds: int, x: jax.Array, y: jax.Array) -> 
   lam, lr = jnp.full(seeds, cfg.lambda_sparse), jnp.full(seeds, cfg.lr)
   params, opt_state = jax.vmap(init, in_axes=(0, None, 0))(member_keys(0, seeds), x[:1], lr)
   fn = jax.jit(jax.vmap(step, in_axes=(0, 0, 0, 0, None, None)))
-  cost = fn.lower(params, opt_state, lam, lr, x[:cfg.batch_size], y[:cfg.batch_size]).compile().cost_analysis()
-  cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+  cost = xla_cost(fn.lower(params, opt_state, lam, lr, x[:cfg.batch_size], y[:cfg.batch_size]).compile())
   return {"step_gflops": float(cost.get("flops", float("nan"))) / 1e9,
           "step_mb_accessed": float(cost.get("bytes accessed", float("nan"))) / 1e6}
 

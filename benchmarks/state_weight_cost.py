@@ -31,7 +31,7 @@ from c2net_jax.cli.common import setup_jax  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from _timing import best_of, device_name, print_table, write_results  # noqa: E402
+from _timing import best_of, device_name, print_table, write_results, xla_cost  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
 from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_weight_vector_fn, member_keys  # noqa: E402
 
@@ -77,16 +77,12 @@ def main() -> None:
       for path in ("joint", "split"):
         fn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, ns, split=path == "split"), in_axes=(None, 0, None)))
         lowered = fn.lower(params, obs, mix)
-        cost = lowered.cost_analysis()
-        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-        row = {"hidden": hidden, "seeds": seeds, "path": path, "gflop": float(cost["flops"]) / 1e9}
+        row = {"hidden": hidden, "seeds": seeds, "path": path, "gflop": float(xla_cost(lowered)["flops"]) / 1e9}
         if not args.no_time:
           t0 = time.perf_counter()
           compiled = lowered.compile()
           row["compile_s"] = time.perf_counter() - t0
-          cc = compiled.cost_analysis()
-          cc = cc[0] if isinstance(cc, (list, tuple)) else cc
-          row["gb_accessed"] = float(cc.get("bytes accessed", float("nan"))) / 1e9  # after fusion, this device's compiler
+          row["gb_accessed"] = float(xla_cost(compiled).get("bytes accessed", float("nan"))) / 1e9  # after fusion, this device's compiler
           row["call_ms"], value = best_of(compiled, lambda r: (params, obs, mix), args.repeats)
           row["call_ms"] *= 1e3
           row["us_per_state"] = 1e3 * row["call_ms"] / args.states

@@ -461,23 +461,14 @@ class GNN(nn.Module):
     emb = self.param("var_embed", nn.initializers.normal(1.0), (t.n_vars, d))
     step_emb = self.param("step_embed", nn.initializers.normal(0.1), (t.horizon + 1, d))
     w = self.param("edge_weight", nn.initializers.constant(self.edge_init), (t.n_base,))
-    # Initial embeddings h_v = vals_v * p_v + c_v (vals [N, B] is 0 at unobserved nodes), kept factored.
-    vals = jnp.where((inp >= 0)[:, None], x.T[np.maximum(inp, 0)], 0.0)
+    if x_action is not None and self.state_conditioned:
+      raise ValueError("GNN: the split (state, action) call needs ungated edges (state_conditioned=False)")
     p, c = proj[var], emb[var] + step_emb[step]
     omega = w[np.asarray(t.base_edge, np.int32)][:, None]  # [E, 1], or [E, B] when gated
-    if self.state_conditioned and len(snd):
-      # [h_src, h_dst] is rank one too: receivers are never observed, so h_dst = c_dst.
-      pair = _RankOneDense(self.gate_hidden, name="gate_hidden")(
-          jnp.concatenate([p[snd], jnp.zeros((len(rcv), d))], axis=-1), jnp.concatenate([c[snd], c[rcv]], axis=-1), vals[snd])
-      gate = nn.Dense(1, kernel_init=nn.initializers.zeros, name="gate_out")(nn.relu(pair))[..., 0]
-      omega = omega * 2.0 * nn.sigmoid(gate)
     order, rounds = _schedule(t, self.layers)
     if x_action is not None:
-      if self.state_conditioned:
-        raise ValueError("GNN: the split (state, action) call needs ungated edges (state_conditioned=False)")
       ids, split_rounds, readout = _split_schedule(t, self.layers)
-      n_s = t.n_state
-      ia, ist = inp[ids[0]] - n_s, inp[ids[1]]  # group 0's observed nodes are actions, group 1's states
+      ia, ist = inp[ids[0]] - t.n_state, inp[ids[1]]  # group 0's observed nodes are actions, group 1's states
       vals = (jnp.where((ia >= 0)[:, None], x_action.T[np.clip(ia, 0, None)], 0.0),
               jnp.where((ist >= 0)[:, None], x.T[np.clip(ist, 0, None)], 0.0))
       hs = None  # per group, the previous round's node embeddings [n_g, B, D]
@@ -502,24 +493,29 @@ class GNN(nn.Module):
               agg = agg + _aggregate(om[e], snd_g, rcv_g, msgs[gs], sr.k_out[g], dense)
           new.append(nn.relu(self_terms[g] + agg * sr.norm[g]))
         hs = new
-      nodes = jnp.concatenate(hs, axis=0)[readout]
-      z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)
-      pred = Readout(d, t.n_reward)(z)
-      strength = jnp.broadcast_to(jnp.abs(omega[: t.n_base]).T, (b, t.n_base))
-      return pred, {"penalty": jnp.sum(jnp.abs(w)), "strength": strength}
-    nodes = None  # the previous round's node embeddings [n, B, D] (positions as in `order`)
-    for layer, r in enumerate(rounds):
-      graph = jraph.GraphsTuple(nodes=nodes, edges=omega[r.edges], senders=r.edge_sender, receivers=r.edge_receiver,
-                                globals=None, n_node=np.asarray([r.n_out]), n_edge=np.asarray([len(r.edges)]))
-      if layer == 0:  # h_v is rank one over the batch
-        out, src = order[: r.n_out], order[r.senders]
-        self_term = _RankOneDense(d, name="update_0")(p[out], c[out], vals[out])
-        msg = _RankOneDense(d, name="message_0")(p[src], c[src], vals[src])
-      else:
-        self_term = nn.Dense(d, name=f"update_{layer}")(nodes[: r.n_out])
-        msg = nn.Dense(d, name=f"message_{layer}")(_rows(nodes, r.senders))
-      dense = self.aggregation == "dense" or (auto_dense and _dense_pays(r.edge_receiver, len(r.senders), len(r.edges)))
-      nodes = _message_passing(graph, msg, self_term, r.norm, dense).nodes
+      nodes = jnp.concatenate(hs, axis=0)[readout]  # the read-out nodes, in readout order
+    else:
+      # Initial embeddings h_v = vals_v * p_v + c_v (vals [N, B] is 0 at unobserved nodes), kept factored.
+      vals = jnp.where((inp >= 0)[:, None], x.T[np.maximum(inp, 0)], 0.0)
+      if self.state_conditioned and len(snd):
+        # [h_src, h_dst] is rank one too: receivers are never observed, so h_dst = c_dst.
+        pair = _RankOneDense(self.gate_hidden, name="gate_hidden")(
+            jnp.concatenate([p[snd], jnp.zeros((len(rcv), d))], axis=-1), jnp.concatenate([c[snd], c[rcv]], axis=-1), vals[snd])
+        gate = nn.Dense(1, kernel_init=nn.initializers.zeros, name="gate_out")(nn.relu(pair))[..., 0]
+        omega = omega * 2.0 * nn.sigmoid(gate)
+      nodes = None  # the previous round's node embeddings [n, B, D] (positions as in `order`)
+      for layer, r in enumerate(rounds):
+        graph = jraph.GraphsTuple(nodes=nodes, edges=omega[r.edges], senders=r.edge_sender, receivers=r.edge_receiver,
+                                  globals=None, n_node=np.asarray([r.n_out]), n_edge=np.asarray([len(r.edges)]))
+        if layer == 0:  # h_v is rank one over the batch
+          out, src = order[: r.n_out], order[r.senders]
+          self_term = _RankOneDense(d, name="update_0")(p[out], c[out], vals[out])
+          msg = _RankOneDense(d, name="message_0")(p[src], c[src], vals[src])
+        else:
+          self_term = nn.Dense(d, name=f"update_{layer}")(nodes[: r.n_out])
+          msg = nn.Dense(d, name=f"message_{layer}")(_rows(nodes, r.senders))
+        dense = self.aggregation == "dense" or (auto_dense and _dense_pays(r.edge_receiver, len(r.senders), len(r.edges)))
+        nodes = _message_passing(graph, msg, self_term, r.norm, dense).nodes
     z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)  # the last round's nodes are the readout's, in order
     pred = Readout(d, t.n_reward)(z)
     strength = jnp.broadcast_to(jnp.abs(omega[: t.n_base]).T, (b, t.n_base))
