@@ -49,9 +49,11 @@ def best_of(compiled: Callable[..., Any], make_args: Callable[[int], Sequence[An
 
 def xla_cost(lowered_or_compiled: Any) -> dict[str, float]:
   """XLA's cost analysis (flops, bytes accessed, ...) of a lowered or compiled jitted function, as one
-  dict (some JAX versions return a list with one dict per device program)."""
+  dict (some JAX versions return a list with one dict per device program); {} where the backend gives
+  none (JAX 0.11 on GPU returns None for a lowered, not yet compiled, function)."""
   cost = lowered_or_compiled.cost_analysis()
-  return cost[0] if isinstance(cost, (list, tuple)) else cost
+  cost = cost[0] if isinstance(cost, (list, tuple)) and cost else cost
+  return dict(cost) if cost else {}
 
 
 def write_results(out: Any, rows: list[dict], **meta: Any) -> None:

@@ -32,6 +32,9 @@ def main() -> None:
   p.add_argument("--ncm-seeds", type=int, default=1, help="NCM ensemble size (state mode evaluates every member)")
   p.add_argument("--state-refresh", nargs="*", type=int, default=[1],
                  help="mode state at these refresh intervals (EvalConfig.state_refresh; 1 = every step)")
+  p.add_argument("--state-vmap", action="store_true",
+                 help="also time mode state with the weights vmapped per env inside the step ('state[vmap]'), "
+                      "against the default of one batched call for all envs before it")
   p.add_argument("--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)")
   p.add_argument("--out", default=None)
   args = p.parse_args()
@@ -41,7 +44,7 @@ def main() -> None:
   from brax.training.agents.ppo import networks as ppo_networks
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
   from c2net_jax.discover import DiscoverConfig, discover_graph
-  from c2net_jax.evaluate import EvalConfig, rollout_for
+  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for
   from c2net_jax.ncm import NCMConfig, fit_ncm
 
   import time
@@ -77,6 +80,8 @@ def main() -> None:
 
   device = device_name()
   modes = ["none", "precomputed"] + ["state" if r == 1 else f"state/{r}" for r in args.state_refresh]
+  if args.state_vmap:
+    modes.append("state[vmap]")
   out = Path(args.out or Path(__file__).parent / "results" / f"rollout_modes_{args.env}_{device.replace(' ', '_')}.json")
   meta = dict(env=args.env, steps=args.steps, ncm_hidden=args.ncm_hidden, ncm_seeds=args.ncm_seeds,
               ncm_edges=int(graph.adjacency.sum()), parallel_compile=args.parallel_compile,
@@ -87,9 +92,12 @@ def main() -> None:
   for n in args.envs:
     jobs = []
     for label in modes:
-      mode, _, refresh = label.partition("/")
+      mode, _, refresh = label.removesuffix("[vmap]").partition("/")
       cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode, state_refresh=int(refresh or 1))
-      rollout = rollout_for(env, policy_fn, spec, cfg, fitted)
+      if label.endswith("[vmap]"):  # the per-env VJP inside the vmapped step
+        rollout = make_paired_rollout(env, policy_fn, spec, cfg, weight_vector_fn=fitted.weight_vector_fn)
+      else:
+        rollout = rollout_for(env, policy_fn, spec, cfg, fitted)
       lams, taus = jnp.asarray([0.0 if mode == "none" else 0.5]), jnp.asarray([1.0])
       ncm_params = fitted.params if mode == "state" else None
       jobs.append((rollout, (params, W, ncm_params, lams, taus, key)))

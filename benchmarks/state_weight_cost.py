@@ -2,9 +2,10 @@
 
 For a humanoid-sized discovered graph (`benchmarks/data/humanoid_smoke_graph.json`, 4,344 edges, from
 the humanoid PPO smoke pipeline), evaluates c(s) = W(s) @ m for a batch of states in one VJP per state
-and ensemble member, once with the GNN called joint (one [node, batch, hidden] array) and once split
+and ensemble member, once with the GNN called joint (one [node, batch, hidden] array), once split
 (`GNN.__call__`: the nodes that depend on the action apart from those that do not, so that the
-derivative skips the latter). Reports XLA's cost analysis of the call: FLOPs (device
+derivative skips the latter), both vmapped over the states, and once `batched`: split, with the model
+applied to all states at once and differentiated once (`make_batch_weight_vector_fn`). Reports XLA's cost analysis of the call: FLOPs (device
 independent: the HLO before optimisation) and bytes accessed (after fusion, as this device's
 compiler counts them), its best wall time, and checks that both paths give the same weights.
 The params are a random init (cost does not depend on their values).
@@ -33,7 +34,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from _timing import best_of, device_name, print_table, write_results, xla_cost  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
-from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_weight_vector_fn, member_keys  # noqa: E402
+from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_batch_weight_vector_fn, make_weight_vector_fn, member_keys  # noqa: E402
 
 
 def load_graph(path: Path) -> CausalGraph:
@@ -74,14 +75,22 @@ def main() -> None:
       model = build_model(graph, NCMConfig(hidden=hidden)).clone(aggregation=args.aggregation)
       params = jax.vmap(lambda k: model.init(k, jnp.zeros((1, n_in)))["params"])(member_keys(0, seeds))
       results = {}
-      for path in ("joint", "split"):
-        fn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, ns, split=path == "split"), in_axes=(None, 0, None)))
+      for path in ("joint", "split", "batched"):
+        if path == "batched":  # split, applied to all states at once (make_batch_weight_vector_fn)
+          fn = jax.jit(make_batch_weight_vector_fn(model, nz, ns))
+        else:
+          fn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, ns, split=path == "split"), in_axes=(None, 0, None)))
         lowered = fn.lower(params, obs, mix)
-        row = {"hidden": hidden, "seeds": seeds, "path": path, "gflop": float(xla_cost(lowered)["flops"]) / 1e9}
+        flops = xla_cost(lowered).get("flops")
+        row = {"hidden": hidden, "seeds": seeds, "path": path, "gflop": float("nan") if flops is None else float(flops) / 1e9}
+        if args.no_time and flops is None:
+          raise SystemExit("this backend gives no cost analysis before compiling; drop --no-time")
         if not args.no_time:
           t0 = time.perf_counter()
           compiled = lowered.compile()
           row["compile_s"] = time.perf_counter() - t0
+          if flops is None:  # the compiled program's count (after the device compiler's rewrites)
+            row["gflop"] = float(xla_cost(compiled).get("flops", float("nan"))) / 1e9
           row["gb_accessed"] = float(xla_cost(compiled).get("bytes accessed", float("nan"))) / 1e9  # after fusion, this device's compiler
           row["call_ms"], value = best_of(compiled, lambda r: (params, obs, mix), args.repeats)
           row["call_ms"] *= 1e3
@@ -89,12 +98,13 @@ def main() -> None:
           results[path] = np.asarray(value)
         rows.append(row)
         print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
-      joint, split = rows[-2], rows[-1]
-      split["flop_ratio_vs_joint"] = split["gflop"] / joint["gflop"]
-      if results:
-        split["speedup_vs_joint"] = joint["call_ms"] / split["call_ms"]
-        scale = float(np.max(np.abs(results["joint"])))
-        split["max_rel_diff_vs_joint"] = float(np.max(np.abs(results["split"] - results["joint"]))) / max(scale, 1e-30)
+      joint = rows[-3]
+      for row in rows[-2:]:
+        row["flop_ratio_vs_joint"] = row["gflop"] / joint["gflop"]
+        if results:
+          row["speedup_vs_joint"] = joint["call_ms"] / row["call_ms"]
+          scale = float(np.max(np.abs(results["joint"])))
+          row["max_rel_diff_vs_joint"] = float(np.max(np.abs(results[row["path"]] - results["joint"]))) / max(scale, 1e-30)
       write_results(out, rows, **meta)
   cols = [("hidden", "hidden", "d"), ("seeds", "seeds", "d"), ("path", "path", ""), ("GFLOP per call", "gflop", ".1f")]
   if not args.no_time:

@@ -82,14 +82,17 @@ def check_options(*, mode: str, weighting: str, variant: str = "gain", policy_mo
 
 def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig,
                         weights_fn: WeightsFn | None = None,
-                        weight_vector_fn: Callable[..., jax.Array] | None = None) -> Callable[..., dict[str, jax.Array]]:
+                        weight_vector_fn: Callable[..., jax.Array] | None = None,
+                        batch_weight_vector_fn: Callable[..., jax.Array] | None = None) -> Callable[..., dict[str, jax.Array]]:
   """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
 
   `W` [action, reward] is the precomputed weight matrix (used in mode "precomputed"); in mode
   "state", `weights_fn(ncm_params, obs)` gives W at every step, or, cheaper and equal,
   `weight_vector_fn(ncm_params, obs, mix)` gives W @ mix directly (one VJP, see
-  `ncm.make_weight_vector_fn`); in mode "none" no correction code runs at all (the plain policy
-  rollout). `rollout_for` picks these from a `FittedNCM`.
+  `ncm.make_weight_vector_fn`), or `batch_weight_vector_fn(ncm_params, obs [N, O], mix)` gives it
+  for every arm's and env's state in one call (`ncm.make_batch_weight_vector_fn`; preferred when
+  given); in mode "none" no correction code runs at all (the plain policy rollout). `rollout_for`
+  picks these from a `FittedNCM`.
 
   Pairing: all arms start from the same reset keys, and at every step env e of every arm calls
   `policy_fn(policy_params, obs, k_e)` with the same key k_e; the correction is then applied to that
@@ -105,8 +108,8 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   num_steps = config.num_steps or spec.episode_length
   windows = tuple(w for w in config.windows if w <= num_steps) or (num_steps,)
   mix = jnp.asarray(correct_lib.reward_mix(spec, config.reward))
-  if config.mode == "state" and weights_fn is None and weight_vector_fn is None:
-    raise ValueError("mode 'state' needs the NCM's weights_fn or weight_vector_fn")
+  if config.mode == "state" and weights_fn is None and weight_vector_fn is None and batch_weight_vector_fn is None:
+    raise ValueError("mode 'state' needs the NCM's weights_fn, weight_vector_fn or batch_weight_vector_fn")
   low, high = spec.action_low, spec.action_high
   fwd_index = _forward_index(spec)
 
@@ -118,11 +121,22 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
       return weight_vector_fn(ncm_params, obs, mix)
     return weights_fn(ncm_params, obs) @ mix
 
+  def all_weight_vectors(ncm_params, obs):
+    """W(s) @ m for every arm's and env's state, obs [K, E, O] -> [K, E, A]."""
+    if batch_weight_vector_fn is not None:
+      flat = batch_weight_vector_fn(ncm_params, obs.reshape((-1, obs.shape[-1])), mix)
+      return flat.reshape(obs.shape[:-1] + flat.shape[-1:])
+    return jax.vmap(jax.vmap(weight_vector, in_axes=(None, 0)), in_axes=(None, 0))(ncm_params, obs)
+
+  # Mode "state" computes every env's weights before the per-env step (in one call when a batch
+  # function is given) on every step, or on refresh steps only; else per env inside that step.
+  per_step_batch = config.mode == "state" and refresh == 1 and batch_weight_vector_fn is not None
+
   def act(policy_params, W, ncm_params, lam, tau, obs, key, held=None):
     raw = policy_fn(policy_params, obs, key)
     if config.mode == "none":
       return raw, raw, jnp.ones_like(raw)
-    if held is not None:  # a refresh interval's held W(s) @ m
+    if held is not None:  # W(s) @ m computed for the whole batch before the step (or held since a refresh)
       vector = held
     else:
       vector = weight_vector(ncm_params, obs) if config.mode == "state" else W @ mix
@@ -148,10 +162,10 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
       env_keys = jax.random.split(key_t, E)  # shared by all arms: paired noise
       held = None
       if refresh > 1:  # a scalar predicate outside the vmaps: a real branch, the NCM runs only on refresh steps
-        held = jax.lax.cond(t % refresh == 0,
-                            lambda: jax.vmap(jax.vmap(weight_vector, in_axes=(None, 0)), in_axes=(None, 0))(
-                                ncm_params, carry["state"].obs),
+        held = jax.lax.cond(t % refresh == 0, lambda: all_weight_vectors(ncm_params, carry["state"].obs),
                             lambda: carry["held"])
+      elif per_step_batch:
+        held = all_weight_vectors(ncm_params, carry["state"].obs)
 
       def per_env(params_lam_tau, state, k, held_e):
         lam, tau = params_lam_tau
@@ -177,7 +191,7 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
           abs_act=carry["abs_act"] + masked(jnp.abs(action)),
           gain=carry["gain"] + masked(gains),
           dH=carry["dH"] + masked(correct_lib.entropy_change(gains)))
-      if held is not None:
+      if refresh > 1:
         out["held"] = held
       curve = dict(reward_mean=total.mean(-1), reward_std=total.std(-1), alive=live.mean(-1),
                    forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)))
@@ -207,7 +221,8 @@ def rollout_for(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig, fit
     if fitted is None:
       raise ValueError("mode 'state' needs a fitted NCM")
     return make_paired_rollout(env, policy_fn, spec, config, weights_fn=fitted.weights_fn,
-                               weight_vector_fn=fitted.weight_vector_fn)
+                               weight_vector_fn=fitted.weight_vector_fn,
+                               batch_weight_vector_fn=fitted.batch_weight_vector_fn)
   return make_paired_rollout(env, policy_fn, spec, config)
 
 

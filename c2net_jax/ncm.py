@@ -761,6 +761,38 @@ def make_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_state: int
   return vector
 
 
+def make_batch_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_state: int,
+                                split: bool | None = None) -> Callable[..., jax.Array]:
+  """Pure (params [S, ...], obs [N, O], mix [R], action [N, A] or None) -> W(s_n) @ mix [N, A] for a batch.
+
+  `make_weight_vector_fn` for N states at once: the model is applied to the whole batch (its native
+  [node, batch, hidden] layout) and differentiated once, as the gradient of the batch's summed
+  prediction (rows do not interact, so row n's gradient is state n's). Equal to vmapping the
+  per-state function, without the per-state batch-1 arrays that the vmap has to rearrange.
+  """
+  x_mean, x_std, y_mean, y_std = (jnp.asarray(a) for a in (normalizer.x_mean, normalizer.x_std,
+                                                            normalizer.y_mean, normalizer.y_std))
+  can_split = isinstance(model, GNN) and not model.state_conditioned
+  if split and not can_split:
+    raise ValueError("split evaluation needs an ungated GNN")
+  split = can_split if split is None else split
+  a_mean = x_mean[n_state:]
+
+  def member(params, obs, mix, action):
+    xs = (obs - x_mean[:n_state]) / x_std[:n_state]
+    if split:
+      total = lambda a: jnp.sum(model.apply({"params": params}, xs, (a - a_mean) / x_std[n_state:])[0] @ (y_std * mix))  # noqa: E731
+    else:
+      total = lambda a: jnp.sum(model.apply({"params": params}, jnp.concatenate([xs, (a - a_mean) / x_std[n_state:]], -1))[0]  # noqa: E731
+                                @ (y_std * mix))
+    return jax.grad(total)(action)
+
+  def vector(params, obs, mix, action=None):
+    action = jnp.broadcast_to(a_mean, (obs.shape[0], a_mean.shape[0])) if action is None else action
+    return jnp.mean(jax.vmap(member, in_axes=(0, None, None, None))(params, obs, mix, action), axis=0)
+  return vector
+
+
 # --- the fitted model -------------------------------------------------------------------------------
 
 @dataclasses.dataclass(frozen=True)
@@ -813,6 +845,11 @@ class FittedNCM:
   def weight_vector_fn(self) -> Callable[..., jax.Array]:
     """Pure, jittable (params [S, ...], obs [O], mix [R], action or None) -> W @ mix [A] (one VJP)."""
     return make_weight_vector_fn(self.model, self.normalizer, self.graph.n_state)
+
+  @property
+  def batch_weight_vector_fn(self) -> Callable[..., jax.Array]:
+    """(params, obs [N, O], mix) -> W(s_n) @ mix [N, A] in one call (`make_batch_weight_vector_fn`)."""
+    return make_batch_weight_vector_fn(self.model, self.normalizer, self.graph.n_state)
 
   def weights(self, obs, action=None) -> np.ndarray:
     """W [A, R] at one state (numpy convenience around `weights_fn`)."""

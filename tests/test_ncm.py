@@ -213,6 +213,40 @@ def test_weight_functions_use_the_split_call(fitted_gnn):
   with pytest.raises(ValueError, match="ungated"):
     make_predict_fn(gated, fitted_gnn.normalizer, split=True)
 
+def test_batch_weight_vector_equals_per_state(fitted_gnn):
+  """The batched call (one VJP for all states) equals the per-state VJP vmapped over the states, at the
+  mean action and at given actions."""
+  from c2net_jax.ncm import make_batch_weight_vector_fn
+  ns, na = fitted_gnn.graph.n_state, len(fitted_gnn.graph.action_names)
+  obs = jax.random.normal(jax.random.PRNGKey(3), (6, ns))
+  acts = jax.random.uniform(jax.random.PRNGKey(4), (6, na), minval=-1, maxval=1)
+  mix = jnp.asarray([1.0, -0.5])
+  per_state = jax.jit(jax.vmap(fitted_gnn.weight_vector_fn, in_axes=(None, 0, None, 0)))
+  ref = np.asarray(per_state(fitted_gnn.params, obs, mix, jnp.broadcast_to(jnp.asarray(fitted_gnn.normalizer.x_mean[ns:]), (6, na))))
+  assert np.abs(ref).max() > 0 and not np.allclose(ref[0], ref[1])  # state-dependent
+  for split in (None, False):
+    batch = jax.jit(make_batch_weight_vector_fn(fitted_gnn.model, fitted_gnn.normalizer, ns, split=split))
+    np.testing.assert_allclose(np.asarray(batch(fitted_gnn.params, obs, mix)), ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(batch(fitted_gnn.params, obs, mix, acts)),
+                               np.asarray(per_state(fitted_gnn.params, obs, mix, acts)), rtol=1e-5, atol=1e-6)
+
+
+def test_state_mode_rollout_batched_equals_per_env(chain, fitted_gnn):
+  """Mode state's batched weight call (all envs at once, `rollout_for`'s choice) gives the rollout of the
+  per-env VJP inside the vmapped step."""
+  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for, run_arms
+  spec = chain.spec
+  policy = lambda params, obs, key: jnp.clip(0.5 * jnp.tanh(obs[: spec.action_size]) + 0.2, -1, 1)  # noqa: E731
+  cfg = EvalConfig(num_envs=6, num_steps=30, mode="state")
+  res = [run_arms(r, None, np.zeros((spec.action_size, spec.num_rewards)), fitted_gnn.params, [0.0, 1.0], [1.0, 0.5],
+                  jax.random.PRNGKey(2))[0]
+         for r in (rollout_for(chain, policy, spec, cfg, fitted_gnn),
+                   make_paired_rollout(chain, policy, spec, cfg, weight_vector_fn=fitted_gnn.weight_vector_fn))]
+  assert np.abs(res[0]["mean_gain"][1] - 1).max() > 1e-3  # the correction acts
+  for k in ("returns", "mean_gain", "mean_abs_action"):
+    np.testing.assert_allclose(res[0][k], res[1][k], rtol=1e-5, atol=1e-5)
+
+
 def test_ensemble_weights_are_member_mean(fitted_gnn):
   assert fitted_gnn.seeds == 2 and fitted_gnn.curve["loss"].shape == (2, SMALL.epochs)
   obs = jnp.zeros(fitted_gnn.graph.n_state)

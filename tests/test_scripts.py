@@ -27,12 +27,12 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 def test_rollout_modes_benchmark(tmp_path):
   out = tmp_path / "rollout_modes.json"
   _run("benchmarks/rollout_modes.py", "--env", "causal_chain", "--envs", "8", "4", "--steps", "5",
-       "--repeats", "1", "--ncm-hidden", "8", "--state-refresh", "1", "5", "--out", str(out))
+       "--repeats", "1", "--ncm-hidden", "8", "--state-refresh", "1", "5", "--state-vmap", "--out", str(out))
   result = json.loads(out.read_text())
   assert result["env"] == "causal_chain" and result["device"]
   rows = result["rows"]
   assert [(r["num_envs"], r["mode"]) for r in rows] == [
-      (n, m) for n in (8, 4) for m in ("none", "precomputed", "state", "state/5")]
+      (n, m) for n in (8, 4) for m in ("none", "precomputed", "state", "state/5", "state[vmap]")]
   for r in rows:
     assert r["env_steps_per_s"] > 0 and r["compile_s"] > 0
     assert r["ratio_vs_none"] == pytest.approx(
@@ -61,7 +61,8 @@ def test_state_weight_cost_benchmark(tmp_path):
   result = json.loads(out.read_text())
   assert result["edges"] == 4344 and result["n_state"] == 244
   rows = result["rows"]
-  assert [(r["seeds"], r["path"]) for r in rows] == [(1, "joint"), (1, "split"), (2, "joint"), (2, "split")]
-  for split in rows[1::2]:
-    assert split["max_rel_diff_vs_joint"] < 1e-4  # the same weights either way
-    assert split["flop_ratio_vs_joint"] < 1.0
+  assert [(r["seeds"], r["path"]) for r in rows] == [(s, p) for s in (1, 2) for p in ("joint", "split", "batched")]
+  for row in rows:
+    if row["path"] != "joint":
+      assert row["max_rel_diff_vs_joint"] < 1e-4  # the same weights every way
+      assert row["flop_ratio_vs_joint"] < 1.0
