@@ -70,7 +70,8 @@ def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
 
 
 def print_table(rows: list[dict], columns: Sequence[tuple[str, str, str]]) -> None:
-  """A markdown table of `rows`; columns are (header, row key, format spec), e.g. ("env steps/s", "sps", ",.0f")."""
+  """A markdown table of `rows`; columns are (header, row key, format spec), e.g. ("env steps/s", "sps", ",.0f").
+  A row without the key shows an empty cell."""
   print("\n| " + " | ".join(h for h, _, _ in columns) + " |\n|" + "---|" * len(columns))
   for r in rows:
-    print("| " + " | ".join(format(r[k], f) for _, k, f in columns) + " |")
+    print("| " + " | ".join(format(r[k], f) if k in r else "" for _, k, f in columns) + " |")

@@ -28,7 +28,8 @@ def main() -> None:
   p.add_argument("--envs", nargs="*", type=int, default=[64, 1024, 4096])
   p.add_argument("--steps", type=int, default=200)
   p.add_argument("--repeats", type=int, default=3)
-  p.add_argument("--ncm-hidden", type=int, default=128)
+  p.add_argument("--ncm-hidden", nargs="+", type=int, default=[128],
+                 help="NCM hidden sizes; the state modes run once per size (rows carry `ncm_hidden`)")
   p.add_argument("--ncm-seeds", type=int, default=1, help="NCM ensemble size (state mode evaluates every member)")
   p.add_argument("--state-refresh", nargs="*", type=int, default=[1],
                  help="mode state at these refresh intervals (EvalConfig.state_refresh; 1 = every step)")
@@ -74,16 +75,19 @@ def main() -> None:
   adj = graph.adjacency.copy()
   adj[graph.n_state:, graph.n_state:] = True
   graph = dataclasses.replace(graph, adjacency=adj)
-  fitted = fit_ncm(data, graph, NCMConfig(hidden=args.ncm_hidden, epochs=1), seeds=args.ncm_seeds)
-  W = jnp.asarray(fitted.precomputed_weights, jnp.float32)
-  log(f"fitted the NCM (hidden {args.ncm_hidden}, {int(graph.adjacency.sum())} edges, 1 epoch)")
+  fits = {}
+  for hidden in args.ncm_hidden:
+    fits[hidden] = fit_ncm(data, graph, NCMConfig(hidden=hidden, epochs=1), seeds=args.ncm_seeds)
+    log(f"fitted the NCM (hidden {hidden}, {int(graph.adjacency.sum())} edges, 1 epoch)")
+  W = jnp.asarray(fits[args.ncm_hidden[0]].precomputed_weights, jnp.float32)
 
   device = device_name()
-  modes = ["none", "precomputed"] + ["state" if r == 1 else f"state/{r}" for r in args.state_refresh]
-  if args.state_vmap:
-    modes.append("state[vmap]")
+  state_modes = ["state" if r == 1 else f"state/{r}" for r in args.state_refresh] + (["state[vmap]"] if args.state_vmap else [])
+  # (label, NCM hidden size or None): the plain modes once, the state modes once per NCM size
+  modes = [("none", None), ("precomputed", None)] + [(m, h) for h in args.ncm_hidden for m in state_modes]
   out = Path(args.out or Path(__file__).parent / "results" / f"rollout_modes_{args.env}_{device.replace(' ', '_')}.json")
-  meta = dict(env=args.env, steps=args.steps, ncm_hidden=args.ncm_hidden, ncm_seeds=args.ncm_seeds,
+  meta = dict(env=args.env, steps=args.steps, ncm_hidden=args.ncm_hidden if len(args.ncm_hidden) > 1 else args.ncm_hidden[0],
+              ncm_seeds=args.ncm_seeds,
               ncm_edges=int(graph.adjacency.sum()), parallel_compile=args.parallel_compile,
               note="every env steps all `steps` (masking after a fall does not skip physics)")
   rows = []
@@ -91,7 +95,8 @@ def main() -> None:
   # at one env count, and a run cut off by a time limit keeps every env count that finished.
   for n in args.envs:
     jobs = []
-    for label in modes:
+    for label, hidden in modes:
+      fitted = fits[hidden or args.ncm_hidden[0]]
       mode, _, refresh = label.removesuffix("[vmap]").partition("/")
       cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode, state_refresh=int(refresh or 1))
       if label.endswith("[vmap]"):  # the per-env VJP inside the vmapped step
@@ -104,16 +109,19 @@ def main() -> None:
     compiled = compile_all(jobs, args.parallel_compile)
     log(f"compiled {len(jobs)} rollouts at {n} envs ({args.parallel_compile} at a time)")
     group = []
-    for label, (_, call), (fn, compile_s) in zip(modes, jobs, compiled):
+    for (label, hidden), (_, call), (fn, compile_s) in zip(modes, jobs, compiled):
       best, _ = best_of(fn, lambda r: call[:-1] + (jax.random.PRNGKey(r),), args.repeats)
       sps = n * args.steps / best
       group.append({"num_envs": n, "mode": label, "compile_s": compile_s, "run_s": best, "env_steps_per_s": sps})
-      print(f"{args.env} {n:6d} envs {label:14s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)", flush=True)
+      if hidden is not None and len(args.ncm_hidden) > 1:
+        group[-1]["ncm_hidden"] = hidden
+      print(f"{args.env} {n:6d} envs {label:14s} {f'h{hidden}' if hidden else '':5s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)",
+            flush=True)
     for r in group:
       r["ratio_vs_none"] = r["env_steps_per_s"] / group[0]["env_steps_per_s"]
     rows += group
     write_results(out, rows, **meta)
-  print_table(rows, [("envs", "num_envs", ""), ("mode", "mode", ""), ("env steps/s", "env_steps_per_s", ",.0f"),
+  print_table(rows, [("envs", "num_envs", ""), ("mode", "mode", ""), ("NCM hidden", "ncm_hidden", ""), ("env steps/s", "env_steps_per_s", ",.0f"),
                      ("x none", "ratio_vs_none", ".3f"), ("compile s", "compile_s", ".1f")])
   print(f"device: {device}; written {out}")
 
