@@ -694,6 +694,18 @@ def member_keys(seed: int, n: int) -> jax.Array:
   return jnp.stack([jax.random.fold_in(base, i) for i in range(n)])
 
 
+def _normalizer_arrays(normalizer: Normalizer) -> tuple[jax.Array, ...]:
+  return tuple(jnp.asarray(a) for a in (normalizer.x_mean, normalizer.x_std, normalizer.y_mean, normalizer.y_std))
+
+
+def _use_split(model: nn.Module, split: bool | None) -> bool:
+  """Whether to call the GNN split: by default wherever it can (an ungated GNN); True is an error elsewhere."""
+  can_split = isinstance(model, GNN) and not model.state_conditioned
+  if split and not can_split:
+    raise ValueError("split evaluation needs an ungated GNN")
+  return can_split if split is None else bool(split)
+
+
 def make_predict_fn(model: nn.Module, normalizer: Normalizer,
                     split: bool | None = None) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
   """Pure (member params, obs [O], action [A]) -> predicted returns [R], de-standardised.
@@ -702,12 +714,8 @@ def make_predict_fn(model: nn.Module, normalizer: Normalizer,
   action, which every causal weight is, then skips the nodes that do not depend on the action.
   `split=False` forces the joint call (benchmarks compare the two); True is an error where it cannot apply.
   """
-  x_mean, x_std, y_mean, y_std = (jnp.asarray(a) for a in (normalizer.x_mean, normalizer.x_std,
-                                                            normalizer.y_mean, normalizer.y_std))
-  can_split = isinstance(model, GNN) and not model.state_conditioned
-  if split and not can_split:
-    raise ValueError("split evaluation needs an ungated GNN")
-  split = can_split if split is None else split
+  x_mean, x_std, y_mean, y_std = _normalizer_arrays(normalizer)
+  split = _use_split(model, split)
   n_state = model.topo.n_state if split else None
 
   def predict(params, obs, action):
@@ -770,21 +778,17 @@ def make_batch_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_stat
   prediction (rows do not interact, so row n's gradient is state n's). Equal to vmapping the
   per-state function, without the per-state batch-1 arrays that the vmap has to rearrange.
   """
-  x_mean, x_std, y_mean, y_std = (jnp.asarray(a) for a in (normalizer.x_mean, normalizer.x_std,
-                                                            normalizer.y_mean, normalizer.y_std))
-  can_split = isinstance(model, GNN) and not model.state_conditioned
-  if split and not can_split:
-    raise ValueError("split evaluation needs an ungated GNN")
-  split = can_split if split is None else split
+  x_mean, x_std, _, y_std = _normalizer_arrays(normalizer)
+  split = _use_split(model, split)
   a_mean = x_mean[n_state:]
 
   def member(params, obs, mix, action):
     xs = (obs - x_mean[:n_state]) / x_std[:n_state]
-    if split:
-      total = lambda a: jnp.sum(model.apply({"params": params}, xs, (a - a_mean) / x_std[n_state:])[0] @ (y_std * mix))  # noqa: E731
-    else:
-      total = lambda a: jnp.sum(model.apply({"params": params}, jnp.concatenate([xs, (a - a_mean) / x_std[n_state:]], -1))[0]  # noqa: E731
-                                @ (y_std * mix))
+
+    def total(a):  # the batch's summed prediction . mix (de-standardised)
+      xa = (a - a_mean) / x_std[n_state:]
+      pred = model.apply({"params": params}, xs, xa)[0] if split else model.apply({"params": params}, jnp.concatenate([xs, xa], -1))[0]
+      return jnp.sum(pred @ (y_std * mix))
     return jax.grad(total)(action)
 
   def vector(params, obs, mix, action=None):

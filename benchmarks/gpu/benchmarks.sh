@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Every GPU benchmark of the project in one device call (about 10 minutes on an H100/H200).
-#   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed state_weight_cost rollout_modes ncm_segment rollout_modes_h32 ncm_sizes
+#   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed state_weight_cost rollout_modes ncm_segment ncm_sizes
 #                                             discover_speed env_throughput train_throughput; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
 # are packed into results.tgz. On the offline GPU host, install the carried wheels first (README).
@@ -28,13 +28,11 @@ step 110 ncm_speed python3 benchmarks/ncm_speed.py --out "$R"
 # W(s) @ m over the humanoid smoke graph, joint vs split GNN call (no MJX: ~1 min).
 step 120 state_weight_cost python3 benchmarks/state_weight_cost.py --hidden 128 32 --seeds 1 4 --states 4096 \
   --out "$R/state_weight_cost_gpu.json"
-# 4096 and 1024 envs took 361 s on an H100 (session 5: ~75 s of compiling per env count, 12 at a time).
-step 450 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 1024 64 --steps 200 --state-refresh 1 10 \
-  --parallel-compile 12 --out "$R/rollout_modes_humanoid_gpu.json"
+# 4096 and 1024 envs took 361 s on an H100 (session 5: ~75 s of compiling per env count, 12 at a time);
+# 4096 alone with two NCM sizes 316 s (session 6). state[vmap]: the per-env weight VJP (the old path).
+step 450 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 64 1024 --steps 200 --state-refresh 1 10 \
+  --state-vmap --ncm-hidden 128 32 --parallel-compile 12 --out "$R/rollout_modes_humanoid_gpu.json"
 step 100 ncm_segment python3 benchmarks/ncm_speed.py --aggregation segment --out "$R/segment"
-# The humanoid smoke preset's NCM size (hidden 32; its discovered graphs have 3.4k-4.3k edges).
-step 150 rollout_modes_h32 python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 --steps 200 --state-refresh 1 10 \
-  --ncm-hidden 32 --parallel-compile 4 --out "$R/rollout_modes_humanoid_h32_gpu.json"
 step 170 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
 step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
 step 200 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid \
