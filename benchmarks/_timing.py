@@ -1,4 +1,5 @@
-"""Shared timing helpers for the benchmark scripts: compile apart from run, best of N, device name.
+"""Shared helpers for the benchmark scripts: compile apart from run, best of N, device name, results
+JSON, XLA's cost analysis, and the stored edge-list graphs under benchmarks/data/.
 
 `compile_all` can compile several jitted functions at once from a thread pool: XLA compiles in C++
 without the GIL, so on a many-core host (the GPU machines have 16 cores) a batch of MJX programs
@@ -75,3 +76,21 @@ def print_table(rows: list[dict], columns: Sequence[tuple[str, str, str]]) -> No
   print("\n| " + " | ".join(h for h, _, _ in columns) + " |\n|" + "---|" * len(columns))
   for r in rows:
     print("| " + " | ".join(format(r[k], f) if k in r else "" for _, k, f in columns) + " |")
+
+
+def load_edge_list_graph(path: Any):
+  """A `CausalGraph` from an edge-list JSON ({input_names, output_names, n_state, edges: [[i, o], ...]},
+  as in benchmarks/data/), every edge kept."""
+  import json
+  from pathlib import Path
+
+  import numpy as np
+
+  from c2net_jax.graph import CausalGraph
+  path = Path(path)
+  d = json.loads(path.read_text())
+  adj = np.zeros((len(d["input_names"]), len(d["output_names"])), bool)
+  for i, o in d["edges"]:
+    adj[i, o] = True
+  return CausalGraph(tuple(d["input_names"]), tuple(d["output_names"]), int(d["n_state"]), adj,
+                     adj.astype(np.float32), np.where(adj, 0.0, 1.0), {"source": path.name})

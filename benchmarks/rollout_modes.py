@@ -2,8 +2,9 @@
 
 Targets (issue 7): precomputed >= 0.98x and state >= 0.90x of `none`, measured in one run on one
 device. The policy is a freshly initialised Brax PPO network (speed does not depend on its weights);
-the NCM is fitted briefly on random-policy data through a fisherz-discovered graph, since only its
-evaluation cost matters here.
+the NCM is fitted briefly on random-policy data through a fisherz-discovered graph, or, with `--graph`,
+initialised over a stored graph (no collection, discovery or fit: ~2 minutes less on the GPU), since
+only its evaluation cost matters here.
 
   python benchmarks/rollout_modes.py --env humanoid --envs 64 1024 4096 --steps 200
 """
@@ -17,9 +18,10 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of, compile_all, device_name, print_table, write_results  # noqa: E402
+from _timing import best_of, compile_all, device_name, load_edge_list_graph, print_table, write_results  # noqa: E402
 
 
 def main() -> None:
@@ -33,6 +35,9 @@ def main() -> None:
   p.add_argument("--ncm-seeds", type=int, default=1, help="NCM ensemble size (state mode evaluates every member)")
   p.add_argument("--state-refresh", nargs="*", type=int, default=[1],
                  help="mode state at these refresh intervals (EvalConfig.state_refresh; 1 = every step)")
+  p.add_argument("--graph", type=Path, default=None,
+                 help="an edge-list graph (e.g. benchmarks/data/humanoid_smoke_graph.json, the humanoid smoke pipeline's) "
+                      "for NCMs with freshly initialised params: skips the data collection, discovery and fit")
   p.add_argument("--state-vmap", action="store_true",
                  help="also time mode state with the weights vmapped per env inside the step ('state[vmap]'), "
                       "against the default of one batched call for all envs before it")
@@ -46,7 +51,7 @@ def main() -> None:
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
   from c2net_jax.discover import DiscoverConfig, discover_graph
   from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for
-  from c2net_jax.ncm import NCMConfig, fit_ncm
+  from c2net_jax.ncm import FittedNCM, NCMConfig, Normalizer, build_model, fit_ncm, member_keys
 
   import time
   t_start = time.perf_counter()
@@ -65,20 +70,35 @@ def main() -> None:
   make_policy = ppo_networks.make_inference_fn(nets)
   policy_fn = lambda prm, obs, k: make_policy(prm, deterministic=True)(obs, k)[0]  # noqa: E731
 
-  data = collect_transitions(env, random_policy(spec.action_size), CollectConfig(num_transitions=4096, num_envs=64))
-  log("collected 4096 random-policy transitions")
-  graph = discover_graph(data, DiscoverConfig())
-  log(f"discovered {graph.num_edges} edges")
-  # A random policy's short data need not show an action -> reward edge (humanoid's are quadratic or
-  # pass through the next state); only the NCM's size matters here, so every action -> reward edge
-  # is added to the discovered ones.
-  adj = graph.adjacency.copy()
-  adj[graph.n_state:, graph.n_state:] = True
-  graph = dataclasses.replace(graph, adjacency=adj)
   fits = {}
-  for hidden in args.ncm_hidden:
-    fits[hidden] = fit_ncm(data, graph, NCMConfig(hidden=hidden, epochs=1), seeds=args.ncm_seeds)
-    log(f"fitted the NCM (hidden {hidden}, {int(graph.adjacency.sum())} edges, 1 epoch)")
+  if args.graph is not None:  # speed does not depend on the NCM's params: a fresh init over a stored graph
+    graph = load_edge_list_graph(args.graph)
+    if (graph.n_state, graph.n_action) != (spec.obs_size, spec.action_size):
+      raise SystemExit(f"--graph {args.graph} has {graph.n_state} states and {graph.n_action} actions; "
+                       f"{args.env} has {spec.obs_size} and {spec.action_size}")
+    n_in, n_out = len(graph.input_names), len(graph.output_names) - graph.n_state
+    nz = Normalizer(np.zeros(n_in, np.float32), np.ones(n_in, np.float32), np.zeros(n_out, np.float32), np.ones(n_out, np.float32))
+    for hidden in args.ncm_hidden:
+      cfg = NCMConfig(hidden=hidden)
+      model = build_model(graph, cfg)
+      ncm_params = jax.vmap(lambda k: model.init(k, jnp.zeros((1, n_in)))["params"])(member_keys(0, args.ncm_seeds))
+      fits[hidden] = FittedNCM(cfg, graph, ncm_params, nz, {}, np.full((graph.n_action, n_out), 0.1, np.float32),
+                               graph.adjacency.astype(np.float32))
+    log(f"initialised the NCMs over {args.graph.name} ({graph.num_edges} edges)")
+  else:
+    data = collect_transitions(env, random_policy(spec.action_size), CollectConfig(num_transitions=4096, num_envs=64))
+    log("collected 4096 random-policy transitions")
+    graph = discover_graph(data, DiscoverConfig())
+    log(f"discovered {graph.num_edges} edges")
+    # A random policy's short data need not show an action -> reward edge (humanoid's are quadratic or
+    # pass through the next state); only the NCM's size matters here, so every action -> reward edge
+    # is added to the discovered ones.
+    adj = graph.adjacency.copy()
+    adj[graph.n_state:, graph.n_state:] = True
+    graph = dataclasses.replace(graph, adjacency=adj)
+    for hidden in args.ncm_hidden:
+      fits[hidden] = fit_ncm(data, graph, NCMConfig(hidden=hidden, epochs=1), seeds=args.ncm_seeds)
+      log(f"fitted the NCM (hidden {hidden}, {int(graph.adjacency.sum())} edges, 1 epoch)")
   W = jnp.asarray(fits[args.ncm_hidden[0]].precomputed_weights, jnp.float32)
 
   device = device_name()
@@ -87,7 +107,7 @@ def main() -> None:
   modes = [("none", None), ("precomputed", None)] + [(m, h) for h in args.ncm_hidden for m in state_modes]
   out = Path(args.out or Path(__file__).parent / "results" / f"rollout_modes_{args.env}_{device.replace(' ', '_')}.json")
   meta = dict(env=args.env, steps=args.steps, ncm_hidden=args.ncm_hidden if len(args.ncm_hidden) > 1 else args.ncm_hidden[0],
-              ncm_seeds=args.ncm_seeds,
+              ncm_seeds=args.ncm_seeds, ncm_graph=args.graph.name if args.graph else "fisherz, 4096 random-policy transitions",
               ncm_edges=int(graph.adjacency.sum()), parallel_compile=args.parallel_compile,
               note="every env steps all `steps` (masking after a fall does not skip physics)")
   rows = []

@@ -16,7 +16,6 @@ The params are a random init (cost does not depend on their values).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -32,18 +31,8 @@ from c2net_jax.cli.common import setup_jax  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from _timing import best_of, device_name, print_table, write_results, xla_cost  # noqa: E402
-from c2net_jax.graph import CausalGraph  # noqa: E402
+from _timing import best_of, device_name, load_edge_list_graph, print_table, write_results, xla_cost  # noqa: E402
 from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_batch_weight_vector_fn, make_weight_vector_fn, member_keys  # noqa: E402
-
-
-def load_graph(path: Path) -> CausalGraph:
-  d = json.loads(path.read_text())
-  adj = np.zeros((len(d["input_names"]), len(d["output_names"])), bool)
-  for i, o in d["edges"]:
-    adj[i, o] = True
-  return CausalGraph(tuple(d["input_names"]), tuple(d["output_names"]), int(d["n_state"]), adj,
-                     adj.astype(np.float32), np.where(adj, 0.0, 1.0), {"source": path.name})
 
 
 def main() -> None:
@@ -59,7 +48,7 @@ def main() -> None:
   ap.add_argument("--out", type=Path, default=None)
   args = ap.parse_args()
   setup_jax()
-  graph = load_graph(args.graph)
+  graph = load_edge_list_graph(args.graph)
   ns, n_in = graph.n_state, len(graph.input_names)
   n_out = len(graph.output_names) - ns
   nz = Normalizer(np.zeros(n_in, np.float32), np.ones(n_in, np.float32), np.zeros(n_out, np.float32), np.ones(n_out, np.float32))
