@@ -30,8 +30,10 @@ step 120 state_weight_cost python3 benchmarks/state_weight_cost.py --hidden 128 
   --out "$R/state_weight_cost_gpu.json"
 # 4096 and 1024 envs took 361 s on an H100 (session 5: ~75 s of compiling per env count, 12 at a time);
 # 4096 alone with two NCM sizes 316 s (session 6). state[vmap]: the per-env weight VJP (the old path).
-step 450 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --envs 4096 64 1024 --steps 200 --state-refresh 1 10 \
-  --state-vmap --ncm-hidden 128 32 --parallel-compile 12 --out "$R/rollout_modes_humanoid_gpu.json"
+# --graph: NCMs initialised over the humanoid smoke pipeline's graph (4,344 edges), no collect/discover/fit.
+step 450 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --graph benchmarks/data/humanoid_smoke_graph.json \
+  --envs 4096 64 1024 --steps 200 --state-refresh 1 10 --state-vmap --ncm-hidden 128 32 --parallel-compile 12 \
+  --out "$R/rollout_modes_humanoid_gpu.json"
 step 100 ncm_segment python3 benchmarks/ncm_speed.py --aggregation segment --out "$R/segment"
 step 170 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
 step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
