@@ -111,8 +111,8 @@ def main() -> None:
               ncm_edges=int(graph.adjacency.sum()), parallel_compile=args.parallel_compile,
               note="every env steps all `steps` (masking after a fall does not skip physics)")
   rows = []
-  # One env count at a time (compile its modes together, time them, write): the ratios compare modes
-  # at one env count, and a run cut off by a time limit keeps every env count that finished.
+  # One env count at a time (compile its modes together, then time them): the ratios compare modes at
+  # one env count. The JSON is rewritten after every timed row.
   for n in args.envs:
     jobs = []
     for label, hidden in modes:
@@ -135,12 +135,11 @@ def main() -> None:
       group.append({"num_envs": n, "mode": label, "compile_s": compile_s, "run_s": best, "env_steps_per_s": sps})
       if hidden is not None and len(args.ncm_hidden) > 1:
         group[-1]["ncm_hidden"] = hidden
+      group[-1]["ratio_vs_none"] = sps / group[0]["env_steps_per_s"]  # `none` is timed first
       print(f"{args.env} {n:6d} envs {label:14s} {f'h{hidden}' if hidden else '':5s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)",
             flush=True)
-    for r in group:
-      r["ratio_vs_none"] = r["env_steps_per_s"] / group[0]["env_steps_per_s"]
+      write_results(out, rows + group, **meta)  # after every row: a run cut off by a time limit keeps what was timed
     rows += group
-    write_results(out, rows, **meta)
   print_table(rows, [("envs", "num_envs", ""), ("mode", "mode", ""), ("NCM hidden", "ncm_hidden", ""), ("env steps/s", "env_steps_per_s", ",.0f"),
                      ("x none", "ratio_vs_none", ".3f"), ("compile s", "compile_s", ".1f")])
   print(f"device: {device}; written {out}")
