@@ -39,6 +39,11 @@ class ComponentEnv(Wrapper):
   def spec(self) -> EnvSpec:
     return self._spec
 
+  @property
+  def observation_size(self) -> int:
+    """From the spec: Brax's own property runs a reset op by op (about a minute for humanoid on MJX)."""
+    return self._spec.obs_size
+
   def _with_components(self, state: State) -> State:
     comps = jnp.stack([jnp.asarray(state.metrics[k], jnp.float32) for k in self._metric_keys])
     info = dict(state.info)

@@ -13,6 +13,7 @@ import io
 import warnings
 from typing import Any
 
+import jax
 import mujoco
 
 # MJX prints "Failed to import warp" when the optional warp backend is absent, and Brax warns that
@@ -25,6 +26,10 @@ with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
 
 from envs.base import ComponentEnv
 from envs.spec import EnvSpec, check_options
+
+# Brax's physics pipelines; "mjx" (MuJoCo's) is the default. The others are Brax's own simulators, kept as an
+# override for comparisons (their dynamics differ from MuJoCo's).
+BACKENDS = ("mjx", "generalized", "positional", "spring")
 
 # Planar root joints of hopper/walker2d: names that say what the coordinate is.
 _PLANAR_ROOT = {"rootx": "torso_x", "rootz": "torso_z", "rooty": "torso_angle"}
@@ -74,8 +79,10 @@ def _check_overrides(name: str, cls, overrides: dict[str, Any], extra: tuple[str
   allowed = set(_options(cls)) | set(extra)
   check_options(name, overrides, allowed)
   resolved = {k: v for k, v in _options(cls).items()}
+  resolved["backend"] = "mjx"  # Brax's own default is its "generalized" pipeline, not MuJoCo's physics
   resolved.update(overrides)
-  resolved.setdefault("backend", "mjx")
+  if resolved["backend"] not in BACKENDS:
+    raise ValueError(f"{name}: unknown backend {resolved['backend']!r}; backends: {', '.join(BACKENDS)}")
   return resolved
 
 
@@ -87,7 +94,8 @@ def _make(name: str, cls, metric_keys, reward_names, names_fn, **overrides) -> C
   model = env.sys.mj_model
   spec = EnvSpec(
       name=name,
-      obs_size=int(env.observation_size),
+      # Brax's `observation_size` runs reset op by op (a minute for humanoid on MJX); its shape alone is enough.
+      obs_size=int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]),
       action_size=int(env.action_size),
       dt=float(env.dt),
       state_names=names_fn(model),

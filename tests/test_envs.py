@@ -69,6 +69,33 @@ def test_env_deterministic(name):
   assert not np.array_equal(a[0], c[0]), "different keys should give different initial states"
 
 
+def test_locomotion_runs_mujoco_physics():
+  """hopper steps with MuJoCo's physics (the MJX backend), checked against MuJoCo's own C `mj_step` on
+  the same model, state and controls; Brax's default "generalized" pipeline, a different simulator,
+  misses by orders of magnitude more (about 1e-5 in qpos after one step)."""
+  import mujoco
+  env = envs.make("hopper")
+  assert env.unwrapped.backend == "mjx" and env.spec.config["backend"] == "mjx"
+  state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+  step = jax.jit(env.step)
+  model = env.unwrapped.sys.mj_model
+  data = mujoco.MjData(model)
+  data.qpos[:], data.qvel[:] = np.asarray(state.pipeline_state.qpos), np.asarray(state.pipeline_state.qvel)
+  for action in ([0.5, -0.3, 0.8], [-1.0, 0.2, 0.4], [0.1, 0.9, -0.7]):
+    state = step(state, jax.numpy.asarray(action, jax.numpy.float32))
+    data.ctrl[:] = action
+    for _ in range(env.unwrapped._n_frames):
+      mujoco.mj_step(model, data)
+    np.testing.assert_allclose(np.asarray(state.pipeline_state.qpos), data.qpos, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(state.pipeline_state.qvel), data.qvel, atol=1e-4)
+
+
+def test_backend_override_is_checked():
+  assert envs.spec("hopper").config["backend"] == "mjx"
+  with pytest.raises(ValueError, match="unknown backend 'warp'; backends: mjx, generalized"):
+    envs.make("hopper", backend="warp")
+
+
 def test_unknown_env_lists_known():
   with pytest.raises(ValueError, match="known envs: .*hopper"):
     envs.make("nope")
