@@ -171,7 +171,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   # 1. train
   train_cfg = TrainConfig(env=config.env, algo=config.algo, preset=config.preset, seed=config.seed,
                           overrides=dict(config.train_overrides))
-  s_train = _Stage(out, "train", {"train": train_cfg, "brax": train_cfg.brax_kwargs()})
+  # The env's resolved options (its physics backend among them) key the stage too: a run trained on
+  # another version of the env is not reused.
+  s_train = _Stage(out, "train", {"train": train_cfg, "brax": train_cfg.brax_kwargs(), "env": envs.spec(train_cfg.env, **train_cfg.env_overrides).config})
 
   resume_step = _train_resume_step(s_train.dir / "run")
 

@@ -241,6 +241,9 @@ def resume(run_dir: str | Path, progress_fn: ProgressFn | None = None, *, stop_a
   ckpt = run_dir / "checkpoints"
   train_loop.clear_partial(ckpt)
   program = _program(config, kwargs)
+  problems = EnvSpec.from_dict(io.read_json(run_dir / "spec.json")).compatible_with(envs.spec(config.env, **config.env_overrides))
+  if problems:  # e.g. a run begun on another physics backend
+    raise ValueError(f"{run_dir} was trained on another {config.env} than the one this version builds: " + "; ".join(problems))
   state, meta = train_loop.load_checkpoint(ckpt / f"{step:012d}", program)
   for later in checkpoint_steps(run_dir):  # params-only checkpoints past the resumed one are redone
     if later > step:

@@ -81,6 +81,9 @@ class EnvSpec:
           problems.append(f"{field} differ")
         else:
           problems.append(f"{field}: {a!r} != {b!r}")
+    backends = self.config.get("backend"), other.config.get("backend")  # the physics simulator
+    if None not in backends and backends[0] != backends[1]:
+      problems.append(f"backend: {backends[0]!r} != {backends[1]!r}")
     return problems
 
 

@@ -92,6 +92,8 @@ def test_locomotion_runs_mujoco_physics():
 
 def test_backend_override_is_checked():
   assert envs.spec("hopper").config["backend"] == "mjx"
+  # a policy or model from another physics backend is refused at load (EnvSpec.compatible_with)
+  assert envs.spec("hopper", backend="generalized").compatible_with(envs.spec("hopper")) == ["backend: 'generalized' != 'mjx'"]
   with pytest.raises(ValueError, match="unknown backend 'warp'; backends: mjx, generalized"):
     envs.make("hopper", backend="warp")
 
