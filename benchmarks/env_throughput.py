@@ -6,7 +6,7 @@ auto-reset), as PPO steps it: a humanoid under random actions falls within a sec
 resets the rest of the rollout would be a contact-free free fall, cheaper than real training steps.
 Writes JSON (with the device name) and prints a table.
 
-  python benchmarks/env_throughput.py [--envs hopper walker2d] [--batch 1 64 1024] [--steps 100]
+  python benchmarks/env_throughput.py [--envs hopper walker2d] [--batch 1 64 1024] [--steps 100] [--peer]
   python benchmarks/env_throughput.py --envs humanoid --batch 1024 4096 8192 --parallel-compile 8  # GPU
 """
 
@@ -24,13 +24,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import best_of, compile_all, device_name, print_table, write_results  # noqa: E402
 
 
+PEER = "brax:"  # `--peer`: rows named brax:ENV time Brax's env of that name (backend mjx)
+
+
 def build(name: str, batch: int, steps: int, auto_reset: bool = False, action_scale: float = 1.0):
   """(jitted run(key) -> (mean reward sum, done rate), env) for `batch` envs and `steps` steps."""
   import envs
-  env = envs.make(name)
+  if name.startswith(PEER):  # Brax's own env on MJX, the reference our wrappers must keep up with
+    from brax import envs as brax_envs
+    env = brax_envs.get_environment(name[len(PEER):], backend="mjx")
+    episode_length = 1000
+  else:
+    env = envs.make(name)
+    episode_length = env.spec.episode_length
   if auto_reset:
     from brax.envs.wrappers import training
-    stepper = training.wrap(env, episode_length=env.spec.episode_length)
+    stepper = training.wrap(env, episode_length=episode_length)
     reset, step_fn = stepper.reset, stepper.step
   else:
     reset, step_fn = jax.vmap(env.reset), jax.vmap(env.step)
@@ -65,6 +74,9 @@ def measure_all(cases: list[tuple[str, int]], steps: int, repeats: int = 2, auto
     substeps = getattr(getattr(env, "config", None), "n_substeps", None)
     if substeps:
       row["physics_steps_per_s"] = round(batch * steps * substeps / best, 1)
+    peer = next((r for r in rows if r["env"] == PEER + name and r["num_envs"] == batch), None)
+    if peer is not None:
+      row["ratio_vs_brax"] = round(row["env_steps_per_s"] / peer["env_steps_per_s"], 3)
     rows.append(row)
     print(f"{name:24s} {batch:6d} envs  {row['env_steps_per_s']:12,.0f} steps/s  "
           f"(compile {compile_s:.1f} s, done rate {row['done_rate']:.3f})", flush=True)
@@ -82,6 +94,8 @@ def main(argv: list[str] | None = None, default_envs: list[str] | None = None, d
   p.add_argument("--auto-reset", action="store_true", help="step through Brax's training wrappers (auto-reset)")
   p.add_argument("--action-scale", type=float, default=1.0, help="actions uniform in +-this (of the [-1, 1] range)")
   p.add_argument("--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)")
+  p.add_argument("--peer", action="store_true",
+                 help="also time Brax's own env (backend mjx) for every env Brax has, in the same run (rows brax:ENV, ratio_vs_brax)")
   p.add_argument("--out", default=None, help=f"JSON path (default benchmarks/results/{out_stem}_<device>.json)")
   p.add_argument("--cache", default=None, help="JAX persistent compilation cache directory")
   p.set_defaults(**(defaults or {}))
@@ -92,13 +106,16 @@ def main(argv: list[str] | None = None, default_envs: list[str] | None = None, d
   import c2net_jax  # noqa: F401  (JAX compatibility shim)
   names = args.envs or list(envs.names())
   device = device_name()
+  if args.peer:
+    from brax import envs as brax_envs
+    names = [PEER + n for n in names if n in brax_envs._envs] + names  # peers first: each row of ours gets its ratio
   rows = measure_all([(n, b) for n in names for b in args.batch], args.steps, args.repeats, args.auto_reset,
                      args.action_scale, args.parallel_compile)
   out = Path(args.out or Path(__file__).parent / "results" / f"{out_stem}_{device.replace(' ', '_')}.json")
   write_results(out, rows, platform=jax.devices()[0].platform, host=platform.platform(), cpu_count=os.cpu_count(),
                 steps=args.steps, auto_reset=args.auto_reset, action_scale=args.action_scale,
                 parallel_compile=args.parallel_compile)
-  print_table(rows, [("env", "env", ""), ("envs", "num_envs", ""), ("env steps/s", "env_steps_per_s", ",.0f"),
+  print_table(rows, [("env", "env", ""), ("envs", "num_envs", ""), ("env steps/s", "env_steps_per_s", ",.0f"), ("x Brax", "ratio_vs_brax", ".3f"),
                      ("compile s", "compile_s", ".1f")])
   print(f"\ndevice: {device}; written {out}")
 

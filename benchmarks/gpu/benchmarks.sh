@@ -37,8 +37,9 @@ step 450 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --grap
 step 100 ncm_segment python3 benchmarks/ncm_speed.py --aggregation segment --out "$R/segment"
 step 170 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
 step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
-step 200 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid \
-  --batch 1024 4096 8192 --steps 200 --parallel-compile 9 --out "$R/env_throughput_gpu.json"
+# --peer: Brax's own envs (backend mjx) timed in the same run; the anchors ask for >= 0.85x of them.
+step 240 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid --peer \
+  --batch 1024 4096 8192 --steps 200 --parallel-compile 16 --out "$R/env_throughput_gpu.json"
 step 240 train_throughput python3 benchmarks/train_throughput.py --envs hopper walker2d humanoid --algos ppo sac \
   --preset paper --epoch-steps 1000000 --sac-epoch-steps 30000 --epochs 2 --out "$R/train_throughput_paper_gpu.json"
 (cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 ./segment 2>/dev/null) log.txt)
