@@ -94,3 +94,18 @@ def load_edge_list_graph(path: Any):
     adj[i, o] = True
   return CausalGraph(tuple(d["input_names"]), tuple(d["output_names"]), int(d["n_state"]), adj,
                      adj.astype(np.float32), np.where(adj, 0.0, 1.0), {"source": path.name})
+
+
+def fresh_ncm(graph: Any, config: Any, seeds: int = 1):
+  """A `FittedNCM` with freshly initialised params (members `member_keys(0, i)`) and a unit normaliser
+  over `graph`: what a speed benchmark needs, since cost does not depend on the values."""
+  import jax.numpy as jnp
+  import numpy as np
+
+  from c2net_jax.ncm import FittedNCM, Normalizer, build_model, member_keys
+  n_in, n_out = len(graph.input_names), len(graph.output_names) - graph.n_state
+  model = build_model(graph, config)
+  params = jax.vmap(lambda k: model.init(k, jnp.zeros((1, n_in)))["params"])(member_keys(0, seeds))
+  unit = Normalizer(np.zeros(n_in, np.float32), np.ones(n_in, np.float32), np.zeros(n_out, np.float32), np.ones(n_out, np.float32))
+  return FittedNCM(config, graph, params, unit, {}, np.full((graph.n_action, n_out), 0.1, np.float32),
+                   graph.adjacency.astype(np.float32))

@@ -18,10 +18,9 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of, compile_all, device_name, load_edge_list_graph, print_table, write_results  # noqa: E402
+from _timing import best_of, compile_all, device_name, fresh_ncm, load_edge_list_graph, print_table, write_results  # noqa: E402
 
 
 def main() -> None:
@@ -51,7 +50,7 @@ def main() -> None:
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
   from c2net_jax.discover import DiscoverConfig, discover_graph
   from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for
-  from c2net_jax.ncm import FittedNCM, NCMConfig, Normalizer, build_model, fit_ncm, member_keys
+  from c2net_jax.ncm import NCMConfig, fit_ncm
 
   import time
   t_start = time.perf_counter()
@@ -76,14 +75,8 @@ def main() -> None:
     if (graph.n_state, graph.n_action) != (spec.obs_size, spec.action_size):
       raise SystemExit(f"--graph {args.graph} has {graph.n_state} states and {graph.n_action} actions; "
                        f"{args.env} has {spec.obs_size} and {spec.action_size}")
-    n_in, n_out = len(graph.input_names), len(graph.output_names) - graph.n_state
-    nz = Normalizer(np.zeros(n_in, np.float32), np.ones(n_in, np.float32), np.zeros(n_out, np.float32), np.ones(n_out, np.float32))
     for hidden in args.ncm_hidden:
-      cfg = NCMConfig(hidden=hidden)
-      model = build_model(graph, cfg)
-      ncm_params = jax.vmap(lambda k: model.init(k, jnp.zeros((1, n_in)))["params"])(member_keys(0, args.ncm_seeds))
-      fits[hidden] = FittedNCM(cfg, graph, ncm_params, nz, {}, np.full((graph.n_action, n_out), 0.1, np.float32),
-                               graph.adjacency.astype(np.float32))
+      fits[hidden] = fresh_ncm(graph, NCMConfig(hidden=hidden), args.ncm_seeds)
     log(f"initialised the NCMs over {args.graph.name} ({graph.num_edges} edges)")
   else:
     data = collect_transitions(env, random_policy(spec.action_size), CollectConfig(num_transitions=4096, num_envs=64))

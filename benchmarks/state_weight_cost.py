@@ -31,8 +31,8 @@ from c2net_jax.cli.common import setup_jax  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from _timing import best_of, device_name, load_edge_list_graph, print_table, write_results, xla_cost  # noqa: E402
-from c2net_jax.ncm import NCMConfig, Normalizer, build_model, make_batch_weight_vector_fn, make_weight_vector_fn, member_keys  # noqa: E402
+from _timing import best_of, device_name, fresh_ncm, load_edge_list_graph, print_table, write_results, xla_cost  # noqa: E402
+from c2net_jax.ncm import NCMConfig, make_batch_weight_vector_fn, make_weight_vector_fn  # noqa: E402
 
 
 def main() -> None:
@@ -49,9 +49,8 @@ def main() -> None:
   args = ap.parse_args()
   setup_jax()
   graph = load_edge_list_graph(args.graph)
-  ns, n_in = graph.n_state, len(graph.input_names)
+  ns = graph.n_state
   n_out = len(graph.output_names) - ns
-  nz = Normalizer(np.zeros(n_in, np.float32), np.ones(n_in, np.float32), np.zeros(n_out, np.float32), np.ones(n_out, np.float32))
   obs = jax.random.normal(jax.random.PRNGKey(0), (args.states, ns))
   mix = jnp.ones(n_out)
   device = device_name()
@@ -61,8 +60,8 @@ def main() -> None:
   rows = []
   for hidden in args.hidden:
     for seeds in args.seeds:
-      model = build_model(graph, NCMConfig(hidden=hidden)).clone(aggregation=args.aggregation)
-      params = jax.vmap(lambda k: model.init(k, jnp.zeros((1, n_in)))["params"])(member_keys(0, seeds))
+      fresh = fresh_ncm(graph, NCMConfig(hidden=hidden), seeds)
+      model, params, nz = fresh.model.clone(aggregation=args.aggregation), fresh.params, fresh.normalizer
       results = {}
       for path in ("joint", "split", "batched"):
         if path == "batched":  # split, applied to all states at once (make_batch_weight_vector_fn)

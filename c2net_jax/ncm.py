@@ -706,14 +706,8 @@ def _use_split(model: nn.Module, split: bool | None) -> bool:
   return can_split if split is None else bool(split)
 
 
-def make_predict_fn(model: nn.Module, normalizer: Normalizer,
-                    split: bool | None = None) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
-  """Pure (member params, obs [O], action [A]) -> predicted returns [R], de-standardised.
-
-  An ungated GNN is called split (`GNN.__call__`): the same function, but its derivative w.r.t. the
-  action, which every causal weight is, then skips the nodes that do not depend on the action.
-  `split=False` forces the joint call (benchmarks compare the two); True is an error where it cannot apply.
-  """
+def _make_batch_predict(model: nn.Module, normalizer: Normalizer, split: bool | None) -> Callable[..., jax.Array]:
+  """(member params, obs [N, O], action [N, A]) -> predicted returns [N, R], de-standardised (see `make_predict_fn`)."""
   x_mean, x_std, y_mean, y_std = _normalizer_arrays(normalizer)
   split = _use_split(model, split)
   n_state = model.topo.n_state if split else None
@@ -722,9 +716,24 @@ def make_predict_fn(model: nn.Module, normalizer: Normalizer,
     if split:
       xs = (obs - x_mean[:n_state]) / x_std[:n_state]
       xa = (action - x_mean[n_state:]) / x_std[n_state:]
-      return y_mean + y_std * model.apply({"params": params}, xs[None], xa[None])[0][0]
-    x = (jnp.concatenate([obs, action]) - x_mean) / x_std
-    return y_mean + y_std * model.apply({"params": params}, x[None])[0][0]
+      return y_mean + y_std * model.apply({"params": params}, xs, xa)[0]
+    x = (jnp.concatenate([obs, action], -1) - x_mean) / x_std
+    return y_mean + y_std * model.apply({"params": params}, x)[0]
+  return predict
+
+
+def make_predict_fn(model: nn.Module, normalizer: Normalizer,
+                    split: bool | None = None) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
+  """Pure (member params, obs [O], action [A]) -> predicted returns [R], de-standardised.
+
+  An ungated GNN is called split (`GNN.__call__`): the same function, but its derivative w.r.t. the
+  action, which every causal weight is, then skips the nodes that do not depend on the action.
+  `split=False` forces the joint call (benchmarks compare the two); True is an error where it cannot apply.
+  """
+  batch_predict = _make_batch_predict(model, normalizer, split)
+
+  def predict(params, obs, action):
+    return batch_predict(params, obs[None], action[None])[0]
   return predict
 
 
@@ -778,18 +787,10 @@ def make_batch_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_stat
   prediction (rows do not interact, so row n's gradient is state n's). Equal to vmapping the
   per-state function, without the per-state batch-1 arrays that the vmap has to rearrange.
   """
-  x_mean, x_std, _, y_std = _normalizer_arrays(normalizer)
-  split = _use_split(model, split)
-  a_mean = x_mean[n_state:]
+  predict, a_mean = _make_batch_predict(model, normalizer, split), jnp.asarray(normalizer.x_mean[n_state:])
 
-  def member(params, obs, mix, action):
-    xs = (obs - x_mean[:n_state]) / x_std[:n_state]
-
-    def total(a):  # the batch's summed prediction . mix (de-standardised)
-      xa = (a - a_mean) / x_std[n_state:]
-      pred = model.apply({"params": params}, xs, xa)[0] if split else model.apply({"params": params}, jnp.concatenate([xs, xa], -1))[0]
-      return jnp.sum(pred @ (y_std * mix))
-    return jax.grad(total)(action)
+  def member(params, obs, mix, action):  # the batch's summed prediction . mix, differentiated once
+    return jax.grad(lambda a: jnp.sum(predict(params, obs, a) @ mix))(action)
 
   def vector(params, obs, mix, action=None):
     action = jnp.broadcast_to(a_mean, (obs.shape[0], a_mean.shape[0])) if action is None else action

@@ -238,17 +238,24 @@ def resume(run_dir: str | Path, progress_fn: ProgressFn | None = None, *, stop_a
   step = resume_point(run_dir)
   saved = io.read_json(run_dir / "config.json")
   config, kwargs = TrainConfig.from_dict(saved["train"]), saved["brax_kwargs"]
+  _run_spec(run_dir, envs.spec(config.env, **config.env_overrides))  # e.g. a run begun on another physics backend
   ckpt = run_dir / "checkpoints"
   train_loop.clear_partial(ckpt)
   program = _program(config, kwargs)
-  problems = EnvSpec.from_dict(io.read_json(run_dir / "spec.json")).compatible_with(envs.spec(config.env, **config.env_overrides))
-  if problems:  # e.g. a run begun on another physics backend
-    raise ValueError(f"{run_dir} was trained on another {config.env} than the one this version builds: " + "; ".join(problems))
   state, meta = train_loop.load_checkpoint(ckpt / f"{step:012d}", program)
   for later in checkpoint_steps(run_dir):  # params-only checkpoints past the resumed one are redone
     if later > step:
       shutil.rmtree(ckpt / f"{later:012d}")
   return _train(config, kwargs, run_dir, program, state, meta, progress_fn, stop_after)
+
+
+def _run_spec(run_dir: Path, expect_spec: EnvSpec | None = None) -> EnvSpec:
+  """The env spec a run was trained on; a ValueError naming the differences if it does not fit `expect_spec`."""
+  spec = EnvSpec.from_dict(io.read_json(run_dir / "spec.json"))
+  problems = [] if expect_spec is None else spec.compatible_with(expect_spec)
+  if problems:
+    raise ValueError(f"policy in {run_dir} was trained on {spec.name}, not usable on {expect_spec.name}: " + "; ".join(problems))
+  return spec
 
 
 def resume_point(run_dir: str | Path) -> int:
@@ -397,12 +404,7 @@ def load_policy(run_dir: str | Path, step: int | str | None = None, expect_spec:
   run_dir = Path(run_dir).resolve()  # orbax restores from absolute paths only
   if not (run_dir / "spec.json").exists() or not (run_dir / "config.json").exists():
     raise FileNotFoundError(f"{run_dir} is not a c2net train run (no spec.json/config.json)")
-  spec = EnvSpec.from_dict(io.read_json(run_dir / "spec.json"))
-  if expect_spec is not None:
-    problems = spec.compatible_with(expect_spec)
-    if problems:
-      raise ValueError(f"policy in {run_dir} was trained on {spec.name}, not usable on {expect_spec.name}: "
-                       + "; ".join(problems))
+  spec = _run_spec(run_dir, expect_spec)
   algo = io.read_json(run_dir / "config.json")["train"]["algo"]
   steps = checkpoint_steps(run_dir)
   if not steps:
