@@ -96,6 +96,19 @@ def load_edge_list_graph(path: Any):
                      adj.astype(np.float32), np.where(adj, 0.0, 1.0), {"source": path.name})
 
 
+def fresh_head(n_state: int, n_action: int, n_reward: int, width: int):
+  """A `WeightHead` (two layers of `width`) with freshly initialised params and unit scales: for speed."""
+  import jax.numpy as jnp
+  import numpy as np
+
+  from c2net_jax.weight_head import MLP, HeadConfig, WeightHead
+  config = HeadConfig(hidden=(width, width))
+  params = MLP(config.hidden, n_action * n_reward).init(jax.random.PRNGKey(0), jnp.zeros((1, n_state)))["params"]
+  zeros, ones = np.zeros((n_action, n_reward), np.float32), np.ones((n_action, n_reward), np.float32)
+  return WeightHead(config, params, n_action, n_reward, np.zeros(n_state, np.float32), np.ones(n_state, np.float32),
+                    zeros, ones)
+
+
 def fresh_ncm(graph: Any, config: Any, seeds: int = 1):
   """A `FittedNCM` with freshly initialised params (members `member_keys(0, i)`) and a unit normaliser
   over `graph`: what a speed benchmark needs, since cost does not depend on the values."""

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of, compile_all, device_name, fresh_ncm, load_edge_list_graph, print_table, write_results  # noqa: E402
+from _timing import best_of, compile_all, device_name, fresh_head, fresh_ncm, load_edge_list_graph, print_table, write_results  # noqa: E402
 
 
 def main() -> None:
@@ -40,6 +40,9 @@ def main() -> None:
   p.add_argument("--state-vmap", action="store_true",
                  help="also time mode state with the weights vmapped per env inside the step ('state[vmap]'), "
                       "against the default of one batched call for all envs before it")
+  p.add_argument("--state-head", nargs="*", type=int, default=[],
+                 help="also time mode state with a distilled weight head (c2net_jax.weight_head) of two layers of "
+                      "this width ('state[head]'); its params are freshly initialised, since cost does not depend on them")
   p.add_argument("--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)")
   p.add_argument("--out", default=None)
   args = p.parse_args()
@@ -98,10 +101,13 @@ def main() -> None:
   state_modes = ["state" if r == 1 else f"state/{r}" for r in args.state_refresh] + (["state[vmap]"] if args.state_vmap else [])
   # (label, NCM hidden size or None): the plain modes once, the state modes once per NCM size
   modes = [("none", None), ("precomputed", None)] + [(m, h) for h in args.ncm_hidden for m in state_modes]
+  heads = {w: fresh_head(spec.obs_size, spec.action_size, spec.num_rewards, w) for w in args.state_head}
+  modes += [("state[head]", w) for w in args.state_head]
   out = Path(args.out or Path(__file__).parent / "results" / f"rollout_modes_{args.env}_{device.replace(' ', '_')}.json")
   meta = dict(env=args.env, steps=args.steps, ncm_hidden=args.ncm_hidden if len(args.ncm_hidden) > 1 else args.ncm_hidden[0],
               ncm_seeds=args.ncm_seeds, ncm_graph=args.graph.name if args.graph else "fisherz, 4096 random-policy transitions",
-              ncm_edges=int(graph.adjacency.sum()), parallel_compile=args.parallel_compile,
+              ncm_edges=int(graph.adjacency.sum()), state_head_hidden=[[w, w] for w in args.state_head],
+              parallel_compile=args.parallel_compile,
               note="every env steps all `steps` (masking after a fall does not skip physics)")
   rows = []
   # One env count at a time (compile its modes together, then time them): the ratios compare modes at
@@ -109,8 +115,8 @@ def main() -> None:
   for n in args.envs:
     jobs = []
     for label, hidden in modes:
-      fitted = fits[hidden or args.ncm_hidden[0]]
-      mode, _, refresh = label.removesuffix("[vmap]").partition("/")
+      fitted = heads[hidden] if label == "state[head]" else fits[hidden or args.ncm_hidden[0]]
+      mode, _, refresh = label.removesuffix("[vmap]").removesuffix("[head]").partition("/")
       cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode, state_refresh=int(refresh or 1))
       if label.endswith("[vmap]"):  # the per-env VJP inside the vmapped step
         rollout = make_paired_rollout(env, policy_fn, spec, cfg, weight_vector_fn=fitted.weight_vector_fn)
@@ -126,7 +132,9 @@ def main() -> None:
       best, _ = best_of(fn, lambda r: call[:-1] + (jax.random.PRNGKey(r),), args.repeats)
       sps = n * args.steps / best
       group.append({"num_envs": n, "mode": label, "compile_s": compile_s, "run_s": best, "env_steps_per_s": sps})
-      if hidden is not None and len(args.ncm_hidden) > 1:
+      if label == "state[head]":
+        group[-1]["head_hidden"] = [hidden, hidden]
+      elif hidden is not None and (len(args.ncm_hidden) > 1 or heads):
         group[-1]["ncm_hidden"] = hidden
       group[-1]["ratio_vs_none"] = sps / group[0]["env_steps_per_s"]  # `none` is timed first
       print(f"{args.env} {n:6d} envs {label:14s} {f'h{hidden}' if hidden else '':5s} {sps:12,.0f} steps/s (compile {compile_s:.1f} s)",

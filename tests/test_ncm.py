@@ -303,3 +303,67 @@ def test_save_load_round_trip(tmp_path, fitted_gnn):
   np.testing.assert_allclose(np.asarray(w0), np.asarray(w1), rtol=1e-6, atol=1e-7)
   with pytest.raises(FileNotFoundError):
     FittedNCM.load(tmp_path / "missing")
+
+
+# --- the distilled weight head (c2net_jax.weight_head) ----------------------------------------------
+
+@pytest.fixture(scope="module")
+def weight_head(fitted_gnn, short_data):
+  from c2net_jax.weight_head import HeadConfig, distill_weight_head
+  return distill_weight_head(fitted_gnn, short_data, HeadConfig(hidden=(64, 64), steps=1500, states=4096))
+
+
+def test_weight_head_captures_state_dependence(fitted_gnn, short_data, weight_head):
+  """The head explains part of W(s)'s variation over held-out states (the constant mean W scores 0)
+  and its error is below that variation; its interface agrees with itself (vector = W @ mix)."""
+  from c2net_jax.weight_head import exact_state_weights, fidelity
+  fid = weight_head.fidelity
+  assert fid["r2_state"] > 0.3 and fid["rel_error"] < fid["state_variation"], fid
+  obs = short_data.obs[-64:]  # recomputed outside the distiller
+  exact = exact_state_weights(fitted_gnn, obs)
+  mix = jnp.asarray([1.0, -0.5])
+  head_w = np.stack([np.asarray(jax.jit(weight_head.weights_fn)(weight_head.params, jnp.asarray(o))) for o in obs])
+  assert fidelity(head_w, exact, exact.mean(0))["rel_error"] < 0.2
+  np.testing.assert_allclose(np.asarray(jax.jit(weight_head.batch_weight_vector_fn)(weight_head.params, jnp.asarray(obs), mix)),
+                             head_w @ np.asarray(mix), rtol=1e-5, atol=1e-6)
+  with pytest.raises(ValueError, match="mean action"):
+    weight_head.weights_fn(weight_head.params, jnp.asarray(obs[0]), jnp.zeros(len(fitted_gnn.graph.action_names)))
+
+
+def test_weight_head_exact_targets_match_ncm_jacobian(fitted_gnn, short_data):
+  from c2net_jax.weight_head import exact_state_weights
+  obs = short_data.obs[:5]
+  ref = np.stack([fitted_gnn.weights(o) for o in obs])
+  np.testing.assert_allclose(exact_state_weights(fitted_gnn, obs, chunk=2), ref, rtol=1e-5, atol=1e-6)
+
+
+def test_weight_head_save_load_and_rollout(chain, weight_head, tmp_path):
+  """A saved head loads to the same function, and drives mode state through `rollout_for` like the
+  per-env path does."""
+  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for, run_arms
+  from c2net_jax.weight_head import WeightHead
+  loaded = WeightHead.load(weight_head.save(tmp_path / "head"))
+  obs = jnp.linspace(-1, 1, chain.spec.obs_size)
+  np.testing.assert_array_equal(np.asarray(loaded.weights_fn(loaded.params, obs)),
+                                np.asarray(weight_head.weights_fn(weight_head.params, obs)))
+  assert loaded.fidelity == weight_head.fidelity and loaded.config == weight_head.config
+  spec = chain.spec
+  policy = lambda params, obs, key: jnp.clip(0.5 * jnp.tanh(obs[: spec.action_size]) + 0.2, -1, 1)  # noqa: E731
+  cfg = EvalConfig(num_envs=6, num_steps=30, mode="state")
+  res = [run_arms(r, None, np.zeros((spec.action_size, spec.num_rewards)), loaded.params, [0.0, 1.0], [1.0, 0.5],
+                  jax.random.PRNGKey(2))[0]
+         for r in (rollout_for(chain, policy, spec, cfg, loaded),
+                   make_paired_rollout(chain, policy, spec, cfg, weight_vector_fn=loaded.weight_vector_fn))]
+  assert np.abs(res[0]["mean_gain"][1] - 1).max() > 1e-3
+  for k in ("returns", "mean_gain", "mean_abs_action"):
+    np.testing.assert_allclose(res[0][k], res[1][k], rtol=1e-5, atol=1e-5)
+  with pytest.raises(FileNotFoundError, match="no weight head"):
+    WeightHead.load(tmp_path / "missing")
+
+
+def test_head_config_is_checked():
+  from c2net_jax.weight_head import HeadConfig
+  for bad in (dict(hidden=()), dict(steps=0), dict(val_fraction=1.0), dict(lr=0.0)):
+    with pytest.raises(ValueError):
+      HeadConfig(**bad)
+  assert HeadConfig.from_dict(HeadConfig(hidden=(8, 4)).to_dict()) == HeadConfig(hidden=(8, 4))
