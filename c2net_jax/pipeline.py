@@ -1,4 +1,4 @@
-"""`c2net pipeline`: train -> collect -> discover -> fit -> sweep (held-out selection) -> report.
+"""`c2net pipeline`: train -> collect -> discover -> fit [-> head] -> sweep (held-out selection) -> report.
 
 Each stage's output lives in `OUT/stages/<stage>-<key>/`, where the key hashes the stage's resolved
 config and the keys of its inputs. A stage is done once its `done.json` exists (written atomically
@@ -25,7 +25,7 @@ import numpy as np
 
 from c2net_jax import io
 
-STAGES = ("train", "collect", "discover", "fit", "sweep", "report")
+STAGES = ("train", "collect", "discover", "fit", "head", "sweep", "report")  # head: state_weights="head" only
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +36,10 @@ class PipelineConfig:
   default) or "stochastic" (sampled, with noise shared by all arms); see `train.load_policy`.
   `state_refresh`: with `mode="state"`, the NCM weights are recomputed every that many steps
   (`evaluate.EvalConfig`); like `policy_mode`, it reruns only sweep and report.
+  `state_weights`: with `mode="state"`, "exact" (the NCM's W(s) at every step, one reverse pass per
+  state) or "head" (a `weight_head.WeightHead` distilled from the NCM in stage `head`: a small MLP, so
+  mode state costs about what precomputed does; its held-out fidelity is in the summary), trained
+  for `head_steps` Adam steps.
   """
 
   env: str = "hopper"
@@ -62,11 +66,15 @@ class PipelineConfig:
   taus: tuple[float, ...] = (0.1, 0.5, 1.0, 5.0)
   policy_mode: str = "deterministic"
   state_refresh: int = 1
+  state_weights: str = "exact"
+  head_steps: int = 4000
 
   def __post_init__(self):
     from c2net_jax.evaluate import check_options
+    from c2net_jax.weight_head import check_state_weights
     check_options(mode=self.mode, weighting=self.weighting, policy_mode=self.policy_mode,
                   state_refresh=self.state_refresh)  # before anything trains
+    check_state_weights(self.state_weights, self.mode)
 
   @classmethod
   def for_preset(cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides) -> "PipelineConfig":
@@ -146,6 +154,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   from c2net_jax.graph import CausalGraph
   from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
   from c2net_jax.train import TrainConfig, load_policy, resume, train_baseline
+  from c2net_jax.weight_head import HeadConfig, WeightHead, distill_weight_head
 
   out = Path(out)
   out.mkdir(parents=True, exist_ok=True)
@@ -241,6 +250,21 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   run_stage(s_fit, do_fit)
   fitted = FittedNCM.load(s_fit.dir / "ncm")
 
+  # 4b. head (state_weights="head"): the NCM's W(s) distilled into a small MLP for the rollout
+  s_head, head = None, None
+  if config.state_weights == "head":
+    head_cfg = HeadConfig(steps=config.head_steps, seed=config.seed)
+    s_head = _Stage(out, "head", {"head": head_cfg, "fit": s_fit.key, "collect": s_collect.key})
+
+    def do_head(d: Path):
+      h = distill_weight_head(fitted, data(), head_cfg, progress_fn=lambda ev, i: emit("head", ev, i))
+      h.save(d / "head")
+      return {"fidelity": h.fidelity}
+
+    run_stage(s_head, do_head)
+    head = WeightHead.load(s_head.dir / "head")
+  state_source = head if head is not None else fitted  # what mode state takes W(s) from
+
   # 5. sweep: choose (lambda, tau) on validation seeds, report on held-out seeds
   eval_cfg = EvalConfig(num_envs=config.eval_envs, num_steps=config.eval_steps, mode=config.mode,
                         reward=config.reward, weighting=config.weighting, seed=config.seed,
@@ -250,14 +274,17 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   for added, default in (("policy_mode", "deterministic"), ("state_refresh", 1)):
     if eval_payload[added] == default:  # options added later: at their default, earlier runs keep their keys
       del eval_payload[added]
-  s_sweep = _Stage(out, "sweep", {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key})
+  sweep_payload = {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key}
+  if s_head is not None:  # only then: earlier runs keep their keys
+    sweep_payload["head"] = s_head.key
+  s_sweep = _Stage(out, "sweep", sweep_payload)
 
   def do_sweep(d: Path):
     eval_policy_fn = policy_fn if config.policy_mode == "deterministic" else \
         load_policy(run_dir, expect_spec=env.spec, policy_mode=config.policy_mode)[0]
-    rollout = rollout_for(env, eval_policy_fn, env.spec, eval_cfg, fitted)
+    rollout = rollout_for(env, eval_policy_fn, env.spec, eval_cfg, state_source)
     result = sweep_and_select(rollout, env.spec, policy_params, fitted.precomputed_weights,
-                              fitted.params if config.mode == "state" else None, sweep_cfg)
+                              state_source.params if config.mode == "state" else None, sweep_cfg)
     result["num_steps"] = rollout.num_steps
     io.write_json(d / "sweep.json", result)
     return {"chosen": result["chosen"], "heldout_pct_change": result["heldout"]["return"]["pct_change"]}
@@ -276,14 +303,18 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     report.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
     report.plot_bars([{"label": f"{config.env}/{config.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png")
     shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
-    stage_times = {s.name: s.info().get("wall_s") for s in (s_train, s_collect, s_disc, s_fit, s_sweep)}
+    stages = [s for s in (s_train, s_collect, s_disc, s_fit, s_head, s_sweep) if s is not None]
+    stage_times = {s.name: s.info().get("wall_s") for s in stages}
     extra = {"device": jax.devices()[0].device_kind, "baseline final eval return (training eval: Brax default, stochastic policy)": f"{train_info['final_eval_return']:.2f}",
              "graph edges": graph.num_edges,
+             **({"state weights": "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}".format(**head.fidelity)}
+                if head is not None else {}),
              **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None}}
     io.write_text(out / "summary.md", report.summary_markdown(title, sweep, extra))
     summary = {"config": config, "policy_mode": sweep.get("policy_mode", "deterministic"),
                "device": jax.devices()[0].device_kind, "jax": jax.__version__,
-               "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in (s_train, s_collect, s_disc, s_fit, s_sweep)},
+               "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in stages},
+               "state_weights": {"source": config.state_weights, **({"fidelity": head.fidelity} if head is not None else {})},
                "baseline_final_eval_return": train_info["final_eval_return"], "graph_edges": graph.num_edges,
                "precomputed_weights": {"actions": list(spec.action_names), "rewards": list(spec.reward_names),
                                        "W": np.asarray(fitted.precomputed_weights).tolist()},

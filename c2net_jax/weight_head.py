@@ -173,6 +173,14 @@ class WeightHead:
                fidelity=d.get("fidelity", {}), meta=d.get("meta", {}))
 
 
+def check_state_weights(state_weights: str, mode: str) -> None:
+  """`state_weights` names where mode state takes W(s) from: "exact" (the NCM) or "head" (distilled)."""
+  if state_weights not in STATE_WEIGHTS:
+    raise ValueError(f"unknown state_weights {state_weights!r}; choose one of: {', '.join(STATE_WEIGHTS)}")
+  if state_weights == "head" and mode != "state":
+    raise ValueError(f"state_weights='head' applies to mode 'state' only (mode is {mode!r})")
+
+
 def _no_action(action) -> None:
   if action is not None:
     raise ValueError("a WeightHead gives W(s) at the behaviour policy's mean action only; use the NCM for W(s, a)")

@@ -6,7 +6,7 @@ import envs
 from c2net_jax.cli import app
 from c2net_jax.cli.common import run_app
 
-COMMANDS = ("envs", "train", "collect", "discover", "fit", "evaluate", "sweep", "pipeline", "render")
+COMMANDS = ("envs", "train", "collect", "discover", "fit", "distil", "evaluate", "sweep", "pipeline", "render")
 
 
 def test_help_lists_every_stage(capsys):
@@ -32,6 +32,11 @@ def test_envs_lists_the_registry(capsys):
      "unknown policy mode 'greedy'; policy modes: deterministic, stochastic"),
     (["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"], "unknown policy mode"),
     (["sweep", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"], "unknown policy mode"),
+    (["pipeline", "--env", "causal_chain", "--state-weights", "head"], "state_weights='head' applies to mode 'state' only"),
+    (["pipeline", "--env", "causal_chain", "--mode", "state", "--state-weights", "mlp"], "unknown state_weights 'mlp'"),
+    (["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--head", "h"], "--head applies to mode state only"),
+    (["distil", "--ncm", "no/such/ncm", "--data", "d.npz", "--hidden", "a,b"], "--hidden expects comma-separated integers"),
+    (["distil", "--ncm", "no/such/ncm", "--data", "d.npz"], "no fitted NCM in no/such/ncm"),
 ])
 def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):
   assert run_app(app, argv) == 2

@@ -49,6 +49,22 @@ def test_rerun_skips_everything(finished, monkeypatch):
   assert {e for _, e in events} == {"skipped"}
 
 
+def test_state_mode_with_distilled_head(finished):
+  """state_weights="head" adds stage `head` after fit (train..fit are reused) and the sweep runs mode
+  state on the head; the summary carries its held-out fidelity."""
+  out, _, _ = finished
+  events = []
+  config = PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "mode": "state", "state_weights": "head",
+                                                                         "head_steps": 300})
+  summary = run_pipeline(config, out, progress_fn=lambda stage, event, info: events.append((stage, event)))
+  assert [s for s, e in events if e == "skipped"] == ["train", "collect", "discover", "fit"]
+  assert [s for s, e in events if e == "done"] == ["head", "sweep", "report"]
+  fid = summary["state_weights"]["fidelity"]
+  assert summary["state_weights"]["source"] == "head" and fid["rel_error"] < 1.0 and -1.0 < fid["r2_state"] <= 1.0
+  assert "head" in summary["stage_keys"] and "distilled head" in (out / "summary.md").read_text()
+  assert len(summary["grid"]) == 5
+
+
 def test_changed_option_reruns_only_downstream(finished):
   out, _, _ = finished
   events = []

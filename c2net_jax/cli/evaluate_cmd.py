@@ -9,20 +9,31 @@ import typer
 
 STATE_REFRESH_HELP = ("Mode state: recompute the NCM weights every N steps and hold them in between "
                       "(1: every step, the paper's; N divides the NCM's per-step cost by N).")
+HEAD_HELP = ("Mode state: take W(s) from this distilled weight head (`c2net distil`) instead of the NCM's exact "
+             "reverse pass; the NCM still gives the precomputed weights.")
 POLICY_MODE_HELP = ("deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
                     "the policy distribution, as Brax's training evaluation does; all arms share the noise).")
 
 
-def _load(policy: str, ncm: str, step: str | None, policy_mode: str):
+def _load(policy: str, ncm: str, step: str | None, policy_mode: str, head: Path | None = None, mode: str = "state"):
+  """(env, policy_fn, policy params, NCM, the source of mode state's W(s): the head or the NCM)."""
   import envs
   from c2net_jax.ncm import FittedNCM
   from c2net_jax.train import load_policy
+  from c2net_jax.weight_head import WeightHead
+  if head is not None and mode != "state":
+    raise ValueError(f"--head applies to mode state only (mode is {mode!r})")
   policy_fn, params, spec = load_policy(policy, step, policy_mode=policy_mode)
   env = envs.make(spec.name)
   fitted = FittedNCM.load(ncm)
   if tuple(fitted.graph.action_names) != tuple(spec.action_names):
     raise ValueError(f"NCM {ncm} was fitted on other actions than the policy's env {spec.name}")
-  return env, policy_fn, params, fitted
+  source = fitted
+  if head is not None:
+    source = WeightHead.load(head)
+    if (source.n_action, source.n_reward, len(source.s_mean)) != (spec.action_size, spec.num_rewards, spec.obs_size):
+      raise ValueError(f"weight head {head} does not fit {spec.name}'s states, actions and rewards")
+  return env, policy_fn, params, fitted, source
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -47,6 +58,7 @@ def register(app: typer.Typer) -> None:
       weighting: str = typer.Option("effect", "--weighting", help="effect or aligned."),
       policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
       state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
+      head: Path = typer.Option(None, "--head", help=HEAD_HELP),
       seed: int = typer.Option(0, "--seed"),
       out: Path = typer.Option(Path("evaluation"), "--out"),
   ) -> None:
@@ -60,13 +72,13 @@ def register(app: typer.Typer) -> None:
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=weighting)  # validates
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting, seed=seed,
                      policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
-    env, policy_fn, params, fitted = _load(policy, ncm, step, policy_mode)
-    rollout = rollout_for(env, policy_fn, env.spec, cfg, fitted)
-    res, timing = run_arms(rollout, params, fitted.precomputed_weights, fitted.params if mode == "state" else None,
+    env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, source)
+    res, timing = run_arms(rollout, params, fitted.precomputed_weights, source.params if mode == "state" else None,
                            [0.0, lam], [1.0, tau], jax.random.PRNGKey(seed))
     summary = summarize(res, env.spec, 0, 1, rollout.windows)
     summary.update(timing=timing, device=jax.devices()[0].device_kind, config=cfg, lam=lam, tau=tau,
-                   policy=policy, policy_mode=policy_mode, ncm=ncm)
+                   policy=policy, policy_mode=policy_mode, ncm=ncm, head=head)
     io.write_json(out / "evaluation.json", summary)
     h = summary["return"]
     print(f"{env.spec.name} ({policy_mode} policy): return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
@@ -88,6 +100,7 @@ def register(app: typer.Typer) -> None:
       weighting: str = typer.Option("effect", "--weighting"),
       policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
       state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
+      head: Path = typer.Option(None, "--head", help=HEAD_HELP),
       out: Path = typer.Option(Path("sweep"), "--out"),
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
@@ -98,12 +111,12 @@ def register(app: typer.Typer) -> None:
     sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting,
                      policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
-    env, policy_fn, params, fitted = _load(policy, ncm, step, policy_mode)
-    rollout = rollout_for(env, policy_fn, env.spec, cfg, fitted)
+    env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, source)
     result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
-                              fitted.params if mode == "state" else None, sweep_cfg)
+                              source.params if mode == "state" else None, sweep_cfg)
     result["num_steps"] = rollout.num_steps
-    io.write_json(out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg})
+    io.write_json(out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head})
     report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
     report.plot_reward_curves(result, out / "reward_curves.png")
     report.plot_fall_hist(result, out / "fall_times.png", rollout.num_steps)

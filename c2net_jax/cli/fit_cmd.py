@@ -67,3 +67,32 @@ def register(app: typer.Typer) -> None:
     print(md)
     if line:
       print(line)
+
+  @app.command("distil")
+  def distil_command(
+      ncm: Path = typer.Option(..., "--ncm", help="A fitted NCM directory (`c2net fit`'s <out>/<model>)."),
+      data: Path = typer.Option(..., "--data", help="Transitions .npz whose states are the regression inputs."),
+      out: Path = typer.Option(Path("runs/head"), "--out", help="Output directory."),
+      hidden: str = typer.Option("256,256", "--hidden", help="Comma-separated layer widths of the MLP."),
+      steps: int = typer.Option(4000, "--steps", help="Adam steps."),
+      states: int = typer.Option(16384, "--states", help="Dataset states whose exact W(s) are the targets."),
+      seed: int = typer.Option(0, "--seed"),
+  ) -> None:
+    """Distil the NCM's state-dependent weights W(s) into a small MLP for mode state (`--head` of
+    `c2net evaluate`/`sweep`); prints its held-out fidelity."""
+    from c2net_jax.cli.common import setup_jax
+    setup_jax()
+    from c2net_jax.data import Transitions
+    from c2net_jax.ncm import FittedNCM
+    from c2net_jax.weight_head import HeadConfig, distill_weight_head
+    try:
+      widths = tuple(int(w) for w in hidden.split(","))
+    except ValueError:
+      raise ValueError(f"--hidden expects comma-separated integers, got {hidden!r}") from None
+    config = HeadConfig(hidden=widths, steps=steps, states=states, seed=seed)  # validates before loading
+    head = distill_weight_head(FittedNCM.load(ncm), Transitions.load(data), config)
+    head.save(out)
+    f = head.fidelity
+    print(f"[distil] held-out r2_state {f['r2_state']:.3f} (share of W's state-dependence captured; the "
+          f"precomputed W scores 0), rel. error {f['rel_error']:.3f} (W's state variation {f['state_variation']:.3f}); "
+          f"head written to {out}")

@@ -24,6 +24,9 @@ def register(app: typer.Typer) -> None:
                                       "all arms share the noise). Changing it reruns only sweep and report."),
       state_refresh: int = typer.Option(1, "--state-refresh",
                                         help="Mode state: recompute the NCM weights every N steps (1: every step)."),
+      state_weights: str = typer.Option("exact", "--state-weights",
+                                        help="Mode state: exact (the NCM's W(s), a reverse pass per state and step) or "
+                                        "head (a small MLP distilled from the NCM in stage `head`; about precomputed's cost)."),
       test: str = typer.Option("fisherz", "--test", help="Conditional-independence test: fisherz or rff."),
       eval_envs: int = typer.Option(None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."),
       eval_steps: int = typer.Option(None, "--eval-steps", help="Steps per evaluation episode (default: the preset's)."),
@@ -39,7 +42,7 @@ def register(app: typer.Typer) -> None:
       raise ValueError("--eval-envs and --eval-steps must be >= 1")
     config = PipelineConfig.for_preset(env, algo, preset, seed=seed, mode=mode, reward=reward,
                                        weighting=weighting, discover_test=test, policy_mode=policy_mode,
-                                       state_refresh=state_refresh, **sizes)
+                                       state_refresh=state_refresh, state_weights=state_weights, **sizes)
     from c2net_jax.correct import reward_mix
     reward_mix(envs.spec(env), reward)  # an unknown component fails before training
     out = out or Path("runs") / f"pipeline-{env}-{algo}-{preset}"
