@@ -10,7 +10,7 @@ independent: the HLO before optimisation) and bytes accessed (after fusion, as t
 compiler counts them), its best wall time, and checks that both paths give the same weights.
 The params are a random init (cost does not depend on their values).
 
-  python benchmarks/state_weight_cost.py [--hidden 128 32] [--seeds 1 4] [--states 4096] [--out FILE]
+  python benchmarks/state_weight_cost.py [--hidden 128 32] [--seeds 1 4] [--states 4096] [--paths ...] [--head 256] [--out FILE]
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from c2net_jax.cli.common import setup_jax  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from _timing import best_of, device_name, fresh_ncm, load_edge_list_graph, print_table, write_results, xla_cost  # noqa: E402
+from _timing import best_of, device_name, fresh_head, fresh_ncm, load_edge_list_graph, print_table, write_results, xla_cost  # noqa: E402
 from c2net_jax.ncm import NCMConfig, make_batch_weight_vector_fn, make_weight_vector_fn  # noqa: E402
 
 
@@ -44,6 +44,9 @@ def main() -> None:
   ap.add_argument("--repeats", type=int, default=5)
   ap.add_argument("--aggregation", choices=("auto", "segment", "dense"), default="auto",
                   help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU)")
+  ap.add_argument("--paths", nargs="+", choices=("joint", "split", "batched"), default=["joint", "split", "batched"])
+  ap.add_argument("--head", nargs="*", type=int, default=[],
+                  help="also time a distilled weight head (two layers of this width) on the same states: path 'head'")
   ap.add_argument("--no-time", action="store_true", help="cost analysis only (no compile, no run)")
   ap.add_argument("--out", type=Path, default=None)
   args = ap.parse_args()
@@ -58,13 +61,19 @@ def main() -> None:
   meta = dict(graph=args.graph.name, aggregation=args.aggregation, n_state=ns, n_action=graph.n_action, edges=int(graph.adjacency.sum()),
               states=args.states, note="one call = W(s) @ m for every state and member (one VJP each), vmapped over states")
   rows = []
-  for hidden in args.hidden:
-    for seeds in args.seeds:
-      fresh = fresh_ncm(graph, NCMConfig(hidden=hidden), seeds)
-      model, params, nz = fresh.model.clone(aggregation=args.aggregation), fresh.params, fresh.normalizer
+  jobs = [(hidden, seeds, args.paths) for hidden in args.hidden for seeds in args.seeds] + [(w, 1, ["head"]) for w in args.head]
+  for hidden, seeds, paths in jobs:
+      if paths == ["head"]:
+        head = fresh_head(ns, graph.n_action, n_out, hidden)
+        params = head.params
+      else:
+        fresh = fresh_ncm(graph, NCMConfig(hidden=hidden), seeds)
+        model, params, nz = fresh.model.clone(aggregation=args.aggregation), fresh.params, fresh.normalizer
       results = {}
-      for path in ("joint", "split", "batched"):
-        if path == "batched":  # split, applied to all states at once (make_batch_weight_vector_fn)
+      for path in paths:
+        if path == "head":  # W(s) @ m from a distilled MLP (c2net_jax.weight_head)
+          fn = jax.jit(head.batch_weight_vector_fn)
+        elif path == "batched":  # split, applied to all states at once (make_batch_weight_vector_fn)
           fn = jax.jit(make_batch_weight_vector_fn(model, nz, ns))
         else:
           fn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, ns, split=path == "split"), in_axes=(None, 0, None)))
@@ -86,8 +95,11 @@ def main() -> None:
           results[path] = np.asarray(value)
         rows.append(row)
         print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
-      joint = rows[-3]
-      for row in rows[-2:]:
+      if "joint" not in paths:
+        write_results(out, rows, **meta)
+        continue
+      joint = rows[-len(paths)]
+      for row in rows[-len(paths) + 1:]:
         row["flop_ratio_vs_joint"] = row["gflop"] / joint["gflop"]
         if results:
           row["speedup_vs_joint"] = joint["call_ms"] / row["call_ms"]

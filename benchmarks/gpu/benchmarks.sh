@@ -26,20 +26,23 @@ step 150 azureloong python3 benchmarks/env_throughput_azureloong.py --batch 1024
   --parallel-compile 3 --out "$R/env_throughput_azureloong_gpu.json"
 step 110 ncm_speed python3 benchmarks/ncm_speed.py --out "$R"
 # W(s) @ m over the humanoid smoke graph, joint vs split GNN call (no MJX: ~1 min).
-step 120 state_weight_cost python3 benchmarks/state_weight_cost.py --hidden 128 32 --seeds 1 4 --states 4096 \
+# Session 7: hidden 128, one seed (three paths) took the whole 120 s; hidden 32 and 4 seeds remain.
+step 150 state_weight_cost python3 benchmarks/state_weight_cost.py --hidden 32 128 --seeds 1 4 --paths split batched --head 256 --states 4096 \
   --out "$R/state_weight_cost_gpu.json"
-# 4096 and 1024 envs took 361 s on an H100 (session 5: ~75 s of compiling per env count, 12 at a time);
-# 4096 alone with two NCM sizes 316 s (session 6). state[vmap]: the per-env weight VJP (the old path).
-# --graph: NCMs initialised over the humanoid smoke pipeline's graph (4,344 edges), no collect/discover/fit.
-step 450 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --graph benchmarks/data/humanoid_smoke_graph.json \
-  --envs 4096 64 1024 --steps 200 --state-refresh 1 10 --state-vmap --ncm-hidden 128 32 --parallel-compile 12 \
+# MJX humanoid compiles take 65-180 s each on the H100 host's CPU when 4-6 compile at once (session 7:
+# six programs at 4096 envs 183 s, at 1024 envs 163 s; 4 programs ~100 s). --graph: NCMs initialised
+# over the humanoid smoke pipeline's graph (4,344 edges), no collect/discover/fit. --state-head: mode
+# state on a distilled weight head (two layers of 256). Measured in session 7 (all three env counts).
+step 560 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --graph benchmarks/data/humanoid_smoke_graph.json \
+  --envs 4096 1024 --steps 200 --state-refresh 1 10 --ncm-hidden 32 --state-head 256 --parallel-compile 5 \
   --out "$R/rollout_modes_humanoid_gpu.json"
 step 100 ncm_segment python3 benchmarks/ncm_speed.py --aggregation segment --out "$R/segment"
 step 170 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
 step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
 # --peer: Brax's own envs (backend mjx) timed in the same run; the anchors ask for >= 0.85x of them.
-step 240 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid --peer \
-  --batch 1024 4096 8192 --steps 200 --parallel-compile 16 --out "$R/env_throughput_gpu.json"
+# Session 7: 16 compiles at once took 120-150 s each and the 240 s limit cut the step after 4 rows.
+step 450 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid --peer \
+  --batch 4096 1024 --steps 200 --parallel-compile 6 --out "$R/env_throughput_gpu.json"
 step 240 train_throughput python3 benchmarks/train_throughput.py --envs hopper walker2d humanoid --algos ppo sac \
   --preset paper --epoch-steps 1000000 --sac-epoch-steps 30000 --epochs 2 --out "$R/train_throughput_paper_gpu.json"
 (cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 ./segment 2>/dev/null) log.txt)
