@@ -64,7 +64,8 @@ def local_effects(env, num_states: int, steps: int, seed: int) -> tuple[np.ndarr
 
   t0 = time.perf_counter()
   states, actions = jax.jit(rollout)(jax.random.PRNGKey(seed))
-  flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (states, actions))
+  # [steps, envs, ...] -> [steps * envs, ...]; explicit sizes, since MJX's state has empty leaves
+  flat = jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), (states, actions))
   healthy = np.asarray(flat[0].done) < 0.5
   J, nxt, done = jax.jit(jax.vmap(jac_and_next))(*flat)
   J, nxt, obs = np.asarray(J), np.asarray(nxt), np.asarray(flat[0].obs)
