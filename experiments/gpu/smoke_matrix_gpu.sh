@@ -2,12 +2,13 @@
 # The CPU smoke policies and NCMs re-evaluated on the GPU at 4096 envs per arm (issue 7).
 #   [ENVS="hopper walker2d"] [ALGOS=ppo] [SET=ncm_hidden=32] experiments/gpu/smoke_matrix_gpu.sh [LIMIT_S]
 # (ENVS, ALGOS: which runs; SET: one --set override of experiments/smoke_matrix.py, as the CPU run had it;
-#  RUNS: the folder under runs/ that the packed runs unpack to, e.g. RUNS=smoke-mjx for runs/smoke-mjx/*)
+#  RUNS: the folder under runs/ that the packed runs unpack to, e.g. RUNS=smoke-mjx for runs/smoke-mjx/*;
+#  LABEL: the results folder under experiments/results/smoke/, e.g. LABEL=gpu-4096-mjx)
 # Expects gpu_carry/smoke-runs.tgz: the runs under runs/smoke/ packed on the CPU host with
 #   python experiments/gpu/pack_runs.py runs/smoke/* --out gpu_carry/smoke-runs.tgz
 # (no transitions, no training resume state, only each run's latest checkpoint: a few MB).
 # Only the sweep and report stages rerun (their keys include the eval size). Results are packed
-# into $OUT/gpu-4096.tgz (experiments/results/smoke/gpu-4096/ once unpacked at the project root).
+# into $OUT/gpu-4096.tgz (experiments/results/smoke/$LABEL/ once unpacked at the project root).
 set -u
 cd "$(dirname "$0")/../.."
 LIMIT=${1:-540}
@@ -16,8 +17,8 @@ export PYTHONUNBUFFERED=1 JAX_DEFAULT_MATMUL_PRECISION=highest MPLBACKEND=Agg
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$R/smoke_matrix_gpu.log"
 tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1
 t0=$SECONDS
-timeout "$LIMIT" python3 experiments/smoke_matrix.py --runs "runs/${RUNS:-smoke}" --envs ${ENVS:-hopper walker2d humanoid} --algos ${ALGOS:-ppo sac} --eval-envs 4096 --label gpu-4096 ${SET:+--set $SET} 2>&1 \
+timeout "$LIMIT" python3 experiments/smoke_matrix.py --runs "runs/${RUNS:-smoke}" --envs ${ENVS:-hopper walker2d humanoid} --algos ${ALGOS:-ppo sac} --eval-envs 4096 --label "${LABEL:-gpu-4096}" ${SET:+--set $SET} 2>&1 \
   | grep -v "Failed to import" | tee -a "$R/smoke_matrix_gpu.log"
 echo "matrix rc ${PIPESTATUS[0]} after $((SECONDS - t0)) s" | tee -a "$R/smoke_matrix_gpu.log"
-tar czf "$R/gpu-4096.tgz" experiments/results/smoke/gpu-4096
+tar czf "$R/gpu-4096.tgz" "experiments/results/smoke/${LABEL:-gpu-4096}"
 ls -la "$R"
