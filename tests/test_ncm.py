@@ -367,3 +367,18 @@ def test_head_config_is_checked():
     with pytest.raises(ValueError):
       HeadConfig(**bad)
   assert HeadConfig.from_dict(HeadConfig(hidden=(8, 4)).to_dict()) == HeadConfig(hidden=(8, 4))
+
+
+def test_distil_command_writes_a_head(fitted_gnn, short_data, tmp_path, capsys):
+  """`c2net distil` on a saved NCM and dataset writes a loadable head and prints its fidelity."""
+  from c2net_jax.cli import app
+  from c2net_jax.cli.common import run_app
+  from c2net_jax.weight_head import WeightHead
+  fitted_gnn.save(tmp_path / "ncm")
+  short_data.save(tmp_path / "data.npz")
+  argv = ["distil", "--ncm", str(tmp_path / "ncm"), "--data", str(tmp_path / "data.npz"), "--out", str(tmp_path / "head"),
+          "--hidden", "32,32", "--steps", "300", "--states", "1024"]
+  assert run_app(app, argv) == 0
+  head = WeightHead.load(tmp_path / "head")
+  assert head.config.hidden == (32, 32) and head.config.steps == 300 and head.meta["n_train_states"] + head.meta["n_val_states"] == 1024
+  assert f"held-out r2_state {head.fidelity['r2_state']:.3f}" in capsys.readouterr().out
