@@ -276,7 +276,8 @@ def distill_weight_head(fitted: FittedNCM, data: Transitions, config: HeadConfig
   fid.update({f"train_{k}": v for k, v in fid_train.items()})
   meta = {"n_train_states": len(s_train), "n_val_states": len(s_val), "targets_s": targets_s, "fit_s": fit_s,
           "final_loss": float(np.mean(np.asarray(losses)[-100:])), "env": data.spec.name,
-          "ncm_members": fitted.seeds}
+          "ncm_members": fitted.seeds, "action_names": list(fitted.graph.action_names),
+          "reward_names": list(fitted.graph.reward_names)}
   if progress_fn:
     progress_fn("fitted", {**fid, "fit_s": fit_s})
   return dataclasses.replace(head, fidelity=fid, meta=meta)

@@ -231,20 +231,26 @@ def test_batch_weight_vector_equals_per_state(fitted_gnn):
                                np.asarray(per_state(fitted_gnn.params, obs, mix, acts)), rtol=1e-5, atol=1e-6)
 
 
-def test_state_mode_rollout_batched_equals_per_env(chain, fitted_gnn):
-  """Mode state's batched weight call (all envs at once, `rollout_for`'s choice) gives the rollout of the
-  per-env VJP inside the vmapped step."""
+def _assert_batched_state_rollout_equals_per_env(chain, source) -> None:
+  """Mode state through `rollout_for` (one batched weight call for all envs) against the per-env
+  weight call inside the vmapped step, for `source` (a FittedNCM or a WeightHead); the correction acts."""
   from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for, run_arms
   spec = chain.spec
   policy = lambda params, obs, key: jnp.clip(0.5 * jnp.tanh(obs[: spec.action_size]) + 0.2, -1, 1)  # noqa: E731
   cfg = EvalConfig(num_envs=6, num_steps=30, mode="state")
-  res = [run_arms(r, None, np.zeros((spec.action_size, spec.num_rewards)), fitted_gnn.params, [0.0, 1.0], [1.0, 0.5],
+  res = [run_arms(r, None, np.zeros((spec.action_size, spec.num_rewards)), source.params, [0.0, 1.0], [1.0, 0.5],
                   jax.random.PRNGKey(2))[0]
-         for r in (rollout_for(chain, policy, spec, cfg, fitted_gnn),
-                   make_paired_rollout(chain, policy, spec, cfg, weight_vector_fn=fitted_gnn.weight_vector_fn))]
-  assert np.abs(res[0]["mean_gain"][1] - 1).max() > 1e-3  # the correction acts
+         for r in (rollout_for(chain, policy, spec, cfg, source),
+                   make_paired_rollout(chain, policy, spec, cfg, weight_vector_fn=source.weight_vector_fn))]
+  assert np.abs(res[0]["mean_gain"][1] - 1).max() > 1e-3
   for k in ("returns", "mean_gain", "mean_abs_action"):
     np.testing.assert_allclose(res[0][k], res[1][k], rtol=1e-5, atol=1e-5)
+
+
+def test_state_mode_rollout_batched_equals_per_env(chain, fitted_gnn):
+  """Mode state's batched weight call (all envs at once, `rollout_for`'s choice) gives the rollout of the
+  per-env VJP inside the vmapped step."""
+  _assert_batched_state_rollout_equals_per_env(chain, fitted_gnn)
 
 
 def test_ensemble_weights_are_member_mean(fitted_gnn):
@@ -340,23 +346,13 @@ def test_weight_head_exact_targets_match_ncm_jacobian(fitted_gnn, short_data):
 def test_weight_head_save_load_and_rollout(chain, weight_head, tmp_path):
   """A saved head loads to the same function, and drives mode state through `rollout_for` like the
   per-env path does."""
-  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for, run_arms
   from c2net_jax.weight_head import WeightHead
   loaded = WeightHead.load(weight_head.save(tmp_path / "head"))
   obs = jnp.linspace(-1, 1, chain.spec.obs_size)
   np.testing.assert_array_equal(np.asarray(loaded.weights_fn(loaded.params, obs)),
                                 np.asarray(weight_head.weights_fn(weight_head.params, obs)))
   assert loaded.fidelity == weight_head.fidelity and loaded.config == weight_head.config
-  spec = chain.spec
-  policy = lambda params, obs, key: jnp.clip(0.5 * jnp.tanh(obs[: spec.action_size]) + 0.2, -1, 1)  # noqa: E731
-  cfg = EvalConfig(num_envs=6, num_steps=30, mode="state")
-  res = [run_arms(r, None, np.zeros((spec.action_size, spec.num_rewards)), loaded.params, [0.0, 1.0], [1.0, 0.5],
-                  jax.random.PRNGKey(2))[0]
-         for r in (rollout_for(chain, policy, spec, cfg, loaded),
-                   make_paired_rollout(chain, policy, spec, cfg, weight_vector_fn=loaded.weight_vector_fn))]
-  assert np.abs(res[0]["mean_gain"][1] - 1).max() > 1e-3
-  for k in ("returns", "mean_gain", "mean_abs_action"):
-    np.testing.assert_allclose(res[0][k], res[1][k], rtol=1e-5, atol=1e-5)
+  _assert_batched_state_rollout_equals_per_env(chain, loaded)
   with pytest.raises(FileNotFoundError, match="no weight head"):
     WeightHead.load(tmp_path / "missing")
 
@@ -381,4 +377,5 @@ def test_distil_command_writes_a_head(fitted_gnn, short_data, tmp_path, capsys):
   assert run_app(app, argv) == 0
   head = WeightHead.load(tmp_path / "head")
   assert head.config.hidden == (32, 32) and head.config.steps == 300 and head.meta["n_train_states"] + head.meta["n_val_states"] == 1024
+  assert head.meta["action_names"] == list(fitted_gnn.graph.action_names)
   assert f"held-out r2_state {head.fidelity['r2_state']:.3f}" in capsys.readouterr().out

@@ -31,7 +31,9 @@ def _load(policy: str, ncm: str, step: str | None, policy_mode: str, head: Path 
   source = fitted
   if head is not None:
     source = WeightHead.load(head)
-    if (source.n_action, source.n_reward, len(source.s_mean)) != (spec.action_size, spec.num_rewards, spec.obs_size):
+    names = (source.meta.get("action_names", list(spec.action_names)), source.meta.get("reward_names", list(spec.reward_names)))
+    if (source.n_action, source.n_reward, len(source.s_mean)) != (spec.action_size, spec.num_rewards, spec.obs_size) \
+        or names != (list(spec.action_names), list(spec.reward_names)):
       raise ValueError(f"weight head {head} does not fit {spec.name}'s states, actions and rewards")
   return env, policy_fn, params, fitted, source
 
