@@ -30,7 +30,12 @@ def _source(stage: Path) -> str:
   if mode != "state":
     return mode
   refresh = cfg["eval"].get("state_refresh", 1)
-  return ("state[head]" if "head" in cfg else "state[exact]") + (f"/{refresh}" if refresh != 1 else "")
+  suffix = f"/{refresh}" if refresh != 1 else ""
+  if "head" not in cfg:
+    return "state[exact]" + suffix
+  head_cfg = io.read_json(stage.parent / f"head-{cfg['head']}" / "config.json")["head"]
+  steps = "" if head_cfg["steps"] == 4000 else f", {head_cfg['steps']} steps"  # 4000: the default
+  return f"state[head{steps}]" + suffix
 
 
 def main() -> None:
@@ -48,7 +53,8 @@ def main() -> None:
       sweeps[_source(stage)] = io.read_json(stage / "sweep.json")
     for stage in sorted((run / "stages").glob("head-*")):
       if (stage / "done.json").exists():
-        heads[stage.name] = io.read_json(stage / "head" / "head.json")["fidelity"]
+        head = io.read_json(stage / "head" / "head.json")
+        heads[f"{stage.name} ({head['config']['steps']} steps)"] = head["fidelity"]
   if not sweeps:
     raise SystemExit("no finished sweep stages under " + ", ".join(map(str, args.runs)))
   if len(keys) != 1:
@@ -66,14 +72,14 @@ def main() -> None:
       row[f"{src} heldout"] = grid[i]["heldout_mean"]
       row[f"{src} change %"] = 100.0 * (grid[i]["heldout_mean"] - base) / abs(base)
     rows.append(row)
-  agreement = {}
-  if "state[exact]" in sources and "state[head]" in sources:
+  agreement = {}  # every head's sweep against the exact weights' sweep, over the corrected arms
+  for src in (s for s in sources if s.startswith("state[head") and "state[exact]" in sources):
     a = np.asarray([r["state[exact] change %"] for r in rows[1:]])
-    b = np.asarray([r["state[head] change %"] for r in rows[1:]])
-    agreement = {"pearson_change": float(np.corrcoef(a, b)[0, 1]) if len(a) > 1 else float("nan"),
-                 "max_abs_diff_change_pct_points": float(np.max(np.abs(a - b))),
-                 "same_sign": int(np.sum(np.sign(a) == np.sign(b))), "arms": int(len(a)),
-                 "chosen": {s: sweeps[s]["chosen"] for s in ("state[exact]", "state[head]")}}
+    b = np.asarray([r[f"{src} change %"] for r in rows[1:]])
+    agreement[src] = {"pearson_change": float(np.corrcoef(a, b)[0, 1]) if len(a) > 1 else float("nan"),
+                      "max_abs_diff_change_pct_points": float(np.max(np.abs(a - b))),
+                      "same_sign": int(np.sum(np.sign(a) == np.sign(b))), "arms": int(len(a)),
+                      "chosen": {s: sweeps[s]["chosen"] for s in ("state[exact]", src)}}
   throughput = {s: sweeps[s]["timing"]["heldout"]["env_steps_per_s"] for s in sources}
   result = {"runs": [str(r) for r in args.runs], "sources": sources, "arms": rows, "head_fidelity": heads,
             "exact_vs_head": agreement, "heldout_env_steps_per_s": throughput,
@@ -90,9 +96,9 @@ def main() -> None:
   for name, fid in heads.items():
     lines.append(f"Head `{name}`: held-out r2_state {fid['r2_state']:.3f}, rel. error {fid['rel_error']:.3f} "
                  f"(W's state variation {fid['state_variation']:.3f}).")
-  if agreement:
-    lines.append(f"Exact vs head over the {agreement['arms']} corrected arms: Pearson {agreement['pearson_change']:.3f} of the "
-                 f"changes, same sign in {agreement['same_sign']}, largest gap {agreement['max_abs_diff_change_pct_points']:.1f} "
+  for src, agr in agreement.items():
+    lines.append(f"Exact vs {src} over the {agr['arms']} corrected arms: Pearson {agr['pearson_change']:.3f} of the "
+                 f"changes, same sign in {agr['same_sign']}, largest gap {agr['max_abs_diff_change_pct_points']:.1f} "
                  "percentage points.")
   io.write_text(args.out / "compare.md", "\n".join(lines) + "\n")
   print("\n".join(lines))
