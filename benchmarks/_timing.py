@@ -105,8 +105,7 @@ def fresh_head(n_state: int, n_action: int, n_reward: int, width: int):
   config = HeadConfig(hidden=(width, width))
   params = MLP(config.hidden, n_action * n_reward).init(jax.random.PRNGKey(0), jnp.zeros((1, n_state)))["params"]
   zeros, ones = np.zeros((n_action, n_reward), np.float32), np.ones((n_action, n_reward), np.float32)
-  return WeightHead(config, params, n_action, n_reward, np.zeros(n_state, np.float32), np.ones(n_state, np.float32),
-                    zeros, ones)
+  return WeightHead(config, params, np.zeros(n_state, np.float32), np.ones(n_state, np.float32), zeros, ones)
 
 
 def fresh_ncm(graph: Any, config: Any, seeds: int = 1):

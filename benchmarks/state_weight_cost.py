@@ -63,41 +63,39 @@ def main() -> None:
   rows = []
   jobs = [(hidden, seeds, args.paths) for hidden in args.hidden for seeds in args.seeds] + [(w, 1, ["head"]) for w in args.head]
   for hidden, seeds, paths in jobs:
-      if paths == ["head"]:
-        head = fresh_head(ns, graph.n_action, n_out, hidden)
-        params = head.params
+    if paths == ["head"]:
+      head = fresh_head(ns, graph.n_action, n_out, hidden)
+      params = head.params
+    else:
+      fresh = fresh_ncm(graph, NCMConfig(hidden=hidden), seeds)
+      model, params, nz = fresh.model.clone(aggregation=args.aggregation), fresh.params, fresh.normalizer
+    results = {}
+    for path in paths:
+      if path == "head":  # W(s) @ m from a distilled MLP (c2net_jax.weight_head)
+        fn = jax.jit(head.batch_weight_vector_fn)
+      elif path == "batched":  # split, applied to all states at once (make_batch_weight_vector_fn)
+        fn = jax.jit(make_batch_weight_vector_fn(model, nz, ns))
       else:
-        fresh = fresh_ncm(graph, NCMConfig(hidden=hidden), seeds)
-        model, params, nz = fresh.model.clone(aggregation=args.aggregation), fresh.params, fresh.normalizer
-      results = {}
-      for path in paths:
-        if path == "head":  # W(s) @ m from a distilled MLP (c2net_jax.weight_head)
-          fn = jax.jit(head.batch_weight_vector_fn)
-        elif path == "batched":  # split, applied to all states at once (make_batch_weight_vector_fn)
-          fn = jax.jit(make_batch_weight_vector_fn(model, nz, ns))
-        else:
-          fn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, ns, split=path == "split"), in_axes=(None, 0, None)))
-        lowered = fn.lower(params, obs, mix)
-        flops = xla_cost(lowered).get("flops")
-        row = {"hidden": hidden, "seeds": seeds, "path": path, "gflop": float("nan") if flops is None else float(flops) / 1e9}
-        if args.no_time and flops is None:
-          raise SystemExit("this backend gives no cost analysis before compiling; drop --no-time")
-        if not args.no_time:
-          t0 = time.perf_counter()
-          compiled = lowered.compile()
-          row["compile_s"] = time.perf_counter() - t0
-          if flops is None:  # the compiled program's count (after the device compiler's rewrites)
-            row["gflop"] = float(xla_cost(compiled).get("flops", float("nan"))) / 1e9
-          row["gb_accessed"] = float(xla_cost(compiled).get("bytes accessed", float("nan"))) / 1e9  # after fusion, this device's compiler
-          row["call_ms"], value = best_of(compiled, lambda r: (params, obs, mix), args.repeats)
-          row["call_ms"] *= 1e3
-          row["us_per_state"] = 1e3 * row["call_ms"] / args.states
-          results[path] = np.asarray(value)
-        rows.append(row)
-        print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
-      if "joint" not in paths:
-        write_results(out, rows, **meta)
-        continue
+        fn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, ns, split=path == "split"), in_axes=(None, 0, None)))
+      lowered = fn.lower(params, obs, mix)
+      flops = xla_cost(lowered).get("flops")
+      row = {"hidden": hidden, "seeds": seeds, "path": path, "gflop": float("nan") if flops is None else float(flops) / 1e9}
+      if args.no_time and flops is None:
+        raise SystemExit("this backend gives no cost analysis before compiling; drop --no-time")
+      if not args.no_time:
+        t0 = time.perf_counter()
+        compiled = lowered.compile()
+        row["compile_s"] = time.perf_counter() - t0
+        if flops is None:  # the compiled program's count (after the device compiler's rewrites)
+          row["gflop"] = float(xla_cost(compiled).get("flops", float("nan"))) / 1e9
+        row["gb_accessed"] = float(xla_cost(compiled).get("bytes accessed", float("nan"))) / 1e9  # after fusion, this device's compiler
+        row["call_ms"], value = best_of(compiled, lambda r: (params, obs, mix), args.repeats)
+        row["call_ms"] *= 1e3
+        row["us_per_state"] = 1e3 * row["call_ms"] / args.states
+        results[path] = np.asarray(value)
+      rows.append(row)
+      print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
+    if "joint" in paths:  # the other paths against it
       joint = rows[-len(paths)]
       for row in rows[-len(paths) + 1:]:
         row["flop_ratio_vs_joint"] = row["gflop"] / joint["gflop"]
@@ -105,7 +103,7 @@ def main() -> None:
           row["speedup_vs_joint"] = joint["call_ms"] / row["call_ms"]
           scale = float(np.max(np.abs(results["joint"])))
           row["max_rel_diff_vs_joint"] = float(np.max(np.abs(results[row["path"]] - results["joint"]))) / max(scale, 1e-30)
-      write_results(out, rows, **meta)
+    write_results(out, rows, **meta)
   cols = [("hidden", "hidden", "d"), ("seeds", "seeds", "d"), ("path", "path", ""), ("GFLOP per call", "gflop", ".1f")]
   if not args.no_time:
     cols += [("GB accessed", "gb_accessed", ".2f"), ("ms per call", "call_ms", ".2f")]

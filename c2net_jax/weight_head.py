@@ -97,14 +97,20 @@ class WeightHead:
 
   config: HeadConfig
   params: Any
-  n_action: int
-  n_reward: int
   s_mean: np.ndarray
   s_std: np.ndarray
   w_mean: np.ndarray  # [A, R]
   w_std: np.ndarray  # [A, R]
   fidelity: dict[str, float] = dataclasses.field(default_factory=dict)
   meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+  @property
+  def n_action(self) -> int:
+    return int(self.w_mean.shape[0])
+
+  @property
+  def n_reward(self) -> int:
+    return int(self.w_mean.shape[1])
 
   @property
   def model(self) -> MLP:
@@ -153,8 +159,7 @@ class WeightHead:
     io.atomic_write_bytes(directory / "head.msgpack",
                           flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)))
     io.write_json(directory / "head.json", {
-        "config": self.config.to_dict(), "n_action": self.n_action, "n_reward": self.n_reward,
-        "s_mean": self.s_mean.tolist(), "s_std": self.s_std.tolist(),
+        "config": self.config.to_dict(), "s_mean": self.s_mean.tolist(), "s_std": self.s_std.tolist(),
         "w_mean": self.w_mean.tolist(), "w_std": self.w_std.tolist(),
         "fidelity": self.fidelity, "meta": self.meta})
     return directory
@@ -168,8 +173,7 @@ class WeightHead:
     params = flax.serialization.msgpack_restore((directory / "head.msgpack").read_bytes())
     arr = lambda k: np.asarray(d[k], np.float32)  # noqa: E731
     return cls(config=HeadConfig.from_dict(d["config"]), params=jax.tree.map(jnp.asarray, params),
-               n_action=int(d["n_action"]), n_reward=int(d["n_reward"]), s_mean=arr("s_mean"),
-               s_std=arr("s_std"), w_mean=arr("w_mean"), w_std=arr("w_std"),
+               s_mean=arr("s_mean"), s_std=arr("s_std"), w_mean=arr("w_mean"), w_std=arr("w_std"),
                fidelity=d.get("fidelity", {}), meta=d.get("meta", {}))
 
 
@@ -248,9 +252,8 @@ def distill_weight_head(fitted: FittedNCM, data: Transitions, config: HeadConfig
   s_train = train.obs[np.sort(rng.choice(len(train), n_train, replace=False))]
   s_val = val.obs[np.sort(rng.choice(len(val), n_val, replace=False))]
 
-  t0 = time.perf_counter()
-  w_train = exact_state_weights(fitted, s_train, config.chunk)
-  w_val = exact_state_weights(fitted, s_val, config.chunk)
+  t0 = time.perf_counter()  # one pass (one compiled function) over training and validation states
+  w_train, w_val = np.split(exact_state_weights(fitted, np.concatenate([s_train, s_val]), config.chunk), [len(s_train)])
   targets_s = time.perf_counter() - t0
   if progress_fn:
     progress_fn("targets", {"states": len(s_train) + len(s_val), "seconds": targets_s})
@@ -269,7 +272,7 @@ def distill_weight_head(fitted: FittedNCM, data: Transitions, config: HeadConfig
   fit_s = time.perf_counter() - t0
   if not bool(jnp.all(jnp.isfinite(losses))):
     raise FloatingPointError("weight-head regression diverged (non-finite loss); lower HeadConfig.lr")
-  head = WeightHead(config, params, n_action, n_reward, s_mean, s_std, w_mean, w_std)
+  head = WeightHead(config, params, s_mean, s_std, w_mean, w_std)
   batch = jax.jit(head._batch_weights())
   fid = fidelity(np.asarray(batch(params, jnp.asarray(s_val, jnp.float32))), w_val, w_mean)
   fid_train = fidelity(np.asarray(batch(params, jnp.asarray(s_train, jnp.float32))), w_train, w_mean)
