@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Background jobs on the GPU host that outlive the device call that started them.
+#   experiments/gpu/bg.sh start NAME CMD...    run CMD detached (its own process session, so the call's
+#                                              end does not kill it); log runs/bg/NAME.log, exit code
+#                                              in runs/bg/NAME.rc when it ends
+#   experiments/gpu/bg.sh wait SECONDS NAME... wait until every NAME has ended or SECONDS have passed
+#   experiments/gpu/bg.sh stop NAME...         end NAME's process session (SIGTERM, then SIGKILL)
+#   experiments/gpu/bg.sh show NAME...         state and the last lines of each log
+#   experiments/gpu/bg.sh export DIR           copy every job's log and files under runs/bg/*-out/ to DIR
+# A warm device machine keeps runs/ (ignored) and such processes between calls, so one call can start
+# several trainings that share the GPU while later calls wait for them and bring their results back.
+# Set XLA_PYTHON_CLIENT_PREALLOCATE=false for jobs that share a GPU (JAX takes 75 % of it otherwise).
+set -u
+cd "$(dirname "$0")/../.."
+B=runs/bg
+mkdir -p "$B"
+cmd=${1:?start|wait|stop|show|export}; shift
+case "$cmd" in
+  start)
+    name=${1:?name}; shift
+    rm -f "$B/$name.rc"
+    setsid bash -c '"$@"; echo $? > "'"$B/$name.rc"'"' _ "$@" > "$B/$name.log" 2>&1 < /dev/null &
+    echo $! > "$B/$name.pid"
+    echo "started $name (pid $(cat "$B/$name.pid")): $*";;
+  wait)
+    limit=${1:?seconds}; shift; t0=$SECONDS
+    while [ $((SECONDS - t0)) -lt "$limit" ]; do
+      left=0; for n in "$@"; do [ -f "$B/$n.rc" ] || ! kill -0 "$(cat "$B/$n.pid" 2>/dev/null)" 2>/dev/null || left=1; done
+      [ "$left" = 0 ] && break
+      sleep 5
+    done
+    echo "waited $((SECONDS - t0)) s";;
+  stop)
+    for n in "$@"; do
+      [ -f "$B/$n.pid" ] && [ ! -f "$B/$n.rc" ] || continue
+      kill -TERM -- "-$(cat "$B/$n.pid")" 2>/dev/null; sleep 10; kill -KILL -- "-$(cat "$B/$n.pid")" 2>/dev/null
+      echo "stopped $n"
+    done;;
+  show)
+    for n in "$@"; do
+      if [ -f "$B/$n.rc" ]; then echo "== $n: ended, rc $(cat "$B/$n.rc")"
+      elif kill -0 "$(cat "$B/$n.pid" 2>/dev/null)" 2>/dev/null; then echo "== $n: running"
+      else echo "== $n: ended without an exit code (stopped or killed)"; fi
+      grep -v "Failed to import" "$B/$n.log" 2>/dev/null | tail -n 8
+    done;;
+  export)
+    dir=${1:?dir}; mkdir -p "$dir"
+    cp "$B"/*.log "$dir"/ 2>/dev/null
+    for d in "$B"/*-out; do [ -d "$d" ] && cp -r "$d" "$dir"/; done
+    true;;
+  *) echo "bg.sh: unknown command $cmd (start|wait|stop|show|export)" >&2; exit 2;;
+esac
