@@ -16,6 +16,7 @@ compiler of the device counts them. Writes benchmarks/results/ncm_speed_<device>
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -72,11 +73,19 @@ def main() -> None:
   ap.add_argument("--state-conditioned", action="store_true")
   ap.add_argument("--aggregation", choices=("auto", "segment", "dense"), default="auto",
                   help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU).")
+  ap.add_argument("--matmul-precision", choices=("default", "high", "highest"), default=None,
+                  help="jax_default_matmul_precision for the whole run (default: $JAX_DEFAULT_MATMUL_PRECISION, else "
+                       "JAX's default: TF32 tensor cores for float32 on recent NVIDIA GPUs; no effect on CPUs).")
+  ap.add_argument("--train-dtype", choices=("float32", "bfloat16"), default="float32",
+                  help="NCMConfig.train_dtype: the GNN's activations while training (bfloat16: mixed precision).")
   ap.add_argument("--no-cache", action="store_true", help="Disable the persistent compilation cache (honest compile times).")
   ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
   args = ap.parse_args()
   if not args.no_cache:
     setup_jax()
+  if args.matmul_precision:
+    jax.config.update("jax_default_matmul_precision", args.matmul_precision)
+  precision = args.matmul_precision or os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default")
   on_cpu = jax.devices()[0].platform == "cpu"
   args.epochs = args.epochs or (3 if on_cpu else 10)
   args.repeats = args.repeats or (1 if on_cpu else 5)
@@ -85,7 +94,7 @@ def main() -> None:
   adj = env.true_adjacency()
   graph = CausalGraph.for_spec(env.spec, adj, adj.astype(np.float32), np.where(adj, 0.0, 1.0))
   cfg = NCMConfig(model=args.model, hidden=args.hidden, epochs=args.epochs, batch_size=args.batch_size,
-                  state_conditioned=args.state_conditioned)
+                  state_conditioned=args.state_conditioned, train_dtype=args.train_dtype)
   model = build_model(graph, cfg)
   if args.model == "gnn":
     model = model.clone(aggregation=args.aggregation)
@@ -95,10 +104,10 @@ def main() -> None:
   train = jax.jit(jax.vmap(make_train_fn(model, cfg, len(data)), in_axes=(0, 0, 0, None, None, None, None)))
   steps = cfg.epochs * (len(data) // cfg.batch_size)
   results = {"model": args.model, "hidden": args.hidden, "epochs": args.epochs, "repeats": args.repeats, "batch_size": args.batch_size,
-             "optimizer_steps": steps, "n_train": len(data), "state_conditioned": args.state_conditioned,
+             "optimizer_steps": steps, "train_dtype": args.train_dtype, "n_train": len(data), "state_conditioned": args.state_conditioned,
              "aggregation": args.aggregation if args.model == "gnn" else None,
              "device_kind": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-             "jax": jax.__version__, "persistent_cache": not args.no_cache, "training": {}}
+             "jax": jax.__version__, "matmul_precision": precision, "persistent_cache": not args.no_cache, "training": {}}
   params = None
   for s in (int(v) for v in args.seeds.split(",")):
     call = (member_keys(0, s), jnp.full(s, cfg.lambda_sparse), jnp.full(s, cfg.lr), x, y, xv, yv)
@@ -138,7 +147,8 @@ def main() -> None:
                                     "speedup_vs_full_W": w_s / v_s}
   print(f"W(s) @ mix (one VJP) for {obs.shape[0]} states: {1e3 * v_s:.2f} ms per call ({w_s / v_s:.1f}x faster than full W)")
   kind = results["device_kind"].replace(" ", "_").lower()
-  path = io.write_json(args.out / f"ncm_speed_{kind}.json", results)
+  suffix = ("" if precision == "default" else f"_{precision}") + ("" if args.train_dtype == "float32" else f"_{args.train_dtype}")
+  path = io.write_json(args.out / f"ncm_speed_{kind}{suffix}.json", results)
   print(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
 
 

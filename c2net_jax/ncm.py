@@ -42,6 +42,10 @@ different scale weigh equally) + lambda_sparse * the sparsity term above. AdamW 
 parameters) keeps the scale that an edge weight could hand to the next linear layer from escaping the
 L1 penalty for free. Inputs are standardised with the training-set mean/std.
 
+Mixed precision (`NCMConfig.train_dtype="bfloat16"`, gnn only): while training, the GNN's node arrays,
+messages and readout are computed in bfloat16 with float32 parameters, optimizer and loss, which halves
+the bytes that bound a GPU training step; validation, predictions and W are computed in float32.
+
 Training is one jitted function: `lax.scan` over epochs, each a `lax.scan` over shuffled minibatches
 (the remainder of an epoch is dropped); `jax.vmap` over PRNG keys (and lambda_sparse / lr) trains an
 ensemble in one call. `fit_ncm` holds out `val_fraction` of the episodes for the validation curve.
@@ -83,6 +87,7 @@ from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 
 MODELS = ("gnn", "attention", "mlp")
+TRAIN_DTYPES = ("float32", "bfloat16")  # NCMConfig.train_dtype: the GNN's activations while it trains
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +109,7 @@ class NCMConfig:
   val_fraction: float = 0.1
   weight_samples: int | None = 4096
   seed: int = 0
+  train_dtype: str = "float32"
 
   def __post_init__(self):
     if self.model not in MODELS:
@@ -121,6 +127,10 @@ class NCMConfig:
       raise ValueError("NCMConfig.val_fraction must be in [0, 1)")
     if self.weight_samples is not None and self.weight_samples < 1:
       raise ValueError("NCMConfig.weight_samples must be >= 1 or None")
+    if self.train_dtype not in TRAIN_DTYPES:
+      raise ValueError(f"NCMConfig.train_dtype must be one of {TRAIN_DTYPES}, got {self.train_dtype!r}")
+    if self.train_dtype != "float32" and self.model != "gnn":
+      raise ValueError(f"train_dtype {self.train_dtype!r} is implemented for the gnn model only, not {self.model!r}")
 
   def to_dict(self) -> dict[str, Any]:
     return dataclasses.asdict(self)
@@ -223,12 +233,13 @@ class Readout(nn.Module):
 
   hidden: int
   n_out: int
+  dtype: Any = None  # computation dtype (None: the inputs'); the output is float32
 
   @nn.compact
   def __call__(self, z):
-    z = nn.relu(nn.Dense(self.hidden)(z))
-    z = nn.relu(nn.Dense(self.hidden)(z))
-    return nn.Dense(self.n_out)(z)
+    z = nn.relu(nn.Dense(self.hidden, dtype=self.dtype)(z))
+    z = nn.relu(nn.Dense(self.hidden, dtype=self.dtype)(z))
+    return nn.Dense(self.n_out, dtype=self.dtype)(z).astype(jnp.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -366,7 +377,7 @@ def _message_passing(graph: jraph.GraphsTuple, msg: jax.Array, self_term: jax.Ar
   better choice where bandwidth, not arithmetic, bounds the step (a GPU; `GNN.aggregation`).
   """
   agg = _aggregate(graph.edges, graph.senders, graph.receivers, msg, self_term.shape[0], dense)
-  return graph._replace(nodes=nn.relu(self_term + agg * norm))
+  return graph._replace(nodes=nn.relu(self_term + agg * jnp.asarray(norm, agg.dtype)))
 
 
 def _aggregate(omega: jax.Array, senders: np.ndarray, receivers: np.ndarray, msg: jax.Array, n: int,
@@ -377,6 +388,7 @@ def _aggregate(omega: jax.Array, senders: np.ndarray, receivers: np.ndarray, msg
   latent ones, which receive, before the observed ones, which never do.
   """
   n_sum = int(np.max(receivers)) + 1 if len(receivers) else 0
+  omega = omega.astype(msg.dtype)
   if n_sum == 0:
     return jnp.zeros((n,) + msg.shape[1:], msg.dtype)
   if dense:
@@ -402,7 +414,8 @@ class _RankOneDense(nn.Dense):
     kernel = self.param("kernel", self.kernel_init, (p.shape[-1], self.features), self.param_dtype)
     bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype)
     y = jax.lax.dot_general(jnp.concatenate([p, c]), kernel, (((1,), (0,)), ((), ())), precision=self.precision)
-    return scale[..., None] * y[: p.shape[0], None] + (y[p.shape[0]:] + bias)[:, None]
+    out = scale[..., None] * y[: p.shape[0], None] + (y[p.shape[0]:] + bias)[:, None]
+    return out if self.dtype is None else out.astype(self.dtype)
 
 
 _DENSE_FILL = 64  # GNN.aggregation "auto": a round sums densely while n_sum * n_send <= this * its edges
@@ -438,6 +451,9 @@ class GNN(nn.Module):
   # where arithmetic bounds the step. The same function either way (up to float summation order) and
   # the same parameters.
   aggregation: str = "auto"
+  # Computation dtype of the node arrays, messages and readout (None: float32). Parameters stay float32.
+  # bfloat16 halves the bytes that bound a GPU training step (`NCMConfig.train_dtype`, training only).
+  dtype: Any = None
 
   @nn.compact
   def __call__(self, x: jax.Array, x_action: jax.Array | None = None):
@@ -474,12 +490,12 @@ class GNN(nn.Module):
       hs = None  # per group, the previous round's node embeddings [n_g, B, D]
       for layer, (r, sr) in enumerate(zip(rounds, split_rounds)):
         if layer == 0:  # rank one over the batch, per group
-          upd, mes = _RankOneDense(d, name="update_0"), _RankOneDense(d, name="message_0")
+          upd, mes = _RankOneDense(d, dtype=self.dtype, name="update_0"), _RankOneDense(d, dtype=self.dtype, name="message_0")
           factors = [(p[ids[g]], c[ids[g]], vals[g]) for g in (0, 1)]
           self_terms = [upd(*(f[: sr.k_out[g]] for f in factors[g])) for g in (0, 1)]
           msgs = [mes(*(f[sr.senders[g]] for f in factors[g])) for g in (0, 1)]
         else:
-          upd, mes = nn.Dense(d, name=f"update_{layer}"), nn.Dense(d, name=f"message_{layer}")
+          upd, mes = nn.Dense(d, dtype=self.dtype, name=f"update_{layer}"), nn.Dense(d, dtype=self.dtype, name=f"message_{layer}")
           self_terms = [upd(hs[g][: sr.k_out[g]]) for g in (0, 1)]
           msgs = [mes(_rows(hs[g], sr.senders[g])) for g in (0, 1)]
         om = omega[r.edges]
@@ -491,7 +507,7 @@ class GNN(nn.Module):
             if len(e):
               dense = self.aggregation == "dense" or (auto_dense and _dense_pays(rcv_g, len(sr.senders[gs]), len(e)))
               agg = agg + _aggregate(om[e], snd_g, rcv_g, msgs[gs], sr.k_out[g], dense)
-          new.append(nn.relu(self_terms[g] + agg * sr.norm[g]))
+          new.append(nn.relu(self_terms[g] + agg * jnp.asarray(sr.norm[g], self_terms[g].dtype)))
         hs = new
       nodes = jnp.concatenate(hs, axis=0)[readout]  # the read-out nodes, in readout order
     else:
@@ -509,15 +525,15 @@ class GNN(nn.Module):
                                   globals=None, n_node=np.asarray([r.n_out]), n_edge=np.asarray([len(r.edges)]))
         if layer == 0:  # h_v is rank one over the batch
           out, src = order[: r.n_out], order[r.senders]
-          self_term = _RankOneDense(d, name="update_0")(p[out], c[out], vals[out])
-          msg = _RankOneDense(d, name="message_0")(p[src], c[src], vals[src])
+          self_term = _RankOneDense(d, dtype=self.dtype, name="update_0")(p[out], c[out], vals[out])
+          msg = _RankOneDense(d, dtype=self.dtype, name="message_0")(p[src], c[src], vals[src])
         else:
-          self_term = nn.Dense(d, name=f"update_{layer}")(nodes[: r.n_out])
-          msg = nn.Dense(d, name=f"message_{layer}")(_rows(nodes, r.senders))
+          self_term = nn.Dense(d, dtype=self.dtype, name=f"update_{layer}")(nodes[: r.n_out])
+          msg = nn.Dense(d, dtype=self.dtype, name=f"message_{layer}")(_rows(nodes, r.senders))
         dense = self.aggregation == "dense" or (auto_dense and _dense_pays(r.edge_receiver, len(r.senders), len(r.edges)))
         nodes = _message_passing(graph, msg, self_term, r.norm, dense).nodes
     z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)  # the last round's nodes are the readout's, in order
-    pred = Readout(d, t.n_reward)(z)
+    pred = Readout(d, t.n_reward, self.dtype)(z)
     strength = jnp.broadcast_to(jnp.abs(omega[: t.n_base]).T, (b, t.n_base))
     return pred, {"penalty": jnp.sum(jnp.abs(w)), "strength": strength}
 
@@ -637,6 +653,9 @@ def make_step_fn(model: nn.Module, config: NCMConfig) -> tuple[Callable, Callabl
   init(key, x1, lr) -> (params, opt_state); step(params, opt_state, lambda_sparse, lr, xb, yb) ->
   (params, opt_state, loss, mse): one AdamW step on the minibatch (xb, yb).
   """
+
+  if config.train_dtype != "float32":  # mixed precision: float32 parameters, lower-precision activations
+    model = model.clone(dtype=jnp.dtype(config.train_dtype))
 
   def loss_fn(params, lam, xb, yb):
     pred, aux = model.apply({"params": params}, xb)

@@ -239,7 +239,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
 
   # 4. fit
   ncm_cfg = NCMConfig(model=config.ncm_model, hidden=config.ncm_hidden, epochs=config.ncm_epochs, seed=config.seed)
-  s_fit = _Stage(out, "fit", {"ncm": ncm_cfg, "seeds": config.ncm_seeds, "discover": s_disc.key})
+  # train_dtype is left out of the key at its default (it came later), so earlier runs keep their keys.
+  ncm_key = {k: v for k, v in ncm_cfg.to_dict().items() if not (k == "train_dtype" and v == "float32")}
+  s_fit = _Stage(out, "fit", {"ncm": ncm_key, "seeds": config.ncm_seeds, "discover": s_disc.key})
 
   def do_fit(d: Path):
     fitted = fit_ncm(data(), graph, ncm_cfg, seeds=config.ncm_seeds,

@@ -26,6 +26,8 @@ def register(app: typer.Typer) -> None:
       holdout: float = typer.Option(0.2, "--holdout", help="Fraction of episodes held out for the RMSE table."),
       threshold: float = typer.Option(0.1, "--threshold", help="Normalised edge weight above which an edge is significant."),
       seed: int = typer.Option(0, "--seed"),
+      train_dtype: str = typer.Option("float32", "--train-dtype",
+                                      help="gnn activations while training: float32 | bfloat16 (mixed precision, for GPUs)."),
   ) -> None:
     """Fit GNN-NCM (and/or the baselines) on the training split; write each model, its causal weights
     W (JSON), its learning curve, and the held-out linear-RMSE table (JSON + markdown)."""
@@ -46,7 +48,8 @@ def register(app: typer.Typer) -> None:
     causal_graph = CausalGraph.load(graph)
     configs = {m: NCMConfig(model=m, hidden=hidden, layers=layers, horizon=horizon if m == "gnn" else 1,
                             epochs=epochs, batch_size=batch_size, lr=lr, lambda_sparse=lambda_sparse,
-                            state_conditioned=state_conditioned, seed=seed) for m in names}
+                            state_conditioned=state_conditioned, seed=seed,
+                            train_dtype=train_dtype if m == "gnn" else "float32") for m in names}
     train, test = dataset.split(holdout, seed=seed)
 
     def progress(event, info):
