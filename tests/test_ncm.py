@@ -64,6 +64,24 @@ def test_gnn_weights_rank_with_true_influence(chain, fitted_gnn):
   assert np.all(np.sign(w_s[help_, 0]) > 0) and np.all(w_s[harm, 1] < 0)
 
 
+def test_bfloat16_training_keeps_the_weights(chain, short_data, fitted_gnn):
+  """Mixed precision (train_dtype bfloat16) trains the same model: float32 parameters, a falling loss,
+  W ranked with the true influence and close to the float32 fit's; baselines refuse it."""
+  bf = fit_ncm(short_data, _graph(chain.spec, chain.true_adjacency()),
+               dataclasses.replace(SMALL, train_dtype="bfloat16"), seeds=2)
+  assert all(p.dtype == np.float32 for p in jax.tree.leaves(bf.params))
+  curve = bf.curve["train_mse"][0]
+  assert curve[-1] < curve[0]
+  w, w32 = bf.precomputed_weights, fitted_gnn.precomputed_weights
+  truth = chain.true_action_influence()
+  assert scipy.stats.spearmanr(w.sum(axis=1), truth.sum(axis=1)).statistic >= 0.9, w
+  assert np.abs(w - w32).max() <= 0.25 * np.abs(w32).max(), (w, w32)
+  with pytest.raises(ValueError, match="gnn model only"):
+    NCMConfig(model="mlp", train_dtype="bfloat16")
+  with pytest.raises(ValueError, match="train_dtype must be one of"):
+    NCMConfig(train_dtype="float16")
+
+
 def test_loss_decreases(fitted_gnn):
   for key in ("train_mse", "val_mse"):
     curve = fitted_gnn.curve[key][0]

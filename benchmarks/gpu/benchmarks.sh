@@ -24,7 +24,8 @@ step() {  # step SECONDS NAME COMMAND...
 }
 step 150 azureloong python3 benchmarks/env_throughput_azureloong.py --batch 1024 4096 8192 --steps 100 \
   --parallel-compile 3 --out "$R/env_throughput_azureloong_gpu.json"
-step 110 ncm_speed python3 benchmarks/ncm_speed.py --out "$R"
+# 8 vmapped seeds vs one (issue 6's target <= 2x), float32 and mixed precision (bfloat16 activations).
+step 200 ncm_speed bash -c "python3 benchmarks/ncm_speed.py --out '$R' && python3 benchmarks/ncm_speed.py --train-dtype bfloat16 --out '$R'"
 # W(s) @ m over the humanoid smoke graph, joint vs split GNN call (no MJX: ~1 min).
 # Session 7: hidden 128, one seed (three paths) took the whole 120 s; hidden 32 and 4 seeds remain.
 step 150 state_weight_cost python3 benchmarks/state_weight_cost.py --hidden 32 128 --seeds 1 4 --paths split batched --head 256 --states 4096 \

@@ -6,7 +6,8 @@
 #   experiments/gpu/bg.sh wait SECONDS NAME... wait until every NAME has ended or SECONDS have passed
 #   experiments/gpu/bg.sh stop NAME...         end NAME's process session (SIGTERM, then SIGKILL)
 #   experiments/gpu/bg.sh show NAME...         state and the last lines of each log
-#   experiments/gpu/bg.sh export DIR           copy every job's log and files under runs/bg/*-out/ to DIR
+#   experiments/gpu/bg.sh export DIR           DIR/logs.tgz (every job's log, the small files under
+#                                              runs/bg/*-out/) and a copy of each runs/bg/JOB-out/*.tgz
 # A warm device machine keeps runs/ (ignored) and such processes between calls, so one call can start
 # several trainings that share the GPU while later calls wait for them and bring their results back.
 # Set XLA_PYTHON_CLIENT_PREALLOCATE=false for jobs that share a GPU (JAX takes 75 % of it otherwise).
@@ -43,10 +44,11 @@ case "$cmd" in
       else echo "== $n: ended without an exit code (stopped or killed)"; fi
       grep -v "Failed to import" "$B/$n.log" 2>/dev/null | tail -n 8
     done;;
-  export)
+  export)  # a call brings back at most 8 files: every log and small file in one logs.tgz, plus each .tgz
     dir=${1:?dir}; mkdir -p "$dir"
-    cp "$B"/*.log "$dir"/ 2>/dev/null
-    for d in "$B"/*-out; do [ -d "$d" ] && cp -r "$d" "$dir"/; done
-    true;;
+    tar czf "$dir/logs.tgz" $(ls "$B"/*.log 2>/dev/null) $(find "$B" -path "$B/*-out/*" -type f ! -name "*.tgz" 2>/dev/null)
+    for f in "$B"/*-out/*.tgz; do [ -f "$f" ] && cp "$f" "$dir/$(basename "$(dirname "$f")")-$(basename "$f")"; done
+    n=$(ls "$dir" | wc -l); [ "$n" -le 8 ] || echo "bg.sh export: $n files in $dir, more than the 8 that a device call brings back" >&2
+    ls -la "$dir";;
   *) echo "bg.sh: unknown command $cmd (start|wait|stop|show|export)" >&2; exit 2;;
 esac
