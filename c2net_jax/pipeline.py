@@ -304,7 +304,10 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     report.plot_forward(sweep, out / "forward_displacement.png")
     report.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
     report.plot_bars([{"label": f"{config.env}/{config.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png")
-    shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
+    if (s_disc.dir / "graph.png").is_file():
+      shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
+    else:  # a run packed without its figures (experiments/gpu/pack_runs.py) draws it again
+      draw_graph(graph, out / "causal_graph.png")
     stages = [s for s in (s_train, s_collect, s_disc, s_fit, s_head, s_sweep) if s is not None]
     stage_times = {s.name: s.info().get("wall_s") for s in stages}
     extra = {"device": jax.devices()[0].device_kind, "baseline final eval return (training eval: Brax default, stochastic policy)": f"{train_info['final_eval_return']:.2f}",

@@ -66,13 +66,22 @@ def test_state_mode_with_distilled_head(finished):
 
 
 def test_changed_option_reruns_only_downstream(finished):
+  """A changed sweep option reruns sweep and report only; a run packed without figures
+  (experiments/gpu/pack_runs.py) gets its graph figure drawn again."""
   out, _, _ = finished
   events = []
+  for png in out.glob("stages/discover-*/graph.png"):
+    png.unlink()
+  (out / "causal_graph.png").unlink()
   run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "taus": (0.5, 3.0)}), out,
                progress_fn=lambda stage, event, info: events.append((stage, event)))
   done = [s for s, e in events if e == "done"]
   skipped = [s for s, e in events if e == "skipped"]
   assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
+  assert (out / "causal_graph.png").stat().st_size > 0
+  # Fields added to NCMConfig later stay out of the fit stage's hashed config at their defaults.
+  (fit_config,) = [io.read_json(p) for p in out.glob("stages/fit-*/config.json")]
+  assert "train_dtype" not in fit_config["ncm"]
 
 
 def test_policy_mode_reruns_only_sweep_and_report(finished):

@@ -4,7 +4,7 @@
 
 Paths inside the archive are relative to the runs' common parent's parent (runs/smoke/x -> smoke/x),
 so `tar xzf ... -C runs` restores them. Left out: collected transitions (not needed once the NCM is
-fitted), training resume state (`loop_state.npz`, the replay buffer included) and every checkpoint
+fitted), figures (the report stage draws them again), training resume state (`loop_state.npz`, the replay buffer included) and every checkpoint
 but the latest of each training run (the one `load_policy` loads), which keeps the archive to a few MB.
 """
 
@@ -16,7 +16,7 @@ from pathlib import Path
 
 
 def keep(path: Path, latest: dict[Path, Path]) -> bool:
-  if path.name in ("transitions.npz", "loop_state.npz"):
+  if path.name in ("transitions.npz", "loop_state.npz") or path.suffix == ".png":
     return False
   for ckpts, newest in latest.items():
     if ckpts in path.parents and path != newest and newest not in path.parents:
