@@ -14,7 +14,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$R/$NAME.log"
 [ -f "gpu_carry/$NAME.tgz" ] && tar xzf "gpu_carry/$NAME.tgz" -C runs && echo "resumed from gpu_carry/$NAME.tgz" | tee -a "$R/$NAME.log"
 t0=$SECONDS
 timeout "$LIMIT" python3 -m c2net_jax.cli pipeline --env "$ENV_NAME" --algo "$ALGO" --preset paper --out "runs/$NAME" 2>&1 \
-  | grep -v "Failed to import" | tee -a "$R/$NAME.log"
+  | grep --line-buffered -v "Failed to import" | tee -a "$R/$NAME.log"
 echo "pipeline rc ${PIPESTATUS[0]} after $((SECONDS - t0)) s" | tee -a "$R/$NAME.log"
 EXCL=(); ls runs/"$NAME"/stages/fit-*/done.json > /dev/null 2>&1 && EXCL=(--exclude transitions.npz)  # needed until fitted
 tar czf "$R/$NAME.tgz" -C runs "${EXCL[@]}" "$NAME"

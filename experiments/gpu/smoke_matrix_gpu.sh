@@ -18,7 +18,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$R/smoke_matrix_gpu
 tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1
 t0=$SECONDS
 timeout "$LIMIT" python3 experiments/smoke_matrix.py --runs "runs/${RUNS:-smoke}" --envs ${ENVS:-hopper walker2d humanoid} --algos ${ALGOS:-ppo sac} --eval-envs 4096 --label "${LABEL:-gpu-4096}" ${SET:+--set $SET} 2>&1 \
-  | grep -v "Failed to import" | tee -a "$R/smoke_matrix_gpu.log"
+  | grep --line-buffered -v "Failed to import" | tee -a "$R/smoke_matrix_gpu.log"
 echo "matrix rc ${PIPESTATUS[0]} after $((SECONDS - t0)) s" | tee -a "$R/smoke_matrix_gpu.log"
 tar czf "$R/gpu-4096.tgz" "experiments/results/smoke/${LABEL:-gpu-4096}"
 ls -la "$R"

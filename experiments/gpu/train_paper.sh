@@ -26,10 +26,10 @@ for job in "$@"; do
   if [ -f "runs/$NAME/run.json" ]; then
     echo "$NAME: already finished" | tee -a "$LOG"
   elif [ -d "runs/$NAME/checkpoints" ]; then
-    timeout "$LEFT" python3 -m c2net_jax.cli train --resume "runs/$NAME" 2>&1 | grep -v "Failed to import" | tee -a "$LOG"
+    timeout "$LEFT" python3 -m c2net_jax.cli train --resume "runs/$NAME" 2>&1 | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
   else
     timeout "$LEFT" python3 -m c2net_jax.cli train --env "$ENV_NAME" --algo "$ALGO" --preset paper --out "runs/$NAME" 2>&1 \
-      | grep -v "Failed to import" | tee -a "$LOG"
+      | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
   fi
   echo "$NAME: rc ${PIPESTATUS[0]} at $SECONDS s" | tee -a "$LOG"
   # Only the newest loop state travels back (enough to resume); older checkpoints keep their params.
@@ -52,5 +52,5 @@ PY
 done
 # The table rows of the finished runs (experiments/results/train/ once merged on the CPU host).
 DONE=$(for job in "$@"; do d="runs/train-${job%/*}-${job#*/}-paper"; [ -f "$d/run.json" ] && echo "$d"; done)
-[ -n "$DONE" ] && python3 experiments/train_table.py $DONE --out "$R/train" 2>&1 | grep -v "Failed to import" | tail -n 12
+[ -n "$DONE" ] && python3 experiments/train_table.py $DONE --out "$R/train" 2>&1 | grep --line-buffered -v "Failed to import" | tail -n 12
 ls -la "$R"
