@@ -67,7 +67,14 @@ def local_effects(env, num_states: int, steps: int, seed: int) -> tuple[np.ndarr
   # [steps, envs, ...] -> [steps * envs, ...]; explicit sizes, since MJX's state has empty leaves
   flat = jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), (states, actions))
   healthy = np.asarray(flat[0].done) < 0.5
-  J, nxt, done = jax.jit(jax.vmap(jac_and_next))(*flat)
+  if jax.default_backend() == "cpu":
+    # One state at a time: vmapped over states, MJX's constraint solve becomes a batched triangular
+    # solve, whose parallel CPU kernel deadlocked on walker2d (jaxlib 0.10, 2 cores: every thread
+    # waiting in TriMatrixEquationSolverKernel / ParallelBatchMap). Unbatched, the action tangents
+    # only add right-hand sides to one solve.
+    J, nxt, done = jax.jit(lambda s, a: jax.lax.map(lambda sa: jac_and_next(*sa), (s, a)))(*flat)
+  else:
+    J, nxt, done = jax.jit(jax.vmap(jac_and_next))(*flat)
   J, nxt, obs = np.asarray(J), np.asarray(nxt), np.asarray(flat[0].obs)
   keep = healthy & (np.asarray(done) < 0.5) & np.all(np.isfinite(J), axis=(1, 2))
   J, delta = J[keep], (nxt - obs)[keep]
