@@ -24,6 +24,7 @@ import numpy as np
 
 from c2net_jax import correct as correct_lib
 from c2net_jax import stats
+from c2net_jax.ncm_eval import LinearSCM
 from c2net_jax.train import check_policy_mode
 from envs.base import reward_components
 from envs.spec import EnvSpec
@@ -83,7 +84,8 @@ def check_options(*, mode: str, weighting: str, variant: str = "gain", policy_mo
 def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig,
                         weights_fn: WeightsFn | None = None,
                         weight_vector_fn: Callable[..., jax.Array] | None = None,
-                        batch_weight_vector_fn: Callable[..., jax.Array] | None = None) -> Callable[..., dict[str, jax.Array]]:
+                        batch_weight_vector_fn: Callable[..., jax.Array] | None = None,
+                        state_model: LinearSCM | None = None) -> Callable[..., dict[str, jax.Array]]:
   """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
 
   `W` [action, reward] is the precomputed weight matrix (used in mode "precomputed"); in mode
@@ -93,6 +95,14 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   for every arm's and env's state in one call (`ncm.make_batch_weight_vector_fn`; preferred when
   given); in mode "none" no correction code runs at all (the plain policy rollout). `rollout_for`
   picks these from a `FittedNCM`.
+
+  `state_model` (optional): the causal model's state prediction is scored along every arm's own
+  trajectories. At each live step its prediction of [s_t+1, r_t] from [s_t, a_t] (a_t the action
+  applied) is compared with what the env did; `state_model_sq_error` [K, n_out] is the mean squared
+  error per output over every live step of every env (`summarize` turns it into NRMSE). Given the
+  linear SCM of the NCM's significant edges (`ncm_eval.significant_scm`), this is Table 1's measure on
+  the states the (corrected) policy actually visits: how far the correction leads the policy from the
+  data the causal model was fitted on.
 
   Pairing: all arms start from the same reset keys, and at every step env e of every arm calls
   `policy_fn(policy_params, obs, k_e)` with the same key k_e; the correction is then applied to that
@@ -112,6 +122,11 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     raise ValueError("mode 'state' needs the NCM's weights_fn, weight_vector_fn or batch_weight_vector_fn")
   low, high = spec.action_low, spec.action_high
   fwd_index = _forward_index(spec)
+  if state_model is not None:
+    n_in, n_out = spec.obs_size + spec.action_size, spec.obs_size + spec.num_rewards
+    if state_model.coef.shape != (1 + n_in, n_out):
+      raise ValueError(f"state_model has coefficients {state_model.coef.shape}, the env needs {(1 + n_in, n_out)}")
+    coef = jnp.asarray(state_model.coef, jnp.float32)
 
   refresh = config.state_refresh if config.mode == "state" else 1
 
@@ -156,6 +171,8 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
                   length=zeros(), abs_raw=zeros(A), abs_act=zeros(A), gain=zeros(A), dH=zeros())
     if refresh > 1:
       carry0["held"] = zeros(A)
+    if state_model is not None:
+      carry0["model_sq"] = jnp.zeros((K, state_model.coef.shape[1]))
 
     def step(carry, inputs):
       t, key_t = inputs
@@ -193,6 +210,10 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
           dH=carry["dH"] + masked(correct_lib.entropy_change(gains)))
       if refresh > 1:
         out["held"] = held
+      if state_model is not None:
+        x = jnp.concatenate([carry["state"].obs, action], axis=-1)
+        err = coef[0] + x @ coef[1:] - jnp.concatenate([nxt.obs, reward_components(nxt)], axis=-1)
+        out["model_sq"] = carry["model_sq"] + jnp.sum(masked(err ** 2), axis=1)
       curve = dict(reward_mean=total.mean(-1), reward_std=total.std(-1), alive=live.mean(-1),
                    forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)))
       return out, curve
@@ -200,7 +221,10 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     ts = jnp.arange(num_steps)
     final, curves = jax.lax.scan(step, carry0, (ts, jax.random.split(k_steps, num_steps)))
     n = jnp.maximum(final["length"], 1.0)
-    return dict(returns=final["ret"], window_returns=final["win"], length=final["length"],
+    extra = {}
+    if state_model is not None:
+      extra["state_model_sq_error"] = final["model_sq"] / jnp.maximum(final["length"].sum(-1), 1.0)[:, None]
+    return dict(**extra,returns=final["ret"], window_returns=final["win"], length=final["length"],
                 fell=~final["alive"], mean_abs_raw=final["abs_raw"] / n[..., None],
                 mean_abs_action=final["abs_act"] / n[..., None], mean_gain=final["gain"] / n[..., None],
                 entropy_change=final["dH"] / n,
@@ -215,15 +239,16 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   return jitted
 
 
-def rollout_for(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig, fitted=None):
+def rollout_for(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig, fitted=None,
+                state_model: LinearSCM | None = None):
   """`make_paired_rollout` with the NCM functions that `config.mode` needs taken from `fitted`."""
   if config.mode == "state":
     if fitted is None:
       raise ValueError("mode 'state' needs a fitted NCM")
     return make_paired_rollout(env, policy_fn, spec, config, weights_fn=fitted.weights_fn,
                                weight_vector_fn=fitted.weight_vector_fn,
-                               batch_weight_vector_fn=fitted.batch_weight_vector_fn)
-  return make_paired_rollout(env, policy_fn, spec, config)
+                               batch_weight_vector_fn=fitted.batch_weight_vector_fn, state_model=state_model)
+  return make_paired_rollout(env, policy_fn, spec, config, state_model=state_model)
 
 
 def _forward_index(spec: EnvSpec) -> int | None:
@@ -252,7 +277,7 @@ def run_arms(rollout, policy_params, W, ncm_params, lams: Sequence[float], taus:
 
 
 def summarize(results: dict[str, np.ndarray], spec: EnvSpec, baseline_arm: int, treated_arm: int,
-              windows: Sequence[int]) -> dict[str, Any]:
+              windows: Sequence[int], state_model: LinearSCM | None = None) -> dict[str, Any]:
   """Statistics of arm `treated_arm` against `baseline_arm` (same initial states)."""
   ret = results["returns"]
   base_total, treat_total = ret[baseline_arm].sum(-1), ret[treated_arm].sum(-1)
@@ -272,6 +297,10 @@ def summarize(results: dict[str, np.ndarray], spec: EnvSpec, baseline_arm: int, 
       "mean_abs_corrected": dict(zip(spec.action_names, np.mean(results["mean_abs_action"][treated_arm], 0).tolist())),
   }
   out["policy_entropy_change"] = float(np.mean(results["entropy_change"][treated_arm]))
+  if state_model is not None and "state_model_sq_error" in results:
+    sq = results["state_model_sq_error"]
+    out["state_prediction"] = {"baseline": state_model.nrmse(sq[baseline_arm]), "treated": state_model.nrmse(sq[treated_arm]),
+                               "edges": state_model.edges}
   return out
 
 
@@ -305,7 +334,8 @@ class SweepConfig:
     return lams, taus
 
 
-def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep: SweepConfig) -> dict[str, Any]:
+def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep: SweepConfig,
+                     state_model: LinearSCM | None = None) -> dict[str, Any]:
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds.
 
   Both runs evaluate the whole grid in one compiled call (the same executable: only the key
@@ -338,7 +368,7 @@ def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep
       "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
       "chosen": {"lam": lams[chosen], "tau": taus[chosen], "arm": chosen, "correction_helps_on_validation": bool(helps)},
       "best_validation": {"lam": lams[best], "tau": taus[best], "arm": best},
-      "heldout": summarize(test, spec, 0, reported, windows),
+      "heldout": summarize(test, spec, 0, reported, windows, state_model),
       "heldout_arm": {"lam": lams[reported], "tau": taus[reported], "is_chosen": reported == chosen},
       "grid": grid,
       "timing": {"validation": val_t, "heldout": test_t},

@@ -21,11 +21,14 @@ Two reference rows frame the numbers: the discovered graph with all its edges, a
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
+from c2net_jax import io
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
@@ -45,21 +48,63 @@ def significant_adjacency(edge_weights: np.ndarray, adjacency: np.ndarray, thres
   return normalized_edge_weights(edge_weights, adjacency) > threshold
 
 
+@dataclasses.dataclass(frozen=True)
+class LinearSCM:
+  """The linear structural model of a set of edges: every output y_i = [s_t+1, r_t]_i is an OLS
+  regression (with intercept) on its parents in x = [s_t, a_t], i.e. y = coef[0] + x @ coef[1:] with
+  coef zero off the parents. `scale` is each output's training std (its NRMSE divides by it; an
+  output of std <= 1e-12 has NRMSE 0)."""
+
+  coef: np.ndarray  # [1 + n_in, n_out]
+  scale: np.ndarray  # [n_out]
+  n_state: int
+  edges: int
+
+  def predict(self, x: np.ndarray) -> np.ndarray:
+    return self.coef[0] + np.asarray(x, np.float64) @ self.coef[1:]
+
+  def save(self, path: str | os.PathLike) -> Path:
+    return io.write_npz(path, coef=self.coef, scale=self.scale, n_state=np.asarray(self.n_state),
+                        edges=np.asarray(self.edges))
+
+  @classmethod
+  def load(cls, path: str | os.PathLike) -> "LinearSCM":
+    z = np.load(path, allow_pickle=False)
+    return cls(coef=z["coef"], scale=z["scale"], n_state=int(z["n_state"]), edges=int(z["edges"]))
+
+  def nrmse(self, sq_error: np.ndarray) -> dict[str, float]:
+    """Mean over state / reward outputs of sqrt(mean squared error) / scale; `sq_error` [n_out]."""
+    err = np.sqrt(np.asarray(sq_error, np.float64))
+    n = np.divide(err, self.scale, out=np.zeros_like(err), where=self.scale > 1e-12)
+    return {"nrmse_state": float(n[: self.n_state].mean()), "nrmse_reward": float(n[self.n_state:].mean()),
+            "nrmse_all": float(n.mean())}
+
+
+def fit_linear_scm(train: Transitions, adjacency: np.ndarray, n_state: int) -> LinearSCM:
+  """Per-output OLS from the parents in `adjacency` [n_in, n_out] on `train` (step 2 above)."""
+  x, y = train.inputs().astype(np.float64), train.outputs().astype(np.float64)
+  coef = np.zeros((1 + x.shape[1], y.shape[1]))
+  for i in range(y.shape[1]):
+    parents = np.flatnonzero(adjacency[:, i])
+    a = np.concatenate([np.ones((len(x), 1)), x[:, parents]], axis=1)
+    c, *_ = np.linalg.lstsq(a, y[:, i], rcond=None)
+    coef[0, i], coef[1 + parents, i] = c[0], c[1:]
+  return LinearSCM(coef=coef, scale=y.std(0), n_state=n_state, edges=int(np.sum(adjacency)))
+
+
+def significant_scm(fitted: FittedNCM, train: Transitions, threshold: float = 0.1) -> LinearSCM:
+  """The linear SCM of a fitted NCM's significant edges (what Table 1 scores), fitted on `train`."""
+  adj = significant_adjacency(fitted.edge_weights, fitted.graph.adjacency, threshold)
+  return fit_linear_scm(train, adj, fitted.graph.n_state)
+
+
 def linear_rmse(train: Transitions, test: Transitions, adjacency: np.ndarray, n_state: int) -> dict[str, Any]:
   """Held-out RMSE of per-output OLS (with intercept) from the parents in `adjacency`."""
-  x_tr, y_tr, x_te, y_te = train.inputs(), train.outputs(), test.inputs(), test.outputs()
-  rmse, nrmse = [], []
-  for i in range(y_tr.shape[1]):
-    parents = np.flatnonzero(adjacency[:, i])
-    a_tr = np.concatenate([np.ones((len(x_tr), 1)), x_tr[:, parents]], axis=1).astype(np.float64)
-    a_te = np.concatenate([np.ones((len(x_te), 1)), x_te[:, parents]], axis=1).astype(np.float64)
-    coef, *_ = np.linalg.lstsq(a_tr, y_tr[:, i].astype(np.float64), rcond=None)
-    err = float(np.sqrt(np.mean((a_te @ coef - y_te[:, i]) ** 2)))
-    scale = float(y_tr[:, i].std())
-    rmse.append(err)
-    nrmse.append(err / scale if scale > 1e-12 else 0.0)
-  nrmse_a = np.asarray(nrmse)
-  return {"rmse": rmse, "nrmse": nrmse, "nrmse_all": float(nrmse_a.mean()),
+  scm = fit_linear_scm(train, adjacency, n_state)
+  y_te = test.outputs().astype(np.float64)
+  rmse = np.sqrt(np.mean((scm.predict(test.inputs()) - y_te) ** 2, axis=0))
+  nrmse_a = np.divide(rmse, scm.scale, out=np.zeros_like(rmse), where=scm.scale > 1e-12)
+  return {"rmse": rmse.tolist(), "nrmse": nrmse_a.tolist(), "nrmse_all": float(nrmse_a.mean()),
           "nrmse_state": float(nrmse_a[:n_state].mean()), "nrmse_reward": float(nrmse_a[n_state:].mean()),
           "edges": int(np.sum(adjacency))}
 

@@ -153,6 +153,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
   from c2net_jax.graph import CausalGraph
   from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
+  from c2net_jax.ncm_eval import LinearSCM, significant_scm
   from c2net_jax.train import TrainConfig, load_policy, resume, train_baseline
   from c2net_jax.weight_head import HeadConfig, WeightHead, distill_weight_head
 
@@ -276,17 +277,34 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   for added, default in (("policy_mode", "deterministic"), ("state_refresh", 1)):
     if eval_payload[added] == default:  # options added later: at their default, earlier runs keep their keys
       del eval_payload[added]
-  sweep_payload = {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key}
+  # "records" 2: the sweep also scores the causal model's state prediction along each arm (runs made
+  # before it existed rerun their sweep and report once).
+  sweep_payload = {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key, "records": 2}
   if s_head is not None:  # only then: earlier runs keep their keys
     sweep_payload["head"] = s_head.key
   s_sweep = _Stage(out, "sweep", sweep_payload)
 
+  def _state_model():
+    """The linear SCM of the NCM's significant edges (Table 1's world model), fitted on the collected
+    transitions and kept beside the NCM (fit/scm.npz, derived from that stage's output), so that a run
+    carried without its transitions still scores state prediction; None when neither is there."""
+    path = s_fit.dir / "scm.npz"
+    if path.is_file():
+      return LinearSCM.load(path)
+    if not (s_collect.dir / "transitions.npz").is_file():
+      emit("sweep", "note", {"message": "no transitions and no fit/scm.npz: state prediction not scored"})
+      return None
+    scm = significant_scm(fitted, data())
+    scm.save(path)
+    return scm
+
   def do_sweep(d: Path):
     eval_policy_fn = policy_fn if config.policy_mode == "deterministic" else \
         load_policy(run_dir, expect_spec=env.spec, policy_mode=config.policy_mode)[0]
-    rollout = rollout_for(env, eval_policy_fn, env.spec, eval_cfg, state_source)
+    scm = _state_model()
+    rollout = rollout_for(env, eval_policy_fn, env.spec, eval_cfg, state_source, state_model=scm)
     result = sweep_and_select(rollout, env.spec, policy_params, fitted.precomputed_weights,
-                              state_source.params if config.mode == "state" else None, sweep_cfg)
+                              state_source.params if config.mode == "state" else None, sweep_cfg, state_model=scm)
     result["num_steps"] = rollout.num_steps
     io.write_json(d / "sweep.json", result)
     return {"chosen": result["chosen"], "heldout_pct_change": result["heldout"]["return"]["pct_change"]}

@@ -137,6 +137,11 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
     lines.append(f"| return, first {w} steps | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |")
   for name, c in sweep["heldout"]["components"].items():
     lines.append(f"| component `{name}` | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |")
+  sp = sweep["heldout"].get("state_prediction")
+  if sp:  # the causal model's linear SCM scored along each arm's own trajectories (NRMSE: 1 = predicting the mean)
+    for part, label in (("nrmse_state", "next state"), ("nrmse_reward", "reward")):
+      lines.append(f"| causal model's {label} NRMSE ({sp['edges']} significant edges) | {sp['baseline'][part]:.3f} | "
+                   f"{sp['treated'][part]:.3f} |")
   lines += ["", f"Policy entropy change implied by the correction: {sweep['heldout']['policy_entropy_change']:+.3f} nats/step.", ""]
   gains = sweep["heldout"]["actions"]["mean_gain"]
   lines.append("Mean action gains: " + ", ".join(f"`{k}` {v:.2f}" for k, v in gains.items()))

@@ -13,6 +13,7 @@ import envs
 from brax.envs.base import Wrapper
 from c2net_jax import correct
 from c2net_jax.evaluate import EvalConfig, SweepConfig, make_paired_rollout, run_arms, summarize, sweep_and_select
+from c2net_jax.ncm_eval import LinearSCM, fit_linear_scm, linear_rmse
 
 # XLA flushes subnormals to zero on CPU, so they are excluded (policies never emit them).
 floats = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False, width=32)
@@ -103,6 +104,53 @@ def test_mode_none_matches_plain_rollout():
     state = jax.vmap(env.step)(state, action)
     total += np.asarray(envs.reward_components(state))
   np.testing.assert_allclose(res["returns"][0], total, rtol=1e-5, atol=1e-4)
+
+
+def test_state_model_error_is_scored_along_each_arm():
+  """The rollout's state-prediction error equals the one computed step by step from the same episodes."""
+  env = envs.make("causal_chain")
+  spec = env.spec
+  n_in, n_out = spec.obs_size + spec.action_size, spec.obs_size + spec.num_rewards
+  scm = LinearSCM(coef=np.asarray(jax.random.normal(jax.random.PRNGKey(1), (1 + n_in, n_out))) * 0.3,
+                  scale=np.ones(n_out), n_state=spec.obs_size, edges=n_in * n_out)
+  policy = lambda params, obs, key: jax.random.uniform(key, (spec.action_size,), minval=-1.0, maxval=1.0)  # noqa: E731
+  cfg = EvalConfig(num_envs=8, num_steps=30, mode="none")
+  res, _ = run_arms(make_paired_rollout(env, policy, spec, cfg, state_model=scm), None, np.zeros((4, 2)), None,
+                    [0.0], [1.0], jax.random.PRNGKey(0))
+  k_reset, k_steps = jax.random.split(jax.random.PRNGKey(0))
+  state = jax.vmap(env.reset)(jax.random.split(k_reset, 8))
+  sq = np.zeros(n_out)
+  for key_t in jax.random.split(k_steps, 30):
+    action = jax.vmap(lambda o, k: policy(None, o, k))(state.obs, jax.random.split(key_t, 8))
+    nxt = jax.vmap(env.step)(state, action)
+    y = np.concatenate([np.asarray(nxt.obs), np.asarray(envs.reward_components(nxt))], axis=1)
+    sq += ((scm.predict(np.concatenate([np.asarray(state.obs), np.asarray(action)], axis=1)) - y) ** 2).sum(0)
+    state = nxt
+  np.testing.assert_allclose(res["state_model_sq_error"][0], sq / (8 * 30), rtol=1e-4)
+  with pytest.raises(ValueError, match="state_model has coefficients"):
+    make_paired_rollout(env, policy, spec, cfg, state_model=LinearSCM(np.zeros((3, 3)), np.ones(3), 1, 0))
+
+
+def test_state_prediction_of_the_true_graph_on_fresh_trajectories(chain_data):
+  """The linear SCM of causal_chain's true graph, fitted on random-policy data, predicts fresh
+  random-policy episodes as well as the data's held-out split (NRMSE within 0.05), and far better
+  than predicting the mean (NRMSE ~1)."""
+  env = envs.make("causal_chain")
+  spec = env.spec
+  train, test = chain_data.split(0.2, seed=0)
+  true_scm = fit_linear_scm(train, env.true_adjacency(), spec.obs_size)
+  mean_scm = fit_linear_scm(train, np.zeros_like(env.true_adjacency()), spec.obs_size)
+  held_out = linear_rmse(train, test, env.true_adjacency(), spec.obs_size)
+  policy = lambda params, obs, key: jax.random.uniform(key, (spec.action_size,), minval=-1.0, maxval=1.0)  # noqa: E731
+  cfg = EvalConfig(num_envs=64, num_steps=200, mode="none")
+  out = {}
+  for name, scm in (("true", true_scm), ("mean", mean_scm)):
+    res, _ = run_arms(make_paired_rollout(env, policy, spec, cfg, state_model=scm), None, np.zeros((4, 2)), None,
+                      [0.0], [1.0], jax.random.PRNGKey(5))
+    out[name] = summarize(res, spec, 0, 0, (200,), scm)["state_prediction"]["baseline"]
+  assert abs(out["true"]["nrmse_state"] - held_out["nrmse_state"]) < 0.05, (out, held_out)
+  assert out["true"]["nrmse_state"] < 0.5 * out["mean"]["nrmse_state"]
+  assert 0.8 < out["mean"]["nrmse_state"] < 1.3
 
 
 class _DivergesAfterDone(Wrapper):

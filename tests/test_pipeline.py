@@ -37,6 +37,10 @@ def test_pipeline_end_to_end(finished):
   assert [s for s, e in events if e == "done"] == ["train", "collect", "discover", "fit", "sweep", "report"]
   assert summary["graph_edges"] > 0
   assert len(summary["grid"]) == 5
+  # The causal model's state prediction is scored along both reported arms (Table 1's NRMSE; ~1 = the mean).
+  sp = summary["heldout"]["state_prediction"]
+  assert 0.0 < sp["baseline"]["nrmse_state"] < 1.0 and 0.0 < sp["treated"]["nrmse_state"] < 2.0
+  assert len(list(out.glob("stages/fit-*/scm.npz"))) == 1 and "next state NRMSE" in (out / "summary.md").read_text()
   assert "held-out" in (out / "summary.md").read_text().lower()
 
 

@@ -11,6 +11,8 @@ STATE_REFRESH_HELP = ("Mode state: recompute the NCM weights every N steps and h
                       "(1: every step, the paper's; N divides the NCM's per-step cost by N).")
 HEAD_HELP = ("Mode state: take W(s) from this distilled weight head (`c2net distil`) instead of the NCM's exact "
              "reverse pass; the NCM still gives the precomputed weights.")
+DATA_HELP = ("Transitions (`c2net collect`) to fit the linear SCM of the NCM's significant edges on; each arm "
+             "then reports that causal model's state-prediction NRMSE along its own trajectories.")
 POLICY_MODE_HELP = ("deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
                     "the policy distribution, as Brax's training evaluation does; all arms share the noise).")
 
@@ -38,6 +40,19 @@ def _load(policy: str, ncm: str, step: str | None, policy_mode: str, head: Path 
   return env, policy_fn, params, fitted, source
 
 
+def _state_model(fitted, data: Path | None):
+  """The linear SCM of the NCM's significant edges fitted on `data` (None without --data)."""
+  if data is None:
+    return None
+  from c2net_jax.data import Transitions
+  from c2net_jax.ncm_eval import significant_scm
+  transitions = Transitions.load(data)
+  if tuple(transitions.spec.action_names) != tuple(fitted.graph.action_names) or \
+      transitions.inputs().shape[1] != fitted.graph.adjacency.shape[0]:
+    raise ValueError(f"--data {data} holds transitions of another env than the NCM's")
+  return significant_scm(fitted, transitions)
+
+
 def _floats(text: str) -> tuple[float, ...]:
   try:
     return tuple(float(x) for x in text.split(","))
@@ -61,6 +76,7 @@ def register(app: typer.Typer) -> None:
       policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
       state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
       head: Path = typer.Option(None, "--head", help=HEAD_HELP),
+      data: Path = typer.Option(None, "--data", help=DATA_HELP),
       seed: int = typer.Option(0, "--seed"),
       out: Path = typer.Option(Path("evaluation"), "--out"),
   ) -> None:
@@ -75,10 +91,11 @@ def register(app: typer.Typer) -> None:
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting, seed=seed,
                      policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
     env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
-    rollout = rollout_for(env, policy_fn, env.spec, cfg, source)
+    scm = _state_model(fitted, data)
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
     res, timing = run_arms(rollout, params, fitted.precomputed_weights, source.params if mode == "state" else None,
                            [0.0, lam], [1.0, tau], jax.random.PRNGKey(seed))
-    summary = summarize(res, env.spec, 0, 1, rollout.windows)
+    summary = summarize(res, env.spec, 0, 1, rollout.windows, scm)
     summary.update(timing=timing, device=jax.devices()[0].device_kind, config=cfg, lam=lam, tau=tau,
                    policy=policy, policy_mode=policy_mode, ncm=ncm, head=head)
     io.write_json(out / "evaluation.json", summary)
@@ -87,6 +104,10 @@ def register(app: typer.Typer) -> None:
           f"({h['pct_change']:+.1f} %), paired p={h['paired_p']:.3g}, d={h['cohens_d']:.3f}, "
           f"falls {summary['fall_rate']['baseline']:.3f} -> "
           f"{summary['fall_rate']['treated']:.3f}; {timing['env_steps_per_s']:,.0f} env steps/s -> {out}")
+    if "state_prediction" in summary:
+      sp = summary["state_prediction"]
+      print(f"causal model's next-state NRMSE along each arm ({sp['edges']} significant edges): "
+            f"{sp['baseline']['nrmse_state']:.3f} uncorrected, {sp['treated']['nrmse_state']:.3f} corrected")
 
   @app.command("sweep")
   def sweep_command(
@@ -103,6 +124,7 @@ def register(app: typer.Typer) -> None:
       policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
       state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
       head: Path = typer.Option(None, "--head", help=HEAD_HELP),
+      data: Path = typer.Option(None, "--data", help=DATA_HELP),
       out: Path = typer.Option(Path("sweep"), "--out"),
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
@@ -114,9 +136,10 @@ def register(app: typer.Typer) -> None:
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting,
                      policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
     env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
-    rollout = rollout_for(env, policy_fn, env.spec, cfg, source)
+    scm = _state_model(fitted, data)
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
     result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
-                              source.params if mode == "state" else None, sweep_cfg)
+                              source.params if mode == "state" else None, sweep_cfg, state_model=scm)
     result["num_steps"] = rollout.num_steps
     io.write_json(out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head})
     report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
