@@ -7,7 +7,8 @@
 #   experiments/gpu/bg.sh stop NAME...         end NAME's process session (SIGTERM, then SIGKILL)
 #   experiments/gpu/bg.sh show NAME...         state and the last lines of each log
 #   experiments/gpu/bg.sh export DIR           DIR/logs.tgz (every job's log, the small files under
-#                                              runs/bg/*-out/) and a copy of each runs/bg/JOB-out/*.tgz
+#                                              runs/bg/*-out/) and DIR/bundle-N.tar: the runs/bg/JOB-out/*.tgz
+#                                              archives (as JOB-out-NAME.tgz) in tars of <= 15 MiB
 # A warm device machine keeps runs/ (ignored) and such processes between calls, so one call can start
 # several trainings that share the GPU while later calls wait for them and bring their results back.
 # Set XLA_PYTHON_CLIENT_PREALLOCATE=false for jobs that share a GPU (JAX takes 75 % of it otherwise).
@@ -47,7 +48,23 @@ case "$cmd" in
   export)  # a call brings back at most 8 files: every log and small file in one logs.tgz, plus each .tgz
     dir=${1:?dir}; mkdir -p "$dir"
     tar czf "$dir/logs.tgz" $(ls "$B"/*.log 2>/dev/null) $(find "$B" -path "$B/*-out/*" -type f ! -name "*.tgz" 2>/dev/null)
-    for f in "$B"/*-out/*.tgz; do [ -f "$f" ] && cp "$f" "$dir/$(basename "$(dirname "$f")")-$(basename "$f")"; done
+    # Result archives, bundled greedily into tars of at most 15 MiB (bundle-N.tar; a larger archive goes alone).
+    python3 - "$dir" "$B"/*-out/*.tgz <<'PY'
+import sys, tarfile
+from pathlib import Path
+out, files = Path(sys.argv[1]), sorted((Path(f) for f in sys.argv[2:] if Path(f).is_file()), key=lambda f: -f.stat().st_size)
+bundles = []
+for f in files:
+  for b in bundles:
+    if b[0] + f.stat().st_size <= 15 * 2**20:
+      b[0] += f.stat().st_size; b[1].append(f); break
+  else:
+    bundles.append([f.stat().st_size, [f]])
+for i, (_, fs) in enumerate(bundles):
+  with tarfile.open(out / f"bundle-{i}.tar", "w") as t:
+    for f in fs:
+      t.add(f, arcname=f"{f.parent.name}-{f.name}")
+PY
     n=$(ls "$dir" | wc -l); [ "$n" -le 8 ] || echo "bg.sh export: $n files in $dir, more than the 8 that a device call brings back" >&2
     ls -la "$dir";;
   *) echo "bg.sh: unknown command $cmd (start|wait|stop|show|export)" >&2; exit 2;;

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# The GPU work that issues 4 and 7 still need, as background jobs that share one warm GPU host.
+#   experiments/gpu/open_issues.sh start TRAIN_LIMIT_S [JOB ...]   start the jobs (default: smoke ppo sac)
+#   experiments/gpu/open_issues.sh collect WAIT_S                   wait for them, then export to $OUT/bg
+# Jobs:
+#   smoke  the six MJX smoke runs (carry gpu_carry/: smoke-runs.tgz, packed with pack_runs.py, each fit
+#          stage holding scm.npz) re-evaluated at 4096 envs: experiments/results/smoke/gpu-4096-mjx/
+#   ppo    `paper` PPO on hopper, walker2d, humanoid, azureloong_forward (one after another; an unfinished
+#          run travels back with its newest checkpoint and resumes from gpu_carry/train-*-paper.tgz)
+#   sac    `paper` SAC on walker2d, hopper, humanoid (a SAC run must finish on one held machine: its
+#          replay buffer is too large to travel)
+# A call brings back at most 8 files; `collect` packs the logs into one and copies each result archive.
+# Timings of jobs that share the card are not benchmarks (train_throughput and benchmarks.sh are).
+set -u
+cd "$(dirname "$0")/../.."
+G=experiments/gpu
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false JAX_DEFAULT_MATMUL_PRECISION=highest MPLBACKEND=Agg
+cmd=${1:?start|collect}; shift
+case "$cmd" in
+  start)
+    limit=${1:?train limit seconds}; shift
+    jobs=${*:-smoke ppo sac}
+    for job in $jobs; do
+      case "$job" in
+        smoke) bash $G/bg.sh start smoke bash -c "export RUNS=smoke-mjx LABEL=gpu-4096-mjx OUT=runs/bg/smoke-out;
+                 ENVS='hopper walker2d' bash $G/smoke_matrix_gpu.sh 700;
+                 ENVS=humanoid SET=ncm_hidden=32 bash $G/smoke_matrix_gpu.sh 600";;
+        ppo) bash $G/bg.sh start ppo env OUT=runs/bg/ppo-out bash $G/train_paper.sh "$limit" \
+               hopper/ppo walker2d/ppo humanoid/ppo azureloong_forward/ppo;;
+        sac) bash $G/bg.sh start sac env OUT=runs/bg/sac-out bash $G/train_paper.sh "$limit" \
+               walker2d/sac hopper/sac humanoid/sac;;
+        *) echo "open_issues.sh: unknown job $job (smoke ppo sac)" >&2; exit 2;;
+      esac
+    done;;
+  collect)
+    bash $G/bg.sh wait "${1:?wait seconds}" smoke ppo sac
+    bash $G/bg.sh show smoke ppo sac
+    bash $G/bg.sh export "${OUT:-runs/gpu-out}/bg";;
+  *) echo "open_issues.sh: unknown command $cmd (start|collect)" >&2; exit 2;;
+esac
