@@ -44,7 +44,15 @@ def row(env: str, algo: str, summary: dict) -> dict:
           "welch_p": r["welch_p"], "cohens_d": r["cohens_d"], "variance_change_pct": r["variance_change_pct"],
           "fall_rate": h["fall_rate"], "policy_entropy_change": h["policy_entropy_change"],
           "windows": {w: {"pct_change": v["pct_change"], "paired_p": v["paired_p"]} for w, v in h["windows"].items()},
+          "state_prediction": h.get("state_prediction"),
           "stage_wall_s": summary["stage_wall_s"]}
+
+
+ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
+
+
+def _order(r: dict) -> tuple:
+  return ORDER.get(r["env"], len(ORDER)), r["env"], r["algo"]
 
 
 def _p(p: float) -> str:
@@ -61,11 +69,16 @@ def markdown(rows: list[dict], label: str) -> str:
            "policy named by the row's `policy_mode` (deterministic, its mean action, unless the row says "
            "`policy_mode=stochastic`: sampled actions, the noise shared by all arms) over the window (500 steps "
            "in the smoke preset), which for an under-trained walker can be far lower (walker2d PPO smoke: 235 "
-           "stochastic vs 56 deterministic, measured with Brax's Evaluator).", "",
+           "stochastic vs 56 deterministic, measured with Brax's Evaluator). The last column scores the causal "
+           "model's state prediction along each arm's own episodes: the linear SCM of the NCM's significant edges "
+           "(Table 1's measure), next-state NRMSE, 1 = no better than the mean.", "",
            "| env | algo | device | training eval return (stochastic) | chosen (lambda, tau) | reported arm | episodes | "
-           "uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | falls unc. / corr. |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-  for r in rows:
+           "uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | falls unc. / corr. | "
+           "causal model's next-state NRMSE unc. / corr. |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+  for r in sorted(rows, key=_order):
+    sp = r.get("state_prediction")
+    nrmse = f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
     c, a = r["chosen"], r["reported_arm"]
     chosen = f"({c['lam']:g}, {c['tau']:g})" if c["correction_helps_on_validation"] else "lambda = 0 (no gain)"
     arm = f"({a['lam']:g}, {a['tau']:g})" + ("" if a["is_chosen"] else " not chosen")
@@ -74,7 +87,7 @@ def markdown(rows: list[dict], label: str) -> str:
     lines.append(f"| {r['env']}{f' ({over})' if over else ''} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
                  f"{r['n_episodes']} | {r['baseline_mean']:.1f} | {r['treated_mean']:.1f} | {r['pct_change']:+.2f} % | "
                  f"[{lo:.2f}, {hi:.2f}] | {_p(r['paired_p'])} | {_p(r['welch_p'])} | {r['cohens_d']:+.3f} | "
-                 f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} |")
+                 f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} | {nrmse} |")
   return "\n".join(lines) + "\n"
 
 
@@ -134,6 +147,7 @@ def main(argv: list[str] | None = None) -> None:
           shutil.copyfile(src, dest / name)
       rows = [r for r in rows if (r["env"], r["algo"]) != (env, algo)]
       rows.append({**row(env, algo, summary), "overrides": extra})
+      rows.sort(key=_order)
       io.write_json(out_dir / "table.json", rows)  # after every run: a killed matrix keeps what finished
       io.write_text(out_dir / "table.md", markdown(rows, args.label))
   print(markdown(rows, args.label))
