@@ -66,3 +66,30 @@ def test_state_weight_cost_benchmark(tmp_path):
     if row["path"] != "joint":
       assert row["max_rel_diff_vs_joint"] < 1e-4  # the same weights every way
       assert row["flop_ratio_vs_joint"] < 1.0
+
+
+def test_background_jobs_outlive_their_call_and_export(tmp_path):
+  """experiments/gpu/bg.sh: a started job keeps running after `start` returns, `wait` sees it end with
+  its exit code, and `export` brings its log and result archive back as at most a few files."""
+  bg = ["bash", str(ROOT / "experiments" / "gpu" / "bg.sh")]
+  name = f"pytest-{os.getpid()}"
+  job = (f"sleep 1; mkdir -p runs/bg/{name}-out && echo result > runs/bg/{name}-out/r.txt && "
+         f"tar czf runs/bg/{name}-out/r.tgz -C runs/bg/{name}-out r.txt; echo finished; exit 3")
+  try:
+    started = subprocess.run([*bg, "start", name, "bash", "-c", job], cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert started.returncode == 0 and "started" in started.stdout
+    assert not (ROOT / "runs" / "bg" / f"{name}.rc").exists()  # still running once `start` has returned
+    subprocess.run([*bg, "wait", "30", name], cwd=ROOT, check=True, capture_output=True, timeout=60)
+    assert (ROOT / "runs" / "bg" / f"{name}.rc").read_text().strip() == "3"
+    shown = subprocess.run([*bg, "show", name], cwd=ROOT, capture_output=True, text=True, timeout=30).stdout
+    assert "ended, rc 3" in shown and "finished" in shown
+    subprocess.run([*bg, "export", str(tmp_path / "out")], cwd=ROOT, check=True, capture_output=True, timeout=60)
+    exported = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert "logs.tgz" in exported and "bundle-0.tar" in exported and len(exported) <= 8
+    import tarfile
+    with tarfile.open(tmp_path / "out" / "bundle-0.tar") as t:
+      assert f"{name}-out-r.tgz" in t.getnames()
+  finally:
+    import shutil
+    for p in (ROOT / "runs" / "bg").glob(f"{name}*"):
+      shutil.rmtree(p) if p.is_dir() else p.unlink()
