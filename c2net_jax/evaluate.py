@@ -7,7 +7,8 @@ keys, so arms differ only by the correction (a paired design; with a stochastic 
 `EvalConfig.policy_mode`, every arm draws the same sampling noise). Each env plays one episode of up to
 `num_steps` steps; after a termination (a fall) its rewards are masked. Per-episode returns by
 component, fall flags and times, short-window returns, action statistics and per-step mean curves
-are reduced on the device; nothing crosses to the host inside the rollout.
+are reduced on the device; nothing crosses to the host inside the rollout. Given a causal model's
+linear SCM (`state_model`), its state-prediction error along each arm's own trajectories is reduced too.
 
 A sweep over lambda x tau is the same call with more arms: one compilation for the whole grid.
 """
@@ -224,7 +225,7 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     extra = {}
     if state_model is not None:
       extra["state_model_sq_error"] = final["model_sq"] / jnp.maximum(final["length"].sum(-1), 1.0)[:, None]
-    return dict(**extra,returns=final["ret"], window_returns=final["win"], length=final["length"],
+    return dict(**extra, returns=final["ret"], window_returns=final["win"], length=final["length"],
                 fell=~final["alive"], mean_abs_raw=final["abs_raw"] / n[..., None],
                 mean_abs_action=final["abs_act"] / n[..., None], mean_gain=final["gain"] / n[..., None],
                 entropy_change=final["dH"] / n,
