@@ -213,7 +213,7 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
         out["held"] = held
       if state_model is not None:
         x = jnp.concatenate([carry["state"].obs, action], axis=-1)
-        err = coef[0] + x @ coef[1:] - jnp.concatenate([nxt.obs, reward_components(nxt)], axis=-1)
+        err = coef[0] + x @ coef[1:] - jnp.concatenate([nxt.obs, comps], axis=-1)  # comps: 0 where masked anyway
         out["model_sq"] = carry["model_sq"] + jnp.sum(masked(err ** 2), axis=1)
       curve = dict(reward_mean=total.mean(-1), reward_std=total.std(-1), alive=live.mean(-1),
                    forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)))

@@ -31,7 +31,7 @@ import numpy as np
 from c2net_jax import io
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
-from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
+from c2net_jax.ncm import FittedNCM, NCMConfig, _check_compatible, fit_ncm
 
 MODEL_LABELS = {"gnn": "GNN-NCM", "attention": "Attention (Yu et al. 2023)", "mlp": "MLP-scored"}
 
@@ -72,10 +72,14 @@ class LinearSCM:
     z = np.load(path, allow_pickle=False)
     return cls(coef=z["coef"], scale=z["scale"], n_state=int(z["n_state"]), edges=int(z["edges"]))
 
-  def nrmse(self, sq_error: np.ndarray) -> dict[str, float]:
-    """Mean over state / reward outputs of sqrt(mean squared error) / scale; `sq_error` [n_out]."""
+  def output_nrmse(self, sq_error: np.ndarray) -> np.ndarray:
+    """[n_out] sqrt(mean squared error) / scale per output; `sq_error` [n_out]."""
     err = np.sqrt(np.asarray(sq_error, np.float64))
-    n = np.divide(err, self.scale, out=np.zeros_like(err), where=self.scale > 1e-12)
+    return np.divide(err, self.scale, out=np.zeros_like(err), where=self.scale > 1e-12)
+
+  def nrmse(self, sq_error: np.ndarray) -> dict[str, float]:
+    """`output_nrmse` averaged over the state outputs, the reward outputs and all."""
+    n = self.output_nrmse(sq_error)
     return {"nrmse_state": float(n[: self.n_state].mean()), "nrmse_reward": float(n[self.n_state:].mean()),
             "nrmse_all": float(n.mean())}
 
@@ -94,6 +98,7 @@ def fit_linear_scm(train: Transitions, adjacency: np.ndarray, n_state: int) -> L
 
 def significant_scm(fitted: FittedNCM, train: Transitions, threshold: float = 0.1) -> LinearSCM:
   """The linear SCM of a fitted NCM's significant edges (what Table 1 scores), fitted on `train`."""
+  _check_compatible(train, fitted.graph)
   adj = significant_adjacency(fitted.edge_weights, fitted.graph.adjacency, threshold)
   return fit_linear_scm(train, adj, fitted.graph.n_state)
 
@@ -101,12 +106,8 @@ def significant_scm(fitted: FittedNCM, train: Transitions, threshold: float = 0.
 def linear_rmse(train: Transitions, test: Transitions, adjacency: np.ndarray, n_state: int) -> dict[str, Any]:
   """Held-out RMSE of per-output OLS (with intercept) from the parents in `adjacency`."""
   scm = fit_linear_scm(train, adjacency, n_state)
-  y_te = test.outputs().astype(np.float64)
-  rmse = np.sqrt(np.mean((scm.predict(test.inputs()) - y_te) ** 2, axis=0))
-  nrmse_a = np.divide(rmse, scm.scale, out=np.zeros_like(rmse), where=scm.scale > 1e-12)
-  return {"rmse": rmse.tolist(), "nrmse": nrmse_a.tolist(), "nrmse_all": float(nrmse_a.mean()),
-          "nrmse_state": float(nrmse_a[:n_state].mean()), "nrmse_reward": float(nrmse_a[n_state:].mean()),
-          "edges": int(np.sum(adjacency))}
+  mse = np.mean((scm.predict(test.inputs()) - test.outputs().astype(np.float64)) ** 2, axis=0)
+  return {"rmse": np.sqrt(mse).tolist(), "nrmse": scm.output_nrmse(mse).tolist(), **scm.nrmse(mse), "edges": scm.edges}
 
 
 def evaluate_models(train: Transitions, test: Transitions, graph: CausalGraph, configs: dict[str, NCMConfig],

@@ -100,6 +100,12 @@ class PipelineConfig:
     return cls(env=env, algo=algo, preset=preset, **base)
 
 
+def _without_later_defaults(cfg: Any, later: dict[str, Any]) -> dict[str, Any]:
+  """`cfg` as a key payload, without the fields in `later` (options added after runs existed) that
+  are at their default, so that earlier runs keep their stage keys."""
+  return {k: v for k, v in io._jsonable(cfg).items() if not (k in later and v == later[k])}
+
+
 def _key(payload: Any) -> str:
   return hashlib.sha256(json.dumps(io._jsonable(payload), sort_keys=True).encode()).hexdigest()[:12]
 
@@ -240,9 +246,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
 
   # 4. fit
   ncm_cfg = NCMConfig(model=config.ncm_model, hidden=config.ncm_hidden, epochs=config.ncm_epochs, seed=config.seed)
-  # train_dtype is left out of the key at its default (it came later), so earlier runs keep their keys.
-  ncm_key = {k: v for k, v in ncm_cfg.to_dict().items() if not (k == "train_dtype" and v == "float32")}
-  s_fit = _Stage(out, "fit", {"ncm": ncm_key, "seeds": config.ncm_seeds, "discover": s_disc.key})
+  s_fit = _Stage(out, "fit", {"ncm": _without_later_defaults(ncm_cfg, {"train_dtype": "float32"}),
+                              "seeds": config.ncm_seeds, "discover": s_disc.key})
 
   def do_fit(d: Path):
     fitted = fit_ncm(data(), graph, ncm_cfg, seeds=config.ncm_seeds,
@@ -273,10 +278,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
                         reward=config.reward, weighting=config.weighting, seed=config.seed,
                         policy_mode=config.policy_mode, state_refresh=config.state_refresh)
   sweep_cfg = SweepConfig(lams=tuple(config.lams), taus=tuple(config.taus))
-  eval_payload = io._jsonable(eval_cfg)
-  for added, default in (("policy_mode", "deterministic"), ("state_refresh", 1)):
-    if eval_payload[added] == default:  # options added later: at their default, earlier runs keep their keys
-      del eval_payload[added]
+  eval_payload = _without_later_defaults(eval_cfg, {"policy_mode": "deterministic", "state_refresh": 1})
   # "records" 2: the sweep also scores the causal model's state prediction along each arm (runs made
   # before it existed rerun their sweep and report once).
   sweep_payload = {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key, "records": 2}

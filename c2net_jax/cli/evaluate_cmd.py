@@ -46,11 +46,7 @@ def _state_model(fitted, data: Path | None):
     return None
   from c2net_jax.data import Transitions
   from c2net_jax.ncm_eval import significant_scm
-  transitions = Transitions.load(data)
-  if tuple(transitions.spec.action_names) != tuple(fitted.graph.action_names) or \
-      transitions.inputs().shape[1] != fitted.graph.adjacency.shape[0]:
-    raise ValueError(f"--data {data} holds transitions of another env than the NCM's")
-  return significant_scm(fitted, transitions)
+  return significant_scm(fitted, Transitions.load(data))  # checks that data and NCM share their variables
 
 
 def _floats(text: str) -> tuple[float, ...]:
