@@ -10,8 +10,10 @@ return, the (lambda, tau) chosen on validation seeds, and held-out statistics of
   python experiments/smoke_matrix.py --eval-envs 4096 --label gpu-4096 # re-evaluates the same runs
   python experiments/smoke_matrix.py --envs humanoid --set ncm_hidden=32  # a PipelineConfig override
 
-A run of a subset of (env, algo) replaces only those rows of an existing table. `--set` values are
-parsed as JSON where they parse (numbers, lists), else kept as strings; they are recorded per row.
+A run of a subset of (env, algo) replaces only those rows of an existing table; the table is re-read
+and rewritten under a lock after every run, so subsets may run at the same time into one label (the
+GPU host runs hopper/walker2d and humanoid side by side). `--set` values are parsed as JSON where they
+parse (numbers, lists), else kept as strings; they are recorded per row.
 
 With `--eval-envs`, only the sweep and report stages rerun (their keys include the eval config); a
 runs directory carried without its transitions (`stages/collect-*/transitions.npz`) still works
@@ -21,6 +23,8 @@ once discovery and fitting are done.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import shutil
 import sys
 import time
@@ -91,6 +95,31 @@ def markdown(rows: list[dict], label: str) -> str:
   return "\n".join(lines) + "\n"
 
 
+@contextlib.contextmanager
+def _locked(path: Path):
+  """An exclusive lock on `path` (created if missing) for the duration of the block."""
+  path.parent.mkdir(parents=True, exist_ok=True)
+  with open(path, "a") as f:
+    fcntl.flock(f, fcntl.LOCK_EX)
+    try:
+      yield
+    finally:
+      fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
+  """Replaces the (env, algo) row of out_dir/table.{json,md} with `new`, re-reading the table under a
+  lock, so that matrices of other (env, algo) subsets writing the same label keep their rows."""
+  from c2net_jax import io
+  with _locked(out_dir / ".table.lock"):
+    table = out_dir / "table.json"
+    rows = io.read_json(table) if table.exists() else []
+    rows = sorted([r for r in rows if (r["env"], r["algo"]) != (new["env"], new["algo"])] + [new], key=_order)
+    io.write_json(table, rows)  # after every run: a killed matrix keeps what finished
+    io.write_text(out_dir / "table.md", markdown(rows, label))
+  return rows
+
+
 def parse_overrides(items: list[str]) -> dict:
   """["ncm_hidden=32", "lams=[0.5,1]"] -> {"ncm_hidden": 32, "lams": (0.5, 1)}; a bad item exits with a one-line error."""
   import json
@@ -145,11 +174,7 @@ def main(argv: list[str] | None = None) -> None:
         src = args.runs / f"{env}-{algo}" / name
         if src.exists():
           shutil.copyfile(src, dest / name)
-      rows = [r for r in rows if (r["env"], r["algo"]) != (env, algo)]
-      rows.append({**row(env, algo, summary), "overrides": extra})
-      rows.sort(key=_order)
-      io.write_json(out_dir / "table.json", rows)  # after every run: a killed matrix keeps what finished
-      io.write_text(out_dir / "table.md", markdown(rows, args.label))
+      rows = merge_row(out_dir, {**row(env, algo, summary), "overrides": extra}, args.label)
   print(markdown(rows, args.label))
 
 

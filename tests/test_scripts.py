@@ -93,3 +93,44 @@ def test_background_jobs_outlive_their_call_and_export(tmp_path):
     import shutil
     for p in (ROOT / "runs" / "bg").glob(f"{name}*"):
       shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+
+def _merge_rows(results: str, label: str, env: str, algos: list[str], barrier) -> None:
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import smoke_matrix
+  barrier.wait(60)  # both writers start together
+  for algo in algos:
+    smoke_matrix.merge_row(Path(results) / label, _fake_row(env, algo), label)
+
+
+def _fake_row(env: str, algo: str) -> dict:
+  return {"env": env, "algo": algo, "device": "cpu", "baseline_final_eval_return": 1.0, "graph_edges": 3,
+          "chosen": {"lam": 0.5, "tau": 1.0, "correction_helps_on_validation": True},
+          "reported_arm": {"lam": 0.5, "tau": 1.0, "is_chosen": True}, "n_episodes": 4, "baseline_mean": 1.0,
+          "treated_mean": 2.0, "pct_change": 100.0, "diff_ci": [0.5, 1.5], "paired_p": 0.01, "welch_p": 0.02,
+          "cohens_d": 1.0, "fall_rate": {"baseline": 1.0, "treated": 0.5}, "state_prediction": None, "overrides": {}}
+
+
+def test_smoke_matrix_subsets_share_one_table(tmp_path):
+  """Two matrices of other (env, algo) subsets writing one label at the same time keep every row
+  (the table is re-read under a lock at each write), and a rerun row replaces its own."""
+  import multiprocessing
+  ctx = multiprocessing.get_context("spawn")
+  algos = [f"a{i}" for i in range(40)]
+  barrier = ctx.Barrier(2)
+  procs = [ctx.Process(target=_merge_rows, args=(str(tmp_path), "lbl", env, algos, barrier)) for env in ("hopper", "humanoid")]
+  for p in procs:
+    p.start()
+  for p in procs:
+    p.join(120)
+    assert p.exitcode == 0
+  rows = json.loads((tmp_path / "lbl" / "table.json").read_text())
+  assert sorted((r["env"], r["algo"]) for r in rows) == sorted((e, a) for e in ("hopper", "humanoid") for a in algos)
+  assert [r["env"] for r in rows] == ["hopper"] * 40 + ["humanoid"] * 40  # the table's env order
+  md = (tmp_path / "lbl" / "table.md").read_text()
+  assert md.count("| hopper |") == 40 and md.count("| humanoid |") == 40
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import smoke_matrix
+  smoke_matrix.merge_row(tmp_path / "lbl", {**_fake_row("hopper", "a3"), "pct_change": -7.0}, "lbl")
+  rows = json.loads((tmp_path / "lbl" / "table.json").read_text())
+  assert len(rows) == 80 and [r["pct_change"] for r in rows if r["algo"] == "a3" and r["env"] == "hopper"] == [-7.0]

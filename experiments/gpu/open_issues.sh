@@ -5,6 +5,7 @@
 # Jobs:
 #   smoke  the six MJX smoke runs (carry gpu_carry/: smoke-runs.tgz, packed with pack_runs.py, each fit
 #          stage holding scm.npz) re-evaluated at 4096 envs: experiments/results/smoke/gpu-4096-mjx/
+#          (hopper/walker2d and humanoid side by side: about 4 min on an H100 of their own)
 #   ppo    `paper` PPO on hopper, walker2d, humanoid, azureloong_forward (one after another; an unfinished
 #          run travels back with its newest checkpoint and resumes from gpu_carry/train-*-paper.tgz)
 #   sac    `paper` SAC on walker2d, hopper, humanoid (a SAC run must finish on one held machine: its
@@ -23,8 +24,8 @@ case "$cmd" in
     for job in $jobs; do
       case "$job" in
         smoke) bash $G/bg.sh start smoke bash -c "export RUNS=smoke-mjx LABEL=gpu-4096-mjx OUT=runs/bg/smoke-out;
-                 ENVS='hopper walker2d' bash $G/smoke_matrix_gpu.sh 700;
-                 ENVS=humanoid SET=ncm_hidden=32 bash $G/smoke_matrix_gpu.sh 600";;
+                 [ -d runs/smoke-mjx ] || tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1;
+                 ENVS='hopper walker2d' bash $G/smoke_matrix_gpu.sh 700 & ENVS=humanoid SET=ncm_hidden=32 bash $G/smoke_matrix_gpu.sh 600; wait";;
         ppo) bash $G/bg.sh start ppo env OUT=runs/bg/ppo-out bash $G/train_paper.sh "$limit" \
                hopper/ppo walker2d/ppo humanoid/ppo azureloong_forward/ppo;;
         sac) bash $G/bg.sh start sac env OUT=runs/bg/sac-out bash $G/train_paper.sh "$limit" \

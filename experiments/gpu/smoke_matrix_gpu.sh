@@ -7,18 +7,23 @@
 # Expects gpu_carry/smoke-runs.tgz: the runs under runs/smoke/ packed on the CPU host with
 #   python experiments/gpu/pack_runs.py runs/smoke/* --out gpu_carry/smoke-runs.tgz
 # (no transitions, no training resume state, only each run's latest checkpoint: a few MB).
+# (unpacked once: a runs folder that is already there, e.g. unpacked by open_issues.sh for two subsets
+# that run side by side, is used as it is).
 # Only the sweep and report stages rerun (their keys include the eval size). Results are packed
-# into $OUT/gpu-4096.tgz (experiments/results/smoke/$LABEL/ once unpacked at the project root).
+# into $OUT/gpu-4096.tgz (experiments/results/smoke/$LABEL/ once unpacked at the project root); two
+# subsets writing one label each pack the whole label folder when they end, so the later pack holds both.
 set -u
 cd "$(dirname "$0")/../.."
 LIMIT=${1:-540}
 R="${OUT:-runs/gpu-out}"; mkdir -p "$R" runs
 export PYTHONUNBUFFERED=1 JAX_DEFAULT_MATMUL_PRECISION=highest MPLBACKEND=Agg
-nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$R/smoke_matrix_gpu.log"
-tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1
+ENVS=${ENVS:-hopper walker2d humanoid}
+LOG="$R/smoke_matrix_gpu-${ENVS// /-}.log"
+nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$LOG"
+[ -d "runs/${RUNS:-smoke}" ] || tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1
 t0=$SECONDS
-timeout "$LIMIT" python3 experiments/smoke_matrix.py --runs "runs/${RUNS:-smoke}" --envs ${ENVS:-hopper walker2d humanoid} --algos ${ALGOS:-ppo sac} --eval-envs 4096 --label "${LABEL:-gpu-4096}" ${SET:+--set $SET} 2>&1 \
-  | grep --line-buffered -v "Failed to import" | tee -a "$R/smoke_matrix_gpu.log"
-echo "matrix rc ${PIPESTATUS[0]} after $((SECONDS - t0)) s" | tee -a "$R/smoke_matrix_gpu.log"
-tar czf "$R/gpu-4096.tgz" "experiments/results/smoke/${LABEL:-gpu-4096}"
+timeout "$LIMIT" python3 experiments/smoke_matrix.py --runs "runs/${RUNS:-smoke}" --envs $ENVS --algos ${ALGOS:-ppo sac} --eval-envs 4096 --label "${LABEL:-gpu-4096}" ${SET:+--set $SET} 2>&1 \
+  | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
+echo "matrix rc ${PIPESTATUS[0]} after $((SECONDS - t0)) s" | tee -a "$LOG"
+tar czf "$R/.gpu-4096.tgz.$$" --exclude='.*' "experiments/results/smoke/${LABEL:-gpu-4096}" && mv -f "$R/.gpu-4096.tgz.$$" "$R/gpu-4096.tgz"
 ls -la "$R"
