@@ -346,6 +346,14 @@ def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep
   """
   lams, taus = sweep.arms()
   val, val_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
+  test, test_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
+  return {**_select_and_report(val, test, spec, sweep, rollout, state_model), "timing": {"validation": val_t, "heldout": test_t}}
+
+
+def _select_and_report(val: dict[str, np.ndarray], test: dict[str, np.ndarray], spec: EnvSpec, sweep: SweepConfig,
+                       rollout, state_model: LinearSCM | None) -> dict[str, Any]:
+  """`sweep_and_select`'s choice on the validation results and its report on the held-out ones (host arrays [K, ...])."""
+  lams, taus = sweep.arms()
   val_total = val["returns"].sum(-1)  # [K, E]
   grid = []
   for k in range(len(lams)):
@@ -356,7 +364,6 @@ def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep
   best = int(np.argmax(val_total.mean(-1)))
   helps = best != 0 and grid[best]["val_paired_p"] is not None and grid[best]["val_paired_p"] < sweep.min_validation_gain_p
   chosen = best if helps else 0
-  test, test_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
   test_total = test["returns"].sum(-1)
   for k in range(len(lams)):
     grid[k]["heldout_mean"] = float(test_total[k].mean())
@@ -372,9 +379,57 @@ def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep
       "heldout": summarize(test, spec, 0, reported, windows, state_model),
       "heldout_arm": {"lam": lams[reported], "tau": taus[reported], "is_chosen": reported == chosen},
       "grid": grid,
-      "timing": {"validation": val_t, "heldout": test_t},
       "curves": {key: test[key][[0, reported]].tolist() for key in ("curve_reward_mean", "curve_reward_std",
                                                                    "curve_alive", "curve_forward")},
       "fall_steps": {"baseline": test["length"][0][test["fell"][0]].tolist(),
                      "treated": test["length"][reported][test["fell"][reported]].tolist()},
   }
+
+
+def over_policies(rollout):
+  """The paired rollout vmapped over a leading axis of the policy parameters: f(stacked_params [P, ...],
+  W, ncm_params, lams, taus, key) -> every result with a leading [P] axis, in one compiled call.
+
+  Every policy runs from the same reset keys and per-step keys, as the arms of one policy do (the
+  correction, the NCM and the grid are shared; the P policies must share one network).
+  """
+  vmapped = jax.jit(jax.vmap(rollout, in_axes=(0, None, None, None, None, None)))
+  for attr in ("windows", "num_steps", "policy_mode"):
+    setattr(vmapped, attr, getattr(rollout, attr))
+  return vmapped
+
+
+def stack_policies(policy_params: Sequence[Any], labels: Sequence[str]) -> Any:
+  """The parameters of several policies (e.g. snapshots of one run) stacked along a new leading axis."""
+  if not policy_params or len(policy_params) != len(labels):
+    raise ValueError(f"need one label per policy, got {len(policy_params)} policies and {len(labels)} labels")
+  first = jax.tree.structure(policy_params[0])
+  for label, params in zip(labels, policy_params):
+    leaves = jax.tree.leaves(params)
+    if jax.tree.structure(params) != first or any(
+        np.shape(a) != np.shape(b) for a, b in zip(leaves, jax.tree.leaves(policy_params[0]))):
+      raise ValueError(f"policy {label!r} has other parameters than {labels[0]!r} (a different network): "
+                       "only policies of one architecture can be swept together")
+  return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *policy_params)
+
+
+def sweep_snapshots(rollout, spec: EnvSpec, policy_params: Sequence[Any], labels: Sequence[str], W, ncm_params,
+                    sweep: SweepConfig, state_model: LinearSCM | None = None) -> dict[str, Any]:
+  """`sweep_and_select` for several policies of one network (a run's under-converged snapshots) at once.
+
+  The validation run and the held-out run each evaluate every policy's whole lambda x tau grid in one
+  compiled call (`over_policies`), so P snapshots cost one compile, not P. Each policy's (lambda, tau)
+  is chosen on its own validation results and reported on its own held-out results, exactly as
+  `sweep_and_select` would for that policy alone (the same keys: the same episodes).
+  Returns {"snapshots": [{"label", **sweep_and_select's result without timing}], "timing", "policy_mode"}.
+  """
+  stacked = stack_policies(policy_params, labels)
+  vmapped = over_policies(rollout)
+  lams, taus = sweep.arms()
+  val, val_t = run_arms(vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
+  test, test_t = run_arms(vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
+  per = [{"label": label, **_select_and_report({k: v[p] for k, v in val.items()}, {k: v[p] for k, v in test.items()},
+                                               spec, sweep, rollout, state_model)}
+         for p, label in enumerate(labels)]
+  return {"policy_mode": getattr(rollout, "policy_mode", "deterministic"), "snapshots": per,
+          "timing": {"validation": val_t, "heldout": test_t}}

@@ -148,3 +148,25 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
   if extra:
     lines += ["", "| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in extra.items()]
   return "\n".join(lines) + "\n"
+
+
+def snapshots_markdown(title: str, result: dict[str, Any]) -> str:
+  """A snapshot sweep (`evaluate.sweep_snapshots`): one table row per policy, then each one's summary."""
+  mode = result.get("policy_mode", "deterministic")
+  lines = [f"# {title}", "", f"Policy evaluated: {POLICY_LABELS.get(mode, mode)}.", "",
+           "Every snapshot's (lambda, tau) was chosen on its own validation seeds and is reported on held-out seeds. "
+           "`lambda = 0 (no gain)`: no setting beat the uncorrected snapshot there (paired p < 0.05); the row then "
+           "shows its best corrected arm, not chosen.", "",
+           "| snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | change | "
+           "95 % CI of diff | paired p | falls unc. / corr. |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+  for s in result["snapshots"]:
+    h, c, a, fr = s["heldout"]["return"], s["chosen"], s["heldout_arm"], s["heldout"]["fall_rate"]
+    chosen = f"({c['lam']:g}, {c['tau']:g})" if c["correction_helps_on_validation"] else "lambda = 0 (no gain)"
+    arm = f"({a['lam']:g}, {a['tau']:g})" + ("" if a["is_chosen"] else " not chosen")
+    lines.append(f"| {s['label']} | {s.get('step', '')} | {chosen} | {arm} | {h['n']} | {h['baseline_mean']:.2f} | "
+                 f"{h['treated_mean']:.2f} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | "
+                 f"{h['paired_p']:.3g} | {fr['baseline']:.3f} / {fr['treated']:.3f} |")
+  for s in result["snapshots"]:
+    section = summary_markdown(f"Snapshot {s['label']}" + (f" (step {s['step']})" if "step" in s else ""), s)
+    lines += ["", "#" + section]  # its title one level down
+  return "\n".join(lines) + "\n"

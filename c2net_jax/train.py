@@ -346,6 +346,26 @@ def checkpoint_steps(run_dir: str | Path) -> list[int]:
                 if p.name.isdigit() and any(p.glob("*_network_config.json")))
 
 
+def resolve_step(run_dir: str | Path, step: int | str | None = None) -> int:
+  """The checkpoint step that `load_policy(run_dir, step)` loads: `step` itself, the step of snapshot
+  fraction `step` (e.g. "0.25", from run.json), or the latest (None); ValueError if there is none."""
+  run_dir = Path(run_dir)
+  steps = checkpoint_steps(run_dir)
+  if not steps:
+    raise FileNotFoundError(f"{run_dir} has no checkpoints yet")
+  if step is None:
+    return steps[-1]
+  if isinstance(step, str) and not step.isdigit():
+    run = io.read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {}
+    snaps = run.get("snapshots", {})
+    if step not in snaps or snaps[step] is None:
+      raise ValueError(f"no snapshot {step!r} in {run_dir}; snapshots: {sorted(snaps)}")
+    return int(snaps[step])
+  if int(step) not in steps:
+    raise ValueError(f"no checkpoint at step {int(step)} in {run_dir}; steps: {steps}")
+  return int(step)
+
+
 def _network_from_checkpoint(path: Path, algo: str, spec: EnvSpec):
   """Rebuilds the Brax networks of a checkpoint.
 
@@ -406,21 +426,7 @@ def load_policy(run_dir: str | Path, step: int | str | None = None, expect_spec:
     raise FileNotFoundError(f"{run_dir} is not a c2net train run (no spec.json/config.json)")
   spec = _run_spec(run_dir, expect_spec)
   algo = io.read_json(run_dir / "config.json")["train"]["algo"]
-  steps = checkpoint_steps(run_dir)
-  if not steps:
-    raise FileNotFoundError(f"{run_dir} has no checkpoints yet")
-  if step is None:
-    chosen = steps[-1]
-  elif isinstance(step, str) and not step.isdigit():
-    run = io.read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {}
-    snaps = run.get("snapshots", {})
-    if step not in snaps or snaps[step] is None:
-      raise ValueError(f"no snapshot {step!r} in {run_dir}; snapshots: {sorted(snaps)}")
-    chosen = int(snaps[step])
-  else:
-    chosen = int(step)
-    if chosen not in steps:
-      raise ValueError(f"no checkpoint at step {chosen} in {run_dir}; steps: {steps}")
+  chosen = resolve_step(run_dir, step)
   from brax.training import checkpoint as brax_checkpoint
   path = run_dir / "checkpoints" / f"{chosen:012d}"
   network = _network_from_checkpoint(path, algo, spec)

@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 import envs
 from brax.envs.base import Wrapper
 from c2net_jax import correct
-from c2net_jax.evaluate import EvalConfig, SweepConfig, make_paired_rollout, run_arms, summarize, sweep_and_select
+from c2net_jax.evaluate import (EvalConfig, SweepConfig, make_paired_rollout, run_arms, summarize, sweep_and_select,
+                                sweep_snapshots)
 from c2net_jax.ncm_eval import LinearSCM, fit_linear_scm, linear_rmse
 
 # XLA flushes subnormals to zero on CPU, so they are excluded (policies never emit them).
@@ -213,6 +214,34 @@ def test_sweep_selects_on_validation_and_reports_heldout():
                          SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)))
   assert not bad["chosen"]["correction_helps_on_validation"] and bad["chosen"]["lam"] == 0.0
   assert bad["heldout_arm"]["is_chosen"] is False
+
+
+def test_snapshot_sweep_equals_separate_sweeps():
+  """Policies of one network (here: push strengths, as an under-converged and a trained snapshot might
+  differ) swept in one vmapped call give each policy exactly its own `sweep_and_select` result."""
+  env = envs.make("causal_chain")
+  spec = env.spec
+  policy = lambda params, obs, key: params["push"] * jnp.ones((spec.action_size,)) + 0.0 * obs[0]  # noqa: E731
+  rollout = make_paired_rollout(env, policy, spec, EvalConfig(num_envs=16, num_steps=60))
+  sweep = SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0))
+  snaps = [{"push": jnp.float32(0.1)}, {"push": jnp.float32(0.3)}, {"push": jnp.float32(0.8)}]
+  out = sweep_snapshots(rollout, spec, snaps, ["0.1", "0.5", "latest"], env.true_action_influence(), None, sweep)
+  assert [s["label"] for s in out["snapshots"]] == ["0.1", "0.5", "latest"]
+  assert out["timing"]["heldout"]["env_steps"] == 3 * 5 * 16 * 60  # 3 policies x 5 arms x 16 envs, no falls
+  means = []
+  for snap, params in zip(out["snapshots"], snaps):
+    alone = sweep_and_select(rollout, spec, params, env.true_action_influence(), None, sweep)
+    assert snap["chosen"] == alone["chosen"] and snap["heldout_arm"] == alone["heldout_arm"]
+    for g_snap, g_alone in zip(snap["grid"], alone["grid"]):
+      assert g_snap["val_mean"] == pytest.approx(g_alone["val_mean"], rel=1e-5)
+      assert g_snap["heldout_mean"] == pytest.approx(g_alone["heldout_mean"], rel=1e-5)
+    assert snap["heldout"]["return"]["treated_mean"] == pytest.approx(alone["heldout"]["return"]["treated_mean"], rel=1e-5)
+    means.append(snap["heldout"]["return"]["baseline_mean"])
+  assert len(set(np.round(means, 3))) == 3  # the policies really differ
+  with pytest.raises(ValueError, match="other parameters"):
+    sweep_snapshots(rollout, spec, [snaps[0], {"push": jnp.zeros(2)}], ["a", "b"], env.true_action_influence(), None, sweep)
+  with pytest.raises(ValueError, match="one label per policy"):
+    sweep_snapshots(rollout, spec, snaps, ["a"], env.true_action_influence(), None, sweep)
 
 
 def test_state_refresh_holds_the_weights_between_refreshes():

@@ -193,3 +193,38 @@ def test_killed_train_stage_resumes_from_its_checkpoint(finished, tmp_path):
   a, b = io.read_json(train_dir / "run" / "run.json"), io.read_json(full_dir / "run" / "run.json")
   assert [s for s, _ in a["eval_curve"]] == [s for s, _ in b["eval_curve"]]
   assert [r for _, r in a["eval_curve"]] == pytest.approx([r for _, r in b["eval_curve"]], abs=1e-6)
+
+
+def test_snapshot_sweep_cli(finished, tmp_path, capsys):
+  """`c2net sweep --snapshots`: the run's under-converged snapshots and its latest checkpoint in one call,
+  each with its own choice; bad snapshot lists are one-line errors."""
+  from c2net_jax.cli import app
+  from c2net_jax.cli.common import run_app
+  out, _, _ = finished
+  run = next((out / "stages").glob("train-*/run"))
+  ncm = next((out / "stages").glob("fit-*/ncm"))
+  info = io.read_json(run / "run.json")
+  by_step = {}
+  for frac, step in sorted(info["snapshots"].items()):
+    by_step.setdefault(step, frac)
+  labels = [f for s, f in sorted(by_step.items()) if s != info["final_step"]][:2] + ["latest"]
+  assert len(labels) >= 2
+  argv = ["sweep", "--policy", str(run), "--ncm", str(ncm), "--envs", "8", "--steps", "40", "--lambdas", "0.5",
+          "--taus", "1", "--out", str(tmp_path / "snaps")]
+  assert run_app(app, argv + ["--snapshots", ",".join(labels)]) == 0
+  result = json.loads((tmp_path / "snaps" / "sweep.json").read_text())
+  assert [s["label"] for s in result["snapshots"]] == labels
+  assert [s["step"] for s in result["snapshots"]] == [info["snapshots"][f] for f in labels[:-1]] + [info["final_step"]]
+  for s in result["snapshots"]:
+    assert len(s["grid"]) == 2 and s["heldout"]["return"]["n"] == 8
+  md = (tmp_path / "snaps" / "summary.md").read_text()
+  assert all(f"| {label} | " in md for label in labels)
+  assert (tmp_path / "snaps" / "raw_vs_corrected.png").exists()
+  assert (tmp_path / "snaps" / f"lambda_tau_heatmap_{labels[0]}.png").exists()
+  capsys.readouterr()
+  for extra, message in ((["--snapshots", "latest", "--step", labels[0]], "--step and --snapshots are exclusive"),
+                         (["--snapshots", f"{labels[0]},{labels[0]}"], "distinct"),
+                         (["--snapshots", f"{labels[0]},0.123"], "no snapshot '0.123'")):
+    assert run_app(app, argv + extra) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("c2net: error: ") and message in err and len(err.splitlines()) == 1, err

@@ -13,6 +13,9 @@ HEAD_HELP = ("Mode state: take W(s) from this distilled weight head (`c2net dist
              "reverse pass; the NCM still gives the precomputed weights.")
 DATA_HELP = ("Transitions (`c2net collect`) to fit the linear SCM of the NCM's significant edges on; each arm "
              "then reports that causal model's state-prediction NRMSE along its own trajectories.")
+SNAPSHOTS_HELP = ("Sweep several checkpoints of the run in one compiled call: comma-separated steps or snapshot "
+                  "fractions and `latest`, e.g. 0.1,0.25,0.5,latest (the run's under-converged snapshots); each is "
+                  "chosen on its own validation seeds. Instead of --step.")
 POLICY_MODE_HELP = ("deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
                     "the policy distribution, as Brax's training evaluation does; all arms share the noise).")
 
@@ -54,6 +57,47 @@ def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(x) for x in text.split(","))
   except ValueError:
     raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _snapshot_labels(snapshots: str | None, step: str | None) -> list[str] | None:
+  """--snapshots "0.1,0.5,latest" -> ["0.1", "0.5", "latest"] (None without the option)."""
+  if snapshots is None:
+    return None
+  if step is not None:
+    raise ValueError("--step and --snapshots are exclusive (name the step among the snapshots)")
+  labels = [x.strip() for x in snapshots.split(",") if x.strip()]
+  if not labels or len(set(labels)) != len(labels):
+    raise ValueError(f"--snapshots expects distinct comma-separated steps, fractions or 'latest', got {snapshots!r}")
+  return labels
+
+
+def _step_of(label: str) -> str | None:
+  return None if label == "latest" else label
+
+
+def _sweep_snapshots(policy, labels, first_params, env, policy_mode, rollout, fitted, source, mode, sweep_cfg, scm,
+                     cfg, head, out: Path) -> None:
+  """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`evaluate.sweep_snapshots`)."""
+  from c2net_jax import io, report
+  from c2net_jax.evaluate import sweep_snapshots
+  from c2net_jax.train import load_policy, resolve_step
+  steps = [resolve_step(policy, _step_of(label)) for label in labels]
+  if len(set(steps)) != len(steps):
+    raise ValueError(f"--snapshots {','.join(labels)} name the same checkpoint twice (steps {steps})")
+  params = [first_params] + [load_policy(policy, _step_of(label), expect_spec=env.spec, policy_mode=policy_mode)[1]
+                             for label in labels[1:]]
+  result = sweep_snapshots(rollout, env.spec, params, labels, fitted.precomputed_weights,
+                           source.params if mode == "state" else None, sweep_cfg, state_model=scm)
+  for snap, step in zip(result["snapshots"], steps):
+    snap["step"] = step
+  result["num_steps"] = rollout.num_steps
+  io.write_json(out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head})
+  report.plot_bars([{"label": s["label"], "return": s["heldout"]["return"]} for s in result["snapshots"]],
+                   out / "raw_vs_corrected.png")
+  for s in result["snapshots"]:
+    report.plot_heatmap(s["grid"], out / f"lambda_tau_heatmap_{s['label']}.png")
+  io.write_text(out / "summary.md", report.snapshots_markdown(f"C2-Net sweep over snapshots of {env.spec.name}", result))
+  print((out / "summary.md").read_text())
 
 
 def register(app: typer.Typer) -> None:
@@ -121,6 +165,7 @@ def register(app: typer.Typer) -> None:
       state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
       head: Path = typer.Option(None, "--head", help=HEAD_HELP),
       data: Path = typer.Option(None, "--data", help=DATA_HELP),
+      snapshots: str = typer.Option(None, "--snapshots", help=SNAPSHOTS_HELP),
       out: Path = typer.Option(Path("sweep"), "--out"),
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
@@ -131,9 +176,13 @@ def register(app: typer.Typer) -> None:
     sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting,
                      policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
-    env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
+    labels = _snapshot_labels(snapshots, step)
+    env, policy_fn, params, fitted, source = _load(policy, ncm, labels[0] if labels else step, policy_mode, head, mode)
     scm = _state_model(fitted, data)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
+    if labels:
+      _sweep_snapshots(policy, labels, params, env, policy_mode, rollout, fitted, source, mode, sweep_cfg, scm, cfg, head, out)
+      return
     result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
                               source.params if mode == "state" else None, sweep_cfg, state_model=scm)
     result["num_steps"] = rollout.num_steps
