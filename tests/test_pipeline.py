@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -228,3 +229,24 @@ def test_snapshot_sweep_cli(finished, tmp_path, capsys):
     assert run_app(app, argv + extra) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("c2net: error: ") and message in err and len(err.splitlines()) == 1, err
+
+
+def test_snapshot_sweeps_script(finished, tmp_path, capsys):
+  """experiments/snapshot_sweeps.py re-evaluates a finished pipeline run's snapshots with its own NCM,
+  eval settings and grid, and tables them; a rerun does not sweep again."""
+  sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+  import snapshot_sweeps
+  out, summary, _ = finished
+  frac = sorted(io.read_json(next((out / "stages").glob("train-*/run")) / "run.json")["snapshots"])[0]
+  args = [str(out), "--results", str(tmp_path), "--snapshots", f"{frac},latest", "--eval-envs", "8"]
+  snapshot_sweeps.main(args)
+  result = io.read_json(tmp_path / out.name / "sweep.json")
+  assert [s["label"] for s in result["snapshots"]] == [frac, "latest"]
+  assert result["config"]["num_steps"] == summary["config"]["eval_steps"]
+  assert [(g["lam"], g["tau"]) for g in result["snapshots"][1]["grid"]] == [(g["lam"], g["tau"]) for g in summary["grid"]]
+  assert "state_prediction" in result["snapshots"][0]["heldout"]  # the run's transitions were used
+  table = (tmp_path / "table.md").read_text()
+  assert table.count(f"| {out.name} |") == 2
+  mtime = (tmp_path / out.name / "sweep.json").stat().st_mtime
+  snapshot_sweeps.main(args)
+  assert (tmp_path / out.name / "sweep.json").stat().st_mtime == mtime

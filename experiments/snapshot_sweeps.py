@@ -1,0 +1,95 @@
+"""Does the correction help under-converged policies more? (the paper: gains were largest there.)
+
+For each finished pipeline run, `c2net sweep --snapshots` evaluates the baseline's under-converged
+snapshots (10 %, 25 %, 50 % of its training budget) and its final policy in one compiled call, with
+the run's own NCM, eval settings and lambda x tau grid (from its summary.json). Every snapshot's
+(lambda, tau) is chosen on its own validation seeds and reported on held-out seeds. Writes
+RESULTS/<run name>/ (sweep.json, summary.md, figures) and RESULTS/table.md (every run swept there).
+
+  python experiments/snapshot_sweeps.py runs/smoke-mjx/hopper-ppo runs/smoke-mjx/walker2d-ppo \
+      --results experiments/results/snapshots/cpu-smoke-mjx [--snapshots 0.1,0.25,0.5,latest] [--eval-envs N]
+
+Resumable: a run whose RESULTS/<name>/sweep.json exists is not swept again (delete it to redo).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> list[str]:
+  """The `c2net sweep` arguments that re-evaluate pipeline run `run`'s snapshots as its sweep stage did."""
+  from c2net_jax import io
+  summary = io.read_json(run / "summary.json")
+  c, keys = summary["config"], summary["stage_keys"]
+  if c["mode"] != "precomputed":
+    raise SystemExit(f"error: {run} was swept in mode {c['mode']!r}; this script re-evaluates precomputed runs only")
+  stages = run / "stages"
+  argv = ["sweep", "--policy", str(stages / f"train-{keys['train']}" / "run"), "--ncm", str(stages / f"fit-{keys['fit']}" / "ncm"),
+          "--snapshots", snapshots, "--envs", str(eval_envs or c["eval_envs"]), "--steps", str(c["eval_steps"]),
+          "--lambdas", ",".join(f"{x:g}" for x in c["lams"]), "--taus", ",".join(f"{x:g}" for x in c["taus"]),
+          "--mode", c["mode"], "--reward", c["reward"], "--weighting", c["weighting"],
+          "--policy-mode", summary.get("policy_mode", "deterministic"), "--out", str(out)]
+  data = stages / f"collect-{keys['collect']}" / "transitions.npz"
+  if data.exists():  # the causal model's state prediction along each arm, as the pipeline reports it
+    argv += ["--data", str(data)]
+  return argv
+
+
+ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
+
+
+def table(results: Path) -> str:
+  """Every run swept into `results` so far, one row per snapshot."""
+  from c2net_jax import io
+  names = sorted((d.name for d in results.iterdir() if (d / "sweep.json").exists()),
+                 key=lambda n: (ORDER.get(n.split("-")[0], len(ORDER)), n))
+  lines = ["# Correction of under-converged snapshots vs the final policy", "",
+           "Each run's NCM (fitted on its final policy's data), eval settings and grid; each snapshot's (lambda, tau) "
+           "chosen on its own validation seeds, reported on held-out seeds (`experiments/snapshot_sweeps.py`). "
+           "`lambda = 0`: no setting beat the uncorrected snapshot on validation; the change shown is then the best "
+           "corrected arm's, not chosen.", "",
+           "| run | snapshot | step | chosen (lambda, tau) | uncorrected | corrected | change | paired p | "
+           "falls unc. / corr. | next-state NRMSE unc. / corr. |", "|---|---|---|---|---|---|---|---|---|---|"]
+  for name in names:
+    result = io.read_json(results / name / "sweep.json")
+    for s in result["snapshots"]:
+      h, c, fr = s["heldout"]["return"], s["chosen"], s["heldout"]["fall_rate"]
+      sp = s["heldout"].get("state_prediction")
+      nrmse = f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
+      chosen = f"({c['lam']:g}, {c['tau']:g})" if c["correction_helps_on_validation"] else "lambda = 0"
+      lines.append(f"| {name} | {s['label']} | {s['step']} | {chosen} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
+                   f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} |")
+  return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("runs", nargs="+", type=Path, help="finished `c2net pipeline` run directories")
+  p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "snapshots")
+  p.add_argument("--snapshots", default="0.1,0.25,0.5,latest")
+  p.add_argument("--eval-envs", type=int, default=None, help="parallel envs per arm (default: the run's)")
+  args = p.parse_args(argv)
+  from c2net_jax import io
+  from c2net_jax.cli import app
+  from c2net_jax.cli.common import run_app
+  for run in args.runs:
+    if not (run / "summary.json").exists():
+      raise SystemExit(f"error: {run} is not a finished pipeline run (no summary.json)")
+    name = run.name
+    out = args.results / name
+    if not (out / "sweep.json").exists():
+      code = run_app(app, sweep_argv(run, out, args.snapshots, args.eval_envs))
+      if code:
+        raise SystemExit(code)
+    io.write_text(args.results / "table.md", table(args.results))  # after every run
+  print((args.results / "table.md").read_text())
+
+
+if __name__ == "__main__":
+  main()
