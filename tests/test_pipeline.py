@@ -222,6 +222,10 @@ def test_snapshot_sweep_cli(finished, tmp_path, capsys):
   assert all(f"| {label} | " in md for label in labels)
   assert (tmp_path / "snaps" / "raw_vs_corrected.png").exists()
   assert (tmp_path / "snaps" / f"lambda_tau_heatmap_{labels[0]}.png").exists()
+  assert run_app(app, argv[:-1] + [str(tmp_path / "latest-first"), "--snapshots", f"latest,{labels[0]}"]) == 0
+  first = json.loads((tmp_path / "latest-first" / "sweep.json").read_text())["snapshots"]
+  assert [s["step"] for s in first] == [info["final_step"], info["snapshots"][labels[0]]]
+  assert first[0]["heldout"] == result["snapshots"][-1]["heldout"]  # the same policy, the same episodes
   capsys.readouterr()
   for extra, message in ((["--snapshots", "latest", "--step", labels[0]], "--step and --snapshots are exclusive"),
                          (["--snapshots", f"{labels[0]},{labels[0]}"], "distinct"),

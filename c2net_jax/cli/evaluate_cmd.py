@@ -177,7 +177,7 @@ def register(app: typer.Typer) -> None:
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting,
                      policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
     labels = _snapshot_labels(snapshots, step)
-    env, policy_fn, params, fitted, source = _load(policy, ncm, labels[0] if labels else step, policy_mode, head, mode)
+    env, policy_fn, params, fitted, source = _load(policy, ncm, _step_of(labels[0]) if labels else step, policy_mode, head, mode)
     scm = _state_model(fitted, data)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
     if labels:
