@@ -403,11 +403,12 @@ def stack_policies(policy_params: Sequence[Any], labels: Sequence[str]) -> Any:
   """The parameters of several policies (e.g. snapshots of one run) stacked along a new leading axis."""
   if not policy_params or len(policy_params) != len(labels):
     raise ValueError(f"need one label per policy, got {len(policy_params)} policies and {len(labels)} labels")
-  first = jax.tree.structure(policy_params[0])
+  def layout(params):
+    return jax.tree.structure(params), [np.shape(x) for x in jax.tree.leaves(params)]
+
+  first = layout(policy_params[0])
   for label, params in zip(labels, policy_params):
-    leaves = jax.tree.leaves(params)
-    if jax.tree.structure(params) != first or any(
-        np.shape(a) != np.shape(b) for a, b in zip(leaves, jax.tree.leaves(policy_params[0]))):
+    if layout(params) != first:
       raise ValueError(f"policy {label!r} has other parameters than {labels[0]!r} (a different network): "
                        "only policies of one architecture can be swept together")
   return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *policy_params)

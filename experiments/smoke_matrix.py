@@ -150,7 +150,6 @@ def main(argv: list[str] | None = None) -> None:
   extra = parse_overrides(args.overrides)
   from c2net_jax.cli.common import setup_jax
   setup_jax()
-  from c2net_jax import io
   import dataclasses
   from c2net_jax.pipeline import PipelineConfig, run_pipeline
   known = {f.name for f in dataclasses.fields(PipelineConfig)} - {"env", "algo", "preset"}
@@ -158,7 +157,6 @@ def main(argv: list[str] | None = None) -> None:
     raise SystemExit(f"error: unknown --set field(s) {sorted(set(extra) - known)}; fields: {', '.join(sorted(known))}")
 
   out_dir = args.results / args.label
-  rows = io.read_json(out_dir / "table.json") if (out_dir / "table.json").exists() else []
   for env in args.envs:
     for algo in args.algos:
       overrides = {**({"eval_envs": args.eval_envs} if args.eval_envs else {}), **extra}

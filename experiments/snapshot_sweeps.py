@@ -20,6 +20,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "experiments"))
 
 
 def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> list[str]:
@@ -41,12 +42,10 @@ def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> l
   return argv
 
 
-ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
-
-
 def table(results: Path) -> str:
   """Every run swept into `results` so far, one row per snapshot."""
   from c2net_jax import io
+  from smoke_matrix import ORDER  # the tables' env order
   names = sorted((d.name for d in results.iterdir() if (d / "sweep.json").exists()),
                  key=lambda n: (ORDER.get(n.split("-")[0], len(ORDER)), n))
   lines = ["# Correction of under-converged snapshots vs the final policy", "",
