@@ -6,6 +6,8 @@
 #   smoke  the six MJX smoke runs (carry gpu_carry/: smoke-runs.tgz, packed with pack_runs.py, each fit
 #          stage holding scm.npz) re-evaluated at 4096 envs: experiments/results/smoke/gpu-4096-mjx/
 #          (hopper/walker2d and humanoid side by side: about 4 min on an H100 of their own)
+#   smoke-train  the same matrix with the smoke policies trained on the GPU host (nothing carried; all
+#          six pipelines run there, one process per env): experiments/results/smoke/gpu-4096-mjx-gpu-trained/
 #   ppo    `paper` PPO on hopper, walker2d, humanoid, azureloong_forward (one after another; an unfinished
 #          run travels back with its newest checkpoint and resumes from gpu_carry/train-*-paper.tgz)
 #   sac    `paper` SAC on walker2d, hopper, humanoid (a SAC run must finish on one held machine: its
@@ -26,16 +28,19 @@ case "$cmd" in
         smoke) bash $G/bg.sh start smoke bash -c "export RUNS=smoke-mjx LABEL=gpu-4096-mjx OUT=runs/bg/smoke-out;
                  [ -d runs/smoke-mjx ] || tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1;
                  ENVS='hopper walker2d' bash $G/smoke_matrix_gpu.sh 700 & ENVS=humanoid SET=ncm_hidden=32 bash $G/smoke_matrix_gpu.sh 600; wait";;
+        smoke-train) bash $G/bg.sh start smoke-train bash -c "export TRAIN=1 RUNS=smoke-gpu LABEL=gpu-4096-mjx-gpu-trained OUT=runs/bg/smoke-train-out;
+                 ENVS=hopper bash $G/smoke_matrix_gpu.sh 1500 & ENVS=walker2d bash $G/smoke_matrix_gpu.sh 1500 &
+                 ENVS=humanoid SET=ncm_hidden=32 bash $G/smoke_matrix_gpu.sh 1500; wait";;
         ppo) bash $G/bg.sh start ppo env OUT=runs/bg/ppo-out bash $G/train_paper.sh "$limit" \
                hopper/ppo walker2d/ppo humanoid/ppo azureloong_forward/ppo;;
         sac) bash $G/bg.sh start sac env OUT=runs/bg/sac-out bash $G/train_paper.sh "$limit" \
                walker2d/sac hopper/sac humanoid/sac;;
-        *) echo "open_issues.sh: unknown job $job (smoke ppo sac)" >&2; exit 2;;
+        *) echo "open_issues.sh: unknown job $job (smoke smoke-train ppo sac)" >&2; exit 2;;
       esac
     done;;
   collect)
-    bash $G/bg.sh wait "${1:?wait seconds}" smoke ppo sac
-    bash $G/bg.sh show smoke ppo sac
+    bash $G/bg.sh wait "${1:?wait seconds}" ${JOBS:-smoke ppo sac}
+    bash $G/bg.sh show ${JOBS:-smoke ppo sac}
     bash $G/bg.sh export "${OUT:-runs/gpu-out}/bg";;
   *) echo "open_issues.sh: unknown command $cmd (start|collect)" >&2; exit 2;;
 esac

@@ -9,7 +9,9 @@
 # (no transitions, no training resume state, only each run's latest checkpoint: a few MB).
 # (unpacked once: a runs folder that is already there, e.g. unpacked by open_issues.sh for two subsets
 # that run side by side, is used as it is).
-# Only the sweep and report stages rerun (their keys include the eval size). Results are packed
+# With TRAIN=1 nothing is unpacked: the whole smoke pipeline (train, collect, discover, fit, sweep) runs
+# on the GPU host into runs/$RUNS (GPU-trained policies: other rows than the CPU-trained ones).
+# Otherwise only the sweep and report stages rerun (their keys include the eval size). Results are packed
 # into $OUT/gpu-4096.tgz (experiments/results/smoke/$LABEL/ once unpacked at the project root); two
 # subsets writing one label each pack the whole label folder when they end, so the later pack holds both.
 set -u
@@ -20,7 +22,7 @@ export PYTHONUNBUFFERED=1 JAX_DEFAULT_MATMUL_PRECISION=highest MPLBACKEND=Agg
 ENVS=${ENVS:-hopper walker2d humanoid}
 LOG="$R/smoke_matrix_gpu-${ENVS// /-}.log"
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$LOG"
-[ -d "runs/${RUNS:-smoke}" ] || tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1
+[ -d "runs/${RUNS:-smoke}" ] || [ -n "${TRAIN:-}" ] || tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1
 t0=$SECONDS
 timeout "$LIMIT" python3 experiments/smoke_matrix.py --runs "runs/${RUNS:-smoke}" --envs $ENVS --algos ${ALGOS:-ppo sac} --eval-envs 4096 --label "${LABEL:-gpu-4096}" ${SET:+--set $SET} 2>&1 \
   | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
