@@ -9,8 +9,10 @@ from __future__ import annotations
 import functools
 from typing import Any, Callable
 
+from envs import _xla_cpu
 from envs._quiet import import_mjx_quietly
 
+_xla_cpu.configure()  # before JAX creates its CPU backend (XLA reads its flags once)
 import_mjx_quietly()  # before anything else imports mujoco.mjx
 
 from envs.base import REWARD_COMPONENTS, ComponentEnv, reward_components  # noqa: E402
