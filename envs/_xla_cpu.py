@@ -19,6 +19,9 @@ creates its first backend, so `configure()` runs on import of `envs` (which `c2n
 first), before any array exists. It is a schedule, not a lock: XLA may still run independent calls
 side by side, but it avoided every case measured here. It leaves GPU compilation alone (it is an XLA:CPU option).
 
+jaxlib 0.10.2, 0.11.2 and 0.12.1 all know the flag (checked in their libjax_common.so; XLA stops at
+start-up on a flag it does not know, so if a later release drops it, opt out as below).
+
 Opt out with `C2NET_XLA_CPU_SCHEDULER=default`, or by naming the flag yourself in `XLA_FLAGS`.
 """
 
