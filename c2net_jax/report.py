@@ -150,6 +150,13 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
   return "\n".join(lines) + "\n"
 
 
+def choice_cells(chosen: dict[str, Any], arm: dict[str, Any]) -> tuple[str, str]:
+  """Table cells of a sweep's choice and reported arm: '(0.5, 2)' or 'lambda = 0 (no gain)', and the arm
+  with ' not chosen' when it is the best corrected arm shown in place of a lambda = 0 choice."""
+  cell = f"({chosen['lam']:g}, {chosen['tau']:g})" if chosen["correction_helps_on_validation"] else "lambda = 0 (no gain)"
+  return cell, f"({arm['lam']:g}, {arm['tau']:g})" + ("" if arm["is_chosen"] else " not chosen")
+
+
 def snapshots_markdown(title: str, result: dict[str, Any]) -> str:
   """A snapshot sweep (`evaluate.sweep_snapshots`): one table row per policy, then each one's summary."""
   mode = result.get("policy_mode", "deterministic")
@@ -160,9 +167,8 @@ def snapshots_markdown(title: str, result: dict[str, Any]) -> str:
            "| snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | change | "
            "95 % CI of diff | paired p | falls unc. / corr. |", "|---|---|---|---|---|---|---|---|---|---|---|"]
   for s in result["snapshots"]:
-    h, c, a, fr = s["heldout"]["return"], s["chosen"], s["heldout_arm"], s["heldout"]["fall_rate"]
-    chosen = f"({c['lam']:g}, {c['tau']:g})" if c["correction_helps_on_validation"] else "lambda = 0 (no gain)"
-    arm = f"({a['lam']:g}, {a['tau']:g})" + ("" if a["is_chosen"] else " not chosen")
+    h, fr = s["heldout"]["return"], s["heldout"]["fall_rate"]
+    chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
     lines.append(f"| {s['label']} | {s.get('step', '')} | {chosen} | {arm} | {h['n']} | {h['baseline_mean']:.2f} | "
                  f"{h['treated_mean']:.2f} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | "
                  f"{h['paired_p']:.3g} | {fr['baseline']:.3f} / {fr['treated']:.3f} |")

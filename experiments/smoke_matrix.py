@@ -65,6 +65,7 @@ def _p(p: float) -> str:
 
 
 def markdown(rows: list[dict], label: str) -> str:
+  from c2net_jax.report import choice_cells
   lines = [f"# Corrected vs uncorrected ({label})", "",
            "Held-out seeds; the (lambda, tau) was chosen on validation seeds. When no setting beat lambda = 0 "
            "there (paired p < 0.05), lambda = 0 is the choice and the row shows the best corrected arm, "
@@ -83,9 +84,7 @@ def markdown(rows: list[dict], label: str) -> str:
   for r in sorted(rows, key=_order):
     sp = r.get("state_prediction")
     nrmse = f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
-    c, a = r["chosen"], r["reported_arm"]
-    chosen = f"({c['lam']:g}, {c['tau']:g})" if c["correction_helps_on_validation"] else "lambda = 0 (no gain)"
-    arm = f"({a['lam']:g}, {a['tau']:g})" + ("" if a["is_chosen"] else " not chosen")
+    chosen, arm = choice_cells(r["chosen"], r["reported_arm"])
     lo, hi = r["diff_ci"]
     over = ", ".join(f"{k}={v}" for k, v in (r.get("overrides") or {}).items())
     lines.append(f"| {r['env']}{f' ({over})' if over else ''} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
