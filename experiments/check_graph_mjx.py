@@ -71,7 +71,8 @@ def local_effects(env, num_states: int, steps: int, seed: int) -> tuple[np.ndarr
     # One state at a time: vmapped over states, MJX's constraint solve becomes a batched triangular
     # solve, whose parallel CPU kernel deadlocked on walker2d (jaxlib 0.10, 2 cores: every thread
     # waiting in TriMatrixEquationSolverKernel / ParallelBatchMap). Unbatched, the action tangents
-    # only add right-hand sides to one solve.
+    # only add right-hand sides to one solve. (The cause, XLA's CPU schedule running one batched
+    # LAPACK call per pool worker, is now avoided on import, envs/_xla_cpu.py; this path was kept.)
     J, nxt, done = jax.jit(lambda s, a: jax.lax.map(lambda sa: jac_and_next(*sa), (s, a)))(*flat)
   else:
     J, nxt, done = jax.jit(jax.vmap(jac_and_next))(*flat)
