@@ -25,8 +25,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
-_CHOL = """
+# argv: B N K. Also run by tests/test_xla_cpu.py.
+CHOLESKY_CASE = """
 import sys
 import jax, jax.numpy as jnp
 b, n, k = (int(v) for v in sys.argv[1:4])
@@ -85,7 +87,7 @@ def main() -> None:
   ap.add_argument("--mjx-timeout", type=float, default=420.0, help="seconds before an MJX case counts as hung")
   ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
   args = ap.parse_args()
-  cases = [("chol", _CHOL, [str(v) for v in c], args.timeout)
+  cases = [("chol", CHOLESKY_CASE, [str(v) for v in c], args.timeout)
            for c in ((1792, 7, 1), (1792, 7, 2), (1792, 7, 3), (4096, 7, 2), (512, 18, 2), (256, 7, 2))]
   cases += [("mjx", _MJX, [e, str(args.mjx_batch), str(ROOT)], args.mjx_timeout) for e in args.mjx]
   import jax
@@ -97,15 +99,11 @@ def main() -> None:
     rows.append(row)
     print(f"{row['case']:<24} {row['default']['status'] + ' ' + str(row['default']['wall_s']) + 's':<22} "
           f"{row['flag']['status'] + ' ' + str(row['flag']['wall_s']) + 's':<22}", flush=True)
-  import json
+  from c2net_jax import io  # its XLA_FLAGS change does not reach the cases: run_case sets theirs
   out = {"device": "cpu", "cpu_count": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
          "jax": jax.__version__, "python": platform.python_version(), "timeouts_s": [args.timeout, args.mjx_timeout],
          "rows": rows}
-  args.out.mkdir(parents=True, exist_ok=True)
-  path = args.out / f"cpu_lapack_deadlock_cpu{len(os.sched_getaffinity(0))}.json"
-  tmp = path.with_suffix(".json.tmp")
-  tmp.write_text(json.dumps(out, indent=1))
-  tmp.replace(path)
+  path = io.write_json(args.out / f"cpu_lapack_deadlock_cpu{len(os.sched_getaffinity(0))}.json", out)
   print(f"written {path}")
 
 

@@ -34,26 +34,12 @@ def test_import_sets_the_flag_and_two_concurrent_batched_choleskys_finish():
   """Two independent batched Cholesky calls in one jitted function: on a 2-core CPU with XLA's default
   schedule this deadlocks in every run (benchmarks/cpu_lapack_deadlock.py); importing c2net_jax first
   must leave the process able to finish it. (On a larger CPU the default schedule may finish too.)"""
-  code = """
-import os
-import c2net_jax
-from envs import _xla_cpu
-assert _xla_cpu.FLAG in os.environ["XLA_FLAGS"].split(), os.environ["XLA_FLAGS"]
-import jax, jax.numpy as jnp
-def f(a):
-  out = 0.0
-  for i in range(2):
-    m = a * (1.0 + 0.01 * i)
-    out = out + jnp.linalg.cholesky(m @ jnp.swapaxes(m, -1, -2) + 7 * jnp.eye(7)).sum()
-  return out
-a = jax.random.normal(jax.random.key(0), (1792, 7, 7))
-g = jax.jit(f)
-for it in range(200):
-  g(a * (1 + it * 1e-3)).block_until_ready()
-print("done")
-"""
+  sys.path.insert(0, str(ROOT / "benchmarks"))
+  from cpu_lapack_deadlock import CHOLESKY_CASE
+  code = ("import os\nimport c2net_jax\nfrom envs import _xla_cpu\n"
+          "assert _xla_cpu.FLAG in os.environ['XLA_FLAGS'].split(), os.environ['XLA_FLAGS']\n" + CHOLESKY_CASE)
   env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", _xla_cpu.OPT_OUT)}
   env.update(JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
-  p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+  p = subprocess.run([sys.executable, "-c", code, "1792", "7", "2"], env=env, capture_output=True, text=True, timeout=120)
   assert p.returncode == 0, p.stderr[-2000:]
   assert "done" in p.stdout
