@@ -65,7 +65,8 @@ def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
   from pathlib import Path
   out = Path(out)
   out.parent.mkdir(parents=True, exist_ok=True)
-  record = {"device": device_name(), "jax": jax.__version__,
+  from c2net_jax import io
+  record = {"device": device_name(), "jax": jax.__version__, "packages": io.package_versions(),
             "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"), **meta, "rows": rows}
   out.write_text(json.dumps(record, indent=2) + "\n")
 

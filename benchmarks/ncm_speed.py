@@ -107,7 +107,7 @@ def main() -> None:
              "optimizer_steps": steps, "train_dtype": args.train_dtype, "n_train": len(data), "state_conditioned": args.state_conditioned,
              "aggregation": args.aggregation if args.model == "gnn" else None,
              "device_kind": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-             "jax": jax.__version__, "matmul_precision": precision, "persistent_cache": not args.no_cache, "training": {}}
+             "jax": jax.__version__, "packages": io.package_versions(), "matmul_precision": precision, "persistent_cache": not args.no_cache, "training": {}}
   params = None
   for s in (int(v) for v in args.seeds.split(",")):
     call = (member_keys(0, s), jnp.full(s, cfg.lambda_sparse), jnp.full(s, cfg.lr), x, y, xv, yv)

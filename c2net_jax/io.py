@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import json
 import os
+import platform
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -30,6 +32,21 @@ def _jsonable(x: Any) -> Any:
   if isinstance(x, float) and not np.isfinite(x):
     return str(x)
   return x
+
+
+PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "jraph", "numpy", "scipy", "orbax-checkpoint")
+
+
+def package_versions() -> dict[str, str | None]:
+  """Python's and the pipeline's package versions (None: not installed), recorded beside every result:
+  the same code and seed give other numbers under other versions, so a result names the ones it had."""
+  versions: dict[str, str | None] = {"python": platform.python_version()}
+  for name in PACKAGES:
+    try:
+      versions[name] = importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+      versions[name] = None
+  return versions
 
 
 def _umask() -> int:

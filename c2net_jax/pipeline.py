@@ -338,7 +338,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     io.write_text(out / "summary.md", report.summary_markdown(title, sweep, extra))
     summary = {"config": config, "policy_mode": sweep.get("policy_mode", "deterministic"),
                "device": jax.devices()[0].device_kind, "jax": jax.__version__,
-               "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in stages},
+               "packages": io.package_versions(), "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in stages},
                "state_weights": {"source": config.state_weights, **({"fidelity": head.fidelity} if head is not None else {})},
                "baseline_final_eval_return": train_info["final_eval_return"], "graph_edges": graph.num_edges,
                "precomputed_weights": {"actions": list(spec.action_names), "rewards": list(spec.reward_names),

@@ -329,7 +329,7 @@ def _train(config: TrainConfig, kwargs: dict[str, Any], out: Path, program: trai
       "final_step": steps[-1] if steps else 0, "checkpoint_steps": steps, "snapshots": snapshots,
       "eval_curve": evals, "final_eval_return": evals[-1][1] if evals else None,
       "wall_s": time.perf_counter() - t_start, "device": jax.devices()[0].device_kind,
-      "jax": jax.__version__})
+      "jax": jax.__version__, "packages": io.package_versions()})
   return out
 
 

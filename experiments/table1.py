@@ -88,8 +88,8 @@ def main() -> None:
     blocks.append(block)
     lines.append(verdict(block))
     print(block_markdown(block), flush=True)
-  result = {"blocks": blocks, "verdicts": lines, "jax": jax.__version__, "device": jax.devices()[0].device_kind,
-            "configs": {k: c.to_dict() for k, c in configs.items()}, "seeds": args.seeds,
+  result = {"blocks": blocks, "verdicts": lines, "jax": jax.__version__, "packages": io.package_versions(),
+            "device": jax.devices()[0].device_kind, "configs": {k: c.to_dict() for k, c in configs.items()}, "seeds": args.seeds,
             "command": _command(sys.argv[1:])}
   io.write_json(args.out / "table1.json", result)
   io.write_text(args.out / "table1.md", render_markdown(result))

@@ -38,3 +38,9 @@ def test_jsonl_skips_a_torn_last_line(tmp_path):
   with open(path, "a") as f:
     f.write('{"step": 3, "tor')  # a kill in the middle of a write
   assert [r["step"] for r in io.read_jsonl(path)] == [1, 2]
+
+
+def test_package_versions_names_the_installed_ones():
+  v = io.package_versions()
+  assert v["numpy"] == np.__version__ and v["python"].count(".") == 2
+  assert set(io.PACKAGES) <= set(v)

@@ -43,6 +43,11 @@ def test_pipeline_end_to_end(finished):
   assert 0.0 < sp["baseline"]["nrmse_state"] < 1.0 and 0.0 < sp["treated"]["nrmse_state"] < 2.0
   assert len(list(out.glob("stages/fit-*/scm.npz"))) == 1 and "next state NRMSE" in (out / "summary.md").read_text()
   assert "held-out" in (out / "summary.md").read_text().lower()
+  # The versions that produced the numbers travel with them (the run's and the summary's).
+  import jax
+  train_run = io.read_json(next((out / "stages").glob("train-*/run")) / "run.json")
+  for record in (summary, train_run):
+    assert record["packages"]["jax"] == jax.__version__ and record["packages"]["numpy"]
 
 
 def test_rerun_skips_everything(finished, monkeypatch):
