@@ -59,7 +59,7 @@ def row(run_dir: Path) -> dict:
   steady = [m["training/sps"] for m in epochs[1:]]
   return {
       "run": run_dir.name, "env": env_name, "algo": algo, "preset": run["preset"], "seed": run["seed"],
-      "device": run.get("device"), "jax": run.get("jax"), "final_step": run["final_step"],
+      "device": run.get("device"), "jax": run.get("jax"), "packages": run.get("packages"), "final_step": run["final_step"],
       "final_eval_return": final, "reference_return": ref,
       "within_15pct": None if ref is None else final >= 0.85 * ref,
       "steady_env_steps_per_s": statistics.median(steady) if steady else None,

@@ -135,6 +135,7 @@ def test_train_table_reads_finished_runs(ppo_run, sac_run, tmp_path):
     assert r["env"] == "causal_chain" and r["final_eval_return"] == pytest.approx(run["final_eval_return"])
     assert r["reference_return"] is None and r["within_15pct"] is None and r["forward_velocity_m_s"] is None
     assert r["steady_env_steps_per_s"] > 0 and r["final_step"] == run["final_step"]
+    assert r["packages"] == run["packages"] and r["packages"]["brax"]
   assert (tmp_path / "train_table.md").read_text().count("| causal_chain |") == 2
   proc = subprocess.run(script + [str(tmp_path), "--out", str(tmp_path)], capture_output=True, text=True)
   assert proc.returncode == 1 and "not a finished run" in proc.stderr and "Traceback" not in proc.stderr
