@@ -45,24 +45,25 @@ def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> l
 def table(results: Path) -> str:
   """Every run swept into `results` so far, one row per snapshot."""
   from c2net_jax import io
+  from c2net_jax.report import choice_cells
   from smoke_matrix import ORDER  # the tables' env order
   names = sorted((d.name for d in results.iterdir() if (d / "sweep.json").exists()),
                  key=lambda n: (ORDER.get(n.split("-")[0], len(ORDER)), n))
   lines = ["# Correction of under-converged snapshots vs the final policy", "",
            "Each run's NCM (fitted on its final policy's data), eval settings and grid; each snapshot's (lambda, tau) "
            "chosen on its own validation seeds, reported on held-out seeds (`experiments/snapshot_sweeps.py`). "
-           "`lambda = 0`: no setting beat the uncorrected snapshot on validation; the change shown is then the best "
-           "corrected arm's, not chosen.", "",
-           "| run | snapshot | step | chosen (lambda, tau) | uncorrected | corrected | change | paired p | "
-           "falls unc. / corr. | next-state NRMSE unc. / corr. |", "|---|---|---|---|---|---|---|---|---|---|"]
+           "`lambda = 0 (no gain)`: no setting beat the uncorrected snapshot on validation (paired p < 0.05); the row "
+           "then shows its best corrected arm, not chosen.", "",
+           "| run | snapshot | step | chosen (lambda, tau) | reported arm | uncorrected | corrected | change | paired p | "
+           "falls unc. / corr. | next-state NRMSE unc. / corr. |", "|---|---|---|---|---|---|---|---|---|---|---|"]
   for name in names:
     result = io.read_json(results / name / "sweep.json")
     for s in result["snapshots"]:
-      h, c, fr = s["heldout"]["return"], s["chosen"], s["heldout"]["fall_rate"]
+      h, fr = s["heldout"]["return"], s["heldout"]["fall_rate"]
       sp = s["heldout"].get("state_prediction")
       nrmse = f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
-      chosen = f"({c['lam']:g}, {c['tau']:g})" if c["correction_helps_on_validation"] else "lambda = 0"
-      lines.append(f"| {name} | {s['label']} | {s['step']} | {chosen} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
+      chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
+      lines.append(f"| {name} | {s['label']} | {s['step']} | {chosen} | {arm} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
                    f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} |")
   return "\n".join(lines) + "\n"
 
