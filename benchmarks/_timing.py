@@ -58,17 +58,13 @@ def xla_cost(lowered_or_compiled: Any) -> dict[str, float]:
 
 
 def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
-  """Writes {device, jax, matmul_precision, **meta, rows} as JSON (rewritten after every row by callers
-  that want a killed run to keep what finished)."""
-  import json
+  """Writes {device, jax, packages, matmul_precision, **meta, rows} as JSON, atomically (`io.write_json`):
+  callers rewrite it after every row, so a killed run keeps what finished and never a torn file."""
   import os
-  from pathlib import Path
-  out = Path(out)
-  out.parent.mkdir(parents=True, exist_ok=True)
   from c2net_jax import io
   record = {"device": device_name(), "jax": jax.__version__, "packages": io.package_versions(),
             "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"), **meta, "rows": rows}
-  out.write_text(json.dumps(record, indent=2) + "\n")
+  io.write_json(out, record)
 
 
 def print_table(rows: list[dict], columns: Sequence[tuple[str, str, str]]) -> None:
