@@ -26,11 +26,10 @@ import numpy as np
 from c2net_jax import correct as correct_lib
 from c2net_jax import stats
 from c2net_jax.ncm_eval import LinearSCM
-from c2net_jax.train import check_policy_mode
+from c2net_jax.policy import PolicyFn, check_policy_mode
 from envs.base import reward_components
 from envs.spec import EnvSpec
 
-PolicyFn = Callable[[Any, jax.Array, jax.Array], jax.Array]
 WeightsFn = Callable[[Any, jax.Array], jax.Array]  # (ncm_params, obs) -> W [action, reward]
 
 
@@ -38,7 +37,7 @@ WeightsFn = Callable[[Any, jax.Array], jax.Array]  # (ncm_params, obs) -> W [act
 class EvalConfig:
   """Rollout settings shared by evaluate and sweep.
 
-  `policy_mode` names the policy the rollout is given (`train.load_policy(..., policy_mode=...)`):
+  `policy_mode` names the policy the rollout is given (`policy.load_policy(..., policy_mode=...)`):
   "deterministic" (the mode of Brax's policy distribution; the default) or "stochastic" (actions
   sampled from it, as in Brax's training evaluation). It is recorded with the results, and
   `make_paired_rollout` refuses a `policy_fn` whose own `policy_mode` says otherwise.
@@ -275,6 +274,28 @@ def run_arms(rollout, policy_params, W, ncm_params, lams: Sequence[float], taus:
   env_steps = float(np.sum(host["length"]))
   return host, {"compile_s": compile_s, "run_s": run_s, "env_steps": env_steps,
                 "env_steps_per_s": env_steps / max(run_s, 1e-9)}
+
+
+def policy_returns(env, policy_fn: PolicyFn, policy_params, spec: EnvSpec, num_episodes: int, seed: int = 0,
+                   num_steps: int | None = None) -> dict[str, Any]:
+  """The uncorrected policy's returns over `num_episodes` episodes of up to `num_steps` steps.
+
+  The rollout is the sweep's own (`make_paired_rollout` in mode "none", one arm, reset keys from
+  `seed`), so a baseline's return is measured exactly as the sweep's uncorrected arm. The same
+  (policy, episodes, seed, num_steps) give the same numbers.
+  """
+  policy_mode = getattr(policy_fn, "policy_mode", "deterministic")
+  config = EvalConfig(num_envs=num_episodes, num_steps=num_steps, mode="none", seed=seed, policy_mode=policy_mode)
+  rollout = make_paired_rollout(env, policy_fn, spec, config)
+  W = np.zeros((spec.action_size, spec.num_rewards), np.float32)
+  res, timing = run_arms(rollout, policy_params, W, None, [0.0], [1.0], jax.random.PRNGKey(seed))
+  total = res["returns"][0].sum(-1)
+  lo, hi = stats.mean_ci(total)
+  return {"episodes": num_episodes, "seed": seed, "num_steps": rollout.num_steps, "policy_mode": policy_mode,
+          "return_mean": float(total.mean()), "return_std": float(total.std(ddof=1)), "return_ci95": [lo, hi],
+          "components": {name: float(res["returns"][0][:, k].mean()) for k, name in enumerate(spec.reward_names)},
+          "fall_rate": float(res["fell"][0].mean()), "episode_length_mean": float(res["length"][0].mean()),
+          "returns": total.tolist(), "timing": timing}
 
 
 def summarize(results: dict[str, np.ndarray], spec: EnvSpec, baseline_arm: int, treated_arm: int,

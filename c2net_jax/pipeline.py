@@ -33,9 +33,12 @@ class PipelineConfig:
   """The whole method's options; `preset` picks CPU-sized (`smoke`) or GPU-sized (`paper`) budgets.
 
   `policy_mode`: the policy the sweep evaluates, "deterministic" (tanh of the Gaussian mean, the
-  default) or "stochastic" (sampled, with noise shared by all arms); see `train.load_policy`.
+  default) or "stochastic" (sampled, with noise shared by all arms); see `policy.load_policy`.
   `state_refresh`: with `mode="state"`, the NCM weights are recomputed every that many steps
   (`evaluate.EvalConfig`); like `policy_mode`, it reruns only sweep and report.
+  `policy`: a trained run or compact baseline directory (`c2net export`) to correct instead of
+  training one: the train stage then records that policy (keyed by its run.json) and trains nothing;
+  its env and algo must be `env` and `algo`.
   `state_weights`: with `mode="state"`, "exact" (the NCM's W(s) at every step, one reverse pass per
   state) or "head" (a `weight_head.WeightHead` distilled from the NCM in stage `head`: a small MLP, so
   mode state costs about what precomputed does; its held-out fidelity is in the summary), trained
@@ -46,6 +49,7 @@ class PipelineConfig:
   algo: str = "ppo"
   preset: str = "smoke"
   seed: int = 0
+  policy: str | None = None
   train_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
   num_transitions: int = 20_000
   collect_envs: int = 64
@@ -70,6 +74,8 @@ class PipelineConfig:
   head_steps: int = 4000
 
   def __post_init__(self):
+    if self.policy is not None:
+      _check_policy_dir(self.policy, self.env, self.algo)
     from c2net_jax.evaluate import check_options
     from c2net_jax.weight_head import check_state_weights
     check_options(mode=self.mode, weighting=self.weighting, policy_mode=self.policy_mode,
@@ -98,6 +104,16 @@ class PipelineConfig:
       raise ValueError(f"unknown preset {preset!r}; presets: smoke, paper")
     base.update(overrides)
     return cls(env=env, algo=algo, preset=preset, **base)
+
+
+def _check_policy_dir(path: str, env: str, algo: str) -> None:
+  """ValueError unless `path` is a finished run (or compact baseline) of `env` with `algo`."""
+  run_json = Path(path) / "run.json"
+  if not run_json.is_file():
+    raise ValueError(f"--policy {path}: not a finished c2net train run or compact baseline (no run.json)")
+  run = io.read_json(run_json)
+  if (run.get("env"), run.get("algo")) != (env, algo):
+    raise ValueError(f"--policy {path} holds a {run.get('env')}/{run.get('algo')} policy, not {env}/{algo}")
 
 
 def _without_later_defaults(cfg: Any, later: dict[str, Any]) -> dict[str, Any]:
@@ -160,7 +176,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   from c2net_jax.graph import CausalGraph
   from c2net_jax.ncm import FittedNCM, NCMConfig, fit_ncm
   from c2net_jax.ncm_eval import LinearSCM, significant_scm
-  from c2net_jax.train import TrainConfig, load_policy, resume, train_baseline
+  from c2net_jax.policy import load_policy
+  from c2net_jax.train import TrainConfig, resume, train_baseline
   from c2net_jax.weight_head import HeadConfig, WeightHead, distill_weight_head
 
   out = Path(out)
@@ -189,9 +206,20 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
                           overrides=dict(config.train_overrides))
   # The env's resolved options (its physics backend among them) key the stage too: a run trained on
   # another version of the env is not reused.
-  s_train = _Stage(out, "train", {"train": train_cfg, "brax": train_cfg.brax_kwargs(), "env": envs.spec(train_cfg.env, **train_cfg.env_overrides).config})
+  if config.policy is not None:  # a given policy: the stage is keyed by what that policy is
+    given = Path(config.policy)
+    s_train = _Stage(out, "train", {"policy": io.read_json(given / "run.json"),
+                                    "env": envs.spec(config.env).config})
+  else:
+    s_train = _Stage(out, "train", {"train": train_cfg, "brax": train_cfg.brax_kwargs(),
+                                    "env": envs.spec(train_cfg.env, **train_cfg.env_overrides).config})
 
-  resume_step = _train_resume_step(s_train.dir / "run")
+  resume_step = None if config.policy is not None else _train_resume_step(s_train.dir / "run")
+
+  def do_given(d: Path):
+    r = io.read_json(given / "run.json")
+    return {"policy": str(given), "final_eval_return": r["final_eval_return"], "final_step": r["final_step"],
+            "final_return": (r.get("final_return") or {}).get("return_mean")}
 
   def do_train(d: Path):
     run = d / "run"
@@ -203,10 +231,14 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
       train_baseline(train_cfg, run, progress_fn=progress)
     r = io.read_json(run / "run.json")
     return {"final_eval_return": r["final_eval_return"], "final_step": r["final_step"],
-            "resumed_from_step": resume_step}
+            "final_return": (r.get("final_return") or {}).get("return_mean"), "resumed_from_step": resume_step}
 
-  train_info = run_stage(s_train, do_train, keep=resume_step is not None)
-  run_dir = s_train.dir / "run"
+  if config.policy is not None:
+    train_info = run_stage(s_train, do_given)
+    run_dir = given
+  else:
+    train_info = run_stage(s_train, do_train, keep=resume_step is not None)
+    run_dir = s_train.dir / "run"
   env = envs.make(config.env)
   policy_fn, policy_params, _ = load_policy(run_dir, expect_spec=env.spec)
 
@@ -330,7 +362,10 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
       draw_graph(graph, out / "causal_graph.png")
     stages = [s for s in (s_train, s_collect, s_disc, s_fit, s_head, s_sweep) if s is not None]
     stage_times = {s.name: s.info().get("wall_s") for s in stages}
-    extra = {"device": jax.devices()[0].device_kind, "baseline final eval return (training eval: Brax default, stochastic policy)": f"{train_info['final_eval_return']:.2f}",
+    final = train_info.get("final_return")
+    extra = {"device": jax.devices()[0].device_kind, **({"policy": str(run_dir)} if config.policy else {}),
+             "baseline final eval return (training eval: Brax default, stochastic policy)": f"{train_info['final_eval_return']:.2f}",
+             **({"baseline deterministic return (run.json final_return)": f"{final:.2f}"} if final is not None else {}),
              "graph edges": graph.num_edges,
              **({"state weights": "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}".format(**head.fidelity)}
                 if head is not None else {}),
@@ -340,7 +375,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
                "device": jax.devices()[0].device_kind, "jax": jax.__version__,
                "packages": io.package_versions(), "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in stages},
                "state_weights": {"source": config.state_weights, **({"fidelity": head.fidelity} if head is not None else {})},
-               "baseline_final_eval_return": train_info["final_eval_return"], "graph_edges": graph.num_edges,
+               "baseline_final_eval_return": train_info["final_eval_return"],
+               "baseline_final_return": train_info.get("final_return"), "graph_edges": graph.num_edges,
                "precomputed_weights": {"actions": list(spec.action_names), "rewards": list(spec.reward_names),
                                        "W": np.asarray(fitted.precomputed_weights).tolist()},
                "chosen": sweep["chosen"], "heldout_arm": sweep["heldout_arm"], "heldout": sweep["heldout"],

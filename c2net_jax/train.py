@@ -34,7 +34,7 @@ import numpy as np
 
 import c2net_jax  # noqa: F401  (installs the JAX compatibility shim before Brax trains)
 import envs
-from c2net_jax import io, train_loop
+from c2net_jax import io, policy, train_loop
 from envs.spec import EnvSpec
 
 ALGOS = ("ppo", "sac")
@@ -44,10 +44,10 @@ ALGOS = ("ppo", "sac")
 # (noted per entry). `smoke` budgets are CPU-sized for tests and the quick start.
 _PPO_BASE = dict(episode_length=1000, normalize_observations=True, action_repeat=1, unroll_length=10,
                  num_minibatches=8, num_updates_per_batch=4, discounting=0.97, learning_rate=3e-4,
-                 entropy_cost=1e-2, num_envs=64, batch_size=64, reward_scaling=1.0)
+                 entropy_cost=1e-2, num_envs=64, batch_size=64, reward_scaling=1.0, num_eval_envs=16)
 _SAC_BASE = dict(episode_length=1000, normalize_observations=True, action_repeat=1, discounting=0.99,
                  learning_rate=1e-3, num_envs=16, batch_size=128, grad_updates_per_step=1,
-                 min_replay_size=1024, max_replay_size=100_000, reward_scaling=1.0)
+                 min_replay_size=1024, max_replay_size=100_000, reward_scaling=1.0, num_eval_envs=16)
 
 PRESETS: dict[tuple[str, str, str], dict[str, Any]] = {
     # causal_chain: 200-step episodes, no termination.
@@ -93,6 +93,56 @@ PRESETS: dict[tuple[str, str, str], dict[str, Any]] = {
                                        min_replay_size=8192, reward_scaling=1.0),
 }
 
+# `sb3`: the budget and tuned MuJoCo hyperparameters of the paper's toolkit (Stable-Baselines3 with
+# rl-baselines3-zoo), adapted to Brax's PPO/SAC. Source [Z]: rl-baselines3-zoo `hyperparams/sac.yml`
+# ("Mujoco Envs": 1M steps, learning_starts 10000, Humanoid 2M; every other value SB3's SAC default:
+# lr 3e-4, buffer 1M, batch 256, tau 0.005, gamma 0.99, one gradient step per env step, automatic
+# entropy, two layers of 256) and `hyperparams/ppo.yml` (the tuned Hopper-v4 / Walker2d-v4 /
+# Humanoid-v4 entries). Adaptations, because Brax's agents are not SB3's:
+# - SAC: 8 parallel envs with 8 gradient steps per env step of all eight (the zoo's ratio of one
+#   update per env step; SB3 steps one env). Brax fills `min_replay_size` with the initial policy's
+#   actions, where SB3 samples `learning_starts` uniform random actions. No observation normalisation,
+#   as SB3's SAC.
+# - PPO: Brax updates on unrolls of many envs, not on one env's 512-step rollout: 32 envs x 16-step
+#   unrolls make the zoo's 512-transition minibatch (batch_size 32 unrolls x 16 steps); the zoo's
+#   gamma, GAE lambda, clip range, epochs (num_updates_per_batch), entropy and value coefficients,
+#   gradient clip and two layers of 256 for both networks are kept (Brax's swish activation, where
+#   the zoo uses ReLU; Brax's learned state-independent log std, initialised by Brax, where the zoo
+#   starts at log std -2). PPO's budget is the one that reaches the quality bar on a CPU (see the
+#   baselines' results), not the zoo's 1M.
+# Training-time evaluations use 16 envs (stochastic, as Brax's); the committed baselines are scored
+# afterwards on >= 64 deterministic episodes.
+_SAC_SB3 = dict(num_timesteps=1_000_000, episode_length=1000, normalize_observations=False, action_repeat=1,
+                discounting=0.99, learning_rate=3e-4, tau=0.005, num_envs=8, grad_updates_per_step=8,
+                batch_size=256, min_replay_size=10_000, max_replay_size=1_000_000, reward_scaling=1.0,
+                hidden_layer_sizes=(256, 256), num_eval_envs=16)
+_PPO_SB3 = dict(episode_length=1000, normalize_observations=True, action_repeat=1, num_envs=32, unroll_length=16,
+                batch_size=32, num_minibatches=16, reward_scaling=1.0, num_eval_envs=16,
+                policy_hidden_layer_sizes=(256, 256), value_hidden_layer_sizes=(256, 256))
+PRESETS.update({
+    ("hopper", "sac", "sb3"): _SAC_SB3,
+    ("walker2d", "sac", "sb3"): _SAC_SB3,
+    ("humanoid", "sac", "sb3"): {**_SAC_SB3, "num_timesteps": 2_000_000},
+    # [Z] Hopper-v4: gamma 0.999, lr 9.80828e-05, ent_coef 0.00229519, clip 0.2, n_epochs 5,
+    # gae_lambda 0.99, max_grad_norm 0.7, vf_coef 0.835671.
+    ("hopper", "ppo", "sb3"): {**_PPO_SB3, "num_timesteps": 10_000_000, "discounting": 0.999,
+                               "learning_rate": 9.80828e-05, "entropy_cost": 0.00229519, "clipping_epsilon": 0.2,
+                               "num_updates_per_batch": 5, "gae_lambda": 0.99, "max_grad_norm": 0.7,
+                               "vf_loss_coefficient": 0.835671},
+    # [Z] Walker2d-v4: gamma 0.99, lr 5.05041e-05, ent_coef 0.000585045, clip 0.1, n_epochs 20,
+    # gae_lambda 0.95, max_grad_norm 1, vf_coef 0.871923.
+    ("walker2d", "ppo", "sb3"): {**_PPO_SB3, "num_timesteps": 10_000_000, "discounting": 0.99,
+                                 "learning_rate": 5.05041e-05, "entropy_cost": 0.000585045, "clipping_epsilon": 0.1,
+                                 "num_updates_per_batch": 20, "gae_lambda": 0.95, "max_grad_norm": 1.0,
+                                 "vf_loss_coefficient": 0.871923},
+    # [Z] Humanoid-v4: gamma 0.95, lr 3.56987e-05, ent_coef 0.00238306, clip 0.3, n_epochs 5,
+    # gae_lambda 0.9, max_grad_norm 2, vf_coef 0.431892; minibatch 256 transitions (batch_size 16 x 16).
+    ("humanoid", "ppo", "sb3"): {**_PPO_SB3, "num_timesteps": 20_000_000, "discounting": 0.95,
+                                 "learning_rate": 3.56987e-05, "entropy_cost": 0.00238306, "clipping_epsilon": 0.3,
+                                 "num_updates_per_batch": 5, "gae_lambda": 0.9, "max_grad_norm": 2.0,
+                                 "vf_loss_coefficient": 0.431892, "batch_size": 16, "num_minibatches": 32},
+})
+
 # AzureLoong PPO (forward, stepping, team); episode_length is the env's (default 1000 policy steps, 20 s
 # at 50 Hz). Sources: [G] the Isaac Gym setup in loongOpen/Openloong-gymloong (AzureLoong config, as
 # summarised in the shared SOURCE.md of the model); [P] MuJoCo Playground's Brax PPO configs for
@@ -129,7 +179,10 @@ class TrainConfig:
   """What to train. `overrides` replace preset entries (Brax `ppo.train` / `sac.train` argument names).
 
   `checkpoint_every`: save a checkpoint every that many evaluations (and always at the last one);
-  snapshots are picked among the saved steps.
+  snapshots are picked among the saved steps. `final_eval_episodes`: once trained, the final
+  policy's deterministic return over that many full episodes (`evaluate.policy_returns`, the
+  sweep's uncorrected rollout) goes into run.json as `final_return`; 0 skips it. The evaluations
+  during training are Brax's (stochastic policy, the preset's `num_eval_envs`).
   """
 
   env: str
@@ -139,6 +192,7 @@ class TrainConfig:
   num_evals: int = 11
   checkpoint_every: int = 1
   snapshot_fractions: tuple[float, ...] = (0.1, 0.25, 0.5)
+  final_eval_episodes: int = 64
   overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
   env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -149,6 +203,8 @@ class TrainConfig:
       raise ValueError("num_evals must be >= 2 (one initial, one final evaluation)")
     if self.checkpoint_every < 1:
       raise ValueError("checkpoint_every must be >= 1")
+    if self.final_eval_episodes != 0 and self.final_eval_episodes < 2:
+      raise ValueError("final_eval_episodes must be 0 (none) or >= 2")
 
   @classmethod
   def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
@@ -172,14 +228,6 @@ class TrainConfig:
     base["seed"] = self.seed
     base["num_evals"] = self.num_evals
     return base
-
-
-def _network_factory(algo: str):
-  if algo == "ppo":
-    from brax.training.agents.ppo import networks
-    return networks.make_ppo_networks, networks.make_inference_fn
-  from brax.training.agents.sac import networks
-  return networks.make_sac_networks, networks.make_inference_fn
 
 
 @functools.lru_cache(maxsize=4)
@@ -238,24 +286,15 @@ def resume(run_dir: str | Path, progress_fn: ProgressFn | None = None, *, stop_a
   step = resume_point(run_dir)
   saved = io.read_json(run_dir / "config.json")
   config, kwargs = TrainConfig.from_dict(saved["train"]), saved["brax_kwargs"]
-  _run_spec(run_dir, envs.spec(config.env, **config.env_overrides))  # e.g. a run begun on another physics backend
+  policy.run_spec(run_dir, envs.spec(config.env, **config.env_overrides))  # e.g. a run begun on another physics backend
   ckpt = run_dir / "checkpoints"
   train_loop.clear_partial(ckpt)
   program = _program(config, kwargs)
   state, meta = train_loop.load_checkpoint(ckpt / f"{step:012d}", program)
-  for later in checkpoint_steps(run_dir):  # params-only checkpoints past the resumed one are redone
+  for later in policy.checkpoint_steps(run_dir):  # params-only checkpoints past the resumed one are redone
     if later > step:
       shutil.rmtree(ckpt / f"{later:012d}")
   return _train(config, kwargs, run_dir, program, state, meta, progress_fn, stop_after)
-
-
-def _run_spec(run_dir: Path, expect_spec: EnvSpec | None = None) -> EnvSpec:
-  """The env spec a run was trained on; a ValueError naming the differences if it does not fit `expect_spec`."""
-  spec = EnvSpec.from_dict(io.read_json(run_dir / "spec.json"))
-  problems = [] if expect_spec is None else spec.compatible_with(expect_spec)
-  if problems:
-    raise ValueError(f"policy in {run_dir} was trained on {spec.name}, not usable on {expect_spec.name}: " + "; ".join(problems))
-  return spec
 
 
 def resume_point(run_dir: str | Path) -> int:
@@ -267,7 +306,7 @@ def resume_point(run_dir: str | Path) -> int:
     raise FileExistsError(f"{run_dir} is a finished run (run.json exists); nothing to resume")
   steps = train_loop.resumable_steps(run_dir / "checkpoints")
   if not steps:
-    why = ("its checkpoints hold no loop state (written by Brax's own train)" if checkpoint_steps(run_dir)
+    why = ("its checkpoints hold no loop state (written by Brax's own train)" if policy.checkpoint_steps(run_dir)
            else "it stopped before its first checkpoint")
     raise FileNotFoundError(f"{run_dir} has no checkpoint to resume from: {why}; start it again with `c2net train`")
   return steps[-1]
@@ -320,124 +359,29 @@ def _train(config: TrainConfig, kwargs: dict[str, Any], out: Path, program: trai
     return out  # stopped early (`stop_after`): resumable, no run.json yet
   if train_loop.env_steps(state) < kwargs["num_timesteps"]:
     raise AssertionError(f"trained {train_loop.env_steps(state)} steps, fewer than num_timesteps")
-  steps = checkpoint_steps(out)
+  steps = policy.checkpoint_steps(out)
   total = kwargs["num_timesteps"]
   snapshots = {str(f): _nearest(steps, f * total) for f in config.snapshot_fractions}
   evals = [(r["step"], r.get("eval/episode_reward")) for r in curve if "eval/episode_reward" in r]
+  final_return = _final_return(config, out) if config.final_eval_episodes else None
   io.write_json(out / "run.json", {
       "env": config.env, "algo": config.algo, "preset": config.preset, "seed": config.seed,
       "final_step": steps[-1] if steps else 0, "checkpoint_steps": steps, "snapshots": snapshots,
-      "eval_curve": evals, "final_eval_return": evals[-1][1] if evals else None,
+      "eval_curve": evals, "final_eval_return": evals[-1][1] if evals else None, "final_return": final_return,
       "wall_s": time.perf_counter() - t_start, "device": jax.devices()[0].device_kind,
       "jax": jax.__version__, "packages": io.package_versions()})
   return out
+
+
+def _final_return(config: TrainConfig, out: Path) -> dict[str, Any]:
+  """The saved final policy's deterministic return over `config.final_eval_episodes` episodes."""
+  from c2net_jax.evaluate import policy_returns
+  env = envs.make(config.env, **config.env_overrides)
+  policy_fn, params, spec = policy.load_policy(out, expect_spec=env.spec)
+  return policy_returns(env, policy_fn, params, spec, config.final_eval_episodes, seed=config.seed)
 
 
 def _nearest(steps: list[int], target: float) -> int | None:
   return min(steps, key=lambda s: abs(s - target)) if steps else None
 
 
-def checkpoint_steps(run_dir: str | Path) -> list[int]:
-  ckpt = Path(run_dir) / "checkpoints"
-  if not ckpt.is_dir():
-    return []
-  # A checkpoint is complete once Brax has written its network config beside the orbax params.
-  return sorted(int(p.name) for p in ckpt.iterdir()
-                if p.name.isdigit() and any(p.glob("*_network_config.json")))
-
-
-def resolve_step(run_dir: str | Path, step: int | str | None = None) -> int:
-  """The checkpoint step that `load_policy(run_dir, step)` loads: `step` itself, the step of snapshot
-  fraction `step` (e.g. "0.25", from run.json), or the latest (None); ValueError if there is none."""
-  run_dir = Path(run_dir)
-  steps = checkpoint_steps(run_dir)
-  if not steps:
-    raise FileNotFoundError(f"{run_dir} has no checkpoints yet")
-  if step is None:
-    return steps[-1]
-  if isinstance(step, str) and not step.isdigit():
-    run = io.read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {}
-    snaps = run.get("snapshots", {})
-    if step not in snaps or snaps[step] is None:
-      raise ValueError(f"no snapshot {step!r} in {run_dir}; snapshots: {sorted(snaps)}")
-    return int(snaps[step])
-  if int(step) not in steps:
-    raise ValueError(f"no checkpoint at step {int(step)} in {run_dir}; steps: {steps}")
-  return int(step)
-
-
-def _network_from_checkpoint(path: Path, algo: str, spec: EnvSpec):
-  """Rebuilds the Brax networks of a checkpoint.
-
-  Brax 0.14.2's own `checkpoint.load_config` fails on the configs it writes (a `None` kernel-init
-  name raises KeyError and the observation size is stored as an unserialisable spec), so the
-  network is rebuilt here from the JSON and the env spec.
-  """
-  from brax.training import networks as brax_networks
-  from brax.training.acme import running_statistics
-  cfg = json.loads((path / f"{algo}_network_config.json").read_text())
-  kwargs = dict(cfg["network_factory_kwargs"])
-  if "activation" in kwargs:
-    kwargs["activation"] = brax_networks.ACTIVATION[kwargs["activation"]]
-  for key in [k for k in kwargs if k.endswith("kernel_init_fn")]:
-    if kwargs[key] is None:
-      del kwargs[key]
-    else:
-      kwargs[key] = brax_networks.KERNEL_INITIALIZER[kwargs[key]]
-  normalize = running_statistics.normalize if cfg["normalize_observations"] else (lambda x, y: x)
-  factory = _network_factory(algo)[0]
-  return factory(spec.obs_size, spec.action_size, preprocess_observations_fn=normalize, **kwargs)
-
-
-# A pure, jittable policy: (params, obs, key) -> action in [-1, 1].
-PolicyFn = Callable[[Any, jax.Array, jax.Array], jax.Array]
-
-# How `load_policy` turns Brax's policy distribution (a Gaussian squashed by tanh, for PPO and SAC)
-# into actions. "deterministic": its mode, tanh(mean), the key unused (the default; what every
-# evaluation used before the option existed). "stochastic": a sample tanh(mean + std * eps), eps
-# drawn from the key, as Brax's own training evaluation does (`deterministic_eval=False`). An
-# under-trained policy can score very differently under the two (issue 7).
-POLICY_MODES = ("deterministic", "stochastic")
-
-
-def check_policy_mode(policy_mode: str) -> str:
-  if policy_mode not in POLICY_MODES:
-    raise ValueError(f"unknown policy mode {policy_mode!r}; policy modes: {', '.join(POLICY_MODES)}")
-  return policy_mode
-
-
-def load_policy(run_dir: str | Path, step: int | str | None = None, expect_spec: EnvSpec | None = None,
-                policy_mode: str = "deterministic") -> tuple[PolicyFn, Any, EnvSpec]:
-  """Loads a trained policy.
-
-  Args:
-    run_dir: a `c2net train` run directory.
-    step: a checkpoint step, a snapshot fraction such as "0.25", or None for the latest.
-    expect_spec: if given, the run's env spec must match it (else ValueError naming the difference).
-    policy_mode: "deterministic" (the distribution's mode, tanh of the Gaussian mean) or
-      "stochastic" (a sample from Brax's policy distribution drawn with `key`); see `POLICY_MODES`.
-  Returns:
-    (policy_fn, params, spec): `policy_fn(params, obs, key)` is pure and jittable: the same key gives
-    the same action; in mode "deterministic" the key is ignored. `policy_fn.policy_mode` names the mode.
-  """
-  check_policy_mode(policy_mode)
-  run_dir = Path(run_dir).resolve()  # orbax restores from absolute paths only
-  if not (run_dir / "spec.json").exists() or not (run_dir / "config.json").exists():
-    raise FileNotFoundError(f"{run_dir} is not a c2net train run (no spec.json/config.json)")
-  spec = _run_spec(run_dir, expect_spec)
-  algo = io.read_json(run_dir / "config.json")["train"]["algo"]
-  chosen = resolve_step(run_dir, step)
-  from brax.training import checkpoint as brax_checkpoint
-  path = run_dir / "checkpoints" / f"{chosen:012d}"
-  network = _network_from_checkpoint(path, algo, spec)
-  params = brax_checkpoint.load(path)
-  make_policy = _network_factory(algo)[1](network)
-
-  deterministic = policy_mode == "deterministic"
-
-  def policy_fn(params, obs, key):
-    action, _ = make_policy(params, deterministic=deterministic)(obs, key)
-    return action
-
-  policy_fn.policy_mode = policy_mode  # type: ignore[attr-defined]  (checked by evaluate.make_paired_rollout)
-  return policy_fn, params, spec

@@ -15,7 +15,8 @@ import pytest
 import envs
 from c2net_jax import correct, io
 from c2net_jax.evaluate import EvalConfig, make_paired_rollout, run_arms
-from c2net_jax.train import TrainConfig, _network_from_checkpoint, load_policy
+from c2net_jax.policy import load_policy, network_from_checkpoint
+from c2net_jax.train import TrainConfig
 
 
 def _write_untrained_run(algo: str, out: Path) -> Path:
@@ -72,7 +73,7 @@ def test_deterministic_policy_is_the_distributions_mode(untrained_run):
   obs = jnp.linspace(-1, 1, spec.obs_size)
   det = np.asarray(jax.jit(det_fn)(params, obs, jax.random.PRNGKey(0)))
   np.testing.assert_array_equal(det, np.asarray(jax.jit(det_fn)(params, obs, jax.random.PRNGKey(1))))
-  network = _network_from_checkpoint(run / "checkpoints" / f"{0:012d}", algo, spec)
+  network = network_from_checkpoint(run / "checkpoints" / f"{0:012d}", algo, spec)
   logits = network.policy_network.apply(params[0], params[1], obs)
   mode = np.asarray(network.parametric_action_distribution.mode(logits))
   np.testing.assert_allclose(det, mode, rtol=1e-6, atol=1e-6)

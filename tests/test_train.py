@@ -11,7 +11,8 @@ import pytest
 
 import envs
 from c2net_jax import io, train_loop
-from c2net_jax.train import TrainConfig, load_policy, resume, train_baseline
+from c2net_jax.policy import load_policy
+from c2net_jax.train import TrainConfig, resume, train_baseline
 
 BUDGET = {"ppo": 60_000, "sac": 12_000}
 

@@ -33,7 +33,7 @@ def register(app: typer.Typer) -> None:
       e = envs.make(env)
       pol = random_policy(e.action_size)
     else:
-      from c2net_jax.train import load_policy
+      from c2net_jax.policy import load_policy
       policy_fn, params, spec = load_policy(policy, step)
       if env is not None and env != spec.name:
         raise ValueError(f"policy {policy} was trained on {spec.name}, not {env}")

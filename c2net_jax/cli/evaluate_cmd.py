@@ -24,7 +24,7 @@ def _load(policy: str, ncm: str, step: str | None, policy_mode: str, head: Path 
   """(env, policy_fn, policy params, NCM, the source of mode state's W(s): the head or the NCM)."""
   import envs
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.train import load_policy
+  from c2net_jax.policy import load_policy
   from c2net_jax.weight_head import WeightHead
   if head is not None and mode != "state":
     raise ValueError(f"--head applies to mode state only (mode is {mode!r})")
@@ -80,7 +80,7 @@ def _sweep_snapshots(policy, labels, first_params, env, policy_mode, rollout, fi
   """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`evaluate.sweep_snapshots`)."""
   from c2net_jax import io, report
   from c2net_jax.evaluate import sweep_snapshots
-  from c2net_jax.train import load_policy, resolve_step
+  from c2net_jax.policy import load_policy, resolve_step
   steps = [resolve_step(policy, _step_of(label)) for label in labels]
   if len(set(steps)) != len(steps):
     raise ValueError(f"--snapshots {','.join(labels)} name the same checkpoint twice (steps {steps})")

@@ -10,8 +10,11 @@ import typer
 def register(app: typer.Typer) -> None:
   @app.command("pipeline")
   def pipeline_command(
-      env: str = typer.Option("hopper", "--env", help="Registered env name (see `c2net envs`)."),
-      algo: str = typer.Option("ppo", "--algo", help="Baseline algorithm: ppo or sac."),
+      env: str = typer.Option(None, "--env", help="Registered env name (see `c2net envs`; default hopper, or "
+                              "the env of --policy)."),
+      algo: str = typer.Option(None, "--algo", help="Baseline algorithm: ppo or sac (default ppo, or that of --policy)."),
+      policy: Path = typer.Option(None, "--policy", help="Correct this trained run or compact baseline "
+                                  "(`c2net export`) instead of training one; the train stage is skipped."),
       preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes) or paper (GPU budget)."),
       out: Path = typer.Option(None, "--out", help="Output directory (default runs/pipeline-<env>-<algo>-<preset>)."),
       seed: int = typer.Option(0, "--seed"),
@@ -35,17 +38,25 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.cli.common import setup_jax
     setup_jax()
     import envs
+    from c2net_jax import io
     from c2net_jax.pipeline import PipelineConfig, run_pipeline
+    if policy is not None:
+      if not (policy / "run.json").is_file():
+        raise ValueError(f"--policy {policy}: not a finished c2net train run or compact baseline (no run.json)")
+      run = io.read_json(policy / "run.json")
+      env, algo = env or run["env"], algo or run["algo"]
+    env, algo = env or "hopper", algo or "ppo"
     envs.spec(env)
     sizes = {k: v for k, v in (("eval_envs", eval_envs), ("eval_steps", eval_steps)) if v is not None}
     if any(v < 1 for v in sizes.values()):
       raise ValueError("--eval-envs and --eval-steps must be >= 1")
     config = PipelineConfig.for_preset(env, algo, preset, seed=seed, mode=mode, reward=reward,
                                        weighting=weighting, discover_test=test, policy_mode=policy_mode,
-                                       state_refresh=state_refresh, state_weights=state_weights, **sizes)
+                                       state_refresh=state_refresh, state_weights=state_weights,
+                                       policy=None if policy is None else str(policy), **sizes)
     from c2net_jax.correct import reward_mix
     reward_mix(envs.spec(env), reward)  # an unknown component fails before training
-    out = out or Path("runs") / f"pipeline-{env}-{algo}-{preset}"
+    out = out or Path("runs") / (f"pipeline-{env}-{algo}-{preset}" if policy is None else f"pipeline-{policy.name}")
     from rich.console import Console
     console = Console(stderr=True)
 

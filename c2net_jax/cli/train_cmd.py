@@ -1,4 +1,5 @@
-"""`c2net train`: a Brax PPO/SAC baseline with checkpoints, metrics and a progress bar; `--resume DIR`."""
+"""`c2net train`: a Brax PPO/SAC baseline with checkpoints, metrics and a progress bar; `--resume DIR`.
+`c2net export`: a finished run as a compact baseline (`c2net_jax.baseline`)."""
 
 from __future__ import annotations
 
@@ -77,4 +78,28 @@ def register(app: typer.Typer) -> None:
       else:
         run_dir = train_baseline(config, out, progress_fn=progress)
     run = json.loads((run_dir / "run.json").read_text())
-    print(f"trained {env}/{algo} to step {run['final_step']}: final eval return {run['final_eval_return']:.2f} -> {run_dir}")
+    final = run.get("final_return")
+    det = (f"; deterministic return {final['return_mean']:.2f} +- {final['return_std']:.2f} over {final['episodes']} "
+           f"episodes (fall rate {final['fall_rate']:.2f})" if final else "")
+    print(f"trained {env}/{algo} to step {run['final_step']}: final training eval return {run['final_eval_return']:.2f}"
+          f"{det} -> {run_dir}")
+
+  @app.command("export")
+  def export_command(
+      run: Path = typer.Argument(..., help="A finished `c2net train` run directory."),
+      out: Path = typer.Option(..., "--out", help="The compact baseline's directory (must not exist)."),
+      episodes: int = typer.Option(64, "--episodes", help="Deterministic episodes for the final return "
+                                   "(the run's own final_return is kept when it has at least as many)."),
+      reference_episodes: int = typer.Option(16, "--reference-episodes",
+                                             help="Episodes of the reference return that tests repeat."),
+  ) -> None:
+    """Write a finished run's final and snapshot policies (params only) with its config, curve and returns."""
+    from c2net_jax.cli.common import setup_jax
+    setup_jax()
+    from c2net_jax import baseline
+    path = baseline.export_baseline(run, out, final_episodes=episodes, reference_episodes=reference_episodes)
+    info = baseline.read_baseline(path)
+    f = info["final_return"]
+    print(f"{info['env']}/{info['algo']} ({info['preset']}, step {info['final_step']}): deterministic return "
+          f"{f['return_mean']:.2f} +- {f['return_std']:.2f} over {f['episodes']} episodes, fall rate "
+          f"{f['fall_rate']:.2f} -> {path}")

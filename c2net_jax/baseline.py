@@ -1,0 +1,93 @@
+"""Compact baselines: a finished `c2net train` run reduced to what evaluation needs, small enough to commit.
+
+`export_baseline(run_dir, out)` (`c2net export RUN_DIR --out DIR`) writes DIR with the run's layout,
+so `policy.load_policy`, `c2net evaluate`, `c2net sweep` and `c2net pipeline --policy DIR` read it
+as they read the run itself:
+  config.json, spec.json, metrics.jsonl   copied from the run (the training curve is metrics.jsonl)
+  run.json        the run's, with `checkpoint_steps` listing the checkpoints kept here
+  checkpoints/    the final checkpoint and the run's snapshots (Brax params with the observation
+                  normaliser; no optimiser state, env state or replay buffer)
+  baseline.json   what the policy is and how good it is: env, algo, preset, seed, steps, wall time,
+                  `final_return` (deterministic, >= 64 full episodes: the run's own or measured
+                  here), `reference_return` (a short measurement that `check_reference` repeats
+                  to show the committed policy still gives its recorded number) and package versions
+It is built in a temporary sibling directory and renamed into place; an existing DIR is refused.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import envs
+from c2net_jax import io, policy
+
+BASELINE = "baseline.json"
+COPIED = ("config.json", "spec.json", "metrics.jsonl")
+
+
+def _returns(run_dir: Path, episodes: int, seed: int, step: int | str | None = None) -> dict[str, Any]:
+  from c2net_jax.evaluate import policy_returns
+  spec = policy.run_spec(run_dir)
+  env = envs.make(spec.name)
+  policy_fn, params, spec = policy.load_policy(run_dir, step, expect_spec=env.spec)
+  out = policy_returns(env, policy_fn, params, spec, episodes, seed=seed)
+  out.pop("timing")
+  return out
+
+
+def export_baseline(run_dir: str | Path, out: str | Path, *, final_episodes: int = 64, reference_episodes: int = 16,
+                    reference_seed: int = 0) -> Path:
+  """Writes the compact baseline of the finished run `run_dir` into `out` (see the module docstring)."""
+  run_dir, out = Path(run_dir), Path(out)
+  if not (run_dir / "run.json").is_file():
+    raise FileNotFoundError(f"{run_dir} is not a finished c2net train run (no run.json)")
+  if out.exists():
+    raise FileExistsError(f"{out} already exists; choose another --out")
+  if final_episodes < 2 or reference_episodes < 2:
+    raise ValueError("final_episodes and reference_episodes must be >= 2")
+  run = io.read_json(run_dir / "run.json")
+  keep = sorted({int(run["final_step"])} | {int(s) for s in run["snapshots"].values() if s is not None})
+  tmp = out.parent / f".tmp-{out.name}-{os.getpid()}"
+  shutil.rmtree(tmp, ignore_errors=True)
+  (tmp / "checkpoints").mkdir(parents=True)
+  try:
+    for name in COPIED:
+      shutil.copyfile(run_dir / name, tmp / name)
+    for step in keep:
+      src = run_dir / "checkpoints" / f"{step:012d}"
+      shutil.copytree(src, tmp / "checkpoints" / src.name,
+                      ignore=shutil.ignore_patterns("loop_state.npz", "loop_state.json"))
+    io.write_json(tmp / "run.json", {**run, "checkpoint_steps": keep, "exported_from": str(run_dir)})
+    final = run.get("final_return")
+    if not final or final.get("episodes", 0) < final_episodes or final.get("policy_mode") != "deterministic":
+      final = _returns(tmp, final_episodes, reference_seed)
+    reference = _returns(tmp, reference_episodes, reference_seed)
+    config = io.read_json(tmp / "config.json")
+    io.write_json(tmp / BASELINE, {
+        "env": run["env"], "algo": run["algo"], "preset": run["preset"], "seed": run["seed"],
+        "final_step": run["final_step"], "snapshots": run["snapshots"], "num_timesteps": config["brax_kwargs"]["num_timesteps"],
+        "train_wall_s": run.get("wall_s"), "train_device": run.get("device"),
+        "final_training_eval_return": run.get("final_eval_return"),
+        "final_return": {k: v for k, v in final.items() if k != "timing"},
+        "reference_return": reference, "packages": io.package_versions()})
+    os.replace(tmp, out)
+  finally:
+    shutil.rmtree(tmp, ignore_errors=True)
+  return out
+
+
+def read_baseline(path: str | Path) -> dict[str, Any]:
+  """A compact baseline's `baseline.json`; a clear error when `path` is not one."""
+  path = Path(path)
+  if not (path / BASELINE).is_file():
+    raise FileNotFoundError(f"{path} is not a compact baseline (no {BASELINE}); make one with `c2net export`")
+  return io.read_json(path / BASELINE)
+
+
+def check_reference(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+  """(recorded, measured again): the baseline's reference return, measured with the same episodes and seed."""
+  recorded = read_baseline(path)["reference_return"]
+  return recorded, _returns(Path(path), recorded["episodes"], recorded["seed"])

@@ -1,0 +1,98 @@
+"""Compact baselines (`c2net export`): what they keep, that they load and score as the run did, that the
+pipeline corrects one without training, and the `sb3` presets they are trained with."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+from c2net_jax import baseline, io, train_loop
+from c2net_jax.pipeline import PipelineConfig, run_pipeline
+from c2net_jax.policy import load_policy
+from c2net_jax.train import PRESETS, TrainConfig, train_baseline
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+  root = tmp_path_factory.mktemp("baseline")
+  config = TrainConfig(env="causal_chain", algo="ppo", num_evals=5, final_eval_episodes=8,
+                       overrides={"num_timesteps": 20_000})
+  run = train_baseline(config, root / "run")
+  return run, baseline.export_baseline(run, root / "base", final_episodes=8, reference_episodes=4)
+
+
+def test_train_records_the_final_deterministic_return(exported):
+  run, _ = exported
+  final = io.read_json(run / "run.json")["final_return"]
+  assert final["episodes"] == 8 and final["policy_mode"] == "deterministic" and len(final["returns"]) == 8
+  assert final["num_steps"] == envs.spec("causal_chain").episode_length
+  np.testing.assert_allclose(np.mean(final["returns"]), final["return_mean"], rtol=1e-6)
+
+
+def test_export_keeps_snapshots_and_final_params_only(exported):
+  run, base = exported
+  r = io.read_json(run / "run.json")
+  kept = sorted({r["final_step"], *r["snapshots"].values()})
+  assert sorted(int(p.name) for p in (base / "checkpoints").iterdir()) == kept
+  assert not list(base.rglob("loop_state.*")) and list(run.rglob("loop_state.npz"))
+  assert io.read_json(base / "run.json")["checkpoint_steps"] == kept
+  info = baseline.read_baseline(base)
+  assert (info["env"], info["algo"], info["final_step"]) == ("causal_chain", "ppo", r["final_step"])
+  # The run's own 8-episode final return is kept; the reference return is measured on the export.
+  assert info["final_return"]["return_mean"] == r["final_return"]["return_mean"]
+  assert info["reference_return"]["episodes"] == 4
+  # The exported params are the run's, at every kept step.
+  for step in kept:
+    _, ours, _ = load_policy(base, step)
+    _, theirs, _ = load_policy(run, step)
+    jax.tree.map(np.testing.assert_array_equal, ours, theirs)
+
+
+def test_reference_return_is_reproduced(exported):
+  _, base = exported
+  recorded, again = baseline.check_reference(base)
+  assert again["returns"] == recorded["returns"]
+
+
+def test_export_refusals(exported, tmp_path):
+  run, base = exported
+  with pytest.raises(FileExistsError, match="already exists"):
+    baseline.export_baseline(run, base)
+  with pytest.raises(FileNotFoundError, match="not a finished c2net train run"):
+    baseline.export_baseline(tmp_path, tmp_path / "out")
+  with pytest.raises(FileNotFoundError, match="not a compact baseline"):
+    baseline.read_baseline(run)
+
+
+def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
+  _, base = exported
+  small = dict(num_transitions=2048, ncm_epochs=2, ncm_hidden=8, eval_envs=8, eval_steps=50, lams=(0.5,), taus=(1.0,))
+  events = []
+  summary = run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", policy=str(base), **small),
+                         tmp_path / "pipe", progress_fn=lambda stage, event, info: events.append((stage, event)))
+  train_dir = next((tmp_path / "pipe" / "stages").glob("train-*"))
+  assert not (train_dir / "run").exists()  # nothing was trained
+  assert io.read_json(train_dir / "done.json")["policy"] == str(base)
+  assert summary["baseline_final_return"] == baseline.read_baseline(base)["final_return"]["return_mean"]
+  assert [s for s, e in events if e == "done"] == ["train", "collect", "discover", "fit", "sweep", "report"]
+  with pytest.raises(ValueError, match="holds a causal_chain/ppo policy, not causal_chain/sac"):
+    PipelineConfig.for_preset("causal_chain", "sac", "smoke", policy=str(base))
+
+
+@pytest.mark.parametrize("env", ["hopper", "walker2d", "humanoid"])
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_sb3_presets(env, algo):
+  """The `sb3` presets build; SAC keeps the zoo's one gradient step per env step, batch 256 and 1M buffer."""
+  kwargs = TrainConfig(env=env, algo=algo, preset="sb3").brax_kwargs()
+  c = train_loop.make_config(algo, kwargs)
+  assert c.num_eval_envs == 16 and c.episode_length == 1000
+  if algo == "sac":
+    assert c.grad_updates_per_step == c.num_envs and c.batch_size == 256 and c.max_replay_size == 1_000_000
+    assert c.min_replay_size == 10_000 and c.learning_rate == 3e-4 and c.discounting == 0.99
+    assert c.num_timesteps == (2_000_000 if env == "humanoid" else 1_000_000)
+  else:
+    assert c.policy_hidden_layer_sizes == c.value_hidden_layer_sizes == (256, 256)
+    assert c.num_timesteps <= 20_000_000
+  assert (env, algo, "sb3") in PRESETS
