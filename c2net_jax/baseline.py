@@ -10,7 +10,9 @@ as they read the run itself:
   baseline.json   what the policy is and how good it is: env, algo, preset, seed, steps, wall time,
                   `final_return` (deterministic, >= 64 full episodes: the run's own or measured
                   here), `reference_return` (a short measurement that `check_reference` repeats
-                  to show the committed policy still gives its recorded number) and package versions
+                  to show the committed policy still gives its recorded number), for hopper and
+                  walker2d `gymnasium_return` (the same policy in Gymnasium's own env, >= 100
+                  episodes; `c2net_jax.gym_eval`) and package versions
 It is built in a temporary sibling directory and renamed into place; an existing DIR is refused.
 """
 
@@ -22,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import envs
-from c2net_jax import io, policy
+from c2net_jax import gym_eval, io, policy
 
 BASELINE = "baseline.json"
 COPIED = ("config.json", "spec.json", "metrics.jsonl")
@@ -39,7 +41,7 @@ def _returns(run_dir: Path, episodes: int, seed: int, step: int | str | None = N
 
 
 def export_baseline(run_dir: str | Path, out: str | Path, *, final_episodes: int = 64, reference_episodes: int = 16,
-                    reference_seed: int = 0) -> Path:
+                    reference_seed: int = 0, gymnasium_episodes: int = 100) -> Path:
   """Writes the compact baseline of the finished run `run_dir` into `out` (see the module docstring)."""
   run_dir, out = Path(run_dir), Path(out)
   if not (run_dir / "run.json").is_file():
@@ -65,6 +67,12 @@ def export_baseline(run_dir: str | Path, out: str | Path, *, final_episodes: int
     if not final or final.get("episodes", 0) < final_episodes or final.get("policy_mode") != "deterministic":
       final = _returns(tmp, final_episodes, reference_seed)
     reference = _returns(tmp, reference_episodes, reference_seed)
+    gym_return = None
+    if run["env"] in gym_eval.GYMNASIUM_ENVS and gymnasium_episodes:
+      try:
+        gym_return = gym_eval.gymnasium_returns(tmp, gymnasium_episodes, seed=reference_seed)
+      except ImportError as e:  # a plain install: the baseline is still written, without this score
+        gym_return = {"skipped": str(e)}
     config = io.read_json(tmp / "config.json")
     io.write_json(tmp / BASELINE, {
         "env": run["env"], "algo": run["algo"], "preset": run["preset"], "seed": run["seed"],
@@ -72,7 +80,7 @@ def export_baseline(run_dir: str | Path, out: str | Path, *, final_episodes: int
         "train_wall_s": run.get("wall_s"), "train_device": run.get("device"),
         "final_training_eval_return": run.get("final_eval_return"),
         "final_return": {k: v for k, v in final.items() if k != "timing"},
-        "reference_return": reference, "packages": io.package_versions()})
+        "reference_return": reference, "gymnasium_return": gym_return, "packages": io.package_versions()})
     os.replace(tmp, out)
   finally:
     shutil.rmtree(tmp, ignore_errors=True)
