@@ -30,7 +30,8 @@ STAGES = ("train", "collect", "discover", "fit", "head", "sweep", "report")  # h
 
 @dataclasses.dataclass(frozen=True)
 class PipelineConfig:
-  """The whole method's options; `preset` picks CPU-sized (`smoke`) or GPU-sized (`paper`) budgets.
+  """The whole method's options; `preset` picks CPU-sized (`smoke`), trained-on-CPU (`sb3`) or GPU-sized
+  (`paper`) budgets.
 
   `policy_mode`: the policy the sweep evaluates, "deterministic" (tanh of the Gaussian mean, the
   default) or "stochastic" (sampled, with noise shared by all arms); see `policy.load_policy`.
@@ -100,8 +101,15 @@ class PipelineConfig:
         # cores; at 32 (4x fewer FLOPs per node) the humanoid PPO smoke fit took 46 min there under a
         # load of 4-6 (before the GNN computed only what its readout needs).
         base.update(ncm_hidden=32)
+    elif preset == "sb3":
+      # Trained baselines on a CPU: the smoke settings, but full 1000-step episodes and 128 paired
+      # episodes per arm (a 3 x 2 grid: 7 arms).
+      base = dict(num_transitions=20_000, collect_envs=64, ncm_epochs=20, ncm_hidden=64, ncm_seeds=1,
+                  eval_envs=128, eval_steps=None, lams=(0.25, 0.5, 1.0), taus=(0.5, 2.0))
+      if env == "humanoid":
+        base.update(ncm_hidden=32)
     else:
-      raise ValueError(f"unknown preset {preset!r}; presets: smoke, paper")
+      raise ValueError(f"unknown preset {preset!r}; presets: smoke, sb3, paper")
     base.update(overrides)
     return cls(env=env, algo=algo, preset=preset, **base)
 

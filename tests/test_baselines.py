@@ -3,6 +3,9 @@ pipeline corrects one without training, and the `sb3` presets they are trained w
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
@@ -12,6 +15,8 @@ from c2net_jax import baseline, io, train_loop
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 from c2net_jax.policy import load_policy
 from c2net_jax.train import PRESETS, TrainConfig, train_baseline
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
 
 @pytest.fixture(scope="module")
@@ -79,6 +84,15 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   assert [s for s, e in events if e == "done"] == ["train", "collect", "discover", "fit", "sweep", "report"]
   with pytest.raises(ValueError, match="holds a causal_chain/ppo policy, not causal_chain/sac"):
     PipelineConfig.for_preset("causal_chain", "sac", "smoke", policy=str(base))
+  # The reproduction table's row is that summary's, with the verdict its rule gives.
+  import paper_table
+  paper_table.main([str(tmp_path / "pipe"), "--out", str(tmp_path / "paper")])
+  (r,) = io.read_json(tmp_path / "paper" / "table.json")["rows"]
+  assert r["heldout"] == summary["heldout"]["return"] and r["baseline_return"] == summary["baseline_final_return"]
+  lo, hi = r["heldout"]["diff_ci"]
+  helps = summary["chosen"]["correction_helps_on_validation"]
+  assert r["verdict"] == ("confirmed" if helps and lo > 0 else "reversed" if hi < 0 else "not confirmed")
+  assert "| causal_chain | ppo |" in (tmp_path / "paper" / "README.md").read_text()
 
 
 @pytest.mark.parametrize("env", ["hopper", "walker2d", "humanoid"])

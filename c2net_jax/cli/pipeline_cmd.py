@@ -15,7 +15,7 @@ def register(app: typer.Typer) -> None:
       algo: str = typer.Option(None, "--algo", help="Baseline algorithm: ppo or sac (default ppo, or that of --policy)."),
       policy: Path = typer.Option(None, "--policy", help="Correct this trained run or compact baseline "
                                   "(`c2net export`) instead of training one; the train stage is skipped."),
-      preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes) or paper (GPU budget)."),
+      preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or paper (GPU budget)."),
       out: Path = typer.Option(None, "--out", help="Output directory (default runs/pipeline-<env>-<algo>-<preset>)."),
       seed: int = typer.Option(0, "--seed"),
       mode: str = typer.Option("precomputed", "--mode", help="Correction mode: precomputed or state."),

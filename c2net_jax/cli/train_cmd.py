@@ -28,7 +28,7 @@ def register(app: typer.Typer) -> None:
   def train_command(
       env: str = typer.Option(None, "--env", help="Registered env name (see `c2net envs`)."),
       algo: str = typer.Option("ppo", "--algo", help="ppo or sac (Brax's implementations)."),
-      preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes) or paper (GPU budget)."),
+      preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or paper (GPU budget)."),
       seed: int = typer.Option(0, "--seed"),
       out: Path = typer.Option(None, "--out", help="Run directory (default runs/<env>-<algo>-<preset>-s<seed>)."),
       num_evals: int = typer.Option(11, "--num-evals", help="Evaluations over the budget."),
