@@ -8,6 +8,7 @@ Writes JSON (with the device name) and prints a table.
 
   python benchmarks/env_throughput.py [--envs hopper walker2d] [--batch 1 64 1024] [--steps 100] [--peer]
   python benchmarks/env_throughput.py --envs humanoid --batch 1024 4096 8192 --parallel-compile 8  # GPU
+  python benchmarks/env_throughput.py --envs hopper hopper@model=gymnasium  # an env option; ratio_vs_default
 """
 
 from __future__ import annotations
@@ -25,6 +26,13 @@ from _timing import best_of, compile_all, device_name, print_table, write_result
 
 
 PEER = "brax:"  # `--peer`: rows named brax:ENV time Brax's env of that name (backend mjx)
+OPTION = "@"  # ENV@key=value[,key=value]: our env with those options (rows get ratio_vs_default)
+
+
+def _parse(name: str) -> tuple[str, dict]:
+  base, _, opts = name.partition(OPTION)
+  overrides = dict(kv.split("=", 1) for kv in opts.split(",")) if opts else {}
+  return base, overrides
 
 
 def build(name: str, batch: int, steps: int, auto_reset: bool = False, action_scale: float = 1.0):
@@ -35,7 +43,8 @@ def build(name: str, batch: int, steps: int, auto_reset: bool = False, action_sc
     env = brax_envs.get_environment(name[len(PEER):], backend="mjx")
     episode_length = 1000
   else:
-    env = envs.make(name)
+    base, overrides = _parse(name)
+    env = envs.make(base, **overrides)
     episode_length = env.spec.episode_length
   if auto_reset:
     from brax.envs.wrappers import training
@@ -77,6 +86,9 @@ def measure_all(cases: list[tuple[str, int]], steps: int, repeats: int = 2, auto
     peer = next((r for r in rows if r["env"] == PEER + name and r["num_envs"] == batch), None)
     if peer is not None:
       row["ratio_vs_brax"] = round(row["env_steps_per_s"] / peer["env_steps_per_s"], 3)
+    default = next((r for r in rows if OPTION in name and r["env"] == _parse(name)[0] and r["num_envs"] == batch), None)
+    if default is not None:
+      row["ratio_vs_default"] = round(row["env_steps_per_s"] / default["env_steps_per_s"], 3)
     rows.append(row)
     print(f"{name:24s} {batch:6d} envs  {row['env_steps_per_s']:12,.0f} steps/s  "
           f"(compile {compile_s:.1f} s, done rate {row['done_rate']:.3f})", flush=True)
@@ -108,14 +120,14 @@ def main(argv: list[str] | None = None, default_envs: list[str] | None = None, d
   device = device_name()
   if args.peer:
     from brax import envs as brax_envs
-    names = [PEER + n for n in names if n in brax_envs._envs] + names  # peers first: each row of ours gets its ratio
+    names = [PEER + n for n in names if OPTION not in n and n in brax_envs._envs] + names  # peers first: each row of ours gets its ratio
   rows = measure_all([(n, b) for n in names for b in args.batch], args.steps, args.repeats, args.auto_reset,
                      args.action_scale, args.parallel_compile)
   out = Path(args.out or Path(__file__).parent / "results" / f"{out_stem}_{device.replace(' ', '_')}.json")
   write_results(out, rows, platform=jax.devices()[0].platform, host=platform.platform(), cpu_count=os.cpu_count(),
                 steps=args.steps, auto_reset=args.auto_reset, action_scale=args.action_scale,
                 parallel_compile=args.parallel_compile)
-  print_table(rows, [("env", "env", ""), ("envs", "num_envs", ""), ("env steps/s", "env_steps_per_s", ",.0f"), ("x Brax", "ratio_vs_brax", ".3f"),
+  print_table(rows, [("env", "env", ""), ("envs", "num_envs", ""), ("env steps/s", "env_steps_per_s", ",.0f"), ("x Brax", "ratio_vs_brax", ".3f"), ("x default", "ratio_vs_default", ".3f"),
                      ("compile s", "compile_s", ".1f")])
   print(f"\ndevice: {device}; written {out}")
 

@@ -11,6 +11,7 @@ import contextlib
 import inspect
 import io
 import warnings
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -86,11 +87,37 @@ def _check_overrides(name: str, cls, overrides: dict[str, Any], extra: tuple[str
   return resolved
 
 
+# `model`: whose MuJoCo model the physics steps. "brax" (the default): Brax's model files (Euler
+# integrator, only the feet and walker's torso collide, 4 solver iterations for hopper). "gymnasium":
+# Gymnasium's own Hopper-v4 / Walker2d-v4 models (RK4, every geom collides with the floor, MuJoCo's
+# default solver), copied in envs/assets/gymnasium/, stepped by MJX; Brax's task code (rewards,
+# termination, reset noise, observation) is unchanged and is Gymnasium's v4 task.
+MODELS = ("brax", "gymnasium")
+_GYMNASIUM_XML = Path(__file__).resolve().parent / "assets" / "gymnasium"
+
+
+def _gymnasium_system(name: str):
+  from brax.io import mjcf as brax_mjcf
+  model = mujoco.MjModel.from_xml_path(str(_GYMNASIUM_XML / f"{name}.xml"))
+  with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    return brax_mjcf.load_model(model)
+
+
 def _make(name: str, cls, metric_keys, reward_names, names_fn, **overrides) -> ComponentEnv:
+  model_source = overrides.pop("model", "brax")
+  if model_source not in MODELS or (model_source == "gymnasium" and name not in ("hopper", "walker2d")):
+    have = MODELS if name in ("hopper", "walker2d") else ("brax",)
+    raise ValueError(f"{name}: unknown model {model_source!r}; models: {', '.join(have)}")
   resolved = _check_overrides(name, cls, overrides)
   with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message="Brax System, piplines")
     env = cls(**resolved)
+  if model_source == "gymnasium":
+    if resolved["backend"] != "mjx":
+      raise ValueError(f"{name}: model 'gymnasium' runs on the mjx backend only")
+    env.sys = _gymnasium_system(name)
+  resolved["model"] = model_source
   model = env.sys.mj_model
   spec = EnvSpec(
       name=name,

@@ -64,3 +64,26 @@ def test_gymnasium_returns_of_a_policy(tmp_path):
   assert gymnasium_returns(run, episodes=3, seed=5)["returns"] == r["returns"]  # seeded resets: repeatable
   with pytest.raises(ValueError, match="no Gymnasium twin for 'humanoid'"):
     gymnasium_env("humanoid")
+
+
+@pytest.mark.mjx
+def test_gymnasium_model_steps_like_gymnasium():
+  """hopper with model="gymnasium" (Gymnasium's model file on MJX) follows Gymnasium's own Hopper-v4
+  from the same state under the same actions; the default (Brax's model file) does not."""
+  env = envs.make("hopper", model="gymnasium")
+  assert env.spec.config["model"] == "gymnasium" and envs.spec("hopper").config["model"] == "brax"
+  assert env.unwrapped.sys.mj_model.opt.integrator == 1  # RK4, as Gymnasium's model; Brax's is Euler (0)
+  state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+  step = jax.jit(env.step)
+  gym = gymnasium_env("hopper")
+  gym.reset(seed=0)
+  gym.unwrapped.set_state(np.asarray(state.pipeline_state.qpos, np.float64), np.asarray(state.pipeline_state.qvel, np.float64))
+  rng = np.random.default_rng(0)
+  for _ in range(10):
+    action = rng.uniform(-1, 1, 3)
+    state = step(state, jnp.asarray(action, jnp.float32))
+    obs, reward, terminated, _, _ = gym.step(action)
+    np.testing.assert_allclose(np.asarray(state.obs), obs, atol=1e-4)
+    assert float(state.reward) == pytest.approx(reward, abs=2e-3) and bool(state.done) == terminated
+  with pytest.raises(ValueError, match="humanoid: unknown model 'gymnasium'; models: brax"):
+    envs.make("humanoid", model="gymnasium")

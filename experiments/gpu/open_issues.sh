@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU work that issues 4 and 7 still need, as background jobs that share one warm GPU host.
+# GPU work as background jobs that share one warm GPU host.
 #   experiments/gpu/open_issues.sh start TRAIN_LIMIT_S [JOB ...]   start the jobs (default: smoke ppo sac)
 #   experiments/gpu/open_issues.sh collect WAIT_S                   wait for them, then export to $OUT/bg
 # Jobs:
@@ -12,6 +12,9 @@
 #          run travels back with its newest checkpoint and resumes from gpu_carry/train-*-paper.tgz)
 #   sac    `paper` SAC on walker2d, hopper, humanoid (a SAC run must finish on one held machine: its
 #          replay buffer is too large to travel)
+#   sb3-sac  `sb3` SAC (the zoo's 1M steps, one gradient step per env step) on hopper, walker2d, humanoid:
+#          about 1.5 h of a 2-core CPU per million updates, minutes on a GPU
+#   sb3-ppo  `sb3` PPO on walker2d and humanoid (humanoid's 20M steps are hours of CPU)
 # A call brings back at most 8 files; `collect` packs the logs into one and copies each result archive.
 # Timings of jobs that share the card are not benchmarks (train_throughput and benchmarks.sh are).
 set -u
@@ -35,7 +38,11 @@ case "$cmd" in
                hopper/ppo walker2d/ppo humanoid/ppo azureloong_forward/ppo;;
         sac) bash $G/bg.sh start sac env OUT=runs/bg/sac-out bash $G/train_paper.sh "$limit" \
                walker2d/sac hopper/sac humanoid/sac;;
-        *) echo "open_issues.sh: unknown job $job (smoke smoke-train ppo sac)" >&2; exit 2;;
+        sb3-sac) bash $G/bg.sh start sb3-sac env OUT=runs/bg/sb3-sac-out PRESET=sb3 NUM_EVALS=21 bash $G/train_paper.sh "$limit" \
+               hopper/sac walker2d/sac humanoid/sac;;
+        sb3-ppo) bash $G/bg.sh start sb3-ppo env OUT=runs/bg/sb3-ppo-out PRESET=sb3 NUM_EVALS=21 bash $G/train_paper.sh "$limit" \
+               walker2d/ppo humanoid/ppo;;
+        *) echo "open_issues.sh: unknown job $job (smoke smoke-train ppo sac sb3-sac sb3-ppo)" >&2; exit 2;;
       esac
     done;;
   collect)
