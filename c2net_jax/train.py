@@ -75,10 +75,8 @@ PRESETS: dict[tuple[str, str, str], dict[str, Any]] = {
                                        batch_size=128, grad_updates_per_step=32, max_replay_size=1_048_576,
                                        min_replay_size=8192, reward_scaling=5.0),
     # Adapted (ours): the notebook's ant/humanoid PPO settings with the hopper/walker budget, and the
-    # notebook's hopper/walker2d SAC discount 0.997. With discounting 0.97 (an effective horizon of ~33
-    # steps) hopper PPO learned to dive forward and fall: measured on an H100, 50M steps, eval return
-    # 631 with every episode ending in a fall after ~170 steps (experiments/results/pipeline/hopper-ppo-paper).
-    # 0.997 values staying up over the whole 1000-step episode. Not yet re-run on a GPU with it.
+    # notebook's hopper/walker2d SAC discount 0.997, which values staying up over the whole 1000-step
+    # episode (with 0.97, an effective horizon of ~33 steps, hopper PPO learns to dive forward and fall).
     ("hopper", "ppo", "paper"): dict(num_timesteps=50_000_000, episode_length=1000, normalize_observations=True,
                                      action_repeat=1, unroll_length=20, num_minibatches=32, num_updates_per_batch=4,
                                      discounting=0.997, learning_rate=3e-4, entropy_cost=1e-2, num_envs=4096,
