@@ -33,12 +33,19 @@ class CollectConfig:
   seed: int = 0
 
   def __post_init__(self):
-    if self.num_transitions < 1 or self.num_envs < 1:
-      raise ValueError("collect needs num_transitions >= 1 and num_envs >= 1")
-    if self.noise_std < 0:
-      raise ValueError("collect needs noise_std >= 0")
-    if not 0.0 <= self.gamma <= 1.0:
-      raise ValueError("collect needs 0 <= gamma <= 1")
+    for name in ("num_transitions", "num_envs") + (("episode_length",) if self.episode_length is not None else ()):
+      value = getattr(self, name)
+      if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"collect needs {name} >= 1, got {value!r}")
+    if not _finite(self.noise_std) or self.noise_std < 0:
+      raise ValueError(f"collect needs a finite noise_std >= 0, got {self.noise_std!r}")
+    if not _finite(self.gamma) or not 0.0 <= self.gamma <= 1.0:
+      raise ValueError(f"collect needs 0 <= gamma <= 1, got {self.gamma!r}")
+
+
+def _finite(value: Any) -> bool:
+  return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
+      and math.isfinite(value)
 
 
 def random_policy(action_size: int) -> Policy:

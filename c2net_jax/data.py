@@ -91,14 +91,17 @@ class Transitions:
     path = Path(path)
     if not path.exists():
       raise FileNotFoundError(f"no dataset at {path}")
+    z = io.read_npz(path)
     try:
-      z = np.load(path, allow_pickle=False)
       spec = EnvSpec.from_dict(json.loads(str(z["spec_json"])))
       meta = json.loads(str(z["meta_json"]))
       arrays = {f.name: z[f.name] for f in dataclasses.fields(cls) if f.name not in ("spec", "meta")}
-    except (KeyError, ValueError, OSError) as e:
+    except (KeyError, ValueError, TypeError) as e:
       raise ValueError(f"{path} is not a c2net transitions file ({e})") from None
-    return cls(spec=spec, meta=meta, **arrays)
+    try:
+      return cls(spec=spec, meta=meta, **arrays)
+    except (ValueError, IndexError) as e:
+      raise ValueError(f"{path} is not a consistent c2net transitions file ({e})") from None
 
 
 def discounted_returns(rewards: np.ndarray, episode_end: np.ndarray, gamma: float) -> np.ndarray:

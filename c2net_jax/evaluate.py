@@ -61,8 +61,11 @@ class EvalConfig:
   state_refresh: int = 1
 
   def __post_init__(self):
-    if self.num_envs < 2:
-      raise ValueError("evaluate needs num_envs >= 2 (statistics need at least two episodes)")
+    if isinstance(self.num_envs, bool) or not isinstance(self.num_envs, (int, np.integer)) or self.num_envs < 2:
+      raise ValueError(f"evaluate needs num_envs >= 2 (statistics need at least two episodes), got {self.num_envs!r}")
+    if self.num_steps is not None and (isinstance(self.num_steps, bool) or not isinstance(self.num_steps, (int, np.integer))
+                                       or self.num_steps < 1):
+      raise ValueError(f"evaluate needs num_steps >= 1 (or None: the env's episode length), got {self.num_steps!r}")
     check_options(mode=self.mode, weighting=self.weighting, variant=self.variant, policy_mode=self.policy_mode,
                   state_refresh=self.state_refresh)
 

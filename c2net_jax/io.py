@@ -103,6 +103,25 @@ def write_npz(path: str | os.PathLike, **arrays: Any) -> Path:
   return atomic_write_bytes(path, buf.getvalue())
 
 
+def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
+  """Every array of the .npz file at `path`, read in full; a damaged or non-.npz file is a ValueError naming it."""
+  import zipfile
+  import zlib
+  path = Path(path)
+  if not path.exists():
+    raise FileNotFoundError(f"no file at {path}")
+  if path.is_dir():
+    raise IsADirectoryError(f"{path} is a directory, not an .npz file")
+  try:
+    z = np.load(path, allow_pickle=False)
+    if not isinstance(z, np.lib.npyio.NpzFile):
+      raise ValueError("not an .npz archive")
+    with z:
+      return {name: z[name] for name in z.files}
+  except (zipfile.BadZipFile, EOFError, ValueError, OSError, zlib.error):
+    raise ValueError(f"{path}: not a readable .npz file (truncated or empty?)") from None
+
+
 def append_jsonl(path: str | os.PathLike, record: dict[str, Any]) -> None:
   """Appends one JSON line (line-buffered; a torn last line is skipped by `read_jsonl`)."""
   path = Path(path)

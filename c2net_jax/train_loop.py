@@ -76,9 +76,9 @@ class PPOConfig:
   value_hidden_layer_sizes: tuple[int, ...] = (256,) * 5
 
   def __post_init__(self):
-    _tuples(self, "policy_hidden_layer_sizes", "value_hidden_layer_sizes")
     if self.episode_length is None:
       raise ValueError("episode_length must be given")
+    _check_fields(self)
     if self.batch_size * self.num_minibatches % self.num_envs:
       raise ValueError(f"batch_size * num_minibatches ({self.batch_size} * {self.num_minibatches}) must be "
                        f"divisible by num_envs ({self.num_envs})")
@@ -108,16 +108,63 @@ class SACConfig:
   hidden_layer_sizes: tuple[int, ...] = (256, 256)
 
   def __post_init__(self):
-    _tuples(self, "hidden_layer_sizes")
     if self.episode_length is None:
       raise ValueError("episode_length must be given")
+    _check_fields(self)
     if self.min_replay_size >= self.num_timesteps:
       raise ValueError("no training would happen: min_replay_size >= num_timesteps")
 
 
-def _tuples(cfg: Any, *names: str) -> None:
-  for name in names:  # JSON gives lists; keep the config hashable
-    object.__setattr__(cfg, name, tuple(int(v) for v in getattr(cfg, name)))
+def _is_int(value: Any) -> bool:
+  return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_number(value: Any) -> bool:
+  return _is_int(value) or (isinstance(value, (float, np.floating)) and bool(np.isfinite(value)))
+
+
+# What each option must be: (test, description for the error). Integer sizes are >= 1.
+_SIZE = (lambda v: _is_int(v) and v >= 1, "an integer >= 1")
+_RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "num_timesteps": _SIZE, "num_envs": _SIZE, "action_repeat": _SIZE, "unroll_length": _SIZE, "batch_size": _SIZE,
+    "num_minibatches": _SIZE, "num_updates_per_batch": _SIZE, "grad_updates_per_step": _SIZE, "num_evals": _SIZE,
+    "num_eval_envs": _SIZE,
+    "episode_length": (lambda v: v is None or _SIZE[0](v), "an integer >= 1"),
+    "min_replay_size": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+    "max_replay_size": (lambda v: v is None or _SIZE[0](v), "an integer >= 1 or null"),
+    "seed": (_is_int, "an integer"),
+    "learning_rate": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
+    "clipping_epsilon": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
+    "max_grad_norm": (lambda v: v is None or (_is_number(v) and v > 0), "a finite number > 0 or null"),
+    "entropy_cost": (_is_number, "a finite number"),
+    "reward_scaling": (_is_number, "a finite number"),
+    "vf_loss_coefficient": (_is_number, "a finite number"),
+    "discounting": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "gae_lambda": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "tau": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "normalize_observations": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
+    "normalize_advantage": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
+    "deterministic_eval": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
+}
+_LAYERS = ("policy_hidden_layer_sizes", "value_hidden_layer_sizes", "hidden_layer_sizes")
+
+
+def _check_value(name: str, value: Any) -> None:
+  """ValueError naming option `name` when `value` has the wrong type or is out of range."""
+  if name in _LAYERS:
+    if not isinstance(value, (list, tuple)) or not all(_is_int(v) and v >= 1 for v in value):
+      raise ValueError(f"{name} must be a list of integers >= 1 (layer widths), got {value!r}")
+  elif name in _RULES:
+    test, what = _RULES[name]
+    if not test(value):
+      raise ValueError(f"{name} must be {what}, got {value!r}")
+
+
+def _check_fields(cfg: Any) -> None:
+  for f in dataclasses.fields(cfg):
+    _check_value(f.name, getattr(cfg, f.name))
+    if f.name in _LAYERS:  # JSON gives lists; keep the config hashable
+      object.__setattr__(cfg, f.name, tuple(int(v) for v in getattr(cfg, f.name)))
 
 
 CONFIGS = {"ppo": PPOConfig, "sac": SACConfig}
@@ -129,9 +176,13 @@ def options(algo: str) -> tuple[str, ...]:
 
 
 def check_options(algo: str, names: Any) -> None:
-  """ValueError for option names the loop does not take (naming Brax's that it does not support)."""
+  """ValueError for option names the loop does not take (naming Brax's that it does not support) and, when
+  `names` maps names to values, for a value of the wrong type or out of range."""
   bad = sorted(set(names) - set(options(algo)))
   if not bad:
+    if isinstance(names, dict):
+      for name, value in names.items():
+        _check_value(name, value)
     return
   import inspect
   if algo == "ppo":
@@ -599,11 +650,19 @@ def save_checkpoint(root: str | Path, step: int, program: Program, state: LoopSt
 def load_checkpoint(path: str | Path, program: Program) -> tuple[LoopState, dict[str, Any]]:
   """The loop state of checkpoint directory `path` and its metadata; checked against `program`."""
   path = Path(path)
-  info = io.read_json(path / LOOP_META)
+  try:
+    info = io.read_json(path / LOOP_META)
+  except (ValueError, UnicodeDecodeError):
+    raise ValueError(f"{path / LOOP_META}: not a readable JSON file (truncated or empty?)") from None
+  if not isinstance(info, dict) or not isinstance(info.get("meta"), dict):
+    raise ValueError(f"{path / LOOP_META} is not a loop-state record")
+  arrays = io.read_npz(path / LOOP_STATE)
+  try:
+    leaves = [arrays[f"arr_{i}"] for i in range(len(arrays))]
+  except KeyError:
+    raise ValueError(f"{path / LOOP_STATE} is not a loop state (arrays {sorted(arrays)})") from None
   template = jax.eval_shape(program.init)
   expected, treedef = jax.tree.flatten(template)
-  with np.load(path / LOOP_STATE) as z:
-    leaves = [z[f"arr_{i}"] for i in range(len(z.files))]
   if info.get("algo") != program.algo or len(leaves) != len(expected):
     raise ValueError(f"checkpoint {path} holds a {info.get('algo')} state with {len(leaves)} arrays; this run "
                      f"needs a {program.algo} state with {len(expected)}")

@@ -18,18 +18,28 @@ def register(app: typer.Typer) -> None:
       noise: float = typer.Option(0.1, "--noise", help="Gaussian exploration noise added to actions."),
       gamma: float = typer.Option(0.99, "--gamma", help="Discount of the Monte Carlo returns."),
       seed: int = typer.Option(0, "--seed"),
-      out: Path = typer.Option(Path("transitions.npz"), "--out"),
+      out: Path = typer.Option(Path("transitions.npz"), "--out", help="Output .npz file (its config goes beside it, "
+                               "in <out>.config.json)."),
+      force: bool = typer.Option(False, "--force", help="Overwrite --out (and its .config.json) if they exist."),
   ) -> None:
     """Collect (s_t, a_t) -> (s_t+1, reward components) with Monte Carlo returns into an .npz."""
-    from c2net_jax.cli.common import setup_jax
+    from c2net_jax.cli.common import check_float, check_int, check_output_file, setup_jax
+    check_int("--transitions", transitions)
+    check_int("--envs", num_envs)
+    check_float("--noise", noise, nonnegative=True)
+    check_float("--gamma", gamma, nonnegative=True)
+    if gamma > 1:
+      raise ValueError(f"--gamma must be in [0, 1], got {gamma!r}")
+    if policy == "random" and env is None:
+      raise ValueError("--policy random needs --env")
+    check_output_file("--out", out, force, Path(str(out) + ".config.json"))
+    from c2net_jax.collect import CollectConfig
+    config = CollectConfig(num_transitions=transitions, num_envs=num_envs, noise_std=noise, gamma=gamma, seed=seed)
     setup_jax()
     import envs
-    from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
+    from c2net_jax.collect import collect_transitions, random_policy
     from c2net_jax import io
-    config = CollectConfig(num_transitions=transitions, num_envs=num_envs, noise_std=noise, gamma=gamma, seed=seed)
     if policy == "random":
-      if env is None:
-        raise ValueError("--policy random needs --env")
       e = envs.make(env)
       pol = random_policy(e.action_size)
     else:

@@ -1,31 +1,119 @@
-"""Helpers shared by the CLI command modules: error reporting and JAX setup."""
+"""Helpers shared by the CLI command modules: error reporting, option checks and JAX setup."""
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import typer
 
+PROG = "c2net"
+
 # Errors a user can cause; anything else is a bug and keeps its traceback.
-USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, KeyError, NotADirectoryError, PermissionError)
+USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, KeyError, NotADirectoryError,
+               PermissionError)
+
+
+def _click_modules() -> list[Any]:
+  """The click exception modules typer may raise from: its vendored copy (typer >= 0.2x) and/or click."""
+  mods = []
+  for name in ("typer._click.exceptions", "click.exceptions"):
+    try:
+      mods.append(__import__(name, fromlist=["ClickException"]))
+    except ImportError:
+      continue
+  return mods
+
+
+def _classes(attr: str) -> tuple[type, ...]:
+  return tuple({getattr(m, attr) for m in _click_modules() if hasattr(m, attr)})
+
+
+def one_line(text: Any) -> str:
+  """`text` as one line: its non-blank lines, stripped, joined by a space."""
+  return " ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+def error(message: Any) -> None:
+  print(f"{PROG}: error: {one_line(message)}", file=sys.stderr)
+
+
+def _usage_message(e: Exception) -> str:
+  msg = one_line(e.format_message())  # type: ignore[attr-defined]
+  ctx = getattr(e, "ctx", None)
+  if ctx is not None and ctx.command.get_help_option(ctx) is not None:
+    msg += f" (see '{ctx.command_path} --help')"
+  elif ctx is None:
+    msg += f" (see '{PROG} --help')"
+  return msg
 
 
 def run_app(app: typer.Typer, argv: list[str] | None = None) -> int:
-  """Runs the typer app; user errors become one line on stderr and exit code 2."""
+  """Runs the typer app; usage and user errors become one line on stderr and exit code 2."""
+  no_args_help, click_errors, aborts = _classes("NoArgsIsHelpError"), _classes("ClickException"), _classes("Abort")
   try:
-    app(args=argv)  # standalone: usage errors are printed by click and exit 2
+    rv = app(args=argv, prog_name=PROG, standalone_mode=False)
   except SystemExit as e:
     return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+  except no_args_help as e:  # `c2net` alone: the help (already printed by typer's rich help) and exit 2
+    text = e.format_message()
+    if text.strip():
+      print(text)
+    return 2
+  except click_errors as e:
+    error(_usage_message(e))
+    return 2
+  except aborts as e:
+    if isinstance(e.__cause__, EOFError):  # typer turns an EOFError raised by a command into Abort
+      raise e.__cause__
+    print(f"{PROG}: aborted", file=sys.stderr)
+    return 1
   except USER_ERRORS as e:
-    msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-    print(f"c2net: error: {msg}", file=sys.stderr)
+    error(e.args[0] if isinstance(e, KeyError) and e.args else e)
     return 2
   except KeyboardInterrupt:
-    print("c2net: interrupted (finished work is kept; rerun to resume)", file=sys.stderr)
+    print(f"{PROG}: interrupted (finished work is kept; rerun to resume)", file=sys.stderr)
     return 130
-  return 0
+  return rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
+
+
+def check_int(flag: str, value: Any, minimum: int = 1) -> None:
+  """ValueError naming `flag` unless `value` is an integer >= `minimum`."""
+  if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+    raise ValueError(f"{flag} must be an integer >= {minimum}, got {value!r}")
+
+
+def check_float(flag: str, value: Any, *, positive: bool = False, nonnegative: bool = False) -> None:
+  """ValueError naming `flag` unless `value` is a finite number (and > 0 / >= 0 when asked)."""
+  ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+  if ok and positive:
+    ok = value > 0
+  if ok and nonnegative:
+    ok = value >= 0
+  if not ok:
+    what = "a finite number" + (" > 0" if positive else " >= 0" if nonnegative else "")
+    raise ValueError(f"{flag} must be {what}, got {value!r}")
+
+
+def check_output_file(flag: str, path: Path, force: bool = False, *extra: Path) -> None:
+  """Refuses, before any work, an output file that cannot be written or would overwrite one (without --force).
+
+  `extra`: files written beside `path` that get the same treatment."""
+  for p in (Path(path), *map(Path, extra)):
+    where = f"{flag} {path}" if p == Path(path) else f"{flag} {path}: {p}"
+    if p.is_dir():
+      raise IsADirectoryError(f"{where} is a directory" + (f"; give a file path such as {p / 'transitions.npz'}"
+                                                            if p == Path(path) else ""))
+    if p.exists() and not force:
+      raise FileExistsError(f"{where} exists; pass --force to overwrite it")
+  parent = Path(path).parent
+  while not parent.exists() and parent != parent.parent:
+    parent = parent.parent
+  if parent.exists() and not parent.is_dir():
+    raise NotADirectoryError(f"{flag} {path}: {parent} is a file, not a directory")
 
 
 def setup_jax(cache_dir: str | None = None) -> None:

@@ -53,10 +53,20 @@ def _state_model(fitted, data: Path | None):
 
 
 def _floats(text: str) -> tuple[float, ...]:
+  import math
   try:
-    return tuple(float(x) for x in text.split(","))
+    values = tuple(float(x) for x in text.split(","))
   except ValueError:
     raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
+  if not all(math.isfinite(v) for v in values):
+    raise ValueError(f"expected comma-separated finite numbers, got {text!r}")
+  return values
+
+
+def _check_rollout_flags(num_envs: int, steps: int) -> None:
+  from c2net_jax.cli.common import check_int
+  check_int("--envs", num_envs, 2)
+  check_int("--steps", steps)
 
 
 def _snapshot_labels(snapshots: str | None, step: str | None) -> list[str] | None:
@@ -121,7 +131,10 @@ def register(app: typer.Typer) -> None:
       out: Path = typer.Option(Path("evaluation"), "--out"),
   ) -> None:
     """One (lambda, tau) against the uncorrected policy on identical initial states."""
-    from c2net_jax.cli.common import setup_jax
+    from c2net_jax.cli.common import check_float, setup_jax
+    _check_rollout_flags(num_envs, steps)
+    check_float("--lambda", lam)
+    check_float("--tau", tau)
     setup_jax()
     import jax
     from c2net_jax import io
@@ -170,6 +183,7 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
     from c2net_jax.cli.common import setup_jax
+    _check_rollout_flags(num_envs, steps)
     setup_jax()
     from c2net_jax import io, report
     from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select

@@ -7,6 +7,19 @@ from pathlib import Path
 import typer
 
 
+def _check_fits(dataset, data: Path, graph, graph_path: Path) -> None:
+  """ValueError naming both files when the dataset's variables are not the graph's."""
+  spec = dataset.spec
+  if tuple(graph.input_names) == tuple(spec.input_names) and tuple(graph.output_names) == tuple(spec.output_names):
+    return
+  have = f"{spec.obs_size} states, {spec.action_size} actions, {spec.num_rewards} rewards"
+  want = f"{graph.n_state} states, {graph.n_action} actions, {graph.n_reward} rewards"
+  env = graph.meta.get("env") if isinstance(graph.meta, dict) else None
+  detail = f"{have} vs {want}" if have != want else "same sizes, other variable names"
+  raise ValueError(f"--data {data} ({spec.name}) does not fit --graph {graph_path}"
+                   + (f" ({env})" if env else "") + f": {detail}")
+
+
 def register(app: typer.Typer) -> None:
   @app.command("fit")
   def fit_command(
@@ -31,25 +44,35 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """Fit GNN-NCM (and/or the baselines) on the training split; write each model, its causal weights
     W (JSON), its learning curve, and the held-out linear-RMSE table (JSON + markdown)."""
-    from c2net_jax.cli.common import setup_jax
-    setup_jax()
-    from c2net_jax import io
-    from c2net_jax.data import Transitions
-    from c2net_jax.graph import CausalGraph
+    from c2net_jax.cli.common import check_float, check_int, setup_jax
     from c2net_jax.ncm import MODELS, NCMConfig
-    from c2net_jax.ncm_eval import block_markdown, evaluate_models, verdict
 
     names = list(MODELS) if model == "all" else [model]
     if any(m not in MODELS for m in names):
       raise ValueError(f"--model must be one of {', '.join(MODELS)} or all, got {model!r}")
     if not 0.0 < holdout < 1.0:
-      raise ValueError("--holdout must be in (0, 1)")
-    dataset = Transitions.load(data)
-    causal_graph = CausalGraph.load(graph)
+      raise ValueError(f"--holdout must be in (0, 1), got {holdout!r}")
+    for flag, value in (("--seeds", seeds), ("--hidden", hidden), ("--layers", layers), ("--horizon", horizon),
+                        ("--epochs", epochs), ("--batch-size", batch_size)):
+      check_int(flag, value)
+    check_float("--lr", lr, positive=True)
+    check_float("--lambda-sparse", lambda_sparse, nonnegative=True)
+    check_float("--threshold", threshold)
+    if out.exists() and not out.is_dir():
+      raise NotADirectoryError(f"--out {out} is a file, not a directory")
     configs = {m: NCMConfig(model=m, hidden=hidden, layers=layers, horizon=horizon if m == "gnn" else 1,
                             epochs=epochs, batch_size=batch_size, lr=lr, lambda_sparse=lambda_sparse,
                             state_conditioned=state_conditioned, seed=seed,
                             train_dtype=train_dtype if m == "gnn" else "float32") for m in names}
+    setup_jax()
+    from c2net_jax import io
+    from c2net_jax.data import Transitions
+    from c2net_jax.graph import CausalGraph
+    from c2net_jax.ncm_eval import block_markdown, evaluate_models, verdict
+
+    dataset = Transitions.load(data)
+    causal_graph = CausalGraph.load(graph)
+    _check_fits(dataset, data, causal_graph, graph)
     train, test = dataset.split(holdout, seed=seed)
 
     def progress(event, info):
