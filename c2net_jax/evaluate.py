@@ -91,7 +91,8 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
                         state_model: LinearSCM | None = None) -> Callable[..., dict[str, jax.Array]]:
   """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
 
-  `W` [action, reward] is the precomputed weight matrix (used in mode "precomputed"); in mode
+  `W` [action, reward] is the precomputed weight matrix (used in mode "precomputed"), shared by every
+  arm, or [K, action, reward]: one per arm (a control arm's re-weighting beside the causal one); in mode
   "state", `weights_fn(ncm_params, obs)` gives W at every step, or, cheaper and equal,
   `weight_vector_fn(ncm_params, obs, mix)` gives W @ mix directly (one VJP, see
   `ncm.make_weight_vector_fn`), or `batch_weight_vector_fn(ncm_params, obs [N, O], mix)` gives it
@@ -167,6 +168,7 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     k_reset, k_steps = jax.random.split(key)
     state0 = jax.vmap(env.reset)(jax.random.split(k_reset, config.num_envs))
     K = lams.shape[0]
+    W_arms = W if W.ndim == 3 else jnp.broadcast_to(W, (K,) + W.shape)
     states = jax.tree.map(lambda x: jnp.broadcast_to(x[None], (K,) + x.shape), state0)
     E, R, A = config.num_envs, spec.num_rewards, spec.action_size
     zeros = lambda *s: jnp.zeros((K, E) + s)  # noqa: E731
@@ -187,14 +189,14 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
       elif per_step_batch:
         held = all_weight_vectors(ncm_params, carry["state"].obs)
 
-      def per_env(params_lam_tau, state, k, held_e):
-        lam, tau = params_lam_tau
-        action, raw, gains = act(policy_params, W, ncm_params, lam, tau, state.obs, k, held_e)
+      def per_env(arm, state, k, held_e):
+        lam, tau, w = arm
+        action, raw, gains = act(policy_params, w, ncm_params, lam, tau, state.obs, k, held_e)
         return env.step(state, action), action, raw, gains
 
       per_arm = jax.vmap(per_env, in_axes=(None, 0, 0, 0 if held is not None else None))
-      nxt, action, raw, gains = jax.vmap(per_arm, in_axes=((0, 0), 0, None, 0 if held is not None else None))(
-          (lams, taus), carry["state"], env_keys, held)
+      nxt, action, raw, gains = jax.vmap(per_arm, in_axes=((0, 0, 0), 0, None, 0 if held is not None else None))(
+          (lams, taus, W_arms), carry["state"], env_keys, held)
       alive = carry["alive"]
       live = alive.astype(jnp.float32)
       # Masked with `where`, not a product: a terminated env keeps stepping (no reset) and its
@@ -371,10 +373,10 @@ def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep
   lams, taus = sweep.arms()
   val, val_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
   test, test_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
-  return {**_select_and_report(val, test, spec, sweep, rollout, state_model), "timing": {"validation": val_t, "heldout": test_t}}
+  return {**select_and_report(val, test, spec, sweep, rollout, state_model), "timing": {"validation": val_t, "heldout": test_t}}
 
 
-def _select_and_report(val: dict[str, np.ndarray], test: dict[str, np.ndarray], spec: EnvSpec, sweep: SweepConfig,
+def select_and_report(val: dict[str, np.ndarray], test: dict[str, np.ndarray], spec: EnvSpec, sweep: SweepConfig,
                        rollout, state_model: LinearSCM | None) -> dict[str, Any]:
   """`sweep_and_select`'s choice on the validation results and its report on the held-out ones (host arrays [K, ...])."""
   lams, taus = sweep.arms()
@@ -453,7 +455,7 @@ def sweep_snapshots(rollout, spec: EnvSpec, policy_params: Sequence[Any], labels
   lams, taus = sweep.arms()
   val, val_t = run_arms(vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
   test, test_t = run_arms(vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
-  per = [{"label": label, **_select_and_report({k: v[p] for k, v in val.items()}, {k: v[p] for k, v in test.items()},
+  per = [{"label": label, **select_and_report({k: v[p] for k, v in val.items()}, {k: v[p] for k, v in test.items()},
                                                spec, sweep, rollout, state_model)}
          for p, label in enumerate(labels)]
   return {"policy_mode": getattr(rollout, "policy_mode", "deterministic"), "snapshots": per,

@@ -110,3 +110,17 @@ def test_sb3_presets(env, algo):
     assert c.policy_hidden_layer_sizes == c.value_hidden_layer_sizes == (256, 256)
     assert c.num_timesteps <= 20_000_000
   assert (env, algo, "sb3") in PRESETS
+
+
+COMMITTED = sorted((Path(__file__).resolve().parents[1] / "experiments" / "results" / "baselines").glob("hopper-*"))
+
+
+@pytest.mark.mjx
+@pytest.mark.parametrize("path", COMMITTED, ids=[p.name for p in COMMITTED])
+def test_committed_hopper_baseline_reproduces_its_return(path):
+  """A committed hopper policy, loaded on the CPU, gives its recorded reference return (16 episodes,
+  the same seed) again."""
+  recorded, again = baseline.check_reference(path)
+  assert recorded["episodes"] == again["episodes"] == 16
+  print(f"{path.name}: recorded {recorded['return_mean']:.4f}, measured {again['return_mean']:.4f}")
+  np.testing.assert_allclose(again["returns"], recorded["returns"], rtol=1e-4)

@@ -1,0 +1,136 @@
+"""Placebo controls for the correction: re-weightings of the same strength that carry no causal knowledge.
+
+A corrected policy can gain from any re-weighting of its action dimensions (a falling hopper gains
+from damping almost anything). To attribute a gain to the causal weights W, the sweep runs control
+weightings beside them, in the same compiled call, from the same initial states and policy noise:
+  permuted-<p>   W's action rows permuted (every non-identity permutation for d <= 4, else a sample)
+  negated        -W
+  random-<k>     i.i.d. normal weights with W's mean and spread
+Each weighting (the causal one and every control) gets the same lambda x tau grid, chooses its own
+setting on the validation seeds by the sweep's rule (`evaluate.select_and_report`) and is reported on
+the held-out seeds against the uncorrected arm. The causal arm's reported result is then compared with
+each control's, episode by episode (they share initial states), and a verdict sentence says whether
+the gain is attributable to the causal weights: only when the causal arm beats every control with a
+95 % CI of the difference above zero. These CIs are over the episodes of one policy (within-policy).
+Controls apply to precomputed weights (mode "precomputed").
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any, Sequence
+
+import jax
+import numpy as np
+
+from c2net_jax import stats
+from c2net_jax.evaluate import SweepConfig, run_arms, select_and_report
+from envs.spec import EnvSpec
+
+MAX_ALL_PERMUTATIONS = 4  # d <= this: every non-identity permutation of the action rows
+
+
+def control_weights(W: np.ndarray, seed: int = 0, num_permutations: int = 8, num_random: int = 2
+                    ) -> list[tuple[str, np.ndarray]]:
+  """The control weightings of W [action, reward] as (label, W') pairs (see the module docstring)."""
+  W = np.asarray(W, np.float32)
+  d = W.shape[0]
+  rng = np.random.default_rng(seed)
+  identity = tuple(range(d))
+  if d <= MAX_ALL_PERMUTATIONS:
+    perms = [p for p in itertools.permutations(range(d)) if p != identity]
+  else:
+    perms, seen = [], {identity}
+    while len(perms) < num_permutations:
+      p = tuple(int(i) for i in rng.permutation(d))
+      if p not in seen:
+        seen.add(p)
+        perms.append(p)
+  out = [(f"permuted-{''.join(map(str, p)) if d <= 10 else i}", W[list(p)]) for i, p in enumerate(perms)]
+  out.append(("negated", -W))
+  for k in range(num_random):
+    out.append((f"random-{k}", rng.normal(W.mean(), W.std() or 1.0, W.shape).astype(np.float32)))
+  return out
+
+
+def _arms(sweep: SweepConfig, n_weightings: int) -> tuple[list[float], list[float], list[int]]:
+  """Arm 0 uncorrected, then the grid once per weighting; returns (lams, taus, weighting of each arm)."""
+  lams, taus = sweep.arms()
+  grid_l, grid_t = lams[1:], taus[1:]
+  all_l, all_t, owner = [0.0], [1.0], [0]
+  for g in range(n_weightings):
+    all_l += grid_l
+    all_t += grid_t
+    owner += [g] * len(grid_l)
+  return all_l, all_t, owner
+
+
+def _slice(results: dict[str, np.ndarray], arms: list[int]) -> dict[str, np.ndarray]:
+  return {k: v[arms] for k, v in results.items()}
+
+
+def choose_and_report(val: dict[str, np.ndarray], test: dict[str, np.ndarray], spec: EnvSpec, sweep: SweepConfig,
+                      rollout, labels: Sequence[str]) -> dict[str, Any]:
+  """Per weighting: `select_and_report` on its own arms (arm 0 and its grid), then the causal arm
+  (`labels[0]`) against each control. `val` chooses, `test` reports."""
+  n_grid = len(sweep.arms()[0]) - 1
+  per, reported_returns = {}, {}
+  for g, label in enumerate(labels):
+    arms = [0] + list(range(1 + g * n_grid, 1 + (g + 1) * n_grid))
+    result = select_and_report(_slice(val, arms), _slice(test, arms), spec, sweep, rollout, None)
+    per[label] = result
+    reported = result["heldout_arm"]
+    k = next(i for i, (l, t) in enumerate(zip(*sweep.arms())) if i and (l, t) == (reported["lam"], reported["tau"]))
+    reported_returns[label] = test["returns"][arms[k]].sum(-1)
+  causal = labels[0]
+  versus = {label: stats.compare(reported_returns[label], reported_returns[causal]) for label in labels[1:]}
+  return {"causal": per[causal], "controls": {label: per[label] for label in labels[1:]},
+          "causal_vs_control": versus, "verdict": verdict(per[causal], versus, {l: per[l] for l in labels[1:]})}
+
+
+def verdict(causal: dict[str, Any], versus: dict[str, dict[str, Any]], controls: dict[str, dict[str, Any]]) -> dict[str, Any]:
+  """Whether the causal arm's held-out gain is attributable to the causal weights, as data and a sentence."""
+  if not versus:
+    return {"attributable": False, "sentence": "No controls were run."}
+  h = causal["heldout"]["return"]
+  worst = min(versus, key=lambda l: versus[l]["diff_ci"][0])  # the control closest to (or above) the causal arm
+  v = versus[worst]
+  gap = f"{v['diff_mean']:+.2f} [{v['diff_ci'][0]:.2f}, {v['diff_ci'][1]:.2f}]"
+  if not causal["chosen"]["correction_helps_on_validation"]:
+    sentence = ("No causal setting beat the uncorrected policy on validation seeds (lambda = 0 chosen), so there is no "
+                "gain to attribute.")
+    return {"attributable": False, "closest_control": worst, "sentence": sentence}
+  if h["diff_ci"][0] > 0 and all(c["diff_ci"][0] > 0 for c in versus.values()):
+    sentence = (f"Attributable to the causal weights: the causal arm beats every one of {len(versus)} controls "
+                f"(closest: {worst}, causal minus control {gap}; within-policy 95 % CIs).")
+    return {"attributable": True, "closest_control": worst, "sentence": sentence}
+  matched = [l for l, c in versus.items() if c["diff_ci"][0] <= 0]
+  helped = [l for l in matched if controls[l]["chosen"]["correction_helps_on_validation"]]
+  sentence = (f"Not attributable to the causal weights: {len(matched)} of {len(versus)} controls matched or beat the "
+              f"causal arm (closest: {worst}, causal minus control {gap}; {len(helped)} of them also chose a setting "
+              f"on validation).")
+  return {"attributable": False, "closest_control": worst, "matched": matched, "sentence": sentence}
+
+
+def sweep_with_controls(rollout, spec: EnvSpec, policy_params, W, sweep: SweepConfig,
+                        controls: Sequence[tuple[str, np.ndarray]]) -> dict[str, Any]:
+  """The sweep of W and of every control weighting in one compiled call per seed set (validation, held-out).
+
+  Returns {"causal": the causal weighting's `select_and_report` result (the plain sweep's, same
+  arms and episodes), "controls": {label: the same for that control}, "causal_vs_control": {label:
+  stats.compare(control's reported arm, causal reported arm) on held-out episodes}, "verdict", "timing"}.
+  """
+  labels = ["causal"] + [label for label, _ in controls]
+  if len(set(labels)) != len(labels):
+    raise ValueError(f"control labels must be distinct and not 'causal': {labels[1:]}")
+  weights = [np.asarray(W, np.float32)] + [np.asarray(w, np.float32) for _, w in controls]
+  if any(w.shape != weights[0].shape for w in weights):
+    raise ValueError(f"every control weighting must have W's shape {weights[0].shape}")
+  lams, taus, owner = _arms(sweep, len(weights))
+  W_arms = np.stack([weights[g] for g in owner])  # arm 0 (lambda = 0) is the identity whatever its W
+  val, val_t = run_arms(rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
+  test, test_t = run_arms(rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
+  out = choose_and_report(val, test, spec, sweep, rollout, labels)
+  out["control_weights"] = {label: w.tolist() for label, w in controls}
+  out["timing"] = {"validation": val_t, "heldout": test_t, "arms": len(lams)}
+  return out
