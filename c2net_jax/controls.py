@@ -70,14 +70,14 @@ def _slice(results: dict[str, np.ndarray], arms: list[int]) -> dict[str, np.ndar
 
 
 def choose_and_report(val: dict[str, np.ndarray], test: dict[str, np.ndarray], spec: EnvSpec, sweep: SweepConfig,
-                      rollout, labels: Sequence[str]) -> dict[str, Any]:
+                      rollout, labels: Sequence[str], state_model=None) -> dict[str, Any]:
   """Per weighting: `select_and_report` on its own arms (arm 0 and its grid), then the causal arm
   (`labels[0]`) against each control. `val` chooses, `test` reports."""
   n_grid = len(sweep.arms()[0]) - 1
   per, reported_returns = {}, {}
   for g, label in enumerate(labels):
     arms = [0] + list(range(1 + g * n_grid, 1 + (g + 1) * n_grid))
-    result = select_and_report(_slice(val, arms), _slice(test, arms), spec, sweep, rollout, None)
+    result = select_and_report(_slice(val, arms), _slice(test, arms), spec, sweep, rollout, state_model)
     per[label] = result
     reported = result["heldout_arm"]
     k = next(i for i, (l, t) in enumerate(zip(*sweep.arms())) if i and (l, t) == (reported["lam"], reported["tau"]))
@@ -113,7 +113,7 @@ def verdict(causal: dict[str, Any], versus: dict[str, dict[str, Any]], controls:
 
 
 def sweep_with_controls(rollout, spec: EnvSpec, policy_params, W, sweep: SweepConfig,
-                        controls: Sequence[tuple[str, np.ndarray]]) -> dict[str, Any]:
+                        controls: Sequence[tuple[str, np.ndarray]], state_model=None) -> dict[str, Any]:
   """The sweep of W and of every control weighting in one compiled call per seed set (validation, held-out).
 
   Returns {"causal": the causal weighting's `select_and_report` result (the plain sweep's, same
@@ -130,7 +130,34 @@ def sweep_with_controls(rollout, spec: EnvSpec, policy_params, W, sweep: SweepCo
   W_arms = np.stack([weights[g] for g in owner])  # arm 0 (lambda = 0) is the identity whatever its W
   val, val_t = run_arms(rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
   test, test_t = run_arms(rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
-  out = choose_and_report(val, test, spec, sweep, rollout, labels)
+  out = choose_and_report(val, test, spec, sweep, rollout, labels, state_model)
   out["control_weights"] = {label: w.tolist() for label, w in controls}
   out["timing"] = {"validation": val_t, "heldout": test_t, "arms": len(lams)}
   return out
+
+
+def as_sweep_result(result: dict[str, Any]) -> dict[str, Any]:
+  """`sweep_with_controls`'s result shaped as a plain sweep's (the causal weighting's), with the
+  controls under "controls", so every reader of sweep results reads it."""
+  extra = {k: result[k] for k in ("controls", "causal_vs_control", "verdict", "control_weights")}
+  return {**result["causal"], "controls": extra, "timing": result["timing"]}
+
+
+def markdown(result: dict[str, Any]) -> str:
+  """The controls section of a summary (`result` as `sweep_with_controls` returns it): one row per
+  weighting, then the verdict sentence."""
+  from c2net_jax.report import choice_cells
+  lines = ["## Placebo controls", "",
+           "Each weighting chose its own (lambda, tau) on validation seeds and is reported on held-out seeds, paired "
+           "with the uncorrected arm and with the causal arm (same initial states and policy noise; within-policy "
+           "95 % CIs).", "",
+           "| weighting | chosen | reported arm | held-out change | 95 % CI of diff vs uncorrected | causal minus this |",
+           "|---|---|---|---|---|---|"]
+  rows = [("causal", result["causal"], None)] + [(k, v, result["causal_vs_control"][k]) for k, v in result["controls"].items()]
+  for label, r, vs in rows:
+    h = r["heldout"]["return"]
+    chosen, arm = choice_cells(r["chosen"], r["heldout_arm"])
+    gap = "" if vs is None else f"{vs['diff_mean']:+.2f} [{vs['diff_ci'][0]:.2f}, {vs['diff_ci'][1]:.2f}]"
+    lines.append(f"| {label} | {chosen} | {arm} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | {gap} |")
+  lines += ["", result["verdict"]["sentence"]]
+  return "\n".join(lines) + "\n"

@@ -37,6 +37,8 @@ class PipelineConfig:
   default) or "stochastic" (sampled, with noise shared by all arms); see `policy.load_policy`.
   `state_refresh`: with `mode="state"`, the NCM weights are recomputed every that many steps
   (`evaluate.EvalConfig`); like `policy_mode`, it reruns only sweep and report.
+  `controls`: the sweep also runs placebo weightings (`c2net_jax.controls`) in the same call, and the
+  summary says whether the gain is attributable to the causal weights (mode precomputed only).
   `policy`: a trained run or compact baseline directory (`c2net export`) to correct instead of
   training one: the train stage then records that policy (keyed by its run.json) and trains nothing;
   its env and algo must be `env` and `algo`.
@@ -73,6 +75,7 @@ class PipelineConfig:
   state_refresh: int = 1
   state_weights: str = "exact"
   head_steps: int = 4000
+  controls: bool = False
 
   def __post_init__(self):
     if self.policy is not None:
@@ -82,6 +85,8 @@ class PipelineConfig:
     check_options(mode=self.mode, weighting=self.weighting, policy_mode=self.policy_mode,
                   state_refresh=self.state_refresh)  # before anything trains
     check_state_weights(self.state_weights, self.mode)
+    if self.controls and self.mode != "precomputed":
+      raise ValueError("controls run with mode 'precomputed' only")
 
   @classmethod
   def for_preset(cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides) -> "PipelineConfig":
@@ -324,6 +329,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   sweep_payload = {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key, "records": 2}
   if s_head is not None:  # only then: earlier runs keep their keys
     sweep_payload["head"] = s_head.key
+  if config.controls:
+    sweep_payload["controls"] = True
   s_sweep = _Stage(out, "sweep", sweep_payload)
 
   def _state_model():
@@ -345,8 +352,14 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
         load_policy(run_dir, expect_spec=env.spec, policy_mode=config.policy_mode)[0]
     scm = _state_model()
     rollout = rollout_for(env, eval_policy_fn, env.spec, eval_cfg, state_source, state_model=scm)
-    result = sweep_and_select(rollout, env.spec, policy_params, fitted.precomputed_weights,
-                              state_source.params if config.mode == "state" else None, sweep_cfg, state_model=scm)
+    if config.controls:
+      from c2net_jax import controls
+      W = fitted.precomputed_weights
+      result = controls.as_sweep_result(controls.sweep_with_controls(
+          rollout, env.spec, policy_params, W, sweep_cfg, controls.control_weights(W), state_model=scm))
+    else:
+      result = sweep_and_select(rollout, env.spec, policy_params, fitted.precomputed_weights,
+                                state_source.params if config.mode == "state" else None, sweep_cfg, state_model=scm)
     result["num_steps"] = rollout.num_steps
     io.write_json(d / "sweep.json", result)
     return {"chosen": result["chosen"], "heldout_pct_change": result["heldout"]["return"]["pct_change"]}
@@ -378,7 +391,11 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
              **({"state weights": "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}".format(**head.fidelity)}
                 if head is not None else {}),
              **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None}}
-    io.write_text(out / "summary.md", report.summary_markdown(title, sweep, extra))
+    text = report.summary_markdown(title, sweep, extra)
+    if "controls" in sweep:
+      from c2net_jax import controls
+      text += "\n" + controls.markdown({"causal": sweep, **sweep["controls"]})
+    io.write_text(out / "summary.md", text)
     summary = {"config": config, "policy_mode": sweep.get("policy_mode", "deterministic"),
                "device": jax.devices()[0].device_kind, "jax": jax.__version__,
                "packages": io.package_versions(), "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in stages},
@@ -388,7 +405,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
                "precomputed_weights": {"actions": list(spec.action_names), "rewards": list(spec.reward_names),
                                        "W": np.asarray(fitted.precomputed_weights).tolist()},
                "chosen": sweep["chosen"], "heldout_arm": sweep["heldout_arm"], "heldout": sweep["heldout"],
-               "grid": sweep["grid"], "sweep_timing": sweep["timing"]}
+               "grid": sweep["grid"], "sweep_timing": sweep["timing"],
+               **({"controls": sweep["controls"]} if "controls" in sweep else {})}
     io.write_json(out / "summary.json", summary)
     return {"summary": str(out / "summary.json")}
 

@@ -65,8 +65,13 @@ def row(pipeline_dir: Path) -> dict:
       "chosen": summary["chosen"], "heldout_arm": summary["heldout_arm"], "episodes": h["return"]["n"],
       "num_steps": summary["config"].get("eval_steps") or 1000, "heldout": h["return"], "fall_rate": h["fall_rate"],
       "components": comps, "paper_pct": PAPER.get((env, algo)), "verdict": verdict(summary),
+      "controls": (summary.get("controls") or {}).get("verdict"),
       "device": summary["device"], "packages": summary.get("packages"),
   }
+
+
+def _controls(v: dict | None) -> str:
+  return "not run" if not v else ("yes" if v["attributable"] else "no")
 
 
 def _pct(x: float | None) -> str:
@@ -77,7 +82,7 @@ def markdown(rows: list[dict]) -> str:
   lines = [
       "# C2-Net on trained baselines (Brax-MJX versions of the Gym-v4 tasks)", "",
       "Each row corrects one committed baseline (`experiments/results/baselines/`) with `c2net pipeline --policy DIR "
-      "--preset sb3`: collect 20k transitions, discover the graph (Fisher-z), fit the GNN-NCM, sweep lambda x tau "
+      "--preset sb3 --controls`: collect 20k transitions, discover the graph (Fisher-z), fit the GNN-NCM, sweep lambda x tau "
       "(7 arms) on validation seeds and report the chosen arm on held-out seeds, paired episodes of 1000 steps. "
       "Regenerate with `python experiments/paper_table.py PIPELINE_DIR... --out experiments/results/paper`.", "",
       "Returns are deterministic (the mode of the policy). The CI and p-value are over episodes of one trained "
@@ -85,8 +90,9 @@ def markdown(rows: list[dict]) -> str:
       "Verdict: *confirmed* when a setting was chosen on validation seeds and its held-out CI is above 0, "
       "*reversed* when the reported arm's held-out CI is below 0, *not confirmed* otherwise.", "",
       "| env | algo | baseline return (bar) | Gymnasium return | chosen (lambda, tau) | reported arm | episodes | "
-      "uncorrected -> corrected | change [95 % CI of diff] | paired p | d | falls unc. / corr. | paper | verdict |",
-      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+      "uncorrected -> corrected | change [95 % CI of diff] | paired p | d | falls unc. / corr. | paper | verdict | "
+      "beats every placebo control |",
+      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
   for r in rows:
     h, fr = r["heldout"], r["fall_rate"]
     chosen, arm = choice_cells(r["chosen"], r["heldout_arm"])
@@ -96,10 +102,13 @@ def markdown(rows: list[dict]) -> str:
         f"| {r['env']} | {r['algo']} | {bar} | {gym} | {chosen} | {arm} | {r['episodes']} | {h['baseline_mean']:.1f} -> "
         f"{h['treated_mean']:.1f} | {h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}] | "
         f"{h['paired_p']:.2g} | {h['cohens_d']:.2f} | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
-        f"{_pct(r['paper_pct'])} | {r['verdict']} |")
+        f"{_pct(r['paper_pct'])} | {r['verdict']} | {_controls(r.get('controls'))} |")
   missing = [f"{e}/{a}" for e, a in ORDER if not any((r["env"], r["algo"]) == (e, a) for r in rows)]
   if missing:
     lines += ["", "Not yet run: " + ", ".join(missing) + "."]
+  lines += ["", "## Placebo controls", "", "Permuted W, -W and random W with W's spread, each choosing its own setting on "
+            "validation seeds (`--controls`):", ""]
+  lines += [f"- {r['env']}/{r['algo']}: {r['controls']['sentence'] if r.get('controls') else 'not run.'}" for r in rows]
   lines += ["", "## Reward components (held-out, reported arm)", "",
             "| env | algo | component | uncorrected | corrected | change |", "|---|---|---|---|---|---|"]
   for r in rows:

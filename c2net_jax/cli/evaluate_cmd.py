@@ -16,6 +16,9 @@ DATA_HELP = ("Transitions (`c2net collect`) to fit the linear SCM of the NCM's s
 SNAPSHOTS_HELP = ("Sweep several checkpoints of the run in one compiled call: comma-separated steps or snapshot "
                   "fractions and `latest`, e.g. 0.1,0.25,0.5,latest (the run's under-converged snapshots); each is "
                   "chosen on its own validation seeds. Instead of --step.")
+CONTROLS_HELP = ("Also sweep placebo weightings (permuted W, -W, random W with W's spread) in the same call, each "
+                 "choosing its own setting on validation seeds; the summary says whether the gain is attributable to "
+                 "the causal weights. Mode precomputed only.")
 POLICY_MODE_HELP = ("deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
                     "the policy distribution, as Brax's training evaluation does; all arms share the noise).")
 
@@ -179,6 +182,7 @@ def register(app: typer.Typer) -> None:
       head: Path = typer.Option(None, "--head", help=HEAD_HELP),
       data: Path = typer.Option(None, "--data", help=DATA_HELP),
       snapshots: str = typer.Option(None, "--snapshots", help=SNAPSHOTS_HELP),
+      controls: bool = typer.Option(False, "--controls", help=CONTROLS_HELP),
       out: Path = typer.Option(Path("sweep"), "--out"),
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
@@ -191,18 +195,30 @@ def register(app: typer.Typer) -> None:
     cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting,
                      policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
     labels = _snapshot_labels(snapshots, step)
+    if controls and (labels or mode != "precomputed"):
+      raise ValueError("--controls runs with --mode precomputed and without --snapshots")
     env, policy_fn, params, fitted, source = _load(policy, ncm, _step_of(labels[0]) if labels else step, policy_mode, head, mode)
     scm = _state_model(fitted, data)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
     if labels:
       _sweep_snapshots(policy, labels, params, env, policy_mode, rollout, fitted, source, mode, sweep_cfg, scm, cfg, head, out)
       return
-    result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
-                              source.params if mode == "state" else None, sweep_cfg, state_model=scm)
+    if controls:
+      from c2net_jax import controls as controls_lib
+      with_controls = controls_lib.sweep_with_controls(
+          rollout, env.spec, params, fitted.precomputed_weights, sweep_cfg,
+          controls_lib.control_weights(fitted.precomputed_weights), state_model=scm)
+      result = controls_lib.as_sweep_result(with_controls)
+    else:
+      result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
+                                source.params if mode == "state" else None, sweep_cfg, state_model=scm)
     result["num_steps"] = rollout.num_steps
     io.write_json(out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head})
     report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
     report.plot_reward_curves(result, out / "reward_curves.png")
     report.plot_fall_hist(result, out / "fall_times.png", rollout.num_steps)
-    io.write_text(out / "summary.md", report.summary_markdown(f"C2-Net sweep on {env.spec.name}", result))
+    text = report.summary_markdown(f"C2-Net sweep on {env.spec.name}", result)
+    if controls:
+      text += "\n" + controls_lib.markdown(with_controls)
+    io.write_text(out / "summary.md", text)
     print((out / "summary.md").read_text())

@@ -33,6 +33,8 @@ def register(app: typer.Typer) -> None:
       test: str = typer.Option("fisherz", "--test", help="Conditional-independence test: fisherz or rff."),
       eval_envs: int = typer.Option(None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."),
       eval_steps: int = typer.Option(None, "--eval-steps", help="Steps per evaluation episode (default: the preset's)."),
+      controls: bool = typer.Option(False, "--controls", help="Also sweep placebo weightings (permuted W, -W, random W) "
+                                    "in the same call; the summary says whether the gain is attributable to the causal weights."),
   ) -> None:
     """Train -> collect -> discover -> fit -> sweep lambda/tau (held-out) -> evaluate -> summary."""
     from c2net_jax.cli.common import setup_jax
@@ -53,7 +55,7 @@ def register(app: typer.Typer) -> None:
     config = PipelineConfig.for_preset(env, algo, preset, seed=seed, mode=mode, reward=reward,
                                        weighting=weighting, discover_test=test, policy_mode=policy_mode,
                                        state_refresh=state_refresh, state_weights=state_weights,
-                                       policy=None if policy is None else str(policy), **sizes)
+                                       policy=None if policy is None else str(policy), controls=controls, **sizes)
     from c2net_jax.correct import reward_mix
     reward_mix(envs.spec(env), reward)  # an unknown component fails before training
     out = out or Path("runs") / (f"pipeline-{env}-{algo}-{preset}" if policy is None else f"pipeline-{policy.name}")

@@ -58,7 +58,10 @@ def register(app: typer.Typer) -> None:
       envs.spec(env)  # unknown env -> clear error before anything else
       config = TrainConfig(env=env, algo=algo, preset=preset, seed=seed, num_evals=num_evals,
                            checkpoint_every=checkpoint_every, overrides=parse_overrides(overrides))
-      total = config.brax_kwargs()["num_timesteps"]
+      kwargs = config.brax_kwargs()
+      from c2net_jax import train_loop
+      train_loop.make_config(algo, {"episode_length": envs.spec(env).episode_length, **kwargs})  # every check, before any work
+      total = kwargs["num_timesteps"]
       out = out or Path("runs") / f"{env}-{algo}-{preset}-s{seed}"
       check_new_run_dir(out)
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
