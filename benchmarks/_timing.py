@@ -28,7 +28,9 @@ def compile_one(fn: Callable[..., Any], args: Sequence[Any]) -> tuple[Any, float
   return compiled, time.perf_counter() - t0
 
 
-def compile_all(jobs: Sequence[tuple[Callable[..., Any], Sequence[Any]]], parallel: int = 1) -> list[tuple[Any, float]]:
+def compile_all(
+  jobs: Sequence[tuple[Callable[..., Any], Sequence[Any]]], parallel: int = 1
+) -> list[tuple[Any, float]]:
   """`compile_one` for every (fn, args) job, `parallel` at a time; results in job order."""
   if parallel <= 1 or len(jobs) <= 1:
     return [compile_one(fn, args) for fn, args in jobs]
@@ -36,7 +38,9 @@ def compile_all(jobs: Sequence[tuple[Callable[..., Any], Sequence[Any]]], parall
     return list(pool.map(lambda job: compile_one(*job), jobs))
 
 
-def best_of(compiled: Callable[..., Any], make_args: Callable[[int], Sequence[Any]], repeats: int) -> tuple[float, Any]:
+def best_of(
+  compiled: Callable[..., Any], make_args: Callable[[int], Sequence[Any]], repeats: int
+) -> tuple[float, Any]:
   """Warm-up call on make_args(0), then the best wall time of `repeats` calls on make_args(1..)."""
   first = jax.block_until_ready(compiled(*make_args(0)))
   best = float("inf")
@@ -62,8 +66,15 @@ def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
   callers rewrite it after every row, so a killed run keeps what finished and never a torn file."""
   import os
   from c2net_jax import io
-  record = {"device": device_name(), "jax": jax.__version__, "packages": io.package_versions(),
-            "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"), **meta, "rows": rows}
+
+  record = {
+    "device": device_name(),
+    "jax": jax.__version__,
+    "packages": io.package_versions(),
+    "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
+    **meta,
+    "rows": rows,
+  }
   io.write_json(out, record)
 
 
@@ -84,13 +95,21 @@ def load_edge_list_graph(path: Any):
   import numpy as np
 
   from c2net_jax.graph import CausalGraph
+
   path = Path(path)
   d = json.loads(path.read_text())
   adj = np.zeros((len(d["input_names"]), len(d["output_names"])), bool)
   for i, o in d["edges"]:
     adj[i, o] = True
-  return CausalGraph(tuple(d["input_names"]), tuple(d["output_names"]), int(d["n_state"]), adj,
-                     adj.astype(np.float32), np.where(adj, 0.0, 1.0), {"source": path.name})
+  return CausalGraph(
+    tuple(d["input_names"]),
+    tuple(d["output_names"]),
+    int(d["n_state"]),
+    adj,
+    adj.astype(np.float32),
+    np.where(adj, 0.0, 1.0),
+    {"source": path.name},
+  )
 
 
 def fresh_head(n_state: int, n_action: int, n_reward: int, width: int):
@@ -99,10 +118,18 @@ def fresh_head(n_state: int, n_action: int, n_reward: int, width: int):
   import numpy as np
 
   from c2net_jax.weight_head import MLP, HeadConfig, WeightHead
+
   config = HeadConfig(hidden=(width, width))
-  params = MLP(config.hidden, n_action * n_reward).init(jax.random.PRNGKey(0), jnp.zeros((1, n_state)))["params"]
-  zeros, ones = np.zeros((n_action, n_reward), np.float32), np.ones((n_action, n_reward), np.float32)
-  return WeightHead(config, params, np.zeros(n_state, np.float32), np.ones(n_state, np.float32), zeros, ones)
+  params = MLP(config.hidden, n_action * n_reward).init(
+    jax.random.PRNGKey(0), jnp.zeros((1, n_state))
+  )["params"]
+  zeros, ones = (
+    np.zeros((n_action, n_reward), np.float32),
+    np.ones((n_action, n_reward), np.float32),
+  )
+  return WeightHead(
+    config, params, np.zeros(n_state, np.float32), np.ones(n_state, np.float32), zeros, ones
+  )
 
 
 def fresh_ncm(graph: Any, config: Any, seeds: int = 1):
@@ -112,9 +139,22 @@ def fresh_ncm(graph: Any, config: Any, seeds: int = 1):
   import numpy as np
 
   from c2net_jax.ncm import FittedNCM, Normalizer, build_model, member_keys
+
   n_in, n_out = len(graph.input_names), len(graph.output_names) - graph.n_state
   model = build_model(graph, config)
   params = jax.vmap(lambda k: model.init(k, jnp.zeros((1, n_in)))["params"])(member_keys(0, seeds))
-  unit = Normalizer(np.zeros(n_in, np.float32), np.ones(n_in, np.float32), np.zeros(n_out, np.float32), np.ones(n_out, np.float32))
-  return FittedNCM(config, graph, params, unit, {}, np.full((graph.n_action, n_out), 0.1, np.float32),
-                   graph.adjacency.astype(np.float32))
+  unit = Normalizer(
+    np.zeros(n_in, np.float32),
+    np.ones(n_in, np.float32),
+    np.zeros(n_out, np.float32),
+    np.ones(n_out, np.float32),
+  )
+  return FittedNCM(
+    config,
+    graph,
+    params,
+    unit,
+    {},
+    np.full((graph.n_action, n_out), 0.1, np.float32),
+    graph.adjacency.astype(np.float32),
+  )

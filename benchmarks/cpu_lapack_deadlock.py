@@ -67,13 +67,20 @@ print("done")
 
 def run_case(code: str, args: list[str], flag: bool, timeout: float) -> dict:
   """Runs one case in a subprocess; XLA_FLAGS is set explicitly either way (envs._xla_cpu leaves it)."""
-  env = dict(os.environ, XLA_FLAGS=f"--xla_cpu_enable_concurrency_optimized_scheduler={'false' if flag else 'true'}",
-             JAX_PLATFORMS="cpu")
+  env = dict(
+    os.environ,
+    XLA_FLAGS=f"--xla_cpu_enable_concurrency_optimized_scheduler={'false' if flag else 'true'}",
+    JAX_PLATFORMS="cpu",
+  )
   t0 = time.perf_counter()
   try:
-    p = subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, timeout=timeout)
+    p = subprocess.run(
+      [sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, timeout=timeout
+    )
     ok = p.returncode == 0 and "done" in p.stdout
-    status = "finished" if ok else f"failed (exit {p.returncode}): {p.stderr.strip().splitlines()[-1:]}"
+    status = (
+      "finished" if ok else f"failed (exit {p.returncode}): {p.stderr.strip().splitlines()[-1:]}"
+    )
   except subprocess.TimeoutExpired:
     status = "hung"
   return {"status": status, "wall_s": round(time.perf_counter() - t0, 1)}
@@ -81,29 +88,57 @@ def run_case(code: str, args: list[str], flag: bool, timeout: float) -> dict:
 
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-  ap.add_argument("--timeout", type=float, default=30.0, help="seconds before a Cholesky case counts as hung")
-  ap.add_argument("--mjx", nargs="*", default=[], metavar="ENV", help="also the two-batch MJX rollout of these envs")
+  ap.add_argument(
+    "--timeout", type=float, default=30.0, help="seconds before a Cholesky case counts as hung"
+  )
+  ap.add_argument(
+    "--mjx",
+    nargs="*",
+    default=[],
+    metavar="ENV",
+    help="also the two-batch MJX rollout of these envs",
+  )
   ap.add_argument("--mjx-batch", type=int, default=896)
-  ap.add_argument("--mjx-timeout", type=float, default=420.0, help="seconds before an MJX case counts as hung")
+  ap.add_argument(
+    "--mjx-timeout", type=float, default=420.0, help="seconds before an MJX case counts as hung"
+  )
   ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
   args = ap.parse_args()
-  cases = [("chol", CHOLESKY_CASE, [str(v) for v in c], args.timeout)
-           for c in ((1792, 7, 1), (1792, 7, 2), (1792, 7, 3), (4096, 7, 2), (512, 18, 2), (256, 7, 2))]
+  cases = [
+    ("chol", CHOLESKY_CASE, [str(v) for v in c], args.timeout)
+    for c in ((1792, 7, 1), (1792, 7, 2), (1792, 7, 3), (4096, 7, 2), (512, 18, 2), (256, 7, 2))
+  ]
   cases += [("mjx", _MJX, [e, str(args.mjx_batch), str(ROOT)], args.mjx_timeout) for e in args.mjx]
   import jax
+
   rows = []
   print(f"{'case':<24} {'default schedule':<22} {'flag':<22}")
   for kind, code, cargs, timeout in cases:
-    row = {"case": " ".join([kind] + cargs[:3 if kind == "chol" else 2]),
-           "default": run_case(code, cargs, False, timeout), "flag": run_case(code, cargs, True, timeout)}
+    row = {
+      "case": " ".join([kind] + cargs[: 3 if kind == "chol" else 2]),
+      "default": run_case(code, cargs, False, timeout),
+      "flag": run_case(code, cargs, True, timeout),
+    }
     rows.append(row)
-    print(f"{row['case']:<24} {row['default']['status'] + ' ' + str(row['default']['wall_s']) + 's':<22} "
-          f"{row['flag']['status'] + ' ' + str(row['flag']['wall_s']) + 's':<22}", flush=True)
+    print(
+      f"{row['case']:<24} {row['default']['status'] + ' ' + str(row['default']['wall_s']) + 's':<22} "
+      f"{row['flag']['status'] + ' ' + str(row['flag']['wall_s']) + 's':<22}",
+      flush=True,
+    )
   from c2net_jax import io  # its XLA_FLAGS change does not reach the cases: run_case sets theirs
-  out = {"device": "cpu", "cpu_count": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
-         "jax": jax.__version__, "python": platform.python_version(), "timeouts_s": [args.timeout, args.mjx_timeout],
-         "rows": rows}
-  path = io.write_json(args.out / f"cpu_lapack_deadlock_cpu{len(os.sched_getaffinity(0))}.json", out)
+
+  out = {
+    "device": "cpu",
+    "cpu_count": os.cpu_count(),
+    "affinity": len(os.sched_getaffinity(0)),
+    "jax": jax.__version__,
+    "python": platform.python_version(),
+    "timeouts_s": [args.timeout, args.mjx_timeout],
+    "rows": rows,
+  }
+  path = io.write_json(
+    args.out / f"cpu_lapack_deadlock_cpu{len(os.sched_getaffinity(0))}.json", out
+  )
   print(f"written {path}")
 
 

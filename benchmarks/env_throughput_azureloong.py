@@ -17,5 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from env_throughput import main  # noqa: E402
 
 if __name__ == "__main__":
-  main(default_envs=["azureloong_forward"], defaults={"auto_reset": True, "action_scale": 0.3, "steps": 50},
-       out_stem="env_throughput_azureloong")
+  main(
+    default_envs=["azureloong_forward"],
+    defaults={"auto_reset": True, "action_scale": 0.3, "steps": 50},
+    out_stem="env_throughput_azureloong",
+  )

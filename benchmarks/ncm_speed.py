@@ -35,8 +35,16 @@ import envs  # noqa: E402
 from c2net_jax import io  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
-from c2net_jax.ncm import (NCMConfig, Normalizer, build_model, make_step_fn, make_train_fn,  # noqa: E402
-                           make_weight_vector_fn, make_weights_fn, member_keys)
+from c2net_jax.ncm import (
+  NCMConfig,
+  Normalizer,
+  build_model,
+  make_step_fn,
+  make_train_fn,  # noqa: E402
+  make_weight_vector_fn,
+  make_weights_fn,
+  member_keys,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import best_of, xla_cost  # noqa: E402
@@ -56,29 +64,56 @@ def step_cost(model, cfg: NCMConfig, seeds: int, x: jax.Array, y: jax.Array) -> 
   lam, lr = jnp.full(seeds, cfg.lambda_sparse), jnp.full(seeds, cfg.lr)
   params, opt_state = jax.vmap(init, in_axes=(0, None, 0))(member_keys(0, seeds), x[:1], lr)
   fn = jax.jit(jax.vmap(step, in_axes=(0, 0, 0, 0, None, None)))
-  cost = xla_cost(fn.lower(params, opt_state, lam, lr, x[:cfg.batch_size], y[:cfg.batch_size]).compile())
-  return {"step_gflops": float(cost.get("flops", float("nan"))) / 1e9,
-          "step_mb_accessed": float(cost.get("bytes accessed", float("nan"))) / 1e6}
+  cost = xla_cost(
+    fn.lower(params, opt_state, lam, lr, x[: cfg.batch_size], y[: cfg.batch_size]).compile()
+  )
+  return {
+    "step_gflops": float(cost.get("flops", float("nan"))) / 1e9,
+    "step_mb_accessed": float(cost.get("bytes accessed", float("nan"))) / 1e6,
+  }
 
 
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   ap.add_argument("--model", default="gnn")
   ap.add_argument("--hidden", type=int, default=128)
-  ap.add_argument("--epochs", type=int, default=None, help="Training epochs (default: 3 on CPU, 10 elsewhere).")
-  ap.add_argument("--repeats", type=int, default=None, help="Timed training calls, best counts (default: 1 on CPU, 5 elsewhere).")
+  ap.add_argument(
+    "--epochs", type=int, default=None, help="Training epochs (default: 3 on CPU, 10 elsewhere)."
+  )
+  ap.add_argument(
+    "--repeats",
+    type=int,
+    default=None,
+    help="Timed training calls, best counts (default: 1 on CPU, 5 elsewhere).",
+  )
   ap.add_argument("--batch-size", type=int, default=256)
   ap.add_argument("--seeds", default="1,8")
   ap.add_argument("--states", type=int, default=4096)
   ap.add_argument("--state-conditioned", action="store_true")
-  ap.add_argument("--aggregation", choices=("auto", "segment", "dense"), default="auto",
-                  help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU).")
-  ap.add_argument("--matmul-precision", choices=("default", "high", "highest"), default=None,
-                  help="jax_default_matmul_precision for the whole run (default: $JAX_DEFAULT_MATMUL_PRECISION, else "
-                       "JAX's default: TF32 tensor cores for float32 on recent NVIDIA GPUs; no effect on CPUs).")
-  ap.add_argument("--train-dtype", choices=("float32", "bfloat16"), default="float32",
-                  help="NCMConfig.train_dtype: the GNN's activations while training (bfloat16: mixed precision).")
-  ap.add_argument("--no-cache", action="store_true", help="Disable the persistent compilation cache (honest compile times).")
+  ap.add_argument(
+    "--aggregation",
+    choices=("auto", "segment", "dense"),
+    default="auto",
+    help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU).",
+  )
+  ap.add_argument(
+    "--matmul-precision",
+    choices=("default", "high", "highest"),
+    default=None,
+    help="jax_default_matmul_precision for the whole run (default: $JAX_DEFAULT_MATMUL_PRECISION, else "
+    "JAX's default: TF32 tensor cores for float32 on recent NVIDIA GPUs; no effect on CPUs).",
+  )
+  ap.add_argument(
+    "--train-dtype",
+    choices=("float32", "bfloat16"),
+    default="float32",
+    help="NCMConfig.train_dtype: the GNN's activations while training (bfloat16: mixed precision).",
+  )
+  ap.add_argument(
+    "--no-cache",
+    action="store_true",
+    help="Disable the persistent compilation cache (honest compile times).",
+  )
   ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
   args = ap.parse_args()
   if not args.no_cache:
@@ -90,24 +125,48 @@ def main() -> None:
   args.epochs = args.epochs or (3 if on_cpu else 10)
   args.repeats = args.repeats or (1 if on_cpu else 5)
   env = envs.make("causal_chain")
-  data = collect_transitions(env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64))
+  data = collect_transitions(
+    env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64)
+  )
   adj = env.true_adjacency()
   graph = CausalGraph.for_spec(env.spec, adj, adj.astype(np.float32), np.where(adj, 0.0, 1.0))
-  cfg = NCMConfig(model=args.model, hidden=args.hidden, epochs=args.epochs, batch_size=args.batch_size,
-                  state_conditioned=args.state_conditioned, train_dtype=args.train_dtype)
+  cfg = NCMConfig(
+    model=args.model,
+    hidden=args.hidden,
+    epochs=args.epochs,
+    batch_size=args.batch_size,
+    state_conditioned=args.state_conditioned,
+    train_dtype=args.train_dtype,
+  )
   model = build_model(graph, cfg)
   if args.model == "gnn":
     model = model.clone(aggregation=args.aggregation)
   nz = Normalizer.fit(data)
   x, y = jnp.asarray(nz.x(data)), jnp.asarray(nz.y(data))
   xv, yv = x[:2048], y[:2048]
-  train = jax.jit(jax.vmap(make_train_fn(model, cfg, len(data)), in_axes=(0, 0, 0, None, None, None, None)))
+  train = jax.jit(
+    jax.vmap(make_train_fn(model, cfg, len(data)), in_axes=(0, 0, 0, None, None, None, None))
+  )
   steps = cfg.epochs * (len(data) // cfg.batch_size)
-  results = {"model": args.model, "hidden": args.hidden, "epochs": args.epochs, "repeats": args.repeats, "batch_size": args.batch_size,
-             "optimizer_steps": steps, "train_dtype": args.train_dtype, "n_train": len(data), "state_conditioned": args.state_conditioned,
-             "aggregation": args.aggregation if args.model == "gnn" else None,
-             "device_kind": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-             "jax": jax.__version__, "packages": io.package_versions(), "matmul_precision": precision, "persistent_cache": not args.no_cache, "training": {}}
+  results = {
+    "model": args.model,
+    "hidden": args.hidden,
+    "epochs": args.epochs,
+    "repeats": args.repeats,
+    "batch_size": args.batch_size,
+    "optimizer_steps": steps,
+    "train_dtype": args.train_dtype,
+    "n_train": len(data),
+    "state_conditioned": args.state_conditioned,
+    "aggregation": args.aggregation if args.model == "gnn" else None,
+    "device_kind": jax.devices()[0].device_kind,
+    "platform": jax.devices()[0].platform,
+    "jax": jax.__version__,
+    "packages": io.package_versions(),
+    "matmul_precision": precision,
+    "persistent_cache": not args.no_cache,
+    "training": {},
+  }
   params = None
   for s in (int(v) for v in args.seeds.split(",")):
     call = (member_keys(0, s), jnp.full(s, cfg.lambda_sparse), jnp.full(s, cfg.lr), x, y, xv, yv)
@@ -116,9 +175,17 @@ def main() -> None:
     compile_s = time.perf_counter() - t0
     run_s, out = best_of(compiled, lambda r: call, args.repeats)
     cost = step_cost(model, cfg, s, x, y)
-    results["training"][str(s)] = {"compile_s": compile_s, "train_s": run_s, "ms_per_step": 1e3 * run_s / steps, **cost}
-    print(f"seeds={s}: compile {compile_s:.2f}s, train {run_s:.3f}s ({1e3 * run_s / steps:.3f} ms/step); one step: "
-          f"{cost['step_gflops']:.3f} GFLOP, {cost['step_mb_accessed']:.1f} MB accessed", flush=True)
+    results["training"][str(s)] = {
+      "compile_s": compile_s,
+      "train_s": run_s,
+      "ms_per_step": 1e3 * run_s / steps,
+      **cost,
+    }
+    print(
+      f"seeds={s}: compile {compile_s:.2f}s, train {run_s:.3f}s ({1e3 * run_s / steps:.3f} ms/step); one step: "
+      f"{cost['step_gflops']:.3f} GFLOP, {cost['step_mb_accessed']:.1f} MB accessed",
+      flush=True,
+    )
     if params is None:
       params = out[0]
   t = results["training"]
@@ -132,9 +199,16 @@ def main() -> None:
   wfn_c = wfn.lower(params, obs).compile()
   w_compile = time.perf_counter() - t0
   w_s = timed(wfn_c, params, obs, reps=5)
-  results["state_weights"] = {"states": int(obs.shape[0]), "compile_s": w_compile, "call_s": w_s,
-                              "us_per_state": 1e6 * w_s / obs.shape[0], "ensemble_members": 1}
-  print(f"W(s) for {obs.shape[0]} states: {1e3 * w_s:.2f} ms per call ({1e6 * w_s / obs.shape[0]:.2f} us/state)")
+  results["state_weights"] = {
+    "states": int(obs.shape[0]),
+    "compile_s": w_compile,
+    "call_s": w_s,
+    "us_per_state": 1e6 * w_s / obs.shape[0],
+    "ensemble_members": 1,
+  }
+  print(
+    f"W(s) for {obs.shape[0]} states: {1e3 * w_s:.2f} ms per call ({1e6 * w_s / obs.shape[0]:.2f} us/state)"
+  )
   # What the state-mode rollout evaluates each step: c(s) = W(s) @ mix in one VJP.
   mix = jnp.ones(len(graph.reward_names))
   vfn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, graph.n_state), in_axes=(None, 0, None)))
@@ -142,12 +216,21 @@ def main() -> None:
   vfn_c = vfn.lower(params, obs, mix).compile()
   v_compile = time.perf_counter() - t0
   v_s = timed(vfn_c, params, obs, mix, reps=5)
-  results["state_weight_vector"] = {"states": int(obs.shape[0]), "compile_s": v_compile, "call_s": v_s,
-                                    "us_per_state": 1e6 * v_s / obs.shape[0], "ensemble_members": 1,
-                                    "speedup_vs_full_W": w_s / v_s}
-  print(f"W(s) @ mix (one VJP) for {obs.shape[0]} states: {1e3 * v_s:.2f} ms per call ({w_s / v_s:.1f}x faster than full W)")
+  results["state_weight_vector"] = {
+    "states": int(obs.shape[0]),
+    "compile_s": v_compile,
+    "call_s": v_s,
+    "us_per_state": 1e6 * v_s / obs.shape[0],
+    "ensemble_members": 1,
+    "speedup_vs_full_W": w_s / v_s,
+  }
+  print(
+    f"W(s) @ mix (one VJP) for {obs.shape[0]} states: {1e3 * v_s:.2f} ms per call ({w_s / v_s:.1f}x faster than full W)"
+  )
   kind = results["device_kind"].replace(" ", "_").lower()
-  suffix = ("" if precision == "default" else f"_{precision}") + ("" if args.train_dtype == "float32" else f"_{args.train_dtype}")
+  suffix = ("" if precision == "default" else f"_{precision}") + (
+    "" if args.train_dtype == "float32" else f"_{args.train_dtype}"
+  )
   path = io.write_json(args.out / f"ncm_speed_{kind}{suffix}.json", results)
   print(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
 

@@ -33,8 +33,12 @@ def measure(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> 
 
   base = train.TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()
   spec = envs.spec(env)
-  kwargs = {**base, "episode_length": base.get("episode_length") or spec.episode_length,
-            "num_evals": epochs + 1, "num_timesteps": epoch_steps * epochs + base.get("min_replay_size", 0)}
+  kwargs = {
+    **base,
+    "episode_length": base.get("episode_length") or spec.episode_length,
+    "num_evals": epochs + 1,
+    "num_timesteps": epoch_steps * epochs + base.get("min_replay_size", 0),
+  }
   t0 = time.perf_counter()
   program = train_loop.make_program(envs.make(env), algo, kwargs)
   build_s = time.perf_counter() - t0
@@ -52,11 +56,20 @@ def measure(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> 
     jax.block_until_ready((state, metrics))
     times.append(time.perf_counter() - t0)
   best = min(times)
-  return {"env": env, "algo": algo, "preset": preset, "num_envs": kwargs["num_envs"],
-          "env_steps_per_epoch": program.env_steps_per_epoch, "epochs": epochs,
-          "build_s": build_s, "start_s": start_s, "compile_s": compile_s, "epoch_s": times,
-          "env_steps_per_s": program.env_steps_per_epoch / best,
-          "env_steps_per_s_mean": program.env_steps_per_epoch * len(times) / sum(times)}
+  return {
+    "env": env,
+    "algo": algo,
+    "preset": preset,
+    "num_envs": kwargs["num_envs"],
+    "env_steps_per_epoch": program.env_steps_per_epoch,
+    "epochs": epochs,
+    "build_s": build_s,
+    "start_s": start_s,
+    "compile_s": compile_s,
+    "epoch_s": times,
+    "env_steps_per_s": program.env_steps_per_epoch / best,
+    "env_steps_per_s_mean": program.env_steps_per_epoch * len(times) / sum(times),
+  }
 
 
 def main() -> None:
@@ -64,17 +77,30 @@ def main() -> None:
   p.add_argument("--envs", nargs="+", default=["hopper", "walker2d", "humanoid"])
   p.add_argument("--algos", nargs="+", default=["ppo", "sac"])
   p.add_argument("--preset", default="smoke")
-  p.add_argument("--epoch-steps", type=int, default=20_000, help="env steps per timed epoch (approximately)")
-  p.add_argument("--sac-epoch-steps", type=int, default=None,
-                 help="env steps per timed SAC epoch (default: --epoch-steps; SAC's many gradient updates per "
-                      "env step make its epochs far slower than PPO's)")
+  p.add_argument(
+    "--epoch-steps", type=int, default=20_000, help="env steps per timed epoch (approximately)"
+  )
+  p.add_argument(
+    "--sac-epoch-steps",
+    type=int,
+    default=None,
+    help="env steps per timed SAC epoch (default: --epoch-steps; SAC's many gradient updates per "
+    "env step make its epochs far slower than PPO's)",
+  )
   p.add_argument("--epochs", type=int, default=3)
   p.add_argument("--out", default=None)
   args = p.parse_args()
   from c2net_jax.cli.common import setup_jax
+
   setup_jax()
   device = device_name()
-  out = Path(args.out or ROOT / "benchmarks" / "results" / f"train_throughput_{args.preset}_{device.replace(' ', '_')}.json")
+  out = Path(
+    args.out
+    or ROOT
+    / "benchmarks"
+    / "results"
+    / f"train_throughput_{args.preset}_{device.replace(' ', '_')}.json"
+  )
   out.parent.mkdir(parents=True, exist_ok=True)
   rows = []
   for env in args.envs:
@@ -86,11 +112,27 @@ def main() -> None:
         print(f"{env}/{algo}: skipped ({e})", flush=True)
         continue
       rows.append(r)
-      print(f"{env}/{algo} ({args.preset}, {r['num_envs']} envs): {r['env_steps_per_s']:,.0f} env steps/s "
-            f"(compile {r['compile_s']:.1f} s, start {r['start_s']:.1f} s)", flush=True)
-      write_results(out, rows, preset=args.preset, note="training epochs only (no evaluation); best of the timed epochs")
-  print_table(rows, [("env", "env", ""), ("algo", "algo", ""), ("envs", "num_envs", ""),
-                     ("env steps/s", "env_steps_per_s", ",.0f"), ("compile s", "compile_s", ".1f")])
+      print(
+        f"{env}/{algo} ({args.preset}, {r['num_envs']} envs): {r['env_steps_per_s']:,.0f} env steps/s "
+        f"(compile {r['compile_s']:.1f} s, start {r['start_s']:.1f} s)",
+        flush=True,
+      )
+      write_results(
+        out,
+        rows,
+        preset=args.preset,
+        note="training epochs only (no evaluation); best of the timed epochs",
+      )
+  print_table(
+    rows,
+    [
+      ("env", "env", ""),
+      ("algo", "algo", ""),
+      ("envs", "num_envs", ""),
+      ("env steps/s", "env_steps_per_s", ",.0f"),
+      ("compile s", "compile_s", ".1f"),
+    ],
+  )
   print(f"device: {device}; written {out}")
 
 

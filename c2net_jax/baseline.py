@@ -30,8 +30,11 @@ BASELINE = "baseline.json"
 COPIED = ("config.json", "spec.json", "metrics.jsonl")
 
 
-def _returns(run_dir: Path, episodes: int, seed: int, step: int | str | None = None) -> dict[str, Any]:
+def _returns(
+  run_dir: Path, episodes: int, seed: int, step: int | str | None = None
+) -> dict[str, Any]:
   from c2net_jax.evaluate import policy_returns
+
   spec = policy.run_spec(run_dir)
   env = envs.make(spec.name)
   policy_fn, params, spec = policy.load_policy(run_dir, step, expect_spec=env.spec)
@@ -40,8 +43,15 @@ def _returns(run_dir: Path, episodes: int, seed: int, step: int | str | None = N
   return out
 
 
-def export_baseline(run_dir: str | Path, out: str | Path, *, final_episodes: int = 64, reference_episodes: int = 16,
-                    reference_seed: int = 0, gymnasium_episodes: int = 100) -> Path:
+def export_baseline(
+  run_dir: str | Path,
+  out: str | Path,
+  *,
+  final_episodes: int = 64,
+  reference_episodes: int = 16,
+  reference_seed: int = 0,
+  gymnasium_episodes: int = 100,
+) -> Path:
   """Writes the compact baseline of the finished run `run_dir` into `out` (see the module docstring)."""
   run_dir, out = Path(run_dir), Path(out)
   if not (run_dir / "run.json").is_file():
@@ -51,7 +61,9 @@ def export_baseline(run_dir: str | Path, out: str | Path, *, final_episodes: int
   if final_episodes < 2 or reference_episodes < 2:
     raise ValueError("final_episodes and reference_episodes must be >= 2")
   run = io.read_json(run_dir / "run.json")
-  keep = sorted({int(run["final_step"])} | {int(s) for s in run["snapshots"].values() if s is not None})
+  keep = sorted(
+    {int(run["final_step"])} | {int(s) for s in run["snapshots"].values() if s is not None}
+  )
   tmp = out.parent / f".tmp-{out.name}-{os.getpid()}"
   shutil.rmtree(tmp, ignore_errors=True)
   (tmp / "checkpoints").mkdir(parents=True)
@@ -60,11 +72,20 @@ def export_baseline(run_dir: str | Path, out: str | Path, *, final_episodes: int
       shutil.copyfile(run_dir / name, tmp / name)
     for step in keep:
       src = run_dir / "checkpoints" / f"{step:012d}"
-      shutil.copytree(src, tmp / "checkpoints" / src.name,
-                      ignore=shutil.ignore_patterns("loop_state.npz", "loop_state.json"))
-    io.write_json(tmp / "run.json", {**run, "checkpoint_steps": keep, "exported_from": str(run_dir)})
+      shutil.copytree(
+        src,
+        tmp / "checkpoints" / src.name,
+        ignore=shutil.ignore_patterns("loop_state.npz", "loop_state.json"),
+      )
+    io.write_json(
+      tmp / "run.json", {**run, "checkpoint_steps": keep, "exported_from": str(run_dir)}
+    )
     final = run.get("final_return")
-    if not final or final.get("episodes", 0) < final_episodes or final.get("policy_mode") != "deterministic":
+    if (
+      not final
+      or final.get("episodes", 0) < final_episodes
+      or final.get("policy_mode") != "deterministic"
+    ):
       final = _returns(tmp, final_episodes, reference_seed)
     reference = _returns(tmp, reference_episodes, reference_seed)
     gym_return = None
@@ -74,13 +95,25 @@ def export_baseline(run_dir: str | Path, out: str | Path, *, final_episodes: int
       except ImportError as e:  # a plain install: the baseline is still written, without this score
         gym_return = {"skipped": str(e)}
     config = io.read_json(tmp / "config.json")
-    io.write_json(tmp / BASELINE, {
-        "env": run["env"], "algo": run["algo"], "preset": run["preset"], "seed": run["seed"],
-        "final_step": run["final_step"], "snapshots": run["snapshots"], "num_timesteps": config["brax_kwargs"]["num_timesteps"],
-        "train_wall_s": run.get("wall_s"), "train_device": run.get("device"),
+    io.write_json(
+      tmp / BASELINE,
+      {
+        "env": run["env"],
+        "algo": run["algo"],
+        "preset": run["preset"],
+        "seed": run["seed"],
+        "final_step": run["final_step"],
+        "snapshots": run["snapshots"],
+        "num_timesteps": config["brax_kwargs"]["num_timesteps"],
+        "train_wall_s": run.get("wall_s"),
+        "train_device": run.get("device"),
         "final_training_eval_return": run.get("final_eval_return"),
         "final_return": {k: v for k, v in final.items() if k != "timing"},
-        "reference_return": reference, "gymnasium_return": gym_return, "packages": io.package_versions()})
+        "reference_return": reference,
+        "gymnasium_return": gym_return,
+        "packages": io.package_versions(),
+      },
+    )
     os.replace(tmp, out)
   finally:
     shutil.rmtree(tmp, ignore_errors=True)
@@ -91,7 +124,9 @@ def read_baseline(path: str | Path) -> dict[str, Any]:
   """A compact baseline's `baseline.json`; a clear error when `path` is not one."""
   path = Path(path)
   if not (path / BASELINE).is_file():
-    raise FileNotFoundError(f"{path} is not a compact baseline (no {BASELINE}); make one with `c2net export`")
+    raise FileNotFoundError(
+      f"{path} is not a compact baseline (no {BASELINE}); make one with `c2net export`"
+    )
   return io.read_json(path / BASELINE)
 
 

@@ -33,7 +33,9 @@ class CollectConfig:
   seed: int = 0
 
   def __post_init__(self):
-    for name in ("num_transitions", "num_envs") + (("episode_length",) if self.episode_length is not None else ()):
+    for name in ("num_transitions", "num_envs") + (
+      ("episode_length",) if self.episode_length is not None else ()
+    ):
       value = getattr(self, name)
       if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"collect needs {name} >= 1, got {value!r}")
@@ -44,19 +46,26 @@ class CollectConfig:
 
 
 def _finite(value: Any) -> bool:
-  return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
-      and math.isfinite(value)
+  return (
+    isinstance(value, (int, float, np.integer, np.floating))
+    and not isinstance(value, bool)
+    and math.isfinite(value)
+  )
 
 
 def random_policy(action_size: int) -> Policy:
   """Uniform actions in [-1, 1]: the behaviour policy before any baseline is trained."""
+
   def policy(obs, key):
     del obs
     return jax.random.uniform(key, (action_size,), minval=-1.0, maxval=1.0)
+
   return policy
 
 
-def make_rollout(env, policy: Policy, num_envs: int, num_steps: int, noise_std: float, episode_length: int):
+def make_rollout(
+  env, policy: Policy, num_envs: int, num_steps: int, noise_std: float, episode_length: int
+):
   """A jitted function key -> per-step arrays [T, E, ...] of a noisy-policy rollout with resets."""
 
   def reset_one(key):
@@ -72,8 +81,14 @@ def make_rollout(env, policy: Policy, num_envs: int, num_steps: int, noise_std: 
     t = t + 1
     terminated = next_state.done > 0.5
     ended = terminated | (t >= episode_length)
-    record = dict(obs=state.obs, action=action, next_obs=next_state.obs,
-                  rewards=reward_components(next_state), done=terminated.astype(jnp.float32), ended=ended)
+    record = dict(
+      obs=state.obs,
+      action=action,
+      next_obs=next_state.obs,
+      rewards=reward_components(next_state),
+      done=terminated.astype(jnp.float32),
+      ended=ended,
+    )
     fresh, t0 = reset_one(k_reset)
     next_state = jax.tree.map(lambda a, b: jnp.where(ended, a, b), fresh, next_state)
     t = jnp.where(ended, t0, t)
@@ -93,9 +108,13 @@ def make_rollout(env, policy: Policy, num_envs: int, num_steps: int, noise_std: 
   return jax.jit(rollout)
 
 
-def collect_transitions(env, policy: Policy, config: CollectConfig = CollectConfig(),
-                        progress_fn: Callable[[str, dict[str, Any]], None] | None = None,
-                        meta: dict[str, Any] | None = None) -> Transitions:
+def collect_transitions(
+  env,
+  policy: Policy,
+  config: CollectConfig = CollectConfig(),
+  progress_fn: Callable[[str, dict[str, Any]], None] | None = None,
+  meta: dict[str, Any] | None = None,
+) -> Transitions:
   """Collects `config.num_transitions` transitions (rounded up to a multiple of `num_envs`)."""
   spec = env.spec
   episode_length = config.episode_length or spec.episode_length
@@ -111,13 +130,17 @@ def collect_transitions(env, policy: Policy, config: CollectConfig = CollectConf
   rec = jax.device_get(jax.block_until_ready(compiled(key)))
   run_s = time.perf_counter() - t0
   if progress_fn:
-    progress_fn("collected", {"run_s": run_s, "steps_per_s": num_steps * config.num_envs / max(run_s, 1e-9)})
+    progress_fn(
+      "collected", {"run_s": run_s, "steps_per_s": num_steps * config.num_envs / max(run_s, 1e-9)}
+    )
   if not np.all(np.isfinite(rec["next_obs"])):
     raise FloatingPointError(f"{spec.name}: the rollout produced non-finite observations")
   ended = np.asarray(rec["ended"])
   returns = discounted_returns(np.asarray(rec["rewards"]), ended, config.gamma)
   # Episode ids: per env, count episodes ended before each step.
-  starts = np.concatenate([np.zeros((1, config.num_envs), np.int64), np.cumsum(ended, axis=0)[:-1]], axis=0)
+  starts = np.concatenate(
+    [np.zeros((1, config.num_envs), np.int64), np.cumsum(ended, axis=0)[:-1]], axis=0
+  )
   episode_id = starts * config.num_envs + np.arange(config.num_envs)[None, :]
 
   def flat(x):  # [T, E, ...] -> [E*T, ...] env-major, so each env's stream stays contiguous
@@ -125,7 +148,20 @@ def collect_transitions(env, policy: Policy, config: CollectConfig = CollectConf
     return np.swapaxes(x, 0, 1).reshape((-1,) + x.shape[2:])[: config.num_transitions]
 
   info = dict(meta or {})
-  info.update(collect=dataclasses.asdict(config), episode_length=episode_length, compile_s=compile_s, run_s=run_s)
-  return Transitions(obs=flat(rec["obs"]), action=flat(rec["action"]), next_obs=flat(rec["next_obs"]),
-                     rewards=flat(rec["rewards"]), done=flat(rec["done"]), episode_id=flat(episode_id),
-                     returns=flat(returns), spec=spec, meta=info)
+  info.update(
+    collect=dataclasses.asdict(config),
+    episode_length=episode_length,
+    compile_s=compile_s,
+    run_s=run_s,
+  )
+  return Transitions(
+    obs=flat(rec["obs"]),
+    action=flat(rec["action"]),
+    next_obs=flat(rec["next_obs"]),
+    rewards=flat(rec["rewards"]),
+    done=flat(rec["done"]),
+    episode_id=flat(episode_id),
+    returns=flat(returns),
+    spec=spec,
+    meta=info,
+  )

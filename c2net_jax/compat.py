@@ -47,7 +47,10 @@ def device_put_sharded(shards: Sequence[Any], devices: Sequence[jax.Device]) -> 
 def install() -> list[str]:
   """Adds the missing functions to the `jax` namespace; returns the names added (idempotent)."""
   added = []
-  for name, fn in (("device_put_replicated", device_put_replicated), ("device_put_sharded", device_put_sharded)):
+  for name, fn in (
+    ("device_put_replicated", device_put_replicated),
+    ("device_put_sharded", device_put_sharded),
+  ):
     if not hasattr(jax, name):
       setattr(jax, name, fn)
       added.append(name)

@@ -30,8 +30,9 @@ from envs.spec import EnvSpec
 MAX_ALL_PERMUTATIONS = 4  # d <= this: every non-identity permutation of the action rows
 
 
-def control_weights(W: np.ndarray, seed: int = 0, num_permutations: int = 8, num_random: int = 2
-                    ) -> list[tuple[str, np.ndarray]]:
+def control_weights(
+  W: np.ndarray, seed: int = 0, num_permutations: int = 8, num_random: int = 2
+) -> list[tuple[str, np.ndarray]]:
   """The control weightings of W [action, reward] as (label, W') pairs (see the module docstring)."""
   W = np.asarray(W, np.float32)
   d = W.shape[0]
@@ -46,7 +47,9 @@ def control_weights(W: np.ndarray, seed: int = 0, num_permutations: int = 8, num
       if p not in seen:
         seen.add(p)
         perms.append(p)
-  out = [(f"permuted-{''.join(map(str, p)) if d <= 10 else i}", W[list(p)]) for i, p in enumerate(perms)]
+  out = [
+    (f"permuted-{''.join(map(str, p)) if d <= 10 else i}", W[list(p)]) for i, p in enumerate(perms)
+  ]
   out.append(("negated", -W))
   for k in range(num_random):
     out.append((f"random-{k}", rng.normal(W.mean(), W.std() or 1.0, W.shape).astype(np.float32)))
@@ -69,51 +72,87 @@ def _slice(results: dict[str, np.ndarray], arms: list[int]) -> dict[str, np.ndar
   return {k: v[arms] for k, v in results.items()}
 
 
-def choose_and_report(val: dict[str, np.ndarray], test: dict[str, np.ndarray], spec: EnvSpec, sweep: SweepConfig,
-                      rollout, labels: Sequence[str], state_model=None) -> dict[str, Any]:
+def choose_and_report(
+  val: dict[str, np.ndarray],
+  test: dict[str, np.ndarray],
+  spec: EnvSpec,
+  sweep: SweepConfig,
+  rollout,
+  labels: Sequence[str],
+  state_model=None,
+) -> dict[str, Any]:
   """Per weighting: `select_and_report` on its own arms (arm 0 and its grid), then the causal arm
   (`labels[0]`) against each control. `val` chooses, `test` reports."""
   n_grid = len(sweep.arms()[0]) - 1
   per, reported_returns = {}, {}
   for g, label in enumerate(labels):
     arms = [0] + list(range(1 + g * n_grid, 1 + (g + 1) * n_grid))
-    result = select_and_report(_slice(val, arms), _slice(test, arms), spec, sweep, rollout, state_model)
+    result = select_and_report(
+      _slice(val, arms), _slice(test, arms), spec, sweep, rollout, state_model
+    )
     per[label] = result
     reported = result["heldout_arm"]
-    k = next(i for i, (l, t) in enumerate(zip(*sweep.arms())) if i and (l, t) == (reported["lam"], reported["tau"]))
+    k = next(
+      i
+      for i, arm in enumerate(zip(*sweep.arms()))
+      if i and arm == (reported["lam"], reported["tau"])
+    )
     reported_returns[label] = test["returns"][arms[k]].sum(-1)
   causal = labels[0]
-  versus = {label: stats.compare(reported_returns[label], reported_returns[causal]) for label in labels[1:]}
-  return {"causal": per[causal], "controls": {label: per[label] for label in labels[1:]},
-          "causal_vs_control": versus, "verdict": verdict(per[causal], versus, {l: per[l] for l in labels[1:]})}
+  versus = {
+    label: stats.compare(reported_returns[label], reported_returns[causal]) for label in labels[1:]
+  }
+  return {
+    "causal": per[causal],
+    "controls": {label: per[label] for label in labels[1:]},
+    "causal_vs_control": versus,
+    "verdict": verdict(per[causal], versus, {c: per[c] for c in labels[1:]}),
+  }
 
 
-def verdict(causal: dict[str, Any], versus: dict[str, dict[str, Any]], controls: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def verdict(
+  causal: dict[str, Any], versus: dict[str, dict[str, Any]], controls: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
   """Whether the causal arm's held-out gain is attributable to the causal weights, as data and a sentence."""
   if not versus:
     return {"attributable": False, "sentence": "No controls were run."}
   h = causal["heldout"]["return"]
-  worst = min(versus, key=lambda l: versus[l]["diff_ci"][0])  # the control closest to (or above) the causal arm
+  worst = min(
+    versus, key=lambda c: versus[c]["diff_ci"][0]
+  )  # the control closest to (or above) the causal arm
   v = versus[worst]
   gap = f"{v['diff_mean']:+.2f} [{v['diff_ci'][0]:.2f}, {v['diff_ci'][1]:.2f}]"
   if not causal["chosen"]["correction_helps_on_validation"]:
-    sentence = ("No causal setting beat the uncorrected policy on validation seeds (lambda = 0 chosen), so there is no "
-                "gain to attribute.")
+    sentence = (
+      "No causal setting beat the uncorrected policy on validation seeds (lambda = 0 chosen), so there is no "
+      "gain to attribute."
+    )
     return {"attributable": False, "closest_control": worst, "sentence": sentence}
   if h["diff_ci"][0] > 0 and all(c["diff_ci"][0] > 0 for c in versus.values()):
-    sentence = (f"Attributable to the causal weights: the causal arm beats every one of {len(versus)} controls "
-                f"(closest: {worst}, causal minus control {gap}; within-policy 95 % CIs).")
+    sentence = (
+      f"Attributable to the causal weights: the causal arm beats every one of {len(versus)} controls "
+      f"(closest: {worst}, causal minus control {gap}; within-policy 95 % CIs)."
+    )
     return {"attributable": True, "closest_control": worst, "sentence": sentence}
-  matched = [l for l, c in versus.items() if c["diff_ci"][0] <= 0]
-  helped = [l for l in matched if controls[l]["chosen"]["correction_helps_on_validation"]]
-  sentence = (f"Not attributable to the causal weights: {len(matched)} of {len(versus)} controls matched or beat the "
-              f"causal arm (closest: {worst}, causal minus control {gap}; {len(helped)} of them also chose a setting "
-              f"on validation).")
+  matched = [name for name, c in versus.items() if c["diff_ci"][0] <= 0]
+  helped = [name for name in matched if controls[name]["chosen"]["correction_helps_on_validation"]]
+  sentence = (
+    f"Not attributable to the causal weights: {len(matched)} of {len(versus)} controls matched or beat the "
+    f"causal arm (closest: {worst}, causal minus control {gap}; {len(helped)} of them also chose a setting "
+    f"on validation)."
+  )
   return {"attributable": False, "closest_control": worst, "matched": matched, "sentence": sentence}
 
 
-def sweep_with_controls(rollout, spec: EnvSpec, policy_params, W, sweep: SweepConfig,
-                        controls: Sequence[tuple[str, np.ndarray]], state_model=None) -> dict[str, Any]:
+def sweep_with_controls(
+  rollout,
+  spec: EnvSpec,
+  policy_params,
+  W,
+  sweep: SweepConfig,
+  controls: Sequence[tuple[str, np.ndarray]],
+  state_model=None,
+) -> dict[str, Any]:
   """The sweep of W and of every control weighting in one compiled call per seed set (validation, held-out).
 
   Returns {"causal": the causal weighting's `select_and_report` result (the plain sweep's, same
@@ -127,9 +166,15 @@ def sweep_with_controls(rollout, spec: EnvSpec, policy_params, W, sweep: SweepCo
   if any(w.shape != weights[0].shape for w in weights):
     raise ValueError(f"every control weighting must have W's shape {weights[0].shape}")
   lams, taus, owner = _arms(sweep, len(weights))
-  W_arms = np.stack([weights[g] for g in owner])  # arm 0 (lambda = 0) is the identity whatever its W
-  val, val_t = run_arms(rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
-  test, test_t = run_arms(rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
+  W_arms = np.stack(
+    [weights[g] for g in owner]
+  )  # arm 0 (lambda = 0) is the identity whatever its W
+  val, val_t = run_arms(
+    rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
+  )
+  test, test_t = run_arms(
+    rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.heldout_seed)
+  )
   out = choose_and_report(val, test, spec, sweep, rollout, labels, state_model)
   out["control_weights"] = {label: w.tolist() for label, w in controls}
   out["timing"] = {"validation": val_t, "heldout": test_t, "arms": len(lams)}
@@ -147,17 +192,30 @@ def markdown(result: dict[str, Any]) -> str:
   """The controls section of a summary (`result` as `sweep_with_controls` returns it): one row per
   weighting, then the verdict sentence."""
   from c2net_jax.report import choice_cells
-  lines = ["## Placebo controls", "",
-           "Each weighting chose its own (lambda, tau) on validation seeds and is reported on held-out seeds, paired "
-           "with the uncorrected arm and with the causal arm (same initial states and policy noise; within-policy "
-           "95 % CIs).", "",
-           "| weighting | chosen | reported arm | held-out change | 95 % CI of diff vs uncorrected | causal minus this |",
-           "|---|---|---|---|---|---|"]
-  rows = [("causal", result["causal"], None)] + [(k, v, result["causal_vs_control"][k]) for k, v in result["controls"].items()]
+
+  lines = [
+    "## Placebo controls",
+    "",
+    "Each weighting chose its own (lambda, tau) on validation seeds and is reported on held-out seeds, paired "
+    "with the uncorrected arm and with the causal arm (same initial states and policy noise; within-policy "
+    "95 % CIs).",
+    "",
+    "| weighting | chosen | reported arm | held-out change | 95 % CI of diff vs uncorrected | causal minus this |",
+    "|---|---|---|---|---|---|",
+  ]
+  rows = [("causal", result["causal"], None)] + [
+    (k, v, result["causal_vs_control"][k]) for k, v in result["controls"].items()
+  ]
   for label, r, vs in rows:
     h = r["heldout"]["return"]
     chosen, arm = choice_cells(r["chosen"], r["heldout_arm"])
-    gap = "" if vs is None else f"{vs['diff_mean']:+.2f} [{vs['diff_ci'][0]:.2f}, {vs['diff_ci'][1]:.2f}]"
-    lines.append(f"| {label} | {chosen} | {arm} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | {gap} |")
+    gap = (
+      ""
+      if vs is None
+      else f"{vs['diff_mean']:+.2f} [{vs['diff_ci'][0]:.2f}, {vs['diff_ci'][1]:.2f}]"
+    )
+    lines.append(
+      f"| {label} | {chosen} | {arm} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | {gap} |"
+    )
   lines += ["", result["verdict"]["sentence"]]
   return "\n".join(lines) + "\n"

@@ -60,14 +60,18 @@ class CorrectionConfig:
     if self.mode not in MODES:
       raise ValueError(f"unknown correction mode {self.mode!r}; modes: {', '.join(MODES)}")
     if self.variant not in VARIANTS:
-      raise ValueError(f"unknown correction variant {self.variant!r}; variants: {', '.join(VARIANTS)}")
+      raise ValueError(
+        f"unknown correction variant {self.variant!r}; variants: {', '.join(VARIANTS)}"
+      )
     if not 0.0 <= self.lam <= 1.0:
       raise ValueError(f"lambda must be in [0, 1], got {self.lam}")
     if not self.tau > 0.0:
       raise ValueError(f"tau must be > 0, got {self.tau}")
 
 
-def reward_mix(spec_or_names: EnvSpec | Sequence[str], reward: str | Mapping[str, float] = "total") -> np.ndarray:
+def reward_mix(
+  spec_or_names: EnvSpec | Sequence[str], reward: str | Mapping[str, float] = "total"
+) -> np.ndarray:
   """The mixing vector m over reward components for a reward selection."""
   names = tuple(spec_or_names.reward_names if isinstance(spec_or_names, EnvSpec) else spec_or_names)
   if isinstance(reward, str):
@@ -76,7 +80,9 @@ def reward_mix(spec_or_names: EnvSpec | Sequence[str], reward: str | Mapping[str
     reward = {reward: 1.0}
   unknown = sorted(set(reward) - set(names))
   if unknown:
-    raise ValueError(f"unknown reward component(s) {unknown}; components: {', '.join(names)} (or 'total')")
+    raise ValueError(
+      f"unknown reward component(s) {unknown}; components: {', '.join(names)} (or 'total')"
+    )
   return np.asarray([float(reward.get(n, 0.0)) for n in names], np.float32)
 
 
@@ -87,9 +93,16 @@ def action_gains(c: jax.Array, lam: jax.Array | float, tau: jax.Array | float) -
   return (1.0 - lam) + lam * d * w
 
 
-def correct_action(action: jax.Array, c: jax.Array, lam: jax.Array | float, tau: jax.Array | float,
-                   low: float = -1.0, high: float = 1.0, variant: str = "gain",
-                   additive_scale: float = 0.1) -> jax.Array:
+def correct_action(
+  action: jax.Array,
+  c: jax.Array,
+  lam: jax.Array | float,
+  tau: jax.Array | float,
+  low: float = -1.0,
+  high: float = 1.0,
+  variant: str = "gain",
+  additive_scale: float = 0.1,
+) -> jax.Array:
   """The corrected action (see the module docstring); pure and jittable, broadcasting over batch axes."""
   gains = action_gains(c, lam, tau)
   if variant == "gain":
@@ -110,13 +123,16 @@ def entropy_change(gains: jax.Array) -> jax.Array:
   return jnp.sum(jnp.log(jnp.maximum(gains, 1e-12)), axis=-1)
 
 
-def causal_weight_vector(W: jax.Array, mix: jax.Array, action: jax.Array | None = None,
-                         weighting: str = "effect") -> jax.Array:
+def causal_weight_vector(
+  W: jax.Array, mix: jax.Array, action: jax.Array | None = None, weighting: str = "effect"
+) -> jax.Array:
   """Each action's causal weight on the selected reward: W @ m ("effect") or sign(a) * W @ m ("aligned")."""
   return orient_weight_vector(W @ mix, action, weighting)
 
 
-def orient_weight_vector(c: jax.Array, action: jax.Array | None = None, weighting: str = "effect") -> jax.Array:
+def orient_weight_vector(
+  c: jax.Array, action: jax.Array | None = None, weighting: str = "effect"
+) -> jax.Array:
   """Applies the weighting to c = W @ m: unchanged ("effect") or sign-aligned with the action ("aligned")."""
   if weighting == "aligned":
     if action is None:

@@ -48,7 +48,9 @@ class Transitions:
     n = self.obs.shape[0]
     for name in ("action", "next_obs", "rewards", "done", "episode_id", "returns"):
       if getattr(self, name).shape[0] != n:
-        raise ValueError(f"Transitions: {name} has {getattr(self, name).shape[0]} rows, obs has {n}")
+        raise ValueError(
+          f"Transitions: {name} has {getattr(self, name).shape[0]} rows, obs has {n}"
+        )
     if self.obs.shape[1] != self.spec.obs_size or self.action.shape[1] != self.spec.action_size:
       raise ValueError("Transitions: array widths do not match the env spec")
     if self.rewards.shape[1] != self.spec.num_rewards:
@@ -66,7 +68,11 @@ class Transitions:
     return np.concatenate([self.next_obs, self.rewards], axis=1)
 
   def subset(self, index: np.ndarray) -> "Transitions":
-    arrays = {f.name: getattr(self, f.name)[index] for f in dataclasses.fields(self) if f.name not in ("spec", "meta")}
+    arrays = {
+      f.name: getattr(self, f.name)[index]
+      for f in dataclasses.fields(self)
+      if f.name not in ("spec", "meta")
+    }
     return Transitions(spec=self.spec, meta=dict(self.meta), **arrays)
 
   def split(self, holdout_fraction: float, seed: int = 0) -> tuple["Transitions", "Transitions"]:
@@ -82,9 +88,17 @@ class Transitions:
     return self.subset(~hold), self.subset(hold)
 
   def save(self, path: str | os.PathLike) -> Path:
-    arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("spec", "meta")}
-    return io.write_npz(path, spec_json=np.asarray(json.dumps(io._jsonable(self.spec.to_dict()))),
-                        meta_json=np.asarray(json.dumps(io._jsonable(self.meta))), **arrays)
+    arrays = {
+      f.name: getattr(self, f.name)
+      for f in dataclasses.fields(self)
+      if f.name not in ("spec", "meta")
+    }
+    return io.write_npz(
+      path,
+      spec_json=np.asarray(json.dumps(io._jsonable(self.spec.to_dict()))),
+      meta_json=np.asarray(json.dumps(io._jsonable(self.meta))),
+      **arrays,
+    )
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "Transitions":
@@ -95,7 +109,9 @@ class Transitions:
     try:
       spec = EnvSpec.from_dict(json.loads(str(z["spec_json"])))
       meta = json.loads(str(z["meta_json"]))
-      arrays = {f.name: z[f.name] for f in dataclasses.fields(cls) if f.name not in ("spec", "meta")}
+      arrays = {
+        f.name: z[f.name] for f in dataclasses.fields(cls) if f.name not in ("spec", "meta")
+      }
     except (KeyError, ValueError, TypeError) as e:
       raise ValueError(f"{path} is not a c2net transitions file ({e})") from None
     try:

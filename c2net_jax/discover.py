@@ -69,7 +69,9 @@ from c2net_jax.graph import CausalGraph
 
 TESTS = ("fisherz", "rff")
 CONDITIONINGS = ("all", "backward")
-_RSS_FLOOR = 1e-10  # residual-variance floor (fraction of the output variance) for deterministic outputs
+_RSS_FLOOR = (
+  1e-10  # residual-variance floor (fraction of the output variance) for deterministic outputs
+)
 _DETERMINISTIC = 1e-8  # below this residual fraction an output is reported as deterministic
 
 
@@ -122,7 +124,9 @@ class DiscoverConfig:
     if self.test not in TESTS:
       raise ValueError(f"discover: unknown test {self.test!r}; choose one of {', '.join(TESTS)}")
     if self.conditioning not in CONDITIONINGS:
-      raise ValueError(f"discover: unknown conditioning {self.conditioning!r}; choose one of {', '.join(CONDITIONINGS)}")
+      raise ValueError(
+        f"discover: unknown conditioning {self.conditioning!r}; choose one of {', '.join(CONDITIONINGS)}"
+      )
     if not 0.0 < self.alpha < 1.0:
       raise ValueError("discover needs 0 < alpha < 1")
     if not 0.0 <= self.threshold < 1.0:
@@ -131,8 +135,15 @@ class DiscoverConfig:
       raise ValueError("discover needs alpha <= screen_alpha < 1")
     if self.num_features < 1 or self.num_condition_features < self.num_features:
       raise ValueError("discover needs 1 <= num_features <= num_condition_features")
-    if self.max_condition < 1 or self.max_prune_iters < 1 or self.chunk_size < 1 or self.bandwidth_pairs < 1:
-      raise ValueError("discover needs max_condition, max_prune_iters, chunk_size >= 1 and bandwidth_pairs >= 1")
+    if (
+      self.max_condition < 1
+      or self.max_prune_iters < 1
+      or self.chunk_size < 1
+      or self.bandwidth_pairs < 1
+    ):
+      raise ValueError(
+        "discover needs max_condition, max_prune_iters, chunk_size >= 1 and bandwidth_pairs >= 1"
+      )
     if self.ridge <= 0 or not 0 < self.collinear_tol < 1 or self.min_samples < 1:
       raise ValueError("discover needs ridge > 0, 0 < collinear_tol < 1 and min_samples >= 1")
 
@@ -174,6 +185,7 @@ def _moments_blocks(x: jax.Array, y: jax.Array) -> dict[str, jax.Array]:
   Skipping the outputs x outputs block makes this ~2x cheaper than the full correlation matrix of
   [x, y], and these two products are most of discovery's cost at humanoid size.
   """
+
   def standardise(a):
     mean = jnp.mean(a, axis=0)
     ac = a - mean
@@ -182,8 +194,15 @@ def _moments_blocks(x: jax.Array, y: jax.Array) -> dict[str, jax.Array]:
 
   (mx, sx, xs), (my, sy, ys) = standardise(x), standardise(y)
   n = x.shape[0]
-  return {"mean_x": mx, "sd_x": sx, "mean_y": my, "sd_y": sy, "cxx": xs.T @ xs / n, "cxy": xs.T @ ys / n,
-          "cyy": jnp.sum(ys * ys, axis=0) / n}
+  return {
+    "mean_x": mx,
+    "sd_x": sx,
+    "mean_y": my,
+    "sd_y": sy,
+    "cxx": xs.T @ xs / n,
+    "cxy": xs.T @ ys / n,
+    "cyy": jnp.sum(ys * ys, axis=0) / n,
+  }
 
 
 def _collinear_columns(corr: np.ndarray, candidates: Sequence[int], tol: float) -> dict[int, int]:
@@ -286,7 +305,9 @@ def _median_bandwidth(key: jax.Array, xs: jax.Array, num_pairs: int) -> jax.Arra
 
 def _features(x: jax.Array, freq: jax.Array, phase: jax.Array) -> jax.Array:
   """[rows, d] -> [rows, d, 1 + F]: each variable itself, then sqrt(2) cos(w x + b)."""
-  return jnp.concatenate([x[..., None], math.sqrt(2.0) * jnp.cos(x[..., None] * freq + phase)], axis=-1)
+  return jnp.concatenate(
+    [x[..., None], math.sqrt(2.0) * jnp.cos(x[..., None] * freq + phase)], axis=-1
+  )
 
 
 @jax.jit
@@ -301,8 +322,16 @@ def _feature_grams(xs, ys, fx, px, fy, py, weight):
 
   def body(acc, chunk):
     x, y, w = chunk
-    phi = jnp.concatenate([_features(x, fx, px).reshape(x.shape[0], p * fc),
-                           _features(y, fy, py).reshape(x.shape[0], q * ft)], axis=1) * w[:, None]
+    phi = (
+      jnp.concatenate(
+        [
+          _features(x, fx, px).reshape(x.shape[0], p * fc),
+          _features(y, fy, py).reshape(x.shape[0], q * ft),
+        ],
+        axis=1,
+      )
+      * w[:, None]
+    )
     s, g = acc
     return (s + phi.sum(0), g + phi.T @ phi), None
 
@@ -327,7 +356,6 @@ def _gamma_test(cxy, cxx, cyy, n):
   pval = gammaincc(mean * mean / var, stat * mean / var)
   score = jnp.sqrt(jnp.sum(cxy * cxy, axis=(-2, -1))) / jnp.sqrt(jnp.maximum(fx * fy, tiny))
   return pval, jnp.clip(score, 0.0, 1.0)
-
 
 
 @functools.partial(jax.jit, static_argnames=("fc", "ft"))
@@ -360,7 +388,9 @@ def _rff_conditional(g_in, g_io, g_oo, cand, cmask, n, ridge, *, fc: int, ft: in
     s_in = gin4[c[:, None], :, c[None, :], :].transpose(0, 2, 1, 3).reshape(k * fc, k * fc)
     s_iy = gio4[c, :, i, :].reshape(k * fc, ft)
     mm = jnp.repeat(m.astype(dt), fc)
-    s_in = s_in * mm[:, None] * mm[None, :] + jnp.diag(1.0 - mm)  # unused slots: decoupled unit blocks
+    s_in = s_in * mm[:, None] * mm[None, :] + jnp.diag(
+      1.0 - mm
+    )  # unused slots: decoupled unit blocks
     s_iy = s_iy * mm[:, None]
     joint = jnp.block([[s_in, s_iy], [s_iy.T, g_oo[i]]]) + ridge * eye
     omega = cho_solve((jnp.linalg.cholesky(joint), True), eye)
@@ -398,7 +428,9 @@ def _rff_grams(key: jax.Array, xs: jax.Array, ys: jax.Array, config: DiscoverCon
   return _feature_grams(xs_c, ys_c, fx, px, fy, py, weight)
 
 
-def _rff_core(xs, ys, key, config: DiscoverConfig, linear: tuple[np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
+def _rff_core(
+  xs, ys, key, config: DiscoverConfig, linear: tuple[np.ndarray, np.ndarray]
+) -> dict[str, np.ndarray]:
   """The rff test on clean standardised data: p-value, score [p, q] and bookkeeping.
 
   `linear` = (p-value, |partial correlation|) of fisherz given all inputs: an input enters the
@@ -424,8 +456,9 @@ def _rff_core(xs, ys, key, config: DiscoverConfig, linear: tuple[np.ndarray, np.
   score = np.where(screened, 0.0, ms)
   rounds = 0
   for rounds in range(1, (config.max_prune_iters if config.conditioning == "backward" else 1) + 1):
-    cp, cs = _rff_conditional(g_in, g_io, g_oo, jnp.asarray(cand), jnp.asarray(cmask), float(n), config.ridge,
-                              fc=fc, ft=ft)
+    cp, cs = _rff_conditional(
+      g_in, g_io, g_oo, jnp.asarray(cand), jnp.asarray(cmask), float(n), config.ridge, fc=fc, ft=ft
+    )
     cp, cs = np.asarray(cp), np.asarray(cs)
     rows, cols = cand[cmask], np.nonzero(cmask)[0]
     pval[rows, cols], score[rows, cols] = cp[cmask], cs[cmask]
@@ -433,12 +466,21 @@ def _rff_core(xs, ys, key, config: DiscoverConfig, linear: tuple[np.ndarray, np.
     if config.conditioning != "backward" or np.array_equal(keep, cmask):
       break
     cmask = keep
-  return {"pvalue": pval, "score": score, "untested": untested, "rounds": rounds,
-          "candidates_per_output": cmask.sum(1)}
+  return {
+    "pvalue": pval,
+    "score": score,
+    "untested": untested,
+    "rounds": rounds,
+    "candidates_per_output": cmask.sum(1),
+  }
 
 
-def rff_all_pairs(inputs: np.ndarray, outputs: np.ndarray, key: jax.Array,
-                  config: DiscoverConfig = DiscoverConfig(test="rff")) -> tuple[np.ndarray, np.ndarray]:
+def rff_all_pairs(
+  inputs: np.ndarray,
+  outputs: np.ndarray,
+  key: jax.Array,
+  config: DiscoverConfig = DiscoverConfig(test="rff"),
+) -> tuple[np.ndarray, np.ndarray]:
   """(p-value, score), both [n_inputs, n_outputs], of the rff test on clean data (no checks)."""
   with jax.enable_x64(True):
     x, y = jnp.asarray(inputs, jnp.float64), jnp.asarray(outputs, jnp.float64)
@@ -455,13 +497,21 @@ def _check_finite(x: np.ndarray, names: Sequence[str], what: str) -> None:
   bad = ~np.isfinite(x)
   if bad.any():
     cols = [names[j] for j in np.flatnonzero(bad.any(axis=0))]
-    raise ValueError(f"discover: {int(bad.any(axis=1).sum())} rows have NaN/inf {what} "
-                     f"(columns: {', '.join(cols[:10])}{' ...' if len(cols) > 10 else ''}); clean the data first")
+    raise ValueError(
+      f"discover: {int(bad.any(axis=1).sum())} rows have NaN/inf {what} "
+      f"(columns: {', '.join(cols[:10])}{' ...' if len(cols) > 10 else ''}); clean the data first"
+    )
 
 
-def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequence[str],
-                    output_names: Sequence[str], n_state: int, config: DiscoverConfig = DiscoverConfig(),
-                    meta: dict[str, Any] | None = None) -> CausalGraph:
+def discover_arrays(
+  inputs: np.ndarray,
+  outputs: np.ndarray,
+  input_names: Sequence[str],
+  output_names: Sequence[str],
+  n_state: int,
+  config: DiscoverConfig = DiscoverConfig(),
+  meta: dict[str, Any] | None = None,
+) -> CausalGraph:
   """`discover_graph` on raw arrays: inputs [N, n_in], outputs [N, n_out] with their names."""
   t0 = time.perf_counter()
   inputs, outputs = np.asarray(inputs, np.float64), np.asarray(outputs, np.float64)
@@ -482,7 +532,9 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
     mean_np = np.concatenate([np.asarray(mom["mean_x"]), np.asarray(mom["mean_y"])])
     sd_np = np.concatenate([np.asarray(mom["sd_x"]), np.asarray(mom["sd_y"])])
     corr_np = np.asarray(mom["cxx"])
-    const = (np.concatenate([np.ptp(inputs, axis=0), np.ptp(outputs, axis=0)]) == 0) | (sd_np <= 1e-12 * np.abs(mean_np))
+    const = (np.concatenate([np.ptp(inputs, axis=0), np.ptp(outputs, axis=0)]) == 0) | (
+      sd_np <= 1e-12 * np.abs(mean_np)
+    )
     for j in np.flatnonzero(const[:p]):
       excluded_in[input_names[j]] = "constant"
     for i in np.flatnonzero(const[p:]):
@@ -490,8 +542,9 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
     dup = _collinear_columns(corr_np, [j for j in range(p) if not const[j]], config.collinear_tol)
     for j, like in dup.items():
       same = abs(corr_np[j, like]) > 1 - config.collinear_tol
-      excluded_in[input_names[j]] = (f"duplicate of {input_names[like]}" if same
-                                     else "linear combination of earlier inputs")
+      excluded_in[input_names[j]] = (
+        f"duplicate of {input_names[like]}" if same else "linear combination of earlier inputs"
+      )
     kin = np.array([j for j in range(p) if input_names[j] not in excluded_in], int)
     kout = np.array([i for i in range(q) if not const[p + i]], int)
     pval = np.ones((p, q))
@@ -528,29 +581,59 @@ def discover_arrays(inputs: np.ndarray, outputs: np.ndarray, input_names: Sequen
         x, y = jnp.asarray(inputs), jnp.asarray(outputs)  # the raw data is needed by rff only
         xs = (x[:, cols_in] - mom["mean_x"][cols_in]) / mom["sd_x"][cols_in]  # kept columns: sd > 0
         ys = (y[:, cols_out] - mom["mean_y"][cols_out]) / mom["sd_y"][cols_out]
-        out = _rff_core(xs, ys, jax.random.PRNGKey(config.seed), config,
-                        (np.asarray(lin_p), np.abs(np.asarray(r))))
+        out = _rff_core(
+          xs,
+          ys,
+          jax.random.PRNGKey(config.seed),
+          config,
+          (np.asarray(lin_p), np.abs(np.asarray(r))),
+        )
         sub_p, sub_s = out["pvalue"], out["score"]
-        extra.update(untested_pairs=int(out["untested"].sum()), prune_rounds=out["rounds"],
-                     max_candidates=int(out["candidates_per_output"].max(initial=0)))
+        extra.update(
+          untested_pairs=int(out["untested"].sum()),
+          prune_rounds=out["rounds"],
+          max_candidates=int(out["candidates_per_output"].max(initial=0)),
+        )
       pval[np.ix_(kin, kout)] = sub_p
       score[np.ix_(kin, kout)] = sub_s
-      extra["deterministic_outputs"] = [output_names[kout[i]] for i in np.flatnonzero(rss < _DETERMINISTIC)]
+      extra["deterministic_outputs"] = [
+        output_names[kout[i]] for i in np.flatnonzero(rss < _DETERMINISTIC)
+      ]
   adjacency = (pval < config.alpha) & (score > config.threshold)
   info = dict(meta or {})
-  info.update(test=config.test, alpha=config.alpha, threshold=config.threshold, conditioning=config.conditioning,
-              n_samples=n, excluded_inputs=excluded_in, excluded_outputs=excluded_out,
-              config=dataclasses.asdict(config), seconds=round(time.perf_counter() - t0, 3), **extra)
-  return CausalGraph(tuple(input_names), tuple(output_names), n_state, adjacency,
-                     score.astype(np.float32), pval.astype(np.float64), info)
+  info.update(
+    test=config.test,
+    alpha=config.alpha,
+    threshold=config.threshold,
+    conditioning=config.conditioning,
+    n_samples=n,
+    excluded_inputs=excluded_in,
+    excluded_outputs=excluded_out,
+    config=dataclasses.asdict(config),
+    seconds=round(time.perf_counter() - t0, 3),
+    **extra,
+  )
+  return CausalGraph(
+    tuple(input_names),
+    tuple(output_names),
+    n_state,
+    adjacency,
+    score.astype(np.float32),
+    pval.astype(np.float64),
+    info,
+  )
 
 
 def discover_graph(data: Transitions, config: DiscoverConfig = DiscoverConfig()) -> CausalGraph:
   """The causal graph inputs [s_t, a_t] -> outputs [s_t+1, reward components] of a transitions set."""
   spec = data.spec
-  meta = {"env": spec.name, "data_meta": {k: v for k, v in data.meta.items() if k in ("policy", "collect", "seed")}}
-  return discover_arrays(data.inputs(), data.outputs(), spec.input_names, spec.output_names, spec.obs_size,
-                         config, meta)
+  meta = {
+    "env": spec.name,
+    "data_meta": {k: v for k, v in data.meta.items() if k in ("policy", "collect", "seed")},
+  }
+  return discover_arrays(
+    data.inputs(), data.outputs(), spec.input_names, spec.output_names, spec.obs_size, config, meta
+  )
 
 
 def edge_metrics(adjacency: np.ndarray, true_adjacency: np.ndarray) -> dict[str, float]:
@@ -562,12 +645,20 @@ def edge_metrics(adjacency: np.ndarray, true_adjacency: np.ndarray) -> dict[str,
   precision = tp / max(int(pred.sum()), 1)
   recall = tp / max(int(true.sum()), 1)
   f1 = 2 * precision * recall / max(precision + recall, 1e-12)
-  return {"precision": precision, "recall": recall, "f1": f1, "true_positives": tp,
-          "false_positives": int(np.sum(pred & ~true)), "false_negatives": int(np.sum(~pred & true))}
+  return {
+    "precision": precision,
+    "recall": recall,
+    "f1": f1,
+    "true_positives": tp,
+    "false_positives": int(np.sum(pred & ~true)),
+    "false_negatives": int(np.sum(~pred & true)),
+  }
 
 
 # --- figure -------------------------------------------------------------------------------------------
-def draw_graph(graph: CausalGraph, path_png: str | Path, max_edges: int = 150, title: str | None = None) -> Path:
+def draw_graph(
+  graph: CausalGraph, path_png: str | Path, max_edges: int = 150, title: str | None = None
+) -> Path:
   """A bipartite drawing (inputs left, outputs right) of the strongest `max_edges` kept edges.
 
   States are blue, actions orange, rewards green; line width and opacity follow the score. Only
@@ -577,6 +668,7 @@ def draw_graph(graph: CausalGraph, path_png: str | Path, max_edges: int = 150, t
   import io as _io
 
   import matplotlib
+
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
@@ -591,8 +683,15 @@ def draw_graph(graph: CausalGraph, path_png: str | Path, max_edges: int = 150, t
   y_out = {i: 1 - (k + 0.5) / max(len(outs), 1) for k, i in enumerate(outs)}
   for src, dst, s, _ in edges:
     j, i = graph.input_names.index(src), graph.output_names.index(dst)
-    ax.plot([0.3, 0.7], [y_in[j], y_out[i]], color="0.25", lw=0.4 + 2.6 * s, alpha=0.25 + 0.65 * s,
-            solid_capstyle="round", zorder=1)
+    ax.plot(
+      [0.3, 0.7],
+      [y_in[j], y_out[i]],
+      color="0.25",
+      lw=0.4 + 2.6 * s,
+      alpha=0.25 + 0.65 * s,
+      solid_capstyle="round",
+      zorder=1,
+    )
   font = 8 if rows < 40 else 6
   for j, y in y_in.items():
     color = "#9ecae1" if j < graph.n_state else "#fdae6b"
@@ -602,13 +701,29 @@ def draw_graph(graph: CausalGraph, path_png: str | Path, max_edges: int = 150, t
     color = "#9ecae1" if i < graph.n_state else "#a1d99b"
     ax.scatter([0.7], [y], s=40, marker="s", color=color, edgecolors="k", linewidths=0.5, zorder=2)
     ax.text(0.72, y, graph.output_names[i], ha="left", va="center", fontsize=font)
-  shown = f"{len(edges)} of {graph.num_edges} edges" if graph.num_edges > len(edges) else f"{graph.num_edges} edges"
+  shown = (
+    f"{len(edges)} of {graph.num_edges} edges"
+    if graph.num_edges > len(edges)
+    else f"{graph.num_edges} edges"
+  )
   meta = graph.meta
-  ax.set_title(title or f"{meta.get('env', 'causal graph')}: {meta.get('test', '')} "
-               f"(alpha={meta.get('alpha', '')}, threshold={meta.get('threshold', '')}), {shown}", fontsize=10, pad=18)
+  ax.set_title(
+    title
+    or f"{meta.get('env', 'causal graph')}: {meta.get('test', '')} "
+    f"(alpha={meta.get('alpha', '')}, threshold={meta.get('threshold', '')}), {shown}",
+    fontsize=10,
+    pad=18,
+  )
   for x, label in ((0.3, "inputs  s_t, a_t"), (0.7, "outputs  s_t+1, r_t")):
-    ax.annotate(label, xy=(x, 1.0), xycoords="axes fraction", xytext=(0, 6), textcoords="offset points",
-                ha="center", fontsize=9)
+    ax.annotate(
+      label,
+      xy=(x, 1.0),
+      xycoords="axes fraction",
+      xytext=(0, 6),
+      textcoords="offset points",
+      ha="center",
+      fontsize=9,
+    )
   ax.set_xlim(0, 1)
   ax.set_ylim(-0.02, 1.02)
   ax.axis("off")

@@ -61,17 +61,39 @@ class EvalConfig:
   state_refresh: int = 1
 
   def __post_init__(self):
-    if isinstance(self.num_envs, bool) or not isinstance(self.num_envs, (int, np.integer)) or self.num_envs < 2:
-      raise ValueError(f"evaluate needs num_envs >= 2 (statistics need at least two episodes), got {self.num_envs!r}")
-    if self.num_steps is not None and (isinstance(self.num_steps, bool) or not isinstance(self.num_steps, (int, np.integer))
-                                       or self.num_steps < 1):
-      raise ValueError(f"evaluate needs num_steps >= 1 (or None: the env's episode length), got {self.num_steps!r}")
-    check_options(mode=self.mode, weighting=self.weighting, variant=self.variant, policy_mode=self.policy_mode,
-                  state_refresh=self.state_refresh)
+    if (
+      isinstance(self.num_envs, bool)
+      or not isinstance(self.num_envs, (int, np.integer))
+      or self.num_envs < 2
+    ):
+      raise ValueError(
+        f"evaluate needs num_envs >= 2 (statistics need at least two episodes), got {self.num_envs!r}"
+      )
+    if self.num_steps is not None and (
+      isinstance(self.num_steps, bool)
+      or not isinstance(self.num_steps, (int, np.integer))
+      or self.num_steps < 1
+    ):
+      raise ValueError(
+        f"evaluate needs num_steps >= 1 (or None: the env's episode length), got {self.num_steps!r}"
+      )
+    check_options(
+      mode=self.mode,
+      weighting=self.weighting,
+      variant=self.variant,
+      policy_mode=self.policy_mode,
+      state_refresh=self.state_refresh,
+    )
 
 
-def check_options(*, mode: str, weighting: str, variant: str = "gain", policy_mode: str = "deterministic",
-                  state_refresh: int = 1) -> None:
+def check_options(
+  *,
+  mode: str,
+  weighting: str,
+  variant: str = "gain",
+  policy_mode: str = "deterministic",
+  state_refresh: int = 1,
+) -> None:
   """ValueError naming the valid choices for a bad rollout option (also used before a pipeline trains)."""
   check_policy_mode(policy_mode)
   if state_refresh < 1:
@@ -79,16 +101,23 @@ def check_options(*, mode: str, weighting: str, variant: str = "gain", policy_mo
   if mode not in correct_lib.MODES:
     raise ValueError(f"unknown correction mode {mode!r}; modes: {', '.join(correct_lib.MODES)}")
   if weighting not in correct_lib.WEIGHTINGS:
-    raise ValueError(f"unknown weighting {weighting!r}; weightings: {', '.join(correct_lib.WEIGHTINGS)}")
+    raise ValueError(
+      f"unknown weighting {weighting!r}; weightings: {', '.join(correct_lib.WEIGHTINGS)}"
+    )
   if variant not in correct_lib.VARIANTS:
     raise ValueError(f"unknown variant {variant!r}; variants: {', '.join(correct_lib.VARIANTS)}")
 
 
-def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig,
-                        weights_fn: WeightsFn | None = None,
-                        weight_vector_fn: Callable[..., jax.Array] | None = None,
-                        batch_weight_vector_fn: Callable[..., jax.Array] | None = None,
-                        state_model: LinearSCM | None = None) -> Callable[..., dict[str, jax.Array]]:
+def make_paired_rollout(
+  env,
+  policy_fn: PolicyFn,
+  spec: EnvSpec,
+  config: EvalConfig,
+  weights_fn: WeightsFn | None = None,
+  weight_vector_fn: Callable[..., jax.Array] | None = None,
+  batch_weight_vector_fn: Callable[..., jax.Array] | None = None,
+  state_model: LinearSCM | None = None,
+) -> Callable[..., dict[str, jax.Array]]:
   """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
 
   `W` [action, reward] is the precomputed weight matrix (used in mode "precomputed"), shared by every
@@ -118,18 +147,29 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   """
   policy_mode = getattr(policy_fn, "policy_mode", None)
   if policy_mode is not None and policy_mode != config.policy_mode:
-    raise ValueError(f"policy_fn is {policy_mode} but the EvalConfig says policy_mode={config.policy_mode!r}")
+    raise ValueError(
+      f"policy_fn is {policy_mode} but the EvalConfig says policy_mode={config.policy_mode!r}"
+    )
   num_steps = config.num_steps or spec.episode_length
   windows = tuple(w for w in config.windows if w <= num_steps) or (num_steps,)
   mix = jnp.asarray(correct_lib.reward_mix(spec, config.reward))
-  if config.mode == "state" and weights_fn is None and weight_vector_fn is None and batch_weight_vector_fn is None:
-    raise ValueError("mode 'state' needs the NCM's weights_fn, weight_vector_fn or batch_weight_vector_fn")
+  if (
+    config.mode == "state"
+    and weights_fn is None
+    and weight_vector_fn is None
+    and batch_weight_vector_fn is None
+  ):
+    raise ValueError(
+      "mode 'state' needs the NCM's weights_fn, weight_vector_fn or batch_weight_vector_fn"
+    )
   low, high = spec.action_low, spec.action_high
   fwd_index = _forward_index(spec)
   if state_model is not None:
     n_in, n_out = spec.obs_size + spec.action_size, spec.obs_size + spec.num_rewards
     if state_model.coef.shape != (1 + n_in, n_out):
-      raise ValueError(f"state_model has coefficients {state_model.coef.shape}, the env needs {(1 + n_in, n_out)}")
+      raise ValueError(
+        f"state_model has coefficients {state_model.coef.shape}, the env needs {(1 + n_in, n_out)}"
+      )
     coef = jnp.asarray(state_model.coef, jnp.float32)
 
   refresh = config.state_refresh if config.mode == "state" else 1
@@ -155,13 +195,17 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     raw = policy_fn(policy_params, obs, key)
     if config.mode == "none":
       return raw, raw, jnp.ones_like(raw)
-    if held is not None:  # W(s) @ m computed for the whole batch before the step (or held since a refresh)
+    if (
+      held is not None
+    ):  # W(s) @ m computed for the whole batch before the step (or held since a refresh)
       vector = held
     else:
       vector = weight_vector(ncm_params, obs) if config.mode == "state" else W @ mix
     c = correct_lib.orient_weight_vector(vector, raw, config.weighting)
     gains = correct_lib.action_gains(c, lam, tau)
-    action = correct_lib.correct_action(raw, c, lam, tau, low, high, config.variant, config.additive_scale)
+    action = correct_lib.correct_action(
+      raw, c, lam, tau, low, high, config.variant, config.additive_scale
+    )
     return action, raw, gains
 
   def rollout(policy_params, W, ncm_params, lams, taus, key):
@@ -172,8 +216,17 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     states = jax.tree.map(lambda x: jnp.broadcast_to(x[None], (K,) + x.shape), state0)
     E, R, A = config.num_envs, spec.num_rewards, spec.action_size
     zeros = lambda *s: jnp.zeros((K, E) + s)  # noqa: E731
-    carry0 = dict(state=states, alive=jnp.ones((K, E), bool), ret=zeros(R), win=zeros(len(windows)),
-                  length=zeros(), abs_raw=zeros(A), abs_act=zeros(A), gain=zeros(A), dH=zeros())
+    carry0 = dict(
+      state=states,
+      alive=jnp.ones((K, E), bool),
+      ret=zeros(R),
+      win=zeros(len(windows)),
+      length=zeros(),
+      abs_raw=zeros(A),
+      abs_act=zeros(A),
+      gain=zeros(A),
+      dH=zeros(),
+    )
     if refresh > 1:
       carry0["held"] = zeros(A)
     if state_model is not None:
@@ -183,9 +236,14 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
       t, key_t = inputs
       env_keys = jax.random.split(key_t, E)  # shared by all arms: paired noise
       held = None
-      if refresh > 1:  # a scalar predicate outside the vmaps: a real branch, the NCM runs only on refresh steps
-        held = jax.lax.cond(t % refresh == 0, lambda: all_weight_vectors(ncm_params, carry["state"].obs),
-                            lambda: carry["held"])
+      if (
+        refresh > 1
+      ):  # a scalar predicate outside the vmaps: a real branch, the NCM runs only on refresh steps
+        held = jax.lax.cond(
+          t % refresh == 0,
+          lambda: all_weight_vectors(ncm_params, carry["state"].obs),
+          lambda: carry["held"],
+        )
       elif per_step_batch:
         held = all_weight_vectors(ncm_params, carry["state"].obs)
 
@@ -195,32 +253,44 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
         return env.step(state, action), action, raw, gains
 
       per_arm = jax.vmap(per_env, in_axes=(None, 0, 0, 0 if held is not None else None))
-      nxt, action, raw, gains = jax.vmap(per_arm, in_axes=((0, 0, 0), 0, None, 0 if held is not None else None))(
-          (lams, taus, W_arms), carry["state"], env_keys, held)
+      nxt, action, raw, gains = jax.vmap(
+        per_arm, in_axes=((0, 0, 0), 0, None, 0 if held is not None else None)
+      )((lams, taus, W_arms), carry["state"], env_keys, held)
       alive = carry["alive"]
       live = alive.astype(jnp.float32)
       # Masked with `where`, not a product: a terminated env keeps stepping (no reset) and its
       # physics may diverge to NaN, and NaN * 0 is NaN.
-      masked = lambda x: jnp.where(alive.reshape(alive.shape + (1,) * (x.ndim - alive.ndim)), x, 0.0)  # noqa: E731
+      masked = lambda x: jnp.where(
+        alive.reshape(alive.shape + (1,) * (x.ndim - alive.ndim)), x, 0.0
+      )  # noqa: E731
       comps = masked(reward_components(nxt))
       total = comps.sum(-1)
       in_win = jnp.asarray([t < w for w in windows], jnp.float32)
       out = dict(
-          state=nxt, alive=alive & (nxt.done < 0.5),
-          ret=carry["ret"] + comps, win=carry["win"] + total[..., None] * in_win,
-          length=carry["length"] + live,
-          abs_raw=carry["abs_raw"] + masked(jnp.abs(raw)),
-          abs_act=carry["abs_act"] + masked(jnp.abs(action)),
-          gain=carry["gain"] + masked(gains),
-          dH=carry["dH"] + masked(correct_lib.entropy_change(gains)))
+        state=nxt,
+        alive=alive & (nxt.done < 0.5),
+        ret=carry["ret"] + comps,
+        win=carry["win"] + total[..., None] * in_win,
+        length=carry["length"] + live,
+        abs_raw=carry["abs_raw"] + masked(jnp.abs(raw)),
+        abs_act=carry["abs_act"] + masked(jnp.abs(action)),
+        gain=carry["gain"] + masked(gains),
+        dH=carry["dH"] + masked(correct_lib.entropy_change(gains)),
+      )
       if refresh > 1:
         out["held"] = held
       if state_model is not None:
         x = jnp.concatenate([carry["state"].obs, action], axis=-1)
-        err = coef[0] + x @ coef[1:] - jnp.concatenate([nxt.obs, comps], axis=-1)  # comps: 0 where masked anyway
-        out["model_sq"] = carry["model_sq"] + jnp.sum(masked(err ** 2), axis=1)
-      curve = dict(reward_mean=total.mean(-1), reward_std=total.std(-1), alive=live.mean(-1),
-                   forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)))
+        err = (
+          coef[0] + x @ coef[1:] - jnp.concatenate([nxt.obs, comps], axis=-1)
+        )  # comps: 0 where masked anyway
+        out["model_sq"] = carry["model_sq"] + jnp.sum(masked(err**2), axis=1)
+      curve = dict(
+        reward_mean=total.mean(-1),
+        reward_std=total.std(-1),
+        alive=live.mean(-1),
+        forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)),
+      )
       return out, curve
 
     ts = jnp.arange(num_steps)
@@ -228,13 +298,24 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
     n = jnp.maximum(final["length"], 1.0)
     extra = {}
     if state_model is not None:
-      extra["state_model_sq_error"] = final["model_sq"] / jnp.maximum(final["length"].sum(-1), 1.0)[:, None]
-    return dict(**extra, returns=final["ret"], window_returns=final["win"], length=final["length"],
-                fell=~final["alive"], mean_abs_raw=final["abs_raw"] / n[..., None],
-                mean_abs_action=final["abs_act"] / n[..., None], mean_gain=final["gain"] / n[..., None],
-                entropy_change=final["dH"] / n,
-                curve_reward_mean=curves["reward_mean"].T, curve_reward_std=curves["reward_std"].T,
-                curve_alive=curves["alive"].T, curve_forward=jnp.cumsum(curves["forward"], axis=0).T)
+      extra["state_model_sq_error"] = (
+        final["model_sq"] / jnp.maximum(final["length"].sum(-1), 1.0)[:, None]
+      )
+    return dict(
+      **extra,
+      returns=final["ret"],
+      window_returns=final["win"],
+      length=final["length"],
+      fell=~final["alive"],
+      mean_abs_raw=final["abs_raw"] / n[..., None],
+      mean_abs_action=final["abs_act"] / n[..., None],
+      mean_gain=final["gain"] / n[..., None],
+      entropy_change=final["dH"] / n,
+      curve_reward_mean=curves["reward_mean"].T,
+      curve_reward_std=curves["reward_std"].T,
+      curve_alive=curves["alive"].T,
+      curve_forward=jnp.cumsum(curves["forward"], axis=0).T,
+    )
 
   rollout.windows = windows  # type: ignore[attr-defined]
   jitted = jax.jit(rollout)
@@ -244,15 +325,28 @@ def make_paired_rollout(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalCon
   return jitted
 
 
-def rollout_for(env, policy_fn: PolicyFn, spec: EnvSpec, config: EvalConfig, fitted=None,
-                state_model: LinearSCM | None = None):
+def rollout_for(
+  env,
+  policy_fn: PolicyFn,
+  spec: EnvSpec,
+  config: EvalConfig,
+  fitted=None,
+  state_model: LinearSCM | None = None,
+):
   """`make_paired_rollout` with the NCM functions that `config.mode` needs taken from `fitted`."""
   if config.mode == "state":
     if fitted is None:
       raise ValueError("mode 'state' needs a fitted NCM")
-    return make_paired_rollout(env, policy_fn, spec, config, weights_fn=fitted.weights_fn,
-                               weight_vector_fn=fitted.weight_vector_fn,
-                               batch_weight_vector_fn=fitted.batch_weight_vector_fn, state_model=state_model)
+    return make_paired_rollout(
+      env,
+      policy_fn,
+      spec,
+      config,
+      weights_fn=fitted.weights_fn,
+      weight_vector_fn=fitted.weight_vector_fn,
+      batch_weight_vector_fn=fitted.batch_weight_vector_fn,
+      state_model=state_model,
+    )
   return make_paired_rollout(env, policy_fn, spec, config, state_model=state_model)
 
 
@@ -263,8 +357,15 @@ def _forward_index(spec: EnvSpec) -> int | None:
   return None
 
 
-def run_arms(rollout, policy_params, W, ncm_params, lams: Sequence[float], taus: Sequence[float],
-             key: jax.Array) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+def run_arms(
+  rollout,
+  policy_params,
+  W,
+  ncm_params,
+  lams: Sequence[float],
+  taus: Sequence[float],
+  key: jax.Array,
+) -> tuple[dict[str, np.ndarray], dict[str, float]]:
   """Runs the compiled paired rollout; returns host arrays and timing (compile apart from run)."""
   lams = jnp.asarray(lams, jnp.float32)
   taus = jnp.asarray(taus, jnp.float32)
@@ -277,12 +378,23 @@ def run_arms(rollout, policy_params, W, ncm_params, lams: Sequence[float], taus:
   run_s = time.perf_counter() - t0
   host = jax.device_get(out)
   env_steps = float(np.sum(host["length"]))
-  return host, {"compile_s": compile_s, "run_s": run_s, "env_steps": env_steps,
-                "env_steps_per_s": env_steps / max(run_s, 1e-9)}
+  return host, {
+    "compile_s": compile_s,
+    "run_s": run_s,
+    "env_steps": env_steps,
+    "env_steps_per_s": env_steps / max(run_s, 1e-9),
+  }
 
 
-def policy_returns(env, policy_fn: PolicyFn, policy_params, spec: EnvSpec, num_episodes: int, seed: int = 0,
-                   num_steps: int | None = None) -> dict[str, Any]:
+def policy_returns(
+  env,
+  policy_fn: PolicyFn,
+  policy_params,
+  spec: EnvSpec,
+  num_episodes: int,
+  seed: int = 0,
+  num_steps: int | None = None,
+) -> dict[str, Any]:
   """The uncorrected policy's returns over `num_episodes` episodes of up to `num_steps` steps.
 
   The rollout is the sweep's own (`make_paired_rollout` in mode "none", one arm, reset keys from
@@ -290,44 +402,79 @@ def policy_returns(env, policy_fn: PolicyFn, policy_params, spec: EnvSpec, num_e
   (policy, episodes, seed, num_steps) give the same numbers.
   """
   policy_mode = getattr(policy_fn, "policy_mode", "deterministic")
-  config = EvalConfig(num_envs=num_episodes, num_steps=num_steps, mode="none", seed=seed, policy_mode=policy_mode)
+  config = EvalConfig(
+    num_envs=num_episodes, num_steps=num_steps, mode="none", seed=seed, policy_mode=policy_mode
+  )
   rollout = make_paired_rollout(env, policy_fn, spec, config)
   W = np.zeros((spec.action_size, spec.num_rewards), np.float32)
   res, timing = run_arms(rollout, policy_params, W, None, [0.0], [1.0], jax.random.PRNGKey(seed))
   total = res["returns"][0].sum(-1)
   lo, hi = stats.mean_ci(total)
-  return {"episodes": num_episodes, "seed": seed, "num_steps": rollout.num_steps, "policy_mode": policy_mode,
-          "return_mean": float(total.mean()), "return_std": float(total.std(ddof=1)), "return_ci95": [lo, hi],
-          "components": {name: float(res["returns"][0][:, k].mean()) for k, name in enumerate(spec.reward_names)},
-          "fall_rate": float(res["fell"][0].mean()), "episode_length_mean": float(res["length"][0].mean()),
-          "returns": total.tolist(), "timing": timing}
+  return {
+    "episodes": num_episodes,
+    "seed": seed,
+    "num_steps": rollout.num_steps,
+    "policy_mode": policy_mode,
+    "return_mean": float(total.mean()),
+    "return_std": float(total.std(ddof=1)),
+    "return_ci95": [lo, hi],
+    "components": {
+      name: float(res["returns"][0][:, k].mean()) for k, name in enumerate(spec.reward_names)
+    },
+    "fall_rate": float(res["fell"][0].mean()),
+    "episode_length_mean": float(res["length"][0].mean()),
+    "returns": total.tolist(),
+    "timing": timing,
+  }
 
 
-def summarize(results: dict[str, np.ndarray], spec: EnvSpec, baseline_arm: int, treated_arm: int,
-              windows: Sequence[int], state_model: LinearSCM | None = None) -> dict[str, Any]:
+def summarize(
+  results: dict[str, np.ndarray],
+  spec: EnvSpec,
+  baseline_arm: int,
+  treated_arm: int,
+  windows: Sequence[int],
+  state_model: LinearSCM | None = None,
+) -> dict[str, Any]:
   """Statistics of arm `treated_arm` against `baseline_arm` (same initial states)."""
   ret = results["returns"]
   base_total, treat_total = ret[baseline_arm].sum(-1), ret[treated_arm].sum(-1)
   out: dict[str, Any] = {"return": stats.compare(base_total, treat_total)}
-  out["components"] = {name: stats.compare(ret[baseline_arm][:, k], ret[treated_arm][:, k])
-                       for k, name in enumerate(spec.reward_names)}
-  out["windows"] = {str(w): stats.compare(results["window_returns"][baseline_arm][:, i],
-                                          results["window_returns"][treated_arm][:, i])
-                    for i, w in enumerate(windows)}
+  out["components"] = {
+    name: stats.compare(ret[baseline_arm][:, k], ret[treated_arm][:, k])
+    for k, name in enumerate(spec.reward_names)
+  }
+  out["windows"] = {
+    str(w): stats.compare(
+      results["window_returns"][baseline_arm][:, i], results["window_returns"][treated_arm][:, i]
+    )
+    for i, w in enumerate(windows)
+  }
   fell_b, fell_t = results["fell"][baseline_arm], results["fell"][treated_arm]
   out["fall_rate"] = {"baseline": float(fell_b.mean()), "treated": float(fell_t.mean())}
-  out["episode_length"] = {"baseline": float(results["length"][baseline_arm].mean()),
-                           "treated": float(results["length"][treated_arm].mean())}
+  out["episode_length"] = {
+    "baseline": float(results["length"][baseline_arm].mean()),
+    "treated": float(results["length"][treated_arm].mean()),
+  }
   out["actions"] = {
-      "mean_gain": dict(zip(spec.action_names, np.mean(results["mean_gain"][treated_arm], 0).tolist())),
-      "mean_abs_raw": dict(zip(spec.action_names, np.mean(results["mean_abs_raw"][treated_arm], 0).tolist())),
-      "mean_abs_corrected": dict(zip(spec.action_names, np.mean(results["mean_abs_action"][treated_arm], 0).tolist())),
+    "mean_gain": dict(
+      zip(spec.action_names, np.mean(results["mean_gain"][treated_arm], 0).tolist())
+    ),
+    "mean_abs_raw": dict(
+      zip(spec.action_names, np.mean(results["mean_abs_raw"][treated_arm], 0).tolist())
+    ),
+    "mean_abs_corrected": dict(
+      zip(spec.action_names, np.mean(results["mean_abs_action"][treated_arm], 0).tolist())
+    ),
   }
   out["policy_entropy_change"] = float(np.mean(results["entropy_change"][treated_arm]))
   if state_model is not None and "state_model_sq_error" in results:
     sq = results["state_model_sq_error"]
-    out["state_prediction"] = {"baseline": state_model.nrmse(sq[baseline_arm]), "treated": state_model.nrmse(sq[treated_arm]),
-                               "edges": state_model.edges}
+    out["state_prediction"] = {
+      "baseline": state_model.nrmse(sq[baseline_arm]),
+      "treated": state_model.nrmse(sq[treated_arm]),
+      "edges": state_model.edges,
+    }
   return out
 
 
@@ -339,13 +486,17 @@ class SweepConfig:
   taus: tuple[float, ...] = (0.1, 0.5, 1.0, 5.0)
   validation_seed: int = 1000
   heldout_seed: int = 2000
-  min_validation_gain_p: float = 0.05  # a setting is chosen only if it beats lambda=0 at this p (paired)
+  min_validation_gain_p: float = (
+    0.05  # a setting is chosen only if it beats lambda=0 at this p (paired)
+  )
 
   def __post_init__(self):
     if not self.lams or not self.taus:
       raise ValueError("sweep needs at least one lambda and one tau")
-    if any(not 0.0 < l <= 1.0 for l in self.lams):
-      raise ValueError("sweep lambdas must be in (0, 1] (lambda = 0 is always included as the baseline)")
+    if any(not 0.0 < lam <= 1.0 for lam in self.lams):
+      raise ValueError(
+        "sweep lambdas must be in (0, 1] (lambda = 0 is always included as the baseline)"
+      )
     if any(t <= 0 for t in self.taus):
       raise ValueError("sweep taus must be > 0")
     if self.validation_seed == self.heldout_seed:
@@ -361,8 +512,15 @@ class SweepConfig:
     return lams, taus
 
 
-def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep: SweepConfig,
-                     state_model: LinearSCM | None = None) -> dict[str, Any]:
+def sweep_and_select(
+  rollout,
+  spec: EnvSpec,
+  policy_params,
+  W,
+  ncm_params,
+  sweep: SweepConfig,
+  state_model: LinearSCM | None = None,
+) -> dict[str, Any]:
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds.
 
   Both runs evaluate the whole grid in one compiled call (the same executable: only the key
@@ -371,24 +529,47 @@ def sweep_and_select(rollout, spec: EnvSpec, policy_params, W, ncm_params, sweep
   The headline statistics come from the held-out run only.
   """
   lams, taus = sweep.arms()
-  val, val_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
-  test, test_t = run_arms(rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
-  return {**select_and_report(val, test, spec, sweep, rollout, state_model), "timing": {"validation": val_t, "heldout": test_t}}
+  val, val_t = run_arms(
+    rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
+  )
+  test, test_t = run_arms(
+    rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed)
+  )
+  return {
+    **select_and_report(val, test, spec, sweep, rollout, state_model),
+    "timing": {"validation": val_t, "heldout": test_t},
+  }
 
 
-def select_and_report(val: dict[str, np.ndarray], test: dict[str, np.ndarray], spec: EnvSpec, sweep: SweepConfig,
-                       rollout, state_model: LinearSCM | None) -> dict[str, Any]:
+def select_and_report(
+  val: dict[str, np.ndarray],
+  test: dict[str, np.ndarray],
+  spec: EnvSpec,
+  sweep: SweepConfig,
+  rollout,
+  state_model: LinearSCM | None,
+) -> dict[str, Any]:
   """`sweep_and_select`'s choice on the validation results and its report on the held-out ones (host arrays [K, ...])."""
   lams, taus = sweep.arms()
   val_total = val["returns"].sum(-1)  # [K, E]
   grid = []
   for k in range(len(lams)):
     cmp = stats.compare(val_total[0], val_total[k]) if k else None
-    grid.append({"lam": lams[k], "tau": taus[k], "val_mean": float(val_total[k].mean()),
-                 "val_paired_p": cmp["paired_p"] if cmp else None,
-                 "val_pct_change": cmp["pct_change"] if cmp else 0.0})
+    grid.append(
+      {
+        "lam": lams[k],
+        "tau": taus[k],
+        "val_mean": float(val_total[k].mean()),
+        "val_paired_p": cmp["paired_p"] if cmp else None,
+        "val_pct_change": cmp["pct_change"] if cmp else 0.0,
+      }
+    )
   best = int(np.argmax(val_total.mean(-1)))
-  helps = best != 0 and grid[best]["val_paired_p"] is not None and grid[best]["val_paired_p"] < sweep.min_validation_gain_p
+  helps = (
+    best != 0
+    and grid[best]["val_paired_p"] is not None
+    and grid[best]["val_paired_p"] < sweep.min_validation_gain_p
+  )
   chosen = best if helps else 0
   test_total = test["returns"].sum(-1)
   for k in range(len(lams)):
@@ -399,16 +580,25 @@ def select_and_report(val: dict[str, np.ndarray], test: dict[str, np.ndarray], s
   best_corrected = 1 + int(np.argmax(val_total[1:].mean(-1)))
   reported = chosen if chosen else best_corrected
   return {
-      "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
-      "chosen": {"lam": lams[chosen], "tau": taus[chosen], "arm": chosen, "correction_helps_on_validation": bool(helps)},
-      "best_validation": {"lam": lams[best], "tau": taus[best], "arm": best},
-      "heldout": summarize(test, spec, 0, reported, windows, state_model),
-      "heldout_arm": {"lam": lams[reported], "tau": taus[reported], "is_chosen": reported == chosen},
-      "grid": grid,
-      "curves": {key: test[key][[0, reported]].tolist() for key in ("curve_reward_mean", "curve_reward_std",
-                                                                   "curve_alive", "curve_forward")},
-      "fall_steps": {"baseline": test["length"][0][test["fell"][0]].tolist(),
-                     "treated": test["length"][reported][test["fell"][reported]].tolist()},
+    "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
+    "chosen": {
+      "lam": lams[chosen],
+      "tau": taus[chosen],
+      "arm": chosen,
+      "correction_helps_on_validation": bool(helps),
+    },
+    "best_validation": {"lam": lams[best], "tau": taus[best], "arm": best},
+    "heldout": summarize(test, spec, 0, reported, windows, state_model),
+    "heldout_arm": {"lam": lams[reported], "tau": taus[reported], "is_chosen": reported == chosen},
+    "grid": grid,
+    "curves": {
+      key: test[key][[0, reported]].tolist()
+      for key in ("curve_reward_mean", "curve_reward_std", "curve_alive", "curve_forward")
+    },
+    "fall_steps": {
+      "baseline": test["length"][0][test["fell"][0]].tolist(),
+      "treated": test["length"][reported][test["fell"][reported]].tolist(),
+    },
   }
 
 
@@ -428,20 +618,33 @@ def over_policies(rollout):
 def stack_policies(policy_params: Sequence[Any], labels: Sequence[str]) -> Any:
   """The parameters of several policies (e.g. snapshots of one run) stacked along a new leading axis."""
   if not policy_params or len(policy_params) != len(labels):
-    raise ValueError(f"need one label per policy, got {len(policy_params)} policies and {len(labels)} labels")
+    raise ValueError(
+      f"need one label per policy, got {len(policy_params)} policies and {len(labels)} labels"
+    )
+
   def layout(params):
     return jax.tree.structure(params), [np.shape(x) for x in jax.tree.leaves(params)]
 
   first = layout(policy_params[0])
   for label, params in zip(labels, policy_params):
     if layout(params) != first:
-      raise ValueError(f"policy {label!r} has other parameters than {labels[0]!r} (a different network): "
-                       "only policies of one architecture can be swept together")
+      raise ValueError(
+        f"policy {label!r} has other parameters than {labels[0]!r} (a different network): "
+        "only policies of one architecture can be swept together"
+      )
   return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *policy_params)
 
 
-def sweep_snapshots(rollout, spec: EnvSpec, policy_params: Sequence[Any], labels: Sequence[str], W, ncm_params,
-                    sweep: SweepConfig, state_model: LinearSCM | None = None) -> dict[str, Any]:
+def sweep_snapshots(
+  rollout,
+  spec: EnvSpec,
+  policy_params: Sequence[Any],
+  labels: Sequence[str],
+  W,
+  ncm_params,
+  sweep: SweepConfig,
+  state_model: LinearSCM | None = None,
+) -> dict[str, Any]:
   """`sweep_and_select` for several policies of one network (a run's under-converged snapshots) at once.
 
   The validation run and the held-out run each evaluate every policy's whole lambda x tau grid in one
@@ -453,10 +656,28 @@ def sweep_snapshots(rollout, spec: EnvSpec, policy_params: Sequence[Any], labels
   stacked = stack_policies(policy_params, labels)
   vmapped = over_policies(rollout)
   lams, taus = sweep.arms()
-  val, val_t = run_arms(vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed))
-  test, test_t = run_arms(vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed))
-  per = [{"label": label, **select_and_report({k: v[p] for k, v in val.items()}, {k: v[p] for k, v in test.items()},
-                                               spec, sweep, rollout, state_model)}
-         for p, label in enumerate(labels)]
-  return {"policy_mode": getattr(rollout, "policy_mode", "deterministic"), "snapshots": per,
-          "timing": {"validation": val_t, "heldout": test_t}}
+  val, val_t = run_arms(
+    vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
+  )
+  test, test_t = run_arms(
+    vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed)
+  )
+  per = [
+    {
+      "label": label,
+      **select_and_report(
+        {k: v[p] for k, v in val.items()},
+        {k: v[p] for k, v in test.items()},
+        spec,
+        sweep,
+        rollout,
+        state_model,
+      ),
+    }
+    for p, label in enumerate(labels)
+  ]
+  return {
+    "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
+    "snapshots": per,
+    "timing": {"validation": val_t, "heldout": test_t},
+  }

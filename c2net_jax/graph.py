@@ -45,7 +45,9 @@ class CausalGraph:
     shape = (len(self.input_names), len(self.output_names))
     for name in ("adjacency", "score", "pvalue"):
       if np.shape(getattr(self, name)) != shape:
-        raise ValueError(f"CausalGraph: {name} has shape {np.shape(getattr(self, name))}, expected {shape}")
+        raise ValueError(
+          f"CausalGraph: {name} has shape {np.shape(getattr(self, name))}, expected {shape}"
+        )
     if not 0 <= self.n_state <= min(shape):
       raise ValueError("CausalGraph: n_state out of range")
 
@@ -60,11 +62,11 @@ class CausalGraph:
 
   @property
   def action_names(self) -> tuple[str, ...]:
-    return self.input_names[self.n_state:]
+    return self.input_names[self.n_state :]
 
   @property
   def reward_names(self) -> tuple[str, ...]:
-    return self.output_names[self.n_state:]
+    return self.output_names[self.n_state :]
 
   @property
   def num_edges(self) -> int:
@@ -73,7 +75,10 @@ class CausalGraph:
   def edges(self) -> list[tuple[str, str, float, float]]:
     """(input, output, score, p-value) of every kept edge, strongest first."""
     ji = np.argwhere(self.adjacency)
-    out = [(self.input_names[j], self.output_names[i], float(self.score[j, i]), float(self.pvalue[j, i])) for j, i in ji]
+    out = [
+      (self.input_names[j], self.output_names[i], float(self.score[j, i]), float(self.pvalue[j, i]))
+      for j, i in ji
+    ]
     return sorted(out, key=lambda e: -e[2])
 
   def parents(self, output: str) -> list[str]:
@@ -86,16 +91,28 @@ class CausalGraph:
 
   @classmethod
   def for_spec(cls, spec: EnvSpec, adjacency, score, pvalue, meta=None) -> "CausalGraph":
-    return cls(spec.input_names, spec.output_names, spec.obs_size, np.asarray(adjacency, bool),
-               np.asarray(score, np.float32), np.asarray(pvalue, np.float64), dict(meta or {}))
+    return cls(
+      spec.input_names,
+      spec.output_names,
+      spec.obs_size,
+      np.asarray(adjacency, bool),
+      np.asarray(score, np.float32),
+      np.asarray(pvalue, np.float64),
+      dict(meta or {}),
+    )
 
   # --- files -----------------------------------------------------------------------------------
   def to_dict(self) -> dict[str, Any]:
-    return {"input_names": list(self.input_names), "output_names": list(self.output_names),
-            "n_state": self.n_state, "adjacency": self.adjacency.astype(int).tolist(),
-            "score": np.round(self.score.astype(np.float64), 6).tolist(),
-            "pvalue": [[float(f"{v:.6g}") for v in row] for row in np.asarray(self.pvalue, np.float64)],
-            "edges": [list(e) for e in self.edges()], "meta": self.meta}
+    return {
+      "input_names": list(self.input_names),
+      "output_names": list(self.output_names),
+      "n_state": self.n_state,
+      "adjacency": self.adjacency.astype(int).tolist(),
+      "score": np.round(self.score.astype(np.float64), 6).tolist(),
+      "pvalue": [[float(f"{v:.6g}") for v in row] for row in np.asarray(self.pvalue, np.float64)],
+      "edges": [list(e) for e in self.edges()],
+      "meta": self.meta,
+    }
 
   def save(self, path: str | os.PathLike) -> Path:
     """Compact JSON (scores to 6 decimals, p-values to 6 significant digits); DOT/PNG are for reading."""
@@ -108,16 +125,24 @@ class CausalGraph:
       raise FileNotFoundError(f"no causal graph at {path}")
     try:
       d = io.read_json(path)
-      return cls(tuple(d["input_names"]), tuple(d["output_names"]), int(d["n_state"]),
-                 np.asarray(d["adjacency"], bool), np.asarray(d["score"], np.float32),
-                 np.asarray(d["pvalue"], np.float64), d.get("meta", {}))
+      return cls(
+        tuple(d["input_names"]),
+        tuple(d["output_names"]),
+        int(d["n_state"]),
+        np.asarray(d["adjacency"], bool),
+        np.asarray(d["score"], np.float32),
+        np.asarray(d["pvalue"], np.float64),
+        d.get("meta", {}),
+      )
     except (KeyError, TypeError, ValueError) as e:
       raise ValueError(f"{path} is not a c2net causal graph ({e})") from None
 
   def to_dot(self) -> str:
     """Graphviz DOT: states blue, actions orange, rewards green; edge width by score."""
+
     def q(s):
       return '"' + s.replace('"', "'") + '"'
+
     lines = ["digraph causal {", "  rankdir=LR;", "  node [style=filled, fontname=Helvetica];"]
     used_in = set(np.flatnonzero(self.adjacency.any(axis=1)))
     used_out = set(np.flatnonzero(self.adjacency.any(axis=0)))
@@ -128,6 +153,6 @@ class CausalGraph:
       color = "lightblue" if i < self.n_state else "palegreen"
       lines.append(f"  {q(self.output_names[i])} [fillcolor={color}, shape=box];")
     for src, dst, s, _ in self.edges():
-      lines.append(f"  {q(src)} -> {q(dst)} [penwidth={0.5 + 3 * s:.2f}, label=\"{s:.2f}\"];")
+      lines.append(f'  {q(src)} -> {q(dst)} [penwidth={0.5 + 3 * s:.2f}, label="{s:.2f}"];')
     lines.append("}")
     return "\n".join(lines) + "\n"

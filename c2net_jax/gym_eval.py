@@ -27,15 +27,21 @@ GYMNASIUM_ENVS = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}
 def gymnasium_env(name: str):
   """Gymnasium's env for our env `name` (ValueError for an env without a Gymnasium twin)."""
   if name not in GYMNASIUM_ENVS:
-    raise ValueError(f"no Gymnasium twin for {name!r} with the same observations; envs: {', '.join(GYMNASIUM_ENVS)}")
+    raise ValueError(
+      f"no Gymnasium twin for {name!r} with the same observations; envs: {', '.join(GYMNASIUM_ENVS)}"
+    )
   try:
     import gymnasium
   except ImportError:
-    raise ImportError("scoring in Gymnasium needs gymnasium with MuJoCo: pip install -e \".[gym]\"") from None
+    raise ImportError(
+      'scoring in Gymnasium needs gymnasium with MuJoCo: pip install -e ".[gym]"'
+    ) from None
   return gymnasium.make(GYMNASIUM_ENVS[name])
 
 
-def gymnasium_returns(run_dir: str | Path, episodes: int = 100, seed: int = 0, step: int | str | None = None) -> dict[str, Any]:
+def gymnasium_returns(
+  run_dir: str | Path, episodes: int = 100, seed: int = 0, step: int | str | None = None
+) -> dict[str, Any]:
   """The deterministic policy of `run_dir` on `episodes` Gymnasium episodes (reset seeds seed, seed+1, ...)."""
   spec = policy.run_spec(Path(run_dir))
   gyms = [gymnasium_env(spec.name) for _ in range(episodes)]
@@ -43,7 +49,9 @@ def gymnasium_returns(run_dir: str | Path, episodes: int = 100, seed: int = 0, s
   act = jax.jit(jax.vmap(lambda obs: policy_fn(params, obs, jax.random.PRNGKey(0))))
   obs = np.stack([g.reset(seed=seed + i)[0] for i, g in enumerate(gyms)]).astype(np.float32)
   if obs.shape[1] != spec.obs_size:
-    raise ValueError(f"Gymnasium's {GYMNASIUM_ENVS[spec.name]} observes {obs.shape[1]} numbers, the policy {spec.obs_size}")
+    raise ValueError(
+      f"Gymnasium's {GYMNASIUM_ENVS[spec.name]} observes {obs.shape[1]} numbers, the policy {spec.obs_size}"
+    )
   returns, lengths = np.zeros(episodes), np.zeros(episodes, int)
   alive, fell = np.ones(episodes, bool), np.zeros(episodes, bool)
   while alive.any():
@@ -56,6 +64,15 @@ def gymnasium_returns(run_dir: str | Path, episodes: int = 100, seed: int = 0, s
   for g in gyms:
     g.close()
   lo, hi = stats.mean_ci(returns)
-  return {"env": GYMNASIUM_ENVS[spec.name], "episodes": episodes, "seed": seed, "policy_mode": "deterministic",
-          "return_mean": float(returns.mean()), "return_std": float(returns.std(ddof=1)), "return_ci95": [lo, hi],
-          "fall_rate": float(fell.mean()), "episode_length_mean": float(lengths.mean()), "returns": returns.tolist()}
+  return {
+    "env": GYMNASIUM_ENVS[spec.name],
+    "episodes": episodes,
+    "seed": seed,
+    "policy_mode": "deterministic",
+    "return_mean": float(returns.mean()),
+    "return_std": float(returns.std(ddof=1)),
+    "return_ci95": [lo, hi],
+    "fall_rate": float(fell.mean()),
+    "episode_length_mean": float(lengths.mean()),
+    "returns": returns.tolist(),
+  }

@@ -34,7 +34,19 @@ def _jsonable(x: Any) -> Any:
   return x
 
 
-PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "jraph", "numpy", "scipy", "orbax-checkpoint")
+PACKAGES = (
+  "jax",
+  "jaxlib",
+  "brax",
+  "mujoco",
+  "mujoco-mjx",
+  "flax",
+  "optax",
+  "jraph",
+  "numpy",
+  "scipy",
+  "orbax-checkpoint",
+)
 
 
 def package_versions() -> dict[str, str | None]:
@@ -83,7 +95,9 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2) -> Path:
   """Atomically writes `obj` (dataclasses, numpy and JAX arrays allowed) as JSON (`indent=None`: compact)."""
   separators = None if indent is not None else (",", ":")
-  return atomic_write_bytes(path, (json.dumps(_jsonable(obj), indent=indent, separators=separators) + "\n").encode())
+  return atomic_write_bytes(
+    path, (json.dumps(_jsonable(obj), indent=indent, separators=separators) + "\n").encode()
+  )
 
 
 def read_json(path: str | os.PathLike) -> Any:
@@ -98,6 +112,7 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 def write_npz(path: str | os.PathLike, **arrays: Any) -> Path:
   """Atomically writes arrays to an .npz file."""
   import io as _io
+
   buf = _io.BytesIO()
   np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
   return atomic_write_bytes(path, buf.getvalue())
@@ -107,6 +122,7 @@ def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
   """Every array of the .npz file at `path`, read in full; a damaged or non-.npz file is a ValueError naming it."""
   import zipfile
   import zlib
+
   path = Path(path)
   if not path.exists():
     raise FileNotFoundError(f"no file at {path}")

@@ -87,7 +87,10 @@ from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 
 MODELS = ("gnn", "attention", "mlp")
-TRAIN_DTYPES = ("float32", "bfloat16")  # NCMConfig.train_dtype: the GNN's activations while it trains
+TRAIN_DTYPES = (
+  "float32",
+  "bfloat16",
+)  # NCMConfig.train_dtype: the GNN's activations while it trains
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,9 +131,13 @@ class NCMConfig:
     if self.weight_samples is not None and self.weight_samples < 1:
       raise ValueError("NCMConfig.weight_samples must be >= 1 or None")
     if self.train_dtype not in TRAIN_DTYPES:
-      raise ValueError(f"NCMConfig.train_dtype must be one of {TRAIN_DTYPES}, got {self.train_dtype!r}")
+      raise ValueError(
+        f"NCMConfig.train_dtype must be one of {TRAIN_DTYPES}, got {self.train_dtype!r}"
+      )
     if self.train_dtype != "float32" and self.model != "gnn":
-      raise ValueError(f"train_dtype {self.train_dtype!r} is implemented for the gnn model only, not {self.model!r}")
+      raise ValueError(
+        f"train_dtype {self.train_dtype!r} is implemented for the gnn model only, not {self.model!r}"
+      )
 
   def to_dict(self) -> dict[str, Any]:
     return dataclasses.asdict(self)
@@ -142,6 +149,7 @@ class NCMConfig:
 
 
 # --- the unrolled graph ---------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class Topology:
@@ -196,15 +204,31 @@ def build_topology(graph: CausalGraph, horizon: int = 1) -> Topology:
       senders.append(index[("s", j, h)] if j < ns else index[("a", j - ns, h)])
       receivers.append(index[("s", i, h + 1)] if i < ns else index[("r", i - ns, h)])
       base_edge.append(e)
-  indeg = np.bincount(np.asarray(receivers, np.int64), minlength=len(nodes)) if receivers else np.zeros(len(nodes))
+  indeg = (
+    np.bincount(np.asarray(receivers, np.int64), minlength=len(nodes))
+    if receivers
+    else np.zeros(len(nodes))
+  )
   topo = Topology(
-      n_state=ns, n_action=na, n_reward=nr, horizon=horizon, base_src=base_src, base_dst=base_dst,
-      senders=tuple(senders), receivers=tuple(receivers), base_edge=tuple(base_edge),
-      node_var=tuple(var[k] + i for k, i, _ in nodes), node_step=tuple(h for _, _, h in nodes),
-      node_input=tuple((i if k == "s" else ns + i) if h == 0 and k in "sa" else -1 for k, i, h in nodes),
-      readout=tuple(index[("r", k, h)] for h in range(horizon) for k in range(nr)) + tuple(index[("s", i, horizon)] for i in range(ns)),
-      in_norm=tuple(float(1.0 / math.sqrt(max(d, 1))) for d in indeg),
-      adjacency=tuple(tuple(bool(b) for b in row) for row in adj))
+    n_state=ns,
+    n_action=na,
+    n_reward=nr,
+    horizon=horizon,
+    base_src=base_src,
+    base_dst=base_dst,
+    senders=tuple(senders),
+    receivers=tuple(receivers),
+    base_edge=tuple(base_edge),
+    node_var=tuple(var[k] + i for k, i, _ in nodes),
+    node_step=tuple(h for _, _, h in nodes),
+    node_input=tuple(
+      (i if k == "s" else ns + i) if h == 0 and k in "sa" else -1 for k, i, h in nodes
+    ),
+    readout=tuple(index[("r", k, h)] for h in range(horizon) for k in range(nr))
+    + tuple(index[("s", i, horizon)] for i in range(ns)),
+    in_norm=tuple(float(1.0 / math.sqrt(max(d, 1))) for d in indeg),
+    adjacency=tuple(tuple(bool(b) for b in row) for row in adj),
+  )
   _check_action_reward_path(graph, topo, nodes, index)
   return topo
 
@@ -220,13 +244,15 @@ def _check_action_reward_path(graph: CausalGraph, topo: Topology, nodes, index) 
     seen.update(frontier)
   if not any(nodes[v][0] == "r" for v in seen):
     raise ValueError(
-        f"the causal graph has no path from any action to any reward within horizon {topo.horizon} "
-        f"(direct action->reward edges, or action->state->...->reward chains of at most {topo.horizon} steps): "
-        f"the NCM could not attribute any return to an action. Actions: {list(graph.action_names)}, "
-        f"rewards: {list(graph.reward_names)}; check the discovered graph or raise the horizon.")
+      f"the causal graph has no path from any action to any reward within horizon {topo.horizon} "
+      f"(direct action->reward edges, or action->state->...->reward chains of at most {topo.horizon} steps): "
+      f"the NCM could not attribute any return to an action. Actions: {list(graph.action_names)}, "
+      f"rewards: {list(graph.reward_names)}; check the discovered graph or raise the horizon."
+    )
 
 
 # --- models -----------------------------------------------------------------------------------------
+
 
 class Readout(nn.Module):
   """MLP from the concatenated output embeddings to one (standardised) return per reward component."""
@@ -276,7 +302,7 @@ def _schedule(topo: Topology, layers: int) -> tuple[np.ndarray, tuple[_Round, ..
   needed = [set()] * layers + [set(topo.readout)]
   for layer in range(layers, 0, -1):
     needed[layer - 1] = needed[layer] | {int(s) for s, r in zip(snd, rcv) if r in needed[layer]}
-  last = {v: max(l for l in range(layers + 1) if v in needed[l]) for v in needed[0]}
+  last = {v: max(layer for layer in range(layers + 1) if v in needed[layer]) for v in needed[0]}
   order = list(topo.readout) + sorted(set(last) - set(topo.readout), key=lambda v: (-last[v], v))
   pos = np.full(topo.n_nodes, -1, np.int64)
   pos[order] = np.arange(len(order))
@@ -284,13 +310,21 @@ def _schedule(topo: Topology, layers: int) -> tuple[np.ndarray, tuple[_Round, ..
   rounds = []
   for layer in range(1, layers + 1):
     n_out = len(needed[layer])
-    edges = np.nonzero((pos[rcv] >= 0) & (pos[rcv] < n_out))[0] if len(rcv) else np.zeros(0, np.int64)
+    edges = (
+      np.nonzero((pos[rcv] >= 0) & (pos[rcv] < n_out))[0] if len(rcv) else np.zeros(0, np.int64)
+    )
     edges = edges[np.argsort(pos[rcv[edges]], kind="stable")]
     senders, edge_sender = np.unique(pos[snd[edges]], return_inverse=True)
-    rounds.append(_Round(n_out=n_out, senders=senders.astype(np.int32), edges=edges.astype(np.int32),
-                         edge_sender=edge_sender.reshape(-1).astype(np.int32),
-                         edge_receiver=pos[rcv[edges]].astype(np.int32),
-                         norm=in_norm[np.asarray(order[:n_out], np.int64)][:, None, None]))
+    rounds.append(
+      _Round(
+        n_out=n_out,
+        senders=senders.astype(np.int32),
+        edges=edges.astype(np.int32),
+        edge_sender=edge_sender.reshape(-1).astype(np.int32),
+        edge_receiver=pos[rcv[edges]].astype(np.int32),
+        norm=in_norm[np.asarray(order[:n_out], np.int64)][:, None, None],
+      )
+    )
   return np.asarray(order, np.int32), tuple(rounds)
 
 
@@ -309,7 +343,9 @@ class _SplitRound:
 
 
 @functools.lru_cache(maxsize=64)
-def _split_schedule(topo: Topology, layers: int) -> tuple[tuple[np.ndarray, np.ndarray], tuple[_SplitRound, ...], np.ndarray]:
+def _split_schedule(
+  topo: Topology, layers: int
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[_SplitRound, ...], np.ndarray]:
   """`_schedule` with every round's nodes split by whether they depend on the step-0 actions.
 
   Returns (node ids of each group in position order, the rounds, `readout`: the index of each
@@ -328,7 +364,9 @@ def _split_schedule(topo: Topology, layers: int) -> tuple[tuple[np.ndarray, np.n
     frontier = [c for v in frontier for c in children.get(int(v), []) if not dep_node[c]]
     dep_node[frontier] = True
   if np.any(dep_node & (inp >= 0) & (inp < topo.n_state)):
-    raise AssertionError("an observed state node depends on the actions")  # observed nodes receive nothing
+    raise AssertionError(
+      "an observed state node depends on the actions"
+    )  # observed nodes receive nothing
   group = np.where(dep_node[order], 0, 1)  # per position
   rank = np.zeros(len(order), np.int64)  # a position's index within its group
   for g in (0, 1):
@@ -344,13 +382,24 @@ def _split_schedule(topo: Topology, layers: int) -> tuple[tuple[np.ndarray, np.n
     parts = {}
     for gr, gs in ((0, 0), (0, 1), (1, 1)):
       e = np.nonzero((g_recv == gr) & (g_send == gs))[0]
-      parts[(gr, gs)] = (e.astype(np.int32), np.searchsorted(send_pos[gs], e_send[e]).astype(np.int32),
-                         rank[r.edge_receiver[e]].astype(np.int32))
+      parts[(gr, gs)] = (
+        e.astype(np.int32),
+        np.searchsorted(send_pos[gs], e_send[e]).astype(np.int32),
+        rank[r.edge_receiver[e]].astype(np.int32),
+      )
     out_pos = [np.nonzero(group[: r.n_out] == g)[0] for g in (0, 1)]
-    split.append(_SplitRound(k_out=k_out, senders=tuple(rank[sp].astype(np.int32) for sp in send_pos), parts=parts,
-                             norm=tuple(r.norm[op] for op in out_pos)))
+    split.append(
+      _SplitRound(
+        k_out=k_out,
+        senders=tuple(rank[sp].astype(np.int32) for sp in send_pos),
+        parts=parts,
+        norm=tuple(r.norm[op] for op in out_pos),
+      )
+    )
   n_ro = rounds[-1].n_out
-  readout = np.where(group[:n_ro] == 0, rank[:n_ro], split[-1].k_out[0] + rank[:n_ro]).astype(np.int32)
+  readout = np.where(group[:n_ro] == 0, rank[:n_ro], split[-1].k_out[0] + rank[:n_ro]).astype(
+    np.int32
+  )
   ids = tuple(np.asarray(order)[group == g] for g in (0, 1))
   return ids, tuple(split), readout
 
@@ -358,12 +407,17 @@ def _split_schedule(topo: Topology, layers: int) -> tuple[tuple[np.ndarray, np.n
 def _rows(a: jax.Array, idx: np.ndarray) -> jax.Array:
   """a[idx] along axis 0 for static indices; a slice where they are a contiguous range."""
   if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
-    return a[int(idx[0]):int(idx[0]) + len(idx)]
+    return a[int(idx[0]) : int(idx[0]) + len(idx)]
   return a[idx]
 
 
-def _message_passing(graph: jraph.GraphsTuple, msg: jax.Array, self_term: jax.Array, norm: np.ndarray,
-                     dense: bool = False) -> jraph.GraphsTuple:
+def _message_passing(
+  graph: jraph.GraphsTuple,
+  msg: jax.Array,
+  self_term: jax.Array,
+  norm: np.ndarray,
+  dense: bool = False,
+) -> jraph.GraphsTuple:
   """One round: nodes <- ReLU(self_term + sum over in-edges of omega_e * msg[sender] / sqrt(indeg)).
 
   `graph` is the round's graph: its senders index the rows of `msg` (the nodes that send), its
@@ -380,8 +434,15 @@ def _message_passing(graph: jraph.GraphsTuple, msg: jax.Array, self_term: jax.Ar
   return graph._replace(nodes=nn.relu(self_term + agg * jnp.asarray(norm, agg.dtype)))
 
 
-def _aggregate(omega: jax.Array, senders: np.ndarray, receivers: np.ndarray, msg: jax.Array, n: int,
-               dense: bool, sorted_receivers: bool = True) -> jax.Array:
+def _aggregate(
+  omega: jax.Array,
+  senders: np.ndarray,
+  receivers: np.ndarray,
+  msg: jax.Array,
+  n: int,
+  dense: bool,
+  sorted_receivers: bool = True,
+) -> jax.Array:
   """[n, B, D]: sum over edges e of omega_e * msg[senders[e]] into row receivers[e] (see `_message_passing`).
 
   Only rows up to the last receiver are summed (the rest are zero, padded): a round's nodes put the
@@ -394,11 +455,22 @@ def _aggregate(omega: jax.Array, senders: np.ndarray, receivers: np.ndarray, msg
   if dense:
     n_send = msg.shape[0]
     flat = np.asarray(receivers, np.int64) * n_send + np.asarray(senders, np.int64)
-    adj = jax.ops.segment_sum(omega, flat, n_sum * n_send).reshape(n_sum, n_send, -1)  # [r, s, 1 or B]
-    agg = jnp.einsum("rs,sbd->rbd", adj[..., 0], msg) if adj.shape[-1] == 1 else jnp.einsum("rsb,sbd->rbd", adj, msg)
+    adj = jax.ops.segment_sum(omega, flat, n_sum * n_send).reshape(
+      n_sum, n_send, -1
+    )  # [r, s, 1 or B]
+    agg = (
+      jnp.einsum("rs,sbd->rbd", adj[..., 0], msg)
+      if adj.shape[-1] == 1
+      else jnp.einsum("rsb,sbd->rbd", adj, msg)
+    )
   else:
-    agg = jax.ops.segment_sum(msg[senders] * omega[..., None], receivers, n_sum, indices_are_sorted=sorted_receivers,
-                              mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+    agg = jax.ops.segment_sum(
+      msg[senders] * omega[..., None],
+      receivers,
+      n_sum,
+      indices_are_sorted=sorted_receivers,
+      mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS,
+    )
   return agg if n_sum == n else jnp.pad(agg, ((0, n - n_sum),) + ((0, 0),) * (agg.ndim - 1))
 
 
@@ -413,12 +485,16 @@ class _RankOneDense(nn.Dense):
   def __call__(self, p: jax.Array, c: jax.Array, scale: jax.Array) -> jax.Array:  # type: ignore[override]
     kernel = self.param("kernel", self.kernel_init, (p.shape[-1], self.features), self.param_dtype)
     bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype)
-    y = jax.lax.dot_general(jnp.concatenate([p, c]), kernel, (((1,), (0,)), ((), ())), precision=self.precision)
-    out = scale[..., None] * y[: p.shape[0], None] + (y[p.shape[0]:] + bias)[:, None]
+    y = jax.lax.dot_general(
+      jnp.concatenate([p, c]), kernel, (((1,), (0,)), ((), ())), precision=self.precision
+    )
+    out = scale[..., None] * y[: p.shape[0], None] + (y[p.shape[0] :] + bias)[:, None]
     return out if self.dtype is None else out.astype(self.dtype)
 
 
-_DENSE_FILL = 64  # GNN.aggregation "auto": a round sums densely while n_sum * n_send <= this * its edges
+_DENSE_FILL = (
+  64  # GNN.aggregation "auto": a round sums densely while n_sum * n_send <= this * its edges
+)
 
 
 def _dense_pays(receivers: np.ndarray, n_send: int, n_edges: int) -> bool:
@@ -468,8 +544,12 @@ class GNN(nn.Module):
     """
     t, d = self.topo, self.hidden
     if self.aggregation not in ("auto", "segment", "dense"):
-      raise ValueError(f"aggregation must be 'auto', 'segment' or 'dense', not {self.aggregation!r}")
-    auto_dense = self.aggregation == "auto" and jax.default_backend() != "cpu" and not self.state_conditioned
+      raise ValueError(
+        f"aggregation must be 'auto', 'segment' or 'dense', not {self.aggregation!r}"
+      )
+    auto_dense = (
+      self.aggregation == "auto" and jax.default_backend() != "cpu" and not self.state_conditioned
+    )
     b = x.shape[0]
     var, step, inp = (np.asarray(a) for a in (t.node_var, t.node_step, t.node_input))
     snd, rcv = np.asarray(t.senders, np.int32), np.asarray(t.receivers, np.int32)
@@ -478,24 +558,37 @@ class GNN(nn.Module):
     step_emb = self.param("step_embed", nn.initializers.normal(0.1), (t.horizon + 1, d))
     w = self.param("edge_weight", nn.initializers.constant(self.edge_init), (t.n_base,))
     if x_action is not None and self.state_conditioned:
-      raise ValueError("GNN: the split (state, action) call needs ungated edges (state_conditioned=False)")
+      raise ValueError(
+        "GNN: the split (state, action) call needs ungated edges (state_conditioned=False)"
+      )
     p, c = proj[var], emb[var] + step_emb[step]
     omega = w[np.asarray(t.base_edge, np.int32)][:, None]  # [E, 1], or [E, B] when gated
     order, rounds = _schedule(t, self.layers)
     if x_action is not None:
       ids, split_rounds, readout = _split_schedule(t, self.layers)
-      ia, ist = inp[ids[0]] - t.n_state, inp[ids[1]]  # group 0's observed nodes are actions, group 1's states
-      vals = (jnp.where((ia >= 0)[:, None], x_action.T[np.clip(ia, 0, None)], 0.0),
-              jnp.where((ist >= 0)[:, None], x.T[np.clip(ist, 0, None)], 0.0))
+      ia, ist = (
+        inp[ids[0]] - t.n_state,
+        inp[ids[1]],
+      )  # group 0's observed nodes are actions, group 1's states
+      vals = (
+        jnp.where((ia >= 0)[:, None], x_action.T[np.clip(ia, 0, None)], 0.0),
+        jnp.where((ist >= 0)[:, None], x.T[np.clip(ist, 0, None)], 0.0),
+      )
       hs = None  # per group, the previous round's node embeddings [n_g, B, D]
       for layer, (r, sr) in enumerate(zip(rounds, split_rounds)):
         if layer == 0:  # rank one over the batch, per group
-          upd, mes = _RankOneDense(d, dtype=self.dtype, name="update_0"), _RankOneDense(d, dtype=self.dtype, name="message_0")
+          upd, mes = (
+            _RankOneDense(d, dtype=self.dtype, name="update_0"),
+            _RankOneDense(d, dtype=self.dtype, name="message_0"),
+          )
           factors = [(p[ids[g]], c[ids[g]], vals[g]) for g in (0, 1)]
           self_terms = [upd(*(f[: sr.k_out[g]] for f in factors[g])) for g in (0, 1)]
           msgs = [mes(*(f[sr.senders[g]] for f in factors[g])) for g in (0, 1)]
         else:
-          upd, mes = nn.Dense(d, dtype=self.dtype, name=f"update_{layer}"), nn.Dense(d, dtype=self.dtype, name=f"message_{layer}")
+          upd, mes = (
+            nn.Dense(d, dtype=self.dtype, name=f"update_{layer}"),
+            nn.Dense(d, dtype=self.dtype, name=f"message_{layer}"),
+          )
           self_terms = [upd(hs[g][: sr.k_out[g]]) for g in (0, 1)]
           msgs = [mes(_rows(hs[g], sr.senders[g])) for g in (0, 1)]
         om = omega[r.edges]
@@ -505,7 +598,9 @@ class GNN(nn.Module):
           for gs in (0, 1):
             e, snd_g, rcv_g = sr.parts.get((g, gs), (np.zeros(0, np.int32),) * 3)
             if len(e):
-              dense = self.aggregation == "dense" or (auto_dense and _dense_pays(rcv_g, len(sr.senders[gs]), len(e)))
+              dense = self.aggregation == "dense" or (
+                auto_dense and _dense_pays(rcv_g, len(sr.senders[gs]), len(e))
+              )
               agg = agg + _aggregate(om[e], snd_g, rcv_g, msgs[gs], sr.k_out[g], dense)
           new.append(nn.relu(self_terms[g] + agg * jnp.asarray(sr.norm[g], self_terms[g].dtype)))
         hs = new
@@ -516,13 +611,25 @@ class GNN(nn.Module):
       if self.state_conditioned and len(snd):
         # [h_src, h_dst] is rank one too: receivers are never observed, so h_dst = c_dst.
         pair = _RankOneDense(self.gate_hidden, name="gate_hidden")(
-            jnp.concatenate([p[snd], jnp.zeros((len(rcv), d))], axis=-1), jnp.concatenate([c[snd], c[rcv]], axis=-1), vals[snd])
-        gate = nn.Dense(1, kernel_init=nn.initializers.zeros, name="gate_out")(nn.relu(pair))[..., 0]
+          jnp.concatenate([p[snd], jnp.zeros((len(rcv), d))], axis=-1),
+          jnp.concatenate([c[snd], c[rcv]], axis=-1),
+          vals[snd],
+        )
+        gate = nn.Dense(1, kernel_init=nn.initializers.zeros, name="gate_out")(nn.relu(pair))[
+          ..., 0
+        ]
         omega = omega * 2.0 * nn.sigmoid(gate)
       nodes = None  # the previous round's node embeddings [n, B, D] (positions as in `order`)
       for layer, r in enumerate(rounds):
-        graph = jraph.GraphsTuple(nodes=nodes, edges=omega[r.edges], senders=r.edge_sender, receivers=r.edge_receiver,
-                                  globals=None, n_node=np.asarray([r.n_out]), n_edge=np.asarray([len(r.edges)]))
+        graph = jraph.GraphsTuple(
+          nodes=nodes,
+          edges=omega[r.edges],
+          senders=r.edge_sender,
+          receivers=r.edge_receiver,
+          globals=None,
+          n_node=np.asarray([r.n_out]),
+          n_edge=np.asarray([len(r.edges)]),
+        )
         if layer == 0:  # h_v is rank one over the batch
           out, src = order[: r.n_out], order[r.senders]
           self_term = _RankOneDense(d, dtype=self.dtype, name="update_0")(p[out], c[out], vals[out])
@@ -530,9 +637,13 @@ class GNN(nn.Module):
         else:
           self_term = nn.Dense(d, dtype=self.dtype, name=f"update_{layer}")(nodes[: r.n_out])
           msg = nn.Dense(d, dtype=self.dtype, name=f"message_{layer}")(_rows(nodes, r.senders))
-        dense = self.aggregation == "dense" or (auto_dense and _dense_pays(r.edge_receiver, len(r.senders), len(r.edges)))
+        dense = self.aggregation == "dense" or (
+          auto_dense and _dense_pays(r.edge_receiver, len(r.senders), len(r.edges))
+        )
         nodes = _message_passing(graph, msg, self_term, r.norm, dense).nodes
-    z = jnp.transpose(nodes, (1, 0, 2)).reshape(b, -1)  # the last round's nodes are the readout's, in order
+    z = jnp.transpose(nodes, (1, 0, 2)).reshape(
+      b, -1
+    )  # the last round's nodes are the readout's, in order
     pred = Readout(d, t.n_reward, self.dtype)(z)
     strength = jnp.broadcast_to(jnp.abs(omega[: t.n_base]).T, (b, t.n_base))
     return pred, {"penalty": jnp.sum(jnp.abs(w)), "strength": strength}
@@ -558,7 +669,7 @@ class Attention(nn.Module):
     n_out, n_in = mask.shape
     h_in = _input_embedding(self, x, n_in, d)
     emb_out = self.param("output_embed", nn.initializers.normal(1.0), (n_out, d))
-    a_enc = nn.Dense(d, name="action_encoder")(x[:, t.n_state:])
+    a_enc = nn.Dense(d, name="action_encoder")(x[:, t.n_state :])
     q = nn.Dense(d, name="query")(emb_out[None] + a_enc[:, None])
     k, v = nn.Dense(d, name="key")(h_in), nn.Dense(d, name="value")(h_in)
     logits = jnp.where(mask, jnp.einsum("bod,bid->boi", q, k) / math.sqrt(d), -1e9)
@@ -589,32 +700,55 @@ class MLPScored(nn.Module):
     n_in, n_out = mask.shape
     b = x.shape[0]
     emb_out = self.param("output_embed", nn.initializers.normal(1.0), (n_out, d))
-    src = _input_embedding(self, x, n_in, d) if self.state_conditioned else \
-        self.param("input_embed", nn.initializers.normal(1.0), (n_in, d))[None]
-    pair = jnp.concatenate([jnp.broadcast_to(src[:, :, None], (src.shape[0], n_in, n_out, d)),
-                            jnp.broadcast_to(emb_out[None, None], (src.shape[0], n_in, n_out, d))], axis=-1)
-    score = nn.Dense(1, name="score_out")(nn.relu(nn.Dense(self.gate_hidden, name="score_hidden")(pair)))[..., 0]
+    src = (
+      _input_embedding(self, x, n_in, d)
+      if self.state_conditioned
+      else self.param("input_embed", nn.initializers.normal(1.0), (n_in, d))[None]
+    )
+    pair = jnp.concatenate(
+      [
+        jnp.broadcast_to(src[:, :, None], (src.shape[0], n_in, n_out, d)),
+        jnp.broadcast_to(emb_out[None, None], (src.shape[0], n_in, n_out, d)),
+      ],
+      axis=-1,
+    )
+    score = nn.Dense(1, name="score_out")(
+      nn.relu(nn.Dense(self.gate_hidden, name="score_hidden")(pair))
+    )[..., 0]
     gate = jnp.broadcast_to(nn.sigmoid(score) * mask, (b, n_in, n_out))
     gated = jnp.swapaxes(x[:, :, None] * gate, 1, 2)  # [B, n_out, n_in]
-    z = nn.relu(nn.Dense(d)(jnp.concatenate([gated, jnp.broadcast_to(emb_out, (b, n_out, d))], axis=-1)))
+    z = nn.relu(
+      nn.Dense(d)(jnp.concatenate([gated, jnp.broadcast_to(emb_out, (b, n_out, d))], axis=-1))
+    )
     for _ in range(self.layers - 1):
       z = nn.relu(nn.Dense(d)(z))
     pred = Readout(d, t.n_reward)(z.reshape(b, -1))
     s_idx, d_idx = np.asarray(t.base_src, np.int32), np.asarray(t.base_dst, np.int32)
-    return pred, {"penalty": jnp.mean(jnp.sum(gate, axis=(1, 2))), "strength": gate[:, s_idx, d_idx]}
+    return pred, {
+      "penalty": jnp.mean(jnp.sum(gate, axis=(1, 2))),
+      "strength": gate[:, s_idx, d_idx],
+    }
 
 
 def build_model(graph: CausalGraph, config: NCMConfig) -> nn.Module:
   """The flax module of `config.model` over `graph` (x [B, n_in] -> (returns [B, R], aux))."""
   topo = build_topology(graph, config.horizon)
   if config.model == "gnn":
-    return GNN(topo, config.hidden, config.layers, config.state_conditioned, config.gate_hidden, config.edge_init)
+    return GNN(
+      topo,
+      config.hidden,
+      config.layers,
+      config.state_conditioned,
+      config.gate_hidden,
+      config.edge_init,
+    )
   if config.model == "attention":
     return Attention(topo, config.hidden, config.layers)
   return MLPScored(topo, config.hidden, config.layers, config.state_conditioned, config.gate_hidden)
 
 
 # --- training ---------------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class Normalizer:
@@ -628,9 +762,11 @@ class Normalizer:
   @classmethod
   def fit(cls, data: Transitions) -> "Normalizer":
     x, y = data.inputs().astype(np.float64), data.returns.astype(np.float64)
+
     def std(a):
       s = a.std(axis=0)
       return np.where(s > 1e-6, s, 1.0).astype(np.float32)
+
     return cls(x.mean(0).astype(np.float32), std(x), y.mean(0).astype(np.float32), std(y))
 
   def x(self, data: Transitions) -> np.ndarray:
@@ -654,7 +790,9 @@ def make_step_fn(model: nn.Module, config: NCMConfig) -> tuple[Callable, Callabl
   (params, opt_state, loss, mse): one AdamW step on the minibatch (xb, yb).
   """
 
-  if config.train_dtype != "float32":  # mixed precision: float32 parameters, lower-precision activations
+  if (
+    config.train_dtype != "float32"
+  ):  # mixed precision: float32 parameters, lower-precision activations
     model = model.clone(dtype=jnp.dtype(config.train_dtype))
 
   def loss_fn(params, lam, xb, yb):
@@ -699,7 +837,11 @@ def make_train_fn(model: nn.Module, config: NCMConfig, n_train: int) -> Callable
       perm = jax.random.permutation(k, n_train)[: steps * batch].reshape(steps, batch)
       carry, (loss, mse) = jax.lax.scan(step, carry, perm)
       val_pred, _ = model.apply({"params": carry[0]}, x_val)
-      return carry, {"loss": loss.mean(), "train_mse": mse.mean(), "val_mse": jnp.mean((val_pred - y_val) ** 2)}
+      return carry, {
+        "loss": loss.mean(),
+        "train_mse": mse.mean(),
+        "val_mse": jnp.mean((val_pred - y_val) ** 2),
+      }
 
     (params, _), curve = jax.lax.scan(epoch, carry, jax.random.split(k_epochs, config.epochs))
     return params, curve
@@ -714,7 +856,10 @@ def member_keys(seed: int, n: int) -> jax.Array:
 
 
 def _normalizer_arrays(normalizer: Normalizer) -> tuple[jax.Array, ...]:
-  return tuple(jnp.asarray(a) for a in (normalizer.x_mean, normalizer.x_std, normalizer.y_mean, normalizer.y_std))
+  return tuple(
+    jnp.asarray(a)
+    for a in (normalizer.x_mean, normalizer.x_std, normalizer.y_mean, normalizer.y_std)
+  )
 
 
 def _use_split(model: nn.Module, split: bool | None) -> bool:
@@ -725,7 +870,9 @@ def _use_split(model: nn.Module, split: bool | None) -> bool:
   return can_split if split is None else bool(split)
 
 
-def _make_batch_predict(model: nn.Module, normalizer: Normalizer, split: bool | None) -> Callable[..., jax.Array]:
+def _make_batch_predict(
+  model: nn.Module, normalizer: Normalizer, split: bool | None
+) -> Callable[..., jax.Array]:
   """(member params, obs [N, O], action [N, A]) -> predicted returns [N, R], de-standardised (see `make_predict_fn`)."""
   x_mean, x_std, y_mean, y_std = _normalizer_arrays(normalizer)
   split = _use_split(model, split)
@@ -738,11 +885,13 @@ def _make_batch_predict(model: nn.Module, normalizer: Normalizer, split: bool | 
       return y_mean + y_std * model.apply({"params": params}, xs, xa)[0]
     x = (jnp.concatenate([obs, action], -1) - x_mean) / x_std
     return y_mean + y_std * model.apply({"params": params}, x)[0]
+
   return predict
 
 
-def make_predict_fn(model: nn.Module, normalizer: Normalizer,
-                    split: bool | None = None) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
+def make_predict_fn(
+  model: nn.Module, normalizer: Normalizer, split: bool | None = None
+) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
   """Pure (member params, obs [O], action [A]) -> predicted returns [R], de-standardised.
 
   An ungated GNN is called split (`GNN.__call__`): the same function, but its derivative w.r.t. the
@@ -753,10 +902,13 @@ def make_predict_fn(model: nn.Module, normalizer: Normalizer,
 
   def predict(params, obs, action):
     return batch_predict(params, obs[None], action[None])[0]
+
   return predict
 
 
-def make_member_weights_fn(model: nn.Module, normalizer: Normalizer, n_state: int) -> Callable[..., jax.Array]:
+def make_member_weights_fn(
+  model: nn.Module, normalizer: Normalizer, n_state: int
+) -> Callable[..., jax.Array]:
   """Pure (member params, obs, action or None) -> W [A, R] = d predicted return / d action.
 
   `action=None` evaluates at the behaviour policy's mean action (the training-set mean).
@@ -766,39 +918,51 @@ def make_member_weights_fn(model: nn.Module, normalizer: Normalizer, n_state: in
   def weights(params, obs, action=None):
     action = a_mean if action is None else action
     return jax.jacfwd(lambda a: predict(params, obs, a))(action).T
+
   return weights
 
 
-def make_weights_fn(model: nn.Module, normalizer: Normalizer, n_state: int) -> Callable[..., jax.Array]:
+def make_weights_fn(
+  model: nn.Module, normalizer: Normalizer, n_state: int
+) -> Callable[..., jax.Array]:
   """Pure (params with a leading ensemble axis, obs, action or None) -> ensemble-mean W [A, R]."""
   member = make_member_weights_fn(model, normalizer, n_state)
 
   def weights(params, obs, action=None):
     return jnp.mean(jax.vmap(member, in_axes=(0, None, None))(params, obs, action), axis=0)
+
   return weights
 
 
-def make_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_state: int,
-                          split: bool | None = None) -> Callable[..., jax.Array]:
+def make_weight_vector_fn(
+  model: nn.Module, normalizer: Normalizer, n_state: int, split: bool | None = None
+) -> Callable[..., jax.Array]:
   """Pure (params [S, ...], obs, mix [R], action or None) -> ensemble-mean W @ mix [A], in one VJP.
 
   Equal to `weights_fn(params, obs, action) @ mix` by linearity of the derivative, but it costs one
   reverse pass per member instead of one forward-mode pass per action dimension: this is what the
   state-dependent correction evaluates at every rollout step. `split`: see `make_predict_fn`.
   """
-  predict, a_mean = make_predict_fn(model, normalizer, split), jnp.asarray(normalizer.x_mean[n_state:])
+  predict, a_mean = (
+    make_predict_fn(model, normalizer, split),
+    jnp.asarray(normalizer.x_mean[n_state:]),
+  )
 
   def member(params, obs, mix, action):
     return jax.grad(lambda a: jnp.dot(predict(params, obs, a), mix))(action)
 
   def vector(params, obs, mix, action=None):
     action = a_mean if action is None else action
-    return jnp.mean(jax.vmap(member, in_axes=(0, None, None, None))(params, obs, mix, action), axis=0)
+    return jnp.mean(
+      jax.vmap(member, in_axes=(0, None, None, None))(params, obs, mix, action), axis=0
+    )
+
   return vector
 
 
-def make_batch_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_state: int,
-                                split: bool | None = None) -> Callable[..., jax.Array]:
+def make_batch_weight_vector_fn(
+  model: nn.Module, normalizer: Normalizer, n_state: int, split: bool | None = None
+) -> Callable[..., jax.Array]:
   """Pure (params [S, ...], obs [N, O], mix [R], action [N, A] or None) -> W(s_n) @ mix [N, A] for a batch.
 
   `make_weight_vector_fn` for N states at once: the model is applied to the whole batch (its native
@@ -806,18 +970,25 @@ def make_batch_weight_vector_fn(model: nn.Module, normalizer: Normalizer, n_stat
   prediction (rows do not interact, so row n's gradient is state n's). Equal to vmapping the
   per-state function, without the per-state batch-1 arrays that the vmap has to rearrange.
   """
-  predict, a_mean = _make_batch_predict(model, normalizer, split), jnp.asarray(normalizer.x_mean[n_state:])
+  predict, a_mean = (
+    _make_batch_predict(model, normalizer, split),
+    jnp.asarray(normalizer.x_mean[n_state:]),
+  )
 
   def member(params, obs, mix, action):  # the batch's summed prediction . mix, differentiated once
     return jax.grad(lambda a: jnp.sum(predict(params, obs, a) @ mix))(action)
 
   def vector(params, obs, mix, action=None):
     action = jnp.broadcast_to(a_mean, (obs.shape[0], a_mean.shape[0])) if action is None else action
-    return jnp.mean(jax.vmap(member, in_axes=(0, None, None, None))(params, obs, mix, action), axis=0)
+    return jnp.mean(
+      jax.vmap(member, in_axes=(0, None, None, None))(params, obs, mix, action), axis=0
+    )
+
   return vector
 
 
 # --- the fitted model -------------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class FittedNCM:
@@ -883,20 +1054,32 @@ class FittedNCM:
   def weights_dict(self) -> dict[str, Any]:
     """`precomputed_weights` keyed by action then reward name (for JSON)."""
     w = self.precomputed_weights
-    return {a: {r: float(w[j, k]) for k, r in enumerate(self.graph.reward_names)} for j, a in enumerate(self.graph.action_names)}
+    return {
+      a: {r: float(w[j, k]) for k, r in enumerate(self.graph.reward_names)}
+      for j, a in enumerate(self.graph.action_names)
+    }
 
   # --- files ---
   def save(self, directory: str | os.PathLike) -> Path:
     """Writes params.msgpack, ncm.json and graph.json into `directory` (each atomically)."""
     directory = Path(directory)
-    io.atomic_write_bytes(directory / "params.msgpack",
-                          flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)))
+    io.atomic_write_bytes(
+      directory / "params.msgpack",
+      flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)),
+    )
     self.graph.save(directory / "graph.json")
-    io.write_json(directory / "ncm.json", {
-        "config": self.config.to_dict(), "normalizer": self.normalizer.to_dict(),
+    io.write_json(
+      directory / "ncm.json",
+      {
+        "config": self.config.to_dict(),
+        "normalizer": self.normalizer.to_dict(),
         "curve": {k: np.asarray(v).tolist() for k, v in self.curve.items()},
-        "precomputed_weights": self.precomputed_weights.tolist(), "edge_weights": self.edge_weights.tolist(),
-        "weights": self.weights_dict(), "meta": self.meta})
+        "precomputed_weights": self.precomputed_weights.tolist(),
+        "edge_weights": self.edge_weights.tolist(),
+        "weights": self.weights_dict(),
+        "meta": self.meta,
+      },
+    )
     return directory
 
   @classmethod
@@ -906,16 +1089,26 @@ class FittedNCM:
       raise FileNotFoundError(f"no fitted NCM in {directory}")
     d = io.read_json(directory / "ncm.json")
     params = flax.serialization.msgpack_restore((directory / "params.msgpack").read_bytes())
-    return cls(config=NCMConfig.from_dict(d["config"]), graph=CausalGraph.load(directory / "graph.json"),
-               params=jax.tree.map(jnp.asarray, params), normalizer=Normalizer.from_dict(d["normalizer"]),
-               curve={k: np.asarray(v, np.float32) for k, v in d["curve"].items()},
-               precomputed_weights=np.asarray(d["precomputed_weights"], np.float32),
-               edge_weights=np.asarray(d["edge_weights"], np.float32), meta=d.get("meta", {}))
+    return cls(
+      config=NCMConfig.from_dict(d["config"]),
+      graph=CausalGraph.load(directory / "graph.json"),
+      params=jax.tree.map(jnp.asarray, params),
+      normalizer=Normalizer.from_dict(d["normalizer"]),
+      curve={k: np.asarray(v, np.float32) for k, v in d["curve"].items()},
+      precomputed_weights=np.asarray(d["precomputed_weights"], np.float32),
+      edge_weights=np.asarray(d["edge_weights"], np.float32),
+      meta=d.get("meta", {}),
+    )
 
 
 def _check_compatible(data: Transitions, graph: CausalGraph) -> None:
-  if tuple(graph.input_names) != data.spec.input_names or tuple(graph.output_names) != data.spec.output_names:
-    raise ValueError(f"the causal graph's variables do not match the dataset's env {data.spec.name!r}")
+  if (
+    tuple(graph.input_names) != data.spec.input_names
+    or tuple(graph.output_names) != data.spec.output_names
+  ):
+    raise ValueError(
+      f"the causal graph's variables do not match the dataset's env {data.spec.name!r}"
+    )
 
 
 def _sample_rows(n: int, limit: int | None, seed: int) -> np.ndarray:
@@ -924,25 +1117,43 @@ def _sample_rows(n: int, limit: int | None, seed: int) -> np.ndarray:
   return np.sort(np.random.default_rng(seed).choice(n, limit, replace=False))
 
 
-def _weights_chunk(graph: CausalGraph, config: "NCMConfig", members: int, budget_bytes: float = 2e9) -> int:
+def _weights_chunk(
+  graph: CausalGraph, config: "NCMConfig", members: int, budget_bytes: float = 2e9
+) -> int:
   """Rows per call of the Jacobian W(s): forward mode over A actions keeps A tangents of every edge
   message and node state per row and member (a humanoid-sized graph needs ~0.3 GB a row at hidden 128)."""
-  elements = (int(np.sum(graph.adjacency)) + len(graph.input_names) + len(graph.output_names)) * config.horizon
-  per_row = 4.0 * max(graph.n_action, 1) * max(members, 1) * elements * config.hidden * config.layers
+  elements = (
+    int(np.sum(graph.adjacency)) + len(graph.input_names) + len(graph.output_names)
+  ) * config.horizon
+  per_row = (
+    4.0 * max(graph.n_action, 1) * max(members, 1) * elements * config.hidden * config.layers
+  )
   return int(np.clip(budget_bytes // max(per_row, 1.0), 16, 4096))
 
 
-def _summaries(model: nn.Module, params: Any, normalizer: Normalizer, graph: CausalGraph,
-               data: Transitions, rows: np.ndarray, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+def _summaries(
+  model: nn.Module,
+  params: Any,
+  normalizer: Normalizer,
+  graph: CausalGraph,
+  data: Transitions,
+  rows: np.ndarray,
+  chunk: int = 4096,
+) -> tuple[np.ndarray, np.ndarray]:
   """(precomputed W [A, R], edge strength [n_in, n_out]) averaged over `rows` and the ensemble."""
   wfn = jax.jit(jax.vmap(make_weights_fn(model, normalizer, graph.n_state), in_axes=(None, 0, 0)))
-  strength_fn = jax.jit(jax.vmap(lambda p, x: jnp.mean(model.apply({"params": p}, x)[1]["strength"], axis=0),
-                                 in_axes=(0, None)))
+  strength_fn = jax.jit(
+    jax.vmap(
+      lambda p, x: jnp.mean(model.apply({"params": p}, x)[1]["strength"], axis=0), in_axes=(0, None)
+    )
+  )
   x = normalizer.x(data)
   w_sum, s_sum = 0.0, 0.0
   for start in range(0, len(rows), chunk):
-    r = rows[start:start + chunk]
-    w_sum = w_sum + np.asarray(wfn(params, jnp.asarray(data.obs[r]), jnp.asarray(data.action[r]))).sum(0)
+    r = rows[start : start + chunk]
+    w_sum = w_sum + np.asarray(
+      wfn(params, jnp.asarray(data.obs[r]), jnp.asarray(data.action[r]))
+    ).sum(0)
     s_sum = s_sum + np.asarray(strength_fn(params, jnp.asarray(x[r]))).mean(0) * len(r)
   edge = np.zeros(np.shape(graph.adjacency), np.float32)
   src, dst = np.nonzero(graph.adjacency)
@@ -950,9 +1161,15 @@ def _summaries(model: nn.Module, params: Any, normalizer: Normalizer, graph: Cau
   return (w_sum / len(rows)).astype(np.float32), edge
 
 
-def fit_ncm_sweep(data: Transitions, graph: CausalGraph, config: NCMConfig, seeds: int = 1,
-                  lambdas: Sequence[float] | None = None, lrs: Sequence[float] | None = None,
-                  progress_fn: Callable[[str, dict[str, Any]], None] | None = None) -> list[FittedNCM]:
+def fit_ncm_sweep(
+  data: Transitions,
+  graph: CausalGraph,
+  config: NCMConfig,
+  seeds: int = 1,
+  lambdas: Sequence[float] | None = None,
+  lrs: Sequence[float] | None = None,
+  progress_fn: Callable[[str, dict[str, Any]], None] | None = None,
+) -> list[FittedNCM]:
   """Trains `seeds` members for each (lambda_sparse, lr) pair in ONE vmapped, jitted call.
 
   `lambdas` and `lrs` (default: the config's values) are zipped, broadcasting a single value; one
@@ -968,7 +1185,9 @@ def fit_ncm_sweep(data: Transitions, graph: CausalGraph, config: NCMConfig, seed
   if len(lambdas) == 1:
     lambdas = lambdas * len(lrs)
   if len(lambdas) != len(lrs):
-    raise ValueError("fit_ncm_sweep: lambdas and lrs must have the same length (or one of them length 1)")
+    raise ValueError(
+      "fit_ncm_sweep: lambdas and lrs must have the same length (or one of them length 1)"
+    )
   model = build_model(graph, config)  # validates the graph (action -> reward path)
   if config.val_fraction > 0 and len(np.unique(data.episode_id)) > 1:
     train, val = data.split(config.val_fraction, seed=config.seed)
@@ -982,7 +1201,9 @@ def fit_ncm_sweep(data: Transitions, graph: CausalGraph, config: NCMConfig, seed
   keys = jnp.tile(member_keys(config.seed, seeds), (n_pairs, 1))
   lam = jnp.repeat(jnp.asarray(lambdas, jnp.float32), seeds)
   lr = jnp.repeat(jnp.asarray(lrs, jnp.float32), seeds)
-  train_fn = jax.jit(jax.vmap(make_train_fn(model, config, len(train)), in_axes=(0, 0, 0, None, None, None, None)))
+  train_fn = jax.jit(
+    jax.vmap(make_train_fn(model, config, len(train)), in_axes=(0, 0, 0, None, None, None, None))
+  )
   t0 = time.perf_counter()
   compiled = train_fn.lower(keys, lam, lr, x, y, xv, yv).compile()
   compile_s = time.perf_counter() - t0
@@ -994,22 +1215,47 @@ def fit_ncm_sweep(data: Transitions, graph: CausalGraph, config: NCMConfig, seed
   if not all(bool(jnp.all(jnp.isfinite(c))) for c in curve.values()):
     raise FloatingPointError(f"NCM ({config.model}) training diverged (non-finite loss); lower lr")
   if progress_fn:
-    progress_fn("trained", {"train_s": train_s, "final_val_mse": float(jnp.mean(curve["val_mse"][:, -1]))})
+    progress_fn(
+      "trained", {"train_s": train_s, "final_val_mse": float(jnp.mean(curve["val_mse"][:, -1]))}
+    )
   rows = _sample_rows(len(train), config.weight_samples, config.seed)
   out = []
   for p in range(n_pairs):
-    members = jax.tree.map(lambda a: a[p * seeds:(p + 1) * seeds], params)
+    members = jax.tree.map(lambda a: a[p * seeds : (p + 1) * seeds], params)
     cfg = dataclasses.replace(config, lambda_sparse=float(lambdas[p]), lr=float(lrs[p]))
-    w, edge = _summaries(model, members, normalizer, graph, train, rows, chunk=_weights_chunk(graph, config, seeds))
-    meta = {"compile_s": compile_s, "train_s": train_s, "members_trained_together": seeds * n_pairs,
-            "n_train": len(train), "n_val": len(val), "env": data.spec.name, "weight_rows": len(rows)}
-    out.append(FittedNCM(cfg, graph, members, normalizer,
-                         {k: np.asarray(v[p * seeds:(p + 1) * seeds]) for k, v in curve.items()}, w, edge, meta))
+    w, edge = _summaries(
+      model, members, normalizer, graph, train, rows, chunk=_weights_chunk(graph, config, seeds)
+    )
+    meta = {
+      "compile_s": compile_s,
+      "train_s": train_s,
+      "members_trained_together": seeds * n_pairs,
+      "n_train": len(train),
+      "n_val": len(val),
+      "env": data.spec.name,
+      "weight_rows": len(rows),
+    }
+    out.append(
+      FittedNCM(
+        cfg,
+        graph,
+        members,
+        normalizer,
+        {k: np.asarray(v[p * seeds : (p + 1) * seeds]) for k, v in curve.items()},
+        w,
+        edge,
+        meta,
+      )
+    )
   return out
 
 
-def fit_ncm(data: Transitions, graph: CausalGraph, config: NCMConfig = NCMConfig(), seeds: int = 1,
-            progress_fn: Callable[[str, dict[str, Any]], None] | None = None) -> FittedNCM:
+def fit_ncm(
+  data: Transitions,
+  graph: CausalGraph,
+  config: NCMConfig = NCMConfig(),
+  seeds: int = 1,
+  progress_fn: Callable[[str, dict[str, Any]], None] | None = None,
+) -> FittedNCM:
   """Fits an ensemble of `seeds` NCMs (vmapped, one jitted call) on `data` through `graph`."""
   return fit_ncm_sweep(data, graph, config, seeds=seeds, progress_fn=progress_fn)[0]
-

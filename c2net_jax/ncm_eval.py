@@ -43,7 +43,9 @@ def normalized_edge_weights(edge_weights: np.ndarray, adjacency: np.ndarray) -> 
   return np.divide(w, top, out=np.zeros_like(w), where=top > 0)
 
 
-def significant_adjacency(edge_weights: np.ndarray, adjacency: np.ndarray, threshold: float = 0.1) -> np.ndarray:
+def significant_adjacency(
+  edge_weights: np.ndarray, adjacency: np.ndarray, threshold: float = 0.1
+) -> np.ndarray:
   """Bool [n_in, n_out]: edges whose per-output normalised weight exceeds `threshold`."""
   return normalized_edge_weights(edge_weights, adjacency) > threshold
 
@@ -64,8 +66,13 @@ class LinearSCM:
     return self.coef[0] + np.asarray(x, np.float64) @ self.coef[1:]
 
   def save(self, path: str | os.PathLike) -> Path:
-    return io.write_npz(path, coef=self.coef, scale=self.scale, n_state=np.asarray(self.n_state),
-                        edges=np.asarray(self.edges))
+    return io.write_npz(
+      path,
+      coef=self.coef,
+      scale=self.scale,
+      n_state=np.asarray(self.n_state),
+      edges=np.asarray(self.edges),
+    )
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "LinearSCM":
@@ -80,8 +87,11 @@ class LinearSCM:
   def nrmse(self, sq_error: np.ndarray) -> dict[str, float]:
     """`output_nrmse` averaged over the state outputs, the reward outputs and all."""
     n = self.output_nrmse(sq_error)
-    return {"nrmse_state": float(n[: self.n_state].mean()), "nrmse_reward": float(n[self.n_state:].mean()),
-            "nrmse_all": float(n.mean())}
+    return {
+      "nrmse_state": float(n[: self.n_state].mean()),
+      "nrmse_reward": float(n[self.n_state :].mean()),
+      "nrmse_all": float(n.mean()),
+    }
 
 
 def fit_linear_scm(train: Transitions, adjacency: np.ndarray, n_state: int) -> LinearSCM:
@@ -103,44 +113,86 @@ def significant_scm(fitted: FittedNCM, train: Transitions, threshold: float = 0.
   return fit_linear_scm(train, adj, fitted.graph.n_state)
 
 
-def linear_rmse(train: Transitions, test: Transitions, adjacency: np.ndarray, n_state: int) -> dict[str, Any]:
+def linear_rmse(
+  train: Transitions, test: Transitions, adjacency: np.ndarray, n_state: int
+) -> dict[str, Any]:
   """Held-out RMSE of per-output OLS (with intercept) from the parents in `adjacency`."""
   scm = fit_linear_scm(train, adjacency, n_state)
   mse = np.mean((scm.predict(test.inputs()) - test.outputs().astype(np.float64)) ** 2, axis=0)
-  return {"rmse": np.sqrt(mse).tolist(), "nrmse": scm.output_nrmse(mse).tolist(), **scm.nrmse(mse), "edges": scm.edges}
+  return {
+    "rmse": np.sqrt(mse).tolist(),
+    "nrmse": scm.output_nrmse(mse).tolist(),
+    **scm.nrmse(mse),
+    "edges": scm.edges,
+  }
 
 
-def evaluate_models(train: Transitions, test: Transitions, graph: CausalGraph, configs: dict[str, NCMConfig],
-                    seeds: int = 1, threshold: float = 0.1,
-                    progress_fn: Callable[[str, dict[str, Any]], None] | None = None) -> tuple[dict[str, Any], dict[str, FittedNCM]]:
+def evaluate_models(
+  train: Transitions,
+  test: Transitions,
+  graph: CausalGraph,
+  configs: dict[str, NCMConfig],
+  seeds: int = 1,
+  threshold: float = 0.1,
+  progress_fn: Callable[[str, dict[str, Any]], None] | None = None,
+) -> tuple[dict[str, Any], dict[str, FittedNCM]]:
   """Fits every config on `train` and scores its significant edges on `test` (one Table 1 block)."""
-  rows = [dict(model="graph (all discovered edges)", **linear_rmse(train, test, graph.adjacency, graph.n_state)),
-          dict(model="no edges (mean)", **linear_rmse(train, test, np.zeros_like(graph.adjacency), graph.n_state))]
+  rows = [
+    dict(
+      model="graph (all discovered edges)",
+      **linear_rmse(train, test, graph.adjacency, graph.n_state),
+    ),
+    dict(
+      model="no edges (mean)",
+      **linear_rmse(train, test, np.zeros_like(graph.adjacency), graph.n_state),
+    ),
+  ]
   fitted: dict[str, FittedNCM] = {}
   for name, cfg in configs.items():
     t0 = time.perf_counter()
     f = fit_ncm(train, graph, cfg, seeds=seeds, progress_fn=progress_fn)
     kept = significant_adjacency(f.edge_weights, graph.adjacency, threshold)
-    row = dict(model=MODEL_LABELS.get(cfg.model, cfg.model), key=name, **linear_rmse(train, test, kept, graph.n_state))
-    row.update(fit_s=time.perf_counter() - t0, final_val_mse=float(np.mean(f.curve["val_mse"][:, -1])),
-               weights=f.weights_dict(), kept_edges=[[graph.input_names[j], graph.output_names[i]] for j, i in np.argwhere(kept)])
+    row = dict(
+      model=MODEL_LABELS.get(cfg.model, cfg.model),
+      key=name,
+      **linear_rmse(train, test, kept, graph.n_state),
+    )
+    row.update(
+      fit_s=time.perf_counter() - t0,
+      final_val_mse=float(np.mean(f.curve["val_mse"][:, -1])),
+      weights=f.weights_dict(),
+      kept_edges=[[graph.input_names[j], graph.output_names[i]] for j, i in np.argwhere(kept)],
+    )
     rows.append(row)
     fitted[name] = f
-  block = {"env": train.spec.name, "n_train": len(train), "n_test": len(test), "threshold": threshold,
-           "graph_edges": graph.num_edges, "output_names": list(graph.output_names), "rows": rows,
-           "configs": {k: dataclasses.asdict(c) for k, c in configs.items()}, "seeds": seeds}
+  block = {
+    "env": train.spec.name,
+    "n_train": len(train),
+    "n_test": len(test),
+    "threshold": threshold,
+    "graph_edges": graph.num_edges,
+    "output_names": list(graph.output_names),
+    "rows": rows,
+    "configs": {k: dataclasses.asdict(c) for k, c in configs.items()},
+    "seeds": seeds,
+  }
   return block, fitted
 
 
 def block_markdown(block: dict[str, Any]) -> str:
   """One env's Table 1 block as a markdown table."""
-  lines = [f"### {block['env']} (train {block['n_train']}, held-out {block['n_test']} transitions; "
-           f"discovered graph: {block['graph_edges']} edges)", "",
-           "| model | edges kept | nRMSE next state | nRMSE reward | nRMSE all | held-out return MSE (std.) |",
-           "|---|---:|---:|---:|---:|---:|"]
+  lines = [
+    f"### {block['env']} (train {block['n_train']}, held-out {block['n_test']} transitions; "
+    f"discovered graph: {block['graph_edges']} edges)",
+    "",
+    "| model | edges kept | nRMSE next state | nRMSE reward | nRMSE all | held-out return MSE (std.) |",
+    "|---|---:|---:|---:|---:|---:|",
+  ]
   for r in block["rows"]:
     val = f"{r['final_val_mse']:.3f}" if "final_val_mse" in r else "-"
-    lines.append(f"| {r['model']} | {r['edges']} | {r['nrmse_state']:.4f} | {r['nrmse_reward']:.4f} | {r['nrmse_all']:.4f} | {val} |")
+    lines.append(
+      f"| {r['model']} | {r['edges']} | {r['nrmse_state']:.4f} | {r['nrmse_reward']:.4f} | {r['nrmse_all']:.4f} | {val} |"
+    )
   return "\n".join(lines) + "\n"
 
 
@@ -160,8 +212,10 @@ def verdict(block: dict[str, Any]) -> str:
     word = "beats"
   else:
     word = "does not beat"
-  line = (f"{block['env']}: GNN-NCM {word} the best baseline ({best['model']}) on nRMSE: {g['nrmse_all']:.4f} with "
-          f"{g['edges']} edges vs {best['nrmse_all']:.4f} with {best['edges']} edges.")
+  line = (
+    f"{block['env']}: GNN-NCM {word} the best baseline ({best['model']}) on nRMSE: {g['nrmse_all']:.4f} with "
+    f"{g['edges']} edges vs {best['nrmse_all']:.4f} with {best['edges']} edges."
+  )
   if g["edges"] == block["graph_edges"]:
     line += " GNN-NCM kept every discovered edge, so its row equals the full graph's: it wins by pruning nothing."
   elif g["edges"] > best["edges"] and diff < 0:

@@ -25,7 +25,15 @@ import numpy as np
 
 from c2net_jax import io
 
-STAGES = ("train", "collect", "discover", "fit", "head", "sweep", "report")  # head: state_weights="head" only
+STAGES = (
+  "train",
+  "collect",
+  "discover",
+  "fit",
+  "head",
+  "sweep",
+  "report",
+)  # head: state_weights="head" only
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,22 +90,44 @@ class PipelineConfig:
       _check_policy_dir(self.policy, self.env, self.algo)
     from c2net_jax.evaluate import check_options
     from c2net_jax.weight_head import check_state_weights
-    check_options(mode=self.mode, weighting=self.weighting, policy_mode=self.policy_mode,
-                  state_refresh=self.state_refresh)  # before anything trains
+
+    check_options(
+      mode=self.mode,
+      weighting=self.weighting,
+      policy_mode=self.policy_mode,
+      state_refresh=self.state_refresh,
+    )  # before anything trains
     check_state_weights(self.state_weights, self.mode)
     if self.controls and self.mode != "precomputed":
       raise ValueError("controls run with mode 'precomputed' only")
 
   @classmethod
-  def for_preset(cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides) -> "PipelineConfig":
+  def for_preset(
+    cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides
+  ) -> "PipelineConfig":
     if preset == "paper":
       # GPU budget: 4096 envs per arm over full 1000-step episodes; a 3 x 3 grid (10 arms with
       # lambda = 0) keeps validation + held-out at ~80M env steps.
-      base = dict(num_transitions=20_000, collect_envs=1024, ncm_epochs=50, ncm_hidden=128, ncm_seeds=4,
-                  eval_envs=4096, lams=(0.25, 0.5, 1.0), taus=(0.5, 1.0, 2.0))
+      base = dict(
+        num_transitions=20_000,
+        collect_envs=1024,
+        ncm_epochs=50,
+        ncm_hidden=128,
+        ncm_seeds=4,
+        eval_envs=4096,
+        lams=(0.25, 0.5, 1.0),
+        taus=(0.5, 1.0, 2.0),
+      )
     elif preset == "smoke":
-      base = dict(num_transitions=20_000, collect_envs=64, ncm_epochs=20, ncm_hidden=64, ncm_seeds=1,
-                  eval_envs=64, eval_steps=None)
+      base = dict(
+        num_transitions=20_000,
+        collect_envs=64,
+        ncm_epochs=20,
+        ncm_hidden=64,
+        ncm_seeds=1,
+        eval_envs=64,
+        eval_steps=None,
+      )
       if env in ("hopper", "walker2d", "humanoid") or env.startswith("azureloong"):
         # CPU budget: the paper's 500-step window and a 3 x 2 grid (7 arms with lambda = 0).
         base.update(eval_steps=500, lams=(0.25, 0.5, 1.0), taus=(0.5, 2.0))
@@ -109,8 +139,17 @@ class PipelineConfig:
     elif preset == "sb3":
       # Trained baselines on a CPU: the smoke settings, but full 1000-step episodes and 128 paired
       # episodes per arm (a 3 x 2 grid: 7 arms).
-      base = dict(num_transitions=20_000, collect_envs=64, ncm_epochs=20, ncm_hidden=64, ncm_seeds=1,
-                  eval_envs=128, eval_steps=None, lams=(0.25, 0.5, 1.0), taus=(0.5, 2.0))
+      base = dict(
+        num_transitions=20_000,
+        collect_envs=64,
+        ncm_epochs=20,
+        ncm_hidden=64,
+        ncm_seeds=1,
+        eval_envs=128,
+        eval_steps=None,
+        lams=(0.25, 0.5, 1.0),
+        taus=(0.5, 2.0),
+      )
       if env == "humanoid":
         base.update(ncm_hidden=32)
     else:
@@ -123,10 +162,14 @@ def _check_policy_dir(path: str, env: str, algo: str) -> None:
   """ValueError unless `path` is a finished run (or compact baseline) of `env` with `algo`."""
   run_json = Path(path) / "run.json"
   if not run_json.is_file():
-    raise ValueError(f"--policy {path}: not a finished c2net train run or compact baseline (no run.json)")
+    raise ValueError(
+      f"--policy {path}: not a finished c2net train run or compact baseline (no run.json)"
+    )
   run = io.read_json(run_json)
   if (run.get("env"), run.get("algo")) != (env, algo):
-    raise ValueError(f"--policy {path} holds a {run.get('env')}/{run.get('algo')} policy, not {env}/{algo}")
+    raise ValueError(
+      f"--policy {path} holds a {run.get('env')}/{run.get('algo')} policy, not {env}/{algo}"
+    )
 
 
 def _without_later_defaults(cfg: Any, later: dict[str, Any]) -> dict[str, Any]:
@@ -172,13 +215,20 @@ def _train_resume_step(run: Path) -> int | None:
   """The step a killed train stage's run continues from: its latest complete checkpoint when it has
   one and no run.json; else None (the stage starts over, or it is done)."""
   from c2net_jax import train_loop
-  if (run / "run.json").exists() or not (run / "config.json").exists() or not (run / "spec.json").exists():
+
+  if (
+    (run / "run.json").exists()
+    or not (run / "config.json").exists()
+    or not (run / "spec.json").exists()
+  ):
     return None
   steps = train_loop.resumable_steps(run / "checkpoints")
   return steps[-1] if steps else None
 
 
-def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressFn | None = None) -> dict[str, Any]:
+def run_pipeline(
+  config: PipelineConfig, out: str | Path, progress_fn: ProgressFn | None = None
+) -> dict[str, Any]:
   """Runs (or resumes) the pipeline into `out`; returns the summary dict (also written as JSON)."""
   import envs
   from c2net_jax import report
@@ -200,7 +250,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   io.write_json(out / "pipeline_config.json", config)
   timings: dict[str, float] = {}
 
-  def run_stage(stage: _Stage, body: Callable[[Path], dict[str, Any]], keep: bool = False) -> dict[str, Any]:
+  def run_stage(
+    stage: _Stage, body: Callable[[Path], dict[str, Any]], keep: bool = False
+  ) -> dict[str, Any]:
     if stage.done:
       emit(stage.name, "skipped", {"dir": str(stage.dir)})
       return stage.info()
@@ -215,24 +267,43 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     return info
 
   # 1. train
-  train_cfg = TrainConfig(env=config.env, algo=config.algo, preset=config.preset, seed=config.seed,
-                          overrides=dict(config.train_overrides))
+  train_cfg = TrainConfig(
+    env=config.env,
+    algo=config.algo,
+    preset=config.preset,
+    seed=config.seed,
+    overrides=dict(config.train_overrides),
+  )
   # The env's resolved options (its physics backend among them) key the stage too: a run trained on
   # another version of the env is not reused.
   if config.policy is not None:  # a given policy: the stage is keyed by what that policy is
     given = Path(config.policy)
-    s_train = _Stage(out, "train", {"policy": io.read_json(given / "run.json"),
-                                    "env": envs.spec(config.env).config})
+    s_train = _Stage(
+      out,
+      "train",
+      {"policy": io.read_json(given / "run.json"), "env": envs.spec(config.env).config},
+    )
   else:
-    s_train = _Stage(out, "train", {"train": train_cfg, "brax": train_cfg.brax_kwargs(),
-                                    "env": envs.spec(train_cfg.env, **train_cfg.env_overrides).config})
+    s_train = _Stage(
+      out,
+      "train",
+      {
+        "train": train_cfg,
+        "brax": train_cfg.brax_kwargs(),
+        "env": envs.spec(train_cfg.env, **train_cfg.env_overrides).config,
+      },
+    )
 
   resume_step = None if config.policy is not None else _train_resume_step(s_train.dir / "run")
 
   def do_given(d: Path):
     r = io.read_json(given / "run.json")
-    return {"policy": str(given), "final_eval_return": r["final_eval_return"], "final_step": r["final_step"],
-            "final_return": (r.get("final_return") or {}).get("return_mean")}
+    return {
+      "policy": str(given),
+      "final_eval_return": r["final_eval_return"],
+      "final_step": r["final_step"],
+      "final_return": (r.get("final_return") or {}).get("return_mean"),
+    }
 
   def do_train(d: Path):
     run = d / "run"
@@ -243,8 +314,12 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     else:
       train_baseline(train_cfg, run, progress_fn=progress)
     r = io.read_json(run / "run.json")
-    return {"final_eval_return": r["final_eval_return"], "final_step": r["final_step"],
-            "final_return": (r.get("final_return") or {}).get("return_mean"), "resumed_from_step": resume_step}
+    return {
+      "final_eval_return": r["final_eval_return"],
+      "final_step": r["final_step"],
+      "final_return": (r.get("final_return") or {}).get("return_mean"),
+      "resumed_from_step": resume_step,
+    }
 
   if config.policy is not None:
     train_info = run_stage(s_train, do_given)
@@ -256,27 +331,40 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   policy_fn, policy_params, _ = load_policy(run_dir, expect_spec=env.spec)
 
   # 2. collect
-  collect_cfg = CollectConfig(num_transitions=config.num_transitions, num_envs=config.collect_envs,
-                              noise_std=config.collect_noise, seed=config.seed)
+  collect_cfg = CollectConfig(
+    num_transitions=config.num_transitions,
+    num_envs=config.collect_envs,
+    noise_std=config.collect_noise,
+    seed=config.seed,
+  )
   s_collect = _Stage(out, "collect", {"collect": collect_cfg, "train": s_train.key})
 
   def do_collect(d: Path):
     pol = lambda obs, key: policy_fn(policy_params, obs, key)  # noqa: E731
-    data = collect_transitions(env, pol, collect_cfg, meta={"policy": str(run_dir)},
-                               progress_fn=lambda ev, i: emit("collect", ev, i))
+    data = collect_transitions(
+      env,
+      pol,
+      collect_cfg,
+      meta={"policy": str(run_dir)},
+      progress_fn=lambda ev, i: emit("collect", ev, i),
+    )
     data.save(d / "transitions.npz")
     return {"transitions": len(data), "steps_per_s": len(data) / max(data.meta["run_s"], 1e-9)}
 
   run_stage(s_collect, do_collect)
   _data: list[Transitions] = []
 
-  def data() -> Transitions:  # read only by stages that still have to run (runs can travel without it)
+  def data() -> (
+    Transitions
+  ):  # read only by stages that still have to run (runs can travel without it)
     if not _data:
       _data.append(Transitions.load(s_collect.dir / "transitions.npz"))
     return _data[0]
 
   # 3. discover
-  disc_cfg = DiscoverConfig(test=config.discover_test, alpha=config.discover_alpha, threshold=config.discover_threshold)
+  disc_cfg = DiscoverConfig(
+    test=config.discover_test, alpha=config.discover_alpha, threshold=config.discover_threshold
+  )
   s_disc = _Stage(out, "discover", {"discover": disc_cfg, "collect": s_collect.key})
 
   def do_discover(d: Path):
@@ -290,13 +378,23 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   graph = CausalGraph.load(s_disc.dir / "graph.json")
 
   # 4. fit
-  ncm_cfg = NCMConfig(model=config.ncm_model, hidden=config.ncm_hidden, epochs=config.ncm_epochs, seed=config.seed)
-  s_fit = _Stage(out, "fit", {"ncm": _without_later_defaults(ncm_cfg, {"train_dtype": "float32"}),
-                              "seeds": config.ncm_seeds, "discover": s_disc.key})
+  ncm_cfg = NCMConfig(
+    model=config.ncm_model, hidden=config.ncm_hidden, epochs=config.ncm_epochs, seed=config.seed
+  )
+  s_fit = _Stage(
+    out,
+    "fit",
+    {
+      "ncm": _without_later_defaults(ncm_cfg, {"train_dtype": "float32"}),
+      "seeds": config.ncm_seeds,
+      "discover": s_disc.key,
+    },
+  )
 
   def do_fit(d: Path):
-    fitted = fit_ncm(data(), graph, ncm_cfg, seeds=config.ncm_seeds,
-                     progress_fn=lambda ev, i: emit("fit", ev, i))
+    fitted = fit_ncm(
+      data(), graph, ncm_cfg, seeds=config.ncm_seeds, progress_fn=lambda ev, i: emit("fit", ev, i)
+    )
     fitted.save(d / "ncm")
     return {"W": np.asarray(fitted.precomputed_weights).tolist()}
 
@@ -310,7 +408,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     s_head = _Stage(out, "head", {"head": head_cfg, "fit": s_fit.key, "collect": s_collect.key})
 
     def do_head(d: Path):
-      h = distill_weight_head(fitted, data(), head_cfg, progress_fn=lambda ev, i: emit("head", ev, i))
+      h = distill_weight_head(
+        fitted, data(), head_cfg, progress_fn=lambda ev, i: emit("head", ev, i)
+      )
       h.save(d / "head")
       return {"fidelity": h.fidelity}
 
@@ -319,14 +419,29 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
   state_source = head if head is not None else fitted  # what mode state takes W(s) from
 
   # 5. sweep: choose (lambda, tau) on validation seeds, report on held-out seeds
-  eval_cfg = EvalConfig(num_envs=config.eval_envs, num_steps=config.eval_steps, mode=config.mode,
-                        reward=config.reward, weighting=config.weighting, seed=config.seed,
-                        policy_mode=config.policy_mode, state_refresh=config.state_refresh)
+  eval_cfg = EvalConfig(
+    num_envs=config.eval_envs,
+    num_steps=config.eval_steps,
+    mode=config.mode,
+    reward=config.reward,
+    weighting=config.weighting,
+    seed=config.seed,
+    policy_mode=config.policy_mode,
+    state_refresh=config.state_refresh,
+  )
   sweep_cfg = SweepConfig(lams=tuple(config.lams), taus=tuple(config.taus))
-  eval_payload = _without_later_defaults(eval_cfg, {"policy_mode": "deterministic", "state_refresh": 1})
+  eval_payload = _without_later_defaults(
+    eval_cfg, {"policy_mode": "deterministic", "state_refresh": 1}
+  )
   # "records" 2: the sweep also scores the causal model's state prediction along each arm (runs made
   # before it existed rerun their sweep and report once).
-  sweep_payload = {"eval": eval_payload, "sweep": sweep_cfg, "fit": s_fit.key, "train": s_train.key, "records": 2}
+  sweep_payload = {
+    "eval": eval_payload,
+    "sweep": sweep_cfg,
+    "fit": s_fit.key,
+    "train": s_train.key,
+    "records": 2,
+  }
   if s_head is not None:  # only then: earlier runs keep their keys
     sweep_payload["head"] = s_head.key
   if config.controls:
@@ -341,28 +456,55 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     if path.is_file():
       return LinearSCM.load(path)
     if not (s_collect.dir / "transitions.npz").is_file():
-      emit("sweep", "note", {"message": "no transitions and no fit/scm.npz: state prediction not scored"})
+      emit(
+        "sweep",
+        "note",
+        {"message": "no transitions and no fit/scm.npz: state prediction not scored"},
+      )
       return None
     scm = significant_scm(fitted, data())
     scm.save(path)
     return scm
 
   def do_sweep(d: Path):
-    eval_policy_fn = policy_fn if config.policy_mode == "deterministic" else \
-        load_policy(run_dir, expect_spec=env.spec, policy_mode=config.policy_mode)[0]
+    eval_policy_fn = (
+      policy_fn
+      if config.policy_mode == "deterministic"
+      else load_policy(run_dir, expect_spec=env.spec, policy_mode=config.policy_mode)[0]
+    )
     scm = _state_model()
     rollout = rollout_for(env, eval_policy_fn, env.spec, eval_cfg, state_source, state_model=scm)
     if config.controls:
       from c2net_jax import controls
+
       W = fitted.precomputed_weights
-      result = controls.as_sweep_result(controls.sweep_with_controls(
-          rollout, env.spec, policy_params, W, sweep_cfg, controls.control_weights(W), state_model=scm))
+      result = controls.as_sweep_result(
+        controls.sweep_with_controls(
+          rollout,
+          env.spec,
+          policy_params,
+          W,
+          sweep_cfg,
+          controls.control_weights(W),
+          state_model=scm,
+        )
+      )
     else:
-      result = sweep_and_select(rollout, env.spec, policy_params, fitted.precomputed_weights,
-                                state_source.params if config.mode == "state" else None, sweep_cfg, state_model=scm)
+      result = sweep_and_select(
+        rollout,
+        env.spec,
+        policy_params,
+        fitted.precomputed_weights,
+        state_source.params if config.mode == "state" else None,
+        sweep_cfg,
+        state_model=scm,
+      )
     result["num_steps"] = rollout.num_steps
     io.write_json(d / "sweep.json", result)
-    return {"chosen": result["chosen"], "heldout_pct_change": result["heldout"]["return"]["pct_change"]}
+    return {
+      "chosen": result["chosen"],
+      "heldout_pct_change": result["heldout"]["return"]["pct_change"],
+    }
 
   run_stage(s_sweep, do_sweep)
   sweep = io.read_json(s_sweep.dir / "sweep.json")
@@ -376,7 +518,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     report.plot_heatmap(sweep["grid"], out / "lambda_tau_heatmap.png")
     report.plot_forward(sweep, out / "forward_displacement.png")
     report.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
-    report.plot_bars([{"label": f"{config.env}/{config.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png")
+    report.plot_bars(
+      [{"label": f"{config.env}/{config.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png"
+    )
     if (s_disc.dir / "graph.png").is_file():
       shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
     else:  # a run packed without its figures (experiments/gpu/pack_runs.py) draws it again
@@ -384,29 +528,60 @@ def run_pipeline(config: PipelineConfig, out: str | Path, progress_fn: ProgressF
     stages = [s for s in (s_train, s_collect, s_disc, s_fit, s_head, s_sweep) if s is not None]
     stage_times = {s.name: s.info().get("wall_s") for s in stages}
     final = train_info.get("final_return")
-    extra = {"device": jax.devices()[0].device_kind, **({"policy": str(run_dir)} if config.policy else {}),
-             "baseline final eval return (training eval: Brax default, stochastic policy)": f"{train_info['final_eval_return']:.2f}",
-             **({"baseline deterministic return (run.json final_return)": f"{final:.2f}"} if final is not None else {}),
-             "graph edges": graph.num_edges,
-             **({"state weights": "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}".format(**head.fidelity)}
-                if head is not None else {}),
-             **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None}}
+    extra = {
+      "device": jax.devices()[0].device_kind,
+      **({"policy": str(run_dir)} if config.policy else {}),
+      "baseline final eval return (training eval: Brax default, stochastic policy)": f"{train_info['final_eval_return']:.2f}",
+      **(
+        {"baseline deterministic return (run.json final_return)": f"{final:.2f}"}
+        if final is not None
+        else {}
+      ),
+      "graph edges": graph.num_edges,
+      **(
+        {
+          "state weights": "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}".format(
+            **head.fidelity
+          )
+        }
+        if head is not None
+        else {}
+      ),
+      **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None},
+    }
     text = report.summary_markdown(title, sweep, extra)
     if "controls" in sweep:
       from c2net_jax import controls
+
       text += "\n" + controls.markdown({"causal": sweep, **sweep["controls"]})
     io.write_text(out / "summary.md", text)
-    summary = {"config": config, "policy_mode": sweep.get("policy_mode", "deterministic"),
-               "device": jax.devices()[0].device_kind, "jax": jax.__version__,
-               "packages": io.package_versions(), "stage_wall_s": stage_times, "stage_keys": {s.name: s.key for s in stages},
-               "state_weights": {"source": config.state_weights, **({"fidelity": head.fidelity} if head is not None else {})},
-               "baseline_final_eval_return": train_info["final_eval_return"],
-               "baseline_final_return": train_info.get("final_return"), "graph_edges": graph.num_edges,
-               "precomputed_weights": {"actions": list(spec.action_names), "rewards": list(spec.reward_names),
-                                       "W": np.asarray(fitted.precomputed_weights).tolist()},
-               "chosen": sweep["chosen"], "heldout_arm": sweep["heldout_arm"], "heldout": sweep["heldout"],
-               "grid": sweep["grid"], "sweep_timing": sweep["timing"],
-               **({"controls": sweep["controls"]} if "controls" in sweep else {})}
+    summary = {
+      "config": config,
+      "policy_mode": sweep.get("policy_mode", "deterministic"),
+      "device": jax.devices()[0].device_kind,
+      "jax": jax.__version__,
+      "packages": io.package_versions(),
+      "stage_wall_s": stage_times,
+      "stage_keys": {s.name: s.key for s in stages},
+      "state_weights": {
+        "source": config.state_weights,
+        **({"fidelity": head.fidelity} if head is not None else {}),
+      },
+      "baseline_final_eval_return": train_info["final_eval_return"],
+      "baseline_final_return": train_info.get("final_return"),
+      "graph_edges": graph.num_edges,
+      "precomputed_weights": {
+        "actions": list(spec.action_names),
+        "rewards": list(spec.reward_names),
+        "W": np.asarray(fitted.precomputed_weights).tolist(),
+      },
+      "chosen": sweep["chosen"],
+      "heldout_arm": sweep["heldout_arm"],
+      "heldout": sweep["heldout"],
+      "grid": sweep["grid"],
+      "sweep_timing": sweep["timing"],
+      **({"controls": sweep["controls"]} if "controls" in sweep else {}),
+    }
     io.write_json(out / "summary.json", summary)
     return {"summary": str(out / "summary.json")}
 

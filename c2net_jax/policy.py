@@ -22,8 +22,10 @@ def network_factory(algo: str):
   """(Brax's network factory, its make_inference_fn) for "ppo" or "sac"."""
   if algo == "ppo":
     from brax.training.agents.ppo import networks
+
     return networks.make_ppo_networks, networks.make_inference_fn
   from brax.training.agents.sac import networks
+
   return networks.make_sac_networks, networks.make_inference_fn
 
 
@@ -32,9 +34,11 @@ def run_spec(run_dir: Path, expect_spec: EnvSpec | None = None) -> EnvSpec:
   spec = EnvSpec.from_dict(io.read_json(run_dir / "spec.json"))
   problems = [] if expect_spec is None else spec.compatible_with(expect_spec)
   if problems:
-    raise ValueError(f"policy in {run_dir} was trained on {spec.name}, not usable on {expect_spec.name}: " + "; ".join(problems))
+    raise ValueError(
+      f"policy in {run_dir} was trained on {spec.name}, not usable on {expect_spec.name}: "
+      + "; ".join(problems)
+    )
   return spec
-
 
 
 def checkpoint_steps(run_dir: str | Path) -> list[int]:
@@ -42,8 +46,9 @@ def checkpoint_steps(run_dir: str | Path) -> list[int]:
   if not ckpt.is_dir():
     return []
   # A checkpoint is complete once Brax has written its network config beside the orbax params.
-  return sorted(int(p.name) for p in ckpt.iterdir()
-                if p.name.isdigit() and any(p.glob("*_network_config.json")))
+  return sorted(
+    int(p.name) for p in ckpt.iterdir() if p.name.isdigit() and any(p.glob("*_network_config.json"))
+  )
 
 
 def resolve_step(run_dir: str | Path, step: int | str | None = None) -> int:
@@ -75,6 +80,7 @@ def network_from_checkpoint(path: Path, algo: str, spec: EnvSpec):
   """
   from brax.training import networks as brax_networks
   from brax.training.acme import running_statistics
+
   cfg = json.loads((path / f"{algo}_network_config.json").read_text())
   kwargs = dict(cfg["network_factory_kwargs"])
   if "activation" in kwargs:
@@ -101,12 +107,18 @@ POLICY_MODES = ("deterministic", "stochastic")
 
 def check_policy_mode(policy_mode: str) -> str:
   if policy_mode not in POLICY_MODES:
-    raise ValueError(f"unknown policy mode {policy_mode!r}; policy modes: {', '.join(POLICY_MODES)}")
+    raise ValueError(
+      f"unknown policy mode {policy_mode!r}; policy modes: {', '.join(POLICY_MODES)}"
+    )
   return policy_mode
 
 
-def load_policy(run_dir: str | Path, step: int | str | None = None, expect_spec: EnvSpec | None = None,
-                policy_mode: str = "deterministic") -> tuple[PolicyFn, Any, EnvSpec]:
+def load_policy(
+  run_dir: str | Path,
+  step: int | str | None = None,
+  expect_spec: EnvSpec | None = None,
+  policy_mode: str = "deterministic",
+) -> tuple[PolicyFn, Any, EnvSpec]:
   """Loads a trained policy.
 
   Args:
@@ -127,6 +139,7 @@ def load_policy(run_dir: str | Path, step: int | str | None = None, expect_spec:
   algo = io.read_json(run_dir / "config.json")["train"]["algo"]
   chosen = resolve_step(run_dir, step)
   from brax.training import checkpoint as brax_checkpoint
+
   path = run_dir / "checkpoints" / f"{chosen:012d}"
   network = network_from_checkpoint(path, algo, spec)
   params = brax_checkpoint.load(path)

@@ -29,7 +29,9 @@ def plot_reward_curves(sweep: dict[str, Any], path: str | Path, title: str = "")
   n = sweep["heldout"]["return"]["n"]
   fig, ax = plt.subplots(figsize=(7, 3.5))
   arm = sweep["heldout_arm"]
-  for k, label in enumerate(("uncorrected", f"corrected (lambda={arm['lam']:g}, tau={arm['tau']:g})")):
+  for k, label in enumerate(
+    ("uncorrected", f"corrected (lambda={arm['lam']:g}, tau={arm['tau']:g})")
+  ):
     t = np.arange(mean.shape[1])
     half = 1.96 * std[k] / np.sqrt(n)
     ax.plot(t, mean[k], label=label)
@@ -56,7 +58,9 @@ def plot_bars(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
   return _save(fig, path)
 
 
-def plot_heatmap(grid: Sequence[dict[str, Any]], path: str | Path, key: str = "val_pct_change") -> Path:
+def plot_heatmap(
+  grid: Sequence[dict[str, Any]], path: str | Path, key: str = "val_pct_change"
+) -> Path:
   """% change of validation return over the lambda x tau grid (arm 0, lambda = 0, is the reference)."""
   cells = [g for g in grid if g["lam"] > 0]
   lams = sorted({g["lam"] for g in cells})
@@ -71,7 +75,7 @@ def plot_heatmap(grid: Sequence[dict[str, Any]], path: str | Path, key: str = "v
     for j in range(len(taus)):
       ax.text(j, i, f"{z[i, j]:+.1f}%", ha="center", va="center", fontsize=8)
   ax.set_xticks(range(len(taus)), [f"{t:g}" for t in taus])
-  ax.set_yticks(range(len(lams)), [f"{l:g}" for l in lams])
+  ax.set_yticks(range(len(lams)), [f"{lam:g}" for lam in lams])
   ax.set_xlabel("tau")
   ax.set_ylabel("lambda")
   ax.set_title("return change vs lambda = 0 (validation seeds)")
@@ -97,15 +101,22 @@ def plot_fall_hist(sweep: dict[str, Any], path: str | Path, num_steps: int) -> P
   fig, ax = plt.subplots(figsize=(6, 3.2))
   bins = np.linspace(0, num_steps, 21)
   for key, label in (("baseline", "uncorrected"), ("treated", "corrected")):
-    ax.hist(sweep["fall_steps"][key], bins=bins, alpha=0.55, label=f"{label} ({len(sweep['fall_steps'][key])} falls)")
+    ax.hist(
+      sweep["fall_steps"][key],
+      bins=bins,
+      alpha=0.55,
+      label=f"{label} ({len(sweep['fall_steps'][key])} falls)",
+    )
   ax.set_xlabel("fall step")
   ax.set_ylabel("episodes")
   ax.legend()
   return _save(fig, path)
 
 
-POLICY_LABELS = {"deterministic": "deterministic (the mode of the policy distribution, tanh of the Gaussian mean)",
-                 "stochastic": "stochastic (actions sampled from the policy distribution; all arms share the noise)"}
+POLICY_LABELS = {
+  "deterministic": "deterministic (the mode of the policy distribution, tanh of the Gaussian mean)",
+  "stochastic": "stochastic (actions sampled from the policy distribution; all arms share the noise)",
+}
 
 
 def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | None = None) -> str:
@@ -113,36 +124,57 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
   h = sweep["heldout"]["return"]
   chosen = sweep["chosen"]
   arm = sweep["heldout_arm"]
-  mode = sweep.get("policy_mode", "deterministic")  # sweeps from before the option evaluated the mode
+  mode = sweep.get(
+    "policy_mode", "deterministic"
+  )  # sweeps from before the option evaluated the mode
   lines = [f"# {title}", "", f"Policy evaluated: {POLICY_LABELS.get(mode, mode)}.", ""]
   if chosen["correction_helps_on_validation"]:
-    lines.append(f"Chosen on validation seeds: lambda = {chosen['lam']:g}, tau = {chosen['tau']:g}.")
+    lines.append(
+      f"Chosen on validation seeds: lambda = {chosen['lam']:g}, tau = {chosen['tau']:g}."
+    )
   else:
-    lines.append("On validation seeds no (lambda, tau) beat the uncorrected policy significantly, so lambda = 0 "
-                 f"(no correction) is chosen. Shown below for reference: the best validation arm "
-                 f"(lambda = {arm['lam']:g}, tau = {arm['tau']:g}), not chosen.")
+    lines.append(
+      "On validation seeds no (lambda, tau) beat the uncorrected policy significantly, so lambda = 0 "
+      f"(no correction) is chosen. Shown below for reference: the best validation arm "
+      f"(lambda = {arm['lam']:g}, tau = {arm['tau']:g}), not chosen."
+    )
   sig = h["paired_p"] < 0.05
   direction = "higher" if h["diff_mean"] > 0 else ("lower" if h["diff_mean"] < 0 else "unchanged")
-  lines += ["", f"Held-out seeds ({h['n']} paired episodes): corrected return {h['treated_mean']:.2f} vs "
-            f"{h['baseline_mean']:.2f} uncorrected ({h['pct_change']:+.1f} %, {direction}; paired p = {h['paired_p']:.3g}, "
-            f"Welch p = {h['welch_p']:.3g}, Cohen's d = {h['cohens_d']:.3f}; 95 % CI of the difference "
-            f"[{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}]). " +
-            ("The difference is significant." if sig else "The difference is not significant."), ""]
+  lines += [
+    "",
+    f"Held-out seeds ({h['n']} paired episodes): corrected return {h['treated_mean']:.2f} vs "
+    f"{h['baseline_mean']:.2f} uncorrected ({h['pct_change']:+.1f} %, {direction}; paired p = {h['paired_p']:.3g}, "
+    f"Welch p = {h['welch_p']:.3g}, Cohen's d = {h['cohens_d']:.3f}; 95 % CI of the difference "
+    f"[{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}]). "
+    + ("The difference is significant." if sig else "The difference is not significant."),
+    "",
+  ]
   fr = sweep["heldout"]["fall_rate"]
-  lines += ["| metric | uncorrected | corrected |", "|---|---|---|",
-            f"| mean return | {h['baseline_mean']:.2f} | {h['treated_mean']:.2f} |",
-            f"| return std | {h['baseline_std']:.2f} | {h['treated_std']:.2f} |",
-            f"| fall rate | {fr['baseline']:.3f} | {fr['treated']:.3f} |"]
+  lines += [
+    "| metric | uncorrected | corrected |",
+    "|---|---|---|",
+    f"| mean return | {h['baseline_mean']:.2f} | {h['treated_mean']:.2f} |",
+    f"| return std | {h['baseline_std']:.2f} | {h['treated_std']:.2f} |",
+    f"| fall rate | {fr['baseline']:.3f} | {fr['treated']:.3f} |",
+  ]
   for w, c in sweep["heldout"]["windows"].items():
-    lines.append(f"| return, first {w} steps | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |")
+    lines.append(
+      f"| return, first {w} steps | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |"
+    )
   for name, c in sweep["heldout"]["components"].items():
     lines.append(f"| component `{name}` | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |")
   sp = sweep["heldout"].get("state_prediction")
   if sp:  # the causal model's linear SCM scored along each arm's own trajectories (NRMSE: 1 = predicting the mean)
     for part, label in (("nrmse_state", "next state"), ("nrmse_reward", "reward")):
-      lines.append(f"| causal model's {label} NRMSE ({sp['edges']} significant edges) | {sp['baseline'][part]:.3f} | "
-                   f"{sp['treated'][part]:.3f} |")
-  lines += ["", f"Policy entropy change implied by the correction: {sweep['heldout']['policy_entropy_change']:+.3f} nats/step.", ""]
+      lines.append(
+        f"| causal model's {label} NRMSE ({sp['edges']} significant edges) | {sp['baseline'][part]:.3f} | "
+        f"{sp['treated'][part]:.3f} |"
+      )
+  lines += [
+    "",
+    f"Policy entropy change implied by the correction: {sweep['heldout']['policy_entropy_change']:+.3f} nats/step.",
+    "",
+  ]
   gains = sweep["heldout"]["actions"]["mean_gain"]
   lines.append("Mean action gains: " + ", ".join(f"`{k}` {v:.2f}" for k, v in gains.items()))
   if extra:
@@ -153,26 +185,41 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
 def choice_cells(chosen: dict[str, Any], arm: dict[str, Any]) -> tuple[str, str]:
   """Table cells of a sweep's choice and reported arm: '(0.5, 2)' or 'lambda = 0 (no gain)', and the arm
   with ' not chosen' when it is the best corrected arm shown in place of a lambda = 0 choice."""
-  cell = f"({chosen['lam']:g}, {chosen['tau']:g})" if chosen["correction_helps_on_validation"] else "lambda = 0 (no gain)"
+  cell = (
+    f"({chosen['lam']:g}, {chosen['tau']:g})"
+    if chosen["correction_helps_on_validation"]
+    else "lambda = 0 (no gain)"
+  )
   return cell, f"({arm['lam']:g}, {arm['tau']:g})" + ("" if arm["is_chosen"] else " not chosen")
 
 
 def snapshots_markdown(title: str, result: dict[str, Any]) -> str:
   """A snapshot sweep (`evaluate.sweep_snapshots`): one table row per policy, then each one's summary."""
   mode = result.get("policy_mode", "deterministic")
-  lines = [f"# {title}", "", f"Policy evaluated: {POLICY_LABELS.get(mode, mode)}.", "",
-           "Every snapshot's (lambda, tau) was chosen on its own validation seeds and is reported on held-out seeds. "
-           "`lambda = 0 (no gain)`: no setting beat the uncorrected snapshot there (paired p < 0.05); the row then "
-           "shows its best corrected arm, not chosen.", "",
-           "| snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | change | "
-           "95 % CI of diff | paired p | falls unc. / corr. |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+  lines = [
+    f"# {title}",
+    "",
+    f"Policy evaluated: {POLICY_LABELS.get(mode, mode)}.",
+    "",
+    "Every snapshot's (lambda, tau) was chosen on its own validation seeds and is reported on held-out seeds. "
+    "`lambda = 0 (no gain)`: no setting beat the uncorrected snapshot there (paired p < 0.05); the row then "
+    "shows its best corrected arm, not chosen.",
+    "",
+    "| snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | change | "
+    "95 % CI of diff | paired p | falls unc. / corr. |",
+    "|---|---|---|---|---|---|---|---|---|---|---|",
+  ]
   for s in result["snapshots"]:
     h, fr = s["heldout"]["return"], s["heldout"]["fall_rate"]
     chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
-    lines.append(f"| {s['label']} | {s.get('step', '')} | {chosen} | {arm} | {h['n']} | {h['baseline_mean']:.2f} | "
-                 f"{h['treated_mean']:.2f} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | "
-                 f"{h['paired_p']:.3g} | {fr['baseline']:.3f} / {fr['treated']:.3f} |")
+    lines.append(
+      f"| {s['label']} | {s.get('step', '')} | {chosen} | {arm} | {h['n']} | {h['baseline_mean']:.2f} | "
+      f"{h['treated_mean']:.2f} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | "
+      f"{h['paired_p']:.3g} | {fr['baseline']:.3f} / {fr['treated']:.3f} |"
+    )
   for s in result["snapshots"]:
-    section = summary_markdown(f"Snapshot {s['label']}" + (f" (step {s['step']})" if "step" in s else ""), s)
+    section = summary_markdown(
+      f"Snapshot {s['label']}" + (f" (step {s['step']})" if "step" in s else ""), s
+    )
     lines += ["", "#" + section]  # its title one level down
   return "\n".join(lines) + "\n"

@@ -20,7 +20,9 @@ def mean_ci(x: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
 def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
   """(mean(b) - mean(a)) / pooled standard deviation."""
   a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-  pooled = np.sqrt(((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / max(a.size + b.size - 2, 1))
+  pooled = np.sqrt(
+    ((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / max(a.size + b.size - 2, 1)
+  )
   return float((b.mean() - a.mean()) / pooled) if pooled > 0 else 0.0
 
 
@@ -40,16 +42,23 @@ def compare(baseline: np.ndarray, treated: np.ndarray, confidence: float = 0.95)
   lo, hi = mean_ci(diff, confidence)
   base_mean = a.mean()
   return {
-      "n": int(a.size),
-      "baseline_mean": float(base_mean), "baseline_std": float(a.std(ddof=1)),
-      "treated_mean": float(b.mean()), "treated_std": float(b.std(ddof=1)),
-      "baseline_ci": mean_ci(a, confidence), "treated_ci": mean_ci(b, confidence),
-      "diff_mean": float(diff.mean()), "diff_ci": (lo, hi),
-      "pct_change": float(100.0 * diff.mean() / abs(base_mean)) if base_mean != 0 else float("nan"),
-      "variance_change_pct": float(100.0 * (b.var(ddof=1) / a.var(ddof=1) - 1.0)) if a.var(ddof=1) > 0 else float("nan"),
-      "welch_t": float(welch.statistic), "welch_p": float(welch.pvalue),
-      "paired_t": float(paired.statistic) if paired is not None else 0.0,
-      "paired_p": float(paired.pvalue) if paired is not None else 1.0,
-      "cohens_d": cohens_d(a, b),
-      "confidence": confidence,
+    "n": int(a.size),
+    "baseline_mean": float(base_mean),
+    "baseline_std": float(a.std(ddof=1)),
+    "treated_mean": float(b.mean()),
+    "treated_std": float(b.std(ddof=1)),
+    "baseline_ci": mean_ci(a, confidence),
+    "treated_ci": mean_ci(b, confidence),
+    "diff_mean": float(diff.mean()),
+    "diff_ci": (lo, hi),
+    "pct_change": float(100.0 * diff.mean() / abs(base_mean)) if base_mean != 0 else float("nan"),
+    "variance_change_pct": float(100.0 * (b.var(ddof=1) / a.var(ddof=1) - 1.0))
+    if a.var(ddof=1) > 0
+    else float("nan"),
+    "welch_t": float(welch.statistic),
+    "welch_p": float(welch.pvalue),
+    "paired_t": float(paired.statistic) if paired is not None else 0.0,
+    "paired_p": float(paired.pvalue) if paired is not None else 1.0,
+    "cohens_d": cohens_d(a, b),
+    "confidence": confidence,
   }

@@ -80,8 +80,10 @@ class PPOConfig:
       raise ValueError("episode_length must be given")
     _check_fields(self)
     if self.batch_size * self.num_minibatches % self.num_envs:
-      raise ValueError(f"batch_size * num_minibatches ({self.batch_size} * {self.num_minibatches}) must be "
-                       f"divisible by num_envs ({self.num_envs})")
+      raise ValueError(
+        f"batch_size * num_minibatches ({self.batch_size} * {self.num_minibatches}) must be "
+        f"divisible by num_envs ({self.num_envs})"
+      )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,25 +128,35 @@ def _is_number(value: Any) -> bool:
 # What each option must be: (test, description for the error). Integer sizes are >= 1.
 _SIZE = (lambda v: _is_int(v) and v >= 1, "an integer >= 1")
 _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "num_timesteps": _SIZE, "num_envs": _SIZE, "action_repeat": _SIZE, "unroll_length": _SIZE, "batch_size": _SIZE,
-    "num_minibatches": _SIZE, "num_updates_per_batch": _SIZE, "grad_updates_per_step": _SIZE, "num_evals": _SIZE,
-    "num_eval_envs": _SIZE,
-    "episode_length": (lambda v: v is None or _SIZE[0](v), "an integer >= 1"),
-    "min_replay_size": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
-    "max_replay_size": (lambda v: v is None or _SIZE[0](v), "an integer >= 1 or null"),
-    "seed": (_is_int, "an integer"),
-    "learning_rate": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
-    "clipping_epsilon": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
-    "max_grad_norm": (lambda v: v is None or (_is_number(v) and v > 0), "a finite number > 0 or null"),
-    "entropy_cost": (_is_number, "a finite number"),
-    "reward_scaling": (_is_number, "a finite number"),
-    "vf_loss_coefficient": (_is_number, "a finite number"),
-    "discounting": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
-    "gae_lambda": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
-    "tau": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
-    "normalize_observations": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
-    "normalize_advantage": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
-    "deterministic_eval": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
+  "num_timesteps": _SIZE,
+  "num_envs": _SIZE,
+  "action_repeat": _SIZE,
+  "unroll_length": _SIZE,
+  "batch_size": _SIZE,
+  "num_minibatches": _SIZE,
+  "num_updates_per_batch": _SIZE,
+  "grad_updates_per_step": _SIZE,
+  "num_evals": _SIZE,
+  "num_eval_envs": _SIZE,
+  "episode_length": (lambda v: v is None or _SIZE[0](v), "an integer >= 1"),
+  "min_replay_size": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+  "max_replay_size": (lambda v: v is None or _SIZE[0](v), "an integer >= 1 or null"),
+  "seed": (_is_int, "an integer"),
+  "learning_rate": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
+  "clipping_epsilon": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
+  "max_grad_norm": (
+    lambda v: v is None or (_is_number(v) and v > 0),
+    "a finite number > 0 or null",
+  ),
+  "entropy_cost": (_is_number, "a finite number"),
+  "reward_scaling": (_is_number, "a finite number"),
+  "vf_loss_coefficient": (_is_number, "a finite number"),
+  "discounting": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
+  "gae_lambda": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
+  "tau": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
+  "normalize_observations": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
+  "normalize_advantage": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
+  "deterministic_eval": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
 }
 _LAYERS = ("policy_hidden_layer_sizes", "value_hidden_layer_sizes", "hidden_layer_sizes")
 
@@ -185,6 +197,7 @@ def check_options(algo: str, names: Any) -> None:
         _check_value(name, value)
     return
   import inspect
+
   if algo == "ppo":
     from brax.training.agents.ppo.train import train as brax_train
   else:
@@ -236,16 +249,22 @@ class Program:
 
   def network_config(self):
     from brax.training import checkpoint as brax_checkpoint
+
     return brax_checkpoint.network_config(
-        observation_size=self.environment.observation_size, action_size=self.environment.action_size,
-        normalize_observations=self.config.normalize_observations, network_factory=self.network_factory)
+      observation_size=self.environment.observation_size,
+      action_size=self.environment.action_size,
+      normalize_observations=self.config.normalize_observations,
+      network_factory=self.network_factory,
+    )
 
 
 def _strip_weak_type(tree: Any) -> Any:
   """As Brax's training loops do: strong dtypes, so jit traces once."""
+
   def f(leaf):
     leaf = jnp.asarray(leaf)
     return jnp.astype(leaf, leaf.dtype)
+
   return jax.tree.map(f, tree)
 
 
@@ -257,20 +276,30 @@ def _fresh(state: LoopState) -> LoopState:
 
 def _wrap(environment: Any, config: PPOConfig | SACConfig):
   from brax import envs as brax_envs
-  return brax_envs.training.wrap(environment, episode_length=config.episode_length,
-                                 action_repeat=config.action_repeat)
+
+  return brax_envs.training.wrap(
+    environment, episode_length=config.episode_length, action_repeat=config.action_repeat
+  )
 
 
-def _make_eval_unroll(environment: Any, config: PPOConfig | SACConfig, make_policy: Callable[..., Any]):
+def _make_eval_unroll(
+  environment: Any, config: PPOConfig | SACConfig, make_policy: Callable[..., Any]
+):
   """Brax's `acting.Evaluator` unroll as a pure function of (params, key)."""
   from brax import envs as brax_envs
   from brax.training import acting
+
   eval_env = brax_envs.training.EvalWrapper(_wrap(environment, config))
 
   def eval_unroll(params, key):
     state = eval_env.reset(jax.random.split(key, config.num_eval_envs))
-    state = acting.generate_unroll(eval_env, state, make_policy(params, deterministic=config.deterministic_eval),
-                                   key, unroll_length=config.episode_length // config.action_repeat)[0]
+    state = acting.generate_unroll(
+      eval_env,
+      state,
+      make_policy(params, deterministic=config.deterministic_eval),
+      key,
+      unroll_length=config.episode_length // config.action_repeat,
+    )[0]
     return state.info["eval_metrics"]
 
   return jax.jit(eval_unroll)
@@ -297,18 +326,29 @@ def make_ppo(environment: Any, c: PPOConfig) -> Program:
   env = _wrap(environment, c)
   obs_shape = (environment.observation_size,)
   normalize = running_statistics.normalize if c.normalize_observations else (lambda x, y: x)
-  network_factory = functools.partial(ppo_networks.make_ppo_networks,
-                                      policy_hidden_layer_sizes=c.policy_hidden_layer_sizes,
-                                      value_hidden_layer_sizes=c.value_hidden_layer_sizes)
-  network = network_factory(obs_shape, environment.action_size, preprocess_observations_fn=normalize)
+  network_factory = functools.partial(
+    ppo_networks.make_ppo_networks,
+    policy_hidden_layer_sizes=c.policy_hidden_layer_sizes,
+    value_hidden_layer_sizes=c.value_hidden_layer_sizes,
+  )
+  network = network_factory(
+    obs_shape, environment.action_size, preprocess_observations_fn=normalize
+  )
   make_policy = ppo_networks.make_inference_fn(network)
   optimizer = optax.adam(learning_rate=c.learning_rate)
   if c.max_grad_norm is not None:
     optimizer = optax.chain(optax.clip_by_global_norm(c.max_grad_norm), optimizer)
   loss_fn = functools.partial(
-      ppo_losses.compute_ppo_loss, ppo_network=network, entropy_cost=c.entropy_cost, discounting=c.discounting,
-      reward_scaling=c.reward_scaling, gae_lambda=c.gae_lambda, clipping_epsilon=c.clipping_epsilon,
-      normalize_advantage=c.normalize_advantage, vf_coefficient=c.vf_loss_coefficient)
+    ppo_losses.compute_ppo_loss,
+    ppo_network=network,
+    entropy_cost=c.entropy_cost,
+    discounting=c.discounting,
+    reward_scaling=c.reward_scaling,
+    gae_lambda=c.gae_lambda,
+    clipping_epsilon=c.clipping_epsilon,
+    normalize_advantage=c.normalize_advantage,
+    vf_coefficient=c.vf_loss_coefficient,
+  )
   loss_and_pgrad_fn = gradients.loss_and_pgrad(loss_fn, pmap_axis_name=None, has_aux=True)
 
   def minibatch_step(carry, data, normalizer_params):
@@ -328,42 +368,64 @@ def make_ppo(environment: Any, c: PPOConfig) -> Program:
       return jnp.reshape(x, (c.num_minibatches, -1) + x.shape[1:])
 
     (optimizer_state, params, _), metrics = jax.lax.scan(
-        functools.partial(minibatch_step, normalizer_params=normalizer_params),
-        (optimizer_state, params, key_grad), jax.tree.map(convert_data, data), length=c.num_minibatches)
+      functools.partial(minibatch_step, normalizer_params=normalizer_params),
+      (optimizer_state, params, key_grad),
+      jax.tree.map(convert_data, data),
+      length=c.num_minibatches,
+    )
     return (optimizer_state, params, key), metrics
 
   def training_step(carry, unused_t):
     training_state, state, key = carry
     key_sgd, key_generate_unroll, new_key = jax.random.split(key, 3)
-    policy = make_policy((training_state.normalizer_params, training_state.params.policy,
-                          training_state.params.value))
+    policy = make_policy(
+      (training_state.normalizer_params, training_state.params.policy, training_state.params.value)
+    )
 
     def f(carry, unused_t):
       current_state, current_key = carry
       current_key, next_key = jax.random.split(current_key)
-      next_state, data = acting.generate_unroll(env, current_state, policy, current_key, c.unroll_length,
-                                                extra_fields=("truncation", "episode_metrics", "episode_done"))
+      next_state, data = acting.generate_unroll(
+        env,
+        current_state,
+        policy,
+        current_key,
+        c.unroll_length,
+        extra_fields=("truncation", "episode_metrics", "episode_done"),
+      )
       return (next_state, next_key), data
 
-    (state, _), data = jax.lax.scan(f, (state, key_generate_unroll), (),
-                                    length=c.batch_size * c.num_minibatches // c.num_envs)
+    (state, _), data = jax.lax.scan(
+      f, (state, key_generate_unroll), (), length=c.batch_size * c.num_minibatches // c.num_envs
+    )
     data = jax.tree.map(lambda x: jnp.swapaxes(x, 1, 2), data)
     data = jax.tree.map(lambda x: jnp.reshape(x, (-1,) + x.shape[2:]), data)
-    normalizer_params = running_statistics.update(training_state.normalizer_params, data.observation)
+    normalizer_params = running_statistics.update(
+      training_state.normalizer_params, data.observation
+    )
     (optimizer_state, params, _), metrics = jax.lax.scan(
-        functools.partial(sgd_step, data=data, normalizer_params=normalizer_params),
-        (training_state.optimizer_state, training_state.params, key_sgd), (), length=c.num_updates_per_batch)
-    new_training_state = TrainingState(optimizer_state=optimizer_state, params=params,
-                                       normalizer_params=normalizer_params,
-                                       env_steps=training_state.env_steps + env_step_per_training_step)
+      functools.partial(sgd_step, data=data, normalizer_params=normalizer_params),
+      (training_state.optimizer_state, training_state.params, key_sgd),
+      (),
+      length=c.num_updates_per_batch,
+    )
+    new_training_state = TrainingState(
+      optimizer_state=optimizer_state,
+      params=params,
+      normalizer_params=normalizer_params,
+      env_steps=training_state.env_steps + env_step_per_training_step,
+    )
     return (new_training_state, state, new_key), metrics
 
   def epoch(s: LoopState) -> tuple[LoopState, Metrics]:
     epoch_key, key = jax.random.split(s.key)
     epoch_key = jax.random.split(epoch_key, 1)[0]  # Brax: one key per device
     (training_state, env_state, _), metrics = jax.lax.scan(
-        training_step, (s.training_state, s.env_state, epoch_key), (), length=steps_per_epoch)
-    s = s.replace(training_state=training_state, env_state=env_state, key=key, iteration=s.iteration + 1)
+      training_step, (s.training_state, s.env_state, epoch_key), (), length=steps_per_epoch
+    )
+    s = s.replace(
+      training_state=training_state, env_state=env_state, key=key, iteration=s.iteration + 1
+    )
     return _strip_weak_type(s), jax.tree.map(jnp.mean, metrics)
 
   def init() -> LoopState:
@@ -371,21 +433,40 @@ def make_ppo(environment: Any, c: PPOConfig) -> Program:
     local_key, key_env, eval_key = jax.random.split(local_key, 3)
     key_policy, key_value = jax.random.split(global_key)
     env_state = jax.jit(env.reset)(jax.random.split(key_env, c.num_envs))
-    params = ppo_losses.PPONetworkParams(policy=network.policy_network.init(key_policy),
-                                         value=network.value_network.init(key_value))
+    params = ppo_losses.PPONetworkParams(
+      policy=network.policy_network.init(key_policy), value=network.value_network.init(key_value)
+    )
     training_state = TrainingState(
-        optimizer_state=optimizer.init(params), params=params,
-        normalizer_params=running_statistics.init_state(specs.Array(obs_shape, jnp.dtype("float32"))),
-        env_steps=brax_types.UInt64(hi=0, lo=0))
-    return _fresh(LoopState(training_state=training_state, env_state=env_state, buffer_state=(),
-                            key=local_key, eval_key=eval_key, iteration=jnp.int32(0)))
+      optimizer_state=optimizer.init(params),
+      params=params,
+      normalizer_params=running_statistics.init_state(specs.Array(obs_shape, jnp.dtype("float32"))),
+      env_steps=brax_types.UInt64(hi=0, lo=0),
+    )
+    return _fresh(
+      LoopState(
+        training_state=training_state,
+        env_state=env_state,
+        buffer_state=(),
+        key=local_key,
+        eval_key=eval_key,
+        iteration=jnp.int32(0),
+      )
+    )
 
   return Program(
-      algo="ppo", config=c, environment=environment, make_policy=make_policy, network_factory=network_factory,
-      num_iterations=num_iterations, init=init, start=lambda s: s, epoch=jax.jit(epoch, donate_argnums=0),
-      eval_unroll=_make_eval_unroll(environment, c, make_policy),
-      policy_params=lambda ts: (ts.normalizer_params, ts.params.policy, ts.params.value),
-      env_steps_per_epoch=steps_per_epoch * env_step_per_training_step)
+    algo="ppo",
+    config=c,
+    environment=environment,
+    make_policy=make_policy,
+    network_factory=network_factory,
+    num_iterations=num_iterations,
+    init=init,
+    start=lambda s: s,
+    epoch=jax.jit(epoch, donate_argnums=0),
+    eval_unroll=_make_eval_unroll(environment, c, make_policy),
+    policy_params=lambda ts: (ts.normalizer_params, ts.params.policy, ts.params.value),
+    env_steps_per_epoch=steps_per_epoch * env_step_per_training_step,
+  )
 
 
 def make_sac(environment: Any, c: SACConfig) -> Program:
@@ -402,28 +483,46 @@ def make_sac(environment: Any, c: SACConfig) -> Program:
   num_prefill_actor_steps = -(-c.min_replay_size // c.num_envs)
   num_prefill_env_steps = num_prefill_actor_steps * env_steps_per_actor_step
   if c.num_timesteps < num_prefill_env_steps:
-    raise ValueError(f"num_timesteps ({c.num_timesteps}) is below the replay prefill ({num_prefill_env_steps} steps)")
+    raise ValueError(
+      f"num_timesteps ({c.num_timesteps}) is below the replay prefill ({num_prefill_env_steps} steps)"
+    )
   num_iterations = max(c.num_evals - 1, 1)
-  steps_per_epoch = -(-(c.num_timesteps - num_prefill_env_steps) // (num_iterations * env_steps_per_actor_step))
+  steps_per_epoch = -(
+    -(c.num_timesteps - num_prefill_env_steps) // (num_iterations * env_steps_per_actor_step)
+  )
   env = _wrap(environment, c)
   obs_size = env.observation_size
   action_size = env.action_size
   normalize = running_statistics.normalize if c.normalize_observations else (lambda x, y: x)
-  network_factory = functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=c.hidden_layer_sizes)
-  network = network_factory(observation_size=obs_size, action_size=action_size, preprocess_observations_fn=normalize)
+  network_factory = functools.partial(
+    sac_networks.make_sac_networks, hidden_layer_sizes=c.hidden_layer_sizes
+  )
+  network = network_factory(
+    observation_size=obs_size, action_size=action_size, preprocess_observations_fn=normalize
+  )
   make_policy = sac_networks.make_inference_fn(network)
   alpha_optimizer = optax.adam(learning_rate=3e-4)
   policy_optimizer = optax.adam(learning_rate=c.learning_rate)
   q_optimizer = optax.adam(learning_rate=c.learning_rate)
   dummy_obs, dummy_action = jnp.zeros((obs_size,)), jnp.zeros((action_size,))
   replay_buffer = replay_buffers.UniformSamplingQueue(
-      max_replay_size=max_replay_size,
-      dummy_data_sample=brax_types.Transition(
-          observation=dummy_obs, action=dummy_action, reward=0.0, discount=0.0, next_observation=dummy_obs,
-          extras={"state_extras": {"truncation": 0.0}, "policy_extras": {}}),
-      sample_batch_size=c.batch_size * c.grad_updates_per_step)
+    max_replay_size=max_replay_size,
+    dummy_data_sample=brax_types.Transition(
+      observation=dummy_obs,
+      action=dummy_action,
+      reward=0.0,
+      discount=0.0,
+      next_observation=dummy_obs,
+      extras={"state_extras": {"truncation": 0.0}, "policy_extras": {}},
+    ),
+    sample_batch_size=c.batch_size * c.grad_updates_per_step,
+  )
   alpha_loss, critic_loss, actor_loss = sac_losses.make_losses(
-      sac_network=network, reward_scaling=c.reward_scaling, discounting=c.discounting, action_size=action_size)
+    sac_network=network,
+    reward_scaling=c.reward_scaling,
+    discounting=c.discounting,
+    action_size=action_size,
+  )
   alpha_update = gradients.gradient_update_fn(alpha_loss, alpha_optimizer, pmap_axis_name=None)
   critic_update = gradients.gradient_update_fn(critic_loss, q_optimizer, pmap_axis_name=None)
   actor_update = gradients.gradient_update_fn(actor_loss, policy_optimizer, pmap_axis_name=None)
@@ -432,38 +531,75 @@ def make_sac(environment: Any, c: SACConfig) -> Program:
     ts, key = carry
     key, key_alpha, key_critic, key_actor = jax.random.split(key, 4)
     alpha_loss_v, alpha_params, alpha_optimizer_state = alpha_update(
-        ts.alpha_params, ts.policy_params, ts.normalizer_params, transitions, key_alpha,
-        optimizer_state=ts.alpha_optimizer_state)
+      ts.alpha_params,
+      ts.policy_params,
+      ts.normalizer_params,
+      transitions,
+      key_alpha,
+      optimizer_state=ts.alpha_optimizer_state,
+    )
     alpha = jnp.exp(ts.alpha_params)
     critic_loss_v, q_params, q_optimizer_state = critic_update(
-        ts.q_params, ts.policy_params, ts.normalizer_params, ts.target_q_params, alpha, transitions, key_critic,
-        optimizer_state=ts.q_optimizer_state)
+      ts.q_params,
+      ts.policy_params,
+      ts.normalizer_params,
+      ts.target_q_params,
+      alpha,
+      transitions,
+      key_critic,
+      optimizer_state=ts.q_optimizer_state,
+    )
     actor_loss_v, policy_params, policy_optimizer_state = actor_update(
-        ts.policy_params, ts.normalizer_params, ts.q_params, alpha, transitions, key_actor,
-        optimizer_state=ts.policy_optimizer_state)
-    target_q_params = jax.tree.map(lambda x, y: x * (1 - c.tau) + y * c.tau, ts.target_q_params, q_params)
-    metrics = {"critic_loss": critic_loss_v, "actor_loss": actor_loss_v, "alpha_loss": alpha_loss_v,
-               "alpha": jnp.exp(alpha_params)}
+      ts.policy_params,
+      ts.normalizer_params,
+      ts.q_params,
+      alpha,
+      transitions,
+      key_actor,
+      optimizer_state=ts.policy_optimizer_state,
+    )
+    target_q_params = jax.tree.map(
+      lambda x, y: x * (1 - c.tau) + y * c.tau, ts.target_q_params, q_params
+    )
+    metrics = {
+      "critic_loss": critic_loss_v,
+      "actor_loss": actor_loss_v,
+      "alpha_loss": alpha_loss_v,
+      "alpha": jnp.exp(alpha_params),
+    }
     ts = TrainingState(
-        policy_optimizer_state=policy_optimizer_state, policy_params=policy_params,
-        q_optimizer_state=q_optimizer_state, q_params=q_params, target_q_params=target_q_params,
-        gradient_steps=ts.gradient_steps + 1, env_steps=ts.env_steps, alpha_optimizer_state=alpha_optimizer_state,
-        alpha_params=alpha_params, normalizer_params=ts.normalizer_params)
+      policy_optimizer_state=policy_optimizer_state,
+      policy_params=policy_params,
+      q_optimizer_state=q_optimizer_state,
+      q_params=q_params,
+      target_q_params=target_q_params,
+      gradient_steps=ts.gradient_steps + 1,
+      env_steps=ts.env_steps,
+      alpha_optimizer_state=alpha_optimizer_state,
+      alpha_params=alpha_params,
+      normalizer_params=ts.normalizer_params,
+    )
     return (ts, key), metrics
 
   def get_experience(ts, env_state, buffer_state, key):
     policy = make_policy((ts.normalizer_params, ts.policy_params))
-    env_state, transitions = acting.actor_step(env, env_state, policy, key, extra_fields=("truncation",))
+    env_state, transitions = acting.actor_step(
+      env, env_state, policy, key, extra_fields=("truncation",)
+    )
     normalizer_params = running_statistics.update(ts.normalizer_params, transitions.observation)
     buffer_state = replay_buffer.insert(buffer_state, transitions)
-    ts = ts.replace(normalizer_params=normalizer_params, env_steps=ts.env_steps + env_steps_per_actor_step)
+    ts = ts.replace(
+      normalizer_params=normalizer_params, env_steps=ts.env_steps + env_steps_per_actor_step
+    )
     return ts, env_state, buffer_state
 
   def training_step(ts, env_state, buffer_state, key):
     experience_key, training_key = jax.random.split(key)
     ts, env_state, buffer_state = get_experience(ts, env_state, buffer_state, experience_key)
     buffer_state, transitions = replay_buffer.sample(buffer_state)
-    transitions = jax.tree.map(lambda x: jnp.reshape(x, (c.grad_updates_per_step, -1) + x.shape[1:]), transitions)
+    transitions = jax.tree.map(
+      lambda x: jnp.reshape(x, (c.grad_updates_per_step, -1) + x.shape[1:]), transitions
+    )
     (ts, _), metrics = jax.lax.scan(sgd_step, (ts, training_key), transitions)
     metrics["buffer_current_size"] = replay_buffer.size(buffer_state)
     return ts, env_state, buffer_state, metrics
@@ -478,8 +614,11 @@ def make_sac(environment: Any, c: SACConfig) -> Program:
       return (ts, env_state, buffer_state, new_key), ()
 
     (ts, env_state, buffer_state, _), _ = jax.lax.scan(
-        f, (s.training_state, s.env_state, s.buffer_state, jax.random.split(prefill_key, 1)[0]), (),
-        length=num_prefill_actor_steps)
+      f,
+      (s.training_state, s.env_state, s.buffer_state, jax.random.split(prefill_key, 1)[0]),
+      (),
+      length=num_prefill_actor_steps,
+    )
     s = s.replace(training_state=ts, env_state=env_state, buffer_state=buffer_state, key=key)
     return _strip_weak_type(s)
 
@@ -493,14 +632,24 @@ def make_sac(environment: Any, c: SACConfig) -> Program:
       return (ts, es, bs, new_key), metrics
 
     (ts, env_state, buffer_state, _), metrics = jax.lax.scan(
-        f, (s.training_state, s.env_state, s.buffer_state, jax.random.split(epoch_key, 1)[0]), (),
-        length=steps_per_epoch)
-    s = s.replace(training_state=ts, env_state=env_state, buffer_state=buffer_state, key=key,
-                  iteration=s.iteration + 1)
+      f,
+      (s.training_state, s.env_state, s.buffer_state, jax.random.split(epoch_key, 1)[0]),
+      (),
+      length=steps_per_epoch,
+    )
+    s = s.replace(
+      training_state=ts,
+      env_state=env_state,
+      buffer_state=buffer_state,
+      key=key,
+      iteration=s.iteration + 1,
+    )
     return _strip_weak_type(s), jax.tree.map(jnp.mean, metrics)
 
   def init() -> LoopState:
-    rng, _ = jax.random.split(jax.random.PRNGKey(c.seed))  # Brax splits off a randomisation key first
+    rng, _ = jax.random.split(
+      jax.random.PRNGKey(c.seed)
+    )  # Brax splits off a randomisation key first
     global_key, local_key = jax.random.split(rng)
     local_key = jax.random.fold_in(local_key, 0)
     key_policy, key_q = jax.random.split(global_key)
@@ -508,23 +657,47 @@ def make_sac(environment: Any, c: SACConfig) -> Program:
     policy_params = network.policy_network.init(key_policy)
     q_params = network.q_network.init(key_q)
     training_state = TrainingState(
-        policy_optimizer_state=policy_optimizer.init(policy_params), policy_params=policy_params,
-        q_optimizer_state=q_optimizer.init(q_params), q_params=q_params, target_q_params=q_params,
-        gradient_steps=brax_types.UInt64(hi=0, lo=0), env_steps=brax_types.UInt64(hi=0, lo=0),
-        alpha_optimizer_state=alpha_optimizer.init(log_alpha), alpha_params=log_alpha,
-        normalizer_params=running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32"))))
+      policy_optimizer_state=policy_optimizer.init(policy_params),
+      policy_params=policy_params,
+      q_optimizer_state=q_optimizer.init(q_params),
+      q_params=q_params,
+      target_q_params=q_params,
+      gradient_steps=brax_types.UInt64(hi=0, lo=0),
+      env_steps=brax_types.UInt64(hi=0, lo=0),
+      alpha_optimizer_state=alpha_optimizer.init(log_alpha),
+      alpha_params=log_alpha,
+      normalizer_params=running_statistics.init_state(
+        specs.Array((obs_size,), jnp.dtype("float32"))
+      ),
+    )
     local_key, rb_key, env_key, eval_key = jax.random.split(local_key, 4)
     env_state = jax.jit(env.reset)(jax.random.split(env_key, c.num_envs))
     buffer_state = jax.jit(replay_buffer.init)(jax.random.split(rb_key, 1)[0])
-    return _fresh(LoopState(training_state=training_state, env_state=env_state, buffer_state=buffer_state,
-                            key=local_key, eval_key=eval_key, iteration=jnp.int32(0)))
+    return _fresh(
+      LoopState(
+        training_state=training_state,
+        env_state=env_state,
+        buffer_state=buffer_state,
+        key=local_key,
+        eval_key=eval_key,
+        iteration=jnp.int32(0),
+      )
+    )
 
   return Program(
-      algo="sac", config=c, environment=environment, make_policy=make_policy, network_factory=network_factory,
-      num_iterations=num_iterations, init=init, start=jax.jit(start, donate_argnums=0),
-      epoch=jax.jit(epoch, donate_argnums=0), eval_unroll=_make_eval_unroll(environment, c, make_policy),
-      policy_params=lambda ts: (ts.normalizer_params, ts.policy_params),
-      env_steps_per_epoch=steps_per_epoch * env_steps_per_actor_step)
+    algo="sac",
+    config=c,
+    environment=environment,
+    make_policy=make_policy,
+    network_factory=network_factory,
+    num_iterations=num_iterations,
+    init=init,
+    start=jax.jit(start, donate_argnums=0),
+    epoch=jax.jit(epoch, donate_argnums=0),
+    eval_unroll=_make_eval_unroll(environment, c, make_policy),
+    policy_params=lambda ts: (ts.normalizer_params, ts.policy_params),
+    env_steps_per_epoch=steps_per_epoch * env_steps_per_actor_step,
+  )
 
 
 def make_program(environment: Any, algo: str, kwargs: dict[str, Any]) -> Program:
@@ -533,7 +706,9 @@ def make_program(environment: Any, algo: str, kwargs: dict[str, Any]) -> Program
   return (make_ppo if algo == "ppo" else make_sac)(environment, config)
 
 
-def evaluate(program: Program, state: LoopState, training_metrics: Metrics) -> tuple[LoopState, Metrics, float]:
+def evaluate(
+  program: Program, state: LoopState, training_metrics: Metrics
+) -> tuple[LoopState, Metrics, float]:
   """One evaluation as Brax's `Evaluator.run_evaluation` does it; returns (state, metrics, seconds)."""
   eval_key, unroll_key = jax.random.split(state.eval_key)
   t = time.perf_counter()
@@ -544,7 +719,9 @@ def evaluate(program: Program, state: LoopState, training_metrics: Metrics) -> t
   metrics: Metrics = {}
   for fn, suffix in ((np.mean, ""), (np.std, "_std")):
     for name, value in em.episode_metrics.items():
-      metrics[f"eval/episode_{name}{suffix}"] = fn(value / lengths if name.endswith("per_step") else value)
+      metrics[f"eval/episode_{name}{suffix}"] = fn(
+        value / lengths if name.endswith("per_step") else value
+      )
   metrics["eval/avg_episode_length"] = np.mean(em.episode_steps)
   metrics["eval/std_episode_length"] = np.std(em.episode_steps)
   metrics["eval/epoch_eval_time"] = seconds
@@ -556,10 +733,18 @@ def env_steps(state: LoopState) -> int:
   return int(state.training_state.env_steps)
 
 
-def run(program: Program, state: LoopState | None = None, *, clock: dict[str, float] | None = None,
-        on_eval: Callable[[int, Metrics], None] = lambda step, metrics: None,
-        on_checkpoint: Callable[[int, LoopState, dict[str, float]], None] = lambda step, state, clock: None,
-        checkpoint_every: int = 1, stop_after: int | None = None) -> LoopState:
+def run(
+  program: Program,
+  state: LoopState | None = None,
+  *,
+  clock: dict[str, float] | None = None,
+  on_eval: Callable[[int, Metrics], None] = lambda step, metrics: None,
+  on_checkpoint: Callable[[int, LoopState, dict[str, float]], None] = lambda step, state, clock: (
+    None
+  ),
+  checkpoint_every: int = 1,
+  stop_after: int | None = None,
+) -> LoopState:
   """Runs the loop from `state` (None: a fresh start with the initial evaluation) to the end.
 
   After every epoch: evaluate, `on_eval(step, metrics)`, then (every `checkpoint_every`-th epoch
@@ -582,9 +767,11 @@ def run(program: Program, state: LoopState | None = None, *, clock: dict[str, fl
     loss_metrics = jax.tree.map(lambda x: float(np.mean(x)), jax.block_until_ready(loss_metrics))
     seconds = time.perf_counter() - t
     clock["training_walltime"] += seconds
-    training_metrics = {"training/sps": program.env_steps_per_epoch / seconds,
-                        "training/walltime": clock["training_walltime"],
-                        **{f"training/{k}": v for k, v in loss_metrics.items()}}
+    training_metrics = {
+      "training/sps": program.env_steps_per_epoch / seconds,
+      "training/walltime": clock["training_walltime"],
+      **{f"training/{k}": v for k, v in loss_metrics.items()},
+    }
     step = env_steps(state)
     state, metrics, eval_seconds = evaluate(program, state, training_metrics)
     clock["eval_walltime"] += eval_seconds
@@ -601,13 +788,22 @@ def run(program: Program, state: LoopState | None = None, *, clock: dict[str, fl
 
 
 def _step_dirs(root: Path) -> list[Path]:
-  return sorted((p for p in root.iterdir() if p.name.isdigit() and p.is_dir()), key=lambda p: int(p.name)) \
-      if root.is_dir() else []
+  return (
+    sorted(
+      (p for p in root.iterdir() if p.name.isdigit() and p.is_dir()), key=lambda p: int(p.name)
+    )
+    if root.is_dir()
+    else []
+  )
 
 
 def resumable_steps(root: str | Path) -> list[int]:
   """Steps of the checkpoints under `root` that hold a loop state, ascending."""
-  return [int(p.name) for p in _step_dirs(Path(root)) if (p / LOOP_STATE).exists() and (p / LOOP_META).exists()]
+  return [
+    int(p.name)
+    for p in _step_dirs(Path(root))
+    if (p / LOOP_STATE).exists() and (p / LOOP_META).exists()
+  ]
 
 
 def clear_partial(root: str | Path) -> None:
@@ -618,25 +814,41 @@ def clear_partial(root: str | Path) -> None:
       shutil.rmtree(p, ignore_errors=True)
 
 
-def save_checkpoint(root: str | Path, step: int, program: Program, state: LoopState,
-                    meta: dict[str, Any] | None = None) -> Path:
+def save_checkpoint(
+  root: str | Path,
+  step: int,
+  program: Program,
+  state: LoopState,
+  meta: dict[str, Any] | None = None,
+) -> Path:
   """Writes checkpoint `root/{step:012d}` (params in Brax's format + the loop state), atomically."""
   from brax.training import checkpoint as brax_checkpoint
+
   root = Path(root).resolve()  # orbax wants an absolute path
   root.mkdir(parents=True, exist_ok=True)
   tmp = root / f".tmp-{step:012d}-{os.getpid()}"
   shutil.rmtree(tmp, ignore_errors=True)
   name = f"{step:012d}"
   params = jax.device_get(program.policy_params(state.training_state))
-  brax_checkpoint.save(tmp, step, params, program.network_config(), f"{program.algo}_network_config.json")
+  brax_checkpoint.save(
+    tmp, step, params, program.network_config(), f"{program.algo}_network_config.json"
+  )
   staged = tmp / name
   leaves = jax.tree.leaves(state)
   with open(staged / LOOP_STATE, "wb") as f:
     np.savez(f, *[np.asarray(x) for x in leaves])
     f.flush()
     os.fsync(f.fileno())
-  io.write_json(staged / LOOP_META, {"step": step, "iteration": int(state.iteration), "algo": program.algo,
-                                     "num_leaves": len(leaves), "meta": meta or {}})
+  io.write_json(
+    staged / LOOP_META,
+    {
+      "step": step,
+      "iteration": int(state.iteration),
+      "algo": program.algo,
+      "num_leaves": len(leaves),
+      "meta": meta or {},
+    },
+  )
   final = root / name
   if final.exists():  # only when an older state was resumed on purpose: replace that checkpoint
     shutil.rmtree(final)
@@ -653,7 +865,9 @@ def load_checkpoint(path: str | Path, program: Program) -> tuple[LoopState, dict
   try:
     info = io.read_json(path / LOOP_META)
   except (ValueError, UnicodeDecodeError):
-    raise ValueError(f"{path / LOOP_META}: not a readable JSON file (truncated or empty?)") from None
+    raise ValueError(
+      f"{path / LOOP_META}: not a readable JSON file (truncated or empty?)"
+    ) from None
   if not isinstance(info, dict) or not isinstance(info.get("meta"), dict):
     raise ValueError(f"{path / LOOP_META} is not a loop-state record")
   arrays = io.read_npz(path / LOOP_STATE)
@@ -664,10 +878,14 @@ def load_checkpoint(path: str | Path, program: Program) -> tuple[LoopState, dict
   template = jax.eval_shape(program.init)
   expected, treedef = jax.tree.flatten(template)
   if info.get("algo") != program.algo or len(leaves) != len(expected):
-    raise ValueError(f"checkpoint {path} holds a {info.get('algo')} state with {len(leaves)} arrays; this run "
-                     f"needs a {program.algo} state with {len(expected)}")
+    raise ValueError(
+      f"checkpoint {path} holds a {info.get('algo')} state with {len(leaves)} arrays; this run "
+      f"needs a {program.algo} state with {len(expected)}"
+    )
   for i, (got, want) in enumerate(zip(leaves, expected)):
     if got.shape != want.shape or got.dtype != want.dtype:
-      raise ValueError(f"checkpoint {path} does not match this run's config: array {i} is "
-                       f"{got.dtype}{list(got.shape)}, expected {want.dtype}{list(want.shape)}")
+      raise ValueError(
+        f"checkpoint {path} does not match this run's config: array {i} is "
+        f"{got.dtype}{list(got.shape)}, expected {want.dtype}{list(want.shape)}"
+      )
   return jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves]), info["meta"]

@@ -44,7 +44,9 @@ class HeadConfig:
   steps: int = 4000
   batch_size: int = 512
   lr: float = 1e-3
-  states: int = 16384  # dataset states whose exact W(s) are computed as targets (train + validation)
+  states: int = (
+    16384  # dataset states whose exact W(s) are computed as targets (train + validation)
+  )
   val_fraction: float = 0.2
   chunk: int = 1024  # states per exact-weight call
   seed: int = 0
@@ -124,6 +126,7 @@ class WeightHead:
     def weights(params, obs):  # obs [N, O] -> W [N, A, R]
       out = model.apply({"params": params}, (obs - s_mean) / s_std)
       return w_mean + w_std * out.reshape(obs.shape[:-1] + shape)
+
     return weights
 
   @property
@@ -134,6 +137,7 @@ class WeightHead:
     def weights(params, obs, action=None):
       _no_action(action)
       return batch(params, obs[None])[0]
+
     return weights
 
   @property
@@ -150,44 +154,68 @@ class WeightHead:
     def vector(params, obs, mix, action=None):
       _no_action(action)
       return batch(params, obs) @ mix
+
     return vector
 
   # --- files ---
   def save(self, directory: str | os.PathLike) -> Path:
     """Writes head.msgpack and head.json into `directory` (each atomically)."""
     directory = Path(directory)
-    io.atomic_write_bytes(directory / "head.msgpack",
-                          flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)))
-    io.write_json(directory / "head.json", {
-        "config": self.config.to_dict(), "s_mean": self.s_mean.tolist(), "s_std": self.s_std.tolist(),
-        "w_mean": self.w_mean.tolist(), "w_std": self.w_std.tolist(),
-        "fidelity": self.fidelity, "meta": self.meta})
+    io.atomic_write_bytes(
+      directory / "head.msgpack",
+      flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)),
+    )
+    io.write_json(
+      directory / "head.json",
+      {
+        "config": self.config.to_dict(),
+        "s_mean": self.s_mean.tolist(),
+        "s_std": self.s_std.tolist(),
+        "w_mean": self.w_mean.tolist(),
+        "w_std": self.w_std.tolist(),
+        "fidelity": self.fidelity,
+        "meta": self.meta,
+      },
+    )
     return directory
 
   @classmethod
   def load(cls, directory: str | os.PathLike) -> "WeightHead":
     directory = Path(directory)
     if not (directory / "head.json").exists():
-      raise FileNotFoundError(f"no weight head in {directory} (distil one with `distill_weight_head`)")
+      raise FileNotFoundError(
+        f"no weight head in {directory} (distil one with `distill_weight_head`)"
+      )
     d = io.read_json(directory / "head.json")
     params = flax.serialization.msgpack_restore((directory / "head.msgpack").read_bytes())
     arr = lambda k: np.asarray(d[k], np.float32)  # noqa: E731
-    return cls(config=HeadConfig.from_dict(d["config"]), params=jax.tree.map(jnp.asarray, params),
-               s_mean=arr("s_mean"), s_std=arr("s_std"), w_mean=arr("w_mean"), w_std=arr("w_std"),
-               fidelity=d.get("fidelity", {}), meta=d.get("meta", {}))
+    return cls(
+      config=HeadConfig.from_dict(d["config"]),
+      params=jax.tree.map(jnp.asarray, params),
+      s_mean=arr("s_mean"),
+      s_std=arr("s_std"),
+      w_mean=arr("w_mean"),
+      w_std=arr("w_std"),
+      fidelity=d.get("fidelity", {}),
+      meta=d.get("meta", {}),
+    )
 
 
 def check_state_weights(state_weights: str, mode: str) -> None:
   """`state_weights` names where mode state takes W(s) from: "exact" (the NCM) or "head" (distilled)."""
   if state_weights not in STATE_WEIGHTS:
-    raise ValueError(f"unknown state_weights {state_weights!r}; choose one of: {', '.join(STATE_WEIGHTS)}")
+    raise ValueError(
+      f"unknown state_weights {state_weights!r}; choose one of: {', '.join(STATE_WEIGHTS)}"
+    )
   if state_weights == "head" and mode != "state":
     raise ValueError(f"state_weights='head' applies to mode 'state' only (mode is {mode!r})")
 
 
 def _no_action(action) -> None:
   if action is not None:
-    raise ValueError("a WeightHead gives W(s) at the behaviour policy's mean action only; use the NCM for W(s, a)")
+    raise ValueError(
+      "a WeightHead gives W(s) at the behaviour policy's mean action only; use the NCM for W(s, a)"
+    )
 
 
 def exact_state_weights(fitted: FittedNCM, obs: np.ndarray, chunk: int = 1024) -> np.ndarray:
@@ -197,8 +225,10 @@ def exact_state_weights(fitted: FittedNCM, obs: np.ndarray, chunk: int = 1024) -
   eye = jnp.eye(n_reward, dtype=jnp.float32)
   out = []
   for start in range(0, len(obs), chunk):
-    o = jnp.asarray(obs[start:start + chunk], jnp.float32)
-    out.append(np.stack([np.asarray(vector(fitted.params, o, eye[k])) for k in range(n_reward)], -1))
+    o = jnp.asarray(obs[start : start + chunk], jnp.float32)
+    out.append(
+      np.stack([np.asarray(vector(fitted.params, o, eye[k])) for k in range(n_reward)], -1)
+    )
   return np.concatenate(out, 0)
 
 
@@ -206,9 +236,11 @@ def fidelity(predicted: np.ndarray, exact: np.ndarray, mean_w: np.ndarray) -> di
   """`r2_state` (share of W's state-dependence captured; a constant `mean_w` scores 0) and `rel_error`."""
   sse = float(np.sum((predicted - exact) ** 2))
   sst = float(np.sum((exact - mean_w) ** 2))
-  return {"r2_state": 1.0 - sse / sst if sst > 0 else float("nan"),
-          "rel_error": float(np.sqrt(sse / max(float(np.sum(exact ** 2)), 1e-30))),
-          "state_variation": float(np.sqrt(sst / max(float(np.sum(exact ** 2)), 1e-30)))}
+  return {
+    "r2_state": 1.0 - sse / sst if sst > 0 else float("nan"),
+    "rel_error": float(np.sqrt(sse / max(float(np.sum(exact**2)), 1e-30))),
+    "state_variation": float(np.sqrt(sst / max(float(np.sum(exact**2)), 1e-30))),
+  }
 
 
 def _make_fit_fn(model: MLP, config: HeadConfig) -> Callable:
@@ -220,26 +252,41 @@ def _make_fit_fn(model: MLP, config: HeadConfig) -> Callable:
     def step(carry, k):
       params, opt_state = carry
       rows = jax.random.randint(k, (config.batch_size,), 0, x.shape[0])
-      loss, grad = jax.value_and_grad(lambda p: jnp.mean((model.apply({"params": p}, x[rows]) - y[rows]) ** 2))(params)
+      loss, grad = jax.value_and_grad(
+        lambda p: jnp.mean((model.apply({"params": p}, x[rows]) - y[rows]) ** 2)
+      )(params)
       updates, opt_state = optimizer.update(grad, opt_state, params)
       return (optax.apply_updates(params, updates), opt_state), loss
 
-    (params, _), losses = jax.lax.scan(step, (params, optimizer.init(params)), jax.random.split(key, config.steps))
+    (params, _), losses = jax.lax.scan(
+      step, (params, optimizer.init(params)), jax.random.split(key, config.steps)
+    )
     return params, losses
+
   return fit
 
 
-def distill_weight_head(fitted: FittedNCM, data: Transitions, config: HeadConfig = HeadConfig(),
-                        progress_fn: Callable[[str, dict[str, Any]], None] | None = None) -> WeightHead:
+def distill_weight_head(
+  fitted: FittedNCM,
+  data: Transitions,
+  config: HeadConfig = HeadConfig(),
+  progress_fn: Callable[[str, dict[str, Any]], None] | None = None,
+) -> WeightHead:
   """Fits a `WeightHead` to the NCM's exact W(s) on up to `config.states` of `data`'s states.
 
   Validation states come from other episodes than the training states where `data` has several.
   """
   if len(data) < 2:
     raise ValueError("distilling a weight head needs at least 2 transitions")
-  n_state, n_action, n_reward = fitted.graph.n_state, len(fitted.graph.action_names), len(fitted.graph.reward_names)
+  n_state, n_action, n_reward = (
+    fitted.graph.n_state,
+    len(fitted.graph.action_names),
+    len(fitted.graph.reward_names),
+  )
   if data.obs.shape[1] != n_state:
-    raise ValueError(f"the dataset's states have {data.obs.shape[1]} dimensions, the NCM's graph {n_state}")
+    raise ValueError(
+      f"the dataset's states have {data.obs.shape[1]} dimensions, the NCM's graph {n_state}"
+    )
   rng = np.random.default_rng(config.seed)
   if len(np.unique(data.episode_id)) > 1:
     train, val = data.split(config.val_fraction, seed=config.seed)
@@ -253,7 +300,9 @@ def distill_weight_head(fitted: FittedNCM, data: Transitions, config: HeadConfig
   s_val = val.obs[np.sort(rng.choice(len(val), n_val, replace=False))]
 
   t0 = time.perf_counter()  # one pass (one compiled function) over training and validation states
-  w_train, w_val = np.split(exact_state_weights(fitted, np.concatenate([s_train, s_val]), config.chunk), [len(s_train)])
+  w_train, w_val = np.split(
+    exact_state_weights(fitted, np.concatenate([s_train, s_val]), config.chunk), [len(s_train)]
+  )
   targets_s = time.perf_counter() - t0
   if progress_fn:
     progress_fn("targets", {"states": len(s_train) + len(s_val), "seconds": targets_s})
@@ -263,24 +312,39 @@ def distill_weight_head(fitted: FittedNCM, data: Transitions, config: HeadConfig
   s_mean = s_train.mean(0).astype(np.float32)
   s_std = np.where(s_train.std(0) > 1e-6, s_train.std(0), 1.0).astype(np.float32)
   w_mean = w_train.mean(0).astype(np.float32)
-  w_std = np.where(w_train.std(0) > 1e-12, w_train.std(0), max(float(np.abs(w_train).max()), 1e-12)).astype(np.float32)
+  w_std = np.where(
+    w_train.std(0) > 1e-12, w_train.std(0), max(float(np.abs(w_train).max()), 1e-12)
+  ).astype(np.float32)
   model = MLP(tuple(config.hidden), n_action * n_reward)
   x = jnp.asarray((s_train - s_mean) / s_std, jnp.float32)
   y = jnp.asarray(((w_train - w_mean) / w_std).reshape(len(s_train), -1), jnp.float32)
   t0 = time.perf_counter()
-  params, losses = jax.block_until_ready(jax.jit(_make_fit_fn(model, config))(jax.random.PRNGKey(config.seed), x, y))
+  params, losses = jax.block_until_ready(
+    jax.jit(_make_fit_fn(model, config))(jax.random.PRNGKey(config.seed), x, y)
+  )
   fit_s = time.perf_counter() - t0
   if not bool(jnp.all(jnp.isfinite(losses))):
-    raise FloatingPointError("weight-head regression diverged (non-finite loss); lower HeadConfig.lr")
+    raise FloatingPointError(
+      "weight-head regression diverged (non-finite loss); lower HeadConfig.lr"
+    )
   head = WeightHead(config, params, s_mean, s_std, w_mean, w_std)
   batch = jax.jit(head._batch_weights())
   fid = fidelity(np.asarray(batch(params, jnp.asarray(s_val, jnp.float32))), w_val, w_mean)
-  fid_train = fidelity(np.asarray(batch(params, jnp.asarray(s_train, jnp.float32))), w_train, w_mean)
+  fid_train = fidelity(
+    np.asarray(batch(params, jnp.asarray(s_train, jnp.float32))), w_train, w_mean
+  )
   fid.update({f"train_{k}": v for k, v in fid_train.items()})
-  meta = {"n_train_states": len(s_train), "n_val_states": len(s_val), "targets_s": targets_s, "fit_s": fit_s,
-          "final_loss": float(np.mean(np.asarray(losses)[-100:])), "env": data.spec.name,
-          "ncm_members": fitted.seeds, "action_names": list(fitted.graph.action_names),
-          "reward_names": list(fitted.graph.reward_names)}
+  meta = {
+    "n_train_states": len(s_train),
+    "n_val_states": len(s_val),
+    "targets_s": targets_s,
+    "fit_s": fit_s,
+    "final_loss": float(np.mean(np.asarray(losses)[-100:])),
+    "env": data.spec.name,
+    "ncm_members": fitted.seeds,
+    "action_names": list(fitted.graph.action_names),
+    "reward_names": list(fitted.graph.reward_names),
+  }
   if progress_fn:
     progress_fn("fitted", {**fid, "fit_s": fit_s})
   return dataclasses.replace(head, fidelity=fid, meta=meta)

@@ -55,7 +55,9 @@ def spec(name: str, **overrides: Any) -> EnvSpec:
 def _lazy(module: str, fn: str) -> Callable[..., Any]:
   def factory(**overrides):
     import importlib
+
     return getattr(importlib.import_module(module), fn)(**overrides)
+
   factory.__doc__ = f"{module}.{fn}"
   return factory
 
@@ -69,4 +71,13 @@ register("azureloong_forward", _lazy("envs.azureloong", "make_azureloong_forward
 register("azureloong_stepping", _lazy("envs.azureloong", "make_azureloong_stepping"))
 register("azureloong_team", _lazy("envs.azureloong", "make_azureloong_team"))
 
-__all__ = ["EnvSpec", "make", "names", "spec", "register", "reward_components", "REWARD_COMPONENTS", "ComponentEnv"]
+__all__ = [
+  "EnvSpec",
+  "make",
+  "names",
+  "spec",
+  "register",
+  "reward_components",
+  "REWARD_COMPONENTS",
+  "ComponentEnv",
+]

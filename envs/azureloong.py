@@ -59,9 +59,18 @@ from envs.spec import EnvSpec, check_options
 ASSET = Path(__file__).parent / "assets" / "azureloong" / "azureloong.xml"
 
 # Leg joints in action / observation order: upstream joint name -> readable name.
-LEG_JOINTS = tuple((f"J_{part}_{side}_{dof}", f"{side}_{label}") for side in ("l", "r") for part, dof, label in (
-    ("hip", "roll", "hip_roll"), ("hip", "yaw", "hip_yaw"), ("hip", "pitch", "hip_pitch"),
-    ("knee", "pitch", "knee"), ("ankle", "pitch", "ankle_pitch"), ("ankle", "roll", "ankle_roll")))
+LEG_JOINTS = tuple(
+  (f"J_{part}_{side}_{dof}", f"{side}_{label}")
+  for side in ("l", "r")
+  for part, dof, label in (
+    ("hip", "roll", "hip_roll"),
+    ("hip", "yaw", "hip_yaw"),
+    ("hip", "pitch", "hip_pitch"),
+    ("knee", "pitch", "knee"),
+    ("ankle", "pitch", "ankle_pitch"),
+    ("ankle", "roll", "ankle_roll"),
+  )
+)
 LEG_NAMES = tuple(n for _, n in LEG_JOINTS)
 # Default pose and PD gains of the gymloong AzureLoong config (SOURCE.md), per leg joint. The env
 # multiplies the gains by `kp_scale`/`kd_scale` (default 5): with the gymloong gains alone the
@@ -79,8 +88,16 @@ NUM_HISTORY = 3
 OBS_PER_ROBOT = NUM_CURRENT + NUM_HISTORY * 42  # 173
 _FRAME = 42  # ang vel 3, gravity 3, action 12, joint pos 12, joint vel 12
 
-REWARD_NAMES = ("forward_distance", "velocity_tracking", "energy", "healthy", "orientation", "base_height",
-                "gait", "action_rate")
+REWARD_NAMES = (
+  "forward_distance",
+  "velocity_tracking",
+  "energy",
+  "healthy",
+  "orientation",
+  "base_height",
+  "gait",
+  "action_rate",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +116,9 @@ class AzureLoongConfig:
   spacing: float = 1.0  # team: lateral distance between robots (m)
   command_vx: float = 0.8  # forward speed command (m/s); stepping uses 0
   action_scale: float = 0.5  # rad of target offset per unit action
-  action_filter: float = 0.05  # exponential smoothing of targets, per millisecond (SOURCE: 0.05 per 1 ms step)
+  action_filter: float = (
+    0.05  # exponential smoothing of targets, per millisecond (SOURCE: 0.05 per 1 ms step)
+  )
   physics_dt: float = 0.004
   n_substeps: int = 5  # physics steps per policy step: 0.004 x 5 = 20 ms (50 Hz)
   kp_scale: float = 5.0  # x the gymloong Kp (see KP)
@@ -184,6 +203,7 @@ def team_xml(num_robots: int, spacing: float = 1.0) -> str:
 
 def _copy_prefixed(el: ET.Element, prefix: str, attrs: tuple[str, ...]) -> ET.Element:
   import copy
+
   el = copy.deepcopy(el)
   for sub in el.iter():
     for a in attrs:
@@ -219,18 +239,26 @@ class Layout:
 
 def layout(model: mujoco.MjModel, num_robots: int) -> Layout:
   """Reads the index layout from the compiled model by name (nothing is assumed about ordering)."""
-  jid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
+  jid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
   act_of_joint = {int(model.actuator_trnid[a, 0]): a for a in range(model.nu)}
   pre = _prefixes(num_robots)
   legs = np.array([[jid(p + j) for j, _ in LEG_JOINTS] for p in pre])
   base = np.array([jid(p + "float_base") for p in pre])
   ctrl = np.vectorize(act_of_joint.__getitem__)(legs)
   return Layout(
-      base_qadr=model.jnt_qposadr[base], base_dadr=model.jnt_dofadr[base],
-      leg_qadr=model.jnt_qposadr[legs], leg_dadr=model.jnt_dofadr[legs], leg_ctrl=ctrl,
-      foot_geom=np.array([[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, p + f) for f in FOOT_GEOMS] for p in pre]),
-      base_body=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p + "base_link") for p in pre]),
-      torque_limit=model.actuator_ctrlrange[ctrl, 1])
+    base_qadr=model.jnt_qposadr[base],
+    base_dadr=model.jnt_dofadr[base],
+    leg_qadr=model.jnt_qposadr[legs],
+    leg_dadr=model.jnt_dofadr[legs],
+    leg_ctrl=ctrl,
+    foot_geom=np.array(
+      [[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, p + f) for f in FOOT_GEOMS] for p in pre]
+    ),
+    base_body=np.array(
+      [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p + "base_link") for p in pre]
+    ),
+    torque_limit=model.actuator_ctrlrange[ctrl, 1],
+  )
 
 
 def home_qpos(model: mujoco.MjModel, num_robots: int) -> np.ndarray:
@@ -242,16 +270,21 @@ def home_qpos(model: mujoco.MjModel, num_robots: int) -> np.ndarray:
   data.qpos[:] = qpos
   mujoco.mj_kinematics(model, data)
   for i in range(num_robots):
-    lowest = min(_foot_bottom(data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), model.geom_size[g])
-                 for g in lay.foot_geom[i])
+    lowest = min(
+      _foot_bottom(data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), model.geom_size[g])
+      for g in lay.foot_geom[i]
+    )
     qpos[lay.base_qadr[i] + 2] -= lowest
   return qpos
 
 
 def _foot_bottom(pos, mat, size):
   """Height of the lowest corner of a box geom (works for numpy and jax arrays)."""
-  return pos[..., 2] - (abs(mat[..., 2, 0]) * size[..., 0] + abs(mat[..., 2, 1]) * size[..., 1]
-                        + abs(mat[..., 2, 2]) * size[..., 2])
+  return pos[..., 2] - (
+    abs(mat[..., 2, 0]) * size[..., 0]
+    + abs(mat[..., 2, 1]) * size[..., 1]
+    + abs(mat[..., 2, 2]) * size[..., 2]
+  )
 
 
 def total_mass(model: mujoco.MjModel) -> float:
@@ -264,11 +297,11 @@ def total_mass(model: mujoco.MjModel) -> float:
 
 def _frame_names(prefix: str, tag: str) -> dict[str, list[str]]:
   return {
-      "ang_vel": [f"{prefix}{tag}base_ang_vel_{a}" for a in "xyz"],
-      "gravity": [f"{prefix}{tag}gravity_{a}" for a in "xyz"],
-      "action": [f"{prefix}{tag}last_action_{j}" for j in LEG_NAMES],
-      "pos": [f"{prefix}{tag}{j}_pos" for j in LEG_NAMES],
-      "vel": [f"{prefix}{tag}{j}_vel" for j in LEG_NAMES],
+    "ang_vel": [f"{prefix}{tag}base_ang_vel_{a}" for a in "xyz"],
+    "gravity": [f"{prefix}{tag}gravity_{a}" for a in "xyz"],
+    "action": [f"{prefix}{tag}last_action_{j}" for j in LEG_NAMES],
+    "pos": [f"{prefix}{tag}{j}_pos" for j in LEG_NAMES],
+    "vel": [f"{prefix}{tag}{j}_vel" for j in LEG_NAMES],
   }
 
 
@@ -299,8 +332,15 @@ def _quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
   """Hamilton product of quaternions [..., 4] (w, x, y, z)."""
   aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
   bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
-  return jnp.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                    aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+  return jnp.stack(
+    [
+      aw * bw - ax * bx - ay * by - az * bz,
+      aw * bx + ax * bw + ay * bz - az * by,
+      aw * by - ax * bz + ay * bw + az * bx,
+      aw * bz + ax * by - ay * bx + az * bw,
+    ],
+    axis=-1,
+  )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -352,10 +392,21 @@ class AzureLoongEnv(PipelineEnv):
     state = sum((robot_state_names(p) for p in pre), ())
     action = tuple(f"{p}{j}_target" for p in pre for j in LEG_NAMES)
     rewards = REWARD_NAMES + (("formation",) if self._n > 1 else ())
-    cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self.config).items()}
-    return EnvSpec(name=name, obs_size=len(state), action_size=len(action), dt=float(self._dt),
-                   state_names=state, action_names=action, reward_names=rewards,
-                   episode_length=self.config.episode_length, config=cfg)
+    cfg = {
+      k: (list(v) if isinstance(v, tuple) else v)
+      for k, v in dataclasses.asdict(self.config).items()
+    }
+    return EnvSpec(
+      name=name,
+      obs_size=len(state),
+      action_size=len(action),
+      dt=float(self._dt),
+      state_names=state,
+      action_names=action,
+      reward_names=rewards,
+      episode_length=self.config.episode_length,
+      config=cfg,
+    )
 
   @property
   def observation_size(self) -> int:
@@ -371,7 +422,9 @@ class AzureLoongEnv(PipelineEnv):
     cfg, lay, n = self.config, self._lay, self._n
     rng, k_q, k_v, k_yaw, k_dr = jax.random.split(rng, 5)
     qpos = jnp.asarray(self._home)
-    qpos = qpos.at[lay.leg_qadr].add(jax.random.uniform(k_q, (n, 12), minval=-1, maxval=1) * cfg.init_joint_noise)
+    qpos = qpos.at[lay.leg_qadr].add(
+      jax.random.uniform(k_q, (n, 12), minval=-1, maxval=1) * cfg.init_joint_noise
+    )
     yaw = jax.random.uniform(k_yaw, (n,), minval=-1, maxval=1) * cfg.init_yaw_noise
     yaw_quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(n), jnp.zeros(n), jnp.sin(yaw / 2)], axis=-1)
     quat_adr = lay.base_qadr[:, None] + jnp.arange(3, 7)
@@ -386,12 +439,12 @@ class AzureLoongEnv(PipelineEnv):
     zeros = jnp.zeros((n, 12))
     frame = self._frame(pipeline_state, zeros)
     info = {
-        "rng": rng,
-        "step": jnp.zeros((), jnp.int32),
-        "last_action": zeros,
-        "target": jnp.asarray(np.broadcast_to(DEFAULT_POSE, (n, 12))),
-        "history": jnp.repeat(frame[:, None], NUM_HISTORY, axis=1),  # [N, 3, 42], hist1 first
-        "dr": self._sample_dr(k_dr),
+      "rng": rng,
+      "step": jnp.zeros((), jnp.int32),
+      "last_action": zeros,
+      "target": jnp.asarray(np.broadcast_to(DEFAULT_POSE, (n, 12))),
+      "history": jnp.repeat(frame[:, None], NUM_HISTORY, axis=1),  # [N, 3, 42], hist1 first
+      "dr": self._sample_dr(k_dr),
     }
     obs = self._obs(frame, info["history"], jnp.zeros(()))
     comps = jnp.zeros(len(self.spec.reward_names))
@@ -419,10 +472,14 @@ class AzureLoongEnv(PipelineEnv):
   def _sample_dr(self, rng: jax.Array) -> dict[str, jax.Array]:
     cfg, n = self.config, self._n
     k_f, k_m, k_g = jax.random.split(rng, 3)
-    u = lambda k, r, shape: jax.random.uniform(k, shape, minval=r[0], maxval=r[1]) if r is not None else jnp.ones(shape)
-    return {"friction": u(k_f, cfg.friction_range, ()),
-            "mass": u(k_m, cfg.mass_range, (self._nbody,)),
-            "gain": u(k_g, cfg.gain_range, (n, 12))}
+    u = lambda k, r, shape: (
+      jax.random.uniform(k, shape, minval=r[0], maxval=r[1]) if r is not None else jnp.ones(shape)
+    )  # noqa: E731
+    return {
+      "friction": u(k_f, cfg.friction_range, ()),
+      "mass": u(k_m, cfg.mass_range, (self._nbody,)),
+      "gain": u(k_g, cfg.gain_range, (n, 12)),
+    }
 
   def _randomised_sys(self, dr: dict[str, jax.Array]):
     cfg, sys = self.config, self.sys
@@ -430,7 +487,9 @@ class AzureLoongEnv(PipelineEnv):
       sys = sys.replace(pair_friction=sys.pair_friction.at[:, :2].multiply(dr["friction"]))
     if cfg.mass_range is not None:
       scale = dr["mass"].at[0].set(1.0)
-      sys = sys.replace(body_mass=sys.body_mass * scale, body_inertia=sys.body_inertia * scale[:, None])
+      sys = sys.replace(
+        body_mass=sys.body_mass * scale, body_inertia=sys.body_inertia * scale[:, None]
+      )
     return sys
 
   # -- step -------------------------------------------------------------------------------------
@@ -451,9 +510,13 @@ class AzureLoongEnv(PipelineEnv):
     fresh = ps.time == 0
     zeros = jnp.zeros((n, 12))
     frame0 = self._frame(ps, zeros)
-    info["target"] = jnp.where(fresh, jnp.asarray(np.broadcast_to(DEFAULT_POSE, (n, 12))), info["target"])
+    info["target"] = jnp.where(
+      fresh, jnp.asarray(np.broadcast_to(DEFAULT_POSE, (n, 12))), info["target"]
+    )
     info["last_action"] = jnp.where(fresh, zeros, info["last_action"])
-    info["history"] = jnp.where(fresh, jnp.repeat(frame0[:, None], NUM_HISTORY, axis=1), info["history"])
+    info["history"] = jnp.where(
+      fresh, jnp.repeat(frame0[:, None], NUM_HISTORY, axis=1), info["history"]
+    )
     info["step"] = jnp.where(fresh, 0, info["step"])
     rng = info["rng"]
     if cfg.push_interval_s > 0:
@@ -468,13 +531,17 @@ class AzureLoongEnv(PipelineEnv):
     def substep(carry, _):
       ps, filt, energy = carry
       filt = filt + self._alpha * (target - filt)
-      tau = jnp.clip(kp * (filt - ps.qpos[lay.leg_qadr]) - kd * ps.qvel[lay.leg_dadr], -limit, limit)
+      tau = jnp.clip(
+        kp * (filt - ps.qpos[lay.leg_qadr]) - kd * ps.qvel[lay.leg_dadr], -limit, limit
+      )
       ctrl = jnp.zeros(sys.nu).at[lay.leg_ctrl].set(tau)
       ps = self._pipeline.step(sys, ps, ctrl, self._debug)
       energy = energy + jnp.sum(jnp.abs(tau * ps.qvel[lay.leg_dadr]), axis=-1) * cfg.physics_dt
       return (ps, filt, energy), None
 
-    (ps, filt, energy), _ = jax.lax.scan(substep, (ps, info["target"], jnp.zeros(n)), (), cfg.n_substeps)
+    (ps, filt, energy), _ = jax.lax.scan(
+      substep, (ps, info["target"], jnp.zeros(n)), (), cfg.n_substeps
+    )
 
     frame = self._frame(ps, action)
     phase = jnp.mod((info["step"] + 1) * self._dt / cfg.gait_period, 1.0)
@@ -482,12 +549,22 @@ class AzureLoongEnv(PipelineEnv):
     fallen = self._fallen(ps, frame)
     comps = self._rewards(ps, x_before, energy, fallen, action, info["last_action"], phase)
 
-    info.update(rng=rng, step=info["step"] + 1, last_action=action, target=filt,
-                history=jnp.concatenate([frame[:, None], info["history"][:, :-1]], axis=1))
+    info.update(
+      rng=rng,
+      step=info["step"] + 1,
+      last_action=action,
+      target=filt,
+      history=jnp.concatenate([frame[:, None], info["history"][:, :-1]], axis=1),
+    )
     info[REWARD_COMPONENTS] = comps
-    metrics = {**state.metrics, **dict(zip(self.spec.reward_names, comps))}  # keep keys wrappers added
+    metrics = {
+      **state.metrics,
+      **dict(zip(self.spec.reward_names, comps)),
+    }  # keep keys wrappers added
     done = jnp.any(fallen).astype(jnp.float32)
-    return state.replace(pipeline_state=ps, obs=obs, reward=jnp.sum(comps), done=done, metrics=metrics, info=info)
+    return state.replace(
+      pipeline_state=ps, obs=obs, reward=jnp.sum(comps), done=done, metrics=metrics, info=info
+    )
 
   # -- observation pieces ------------------------------------------------------------------------
 
@@ -498,7 +575,9 @@ class AzureLoongEnv(PipelineEnv):
   def _base(self, ps):
     lay = self._lay
     quat = ps.qpos[lay.base_qadr[:, None] + jnp.arange(3, 7)]
-    ang_vel = ps.qvel[lay.base_dadr[:, None] + jnp.arange(3, 6)]  # free-joint angular velocity is in the body frame
+    ang_vel = ps.qvel[
+      lay.base_dadr[:, None] + jnp.arange(3, 6)
+    ]  # free-joint angular velocity is in the body frame
     gravity = _quat_rotate_inv(quat, jnp.array([0.0, 0.0, -1.0]))
     return quat, ang_vel, gravity
 
@@ -511,10 +590,16 @@ class AzureLoongEnv(PipelineEnv):
 
   def _obs(self, frame: jax.Array, history: jax.Array, phase: jax.Array) -> jax.Array:
     n = self._n
-    cmd = jnp.broadcast_to(jnp.array([self._cmd_vx, 0.0, 0.0, 0.0]), (n, 4)).at[:, 3].set(jnp.asarray(self._home_z))
+    cmd = (
+      jnp.broadcast_to(jnp.array([self._cmd_vx, 0.0, 0.0, 0.0]), (n, 4))
+      .at[:, 3]
+      .set(jnp.asarray(self._home_z))
+    )
     cur = jnp.concatenate([cmd, jnp.broadcast_to(phase, (n, 1)), frame], axis=-1)  # [N, 47]
     cuts = np.cumsum([0, 3, 3, 12, 12, 12])
-    hist = [history[:, :, a:b].reshape(n, -1) for a, b in zip(cuts[:-1], cuts[1:])]  # each [N, 3*k], hist1 first
+    hist = [
+      history[:, :, a:b].reshape(n, -1) for a, b in zip(cuts[:-1], cuts[1:])
+    ]  # each [N, 3*k], hist1 first
     return jnp.concatenate([cur] + hist, axis=-1).reshape(-1)
 
   def _fallen(self, ps, frame: jax.Array) -> jax.Array:
@@ -532,7 +617,8 @@ class AzureLoongEnv(PipelineEnv):
     _, _, gravity = self._base(ps)
     contact = self._foot_bottoms(ps) < 0.01
     stance = jnp.stack([phase < 0.5, phase >= 0.5])
-    per_robot = jnp.stack([
+    per_robot = jnp.stack(
+      [
         cfg.w_forward * progress,
         cfg.w_tracking * jnp.exp(-((vel[:, 0] - self._cmd_vx) ** 2 + vel[:, 1] ** 2) / 0.25),
         -cfg.w_energy * energy,
@@ -541,16 +627,21 @@ class AzureLoongEnv(PipelineEnv):
         -cfg.w_height * (pos[:, 2] - jnp.asarray(self._home_z)) ** 2,
         cfg.w_gait * jnp.mean(contact == stance[None], axis=-1),
         -cfg.w_action_rate * jnp.sum((action - last_action) ** 2, axis=-1),
-    ], axis=-1)  # [N, K]
+      ],
+      axis=-1,
+    )  # [N, K]
     comps = jnp.sum(per_robot, axis=0)
     if self._n > 1:
-      formation = (pos[:, 1] - jnp.asarray(self._home_y)) ** 2 + (pos[:, 0] - jnp.mean(pos[:, 0])) ** 2
+      formation = (pos[:, 1] - jnp.asarray(self._home_y)) ** 2 + (
+        pos[:, 0] - jnp.mean(pos[:, 0])
+      ) ** 2
       comps = jnp.concatenate([comps, -cfg.w_formation * jnp.mean(formation)[None]])
     return comps.astype(jnp.float32)
 
 
 def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
   import copy
+
   return copy.copy(model)
 
 
@@ -562,15 +653,27 @@ def fallen(env: AzureLoongEnv, qpos: np.ndarray) -> bool:
   """The env's termination test on a host-side qpos: any robot tilted past max_tilt or too low."""
   lay, cfg = env._lay, env.config
   for adr in lay.base_qadr:
-    w, x, y, z = qpos[adr + 3: adr + 7]
-    g_x, g_y = 2 * (w * y - x * z), -2 * (w * x + y * z)  # projected gravity (of -z) in the base frame
-    if max(abs(g_x), abs(g_y)) > cfg.max_tilt or qpos[adr + 2] < cfg.min_base_height or not np.isfinite(qpos).all():
+    w, x, y, z = qpos[adr + 3 : adr + 7]
+    g_x, g_y = (
+      2 * (w * y - x * z),
+      -2 * (w * x + y * z),
+    )  # projected gravity (of -z) in the base frame
+    if (
+      max(abs(g_x), abs(g_y)) > cfg.max_tilt
+      or qpos[adr + 2] < cfg.min_base_height
+      or not np.isfinite(qpos).all()
+    ):
       return True
   return False
 
 
-def mujoco_rollout(env: AzureLoongEnv, qpos: np.ndarray, qvel: np.ndarray, actions: np.ndarray,
-                   target: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def mujoco_rollout(
+  env: AzureLoongEnv,
+  qpos: np.ndarray,
+  qvel: np.ndarray,
+  actions: np.ndarray,
+  target: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
   """Steps MuJoCo C with the env's PD controller from (qpos, qvel) through `actions` [T, N*12].
 
   Returns qpos [T+1, nq] and qvel [T+1, nv]. Domain randomisation and pushes are not applied.
@@ -586,8 +689,12 @@ def mujoco_rollout(env: AzureLoongEnv, qpos: np.ndarray, qvel: np.ndarray, actio
     tgt = DEFAULT_POSE + cfg.action_scale * np.clip(a, -1, 1).reshape(env._n, 12)
     for _ in range(cfg.n_substeps):
       filt = filt + env._alpha * (tgt - filt)
-      tau = np.clip(KP * cfg.kp_scale * (filt - data.qpos[lay.leg_qadr]) - KD * cfg.kd_scale * data.qvel[lay.leg_dadr],
-                    -lay.torque_limit, lay.torque_limit)
+      tau = np.clip(
+        KP * cfg.kp_scale * (filt - data.qpos[lay.leg_qadr])
+        - KD * cfg.kd_scale * data.qvel[lay.leg_dadr],
+        -lay.torque_limit,
+        lay.torque_limit,
+      )
       data.ctrl[lay.leg_ctrl] = tau
       mujoco.mj_step(model, data)
     qs.append(data.qpos.copy())

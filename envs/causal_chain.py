@@ -47,7 +47,9 @@ class CausalChainConfig:
     if self.n_helpful < 1 or self.n_harmful < 0 or self.n_irrelevant < 0:
       raise ValueError("causal_chain needs n_helpful >= 1, n_harmful >= 0, n_irrelevant >= 0")
     if self.n_state < self.n_helpful + 1:
-      raise ValueError(f"causal_chain needs n_state >= n_helpful + 1 (got {self.n_state}, {self.n_helpful})")
+      raise ValueError(
+        f"causal_chain needs n_state >= n_helpful + 1 (got {self.n_state}, {self.n_helpful})"
+      )
     if not 0.0 <= self.decay < 1.0:
       raise ValueError("causal_chain needs 0 <= decay < 1 so states stay bounded")
 
@@ -75,15 +77,15 @@ class CausalChain(Env):
       counts[r] = counts.get(r, 0) + 1
     self.action_roles = tuple(roles)
     self._spec = EnvSpec(
-        name=name,
-        obs_size=c.n_state,
-        action_size=self._n_act,
-        dt=1.0,
-        state_names=tuple(f"s{i}" for i in range(c.n_state)),
-        action_names=tuple(action_names),
-        reward_names=("progress", "drift"),
-        episode_length=c.episode_length,
-        config=dataclasses.asdict(c),
+      name=name,
+      obs_size=c.n_state,
+      action_size=self._n_act,
+      dt=1.0,
+      state_names=tuple(f"s{i}" for i in range(c.n_state)),
+      action_names=tuple(action_names),
+      reward_names=("progress", "drift"),
+      episode_length=c.episode_length,
+      config=dataclasses.asdict(c),
     )
 
   # --- Brax Env interface -------------------------------------------------------------------------
@@ -107,21 +109,35 @@ class CausalChain(Env):
     s = self.config.init_std * jax.random.normal(rng, (self.config.n_state,))
     zero = jnp.zeros(())
     info = {REWARD_COMPONENTS: jnp.zeros(2), "rng": jax.random.fold_in(rng, 1)}
-    return State(pipeline_state=s, obs=s, reward=zero, done=zero,
-                 metrics={"progress": zero, "drift": zero}, info=info)
+    return State(
+      pipeline_state=s,
+      obs=s,
+      reward=zero,
+      done=zero,
+      metrics={"progress": zero, "drift": zero},
+      info=info,
+    )
 
   def step(self, state: State, action: jax.Array) -> State:
     rng, noise_key = jax.random.split(state.info["rng"])
     noise = self.config.noise_std * jax.random.normal(noise_key, (self.config.n_state,))
-    outputs = self.mean_outputs(state.obs, action) + jnp.concatenate([noise, self._noise_to_rewards(noise)])
-    s_next, comps = outputs[: self.config.n_state], outputs[self.config.n_state:]
+    outputs = self.mean_outputs(state.obs, action) + jnp.concatenate(
+      [noise, self._noise_to_rewards(noise)]
+    )
+    s_next, comps = outputs[: self.config.n_state], outputs[self.config.n_state :]
     info = dict(state.info)
     info[REWARD_COMPONENTS] = comps
     info["rng"] = rng
     metrics = dict(state.metrics)
     metrics.update(progress=comps[0], drift=comps[1])
-    return state.replace(pipeline_state=s_next, obs=s_next, reward=jnp.sum(comps), done=jnp.zeros(()),
-                         metrics=metrics, info=info)
+    return state.replace(
+      pipeline_state=s_next,
+      obs=s_next,
+      reward=jnp.sum(comps),
+      done=jnp.zeros(()),
+      metrics=metrics,
+      info=info,
+    )
 
   # --- structural equations and ground truth ------------------------------------------------------
   def _f(self, x):
@@ -164,8 +180,10 @@ class CausalChain(Env):
 
   def true_action_influence(self) -> np.ndarray:
     """Signed immediate effect d reward_k / d a_j at a = 0 (shape [action_size, 2])."""
-    jac = jax.jacfwd(self.mean_outputs, argnums=1)(jnp.zeros(self.config.n_state), jnp.zeros(self._n_act))
-    return np.asarray(jac[self.config.n_state:, :].T)
+    jac = jax.jacfwd(self.mean_outputs, argnums=1)(
+      jnp.zeros(self.config.n_state), jnp.zeros(self._n_act)
+    )
+    return np.asarray(jac[self.config.n_state :, :].T)
 
 
 def make_causal_chain(**overrides: Any) -> CausalChain:

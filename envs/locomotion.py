@@ -55,7 +55,11 @@ def humanoid_names(model: mujoco.MjModel) -> tuple[str, ...]:
   pos = ["torso_z", "torso_qw", "torso_qx", "torso_qy", "torso_qz"] + [f"{j}_angle" for j in joints]
   root_vel = ["torso_vx", "torso_vy", "torso_vz", "torso_wx", "torso_wy", "torso_wz"]
   vel = root_vel + [f"{j}_vel" for j in joints]
-  inertia = [f"{b}_cinert_{k}" for b in bodies for k in ("ixx", "ixy", "ixz", "iyx", "iyy", "iyz", "izx", "izy", "izz", "mass")]
+  inertia = [
+    f"{b}_cinert_{k}"
+    for b in bodies
+    for k in ("ixx", "ixy", "ixz", "iyx", "iyy", "iyz", "izx", "izy", "izz", "mass")
+  ]
   com_vel = [f"{b}_cvel_{k}" for b in bodies for k in ("vx", "vy", "vz", "wx", "wy", "wz")]
   force = [f"{d}_qfrc_actuator" for d in root_vel + joints]
   return tuple(pos + vel + inertia + com_vel + force)
@@ -76,14 +80,20 @@ def _options(cls) -> dict[str, Any]:
   return {k: p.default for k, p in sig.parameters.items() if k not in ("self", "kwargs")}
 
 
-def _check_overrides(name: str, cls, overrides: dict[str, Any], extra: tuple[str, ...] = ("n_frames", "debug")) -> dict[str, Any]:
+def _check_overrides(
+  name: str, cls, overrides: dict[str, Any], extra: tuple[str, ...] = ("n_frames", "debug")
+) -> dict[str, Any]:
   allowed = set(_options(cls)) | set(extra)
   check_options(name, overrides, allowed)
   resolved = {k: v for k, v in _options(cls).items()}
-  resolved["backend"] = "mjx"  # Brax's own default is its "generalized" pipeline, not MuJoCo's physics
+  resolved["backend"] = (
+    "mjx"  # Brax's own default is its "generalized" pipeline, not MuJoCo's physics
+  )
   resolved.update(overrides)
   if resolved["backend"] not in BACKENDS:
-    raise ValueError(f"{name}: unknown backend {resolved['backend']!r}; backends: {', '.join(BACKENDS)}")
+    raise ValueError(
+      f"{name}: unknown backend {resolved['backend']!r}; backends: {', '.join(BACKENDS)}"
+    )
   return resolved
 
 
@@ -98,6 +108,7 @@ _GYMNASIUM_XML = Path(__file__).resolve().parent / "assets" / "gymnasium"
 
 def _gymnasium_system(name: str):
   from brax.io import mjcf as brax_mjcf
+
   model = mujoco.MjModel.from_xml_path(str(_GYMNASIUM_XML / f"{name}.xml"))
   with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -106,7 +117,9 @@ def _gymnasium_system(name: str):
 
 def _make(name: str, cls, metric_keys, reward_names, names_fn, **overrides) -> ComponentEnv:
   model_source = overrides.pop("model", "brax")
-  if model_source not in MODELS or (model_source == "gymnasium" and name not in ("hopper", "walker2d")):
+  if model_source not in MODELS or (
+    model_source == "gymnasium" and name not in ("hopper", "walker2d")
+  ):
     have = MODELS if name in ("hopper", "walker2d") else ("brax",)
     raise ValueError(f"{name}: unknown model {model_source!r}; models: {', '.join(have)}")
   resolved = _check_overrides(name, cls, overrides)
@@ -120,33 +133,55 @@ def _make(name: str, cls, metric_keys, reward_names, names_fn, **overrides) -> C
   resolved["model"] = model_source
   model = env.sys.mj_model
   spec = EnvSpec(
-      name=name,
-      # Brax's `observation_size` runs reset op by op (a minute for humanoid on MJX); its shape alone is enough.
-      obs_size=int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]),
-      action_size=int(env.action_size),
-      dt=float(env.dt),
-      state_names=names_fn(model),
-      action_names=_actuator_names(model),
-      reward_names=reward_names,
-      episode_length=1000,
-      config={k: v for k, v in resolved.items() if isinstance(v, (int, float, str, bool, tuple, list, type(None)))},
+    name=name,
+    # Brax's `observation_size` runs reset op by op (a minute for humanoid on MJX); its shape alone is enough.
+    obs_size=int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1]),
+    action_size=int(env.action_size),
+    dt=float(env.dt),
+    state_names=names_fn(model),
+    action_names=_actuator_names(model),
+    reward_names=reward_names,
+    episode_length=1000,
+    config={
+      k: v
+      for k, v in resolved.items()
+      if isinstance(v, (int, float, str, bool, tuple, list, type(None)))
+    },
   )
   return ComponentEnv(env, spec, metric_keys)
 
 
 def make_hopper(**overrides) -> ComponentEnv:
   """Hopper-v4 on MJX: reward = forward + healthy + ctrl (ctrl is the negative control cost)."""
-  return _make("hopper", brax_hopper.Hopper, ("reward_forward", "reward_healthy", "reward_ctrl"),
-               ("forward", "healthy", "ctrl"), planar_names, **overrides)
+  return _make(
+    "hopper",
+    brax_hopper.Hopper,
+    ("reward_forward", "reward_healthy", "reward_ctrl"),
+    ("forward", "healthy", "ctrl"),
+    planar_names,
+    **overrides,
+  )
 
 
 def make_walker2d(**overrides) -> ComponentEnv:
   """Walker2d-v4 on MJX: reward = forward + healthy + ctrl."""
-  return _make("walker2d", brax_walker2d.Walker2d, ("reward_forward", "reward_healthy", "reward_ctrl"),
-               ("forward", "healthy", "ctrl"), planar_names, **overrides)
+  return _make(
+    "walker2d",
+    brax_walker2d.Walker2d,
+    ("reward_forward", "reward_healthy", "reward_ctrl"),
+    ("forward", "healthy", "ctrl"),
+    planar_names,
+    **overrides,
+  )
 
 
 def make_humanoid(**overrides) -> ComponentEnv:
   """Humanoid-v4 on MJX (Brax's 244-dim observation): reward = forward + healthy + ctrl."""
-  return _make("humanoid", brax_humanoid.Humanoid, ("reward_linvel", "reward_alive", "reward_quadctrl"),
-               ("forward", "healthy", "ctrl"), humanoid_names, **overrides)
+  return _make(
+    "humanoid",
+    brax_humanoid.Humanoid,
+    ("reward_linvel", "reward_alive", "reward_quadctrl"),
+    ("forward", "healthy", "ctrl"),
+    humanoid_names,
+    **overrides,
+  )

@@ -35,7 +35,16 @@ import numpy as np
 
 from envs.spec import EnvSpec
 
-STATE_NAMES = ("x", "y", "vx", "vy", "angle", "angular_velocity", "left_leg_contact", "right_leg_contact")
+STATE_NAMES = (
+  "x",
+  "y",
+  "vx",
+  "vy",
+  "angle",
+  "angular_velocity",
+  "left_leg_contact",
+  "right_leg_contact",
+)
 ACTION_NAMES = ("main_engine", "lateral_engine")
 REWARD_NAMES = ("getting_close", "balancing", "fuel", "landing")
 FPS = 50  # gymnasium.envs.box2d.lunar_lander.FPS
@@ -43,9 +52,17 @@ FPS = 50  # gymnasium.envs.box2d.lunar_lander.FPS
 
 def lunar_lander_spec(episode_length: int = 1000) -> EnvSpec:
   """The spec of continuous LunarLander-v3 (Gymnasium's TimeLimit is 1000 steps)."""
-  return EnvSpec(name="lunar_lander", obs_size=8, action_size=2, dt=1.0 / FPS, state_names=STATE_NAMES,
-                 action_names=ACTION_NAMES, reward_names=REWARD_NAMES, episode_length=episode_length,
-                 config={"gym_id": "LunarLander-v3", "continuous": True})
+  return EnvSpec(
+    name="lunar_lander",
+    obs_size=8,
+    action_size=2,
+    dt=1.0 / FPS,
+    state_names=STATE_NAMES,
+    action_names=ACTION_NAMES,
+    reward_names=REWARD_NAMES,
+    episode_length=episode_length,
+    config={"gym_id": "LunarLander-v3", "continuous": True},
+  )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +76,9 @@ class LunarCollectConfig:
 def _shaping_parts(s: np.ndarray) -> np.ndarray:
   """[..., 3]: the distance+speed, angle and leg-contact parts of Gymnasium's shaping potential."""
   s = np.asarray(s, np.float64)
-  close = -100 * np.sqrt(s[..., 0] ** 2 + s[..., 1] ** 2) - 100 * np.sqrt(s[..., 2] ** 2 + s[..., 3] ** 2)
+  close = -100 * np.sqrt(s[..., 0] ** 2 + s[..., 1] ** 2) - 100 * np.sqrt(
+    s[..., 2] ** 2 + s[..., 3] ** 2
+  )
   return np.stack([close, -100 * np.abs(s[..., 4]), 10 * s[..., 6] + 10 * s[..., 7]], axis=-1)
 
 
@@ -71,7 +90,9 @@ def fuel_cost(action: np.ndarray) -> np.ndarray:
   return -0.3 * m_power - 0.03 * s_power
 
 
-def split_reward(obs, action, next_obs, reward: float, terminated: bool) -> tuple[np.ndarray, float]:
+def split_reward(
+  obs, action, next_obs, reward: float, terminated: bool
+) -> tuple[np.ndarray, float]:
   """The 4 components of one step's reward and the rounding residual folded into `getting_close`."""
   if terminated:
     return np.array([0.0, 0.0, 0.0, reward]), 0.0
@@ -92,13 +113,17 @@ def collect_lunar_lander(config: LunarCollectConfig = LunarCollectConfig()):
   spec = lunar_lander_spec()
   env = gym.make("LunarLander-v3", continuous=True, max_episode_steps=spec.episode_length)
   rng = np.random.default_rng(config.seed)
-  cols: dict[str, list] = {k: [] for k in ("obs", "action", "next_obs", "rewards", "done", "episode_id", "returns")}
+  cols: dict[str, list] = {
+    k: [] for k in ("obs", "action", "next_obs", "rewards", "done", "episode_id", "returns")
+  }
   n, episode, max_res, outcomes = 0, 0, 0.0, {"landed": 0, "crashed": 0, "truncated": 0, "cut": 0}
   while n < config.num_transitions:
     obs, _ = env.reset(seed=config.seed * 100_003 + episode)
     ep: dict[str, list] = {k: [] for k in ("obs", "action", "next_obs", "rewards", "done")}
     while True:
-      a = np.clip(heuristic(env, obs) + config.noise_std * rng.standard_normal(2), -1.0, 1.0).astype(np.float32)
+      a = np.clip(
+        heuristic(env, obs) + config.noise_std * rng.standard_normal(2), -1.0, 1.0
+      ).astype(np.float32)
       next_obs, reward, terminated, truncated, _ = env.step(a)
       comps, res = split_reward(obs, a, next_obs, float(reward), terminated)
       max_res = max(max_res, abs(res))
@@ -107,7 +132,11 @@ def collect_lunar_lander(config: LunarCollectConfig = LunarCollectConfig()):
       n += 1
       obs = next_obs
       if terminated or truncated or n >= config.num_transitions:
-        key = ("landed" if reward > 0 else "crashed") if terminated else ("truncated" if truncated else "cut")
+        key = (
+          ("landed" if reward > 0 else "crashed")
+          if terminated
+          else ("truncated" if truncated else "cut")
+        )
         outcomes[key] += 1
         break
     rewards = np.asarray(ep["rewards"], np.float32)
@@ -122,7 +151,13 @@ def collect_lunar_lander(config: LunarCollectConfig = LunarCollectConfig()):
     episode += 1
   env.close()
   arrays = {k: np.concatenate(v) for k, v in cols.items()}
-  meta: dict[str, Any] = {"source": "gymnasium LunarLander-v3 (continuous)", "policy": "heuristic + gaussian noise",
-                          "collect": dataclasses.asdict(config), "episodes": episode, "outcomes": outcomes,
-                          "max_split_residual": max_res, "gymnasium_version": gym.__version__}
+  meta: dict[str, Any] = {
+    "source": "gymnasium LunarLander-v3 (continuous)",
+    "policy": "heuristic + gaussian noise",
+    "collect": dataclasses.asdict(config),
+    "episodes": episode,
+    "outcomes": outcomes,
+    "max_split_residual": max_res,
+    "gymnasium_version": gym.__version__,
+  }
   return Transitions(spec=spec, meta=meta, **arrays)

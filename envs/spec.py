@@ -40,10 +40,18 @@ class EnvSpec:
 
   def __post_init__(self):
     if len(self.state_names) != self.obs_size:
-      raise ValueError(f"{self.name}: {len(self.state_names)} state names for obs_size {self.obs_size}")
+      raise ValueError(
+        f"{self.name}: {len(self.state_names)} state names for obs_size {self.obs_size}"
+      )
     if len(self.action_names) != self.action_size:
-      raise ValueError(f"{self.name}: {len(self.action_names)} action names for action_size {self.action_size}")
-    for kind, names in (("state", self.state_names), ("action", self.action_names), ("reward", self.reward_names)):
+      raise ValueError(
+        f"{self.name}: {len(self.action_names)} action names for action_size {self.action_size}"
+      )
+    for kind, names in (
+      ("state", self.state_names),
+      ("action", self.action_names),
+      ("reward", self.reward_names),
+    ):
       if len(set(names)) != len(names):
         raise ValueError(f"{self.name}: duplicate {kind} names")
 

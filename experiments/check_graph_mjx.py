@@ -58,14 +58,18 @@ def local_effects(env, num_states: int, steps: int, seed: int) -> tuple[np.ndarr
     def f(a):  # the next obs, with `done` as an auxiliary output (one env.step, not two)
       nxt = env.step(state, a)
       return nxt.obs, nxt.done
-    nxt, jvps, done = jax.vmap(lambda v: jax.jvp(f, (action,), (v,), has_aux=True),
-                               out_axes=(None, 0, None))(jnp.eye(A))
+
+    nxt, jvps, done = jax.vmap(
+      lambda v: jax.jvp(f, (action,), (v,), has_aux=True), out_axes=(None, 0, None)
+    )(jnp.eye(A))
     return jvps, nxt, done  # jvps [A, obs]
 
   t0 = time.perf_counter()
   states, actions = jax.jit(rollout)(jax.random.PRNGKey(seed))
   # [steps, envs, ...] -> [steps * envs, ...]; explicit sizes, since MJX's state has empty leaves
-  flat = jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), (states, actions))
+  flat = jax.tree.map(
+    lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), (states, actions)
+  )
   healthy = np.asarray(flat[0].done) < 0.5
   if jax.default_backend() == "cpu":
     # One state at a time: vmapped over states, MJX's constraint solve becomes a batched triangular
@@ -82,7 +86,11 @@ def local_effects(env, num_states: int, steps: int, seed: int) -> tuple[np.ndarr
   a_std = 1.0 / np.sqrt(3.0)  # uniform on [-1, 1]
   s_std = delta.std(0)
   effect = np.abs(J).mean(0) * a_std / np.where(s_std > 1e-8, s_std, np.inf)
-  return effect, {"states_used": int(keep.sum()), "states_sampled": int(len(keep)), "seconds": time.perf_counter() - t0}
+  return effect, {
+    "states_used": int(keep.sum()),
+    "states_sampled": int(len(keep)),
+    "seconds": time.perf_counter() - t0,
+  }
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:
@@ -99,24 +107,55 @@ def compare(graph, effect: np.ndarray, spec, threshold: float) -> dict:
     if out not in graph.output_names:
       continue
     o = graph.output_names.index(out)
-    scores = np.asarray([graph.score[graph.input_names.index(a), o] if a in graph.input_names else 0.0 for a in actions])
-    kept = np.asarray([bool(graph.adjacency[graph.input_names.index(a), o]) if a in graph.input_names else False
-                       for a in actions])
+    scores = np.asarray(
+      [
+        graph.score[graph.input_names.index(a), o] if a in graph.input_names else 0.0
+        for a in actions
+      ]
+    )
+    kept = np.asarray(
+      [
+        bool(graph.adjacency[graph.input_names.index(a), o]) if a in graph.input_names else False
+        for a in actions
+      ]
+    )
     eff = effect[:, i]
     true = eff > threshold
-    tp += int((kept & true).sum()); fp += int((kept & ~true).sum()); fn += int((~kept & true).sum())
-    pairs_score += list(np.where(kept, scores, 0.0)); pairs_effect += list(eff)
+    tp += int((kept & true).sum())
+    fp += int((kept & ~true).sum())
+    fn += int((~kept & true).sum())
+    pairs_score += list(np.where(kept, scores, 0.0))
+    pairs_effect += list(eff)
     if true.any() or kept.any():
-      rows.append({"output": out, "jacobian_top": actions[int(eff.argmax())], "jacobian_top_effect": float(eff.max()),
-                   "discovered_top": actions[int(np.where(kept, scores, -1).argmax())] if kept.any() else None,
-                   "discovered": {a: round(float(scores[k]), 3) for k, a in enumerate(actions) if kept[k]},
-                   "effects": {a: round(float(eff[k]), 3) for k, a in enumerate(actions)}})
-  agree = [r for r in rows if r["discovered_top"] is not None and r["effects"][r["jacobian_top"]] > threshold]
-  return {"rows": rows, "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1),
-          "true_positive": tp, "false_positive": fp, "false_negative": fn,
-          "top_parent_agreement": sum(r["discovered_top"] == r["jacobian_top"] for r in agree) / max(len(agree), 1),
-          "top_parent_outputs": len(agree),
-          "spearman_score_vs_effect": spearman(np.asarray(pairs_score), np.asarray(pairs_effect))}
+      rows.append(
+        {
+          "output": out,
+          "jacobian_top": actions[int(eff.argmax())],
+          "jacobian_top_effect": float(eff.max()),
+          "discovered_top": actions[int(np.where(kept, scores, -1).argmax())]
+          if kept.any()
+          else None,
+          "discovered": {a: round(float(scores[k]), 3) for k, a in enumerate(actions) if kept[k]},
+          "effects": {a: round(float(eff[k]), 3) for k, a in enumerate(actions)},
+        }
+      )
+  agree = [
+    r
+    for r in rows
+    if r["discovered_top"] is not None and r["effects"][r["jacobian_top"]] > threshold
+  ]
+  return {
+    "rows": rows,
+    "precision": tp / max(tp + fp, 1),
+    "recall": tp / max(tp + fn, 1),
+    "true_positive": tp,
+    "false_positive": fp,
+    "false_negative": fn,
+    "top_parent_agreement": sum(r["discovered_top"] == r["jacobian_top"] for r in agree)
+    / max(len(agree), 1),
+    "top_parent_outputs": len(agree),
+    "spearman_score_vs_effect": spearman(np.asarray(pairs_score), np.asarray(pairs_effect)),
+  }
 
 
 def cross_leg(result: dict) -> list[dict]:
@@ -133,26 +172,46 @@ def cross_leg(result: dict) -> list[dict]:
 
 
 def markdown(env_name: str, res: dict, info: dict, threshold: float) -> str:
-  lines = [f"# {env_name}: discovered action -> next-state edges vs MJX's Jacobian", "",
-           f"{info['states_used']} healthy random-policy states (of {info['states_sampled']}); effect = mean |ds'/da| "
-           f"x std(a) / std(s' - s); an edge is 'true' when effect > {threshold}. Made by "
-           "`experiments/check_graph_mjx.py`.", "",
-           f"- precision {res['precision']:.2f}, recall {res['recall']:.2f} (TP {res['true_positive']}, "
-           f"FP {res['false_positive']}, FN {res['false_negative']})",
-           f"- discovered strongest action parent = Jacobian's strongest action: {res['top_parent_agreement']:.0%} "
-           f"of {res['top_parent_outputs']} outputs",
-           f"- Spearman(discovered score, effect) over all action -> next-state pairs: "
-           f"{res['spearman_score_vs_effect']:.2f}", "",
-           "| output | Jacobian's top action (effect) | discovered top | discovered parents (score) |", "|---|---|---|---|"]
+  lines = [
+    f"# {env_name}: discovered action -> next-state edges vs MJX's Jacobian",
+    "",
+    f"{info['states_used']} healthy random-policy states (of {info['states_sampled']}); effect = mean |ds'/da| "
+    f"x std(a) / std(s' - s); an edge is 'true' when effect > {threshold}. Made by "
+    "`experiments/check_graph_mjx.py`.",
+    "",
+    f"- precision {res['precision']:.2f}, recall {res['recall']:.2f} (TP {res['true_positive']}, "
+    f"FP {res['false_positive']}, FN {res['false_negative']})",
+    f"- discovered strongest action parent = Jacobian's strongest action: {res['top_parent_agreement']:.0%} "
+    f"of {res['top_parent_outputs']} outputs",
+    f"- Spearman(discovered score, effect) over all action -> next-state pairs: "
+    f"{res['spearman_score_vs_effect']:.2f}",
+    "",
+    "| output | Jacobian's top action (effect) | discovered top | discovered parents (score) |",
+    "|---|---|---|---|",
+  ]
   for r in res["rows"]:
-    disc = ", ".join(f"{a} ({s:.2f}; effect {r['effects'][a]:.2f})" for a, s in
-                     sorted(r["discovered"].items(), key=lambda kv: -kv[1])) or "(none)"
-    lines.append(f"| {r['output']} | {r['jacobian_top']} ({r['jacobian_top_effect']:.2f}) | {r['discovered_top']} | {disc} |")
+    disc = (
+      ", ".join(
+        f"{a} ({s:.2f}; effect {r['effects'][a]:.2f})"
+        for a, s in sorted(r["discovered"].items(), key=lambda kv: -kv[1])
+      )
+      or "(none)"
+    )
+    lines.append(
+      f"| {r['output']} | {r['jacobian_top']} ({r['jacobian_top_effect']:.2f}) | {r['discovered_top']} | {disc} |"
+    )
   legs = res.get("cross_leg")
   if legs:
-    lines += ["", "Discovered edges between the legs (the torso couples them):", "",
-              "| action | output | discovered score | Jacobian effect |", "|---|---|---|---|"]
-    lines += [f"| {e['action']} | {e['output']} | {e['score']:.2f} | {e['effect']:.3f} |" for e in legs]
+    lines += [
+      "",
+      "Discovered edges between the legs (the torso couples them):",
+      "",
+      "| action | output | discovered score | Jacobian effect |",
+      "|---|---|---|---|",
+    ]
+    lines += [
+      f"| {e['action']} | {e['output']} | {e['score']:.2f} | {e['effect']:.3f} |" for e in legs
+    ]
   return "\n".join(lines) + "\n"
 
 
@@ -160,30 +219,47 @@ def main() -> None:
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   p.add_argument("--envs", nargs="+", default=["hopper", "walker2d"])
   p.add_argument("--states", type=int, default=1024)
-  p.add_argument("--steps", type=int, default=16, help="rollout length; states are taken at every step")
+  p.add_argument(
+    "--steps", type=int, default=16, help="rollout length; states are taken at every step"
+  )
   p.add_argument("--effect-threshold", type=float, default=0.1)
   p.add_argument("--seed", type=int, default=0)
   args = p.parse_args()
   from c2net_jax.cli.common import setup_jax
+
   setup_jax()
   import envs
   from c2net_jax import io
   from c2net_jax.graph import CausalGraph
+
   for name in args.envs:
     path = RESULTS / name / "graph.json"
     if not path.exists():
-      raise SystemExit(f"error: {path} not found (run experiments/discover_envs.py --envs {name} first)")
+      raise SystemExit(
+        f"error: {path} not found (run experiments/discover_envs.py --envs {name} first)"
+      )
     graph = CausalGraph.load(path)
     env = envs.make(name)
     effect, info = local_effects(env, args.states, args.steps, args.seed)
     res = compare(graph, effect, env.spec, args.effect_threshold)
     res["cross_leg"] = cross_leg(res) if name == "walker2d" else []
-    io.write_json(RESULTS / name / "mjx_check.json", {"env": name, **info, "effect_threshold": args.effect_threshold,
-                                                      "effect": effect.tolist(), **res})
+    io.write_json(
+      RESULTS / name / "mjx_check.json",
+      {
+        "env": name,
+        **info,
+        "effect_threshold": args.effect_threshold,
+        "effect": effect.tolist(),
+        **res,
+      },
+    )
     io.write_text(RESULTS / name / "mjx_check.md", markdown(name, res, info, args.effect_threshold))
-    print(f"{name}: precision {res['precision']:.2f} recall {res['recall']:.2f} top-parent agreement "
-          f"{res['top_parent_agreement']:.0%} spearman {res['spearman_score_vs_effect']:.2f} "
-          f"({info['states_used']} states, {info['seconds']:.0f} s)", flush=True)
+    print(
+      f"{name}: precision {res['precision']:.2f} recall {res['recall']:.2f} top-parent agreement "
+      f"{res['top_parent_agreement']:.0%} spearman {res['spearman_score_vs_effect']:.2f} "
+      f"({info['states_used']} states, {info['seconds']:.0f} s)",
+      flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -58,7 +58,9 @@ def main() -> None:
   if not sweeps:
     raise SystemExit("no finished sweep stages under " + ", ".join(map(str, args.runs)))
   if len(keys) != 1:
-    raise SystemExit(f"the sweeps come from {len(keys)} different (NCM, policy) pairs; compare one pipeline's")
+    raise SystemExit(
+      f"the sweeps come from {len(keys)} different (NCM, policy) pairs; compare one pipeline's"
+    )
   sources = sorted(sweeps)
   arms = [(g["lam"], g["tau"]) for g in sweeps[sources[0]]["grid"]]
   rows = []
@@ -76,30 +78,53 @@ def main() -> None:
   for src in (s for s in sources if s.startswith("state[head") and "state[exact]" in sources):
     a = np.asarray([r["state[exact] change %"] for r in rows[1:]])
     b = np.asarray([r[f"{src} change %"] for r in rows[1:]])
-    agreement[src] = {"pearson_change": float(np.corrcoef(a, b)[0, 1]) if len(a) > 1 else float("nan"),
-                      "max_abs_diff_change_pct_points": float(np.max(np.abs(a - b))),
-                      "same_sign": int(np.sum(np.sign(a) == np.sign(b))), "arms": int(len(a)),
-                      "chosen": {s: sweeps[s]["chosen"] for s in ("state[exact]", src)}}
+    agreement[src] = {
+      "pearson_change": float(np.corrcoef(a, b)[0, 1]) if len(a) > 1 else float("nan"),
+      "max_abs_diff_change_pct_points": float(np.max(np.abs(a - b))),
+      "same_sign": int(np.sum(np.sign(a) == np.sign(b))),
+      "arms": int(len(a)),
+      "chosen": {s: sweeps[s]["chosen"] for s in ("state[exact]", src)},
+    }
   throughput = {s: sweeps[s]["timing"]["heldout"]["env_steps_per_s"] for s in sources}
-  result = {"runs": [str(r) for r in args.runs], "sources": sources, "arms": rows, "head_fidelity": heads,
-            "exact_vs_head": agreement, "heldout_env_steps_per_s": throughput,
-            "heldout": {s: sweeps[s]["heldout"]["return"] for s in sources},
-            "heldout_arm": {s: sweeps[s]["heldout_arm"] for s in sources}}
+  result = {
+    "runs": [str(r) for r in args.runs],
+    "sources": sources,
+    "arms": rows,
+    "head_fidelity": heads,
+    "exact_vs_head": agreement,
+    "heldout_env_steps_per_s": throughput,
+    "heldout": {s: sweeps[s]["heldout"]["return"] for s in sources},
+    "heldout_arm": {s: sweeps[s]["heldout_arm"] for s in sources},
+  }
   io.write_json(args.out / "compare.json", result)
-  lines = ["# Held-out return per arm, by the source of the correction's weights", "",
-           "| lambda | tau | " + " | ".join(f"{s}: return (change)" for s in sources) + " |",
-           "|---|---|" + "---|" * len(sources)]
+  lines = [
+    "# Held-out return per arm, by the source of the correction's weights",
+    "",
+    "| lambda | tau | " + " | ".join(f"{s}: return (change)" for s in sources) + " |",
+    "|---|---|" + "---|" * len(sources),
+  ]
   for r in rows:
-    lines.append(f"| {r['lam']:g} | {r['tau']:g} | " + " | ".join(
-        f"{r[f'{s} heldout']:.1f} ({r[f'{s} change %']:+.1f} %)" for s in sources) + " |")
-  lines += ["", "Held-out env steps/s of the sweep: " + ", ".join(f"{s} {v:,.0f}" for s, v in throughput.items())]
+    lines.append(
+      f"| {r['lam']:g} | {r['tau']:g} | "
+      + " | ".join(f"{r[f'{s} heldout']:.1f} ({r[f'{s} change %']:+.1f} %)" for s in sources)
+      + " |"
+    )
+  lines += [
+    "",
+    "Held-out env steps/s of the sweep: "
+    + ", ".join(f"{s} {v:,.0f}" for s, v in throughput.items()),
+  ]
   for name, fid in heads.items():
-    lines.append(f"Head `{name}`: held-out r2_state {fid['r2_state']:.3f}, rel. error {fid['rel_error']:.3f} "
-                 f"(W's state variation {fid['state_variation']:.3f}).")
+    lines.append(
+      f"Head `{name}`: held-out r2_state {fid['r2_state']:.3f}, rel. error {fid['rel_error']:.3f} "
+      f"(W's state variation {fid['state_variation']:.3f})."
+    )
   for src, agr in agreement.items():
-    lines.append(f"Exact vs {src} over the {agr['arms']} corrected arms: Pearson {agr['pearson_change']:.3f} of the "
-                 f"changes, same sign in {agr['same_sign']}, largest gap {agr['max_abs_diff_change_pct_points']:.1f} "
-                 "percentage points.")
+    lines.append(
+      f"Exact vs {src} over the {agr['arms']} corrected arms: Pearson {agr['pearson_change']:.3f} of the "
+      f"changes, same sign in {agr['same_sign']}, largest gap {agr['max_abs_diff_change_pct_points']:.1f} "
+      "percentage points."
+    )
   io.write_text(args.out / "compare.md", "\n".join(lines) + "\n")
   print("\n".join(lines))
 

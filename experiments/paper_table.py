@@ -29,11 +29,23 @@ from c2net_jax.report import choice_cells  # noqa: E402
 
 # The paper's reported improvements of the corrected policy's return (%), and the quality bar a
 # baseline must reach here (deterministic, >= 64 episodes of 1000 steps).
-PAPER = {("hopper", "ppo"): 14.6, ("hopper", "sac"): 20.2, ("walker2d", "ppo"): 18.5, ("walker2d", "sac"): 44.9,
-         ("humanoid", "ppo"): 22.3, ("humanoid", "sac"): 9.92}
+PAPER = {
+  ("hopper", "ppo"): 14.6,
+  ("hopper", "sac"): 20.2,
+  ("walker2d", "ppo"): 18.5,
+  ("walker2d", "sac"): 44.9,
+  ("humanoid", "ppo"): 22.3,
+  ("humanoid", "sac"): 9.92,
+}
 BAR = {"hopper": 2500.0, "walker2d": 3000.0, "humanoid": 4500.0}
-ORDER = [("hopper", "ppo"), ("hopper", "sac"), ("walker2d", "ppo"), ("walker2d", "sac"), ("humanoid", "ppo"),
-         ("humanoid", "sac")]
+ORDER = [
+  ("hopper", "ppo"),
+  ("hopper", "sac"),
+  ("walker2d", "ppo"),
+  ("walker2d", "sac"),
+  ("humanoid", "ppo"),
+  ("humanoid", "sac"),
+]
 
 
 def verdict(summary: dict) -> str:
@@ -49,24 +61,43 @@ def row(pipeline_dir: Path) -> dict:
   summary = io.read_json(pipeline_dir / "summary.json")
   policy = summary["config"].get("policy")
   if not policy:
-    raise ValueError(f"{pipeline_dir} did not correct a committed baseline (run it with --policy DIR)")
+    raise ValueError(
+      f"{pipeline_dir} did not correct a committed baseline (run it with --policy DIR)"
+    )
   base = io.read_json(Path(policy) / "baseline.json")
   h = summary["heldout"]
-  comps = {k: {"baseline": v["baseline_mean"], "treated": v["treated_mean"], "pct_change": v["pct_change"]}
-           for k, v in h["components"].items()}
+  comps = {
+    k: {"baseline": v["baseline_mean"], "treated": v["treated_mean"], "pct_change": v["pct_change"]}
+    for k, v in h["components"].items()
+  }
   env, algo = base["env"], base["algo"]
   final = base["final_return"]
   return {
-      "env": env, "algo": algo, "preset": base["preset"], "baseline_dir": policy, "pipeline_dir": str(pipeline_dir),
-      "num_timesteps": base["num_timesteps"], "baseline_return": final["return_mean"], "baseline_return_std": final["return_std"],
-      "baseline_episodes": final["episodes"], "baseline_fall_rate": final["fall_rate"], "bar": BAR.get(env),
-      "meets_bar": BAR.get(env) is not None and final["return_mean"] >= BAR[env],
-      "gymnasium_return": (base.get("gymnasium_return") or {}).get("return_mean"),
-      "chosen": summary["chosen"], "heldout_arm": summary["heldout_arm"], "episodes": h["return"]["n"],
-      "num_steps": summary["config"].get("eval_steps") or 1000, "heldout": h["return"], "fall_rate": h["fall_rate"],
-      "components": comps, "paper_pct": PAPER.get((env, algo)), "verdict": verdict(summary),
-      "controls": (summary.get("controls") or {}).get("verdict"),
-      "device": summary["device"], "packages": summary.get("packages"),
+    "env": env,
+    "algo": algo,
+    "preset": base["preset"],
+    "baseline_dir": policy,
+    "pipeline_dir": str(pipeline_dir),
+    "num_timesteps": base["num_timesteps"],
+    "baseline_return": final["return_mean"],
+    "baseline_return_std": final["return_std"],
+    "baseline_episodes": final["episodes"],
+    "baseline_fall_rate": final["fall_rate"],
+    "bar": BAR.get(env),
+    "meets_bar": BAR.get(env) is not None and final["return_mean"] >= BAR[env],
+    "gymnasium_return": (base.get("gymnasium_return") or {}).get("return_mean"),
+    "chosen": summary["chosen"],
+    "heldout_arm": summary["heldout_arm"],
+    "episodes": h["return"]["n"],
+    "num_steps": summary["config"].get("eval_steps") or 1000,
+    "heldout": h["return"],
+    "fall_rate": h["fall_rate"],
+    "components": comps,
+    "paper_pct": PAPER.get((env, algo)),
+    "verdict": verdict(summary),
+    "controls": (summary.get("controls") or {}).get("verdict"),
+    "device": summary["device"],
+    "packages": summary.get("packages"),
   }
 
 
@@ -80,50 +111,77 @@ def _pct(x: float | None) -> str:
 
 def markdown(rows: list[dict]) -> str:
   lines = [
-      "# C2-Net on trained baselines (Brax-MJX versions of the Gym-v4 tasks)", "",
-      "Each row corrects one committed baseline (`experiments/results/baselines/`) with `c2net pipeline --policy DIR "
-      "--preset sb3 --controls`: collect 20k transitions, discover the graph (Fisher-z), fit the GNN-NCM, sweep lambda x tau "
-      "(7 arms) on validation seeds and report the chosen arm on held-out seeds, paired episodes of 1000 steps. "
-      "Regenerate with `python experiments/paper_table.py PIPELINE_DIR... --out experiments/results/paper`.", "",
-      "Returns are deterministic (the mode of the policy). The CI and p-value are over episodes of one trained "
-      "policy (within-policy; reset noise 0.005 makes those episodes alike), not over training seeds. "
-      "Verdict: *confirmed* when a setting was chosen on validation seeds and its held-out CI is above 0, "
-      "*reversed* when the reported arm's held-out CI is below 0, *not confirmed* otherwise.", "",
-      "| env | algo | baseline return (bar) | Gymnasium return | chosen (lambda, tau) | reported arm | episodes | "
-      "uncorrected -> corrected | change [95 % CI of diff] | paired p | d | falls unc. / corr. | paper | verdict | "
-      "beats every placebo control |",
-      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    "# C2-Net on trained baselines (Brax-MJX versions of the Gym-v4 tasks)",
+    "",
+    "Each row corrects one committed baseline (`experiments/results/baselines/`) with `c2net pipeline --policy DIR "
+    "--preset sb3 --controls`: collect 20k transitions, discover the graph (Fisher-z), fit the GNN-NCM, sweep lambda x tau "
+    "(7 arms) on validation seeds and report the chosen arm on held-out seeds, paired episodes of 1000 steps. "
+    "Regenerate with `python experiments/paper_table.py PIPELINE_DIR... --out experiments/results/paper`.",
+    "",
+    "Returns are deterministic (the mode of the policy). The CI and p-value are over episodes of one trained "
+    "policy (within-policy; reset noise 0.005 makes those episodes alike), not over training seeds. "
+    "Verdict: *confirmed* when a setting was chosen on validation seeds and its held-out CI is above 0, "
+    "*reversed* when the reported arm's held-out CI is below 0, *not confirmed* otherwise.",
+    "",
+    "| env | algo | baseline return (bar) | Gymnasium return | chosen (lambda, tau) | reported arm | episodes | "
+    "uncorrected -> corrected | change [95 % CI of diff] | paired p | d | falls unc. / corr. | paper | verdict | "
+    "beats every placebo control |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+  ]
   for r in rows:
     h, fr = r["heldout"], r["fall_rate"]
     chosen, arm = choice_cells(r["chosen"], r["heldout_arm"])
-    bar = f"{r['baseline_return']:.0f}" + (f" ({'meets' if r['meets_bar'] else 'below'} {r['bar']:.0f})" if r["bar"] else "")
+    bar = f"{r['baseline_return']:.0f}" + (
+      f" ({'meets' if r['meets_bar'] else 'below'} {r['bar']:.0f})" if r["bar"] else ""
+    )
     gym = f"{r['gymnasium_return']:.0f}" if r["gymnasium_return"] is not None else "-"
     lines.append(
-        f"| {r['env']} | {r['algo']} | {bar} | {gym} | {chosen} | {arm} | {r['episodes']} | {h['baseline_mean']:.1f} -> "
-        f"{h['treated_mean']:.1f} | {h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}] | "
-        f"{h['paired_p']:.2g} | {h['cohens_d']:.2f} | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
-        f"{_pct(r['paper_pct'])} | {r['verdict']} | {_controls(r.get('controls'))} |")
+      f"| {r['env']} | {r['algo']} | {bar} | {gym} | {chosen} | {arm} | {r['episodes']} | {h['baseline_mean']:.1f} -> "
+      f"{h['treated_mean']:.1f} | {h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}] | "
+      f"{h['paired_p']:.2g} | {h['cohens_d']:.2f} | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
+      f"{_pct(r['paper_pct'])} | {r['verdict']} | {_controls(r.get('controls'))} |"
+    )
   missing = [f"{e}/{a}" for e, a in ORDER if not any((r["env"], r["algo"]) == (e, a) for r in rows)]
   if missing:
     lines += ["", "Not yet run: " + ", ".join(missing) + "."]
-  lines += ["", "## Placebo controls", "", "Permuted W, -W and random W with W's spread, each choosing its own setting on "
-            "validation seeds (`--controls`):", ""]
-  lines += [f"- {r['env']}/{r['algo']}: {r['controls']['sentence'] if r.get('controls') else 'not run.'}" for r in rows]
-  lines += ["", "## Reward components (held-out, reported arm)", "",
-            "| env | algo | component | uncorrected | corrected | change |", "|---|---|---|---|---|---|"]
+  lines += [
+    "",
+    "## Placebo controls",
+    "",
+    "Permuted W, -W and random W with W's spread, each choosing its own setting on "
+    "validation seeds (`--controls`):",
+    "",
+  ]
+  lines += [
+    f"- {r['env']}/{r['algo']}: {r['controls']['sentence'] if r.get('controls') else 'not run.'}"
+    for r in rows
+  ]
+  lines += [
+    "",
+    "## Reward components (held-out, reported arm)",
+    "",
+    "| env | algo | component | uncorrected | corrected | change |",
+    "|---|---|---|---|---|---|",
+  ]
   for r in rows:
     for name, c in r["components"].items():
-      lines.append(f"| {r['env']} | {r['algo']} | {name} | {c['baseline']:.1f} | {c['treated']:.1f} | {c['pct_change']:+.1f} % |")
+      lines.append(
+        f"| {r['env']} | {r['algo']} | {name} | {c['baseline']:.1f} | {c['treated']:.1f} | {c['pct_change']:+.1f} % |"
+      )
   return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("pipelines", nargs="+", type=Path, help="`c2net pipeline --policy` output directories")
+  parser.add_argument(
+    "pipelines", nargs="+", type=Path, help="`c2net pipeline --policy` output directories"
+  )
   parser.add_argument("--out", type=Path, default=ROOT / "experiments" / "results" / "paper")
   args = parser.parse_args(argv)
   table = args.out / "table.json"
-  rows = {(r["env"], r["algo"]): r for r in (io.read_json(table)["rows"] if table.is_file() else [])}
+  rows = {
+    (r["env"], r["algo"]): r for r in (io.read_json(table)["rows"] if table.is_file() else [])
+  }
   for d in args.pipelines:
     r = row(d)
     rows[(r["env"], r["algo"])] = r

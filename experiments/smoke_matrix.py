@@ -33,23 +33,42 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-FIGURES = ("causal_graph.png", "raw_vs_corrected.png", "reward_curves.png", "lambda_tau_heatmap.png")
+FIGURES = (
+  "causal_graph.png",
+  "raw_vs_corrected.png",
+  "reward_curves.png",
+  "lambda_tau_heatmap.png",
+)
 
 
 def row(env: str, algo: str, summary: dict) -> dict:
   h, arm = summary["heldout"], summary["heldout_arm"]
   r = h["return"]
-  return {"env": env, "algo": algo, "device": summary["device"],
-          "baseline_final_eval_return": summary["baseline_final_eval_return"],
-          "graph_edges": summary["graph_edges"], "chosen": summary["chosen"],
-          "reported_arm": arm, "n_episodes": r["n"],
-          "baseline_mean": r["baseline_mean"], "treated_mean": r["treated_mean"],
-          "pct_change": r["pct_change"], "diff_ci": r["diff_ci"], "paired_p": r["paired_p"],
-          "welch_p": r["welch_p"], "cohens_d": r["cohens_d"], "variance_change_pct": r["variance_change_pct"],
-          "fall_rate": h["fall_rate"], "policy_entropy_change": h["policy_entropy_change"],
-          "windows": {w: {"pct_change": v["pct_change"], "paired_p": v["paired_p"]} for w, v in h["windows"].items()},
-          "state_prediction": h.get("state_prediction"),
-          "stage_wall_s": summary["stage_wall_s"]}
+  return {
+    "env": env,
+    "algo": algo,
+    "device": summary["device"],
+    "baseline_final_eval_return": summary["baseline_final_eval_return"],
+    "graph_edges": summary["graph_edges"],
+    "chosen": summary["chosen"],
+    "reported_arm": arm,
+    "n_episodes": r["n"],
+    "baseline_mean": r["baseline_mean"],
+    "treated_mean": r["treated_mean"],
+    "pct_change": r["pct_change"],
+    "diff_ci": r["diff_ci"],
+    "paired_p": r["paired_p"],
+    "welch_p": r["welch_p"],
+    "cohens_d": r["cohens_d"],
+    "variance_change_pct": r["variance_change_pct"],
+    "fall_rate": h["fall_rate"],
+    "policy_entropy_change": h["policy_entropy_change"],
+    "windows": {
+      w: {"pct_change": v["pct_change"], "paired_p": v["paired_p"]} for w, v in h["windows"].items()
+    },
+    "state_prediction": h.get("state_prediction"),
+    "stage_wall_s": summary["stage_wall_s"],
+  }
 
 
 ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
@@ -66,31 +85,40 @@ def _p(p: float) -> str:
 
 def markdown(rows: list[dict], label: str) -> str:
   from c2net_jax.report import choice_cells
-  lines = [f"# Corrected vs uncorrected ({label})", "",
-           "Held-out seeds; the (lambda, tau) was chosen on validation seeds. When no setting beat lambda = 0 "
-           "there (paired p < 0.05), lambda = 0 is the choice and the row shows the best corrected arm, "
-           "marked `not chosen`. The baseline's training eval return is Brax's default evaluation (stochastic "
-           "policy, `deterministic_eval=False`, full 1000-step episodes); every other column evaluates the "
-           "policy named by the row's `policy_mode` (deterministic, its mean action, unless the row says "
-           "`policy_mode=stochastic`: sampled actions, the noise shared by all arms) over the window (500 steps "
-           "in the smoke preset), which for an under-trained walker can be far lower (walker2d PPO smoke: 235 "
-           "stochastic vs 56 deterministic, measured with Brax's Evaluator). The last column scores the causal "
-           "model's state prediction along each arm's own episodes: the linear SCM of the NCM's significant edges "
-           "(Table 1's measure), next-state NRMSE, 1 = no better than the mean.", "",
-           "| env | algo | device | training eval return (stochastic) | chosen (lambda, tau) | reported arm | episodes | "
-           "uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | falls unc. / corr. | "
-           "causal model's next-state NRMSE unc. / corr. |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
+  lines = [
+    f"# Corrected vs uncorrected ({label})",
+    "",
+    "Held-out seeds; the (lambda, tau) was chosen on validation seeds. When no setting beat lambda = 0 "
+    "there (paired p < 0.05), lambda = 0 is the choice and the row shows the best corrected arm, "
+    "marked `not chosen`. The baseline's training eval return is Brax's default evaluation (stochastic "
+    "policy, `deterministic_eval=False`, full 1000-step episodes); every other column evaluates the "
+    "policy named by the row's `policy_mode` (deterministic, its mean action, unless the row says "
+    "`policy_mode=stochastic`: sampled actions, the noise shared by all arms) over the window (500 steps "
+    "in the smoke preset), which for an under-trained walker can be far lower (walker2d PPO smoke: 235 "
+    "stochastic vs 56 deterministic, measured with Brax's Evaluator). The last column scores the causal "
+    "model's state prediction along each arm's own episodes: the linear SCM of the NCM's significant edges "
+    "(Table 1's measure), next-state NRMSE, 1 = no better than the mean.",
+    "",
+    "| env | algo | device | training eval return (stochastic) | chosen (lambda, tau) | reported arm | episodes | "
+    "uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | falls unc. / corr. | "
+    "causal model's next-state NRMSE unc. / corr. |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+  ]
   for r in sorted(rows, key=_order):
     sp = r.get("state_prediction")
-    nrmse = f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
+    nrmse = (
+      f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
+    )
     chosen, arm = choice_cells(r["chosen"], r["reported_arm"])
     lo, hi = r["diff_ci"]
     over = ", ".join(f"{k}={v}" for k, v in (r.get("overrides") or {}).items())
-    lines.append(f"| {r['env']}{f' ({over})' if over else ''} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
-                 f"{r['n_episodes']} | {r['baseline_mean']:.1f} | {r['treated_mean']:.1f} | {r['pct_change']:+.2f} % | "
-                 f"[{lo:.2f}, {hi:.2f}] | {_p(r['paired_p'])} | {_p(r['welch_p'])} | {r['cohens_d']:+.3f} | "
-                 f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} | {nrmse} |")
+    lines.append(
+      f"| {r['env']}{f' ({over})' if over else ''} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
+      f"{r['n_episodes']} | {r['baseline_mean']:.1f} | {r['treated_mean']:.1f} | {r['pct_change']:+.2f} % | "
+      f"[{lo:.2f}, {hi:.2f}] | {_p(r['paired_p'])} | {_p(r['welch_p'])} | {r['cohens_d']:+.3f} | "
+      f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} | {nrmse} |"
+    )
   return "\n".join(lines) + "\n"
 
 
@@ -110,10 +138,13 @@ def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
   """Replaces the (env, algo) row of out_dir/table.{json,md} with `new`, re-reading the table under a
   lock, so that matrices of other (env, algo) subsets writing the same label keep their rows."""
   from c2net_jax import io
+
   with _locked(out_dir / ".table.lock"):
     table = out_dir / "table.json"
     rows = io.read_json(table) if table.exists() else []
-    rows = sorted([r for r in rows if (r["env"], r["algo"]) != (new["env"], new["algo"])] + [new], key=_order)
+    rows = sorted(
+      [r for r in rows if (r["env"], r["algo"]) != (new["env"], new["algo"])] + [new], key=_order
+    )
     io.write_json(table, rows)  # after every run: a killed matrix keeps what finished
     io.write_text(out_dir / "table.md", markdown(rows, label))
   return rows
@@ -122,6 +153,7 @@ def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
 def parse_overrides(items: list[str]) -> dict:
   """["ncm_hidden=32", "lams=[0.5,1]"] -> {"ncm_hidden": 32, "lams": (0.5, 1)}; a bad item exits with a one-line error."""
   import json
+
   out = {}
   for item in items:
     key, sep, value = item.partition("=")
@@ -142,18 +174,33 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument("--runs", type=Path, default=ROOT / "runs" / "smoke")
   p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "smoke")
   p.add_argument("--label", default="cpu-smoke")
-  p.add_argument("--eval-envs", type=int, default=None, help="parallel envs per arm (default: the smoke preset's)")
-  p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                 help="a PipelineConfig field for every run of this call (repeatable)")
+  p.add_argument(
+    "--eval-envs",
+    type=int,
+    default=None,
+    help="parallel envs per arm (default: the smoke preset's)",
+  )
+  p.add_argument(
+    "--set",
+    dest="overrides",
+    action="append",
+    default=[],
+    metavar="KEY=VALUE",
+    help="a PipelineConfig field for every run of this call (repeatable)",
+  )
   args = p.parse_args(argv)
   extra = parse_overrides(args.overrides)
   from c2net_jax.cli.common import setup_jax
+
   setup_jax()
   import dataclasses
   from c2net_jax.pipeline import PipelineConfig, run_pipeline
+
   known = {f.name for f in dataclasses.fields(PipelineConfig)} - {"env", "algo", "preset"}
   if set(extra) - known:
-    raise SystemExit(f"error: unknown --set field(s) {sorted(set(extra) - known)}; fields: {', '.join(sorted(known))}")
+    raise SystemExit(
+      f"error: unknown --set field(s) {sorted(set(extra) - known)}; fields: {', '.join(sorted(known))}"
+    )
 
   out_dir = args.results / args.label
   for env in args.envs:
@@ -161,8 +208,9 @@ def main(argv: list[str] | None = None) -> None:
       overrides = {**({"eval_envs": args.eval_envs} if args.eval_envs else {}), **extra}
       config = PipelineConfig.for_preset(env, algo, "smoke", **overrides)
       t0 = time.perf_counter()
-      progress = lambda stage, event, info: print(f"[{env}/{algo}] {stage} {event}", flush=True) \
-          if event != "progress" else None  # noqa: E731
+      progress = lambda stage, event, info: (
+        print(f"[{env}/{algo}] {stage} {event}", flush=True) if event != "progress" else None
+      )  # noqa: E731
       summary = run_pipeline(config, args.runs / f"{env}-{algo}", progress_fn=progress)
       print(f"[{env}/{algo}] done in {time.perf_counter() - t0:.0f} s", flush=True)
       dest = out_dir / f"{env}-{algo}"

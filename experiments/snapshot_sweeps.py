@@ -26,18 +26,45 @@ sys.path.insert(0, str(ROOT / "experiments"))
 def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> list[str]:
   """The `c2net sweep` arguments that re-evaluate pipeline run `run`'s snapshots as its sweep stage did."""
   from c2net_jax import io
+
   summary = io.read_json(run / "summary.json")
   c, keys = summary["config"], summary["stage_keys"]
   if c["mode"] != "precomputed":
-    raise SystemExit(f"error: {run} was swept in mode {c['mode']!r}; this script re-evaluates precomputed runs only")
+    raise SystemExit(
+      f"error: {run} was swept in mode {c['mode']!r}; this script re-evaluates precomputed runs only"
+    )
   stages = run / "stages"
-  argv = ["sweep", "--policy", str(stages / f"train-{keys['train']}" / "run"), "--ncm", str(stages / f"fit-{keys['fit']}" / "ncm"),
-          "--snapshots", snapshots, "--envs", str(eval_envs or c["eval_envs"]), "--steps", str(c["eval_steps"]),
-          "--lambdas", ",".join(f"{x:g}" for x in c["lams"]), "--taus", ",".join(f"{x:g}" for x in c["taus"]),
-          "--mode", c["mode"], "--reward", c["reward"], "--weighting", c["weighting"],
-          "--policy-mode", summary.get("policy_mode", "deterministic"), "--out", str(out)]
+  argv = [
+    "sweep",
+    "--policy",
+    str(stages / f"train-{keys['train']}" / "run"),
+    "--ncm",
+    str(stages / f"fit-{keys['fit']}" / "ncm"),
+    "--snapshots",
+    snapshots,
+    "--envs",
+    str(eval_envs or c["eval_envs"]),
+    "--steps",
+    str(c["eval_steps"]),
+    "--lambdas",
+    ",".join(f"{x:g}" for x in c["lams"]),
+    "--taus",
+    ",".join(f"{x:g}" for x in c["taus"]),
+    "--mode",
+    c["mode"],
+    "--reward",
+    c["reward"],
+    "--weighting",
+    c["weighting"],
+    "--policy-mode",
+    summary.get("policy_mode", "deterministic"),
+    "--out",
+    str(out),
+  ]
   data = stages / f"collect-{keys['collect']}" / "transitions.npz"
-  if data.exists():  # the causal model's state prediction along each arm, as the pipeline reports it
+  if (
+    data.exists()
+  ):  # the causal model's state prediction along each arm, as the pipeline reports it
     argv += ["--data", str(data)]
   return argv
 
@@ -47,24 +74,36 @@ def table(results: Path) -> str:
   from c2net_jax import io
   from c2net_jax.report import choice_cells
   from smoke_matrix import ORDER  # the tables' env order
-  names = sorted((d.name for d in results.iterdir() if (d / "sweep.json").exists()),
-                 key=lambda n: (ORDER.get(n.split("-")[0], len(ORDER)), n))
-  lines = ["# Correction of under-converged snapshots vs the final policy", "",
-           "Each run's NCM (fitted on its final policy's data), eval settings and grid; each snapshot's (lambda, tau) "
-           "chosen on its own validation seeds, reported on held-out seeds (`experiments/snapshot_sweeps.py`). "
-           "`lambda = 0 (no gain)`: no setting beat the uncorrected snapshot on validation (paired p < 0.05); the row "
-           "then shows its best corrected arm, not chosen.", "",
-           "| run | snapshot | step | chosen (lambda, tau) | reported arm | uncorrected | corrected | change | paired p | "
-           "falls unc. / corr. | next-state NRMSE unc. / corr. |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+  names = sorted(
+    (d.name for d in results.iterdir() if (d / "sweep.json").exists()),
+    key=lambda n: (ORDER.get(n.split("-")[0], len(ORDER)), n),
+  )
+  lines = [
+    "# Correction of under-converged snapshots vs the final policy",
+    "",
+    "Each run's NCM (fitted on its final policy's data), eval settings and grid; each snapshot's (lambda, tau) "
+    "chosen on its own validation seeds, reported on held-out seeds (`experiments/snapshot_sweeps.py`). "
+    "`lambda = 0 (no gain)`: no setting beat the uncorrected snapshot on validation (paired p < 0.05); the row "
+    "then shows its best corrected arm, not chosen.",
+    "",
+    "| run | snapshot | step | chosen (lambda, tau) | reported arm | uncorrected | corrected | change | paired p | "
+    "falls unc. / corr. | next-state NRMSE unc. / corr. |",
+    "|---|---|---|---|---|---|---|---|---|---|---|",
+  ]
   for name in names:
     result = io.read_json(results / name / "sweep.json")
     for s in result["snapshots"]:
       h, fr = s["heldout"]["return"], s["heldout"]["fall_rate"]
       sp = s["heldout"].get("state_prediction")
-      nrmse = f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
+      nrmse = (
+        f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
+      )
       chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
-      lines.append(f"| {name} | {s['label']} | {s['step']} | {chosen} | {arm} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
-                   f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} |")
+      lines.append(
+        f"| {name} | {s['label']} | {s['step']} | {chosen} | {arm} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
+        f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} |"
+      )
   return "\n".join(lines) + "\n"
 
 
@@ -73,11 +112,14 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument("runs", nargs="+", type=Path, help="finished `c2net pipeline` run directories")
   p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "snapshots")
   p.add_argument("--snapshots", default="0.1,0.25,0.5,latest")
-  p.add_argument("--eval-envs", type=int, default=None, help="parallel envs per arm (default: the run's)")
+  p.add_argument(
+    "--eval-envs", type=int, default=None, help="parallel envs per arm (default: the run's)"
+  )
   args = p.parse_args(argv)
   from c2net_jax import io
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
+
   for run in args.runs:
     if not (run / "summary.json").exists():
       raise SystemExit(f"error: {run} is not a finished pipeline run (no summary.json)")

@@ -45,10 +45,15 @@ def dataset(name: str, cache_dir: Path | None) -> Transitions:
     return Transitions.load(path)
   if name == "lunar_lander":
     from envs.lunar_lander import LunarCollectConfig, collect_lunar_lander
+
     data = collect_lunar_lander(LunarCollectConfig(num_transitions=20_000, noise_std=0.3, seed=0))
   else:
     env = envs.make(name)
-    data = collect_transitions(env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64, seed=0))
+    data = collect_transitions(
+      env,
+      random_policy(env.action_size),
+      CollectConfig(num_transitions=20_000, num_envs=64, seed=0),
+    )
   if path is not None:
     data.save(path)
   return data
@@ -62,7 +67,9 @@ def main() -> None:
   ap.add_argument("--epochs", type=int, default=15)
   ap.add_argument("--seeds", type=int, default=1)
   ap.add_argument("--out", type=Path, default=ROOT / "experiments" / "results")
-  ap.add_argument("--render-only", action="store_true", help="Rewrite table1.md from the existing table1.json.")
+  ap.add_argument(
+    "--render-only", action="store_true", help="Rewrite table1.md from the existing table1.json."
+  )
   args = ap.parse_args()
   if args.render_only:
     result = io.read_json(args.out / "table1.json")
@@ -77,20 +84,35 @@ def main() -> None:
     data = dataset(name, args.cache_dir)
     train, test = data.split(0.2, seed=0)
     graph = discover_graph(train, DiscoverConfig())
-    block, fitted = evaluate_models(train, test, graph, configs, seeds=args.seeds,
-                                    progress_fn=lambda e, i: print(f"[{name}] {e} {i}", flush=True))
+    block, fitted = evaluate_models(
+      train,
+      test,
+      graph,
+      configs,
+      seeds=args.seeds,
+      progress_fn=lambda e, i: print(f"[{name}] {e} {i}", flush=True),
+    )
     if name.startswith("causal_chain"):
       truth = envs.make(name).true_action_influence()
       block["spearman_vs_true_influence"] = {
-          k: float(scipy.stats.spearmanr(f.precomputed_weights.sum(1), truth.sum(1)).statistic) for k, f in fitted.items()}
+        k: float(scipy.stats.spearmanr(f.precomputed_weights.sum(1), truth.sum(1)).statistic)
+        for k, f in fitted.items()
+      }
       block["true_action_influence"] = truth.tolist()
     block["seconds"] = time.perf_counter() - t0
     blocks.append(block)
     lines.append(verdict(block))
     print(block_markdown(block), flush=True)
-  result = {"blocks": blocks, "verdicts": lines, "jax": jax.__version__, "packages": io.package_versions(),
-            "device": jax.devices()[0].device_kind, "configs": {k: c.to_dict() for k, c in configs.items()}, "seeds": args.seeds,
-            "command": _command(sys.argv[1:])}
+  result = {
+    "blocks": blocks,
+    "verdicts": lines,
+    "jax": jax.__version__,
+    "packages": io.package_versions(),
+    "device": jax.devices()[0].device_kind,
+    "configs": {k: c.to_dict() for k, c in configs.items()},
+    "seeds": args.seeds,
+    "command": _command(sys.argv[1:]),
+  }
   io.write_json(args.out / "table1.json", result)
   io.write_text(args.out / "table1.md", render_markdown(result))
   print(render_markdown(result))
@@ -99,25 +121,41 @@ def main() -> None:
 def render_markdown(result: dict) -> str:
   """table1.md from table1.json's content (verdicts recomputed from the rows)."""
   gnn = result["configs"]["gnn"]
-  md = ["# Table 1: world-model quality of each NCM's significant edges", "",
-        "Edges with per-output normalised weight > 0.1 are kept; each next-state variable and reward is",
-        "regressed (OLS) on its kept parents on the training split; the numbers are held-out RMSE divided",
-        "by the output's training std (nRMSE; lower is better). `graph` and `no edges` are reference rows;",
-        "the last column is each NCM's own validation MSE of the standardised Monte Carlo return.",
-        f"Models: hidden {gnn['hidden']}, {gnn['epochs']} epochs, {result['seeds']} seed(s), lambda_sparse "
-        f"{gnn['lambda_sparse']}; device {result['device']}, jax {result['jax']}. Command: `{result['command']}`.", ""]
+  md = [
+    "# Table 1: world-model quality of each NCM's significant edges",
+    "",
+    "Edges with per-output normalised weight > 0.1 are kept; each next-state variable and reward is",
+    "regressed (OLS) on its kept parents on the training split; the numbers are held-out RMSE divided",
+    "by the output's training std (nRMSE; lower is better). `graph` and `no edges` are reference rows;",
+    "the last column is each NCM's own validation MSE of the standardised Monte Carlo return.",
+    f"Models: hidden {gnn['hidden']}, {gnn['epochs']} epochs, {result['seeds']} seed(s), lambda_sparse "
+    f"{gnn['lambda_sparse']}; device {result['device']}, jax {result['jax']}. Command: `{result['command']}`.",
+    "",
+  ]
   for b in result["blocks"]:
     md.append(block_markdown(b))
     if "spearman_vs_true_influence" in b:
-      md.append("Spearman of sum_k W[:, k] with the true immediate influence (true_action_influence): " +
-                ", ".join(f"{k} {v:.3f}" for k, v in b["spearman_vs_true_influence"].items()) + "\n")
+      md.append(
+        "Spearman of sum_k W[:, k] with the true immediate influence (true_action_influence): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in b["spearman_vs_true_influence"].items())
+        + "\n"
+      )
   md += ["## Verdict", ""] + [f"- {verdict(b)}" for b in result["blocks"]]
   for b in result["blocks"]:
-    models = sorted((r for r in b["rows"] if "final_val_mse" in r), key=lambda r: r["final_val_mse"])
-    md.append(f"- {b['env']}: return prediction (validation MSE, standardised): " +
-              ", ".join(f"{r['model']} {r['final_val_mse']:.3f}" for r in models) + f" (best: {models[0]['model']}).")
-  md += ["", "At the 0.1 cut the GNN-NCM prunes least (its edge weights are the most uniform), so its edge-based",
-         "RMSE is close to the full graph's; an equal-edge-count comparison is not part of this table.", ""]
+    models = sorted(
+      (r for r in b["rows"] if "final_val_mse" in r), key=lambda r: r["final_val_mse"]
+    )
+    md.append(
+      f"- {b['env']}: return prediction (validation MSE, standardised): "
+      + ", ".join(f"{r['model']} {r['final_val_mse']:.3f}" for r in models)
+      + f" (best: {models[0]['model']})."
+    )
+  md += [
+    "",
+    "At the 0.1 cut the GNN-NCM prunes least (its edge weights are the most uniform), so its edge-based",
+    "RMSE is close to the full graph's; an equal-edge-count comparison is not part of this table.",
+    "",
+  ]
   return "\n".join(md)
 
 

@@ -43,6 +43,7 @@ def forward_velocity(env_name: str, env_overrides: dict, last: dict) -> float | 
   if total is None or not length or not env_name.startswith("azureloong"):
     return None
   import envs
+
   env = envs.make(env_name, **env_overrides)
   return float(total) / (env.config.w_forward * float(length) * env.spec.dt)
 
@@ -58,16 +59,28 @@ def row(run_dir: Path) -> dict:
   final = float(run["final_eval_return"])
   steady = [m["training/sps"] for m in epochs[1:]]
   return {
-      "run": run_dir.name, "env": env_name, "algo": algo, "preset": run["preset"], "seed": run["seed"],
-      "device": run.get("device"), "jax": run.get("jax"), "packages": run.get("packages"), "final_step": run["final_step"],
-      "final_eval_return": final, "reference_return": ref,
-      "within_15pct": None if ref is None else final >= 0.85 * ref,
-      "steady_env_steps_per_s": statistics.median(steady) if steady else None,
-      "first_epoch_env_steps_per_s": epochs[0]["training/sps"] if epochs else None,
-      "training_walltime_s": last.get("training/walltime"), "wall_s": run.get("wall_s"),
-      "eval_episode_length": last.get("eval/avg_episode_length"),
-      "forward_velocity_m_s": forward_velocity(env_name, config["train"].get("env_overrides", {}), last),
-      "eval_curve": run.get("eval_curve"), "brax_config": config.get("brax"),
+    "run": run_dir.name,
+    "env": env_name,
+    "algo": algo,
+    "preset": run["preset"],
+    "seed": run["seed"],
+    "device": run.get("device"),
+    "jax": run.get("jax"),
+    "packages": run.get("packages"),
+    "final_step": run["final_step"],
+    "final_eval_return": final,
+    "reference_return": ref,
+    "within_15pct": None if ref is None else final >= 0.85 * ref,
+    "steady_env_steps_per_s": statistics.median(steady) if steady else None,
+    "first_epoch_env_steps_per_s": epochs[0]["training/sps"] if epochs else None,
+    "training_walltime_s": last.get("training/walltime"),
+    "wall_s": run.get("wall_s"),
+    "eval_episode_length": last.get("eval/avg_episode_length"),
+    "forward_velocity_m_s": forward_velocity(
+      env_name, config["train"].get("env_overrides", {}), last
+    ),
+    "eval_curve": run.get("eval_curve"),
+    "brax_config": config.get("brax"),
   }
 
 
@@ -76,21 +89,27 @@ def _f(x, spec: str) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-  lines = ["# Baseline training runs (issue 4)", "",
-           "Final eval return: Brax's evaluator at the last epoch (stochastic policy, full episodes). "
-           "Reference: the return issue 4 names from Brax's published runs; within 15 % means >= 0.85 x "
-           "reference. Steady env steps/s: median over the epochs after the first (the first includes "
-           "compiling). Written by `experiments/train_table.py`.", "",
-           "| env | algo | preset | device | env steps | final eval return | reference | within 15 % | "
-           "episode length | forward m/s | steady env steps/s | first-epoch env steps/s | training s | wall s |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+  lines = [
+    "# Baseline training runs (issue 4)",
+    "",
+    "Final eval return: Brax's evaluator at the last epoch (stochastic policy, full episodes). "
+    "Reference: the return issue 4 names from Brax's published runs; within 15 % means >= 0.85 x "
+    "reference. Steady env steps/s: median over the epochs after the first (the first includes "
+    "compiling). Written by `experiments/train_table.py`.",
+    "",
+    "| env | algo | preset | device | env steps | final eval return | reference | within 15 % | "
+    "episode length | forward m/s | steady env steps/s | first-epoch env steps/s | training s | wall s |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+  ]
   for r in rows:
     within = "" if r["within_15pct"] is None else ("yes" if r["within_15pct"] else "**no**")
-    lines.append(f"| {r['env']} | {r['algo']} | {r['preset']} | {r['device']} | {r['final_step']:,} | "
-                 f"{r['final_eval_return']:.1f} | {_f(r['reference_return'], '.0f')} | {within} | "
-                 f"{_f(r['eval_episode_length'], '.0f')} | {_f(r['forward_velocity_m_s'], '.2f')} | "
-                 f"{_f(r['steady_env_steps_per_s'], ',.0f')} | {_f(r['first_epoch_env_steps_per_s'], ',.0f')} | "
-                 f"{_f(r['training_walltime_s'], '.0f')} | {_f(r['wall_s'], '.0f')} |")
+    lines.append(
+      f"| {r['env']} | {r['algo']} | {r['preset']} | {r['device']} | {r['final_step']:,} | "
+      f"{r['final_eval_return']:.1f} | {_f(r['reference_return'], '.0f')} | {within} | "
+      f"{_f(r['eval_episode_length'], '.0f')} | {_f(r['forward_velocity_m_s'], '.2f')} | "
+      f"{_f(r['steady_env_steps_per_s'], ',.0f')} | {_f(r['first_epoch_env_steps_per_s'], ',.0f')} | "
+      f"{_f(r['training_walltime_s'], '.0f')} | {_f(r['wall_s'], '.0f')} |"
+    )
   return "\n".join(lines) + "\n"
 
 

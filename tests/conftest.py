@@ -13,7 +13,7 @@ _CACHE = os.environ.get("C2NET_JAX_CACHE") or str(Path.home() / ".cache" / "c2ne
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
-import c2net_jax  # noqa: E402  (installs the JAX compatibility shim)
+import c2net_jax  # noqa: E402, F401  (installs the JAX compatibility shim)
 import envs  # noqa: E402
 
 
@@ -47,13 +47,19 @@ def get_env():
 def chain_data():
   """20k transitions of the linear causal_chain under a uniform random policy (seed 0)."""
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
+
   env = envs.make("causal_chain")
-  return collect_transitions(env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64))
+  return collect_transitions(
+    env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64)
+  )
 
 
 @pytest.fixture(scope="session")
 def chain_nonlinear_data():
   """20k transitions of causal_chain_nonlinear under a uniform random policy (seed 0)."""
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
+
   env = envs.make("causal_chain_nonlinear")
-  return collect_transitions(env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64))
+  return collect_transitions(
+    env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64)
+  )

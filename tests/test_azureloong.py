@@ -88,7 +88,10 @@ def test_spec_names_and_layout():
   assert envs.spec("azureloong_stepping").state_names == names
   team = envs.spec("azureloong_team")
   assert (team.obs_size, team.action_size) == (2 * 173, 24)
-  assert team.state_names[173 + 26] == "r1_l_knee_pos" and team.action_names[12] == "r1_l_hip_roll_target"
+  assert (
+    team.state_names[173 + 26] == "r1_l_knee_pos"
+    and team.action_names[12] == "r1_l_hip_roll_target"
+  )
   assert team.reward_names[-1] == "formation"
   assert envs.spec("azureloong_team", num_robots=3).obs_size == 3 * 173
 
@@ -107,12 +110,18 @@ def test_domain_randomisation_is_off_by_default_and_scales_the_model():
   dr = plain._sample_dr(jax.random.PRNGKey(0))
   assert all(bool(jnp.all(v == 1.0)) for v in dr.values())
   assert plain._randomised_sys(dr) is plain.sys
-  env = envs.make("azureloong_forward", friction_range=(0.3, 3.0), mass_range=(0.8, 1.2), gain_range=(0.7, 1.3))
+  env = envs.make(
+    "azureloong_forward", friction_range=(0.3, 3.0), mass_range=(0.8, 1.2), gain_range=(0.7, 1.3)
+  )
   dr = env._sample_dr(jax.random.PRNGKey(1))
   assert 0.3 <= float(dr["friction"]) <= 3.0
-  assert bool(jnp.all((dr["mass"] >= 0.8) & (dr["mass"] <= 1.2))) and bool(jnp.all((dr["gain"] >= 0.7) & (dr["gain"] <= 1.3)))
+  assert bool(jnp.all((dr["mass"] >= 0.8) & (dr["mass"] <= 1.2))) and bool(
+    jnp.all((dr["gain"] >= 0.7) & (dr["gain"] <= 1.3))
+  )
   sys = env._randomised_sys(dr)
-  np.testing.assert_allclose(sys.pair_friction[:, 0], env.sys.pair_friction[:, 0] * dr["friction"], rtol=1e-6)
+  np.testing.assert_allclose(
+    sys.pair_friction[:, 0], env.sys.pair_friction[:, 0] * dr["friction"], rtol=1e-6
+  )
   np.testing.assert_allclose(sys.body_mass[1:], env.sys.body_mass[1:] * dr["mass"][1:], rtol=1e-6)
   assert env.spec.config["friction_range"] == [0.3, 3.0]
 
@@ -133,11 +142,16 @@ def test_reset_and_step_contract(forward, forward_reset):
   names = forward.spec.state_names
   # The history block holds the previous step's current frame.
   for n in ("l_knee_pos", "r_ankle_roll_vel", "gravity_z", "last_action_l_hip_pitch"):
-    np.testing.assert_allclose(s2.obs[:, names.index("hist1_" + n)], s1.obs[:, names.index(n)], atol=1e-6)
+    np.testing.assert_allclose(
+      s2.obs[:, names.index("hist1_" + n)], s1.obs[:, names.index(n)], atol=1e-6
+    )
   np.testing.assert_allclose(s2.obs[:, names.index("last_action_l_knee")], -a[:, 3], atol=1e-6)
   knee = forward.env._lay.leg_qadr[0, 3]
-  np.testing.assert_allclose(s2.obs[:, names.index("l_knee_pos")],
-                             s2.pipeline_state.qpos[:, knee] - al.DEFAULT_POSE[3], atol=1e-6)
+  np.testing.assert_allclose(
+    s2.obs[:, names.index("l_knee_pos")],
+    s2.pipeline_state.qpos[:, knee] - al.DEFAULT_POSE[3],
+    atol=1e-6,
+  )
   energy = np.asarray(comps[:, forward.spec.reward_names.index("energy")])
   assert (energy < 0).all()  # the PD does work every step
 
@@ -169,8 +183,12 @@ def test_mjx_agrees_with_mujoco_c_over_50_steps(forward, forward_reset):
     qs.append(np.asarray(state.pipeline_state.qpos))
   qs = np.stack(qs)
   for e in range(4):
-    qc, _ = al.mujoco_rollout(forward.env, np.asarray(forward_reset.pipeline_state.qpos[e]),
-                              np.asarray(forward_reset.pipeline_state.qvel[e]), acts[:, e])
+    qc, _ = al.mujoco_rollout(
+      forward.env,
+      np.asarray(forward_reset.pipeline_state.qpos[e]),
+      np.asarray(forward_reset.pipeline_state.qvel[e]),
+      acts[:, e],
+    )
     err = np.abs(qs[:, e] - qc)
     assert err[:, :3].max() < 0.03, f"env {e}: base position error {err[:, :3].max():.4f} m"
     assert err[:, 7:].max() < 0.15, f"env {e}: joint error {err[:, 7:].max():.4f} rad"
@@ -179,14 +197,22 @@ def test_mjx_agrees_with_mujoco_c_over_50_steps(forward, forward_reset):
 @pytest.mark.mjx
 def test_no_nan_over_500_random_steps(forward, forward_reset):
   """64 envs, uniform random actions, fallen envs reset (as Brax's auto-reset does)."""
-  where = jax.jit(lambda d, a, b: jax.tree.map(lambda x, y: jnp.where(d.reshape(d.shape + (1,) * (x.ndim - 1)), x, y), a, b))
+  where = jax.jit(
+    lambda d, a, b: jax.tree.map(
+      lambda x, y: jnp.where(d.reshape(d.shape + (1,) * (x.ndim - 1)), x, y), a, b
+    )
+  )
   state, key, worst = forward_reset, jax.random.PRNGKey(3), 0.0
   resets = 0
   for t in range(500):
     key, k = jax.random.split(key)
     state = forward.step(state, jax.random.uniform(k, (B, 12), minval=-1, maxval=1))
-    assert bool(jnp.all(jnp.isfinite(state.obs))) and bool(jnp.all(jnp.isfinite(state.reward))), f"non-finite at step {t}"
-    worst = max(worst, float(jnp.max(jnp.abs(state.reward - envs.reward_components(state).sum(-1)))))
+    assert bool(jnp.all(jnp.isfinite(state.obs))) and bool(jnp.all(jnp.isfinite(state.reward))), (
+      f"non-finite at step {t}"
+    )
+    worst = max(
+      worst, float(jnp.max(jnp.abs(state.reward - envs.reward_components(state).sum(-1))))
+    )
     done = state.done > 0
     if bool(done.any()):
       resets += int(done.sum())
@@ -215,13 +241,25 @@ def test_stepping_task_commands_zero_and_penalises_drift(forward, standing):
   assert float(stepping._obs(frame, history, jnp.zeros(()))[names.index("cmd_vx")]) == 0.0
   assert float(fwd._obs(frame, history, jnp.zeros(()))[names.index("cmd_vx")]) == pytest.approx(0.8)
   x_before = ps.qpos[fwd._lay.base_qadr] - 0.01  # as if the robot had moved 1 cm forward this step
-  args = (ps, x_before, jnp.zeros(1), jnp.zeros(1, bool), jnp.zeros((1, 12)), jnp.zeros((1, 12)), jnp.zeros(()))
+  args = (
+    ps,
+    x_before,
+    jnp.zeros(1),
+    jnp.zeros(1, bool),
+    jnp.zeros((1, 12)),
+    jnp.zeros((1, 12)),
+    jnp.zeros(()),
+  )
   k = forward.spec.reward_names.index("forward_distance")
   assert float(fwd._rewards(*args)[k]) == pytest.approx(0.01 * fwd.config.w_forward, rel=1e-3)
-  assert float(stepping._rewards(*args)[k]) == pytest.approx(-0.01 * stepping.config.w_forward, rel=1e-3)
+  assert float(stepping._rewards(*args)[k]) == pytest.approx(
+    -0.01 * stepping.config.w_forward, rel=1e-3
+  )
   vx = float(ps.qvel[0])
   t = forward.spec.reward_names.index("velocity_tracking")
-  assert float(stepping._rewards(*args)[t]) == pytest.approx(np.exp(-(vx ** 2 + float(ps.qvel[1]) ** 2) / 0.25), rel=1e-4)
+  assert float(stepping._rewards(*args)[t]) == pytest.approx(
+    np.exp(-(vx**2 + float(ps.qvel[1]) ** 2) / 0.25), rel=1e-4
+  )
 
 
 @pytest.mark.mjx
@@ -242,7 +280,10 @@ def test_team_env(get_env):
   lay = env.env._lay
   for r in range(2):
     knee = lay.leg_qadr[r, 3]
-    np.testing.assert_allclose(state.obs[:, names.index(f"r{r}_l_knee_pos")],
-                               state.pipeline_state.qpos[:, knee] - al.DEFAULT_POSE[3], atol=1e-6)
+    np.testing.assert_allclose(
+      state.obs[:, names.index(f"r{r}_l_knee_pos")],
+      state.pipeline_state.qpos[:, knee] - al.DEFAULT_POSE[3],
+      atol=1e-6,
+    )
   y = np.asarray(state.pipeline_state.qpos[:, lay.base_qadr + 1])
   assert np.allclose(y[:, 1] - y[:, 0], 1.0, atol=0.1)

@@ -22,8 +22,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
   root = tmp_path_factory.mktemp("baseline")
-  config = TrainConfig(env="causal_chain", algo="ppo", num_evals=5, final_eval_episodes=8,
-                       overrides={"num_timesteps": 20_000})
+  config = TrainConfig(
+    env="causal_chain",
+    algo="ppo",
+    num_evals=5,
+    final_eval_episodes=8,
+    overrides={"num_timesteps": 20_000},
+  )
   run = train_baseline(config, root / "run")
   return run, baseline.export_baseline(run, root / "base", final_episodes=8, reference_episodes=4)
 
@@ -31,7 +36,11 @@ def exported(tmp_path_factory):
 def test_train_records_the_final_deterministic_return(exported):
   run, _ = exported
   final = io.read_json(run / "run.json")["final_return"]
-  assert final["episodes"] == 8 and final["policy_mode"] == "deterministic" and len(final["returns"]) == 8
+  assert (
+    final["episodes"] == 8
+    and final["policy_mode"] == "deterministic"
+    and len(final["returns"]) == 8
+  )
   assert final["num_steps"] == envs.spec("causal_chain").episode_length
   np.testing.assert_allclose(np.mean(final["returns"]), final["return_mean"], rtol=1e-6)
 
@@ -73,25 +82,51 @@ def test_export_refusals(exported, tmp_path):
 
 def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   _, base = exported
-  small = dict(num_transitions=2048, ncm_epochs=2, ncm_hidden=8, eval_envs=8, eval_steps=50, lams=(0.5,), taus=(1.0,))
+  small = dict(
+    num_transitions=2048,
+    ncm_epochs=2,
+    ncm_hidden=8,
+    eval_envs=8,
+    eval_steps=50,
+    lams=(0.5,),
+    taus=(1.0,),
+  )
   events = []
-  summary = run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", policy=str(base), **small),
-                         tmp_path / "pipe", progress_fn=lambda stage, event, info: events.append((stage, event)))
+  summary = run_pipeline(
+    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", policy=str(base), **small),
+    tmp_path / "pipe",
+    progress_fn=lambda stage, event, info: events.append((stage, event)),
+  )
   train_dir = next((tmp_path / "pipe" / "stages").glob("train-*"))
   assert not (train_dir / "run").exists()  # nothing was trained
   assert io.read_json(train_dir / "done.json")["policy"] == str(base)
-  assert summary["baseline_final_return"] == baseline.read_baseline(base)["final_return"]["return_mean"]
-  assert [s for s, e in events if e == "done"] == ["train", "collect", "discover", "fit", "sweep", "report"]
+  assert (
+    summary["baseline_final_return"] == baseline.read_baseline(base)["final_return"]["return_mean"]
+  )
+  assert [s for s, e in events if e == "done"] == [
+    "train",
+    "collect",
+    "discover",
+    "fit",
+    "sweep",
+    "report",
+  ]
   with pytest.raises(ValueError, match="holds a causal_chain/ppo policy, not causal_chain/sac"):
     PipelineConfig.for_preset("causal_chain", "sac", "smoke", policy=str(base))
   # The reproduction table's row is that summary's, with the verdict its rule gives.
   import paper_table
+
   paper_table.main([str(tmp_path / "pipe"), "--out", str(tmp_path / "paper")])
   (r,) = io.read_json(tmp_path / "paper" / "table.json")["rows"]
-  assert r["heldout"] == summary["heldout"]["return"] and r["baseline_return"] == summary["baseline_final_return"]
+  assert (
+    r["heldout"] == summary["heldout"]["return"]
+    and r["baseline_return"] == summary["baseline_final_return"]
+  )
   lo, hi = r["heldout"]["diff_ci"]
   helps = summary["chosen"]["correction_helps_on_validation"]
-  assert r["verdict"] == ("confirmed" if helps and lo > 0 else "reversed" if hi < 0 else "not confirmed")
+  assert r["verdict"] == (
+    "confirmed" if helps and lo > 0 else "reversed" if hi < 0 else "not confirmed"
+  )
   assert "| causal_chain | ppo |" in (tmp_path / "paper" / "README.md").read_text()
 
 
@@ -103,7 +138,11 @@ def test_sb3_presets(env, algo):
   c = train_loop.make_config(algo, kwargs)
   assert c.num_eval_envs == 16 and c.episode_length == 1000
   if algo == "sac":
-    assert c.grad_updates_per_step == c.num_envs and c.batch_size == 256 and c.max_replay_size == 1_000_000
+    assert (
+      c.grad_updates_per_step == c.num_envs
+      and c.batch_size == 256
+      and c.max_replay_size == 1_000_000
+    )
     assert c.min_replay_size == 10_000 and c.learning_rate == 3e-4 and c.discounting == 0.99
     assert c.num_timesteps == (2_000_000 if env == "humanoid" else 1_000_000)
   else:
@@ -112,7 +151,9 @@ def test_sb3_presets(env, algo):
   assert (env, algo, "sb3") in PRESETS
 
 
-COMMITTED = sorted((Path(__file__).resolve().parents[1] / "experiments" / "results" / "baselines").glob("hopper-*"))
+COMMITTED = sorted(
+  (Path(__file__).resolve().parents[1] / "experiments" / "results" / "baselines").glob("hopper-*")
+)
 
 
 @pytest.mark.mjx

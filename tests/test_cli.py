@@ -6,7 +6,18 @@ import envs
 from c2net_jax.cli import app
 from c2net_jax.cli.common import run_app
 
-COMMANDS = ("envs", "train", "collect", "discover", "fit", "distil", "evaluate", "sweep", "pipeline", "render")
+COMMANDS = (
+  "envs",
+  "train",
+  "collect",
+  "discover",
+  "fit",
+  "distil",
+  "evaluate",
+  "sweep",
+  "pipeline",
+  "render",
+)
 
 
 def test_help_lists_every_stage(capsys):
@@ -23,21 +34,47 @@ def test_envs_lists_the_registry(capsys):
     assert name in out, name
 
 
-@pytest.mark.parametrize("argv, message", [
+@pytest.mark.parametrize(
+  "argv, message",
+  [
     (["envs", "nope"], "unknown env 'nope'; known envs: "),
     (["pipeline", "--env", "nope"], "unknown env 'nope'"),
-    (["pipeline", "--env", "hopper", "--eval-envs", "0"], "--eval-envs and --eval-steps must be >= 1"),
+    (
+      ["pipeline", "--env", "hopper", "--eval-envs", "0"],
+      "--eval-envs and --eval-steps must be >= 1",
+    ),
     (["train", "--resume", "no/such/run"], "no/such/run"),
-    (["pipeline", "--env", "causal_chain", "--policy-mode", "greedy"],
-     "unknown policy mode 'greedy'; policy modes: deterministic, stochastic"),
-    (["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"], "unknown policy mode"),
-    (["sweep", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"], "unknown policy mode"),
-    (["pipeline", "--env", "causal_chain", "--state-weights", "head"], "state_weights='head' applies to mode 'state' only"),
-    (["pipeline", "--env", "causal_chain", "--mode", "state", "--state-weights", "mlp"], "unknown state_weights 'mlp'"),
-    (["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--head", "h"], "--head applies to mode state only"),
-    (["distil", "--ncm", "no/such/ncm", "--data", "d.npz", "--hidden", "a,b"], "--hidden expects comma-separated integers"),
+    (
+      ["pipeline", "--env", "causal_chain", "--policy-mode", "greedy"],
+      "unknown policy mode 'greedy'; policy modes: deterministic, stochastic",
+    ),
+    (
+      ["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"],
+      "unknown policy mode",
+    ),
+    (
+      ["sweep", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"],
+      "unknown policy mode",
+    ),
+    (
+      ["pipeline", "--env", "causal_chain", "--state-weights", "head"],
+      "state_weights='head' applies to mode 'state' only",
+    ),
+    (
+      ["pipeline", "--env", "causal_chain", "--mode", "state", "--state-weights", "mlp"],
+      "unknown state_weights 'mlp'",
+    ),
+    (
+      ["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--head", "h"],
+      "--head applies to mode state only",
+    ),
+    (
+      ["distil", "--ncm", "no/such/ncm", "--data", "d.npz", "--hidden", "a,b"],
+      "--hidden expects comma-separated integers",
+    ),
     (["distil", "--ncm", "no/such/ncm", "--data", "d.npz"], "no fitted NCM in no/such/ncm"),
-])
+  ],
+)
 def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):
   assert run_app(app, argv) == 2
   err = capsys.readouterr().err.strip()

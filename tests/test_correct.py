@@ -12,8 +12,15 @@ from hypothesis import strategies as st
 import envs
 from brax.envs.base import Wrapper
 from c2net_jax import correct
-from c2net_jax.evaluate import (EvalConfig, SweepConfig, make_paired_rollout, run_arms, summarize, sweep_and_select,
-                                sweep_snapshots)
+from c2net_jax.evaluate import (
+  EvalConfig,
+  SweepConfig,
+  make_paired_rollout,
+  run_arms,
+  summarize,
+  sweep_and_select,
+  sweep_snapshots,
+)
 from c2net_jax.ncm_eval import LinearSCM, fit_linear_scm, linear_rmse
 
 # XLA flushes subnormals to zero on CPU, so they are excluded (policies never emit them).
@@ -25,7 +32,10 @@ dims = st.integers(1, 12)
 def case(draw):
   d = draw(dims)
   a = np.asarray(draw(st.lists(floats, min_size=d, max_size=d)), np.float32)
-  c = np.asarray(draw(st.lists(st.floats(-20, 20, allow_subnormal=False, width=32), min_size=d, max_size=d)), np.float32)
+  c = np.asarray(
+    draw(st.lists(st.floats(-20, 20, allow_subnormal=False, width=32), min_size=d, max_size=d)),
+    np.float32,
+  )
   lam = draw(st.floats(0.0, 1.0))
   tau = draw(st.floats(0.01, 10.0))
   return a, c, lam, tau
@@ -43,8 +53,12 @@ def test_lambda_zero_is_identity(x):
 def test_uniform_weights_are_identity(x, value):
   a, _, lam, tau = x
   c = np.full_like(a, value)
-  np.testing.assert_allclose(np.asarray(correct.correct_action(a, c, lam, tau)), a, rtol=1e-5, atol=1e-6)
-  np.testing.assert_allclose(np.asarray(correct.correct_action(a, c, lam, tau, variant="additive")), a, atol=1e-6)
+  np.testing.assert_allclose(
+    np.asarray(correct.correct_action(a, c, lam, tau)), a, rtol=1e-5, atol=1e-6
+  )
+  np.testing.assert_allclose(
+    np.asarray(correct.correct_action(a, c, lam, tau, variant="additive")), a, atol=1e-6
+  )
 
 
 @settings(max_examples=200, deadline=None)
@@ -89,7 +103,10 @@ def _timid_policy(spec):
 def test_mode_none_matches_plain_rollout():
   env = envs.make("causal_chain")
   spec = env.spec
-  rng_policy = lambda params, obs, key: jnp.tanh(params @ obs) + 0.1 * jax.random.normal(key, (spec.action_size,))
+
+  def rng_policy(params, obs, key):
+    return jnp.tanh(params @ obs) + 0.1 * jax.random.normal(key, (spec.action_size,))
+
   params = jax.random.normal(jax.random.PRNGKey(3), (spec.action_size, spec.obs_size))
   cfg = EvalConfig(num_envs=8, num_steps=50, mode="none")
   rollout = make_paired_rollout(env, rng_policy, spec, cfg)
@@ -112,12 +129,25 @@ def test_state_model_error_is_scored_along_each_arm():
   env = envs.make("causal_chain")
   spec = env.spec
   n_in, n_out = spec.obs_size + spec.action_size, spec.obs_size + spec.num_rewards
-  scm = LinearSCM(coef=np.asarray(jax.random.normal(jax.random.PRNGKey(1), (1 + n_in, n_out))) * 0.3,
-                  scale=np.ones(n_out), n_state=spec.obs_size, edges=n_in * n_out)
-  policy = lambda params, obs, key: jax.random.uniform(key, (spec.action_size,), minval=-1.0, maxval=1.0)  # noqa: E731
+  scm = LinearSCM(
+    coef=np.asarray(jax.random.normal(jax.random.PRNGKey(1), (1 + n_in, n_out))) * 0.3,
+    scale=np.ones(n_out),
+    n_state=spec.obs_size,
+    edges=n_in * n_out,
+  )
+  policy = lambda params, obs, key: jax.random.uniform(
+    key, (spec.action_size,), minval=-1.0, maxval=1.0
+  )  # noqa: E731
   cfg = EvalConfig(num_envs=8, num_steps=30, mode="none")
-  res, _ = run_arms(make_paired_rollout(env, policy, spec, cfg, state_model=scm), None, np.zeros((4, 2)), None,
-                    [0.0], [1.0], jax.random.PRNGKey(0))
+  res, _ = run_arms(
+    make_paired_rollout(env, policy, spec, cfg, state_model=scm),
+    None,
+    np.zeros((4, 2)),
+    None,
+    [0.0],
+    [1.0],
+    jax.random.PRNGKey(0),
+  )
   k_reset, k_steps = jax.random.split(jax.random.PRNGKey(0))
   state = jax.vmap(env.reset)(jax.random.split(k_reset, 8))
   sq = np.zeros(n_out)
@@ -125,11 +155,15 @@ def test_state_model_error_is_scored_along_each_arm():
     action = jax.vmap(lambda o, k: policy(None, o, k))(state.obs, jax.random.split(key_t, 8))
     nxt = jax.vmap(env.step)(state, action)
     y = np.concatenate([np.asarray(nxt.obs), np.asarray(envs.reward_components(nxt))], axis=1)
-    sq += ((scm.predict(np.concatenate([np.asarray(state.obs), np.asarray(action)], axis=1)) - y) ** 2).sum(0)
+    sq += (
+      (scm.predict(np.concatenate([np.asarray(state.obs), np.asarray(action)], axis=1)) - y) ** 2
+    ).sum(0)
     state = nxt
   np.testing.assert_allclose(res["state_model_sq_error"][0], sq / (8 * 30), rtol=1e-4)
   with pytest.raises(ValueError, match="state_model has coefficients"):
-    make_paired_rollout(env, policy, spec, cfg, state_model=LinearSCM(np.zeros((3, 3)), np.ones(3), 1, 0))
+    make_paired_rollout(
+      env, policy, spec, cfg, state_model=LinearSCM(np.zeros((3, 3)), np.ones(3), 1, 0)
+    )
 
 
 def test_state_prediction_of_the_true_graph_on_fresh_trajectories(chain_data):
@@ -142,12 +176,21 @@ def test_state_prediction_of_the_true_graph_on_fresh_trajectories(chain_data):
   true_scm = fit_linear_scm(train, env.true_adjacency(), spec.obs_size)
   mean_scm = fit_linear_scm(train, np.zeros_like(env.true_adjacency()), spec.obs_size)
   held_out = linear_rmse(train, test, env.true_adjacency(), spec.obs_size)
-  policy = lambda params, obs, key: jax.random.uniform(key, (spec.action_size,), minval=-1.0, maxval=1.0)  # noqa: E731
+  policy = lambda params, obs, key: jax.random.uniform(
+    key, (spec.action_size,), minval=-1.0, maxval=1.0
+  )  # noqa: E731
   cfg = EvalConfig(num_envs=64, num_steps=200, mode="none")
   out = {}
   for name, scm in (("true", true_scm), ("mean", mean_scm)):
-    res, _ = run_arms(make_paired_rollout(env, policy, spec, cfg, state_model=scm), None, np.zeros((4, 2)), None,
-                      [0.0], [1.0], jax.random.PRNGKey(5))
+    res, _ = run_arms(
+      make_paired_rollout(env, policy, spec, cfg, state_model=scm),
+      None,
+      np.zeros((4, 2)),
+      None,
+      [0.0],
+      [1.0],
+      jax.random.PRNGKey(5),
+    )
     out[name] = summarize(res, spec, 0, 0, (200,), scm)["state_prediction"]["baseline"]
   assert abs(out["true"]["nrmse_state"] - held_out["nrmse_state"]) < 0.05, (out, held_out)
   assert out["true"]["nrmse_state"] < 0.5 * out["mean"]["nrmse_state"]
@@ -162,7 +205,9 @@ class _DivergesAfterDone(Wrapper):
     t = nxt.info.get("t", jnp.zeros(())) + 1.0
     comps = jnp.where(t > 5, jnp.nan, nxt.info[envs.REWARD_COMPONENTS])
     info = {**nxt.info, "t": t, envs.REWARD_COMPONENTS: comps}
-    return nxt.replace(obs=jnp.where(t > 5, jnp.nan, nxt.obs), done=jnp.where(t >= 5, 1.0, 0.0), info=info)
+    return nxt.replace(
+      obs=jnp.where(t > 5, jnp.nan, nxt.obs), done=jnp.where(t >= 5, 1.0, 0.0), info=info
+    )
 
   def reset(self, key):
     state = self.env.reset(key)
@@ -174,8 +219,15 @@ def test_terminated_envs_that_diverge_do_not_poison_the_statistics():
   wrapped = _DivergesAfterDone(env)
   policy = lambda params, obs, key: jnp.tanh(obs[: env.spec.action_size])  # noqa: E731
   cfg = EvalConfig(num_envs=4, num_steps=12, mode="precomputed")
-  res, _ = run_arms(make_paired_rollout(wrapped, policy, env.spec, cfg), None, np.ones((4, 2)), None,
-                    [0.0, 0.5], [1.0, 1.0], jax.random.PRNGKey(0))
+  res, _ = run_arms(
+    make_paired_rollout(wrapped, policy, env.spec, cfg),
+    None,
+    np.ones((4, 2)),
+    None,
+    [0.0, 0.5],
+    [1.0, 1.0],
+    jax.random.PRNGKey(0),
+  )
   for key in ("returns", "mean_abs_raw", "mean_abs_action", "mean_gain", "entropy_change"):
     assert np.isfinite(res[key]).all(), key
   np.testing.assert_array_equal(res["length"], 5.0)
@@ -187,7 +239,9 @@ def test_correction_helps_on_causal_chain():
   env = envs.make("causal_chain")
   spec = env.spec
   W = env.true_action_influence()
-  rollout = make_paired_rollout(env, _timid_policy(spec), spec, EvalConfig(num_envs=64, num_steps=100))
+  rollout = make_paired_rollout(
+    env, _timid_policy(spec), spec, EvalConfig(num_envs=64, num_steps=100)
+  )
   res, timing = run_arms(rollout, None, W, None, [0.0, 0.5], [1.0, 0.2], jax.random.PRNGKey(0))
   s = summarize(res, spec, 0, 1, rollout.windows)
   assert s["return"]["diff_mean"] > 0
@@ -202,16 +256,30 @@ def test_correction_helps_on_causal_chain():
 def test_sweep_selects_on_validation_and_reports_heldout():
   env = envs.make("causal_chain")
   spec = env.spec
-  rollout = make_paired_rollout(env, _timid_policy(spec), spec, EvalConfig(num_envs=16, num_steps=60))
-  out = sweep_and_select(rollout, spec, None, env.true_action_influence(), None,
-                         SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)))
+  rollout = make_paired_rollout(
+    env, _timid_policy(spec), spec, EvalConfig(num_envs=16, num_steps=60)
+  )
+  out = sweep_and_select(
+    rollout,
+    spec,
+    None,
+    env.true_action_influence(),
+    None,
+    SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)),
+  )
   assert out["chosen"]["correction_helps_on_validation"]
   assert out["chosen"]["lam"] > 0
   assert out["heldout"]["return"]["diff_mean"] > 0
   assert len(out["grid"]) == 5 and all("heldout_mean" in g for g in out["grid"])
   # A harmful weight matrix (signs flipped) must lead to lambda = 0 being chosen.
-  bad = sweep_and_select(rollout, spec, None, -env.true_action_influence(), None,
-                         SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)))
+  bad = sweep_and_select(
+    rollout,
+    spec,
+    None,
+    -env.true_action_influence(),
+    None,
+    SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)),
+  )
   assert not bad["chosen"]["correction_helps_on_validation"] and bad["chosen"]["lam"] == 0.0
   assert bad["heldout_arm"]["is_chosen"] is False
 
@@ -225,9 +293,13 @@ def test_snapshot_sweep_equals_separate_sweeps():
   rollout = make_paired_rollout(env, policy, spec, EvalConfig(num_envs=16, num_steps=60))
   sweep = SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0))
   snaps = [{"push": jnp.float32(0.1)}, {"push": jnp.float32(0.3)}, {"push": jnp.float32(0.8)}]
-  out = sweep_snapshots(rollout, spec, snaps, ["0.1", "0.5", "latest"], env.true_action_influence(), None, sweep)
+  out = sweep_snapshots(
+    rollout, spec, snaps, ["0.1", "0.5", "latest"], env.true_action_influence(), None, sweep
+  )
   assert [s["label"] for s in out["snapshots"]] == ["0.1", "0.5", "latest"]
-  assert out["timing"]["heldout"]["env_steps"] == 3 * 5 * 16 * 60  # 3 policies x 5 arms x 16 envs, no falls
+  assert (
+    out["timing"]["heldout"]["env_steps"] == 3 * 5 * 16 * 60
+  )  # 3 policies x 5 arms x 16 envs, no falls
   means = []
   for snap, params in zip(out["snapshots"], snaps):
     alone = sweep_and_select(rollout, spec, params, env.true_action_influence(), None, sweep)
@@ -235,11 +307,21 @@ def test_snapshot_sweep_equals_separate_sweeps():
     for g_snap, g_alone in zip(snap["grid"], alone["grid"]):
       assert g_snap["val_mean"] == pytest.approx(g_alone["val_mean"], rel=1e-5)
       assert g_snap["heldout_mean"] == pytest.approx(g_alone["heldout_mean"], rel=1e-5)
-    assert snap["heldout"]["return"]["treated_mean"] == pytest.approx(alone["heldout"]["return"]["treated_mean"], rel=1e-5)
+    assert snap["heldout"]["return"]["treated_mean"] == pytest.approx(
+      alone["heldout"]["return"]["treated_mean"], rel=1e-5
+    )
     means.append(snap["heldout"]["return"]["baseline_mean"])
   assert len(set(np.round(means, 3))) == 3  # the policies really differ
   with pytest.raises(ValueError, match="other parameters"):
-    sweep_snapshots(rollout, spec, [snaps[0], {"push": jnp.zeros(2)}], ["a", "b"], env.true_action_influence(), None, sweep)
+    sweep_snapshots(
+      rollout,
+      spec,
+      [snaps[0], {"push": jnp.zeros(2)}],
+      ["a", "b"],
+      env.true_action_influence(),
+      None,
+      sweep,
+    )
   with pytest.raises(ValueError, match="one label per policy"):
     sweep_snapshots(rollout, spec, snaps, ["a"], env.true_action_influence(), None, sweep)
 
@@ -250,7 +332,6 @@ def test_state_refresh_holds_the_weights_between_refreshes():
   env = envs.make("causal_chain")
   spec = env.spec
   W = jnp.asarray(env.true_action_influence(), jnp.float32)
-  mix = jnp.ones(spec.num_rewards)
   const = lambda params, obs, m: W @ m  # noqa: E731
   moving = lambda params, obs, m: W @ m * (1.0 + jnp.tanh(obs[: W.shape[0]]))  # noqa: E731
   policy = _timid_policy(spec)

@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax.discover import (DiscoverConfig, discover_arrays, discover_graph, draw_graph, edge_metrics,
-                                fisherz_all_pairs)
+from c2net_jax.discover import (
+  DiscoverConfig,
+  discover_arrays,
+  discover_graph,
+  draw_graph,
+  edge_metrics,
+  fisherz_all_pairs,
+)
 from c2net_jax.graph import CausalGraph
 
 
@@ -37,9 +43,14 @@ def test_fisherz_recovers_linear_chain(chain_data):
   graph = discover_graph(chain_data, DiscoverConfig(test="fisherz"))
   m = edge_metrics(graph.adjacency, true)
   assert m["precision"] >= 0.95 and m["recall"] >= 0.95, m
-  assert graph.input_names == chain_data.spec.input_names and graph.output_names == chain_data.spec.output_names
+  assert (
+    graph.input_names == chain_data.spec.input_names
+    and graph.output_names == chain_data.spec.output_names
+  )
   assert graph.adjacency.shape == (10, 8) and graph.meta["n_samples"] == 20_000
-  assert np.all((graph.pvalue >= 0) & (graph.pvalue <= 1)) and np.all((graph.score >= 0) & (graph.score <= 1))
+  assert np.all((graph.pvalue >= 0) & (graph.pvalue <= 1)) and np.all(
+    (graph.score >= 0) & (graph.score <= 1)
+  )
   assert set(graph.parents("drift")) == {"s4", "s5", "harm_0"}
   assert "idle_0" not in {e[0] for e in graph.edges()}
 
@@ -66,11 +77,14 @@ def test_rff_finds_nonlinear_edges_fisherz_misses(chain_nonlinear_data):
 
 def test_fisherz_pvalues_match_causallearn():
   from causallearn.utils.cit import CIT
+
   x, y = _hopper_sized()
   p, q = x.shape[1], y.shape[1]
   ours, _ = fisherz_all_pairs(x, y)
   cit = CIT(np.concatenate([x, y], axis=1), "fisherz")
-  ref = np.array([[cit(j, p + i, [k for k in range(p) if k != j]) for i in range(q)] for j in range(p)])
+  ref = np.array(
+    [[cit(j, p + i, [k for k in range(p) if k != j]) for i in range(q)] for j in range(p)]
+  )
   assert 0.05 < np.mean(ref < 0.01) < 0.95  # a mix of clear edges and non-edges
   assert np.max(np.abs(ours - ref)) <= 1e-6
   names_in, names_out = _names(p, q)
@@ -80,10 +94,13 @@ def test_fisherz_pvalues_match_causallearn():
 
 def test_backward_pvalues_match_causallearn_given_final_parents():
   from causallearn.utils.cit import CIT
+
   x, y = _hopper_sized(seed=1)
   p, q = x.shape[1], y.shape[1]
   names_in, names_out = _names(p, q)
-  graph = discover_arrays(x, y, names_in, names_out, 11, DiscoverConfig(conditioning="backward", threshold=0.0))
+  graph = discover_arrays(
+    x, y, names_in, names_out, 11, DiscoverConfig(conditioning="backward", threshold=0.0)
+  )
   cit = CIT(np.concatenate([x, y], axis=1), "fisherz")
   for i in range(q):
     parents = [j for j in range(p) if graph.pvalue[j, i] < graph.meta["alpha"]]
@@ -132,8 +149,17 @@ def test_nan_and_too_few_samples_raise(chain_data):
     discover_arrays(x, y, names_in, names_out, 11)
 
 
-@pytest.mark.parametrize("bad", [dict(test="kci"), dict(alpha=0.0), dict(threshold=1.0), dict(conditioning="pc"),
-                                 dict(screen_alpha=0.001), dict(num_features=11)])
+@pytest.mark.parametrize(
+  "bad",
+  [
+    dict(test="kci"),
+    dict(alpha=0.0),
+    dict(threshold=1.0),
+    dict(conditioning="pc"),
+    dict(screen_alpha=0.001),
+    dict(num_features=11),
+  ],
+)
 def test_bad_config_raises(bad):
   with pytest.raises(ValueError, match="discover"):
     DiscoverConfig(**bad)
@@ -142,6 +168,7 @@ def test_bad_config_raises(bad):
 def test_cli_writes_graph_files(chain_data, tmp_path):
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
+
   path = chain_data.subset(np.arange(3000)).save(tmp_path / "data.npz")
   out = tmp_path / "graph"
   assert run_app(app, ["discover", "--data", str(path), "--alpha", "0.01", "--out", str(out)]) == 0

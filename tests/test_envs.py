@@ -74,13 +74,17 @@ def test_locomotion_runs_mujoco_physics():
   the same model, state and controls; Brax's default "generalized" pipeline, a different simulator,
   misses by orders of magnitude more (about 1e-5 in qpos after one step)."""
   import mujoco
+
   env = envs.make("hopper")
   assert env.unwrapped.backend == "mjx" and env.spec.config["backend"] == "mjx"
   state = jax.jit(env.reset)(jax.random.PRNGKey(0))
   step = jax.jit(env.step)
   model = env.unwrapped.sys.mj_model
   data = mujoco.MjData(model)
-  data.qpos[:], data.qvel[:] = np.asarray(state.pipeline_state.qpos), np.asarray(state.pipeline_state.qvel)
+  data.qpos[:], data.qvel[:] = (
+    np.asarray(state.pipeline_state.qpos),
+    np.asarray(state.pipeline_state.qvel),
+  )
   for action in ([0.5, -0.3, 0.8], [-1.0, 0.2, 0.4], [0.1, 0.9, -0.7]):
     state = step(state, jax.numpy.asarray(action, jax.numpy.float32))
     data.ctrl[:] = action
@@ -93,7 +97,9 @@ def test_locomotion_runs_mujoco_physics():
 def test_backend_override_is_checked():
   assert envs.spec("hopper").config["backend"] == "mjx"
   # a policy or model from another physics backend is refused at load (EnvSpec.compatible_with)
-  assert envs.spec("hopper", backend="generalized").compatible_with(envs.spec("hopper")) == ["backend: 'generalized' != 'mjx'"]
+  assert envs.spec("hopper", backend="generalized").compatible_with(envs.spec("hopper")) == [
+    "backend: 'generalized' != 'mjx'"
+  ]
   with pytest.raises(ValueError, match="unknown backend 'warp'; backends: mjx, generalized"):
     envs.make("hopper", backend="warp")
 
@@ -133,7 +139,7 @@ class TestCausalChainGroundTruth:
     adj = env.true_adjacency()
     n_in = env.observation_size + env.action_size
     rng = np.random.default_rng(0)
-    f = jax.jit(lambda x: env.mean_outputs(x[: env.observation_size], x[env.observation_size:]))
+    f = jax.jit(lambda x: env.mean_outputs(x[: env.observation_size], x[env.observation_size :]))
     for _ in range(20):
       x = rng.uniform(-1, 1, n_in).astype(np.float32)
       base = np.asarray(f(x))
@@ -148,7 +154,9 @@ class TestCausalChainGroundTruth:
   def test_every_true_edge_is_active(self, name):
     env = envs.make(name)
     adj = env.true_adjacency()
-    jac = jax.vmap(jax.jacfwd(lambda x: env.mean_outputs(x[: env.observation_size], x[env.observation_size:])))
+    jac = jax.vmap(
+      jax.jacfwd(lambda x: env.mean_outputs(x[: env.observation_size], x[env.observation_size :]))
+    )
     xs = jax.random.uniform(jax.random.PRNGKey(0), (64, adj.shape[0]), minval=-1, maxval=1)
     active = (np.abs(np.asarray(jac(xs))) > 1e-6).any(axis=0).T  # [n_in, n_out]
     np.testing.assert_array_equal(active, adj)

@@ -26,13 +26,18 @@ def test_observation_layout_matches_gymnasium(name):
   gym = gymnasium_env(name)
   gym.reset(seed=0)
   u = gym.unwrapped
-  qpos, qvel = np.asarray(state.pipeline_state.qpos, np.float64), np.asarray(state.pipeline_state.qvel, np.float64)
+  qpos, qvel = (
+    np.asarray(state.pipeline_state.qpos, np.float64),
+    np.asarray(state.pipeline_state.qvel, np.float64),
+  )
   # The two models place the root differently (Brax's rootz counts from the torso's start height,
   # Gymnasium's slide joint has ref=1.25), so a state maps through each model's initial qpos.
   qpos0 = np.asarray(env.unwrapped.sys.mj_model.qpos0)
   u.set_state(qpos - qpos0 + u.init_qpos, qvel)
   np.testing.assert_allclose(u._get_obs(), np.asarray(state.obs), rtol=1e-6, atol=1e-6)
-  assert u.dt == pytest.approx(env.spec.dt) and gym.spec.max_episode_steps == env.spec.episode_length
+  assert (
+    u.dt == pytest.approx(env.spec.dt) and gym.spec.max_episode_steps == env.spec.episode_length
+  )
   assert u._reset_noise_scale == pytest.approx(env.unwrapped._reset_noise_scale)
   gym.close()
 
@@ -42,15 +47,29 @@ def _untrained_hopper_run(out):
   from brax.training import checkpoint as brax_checkpoint
   from brax.training.acme import running_statistics, specs
   from brax.training.agents.ppo import networks
+
   spec = envs.spec("hopper")
-  factory = functools.partial(networks.make_ppo_networks, policy_hidden_layer_sizes=(16,), value_hidden_layer_sizes=(16,))
-  net = factory(spec.obs_size, spec.action_size, preprocess_observations_fn=running_statistics.normalize)
+  factory = functools.partial(
+    networks.make_ppo_networks, policy_hidden_layer_sizes=(16,), value_hidden_layer_sizes=(16,)
+  )
+  net = factory(
+    spec.obs_size, spec.action_size, preprocess_observations_fn=running_statistics.normalize
+  )
   k1, k2 = jax.random.split(jax.random.PRNGKey(0))
-  params = (running_statistics.init_state(specs.Array((spec.obs_size,), jnp.dtype("float32"))),
-            net.policy_network.init(k1), net.value_network.init(k2))
-  config = brax_checkpoint.network_config(observation_size=spec.obs_size, action_size=spec.action_size,
-                                          normalize_observations=True, network_factory=factory)
-  brax_checkpoint.save(out.resolve() / "checkpoints", 0, jax.device_get(params), config, "ppo_network_config.json")
+  params = (
+    running_statistics.init_state(specs.Array((spec.obs_size,), jnp.dtype("float32"))),
+    net.policy_network.init(k1),
+    net.value_network.init(k2),
+  )
+  config = brax_checkpoint.network_config(
+    observation_size=spec.obs_size,
+    action_size=spec.action_size,
+    normalize_observations=True,
+    network_factory=factory,
+  )
+  brax_checkpoint.save(
+    out.resolve() / "checkpoints", 0, jax.device_get(params), config, "ppo_network_config.json"
+  )
   io.write_json(out / "spec.json", spec.to_dict())
   io.write_json(out / "config.json", {"train": TrainConfig(env="hopper"), "brax_kwargs": {}})
   return out
@@ -61,7 +80,9 @@ def test_gymnasium_returns_of_a_policy(tmp_path):
   r = gymnasium_returns(run, episodes=3, seed=5)
   assert r["env"] == "Hopper-v4" and r["episodes"] == 3 and len(r["returns"]) == 3
   assert np.isfinite(r["returns"]).all() and 1 <= r["episode_length_mean"] <= 1000
-  assert gymnasium_returns(run, episodes=3, seed=5)["returns"] == r["returns"]  # seeded resets: repeatable
+  assert (
+    gymnasium_returns(run, episodes=3, seed=5)["returns"] == r["returns"]
+  )  # seeded resets: repeatable
   with pytest.raises(ValueError, match="no Gymnasium twin for 'humanoid'"):
     gymnasium_env("humanoid")
 
@@ -72,12 +93,17 @@ def test_gymnasium_model_steps_like_gymnasium():
   from the same state under the same actions; the default (Brax's model file) does not."""
   env = envs.make("hopper", model="gymnasium")
   assert env.spec.config["model"] == "gymnasium" and envs.spec("hopper").config["model"] == "brax"
-  assert env.unwrapped.sys.mj_model.opt.integrator == 1  # RK4, as Gymnasium's model; Brax's is Euler (0)
+  assert (
+    env.unwrapped.sys.mj_model.opt.integrator == 1
+  )  # RK4, as Gymnasium's model; Brax's is Euler (0)
   state = jax.jit(env.reset)(jax.random.PRNGKey(0))
   step = jax.jit(env.step)
   gym = gymnasium_env("hopper")
   gym.reset(seed=0)
-  gym.unwrapped.set_state(np.asarray(state.pipeline_state.qpos, np.float64), np.asarray(state.pipeline_state.qvel, np.float64))
+  gym.unwrapped.set_state(
+    np.asarray(state.pipeline_state.qpos, np.float64),
+    np.asarray(state.pipeline_state.qvel, np.float64),
+  )
   rng = np.random.default_rng(0)
   for _ in range(10):
     action = rng.uniform(-1, 1, 3)

@@ -10,7 +10,9 @@ from c2net_jax import io
 
 
 def test_atomic_write_gives_normal_mode_and_leaves_no_temp(tmp_path):
-  path = io.write_json(tmp_path / "sub" / "a.json", {"x": np.float32(1.5), "v": np.arange(3), "p": tmp_path})
+  path = io.write_json(
+    tmp_path / "sub" / "a.json", {"x": np.float32(1.5), "v": np.arange(3), "p": tmp_path}
+  )
   assert io.read_json(path) == {"x": 1.5, "v": [0, 1, 2], "p": str(tmp_path)}
   mask = os.umask(0)
   os.umask(mask)

@@ -14,9 +14,20 @@ import scipy.stats
 import envs
 from c2net_jax.data import discounted_returns
 from c2net_jax.graph import CausalGraph
-from c2net_jax.ncm import FittedNCM, NCMConfig, build_model, build_topology, fit_ncm, fit_ncm_sweep, make_train_fn, member_keys
+from c2net_jax.ncm import (
+  FittedNCM,
+  NCMConfig,
+  build_model,
+  build_topology,
+  fit_ncm,
+  fit_ncm_sweep,
+  make_train_fn,
+  member_keys,
+)
 
-SMALL = NCMConfig(hidden=16, layers=3, epochs=6, batch_size=128, lr=3e-3, lambda_sparse=1e-3, val_fraction=0.1)
+SMALL = NCMConfig(
+  hidden=16, layers=3, epochs=6, batch_size=128, lr=3e-3, lambda_sparse=1e-3, val_fraction=0.1
+)
 
 
 def _with_gamma(data, gamma: float):
@@ -28,7 +39,9 @@ def _with_gamma(data, gamma: float):
 
 def _graph(spec, adjacency) -> CausalGraph:
   adjacency = np.asarray(adjacency, bool)
-  return CausalGraph.for_spec(spec, adjacency, adjacency.astype(np.float32), np.where(adjacency, 0.0, 1.0))
+  return CausalGraph.for_spec(
+    spec, adjacency, adjacency.astype(np.float32), np.where(adjacency, 0.0, 1.0)
+  )
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +70,9 @@ def test_gnn_weights_rank_with_true_influence(chain, fitted_gnn):
   roles = np.asarray(chain.action_roles)
   harm, help_, idle = roles == "harm", roles == "help", roles == "idle"
   assert w.sum(axis=1)[harm].max() < w.sum(axis=1)[~harm].min()  # harmful actions lowest
-  assert w[help_, 0].min() > 0 and w[harm, 1].max() < 0  # signed: help raises progress, harm lowers drift
+  assert (
+    w[help_, 0].min() > 0 and w[harm, 1].max() < 0
+  )  # signed: help raises progress, harm lowers drift
   assert np.allclose(w[idle], 0.0)  # no edge in the true graph: exactly no effect
   # The state-dependent weights agree in sign with the dataset average at a typical state.
   w_s = fitted_gnn.weights(np.zeros(chain.observation_size, np.float32))
@@ -67,8 +82,12 @@ def test_gnn_weights_rank_with_true_influence(chain, fitted_gnn):
 def test_bfloat16_training_keeps_the_weights(chain, short_data, fitted_gnn):
   """Mixed precision (train_dtype bfloat16) trains the same model: float32 parameters, a falling loss,
   W ranked with the true influence and close to the float32 fit's; baselines refuse it."""
-  bf = fit_ncm(short_data, _graph(chain.spec, chain.true_adjacency()),
-               dataclasses.replace(SMALL, train_dtype="bfloat16"), seeds=2)
+  bf = fit_ncm(
+    short_data,
+    _graph(chain.spec, chain.true_adjacency()),
+    dataclasses.replace(SMALL, train_dtype="bfloat16"),
+    seeds=2,
+  )
   assert all(p.dtype == np.float32 for p in jax.tree.leaves(bf.params))
   curve = bf.curve["train_mse"][0]
   assert curve[-1] < curve[0]
@@ -114,7 +133,9 @@ def test_vmapped_seeds_match_separate_runs(chain, short_data):
   train = make_train_fn(model, cfg, len(data))
   keys = member_keys(0, 3)
   lam, lr = jnp.full(3, cfg.lambda_sparse), jnp.full(3, cfg.lr)
-  p_all, c_all = jax.jit(jax.vmap(train, in_axes=(0, 0, 0, None, None, None, None)))(keys, lam, lr, x, y, x[:256], y[:256])
+  p_all, c_all = jax.jit(jax.vmap(train, in_axes=(0, 0, 0, None, None, None, None)))(
+    keys, lam, lr, x, y, x[:256], y[:256]
+  )
   single = jax.jit(train)
   for i in range(3):
     p_i, c_i = single(keys[i], lam[i], lr[i], x, y, x[:256], y[:256])
@@ -125,19 +146,31 @@ def test_vmapped_seeds_match_separate_runs(chain, short_data):
 
 def _literal_gnn(topo, params, x, layers: int, state_conditioned: bool):
   """The GNN-NCM of the module docstring computed literally: every node in every layer, per-edge messages."""
+
   def dense(p, h):
     return h @ p["kernel"] + p["bias"]
+
   var, step, inp = (np.asarray(a) for a in (topo.node_var, topo.node_step, topo.node_input))
   snd, rcv = np.asarray(topo.senders), np.asarray(topo.receivers)
   vals = jnp.where((inp >= 0)[:, None], x.T[np.maximum(inp, 0)], 0.0)
-  h = vals[..., None] * params["value_proj"][var][:, None] + (params["var_embed"][var] + params["step_embed"][step])[:, None]
-  omega = jnp.broadcast_to(params["edge_weight"][np.asarray(topo.base_edge)][:, None], (len(snd), x.shape[0]))
+  h = (
+    vals[..., None] * params["value_proj"][var][:, None]
+    + (params["var_embed"][var] + params["step_embed"][step])[:, None]
+  )
+  omega = jnp.broadcast_to(
+    params["edge_weight"][np.asarray(topo.base_edge)][:, None], (len(snd), x.shape[0])
+  )
   if state_conditioned:
-    gate = dense(params["gate_out"], jax.nn.relu(dense(params["gate_hidden"], jnp.concatenate([h[snd], h[rcv]], -1))))
+    gate = dense(
+      params["gate_out"],
+      jax.nn.relu(dense(params["gate_hidden"], jnp.concatenate([h[snd], h[rcv]], -1))),
+    )
     omega = omega * 2.0 * jax.nn.sigmoid(gate[..., 0])
   norm = np.asarray(topo.in_norm, np.float32)[:, None, None]
   for layer in range(layers):
-    agg = jax.ops.segment_sum(dense(params[f"message_{layer}"], h)[snd] * omega[..., None], rcv, topo.n_nodes)
+    agg = jax.ops.segment_sum(
+      dense(params[f"message_{layer}"], h)[snd] * omega[..., None], rcv, topo.n_nodes
+    )
     h = jax.nn.relu(dense(params[f"update_{layer}"], h) + agg * norm)
   z = jnp.transpose(h[np.asarray(topo.readout)], (1, 0, 2)).reshape(x.shape[0], -1)
   r = params["Readout_0"]
@@ -152,21 +185,34 @@ def test_gnn_computes_the_literal_message_passing(chain, kw, aggregation):
   per edge or through the weighted adjacency: its outputs and gradients equal the literal every-node,
   every-layer computation up to float rounding."""
   cfg = dataclasses.replace(SMALL, **kw)
-  graph = _graph(chain.spec, chain.true_adjacency())  # the idle action has no edge: its node is never used
-  model, topo = build_model(graph, cfg).clone(aggregation=aggregation), build_topology(graph, cfg.horizon)
+  graph = _graph(
+    chain.spec, chain.true_adjacency()
+  )  # the idle action has no edge: its node is never used
+  model, topo = (
+    build_model(graph, cfg).clone(aggregation=aggregation),
+    build_topology(graph, cfg.horizon),
+  )
   x = jax.random.normal(jax.random.PRNGKey(0), (32, graph.n_state + graph.n_action))
 
   @jax.jit
   def init(key):  # moved off the init, where biases and the gate's last layer are 0
     leaves, tree = jax.tree.flatten(model.init(key, x[:1])["params"])
     keys = jax.random.split(jax.random.fold_in(key, 1), len(leaves))
-    return jax.tree.unflatten(tree, [a + 0.1 * jax.random.normal(k, a.shape) for a, k in zip(leaves, keys)])
+    return jax.tree.unflatten(
+      tree, [a + 0.1 * jax.random.normal(k, a.shape) for a, k in zip(leaves, keys)]
+    )
+
   params = init(jax.random.PRNGKey(1))
 
   def with_grads(forward):  # (pred, strength, d sum(pred^2) / d (params, x)), in one jitted call
     def f(p, x):
       pred, strength = forward(p, x)
-      return pred, strength, jax.grad(lambda p, x: jnp.sum(forward(p, x)[0] ** 2), argnums=(0, 1))(p, x)
+      return (
+        pred,
+        strength,
+        jax.grad(lambda p, x: jnp.sum(forward(p, x)[0] ** 2), argnums=(0, 1))(p, x),
+      )
+
     return jax.jit(f)(params, x)
 
   def gnn(p, x):
@@ -174,13 +220,19 @@ def test_gnn_computes_the_literal_message_passing(chain, kw, aggregation):
     return pred, aux["strength"]
 
   pred, strength, grad = with_grads(gnn)
-  ref_pred, ref_strength, ref_grad = with_grads(lambda p, x: _literal_gnn(topo, p, x, cfg.layers, cfg.state_conditioned))
+  ref_pred, ref_strength, ref_grad = with_grads(
+    lambda p, x: _literal_gnn(topo, p, x, cfg.layers, cfg.state_conditioned)
+  )
   assert float(jnp.std(pred)) > 1e-3
   np.testing.assert_allclose(np.asarray(pred), np.asarray(ref_pred), rtol=1e-5, atol=1e-6)
   np.testing.assert_allclose(np.asarray(strength), np.asarray(ref_strength), rtol=1e-6, atol=1e-7)
-  jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(b)))),
-               grad, ref_grad)
-
+  jax.tree.map(
+    lambda a, b: np.testing.assert_allclose(
+      np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(b)))
+    ),
+    grad,
+    ref_grad,
+  )
 
 
 @pytest.mark.parametrize("aggregation", ["segment", "dense"])
@@ -190,12 +242,17 @@ def test_split_call_is_the_same_function(chain, horizon, aggregation):
   outputs and in its gradients w.r.t. the actions and the params, and does less work for the former."""
   cfg = dataclasses.replace(SMALL, horizon=horizon, layers=3)
   graph = _graph(chain.spec, chain.true_adjacency())
-  model, topo = build_model(graph, cfg).clone(aggregation=aggregation), build_topology(graph, cfg.horizon)
+  model, topo = (
+    build_model(graph, cfg).clone(aggregation=aggregation),
+    build_topology(graph, cfg.horizon),
+  )
   ns = graph.n_state
   x = jax.random.normal(jax.random.PRNGKey(0), (32, ns + graph.n_action))
   leaves, tree = jax.tree.flatten(model.init(jax.random.PRNGKey(1), x[:1])["params"])
   keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
-  params = jax.tree.unflatten(tree, [a + 0.1 * jax.random.normal(k, a.shape) for a, k in zip(leaves, keys)])
+  params = jax.tree.unflatten(
+    tree, [a + 0.1 * jax.random.normal(k, a.shape) for a, k in zip(leaves, keys)]
+  )
 
   def split(p, a):
     return model.apply({"params": p}, x[:, :ns], a)[0]
@@ -207,59 +264,106 @@ def test_split_call_is_the_same_function(chain, horizon, aggregation):
     return model.apply({"params": p}, jnp.concatenate([x[:, :ns], a], axis=1))[0]
 
   a = x[:, ns:]
-  loss = lambda f: (lambda p, a: jnp.sum(f(p, a) ** 2))  # noqa: E731
+  loss = lambda f: lambda p, a: jnp.sum(f(p, a) ** 2)  # noqa: E731
   for f_ref in (literal, joint):
-    np.testing.assert_allclose(np.asarray(jax.jit(split)(params, a)), np.asarray(jax.jit(f_ref)(params, a)), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+      np.asarray(jax.jit(split)(params, a)),
+      np.asarray(jax.jit(f_ref)(params, a)),
+      rtol=1e-5,
+      atol=1e-6,
+    )
     g, g_ref = (jax.jit(jax.grad(loss(f), argnums=(0, 1)))(params, a) for f in (split, f_ref))
-    jax.tree.map(lambda u, v: np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=1e-4,
-                                                         atol=1e-5 * float(jnp.max(jnp.abs(v)))), g, g_ref)
-  flops = [jax.jit(jax.grad(loss(f), argnums=1)).lower(params, a).cost_analysis()["flops"] for f in (split, joint)]
+    jax.tree.map(
+      lambda u, v: np.testing.assert_allclose(
+        np.asarray(u), np.asarray(v), rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(v)))
+      ),
+      g,
+      g_ref,
+    )
+  flops = [
+    jax.jit(jax.grad(loss(f), argnums=1)).lower(params, a).cost_analysis()["flops"]
+    for f in (split, joint)
+  ]
   assert flops[0] < flops[1], flops  # the action-independent nodes are not differentiated
 
 
 def test_weight_functions_use_the_split_call(fitted_gnn):
   """weight_vector_fn (split by default) equals the joint evaluation; a gated GNN cannot be split."""
   from c2net_jax.ncm import make_predict_fn, make_weight_vector_fn
+
   ns = fitted_gnn.graph.n_state
   obs = jnp.asarray(np.linspace(-1, 1, ns), jnp.float32)
   mix = jnp.asarray([1.0, -0.5])
-  c = [jax.jit(make_weight_vector_fn(fitted_gnn.model, fitted_gnn.normalizer, ns, split=s))(fitted_gnn.params, obs, mix)
-       for s in (None, False)]
+  c = [
+    jax.jit(make_weight_vector_fn(fitted_gnn.model, fitted_gnn.normalizer, ns, split=s))(
+      fitted_gnn.params, obs, mix
+    )
+    for s in (None, False)
+  ]
   assert np.abs(np.asarray(c[1])).max() > 0
   np.testing.assert_allclose(np.asarray(c[0]), np.asarray(c[1]), rtol=1e-5, atol=1e-6)
   gated = build_model(fitted_gnn.graph, dataclasses.replace(SMALL, state_conditioned=True))
   with pytest.raises(ValueError, match="ungated"):
     make_predict_fn(gated, fitted_gnn.normalizer, split=True)
 
+
 def test_batch_weight_vector_equals_per_state(fitted_gnn):
   """The batched call (one VJP for all states) equals the per-state VJP vmapped over the states, at the
   mean action and at given actions."""
   from c2net_jax.ncm import make_batch_weight_vector_fn
+
   ns, na = fitted_gnn.graph.n_state, len(fitted_gnn.graph.action_names)
   obs = jax.random.normal(jax.random.PRNGKey(3), (6, ns))
   acts = jax.random.uniform(jax.random.PRNGKey(4), (6, na), minval=-1, maxval=1)
   mix = jnp.asarray([1.0, -0.5])
   per_state = jax.jit(jax.vmap(fitted_gnn.weight_vector_fn, in_axes=(None, 0, None, 0)))
-  ref = np.asarray(per_state(fitted_gnn.params, obs, mix, jnp.broadcast_to(jnp.asarray(fitted_gnn.normalizer.x_mean[ns:]), (6, na))))
+  ref = np.asarray(
+    per_state(
+      fitted_gnn.params,
+      obs,
+      mix,
+      jnp.broadcast_to(jnp.asarray(fitted_gnn.normalizer.x_mean[ns:]), (6, na)),
+    )
+  )
   assert np.abs(ref).max() > 0 and not np.allclose(ref[0], ref[1])  # state-dependent
   for split in (None, False):
-    batch = jax.jit(make_batch_weight_vector_fn(fitted_gnn.model, fitted_gnn.normalizer, ns, split=split))
-    np.testing.assert_allclose(np.asarray(batch(fitted_gnn.params, obs, mix)), ref, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(batch(fitted_gnn.params, obs, mix, acts)),
-                               np.asarray(per_state(fitted_gnn.params, obs, mix, acts)), rtol=1e-5, atol=1e-6)
+    batch = jax.jit(
+      make_batch_weight_vector_fn(fitted_gnn.model, fitted_gnn.normalizer, ns, split=split)
+    )
+    np.testing.assert_allclose(
+      np.asarray(batch(fitted_gnn.params, obs, mix)), ref, rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_allclose(
+      np.asarray(batch(fitted_gnn.params, obs, mix, acts)),
+      np.asarray(per_state(fitted_gnn.params, obs, mix, acts)),
+      rtol=1e-5,
+      atol=1e-6,
+    )
 
 
 def _assert_batched_state_rollout_equals_per_env(chain, source) -> None:
   """Mode state through `rollout_for` (one batched weight call for all envs) against the per-env
   weight call inside the vmapped step, for `source` (a FittedNCM or a WeightHead); the correction acts."""
   from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for, run_arms
+
   spec = chain.spec
   policy = lambda params, obs, key: jnp.clip(0.5 * jnp.tanh(obs[: spec.action_size]) + 0.2, -1, 1)  # noqa: E731
   cfg = EvalConfig(num_envs=6, num_steps=30, mode="state")
-  res = [run_arms(r, None, np.zeros((spec.action_size, spec.num_rewards)), source.params, [0.0, 1.0], [1.0, 0.5],
-                  jax.random.PRNGKey(2))[0]
-         for r in (rollout_for(chain, policy, spec, cfg, source),
-                   make_paired_rollout(chain, policy, spec, cfg, weight_vector_fn=source.weight_vector_fn))]
+  res = [
+    run_arms(
+      r,
+      None,
+      np.zeros((spec.action_size, spec.num_rewards)),
+      source.params,
+      [0.0, 1.0],
+      [1.0, 0.5],
+      jax.random.PRNGKey(2),
+    )[0]
+    for r in (
+      rollout_for(chain, policy, spec, cfg, source),
+      make_paired_rollout(chain, policy, spec, cfg, weight_vector_fn=source.weight_vector_fn),
+    )
+  ]
   assert np.abs(res[0]["mean_gain"][1] - 1).max() > 1e-3
   for k in ("returns", "mean_gain", "mean_abs_action"):
     np.testing.assert_allclose(res[0][k], res[1][k], rtol=1e-5, atol=1e-5)
@@ -274,8 +378,13 @@ def test_state_mode_rollout_batched_equals_per_env(chain, fitted_gnn):
 def test_ensemble_weights_are_member_mean(fitted_gnn):
   assert fitted_gnn.seeds == 2 and fitted_gnn.curve["loss"].shape == (2, SMALL.epochs)
   obs = jnp.zeros(fitted_gnn.graph.n_state)
-  members = [fitted_gnn.member_weights_fn(jax.tree.map(lambda a: a[i], fitted_gnn.params), obs) for i in range(2)]
-  np.testing.assert_allclose(fitted_gnn.weights(obs), np.mean(members, axis=0), rtol=1e-5, atol=1e-6)
+  members = [
+    fitted_gnn.member_weights_fn(jax.tree.map(lambda a: a[i], fitted_gnn.params), obs)
+    for i in range(2)
+  ]
+  np.testing.assert_allclose(
+    fitted_gnn.weights(obs), np.mean(members, axis=0), rtol=1e-5, atol=1e-6
+  )
 
 
 def test_weight_vector_equals_weights_times_mix(fitted_gnn):
@@ -307,8 +416,11 @@ def test_graph_without_action_reward_path_is_rejected(chain, short_data):
 
 @pytest.mark.parametrize("model", ["attention", "mlp"])
 def test_baselines_share_the_interface(chain, short_data, model):
-  f = fit_ncm(short_data.subset(np.arange(3000)), _graph(chain.spec, chain.true_adjacency()),
-              dataclasses.replace(SMALL, model=model, epochs=2))
+  f = fit_ncm(
+    short_data.subset(np.arange(3000)),
+    _graph(chain.spec, chain.true_adjacency()),
+    dataclasses.replace(SMALL, model=model, epochs=2),
+  )
   assert f.precomputed_weights.shape == (chain.action_size, 2)
   assert f.edge_weights.shape == (chain.spec.obs_size + chain.action_size, chain.spec.obs_size + 2)
   assert np.all(f.edge_weights[~chain.true_adjacency()] == 0)
@@ -331,44 +443,65 @@ def test_save_load_round_trip(tmp_path, fitted_gnn):
 
 # --- the distilled weight head (c2net_jax.weight_head) ----------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def weight_head(fitted_gnn, short_data):
   from c2net_jax.weight_head import HeadConfig, distill_weight_head
-  return distill_weight_head(fitted_gnn, short_data, HeadConfig(hidden=(64, 64), steps=1500, states=4096))
+
+  return distill_weight_head(
+    fitted_gnn, short_data, HeadConfig(hidden=(64, 64), steps=1500, states=4096)
+  )
 
 
 def test_weight_head_captures_state_dependence(fitted_gnn, short_data, weight_head):
   """The head explains part of W(s)'s variation over held-out states (the constant mean W scores 0)
   and its error is below that variation; its interface agrees with itself (vector = W @ mix)."""
   from c2net_jax.weight_head import exact_state_weights, fidelity
+
   fid = weight_head.fidelity
   assert fid["r2_state"] > 0.3 and fid["rel_error"] < fid["state_variation"], fid
   obs = short_data.obs[-64:]  # recomputed outside the distiller
   exact = exact_state_weights(fitted_gnn, obs)
   mix = jnp.asarray([1.0, -0.5])
-  head_w = np.stack([np.asarray(jax.jit(weight_head.weights_fn)(weight_head.params, jnp.asarray(o))) for o in obs])
+  head_w = np.stack(
+    [np.asarray(jax.jit(weight_head.weights_fn)(weight_head.params, jnp.asarray(o))) for o in obs]
+  )
   assert fidelity(head_w, exact, exact.mean(0))["rel_error"] < 0.2
-  np.testing.assert_allclose(np.asarray(jax.jit(weight_head.batch_weight_vector_fn)(weight_head.params, jnp.asarray(obs), mix)),
-                             head_w @ np.asarray(mix), rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(
+    np.asarray(
+      jax.jit(weight_head.batch_weight_vector_fn)(weight_head.params, jnp.asarray(obs), mix)
+    ),
+    head_w @ np.asarray(mix),
+    rtol=1e-5,
+    atol=1e-6,
+  )
   with pytest.raises(ValueError, match="mean action"):
-    weight_head.weights_fn(weight_head.params, jnp.asarray(obs[0]), jnp.zeros(len(fitted_gnn.graph.action_names)))
+    weight_head.weights_fn(
+      weight_head.params, jnp.asarray(obs[0]), jnp.zeros(len(fitted_gnn.graph.action_names))
+    )
 
 
 def test_weight_head_exact_targets_match_ncm_jacobian(fitted_gnn, short_data):
   from c2net_jax.weight_head import exact_state_weights
+
   obs = short_data.obs[:5]
   ref = np.stack([fitted_gnn.weights(o) for o in obs])
-  np.testing.assert_allclose(exact_state_weights(fitted_gnn, obs, chunk=2), ref, rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(
+    exact_state_weights(fitted_gnn, obs, chunk=2), ref, rtol=1e-5, atol=1e-6
+  )
 
 
 def test_weight_head_save_load_and_rollout(chain, weight_head, tmp_path):
   """A saved head loads to the same function, and drives mode state through `rollout_for` like the
   per-env path does."""
   from c2net_jax.weight_head import WeightHead
+
   loaded = WeightHead.load(weight_head.save(tmp_path / "head"))
   obs = jnp.linspace(-1, 1, chain.spec.obs_size)
-  np.testing.assert_array_equal(np.asarray(loaded.weights_fn(loaded.params, obs)),
-                                np.asarray(weight_head.weights_fn(weight_head.params, obs)))
+  np.testing.assert_array_equal(
+    np.asarray(loaded.weights_fn(loaded.params, obs)),
+    np.asarray(weight_head.weights_fn(weight_head.params, obs)),
+  )
   assert loaded.fidelity == weight_head.fidelity and loaded.config == weight_head.config
   _assert_batched_state_rollout_equals_per_env(chain, loaded)
   with pytest.raises(FileNotFoundError, match="no weight head"):
@@ -377,6 +510,7 @@ def test_weight_head_save_load_and_rollout(chain, weight_head, tmp_path):
 
 def test_head_config_is_checked():
   from c2net_jax.weight_head import HeadConfig
+
   for bad in (dict(hidden=()), dict(steps=0), dict(val_fraction=1.0), dict(lr=0.0)):
     with pytest.raises(ValueError):
       HeadConfig(**bad)
@@ -388,12 +522,30 @@ def test_distil_command_writes_a_head(fitted_gnn, short_data, tmp_path, capsys):
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
   from c2net_jax.weight_head import WeightHead
+
   fitted_gnn.save(tmp_path / "ncm")
   short_data.save(tmp_path / "data.npz")
-  argv = ["distil", "--ncm", str(tmp_path / "ncm"), "--data", str(tmp_path / "data.npz"), "--out", str(tmp_path / "head"),
-          "--hidden", "32,32", "--steps", "300", "--states", "1024"]
+  argv = [
+    "distil",
+    "--ncm",
+    str(tmp_path / "ncm"),
+    "--data",
+    str(tmp_path / "data.npz"),
+    "--out",
+    str(tmp_path / "head"),
+    "--hidden",
+    "32,32",
+    "--steps",
+    "300",
+    "--states",
+    "1024",
+  ]
   assert run_app(app, argv) == 0
   head = WeightHead.load(tmp_path / "head")
-  assert head.config.hidden == (32, 32) and head.config.steps == 300 and head.meta["n_train_states"] + head.meta["n_val_states"] == 1024
+  assert (
+    head.config.hidden == (32, 32)
+    and head.config.steps == 300
+    and head.meta["n_train_states"] + head.meta["n_val_states"] == 1024
+  )
   assert head.meta["action_names"] == list(fitted_gnn.graph.action_names)
   assert f"held-out r2_state {head.fidelity['r2_state']:.3f}" in capsys.readouterr().out

@@ -17,34 +17,65 @@ from c2net_jax import io
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 
 # CPU-test budgets: small training, short fit, a 2 x 2 grid.
-SMALL = dict(train_overrides={"num_timesteps": 20_000}, num_transitions=4096, ncm_epochs=3, ncm_hidden=16,
-             eval_envs=16, eval_steps=100, lams=(0.5, 1.0), taus=(0.5, 2.0))
+SMALL = dict(
+  train_overrides={"num_timesteps": 20_000},
+  num_transitions=4096,
+  ncm_epochs=3,
+  ncm_hidden=16,
+  eval_envs=16,
+  eval_steps=100,
+  lams=(0.5, 1.0),
+  taus=(0.5, 2.0),
+)
 
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
   out = tmp_path_factory.mktemp("pipeline")
   events = []
-  summary = run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL), out,
-                         progress_fn=lambda stage, event, info: events.append((stage, event)))
+  summary = run_pipeline(
+    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL),
+    out,
+    progress_fn=lambda stage, event, info: events.append((stage, event)),
+  )
   return out, summary, events
 
 
 def test_pipeline_end_to_end(finished):
   out, summary, events = finished
-  for name in ("summary.md", "summary.json", "causal_graph.png", "reward_curves.png", "lambda_tau_heatmap.png",
-               "forward_displacement.png", "fall_times.png", "raw_vs_corrected.png", "pipeline_config.json"):
+  for name in (
+    "summary.md",
+    "summary.json",
+    "causal_graph.png",
+    "reward_curves.png",
+    "lambda_tau_heatmap.png",
+    "forward_displacement.png",
+    "fall_times.png",
+    "raw_vs_corrected.png",
+    "pipeline_config.json",
+  ):
     assert (out / name).stat().st_size > 0, name
-  assert [s for s, e in events if e == "done"] == ["train", "collect", "discover", "fit", "sweep", "report"]
+  assert [s for s, e in events if e == "done"] == [
+    "train",
+    "collect",
+    "discover",
+    "fit",
+    "sweep",
+    "report",
+  ]
   assert summary["graph_edges"] > 0
   assert len(summary["grid"]) == 5
   # The causal model's state prediction is scored along both reported arms (Table 1's NRMSE; ~1 = the mean).
   sp = summary["heldout"]["state_prediction"]
   assert 0.0 < sp["baseline"]["nrmse_state"] < 1.0 and 0.0 < sp["treated"]["nrmse_state"] < 2.0
-  assert len(list(out.glob("stages/fit-*/scm.npz"))) == 1 and "next state NRMSE" in (out / "summary.md").read_text()
+  assert (
+    len(list(out.glob("stages/fit-*/scm.npz"))) == 1
+    and "next state NRMSE" in (out / "summary.md").read_text()
+  )
   assert "held-out" in (out / "summary.md").read_text().lower()
   # The versions that produced the numbers travel with them (the run's and the summary's).
   import jax
+
   train_run = io.read_json(next((out / "stages").glob("train-*/run")) / "run.json")
   for record in (summary, train_run):
     assert record["packages"]["jax"] == jax.__version__ and record["packages"]["numpy"]
@@ -53,9 +84,14 @@ def test_pipeline_end_to_end(finished):
 def test_rerun_skips_everything(finished, monkeypatch):
   out, _, _ = finished
   events = []
-  monkeypatch.chdir(out.parent)  # a relative --out, as in the README's main job (orbax needs absolute paths)
-  run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL), out.relative_to(out.parent),
-               progress_fn=lambda stage, event, info: events.append((stage, event)))
+  monkeypatch.chdir(
+    out.parent
+  )  # a relative --out, as in the README's main job (orbax needs absolute paths)
+  run_pipeline(
+    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL),
+    out.relative_to(out.parent),
+    progress_fn=lambda stage, event, info: events.append((stage, event)),
+  )
   assert {e for _, e in events} == {"skipped"}
 
 
@@ -64,13 +100,23 @@ def test_state_mode_with_distilled_head(finished):
   state on the head; the summary carries its held-out fidelity."""
   out, _, _ = finished
   events = []
-  config = PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "mode": "state", "state_weights": "head",
-                                                                         "head_steps": 300})
-  summary = run_pipeline(config, out, progress_fn=lambda stage, event, info: events.append((stage, event)))
+  config = PipelineConfig.for_preset(
+    "causal_chain",
+    "ppo",
+    "smoke",
+    **{**SMALL, "mode": "state", "state_weights": "head", "head_steps": 300},
+  )
+  summary = run_pipeline(
+    config, out, progress_fn=lambda stage, event, info: events.append((stage, event))
+  )
   assert [s for s, e in events if e == "skipped"] == ["train", "collect", "discover", "fit"]
   assert [s for s, e in events if e == "done"] == ["head", "sweep", "report"]
   fid = summary["state_weights"]["fidelity"]
-  assert summary["state_weights"]["source"] == "head" and fid["rel_error"] < 1.0 and -1.0 < fid["r2_state"] <= 1.0
+  assert (
+    summary["state_weights"]["source"] == "head"
+    and fid["rel_error"] < 1.0
+    and -1.0 < fid["r2_state"] <= 1.0
+  )
   assert "head" in summary["stage_keys"] and "distilled head" in (out / "summary.md").read_text()
   assert len(summary["grid"]) == 5
 
@@ -83,8 +129,11 @@ def test_changed_option_reruns_only_downstream(finished):
   for png in out.glob("stages/discover-*/graph.png"):
     png.unlink()
   (out / "causal_graph.png").unlink()
-  run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "taus": (0.5, 3.0)}), out,
-               progress_fn=lambda stage, event, info: events.append((stage, event)))
+  run_pipeline(
+    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "taus": (0.5, 3.0)}),
+    out,
+    progress_fn=lambda stage, event, info: events.append((stage, event)),
+  )
   done = [s for s, e in events if e == "done"]
   skipped = [s for s, e in events if e == "skipped"]
   assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
@@ -99,19 +148,32 @@ def test_policy_mode_reruns_only_sweep_and_report(finished):
   report stages rerun, and the summary says which policy was evaluated."""
   out, deterministic, _ = finished
   events = []
-  config = PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "policy_mode": "stochastic"})
-  stochastic = run_pipeline(config, out, progress_fn=lambda stage, event, info: events.append((stage, event)))
+  config = PipelineConfig.for_preset(
+    "causal_chain", "ppo", "smoke", **{**SMALL, "policy_mode": "stochastic"}
+  )
+  stochastic = run_pipeline(
+    config, out, progress_fn=lambda stage, event, info: events.append((stage, event))
+  )
   done = [s for s, e in events if e == "done"]
   skipped = [s for s, e in events if e == "skipped"]
   assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
   old, new = deterministic["stage_keys"], stochastic["stage_keys"]
   assert [s for s in old if old[s] != new[s]] == ["sweep"]  # (the report key follows the sweep key)
-  assert (deterministic["policy_mode"], stochastic["policy_mode"]) == ("deterministic", "stochastic")
+  assert (deterministic["policy_mode"], stochastic["policy_mode"]) == (
+    "deterministic",
+    "stochastic",
+  )
   assert stochastic["config"]["policy_mode"] == "stochastic"
   assert "Policy evaluated: stochastic" in (out / "summary.md").read_text()
-  assert stochastic["heldout"]["return"]["baseline_mean"] != deterministic["heldout"]["return"]["baseline_mean"]
+  assert (
+    stochastic["heldout"]["return"]["baseline_mean"]
+    != deterministic["heldout"]["return"]["baseline_mean"]
+  )
   # The default leaves the sweep stage's hashed config as it was before the option existed.
-  assert "policy_mode" not in io.read_json(out / "stages" / f"sweep-{old['sweep']}" / "config.json")["eval"]
+  assert (
+    "policy_mode"
+    not in io.read_json(out / "stages" / f"sweep-{old['sweep']}" / "config.json")["eval"]
+  )
 
 
 _CHILD = """
@@ -134,8 +196,9 @@ def test_killed_during_fit_resumes_without_redoing(finished, tmp_path):
     if d.name.startswith("train-"):
       os.symlink(d, out / "stages" / d.name)
   small = {**SMALL, "ncm_epochs": 200, "seed": 0}
-  child = subprocess.Popen([sys.executable, "-c", _CHILD, str(out), json.dumps(small)],
-                           stdout=subprocess.PIPE, text=True)
+  child = subprocess.Popen(
+    [sys.executable, "-c", _CHILD, str(out), json.dumps(small)], stdout=subprocess.PIPE, text=True
+  )
   deadline = time.time() + 600
   for line in child.stdout:
     if line.strip() == "fit start":
@@ -148,8 +211,11 @@ def test_killed_during_fit_resumes_without_redoing(finished, tmp_path):
   fit_dirs = list((out / "stages").glob("fit-*"))
   assert fit_dirs and not (fit_dirs[0] / "done.json").exists(), "fit must have been interrupted"
   events = []
-  run_pipeline(PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**small, "ncm_epochs": 3}), out,
-               progress_fn=lambda stage, event, info: events.append((stage, event)))
+  run_pipeline(
+    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**small, "ncm_epochs": 3}),
+    out,
+    progress_fn=lambda stage, event, info: events.append((stage, event)),
+  )
   skipped = [s for s, e in events if e == "skipped"]
   assert skipped == ["train", "collect", "discover"]
   assert (out / "summary.json").exists()
@@ -190,7 +256,9 @@ def test_killed_train_stage_resumes_from_its_checkpoint(finished, tmp_path):
   assert len(resumed) == 1 and resumed[0]["step"] == trained[0]
   rerun_steps = [i["step"] for s, e, i in events if (s, e) == ("train", "progress")]
   full_steps = sum(1 for s, e in uninterrupted_events if (s, e) == ("train", "progress"))
-  assert rerun_steps[0] == trained[1] and len(rerun_steps) == full_steps - 2  # not step 0, not epoch 1
+  assert (
+    rerun_steps[0] == trained[1] and len(rerun_steps) == full_steps - 2
+  )  # not step 0, not epoch 1
   (full_dir,) = (src / "stages").glob("train-*")
   assert full_dir.name == train_dir.name
   done, full = io.read_json(train_dir / "done.json"), io.read_json(full_dir / "done.json")
@@ -206,6 +274,7 @@ def test_snapshot_sweep_cli(finished, tmp_path, capsys):
   each with its own choice; bad snapshot lists are one-line errors."""
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
+
   out, _, _ = finished
   run = next((out / "stages").glob("train-*/run"))
   ncm = next((out / "stages").glob("fit-*/ncm"))
@@ -215,26 +284,50 @@ def test_snapshot_sweep_cli(finished, tmp_path, capsys):
     by_step.setdefault(step, frac)
   labels = [f for s, f in sorted(by_step.items()) if s != info["final_step"]][:2] + ["latest"]
   assert len(labels) >= 2
-  argv = ["sweep", "--policy", str(run), "--ncm", str(ncm), "--envs", "8", "--steps", "40", "--lambdas", "0.5",
-          "--taus", "1", "--out", str(tmp_path / "snaps")]
+  argv = [
+    "sweep",
+    "--policy",
+    str(run),
+    "--ncm",
+    str(ncm),
+    "--envs",
+    "8",
+    "--steps",
+    "40",
+    "--lambdas",
+    "0.5",
+    "--taus",
+    "1",
+    "--out",
+    str(tmp_path / "snaps"),
+  ]
   assert run_app(app, argv + ["--snapshots", ",".join(labels)]) == 0
   result = json.loads((tmp_path / "snaps" / "sweep.json").read_text())
   assert [s["label"] for s in result["snapshots"]] == labels
-  assert [s["step"] for s in result["snapshots"]] == [info["snapshots"][f] for f in labels[:-1]] + [info["final_step"]]
+  assert [s["step"] for s in result["snapshots"]] == [info["snapshots"][f] for f in labels[:-1]] + [
+    info["final_step"]
+  ]
   for s in result["snapshots"]:
     assert len(s["grid"]) == 2 and s["heldout"]["return"]["n"] == 8
   md = (tmp_path / "snaps" / "summary.md").read_text()
   assert all(f"| {label} | " in md for label in labels)
   assert (tmp_path / "snaps" / "raw_vs_corrected.png").exists()
   assert (tmp_path / "snaps" / f"lambda_tau_heatmap_{labels[0]}.png").exists()
-  assert run_app(app, argv[:-1] + [str(tmp_path / "latest-first"), "--snapshots", f"latest,{labels[0]}"]) == 0
+  assert (
+    run_app(app, argv[:-1] + [str(tmp_path / "latest-first"), "--snapshots", f"latest,{labels[0]}"])
+    == 0
+  )
   first = json.loads((tmp_path / "latest-first" / "sweep.json").read_text())["snapshots"]
   assert [s["step"] for s in first] == [info["final_step"], info["snapshots"][labels[0]]]
-  assert first[0]["heldout"] == result["snapshots"][-1]["heldout"]  # the same policy, the same episodes
+  assert (
+    first[0]["heldout"] == result["snapshots"][-1]["heldout"]
+  )  # the same policy, the same episodes
   capsys.readouterr()
-  for extra, message in ((["--snapshots", "latest", "--step", labels[0]], "--step and --snapshots are exclusive"),
-                         (["--snapshots", f"{labels[0]},{labels[0]}"], "distinct"),
-                         (["--snapshots", f"{labels[0]},0.123"], "no snapshot '0.123'")):
+  for extra, message in (
+    (["--snapshots", "latest", "--step", labels[0]], "--step and --snapshots are exclusive"),
+    (["--snapshots", f"{labels[0]},{labels[0]}"], "distinct"),
+    (["--snapshots", f"{labels[0]},0.123"], "no snapshot '0.123'"),
+  ):
     assert run_app(app, argv + extra) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("c2net: error: ") and message in err and len(err.splitlines()) == 1, err
@@ -245,14 +338,19 @@ def test_snapshot_sweeps_script(finished, tmp_path, capsys):
   eval settings and grid, and tables them; a rerun does not sweep again."""
   sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
   import snapshot_sweeps
+
   out, summary, _ = finished
-  frac = sorted(io.read_json(next((out / "stages").glob("train-*/run")) / "run.json")["snapshots"])[0]
+  frac = sorted(io.read_json(next((out / "stages").glob("train-*/run")) / "run.json")["snapshots"])[
+    0
+  ]
   args = [str(out), "--results", str(tmp_path), "--snapshots", f"{frac},latest", "--eval-envs", "8"]
   snapshot_sweeps.main(args)
   result = io.read_json(tmp_path / out.name / "sweep.json")
   assert [s["label"] for s in result["snapshots"]] == [frac, "latest"]
   assert result["config"]["num_steps"] == summary["config"]["eval_steps"]
-  assert [(g["lam"], g["tau"]) for g in result["snapshots"][1]["grid"]] == [(g["lam"], g["tau"]) for g in summary["grid"]]
+  assert [(g["lam"], g["tau"]) for g in result["snapshots"][1]["grid"]] == [
+    (g["lam"], g["tau"]) for g in summary["grid"]
+  ]
   assert "state_prediction" in result["snapshots"][0]["heldout"]  # the run's transitions were used
   table = (tmp_path / "table.md").read_text()
   assert table.count(f"| {out.name} |") == 2

@@ -23,26 +23,44 @@ def _write_untrained_run(algo: str, out: Path) -> Path:
   """A run directory as `c2net train` leaves it, holding freshly initialised networks at step 0."""
   from brax.training import checkpoint as brax_checkpoint
   from brax.training.acme import running_statistics, specs
+
   spec = envs.spec("causal_chain")
   normalize = running_statistics.normalize
   k_policy, k_value = jax.random.split(jax.random.PRNGKey(7))
   normalizer = running_statistics.init_state(specs.Array((spec.obs_size,), jnp.dtype("float32")))
   if algo == "ppo":
     from brax.training.agents.ppo import networks
-    factory = functools.partial(networks.make_ppo_networks, policy_hidden_layer_sizes=(16, 16),
-                                value_hidden_layer_sizes=(16, 16))
+
+    factory = functools.partial(
+      networks.make_ppo_networks,
+      policy_hidden_layer_sizes=(16, 16),
+      value_hidden_layer_sizes=(16, 16),
+    )
     net = factory(spec.obs_size, spec.action_size, preprocess_observations_fn=normalize)
     params = (normalizer, net.policy_network.init(k_policy), net.value_network.init(k_value))
   else:
     from brax.training.agents.sac import networks
+
     factory = functools.partial(networks.make_sac_networks, hidden_layer_sizes=(16, 16))
-    net = factory(observation_size=spec.obs_size, action_size=spec.action_size, preprocess_observations_fn=normalize)
+    net = factory(
+      observation_size=spec.obs_size,
+      action_size=spec.action_size,
+      preprocess_observations_fn=normalize,
+    )
     params = (normalizer, net.policy_network.init(k_policy))
-  config = brax_checkpoint.network_config(observation_size=spec.obs_size, action_size=spec.action_size,
-                                          normalize_observations=True, network_factory=factory)
-  brax_checkpoint.save(out.resolve() / "checkpoints", 0, jax.device_get(params), config, f"{algo}_network_config.json")
+  config = brax_checkpoint.network_config(
+    observation_size=spec.obs_size,
+    action_size=spec.action_size,
+    normalize_observations=True,
+    network_factory=factory,
+  )
+  brax_checkpoint.save(
+    out.resolve() / "checkpoints", 0, jax.device_get(params), config, f"{algo}_network_config.json"
+  )
   io.write_json(out / "spec.json", spec.to_dict())
-  io.write_json(out / "config.json", {"train": TrainConfig(env="causal_chain", algo=algo), "brax_kwargs": {}})
+  io.write_json(
+    out / "config.json", {"train": TrainConfig(env="causal_chain", algo=algo), "brax_kwargs": {}}
+  )
   return out
 
 
@@ -72,20 +90,29 @@ def test_deterministic_policy_is_the_distributions_mode(untrained_run):
   assert det_fn.policy_mode == "deterministic"
   obs = jnp.linspace(-1, 1, spec.obs_size)
   det = np.asarray(jax.jit(det_fn)(params, obs, jax.random.PRNGKey(0)))
-  np.testing.assert_array_equal(det, np.asarray(jax.jit(det_fn)(params, obs, jax.random.PRNGKey(1))))
+  np.testing.assert_array_equal(
+    det, np.asarray(jax.jit(det_fn)(params, obs, jax.random.PRNGKey(1)))
+  )
   network = network_from_checkpoint(run / "checkpoints" / f"{0:012d}", algo, spec)
   logits = network.policy_network.apply(params[0], params[1], obs)
   mode = np.asarray(network.parametric_action_distribution.mode(logits))
   np.testing.assert_allclose(det, mode, rtol=1e-6, atol=1e-6)
-  samples = np.asarray(jax.jit(jax.vmap(sto_fn, in_axes=(None, None, 0)))(
-      params, obs, jax.random.split(jax.random.PRNGKey(3), 4001)))
+  samples = np.asarray(
+    jax.jit(jax.vmap(sto_fn, in_axes=(None, None, 0)))(
+      params, obs, jax.random.split(jax.random.PRNGKey(3), 4001)
+    )
+  )
   np.testing.assert_allclose(np.median(samples, axis=0), det, atol=0.05)
-  assert samples.std(axis=0).min() > 0.05  # an untrained policy's std (~0.7 before tanh) is not small
+  assert (
+    samples.std(axis=0).min() > 0.05
+  )  # an untrained policy's std (~0.7 before tanh) is not small
 
 
 def test_unknown_policy_mode_is_refused(untrained_run):
   _, run = untrained_run
-  with pytest.raises(ValueError, match="unknown policy mode 'greedy'; policy modes: deterministic, stochastic"):
+  with pytest.raises(
+    ValueError, match="unknown policy mode 'greedy'; policy modes: deterministic, stochastic"
+  ):
     load_policy(run, policy_mode="greedy")
   with pytest.raises(ValueError, match="unknown policy mode"):
     EvalConfig(policy_mode="greedy")
@@ -104,37 +131,74 @@ def test_paired_arms_share_the_sampling_noise(ppo_run):
   policy_fn, params, _ = load_policy(ppo_run, policy_mode="stochastic")
   W = np.asarray(env.true_action_influence(), np.float32)
   cfg = EvalConfig(num_envs=8, num_steps=50, policy_mode="stochastic")
-  res, _ = run_arms(make_paired_rollout(env, policy_fn, spec, cfg), params, W, None,
-                    [0.0, 0.0, 1.0], [1.0, 1.0, 0.2], jax.random.PRNGKey(0))
+  res, _ = run_arms(
+    make_paired_rollout(env, policy_fn, spec, cfg),
+    params,
+    W,
+    None,
+    [0.0, 0.0, 1.0],
+    [1.0, 1.0, 0.2],
+    jax.random.PRNGKey(0),
+  )
   for key in ("returns", "mean_abs_raw", "mean_abs_action", "curve_reward_mean"):
     np.testing.assert_array_equal(res[key][0], res[key][1], err_msg=key)
   assert not np.allclose(res["returns"][0], res["returns"][2])  # the correction does act
   det_fn, _, _ = load_policy(ppo_run)
-  det, _ = run_arms(make_paired_rollout(env, det_fn, spec, EvalConfig(num_envs=8, num_steps=50)), params, W, None,
-                    [0.0], [1.0], jax.random.PRNGKey(0))
+  det, _ = run_arms(
+    make_paired_rollout(env, det_fn, spec, EvalConfig(num_envs=8, num_steps=50)),
+    params,
+    W,
+    None,
+    [0.0],
+    [1.0],
+    jax.random.PRNGKey(0),
+  )
   assert not np.allclose(det["returns"][0], res["returns"][0])  # sampling changes the episodes
 
   # One step: the raw action of every arm is the sample drawn with env e's key at step 0.
   one = EvalConfig(num_envs=8, num_steps=1, policy_mode="stochastic")
   lam, tau = 1.0, 0.2
-  res1, _ = run_arms(make_paired_rollout(env, policy_fn, spec, one), params, W, None,
-                     [0.0, lam], [1.0, tau], jax.random.PRNGKey(0))
+  res1, _ = run_arms(
+    make_paired_rollout(env, policy_fn, spec, one),
+    params,
+    W,
+    None,
+    [0.0, lam],
+    [1.0, tau],
+    jax.random.PRNGKey(0),
+  )
   k_reset, k_steps = jax.random.split(jax.random.PRNGKey(0))
   obs = jax.vmap(env.reset)(jax.random.split(k_reset, 8)).obs
   keys = jax.random.split(jax.random.split(k_steps, 1)[0], 8)
   raw = jax.vmap(lambda o, k: policy_fn(params, o, k))(obs, keys)
   mix = jnp.asarray(correct.reward_mix(spec, "total"))
-  corrected = jax.vmap(lambda a: correct.correct_action(a, correct.causal_weight_vector(W, mix, a, "effect"), lam, tau,
-                                                        spec.action_low, spec.action_high))(raw)
+  corrected = jax.vmap(
+    lambda a: correct.correct_action(
+      a,
+      correct.causal_weight_vector(W, mix, a, "effect"),
+      lam,
+      tau,
+      spec.action_low,
+      spec.action_high,
+    )
+  )(raw)
   for arm in (0, 1):
-    np.testing.assert_allclose(res1["mean_abs_raw"][arm], np.abs(np.asarray(raw)), rtol=1e-6, atol=1e-7)
-  np.testing.assert_allclose(res1["mean_abs_action"][0], np.abs(np.asarray(raw)), rtol=1e-6, atol=1e-7)
-  np.testing.assert_allclose(res1["mean_abs_action"][1], np.abs(np.asarray(corrected)), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+      res1["mean_abs_raw"][arm], np.abs(np.asarray(raw)), rtol=1e-6, atol=1e-7
+    )
+  np.testing.assert_allclose(
+    res1["mean_abs_action"][0], np.abs(np.asarray(raw)), rtol=1e-6, atol=1e-7
+  )
+  np.testing.assert_allclose(
+    res1["mean_abs_action"][1], np.abs(np.asarray(corrected)), rtol=1e-5, atol=1e-6
+  )
   assert not np.allclose(np.asarray(raw), np.asarray(corrected))
 
 
 def test_rollout_refuses_a_policy_of_the_other_mode(ppo_run):
   env = envs.make("causal_chain")
   policy_fn, _, _ = load_policy(ppo_run, policy_mode="stochastic")
-  with pytest.raises(ValueError, match="policy_fn is stochastic but the EvalConfig says policy_mode='deterministic'"):
+  with pytest.raises(
+    ValueError, match="policy_fn is stochastic but the EvalConfig says policy_mode='deterministic'"
+  ):
     make_paired_rollout(env, policy_fn, env.spec, EvalConfig(num_envs=4, num_steps=5))

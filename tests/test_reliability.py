@@ -38,8 +38,25 @@ def chain(tmp_path_factory):
   """A causal_chain dataset and its graph, made through the CLI: {"dir", "data", "graph"}."""
   root = tmp_path_factory.mktemp("chain")
   data, out = root / "d.npz", root / "graph"
-  assert run_app(app, ["collect", "--policy", "random", "--env", "causal_chain", "--transitions", str(TRANSITIONS),
-                       "--envs", str(ENVS), "--out", str(data)]) == 0
+  assert (
+    run_app(
+      app,
+      [
+        "collect",
+        "--policy",
+        "random",
+        "--env",
+        "causal_chain",
+        "--transitions",
+        str(TRANSITIONS),
+        "--envs",
+        str(ENVS),
+        "--out",
+        str(data),
+      ],
+    )
+    == 0
+  )
   assert run_app(app, ["discover", "--data", str(data), "--out", str(out)]) == 0
   return {"dir": root, "data": data, "graph": out / "graph.json"}
 
@@ -66,7 +83,10 @@ def fails(capsys, argv: list[str], message: str, *roots: Path) -> str:
 
 # --- usage errors of the CLI framework --------------------------------------------------------------
 
-@pytest.mark.parametrize("argv, message", [
+
+@pytest.mark.parametrize(
+  "argv, message",
+  [
     (["evaluate", "--policy", "p", "--ncm", "n", "--envs", "abc"], "Invalid value for '--envs'"),
     (["sweep", "--policy", "p", "--ncm", "n", "--steps", "1.5"], "Invalid value for '--steps'"),
     (["collect", "--policy", "random", "--bogus"], "No such option: --bogus"),
@@ -74,7 +94,8 @@ def fails(capsys, argv: list[str], message: str, *roots: Path) -> str:
     (["fit", "--graph", "g.json"], "Missing option '--data'"),
     (["train", "--seed", "x"], "Invalid value for '--seed'"),
     (["nosuch"], "No such command 'nosuch'"),
-])
+  ],
+)
 def test_usage_errors_are_one_line(capsys, argv, message):
   line = fails(capsys, argv, message)
   assert "--help" in line
@@ -99,7 +120,10 @@ def test_help_still_works(capsys):
 
 # --- training options given as key=value ------------------------------------------------------------
 
-@pytest.mark.parametrize("algo, item, message", [
+
+@pytest.mark.parametrize(
+  "algo, item, message",
+  [
     ("ppo", "num_envs=0", "num_envs must be an integer >= 1, got 0"),
     ("ppo", "batch_size=0", "batch_size must be an integer >= 1, got 0"),
     ("ppo", "num_timesteps=abc", "num_timesteps must be an integer >= 1, got 'abc'"),
@@ -114,14 +138,23 @@ def test_help_still_works(capsys):
     ("ppo", "entropy_cost=Infinity", "entropy_cost must be a finite number, got inf"),
     ("ppo", "max_grad_norm=-1", "max_grad_norm must be a finite number > 0 or null, got -1"),
     ("ppo", "unroll_length=2.5", "unroll_length must be an integer >= 1, got 2.5"),
-    ("ppo", "normalize_observations=yes", "normalize_observations must be true or false, got 'yes'"),
-    ("ppo", "policy_hidden_layer_sizes=5", "policy_hidden_layer_sizes must be a list of integers >= 1"),
+    (
+      "ppo",
+      "normalize_observations=yes",
+      "normalize_observations must be true or false, got 'yes'",
+    ),
+    (
+      "ppo",
+      "policy_hidden_layer_sizes=5",
+      "policy_hidden_layer_sizes must be a list of integers >= 1",
+    ),
     ("ppo", "num_envs=3", "must be divisible by num_envs (3)"),
     ("ppo", "nosuch=1", "unknown ppo option(s) ['nosuch']"),
     ("sac", "tau=2", "tau must be a number in (0, 1], got 2"),
     ("sac", "min_replay_size=-1", "min_replay_size must be an integer >= 0, got -1"),
     ("sac", "grad_updates_per_step=0", "grad_updates_per_step must be an integer >= 1, got 0"),
-])
+  ],
+)
 def test_bad_training_options(capsys, algo, item, message):
   fails(capsys, ["train", "--env", "causal_chain", "--algo", algo, "--out", "run", item], message)
 
@@ -139,12 +172,39 @@ def test_every_preset_validates():
 
 _OPTION_NAMES = sorted(set(train_loop.options("ppo")) | set(train_loop.options("sac")))
 _VALUES = st.one_of(
-    st.integers(-10, 10**7).map(str), st.floats(allow_nan=True, allow_infinity=True).map(json.dumps),
-    st.sampled_from(["true", "false", "null", "nan", "NaN", "-Infinity", "1e6", "[]", "[32, 32]", "[0]", '["a"]',
-                     "{}", '{"a": 1}', '"x"', "", " ", "1.0", "0.5", "[1.5]", "[[1]]"]),
-    st.text(max_size=12))
-_ITEMS = st.one_of(st.tuples(st.sampled_from(_OPTION_NAMES), _VALUES).map("=".join),
-                   st.tuples(st.text(max_size=8), _VALUES).map("=".join), st.text(max_size=12))
+  st.integers(-10, 10**7).map(str),
+  st.floats(allow_nan=True, allow_infinity=True).map(json.dumps),
+  st.sampled_from(
+    [
+      "true",
+      "false",
+      "null",
+      "nan",
+      "NaN",
+      "-Infinity",
+      "1e6",
+      "[]",
+      "[32, 32]",
+      "[0]",
+      '["a"]',
+      "{}",
+      '{"a": 1}',
+      '"x"',
+      "",
+      " ",
+      "1.0",
+      "0.5",
+      "[1.5]",
+      "[[1]]",
+    ]
+  ),
+  st.text(max_size=12),
+)
+_ITEMS = st.one_of(
+  st.tuples(st.sampled_from(_OPTION_NAMES), _VALUES).map("=".join),
+  st.tuples(st.text(max_size=8), _VALUES).map("=".join),
+  st.text(max_size=12),
+)
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -152,21 +212,35 @@ _ITEMS = st.one_of(st.tuples(st.sampled_from(_OPTION_NAMES), _VALUES).map("=".jo
 def test_fuzzed_overrides_parse_or_fail_with_value_error(algo, items):
   try:
     kwargs = parse_overrides(items)
-    config = train_loop.make_config(algo, {"num_timesteps": 10_000, "episode_length": 100, **kwargs})
+    config = train_loop.make_config(
+      algo, {"num_timesteps": 10_000, "episode_length": 100, **kwargs}
+    )
   except ValueError:
     event("ValueError")
     return
   event("parsed")
   assert isinstance(config, train_loop.CONFIGS[algo])
-  for name in ("num_timesteps", "num_envs", "batch_size", "num_evals", "num_eval_envs", "episode_length"):
+  for name in (
+    "num_timesteps",
+    "num_envs",
+    "batch_size",
+    "num_evals",
+    "num_eval_envs",
+    "episode_length",
+  ):
     value = getattr(config, name)
     assert isinstance(value, int) and not isinstance(value, bool) and value >= 1, (name, value)
-  assert np.isfinite(config.learning_rate) and config.learning_rate > 0 and 0 < config.discounting <= 1
+  assert (
+    np.isfinite(config.learning_rate) and config.learning_rate > 0 and 0 < config.discounting <= 1
+  )
 
 
 # --- evaluate and sweep -----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("argv, message", [
+
+@pytest.mark.parametrize(
+  "argv, message",
+  [
     (["evaluate", "--steps", "0"], "--steps must be an integer >= 1, got 0"),
     (["evaluate", "--steps", "-3"], "--steps must be an integer >= 1, got -3"),
     (["evaluate", "--envs", "0"], "--envs must be an integer >= 2, got 0"),
@@ -175,7 +249,8 @@ def test_fuzzed_overrides_parse_or_fail_with_value_error(algo, items):
     (["sweep", "--steps", "0"], "--steps must be an integer >= 1, got 0"),
     (["sweep", "--envs", "1"], "--envs must be an integer >= 2, got 1"),
     (["sweep", "--taus", "1,nan"], "expected comma-separated finite numbers"),
-])
+  ],
+)
 def test_bad_rollout_options(capsys, argv, message):
   fails(capsys, argv + ["--policy", "no/such/run", "--ncm", "no/such/ncm"], message)
 
@@ -190,10 +265,22 @@ def test_eval_config_refuses_zero_steps():
 
 # --- collect ----------------------------------------------------------------------------------------
 
-COLLECT = ["collect", "--policy", "random", "--env", "causal_chain", "--transitions", "64", "--envs", "4"]
+COLLECT = [
+  "collect",
+  "--policy",
+  "random",
+  "--env",
+  "causal_chain",
+  "--transitions",
+  "64",
+  "--envs",
+  "4",
+]
 
 
-@pytest.mark.parametrize("extra, message", [
+@pytest.mark.parametrize(
+  "extra, message",
+  [
     (["--noise", "nan"], "--noise must be a finite number >= 0, got nan"),
     (["--noise", "-0.5"], "--noise must be a finite number >= 0, got -0.5"),
     (["--noise", "inf"], "--noise must be a finite number >= 0, got inf"),
@@ -201,14 +288,19 @@ COLLECT = ["collect", "--policy", "random", "--env", "causal_chain", "--transiti
     (["--envs", "0"], "--envs must be an integer >= 1, got 0"),
     (["--envs", "-2"], "--envs must be an integer >= 1, got -2"),
     (["--gamma", "1.5"], "--gamma must be in [0, 1], got 1.5"),
-])
+  ],
+)
 def test_bad_collect_options(capsys, extra, message):
   fails(capsys, COLLECT + extra + ["--out", "t.npz"], message)
 
 
 def test_collect_refuses_a_directory_as_output(capsys, tmp_path):
   (tmp_path / "adir").mkdir()
-  fails(capsys, COLLECT + ["--out", "adir"], "--out adir is a directory; give a file path such as adir/transitions.npz")
+  fails(
+    capsys,
+    COLLECT + ["--out", "adir"],
+    "--out adir is a directory; give a file path such as adir/transitions.npz",
+  )
 
 
 def test_collect_refuses_an_output_below_a_file(capsys, tmp_path):
@@ -219,8 +311,21 @@ def test_collect_refuses_an_output_below_a_file(capsys, tmp_path):
 def test_collect_keeps_an_existing_file_unless_forced(capsys, tmp_path, chain):
   out = tmp_path / "t.npz"
   shutil.copy(chain["data"], out)
-  argv = ["collect", "--policy", "random", "--env", "causal_chain", "--transitions", str(TRANSITIONS),
-          "--envs", str(ENVS), "--seed", "1", "--out", str(out)]
+  argv = [
+    "collect",
+    "--policy",
+    "random",
+    "--env",
+    "causal_chain",
+    "--transitions",
+    str(TRANSITIONS),
+    "--envs",
+    str(ENVS),
+    "--seed",
+    "1",
+    "--out",
+    str(out),
+  ]
   fails(capsys, argv, f"--out {out} exists; pass --force to overwrite it")
   (tmp_path / "u.npz.config.json").write_text("{}")
   fails(capsys, COLLECT + ["--out", "u.npz"], "--out u.npz: u.npz.config.json exists; pass --force")
@@ -232,11 +337,23 @@ def test_collect_keeps_an_existing_file_unless_forced(capsys, tmp_path, chain):
 
 # --- fit --------------------------------------------------------------------------------------------
 
+
 def _fit(chain, *extra: str, data: Path | None = None) -> list[str]:
-  return ["fit", "--data", str(data or chain["data"]), "--graph", str(chain["graph"]), "--out", "fit", *extra]
+  return [
+    "fit",
+    "--data",
+    str(data or chain["data"]),
+    "--graph",
+    str(chain["graph"]),
+    "--out",
+    "fit",
+    *extra,
+  ]
 
 
-@pytest.mark.parametrize("extra, message", [
+@pytest.mark.parametrize(
+  "extra, message",
+  [
     (["--lr", "nan"], "--lr must be a finite number > 0, got nan"),
     (["--lr", "inf"], "--lr must be a finite number > 0, got inf"),
     (["--lr", "0"], "--lr must be a finite number > 0, got 0.0"),
@@ -247,7 +364,8 @@ def _fit(chain, *extra: str, data: Path | None = None) -> list[str]:
     (["--lambda-sparse", "nan"], "--lambda-sparse must be a finite number >= 0, got nan"),
     (["--holdout", "nan"], "--holdout must be in (0, 1), got nan"),
     (["--train-dtype", "float8"], "train_dtype must be one of"),
-])
+  ],
+)
 def test_bad_fit_options(capsys, chain, extra, message):
   fails(capsys, _fit(chain, *extra), message, chain["dir"])
 
@@ -257,8 +375,16 @@ def test_fit_refuses_data_of_another_state_size(capsys, tmp_path, chain):
   n, rng = 400, np.random.default_rng(0)
   f32 = lambda *shape: rng.normal(size=shape).astype(np.float32)  # noqa: E731
   wide = tmp_path / "wide.npz"
-  Transitions(obs=f32(n, 8), action=f32(n, 4), next_obs=f32(n, 8), rewards=f32(n, 2), done=np.zeros(n, np.float32),
-              episode_id=np.arange(n) // 100, returns=f32(n, 2), spec=spec).save(wide)
+  Transitions(
+    obs=f32(n, 8),
+    action=f32(n, 4),
+    next_obs=f32(n, 8),
+    rewards=f32(n, 2),
+    done=np.zeros(n, np.float32),
+    episode_id=np.arange(n) // 100,
+    returns=f32(n, 2),
+    spec=spec,
+  ).save(wide)
   line = fails(capsys, _fit(chain, data=wide), "does not fit --graph", chain["dir"])
   assert str(wide) in line and str(chain["graph"]) in line
   assert "8 states, 4 actions, 2 rewards vs 6 states, 4 actions, 2 rewards" in line
@@ -266,11 +392,16 @@ def test_fit_refuses_data_of_another_state_size(capsys, tmp_path, chain):
 
 # --- damaged files ----------------------------------------------------------------------------------
 
+
 @pytest.fixture
 def damaged(tmp_path, chain):
   """{"truncated": the first half of a real dataset, "empty": a 0-byte .npz, "text": a JSON file named .npz}."""
   raw = chain["data"].read_bytes()
-  paths = {"truncated": tmp_path / "truncated.npz", "empty": tmp_path / "empty.npz", "text": tmp_path / "text.npz"}
+  paths = {
+    "truncated": tmp_path / "truncated.npz",
+    "empty": tmp_path / "empty.npz",
+    "text": tmp_path / "text.npz",
+  }
   paths["truncated"].write_bytes(raw[: len(raw) // 2])
   paths["empty"].write_bytes(b"")
   paths["text"].write_text('{"not": "an npz"}')
@@ -287,20 +418,27 @@ def test_damaged_data_is_named(capsys, chain, damaged, kind):
 
 def test_a_directory_given_as_data(capsys, chain, tmp_path):
   (tmp_path / "adir").mkdir()
-  fails(capsys, _fit(chain, data=Path("adir")), "adir is a directory, not an .npz file", chain["dir"])
+  fails(
+    capsys, _fit(chain, data=Path("adir")), "adir is a directory, not an .npz file", chain["dir"]
+  )
 
 
 def _fake_run(root: Path, loop_state: bytes, loop_meta: str | None = None) -> Path:
   """An unfinished causal_chain PPO run whose one checkpoint holds `loop_state` as its loop_state.npz."""
-  config = TrainConfig(env="causal_chain", algo="ppo", num_evals=2, overrides={"num_timesteps": 2048})
+  config = TrainConfig(
+    env="causal_chain", algo="ppo", num_evals=2, overrides={"num_timesteps": 2048}
+  )
   kwargs = {**config.brax_kwargs(), "episode_length": envs.spec("causal_chain").episode_length}
   io.write_json(root / "config.json", {"train": config, "brax_kwargs": kwargs})
   io.write_json(root / "spec.json", envs.spec("causal_chain").to_dict())
   ckpt = root / "checkpoints" / f"{1024:012d}"
   ckpt.mkdir(parents=True)
   (ckpt / train_loop.LOOP_STATE).write_bytes(loop_state)
-  (ckpt / train_loop.LOOP_META).write_text(loop_meta if loop_meta is not None else json.dumps(
-      {"step": 1024, "iteration": 1, "algo": "ppo", "num_leaves": 3, "meta": {}}))
+  (ckpt / train_loop.LOOP_META).write_text(
+    loop_meta
+    if loop_meta is not None
+    else json.dumps({"step": 1024, "iteration": 1, "algo": "ppo", "num_leaves": 3, "meta": {}})
+  )
   return ckpt
 
 
@@ -315,5 +453,8 @@ def test_damaged_checkpoint_is_named(tmp_path, chain):
 
 def test_resume_from_a_damaged_checkpoint(capsys, tmp_path):
   ckpt = _fake_run(tmp_path / "run", b"")
-  fails(capsys, ["train", "--resume", "run"],
-        f"{ckpt.relative_to(tmp_path) / train_loop.LOOP_STATE}: not a readable .npz file (truncated or empty?)")
+  fails(
+    capsys,
+    ["train", "--resume", "run"],
+    f"{ckpt.relative_to(tmp_path) / train_loop.LOOP_STATE}: not a readable .npz file (truncated or empty?)",
+  )

@@ -19,31 +19,70 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _run(*args: str) -> subprocess.CompletedProcess:
   env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
-  proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+  proc = subprocess.run(
+    [sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+  )
   assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
   return proc
 
 
 def test_rollout_modes_benchmark(tmp_path):
   out = tmp_path / "rollout_modes.json"
-  _run("benchmarks/rollout_modes.py", "--env", "causal_chain", "--envs", "8", "4", "--steps", "5",
-       "--repeats", "1", "--ncm-hidden", "8", "--state-refresh", "1", "5", "--state-vmap", "--out", str(out))
+  _run(
+    "benchmarks/rollout_modes.py",
+    "--env",
+    "causal_chain",
+    "--envs",
+    "8",
+    "4",
+    "--steps",
+    "5",
+    "--repeats",
+    "1",
+    "--ncm-hidden",
+    "8",
+    "--state-refresh",
+    "1",
+    "5",
+    "--state-vmap",
+    "--out",
+    str(out),
+  )
   result = json.loads(out.read_text())
   assert result["env"] == "causal_chain" and result["device"]
   rows = result["rows"]
   assert [(r["num_envs"], r["mode"]) for r in rows] == [
-      (n, m) for n in (8, 4) for m in ("none", "precomputed", "state", "state/5", "state[vmap]")]
+    (n, m) for n in (8, 4) for m in ("none", "precomputed", "state", "state/5", "state[vmap]")
+  ]
   for r in rows:
     assert r["env_steps_per_s"] > 0 and r["compile_s"] > 0
     assert r["ratio_vs_none"] == pytest.approx(
-        r["env_steps_per_s"] / next(x for x in rows if x["num_envs"] == r["num_envs"] and x["mode"] == "none")
-        ["env_steps_per_s"])
+      r["env_steps_per_s"]
+      / next(x for x in rows if x["num_envs"] == r["num_envs"] and x["mode"] == "none")[
+        "env_steps_per_s"
+      ]
+    )
 
 
 @pytest.mark.parametrize("aggregation", ["auto", "dense"])
 def test_ncm_speed_benchmark(tmp_path, aggregation):
-  _run("benchmarks/ncm_speed.py", "--hidden", "8", "--epochs", "1", "--repeats", "1", "--states", "16",
-       "--seeds", "1,2", "--aggregation", aggregation, "--out", str(tmp_path))
+  _run(
+    "benchmarks/ncm_speed.py",
+    "--hidden",
+    "8",
+    "--epochs",
+    "1",
+    "--repeats",
+    "1",
+    "--states",
+    "16",
+    "--seeds",
+    "1,2",
+    "--aggregation",
+    aggregation,
+    "--out",
+    str(tmp_path),
+  )
   (path,) = tmp_path.glob("ncm_speed_*.json")
   result = json.loads(path.read_text())
   assert result["aggregation"] == aggregation
@@ -51,17 +90,33 @@ def test_ncm_speed_benchmark(tmp_path, aggregation):
   ratio = result["training"]["2"]["train_s"] / result["training"]["1"]["train_s"]
   assert result["ratio_train_s"] == pytest.approx(ratio)
   assert result["target_met"] == (ratio <= 2.0)
-  assert result["state_weights"]["states"] == 16 and result["state_weight_vector"]["us_per_state"] > 0
+  assert (
+    result["state_weights"]["states"] == 16 and result["state_weight_vector"]["us_per_state"] > 0
+  )
 
 
 def test_state_weight_cost_benchmark(tmp_path):
   out = tmp_path / "state_weight_cost.json"
-  _run("benchmarks/state_weight_cost.py", "--hidden", "4", "--seeds", "1", "2", "--states", "4", "--repeats", "1",
-       "--out", str(out))
+  _run(
+    "benchmarks/state_weight_cost.py",
+    "--hidden",
+    "4",
+    "--seeds",
+    "1",
+    "2",
+    "--states",
+    "4",
+    "--repeats",
+    "1",
+    "--out",
+    str(out),
+  )
   result = json.loads(out.read_text())
   assert result["edges"] == 4344 and result["n_state"] == 244
   rows = result["rows"]
-  assert [(r["seeds"], r["path"]) for r in rows] == [(s, p) for s in (1, 2) for p in ("joint", "split", "batched")]
+  assert [(r["seeds"], r["path"]) for r in rows] == [
+    (s, p) for s in (1, 2) for p in ("joint", "split", "batched")
+  ]
   for row in rows:
     if row["path"] != "joint":
       assert row["max_rel_diff_vs_joint"] < 1e-4  # the same weights every way
@@ -73,24 +128,36 @@ def test_background_jobs_outlive_their_call_and_export(tmp_path):
   its exit code, and `export` brings its log and result archive back as at most a few files."""
   bg = ["bash", str(ROOT / "experiments" / "gpu" / "bg.sh")]
   name = f"pytest-{os.getpid()}"
-  job = (f"sleep 1; mkdir -p runs/bg/{name}-out && echo result > runs/bg/{name}-out/r.txt && "
-         f"tar czf runs/bg/{name}-out/r.tgz -C runs/bg/{name}-out r.txt; echo finished; exit 3")
+  job = (
+    f"sleep 1; mkdir -p runs/bg/{name}-out && echo result > runs/bg/{name}-out/r.txt && "
+    f"tar czf runs/bg/{name}-out/r.tgz -C runs/bg/{name}-out r.txt; echo finished; exit 3"
+  )
   try:
-    started = subprocess.run([*bg, "start", name, "bash", "-c", job], cwd=ROOT, capture_output=True, text=True, timeout=30)
+    started = subprocess.run(
+      [*bg, "start", name, "bash", "-c", job], cwd=ROOT, capture_output=True, text=True, timeout=30
+    )
     assert started.returncode == 0 and "started" in started.stdout
-    assert not (ROOT / "runs" / "bg" / f"{name}.rc").exists()  # still running once `start` has returned
+    assert not (
+      ROOT / "runs" / "bg" / f"{name}.rc"
+    ).exists()  # still running once `start` has returned
     subprocess.run([*bg, "wait", "30", name], cwd=ROOT, check=True, capture_output=True, timeout=60)
     assert (ROOT / "runs" / "bg" / f"{name}.rc").read_text().strip() == "3"
-    shown = subprocess.run([*bg, "show", name], cwd=ROOT, capture_output=True, text=True, timeout=30).stdout
+    shown = subprocess.run(
+      [*bg, "show", name], cwd=ROOT, capture_output=True, text=True, timeout=30
+    ).stdout
     assert "ended, rc 3" in shown and "finished" in shown
-    subprocess.run([*bg, "export", str(tmp_path / "out")], cwd=ROOT, check=True, capture_output=True, timeout=60)
+    subprocess.run(
+      [*bg, "export", str(tmp_path / "out")], cwd=ROOT, check=True, capture_output=True, timeout=60
+    )
     exported = sorted(p.name for p in (tmp_path / "out").iterdir())
     assert "logs.tgz" in exported and "bundle-0.tar" in exported and len(exported) <= 8
     import tarfile
+
     with tarfile.open(tmp_path / "out" / "bundle-0.tar") as t:
       assert f"{name}-out-r.tgz" in t.getnames()
   finally:
     import shutil
+
     for p in (ROOT / "runs" / "bg").glob(f"{name}*"):
       shutil.rmtree(p) if p.is_dir() else p.unlink()
 
@@ -98,39 +165,64 @@ def test_background_jobs_outlive_their_call_and_export(tmp_path):
 def _merge_rows(results: str, label: str, env: str, algos: list[str], barrier) -> None:
   sys.path.insert(0, str(ROOT / "experiments"))
   import smoke_matrix
+
   barrier.wait(60)  # both writers start together
   for algo in algos:
     smoke_matrix.merge_row(Path(results) / label, _fake_row(env, algo), label)
 
 
 def _fake_row(env: str, algo: str) -> dict:
-  return {"env": env, "algo": algo, "device": "cpu", "baseline_final_eval_return": 1.0, "graph_edges": 3,
-          "chosen": {"lam": 0.5, "tau": 1.0, "correction_helps_on_validation": True},
-          "reported_arm": {"lam": 0.5, "tau": 1.0, "is_chosen": True}, "n_episodes": 4, "baseline_mean": 1.0,
-          "treated_mean": 2.0, "pct_change": 100.0, "diff_ci": [0.5, 1.5], "paired_p": 0.01, "welch_p": 0.02,
-          "cohens_d": 1.0, "fall_rate": {"baseline": 1.0, "treated": 0.5}, "state_prediction": None, "overrides": {}}
+  return {
+    "env": env,
+    "algo": algo,
+    "device": "cpu",
+    "baseline_final_eval_return": 1.0,
+    "graph_edges": 3,
+    "chosen": {"lam": 0.5, "tau": 1.0, "correction_helps_on_validation": True},
+    "reported_arm": {"lam": 0.5, "tau": 1.0, "is_chosen": True},
+    "n_episodes": 4,
+    "baseline_mean": 1.0,
+    "treated_mean": 2.0,
+    "pct_change": 100.0,
+    "diff_ci": [0.5, 1.5],
+    "paired_p": 0.01,
+    "welch_p": 0.02,
+    "cohens_d": 1.0,
+    "fall_rate": {"baseline": 1.0, "treated": 0.5},
+    "state_prediction": None,
+    "overrides": {},
+  }
 
 
 def test_smoke_matrix_subsets_share_one_table(tmp_path):
   """Two matrices of other (env, algo) subsets writing one label at the same time keep every row
   (the table is re-read under a lock at each write), and a rerun row replaces its own."""
   import multiprocessing
+
   ctx = multiprocessing.get_context("spawn")
   algos = [f"a{i}" for i in range(40)]
   barrier = ctx.Barrier(2)
-  procs = [ctx.Process(target=_merge_rows, args=(str(tmp_path), "lbl", env, algos, barrier)) for env in ("hopper", "humanoid")]
+  procs = [
+    ctx.Process(target=_merge_rows, args=(str(tmp_path), "lbl", env, algos, barrier))
+    for env in ("hopper", "humanoid")
+  ]
   for p in procs:
     p.start()
   for p in procs:
     p.join(120)
     assert p.exitcode == 0
   rows = json.loads((tmp_path / "lbl" / "table.json").read_text())
-  assert sorted((r["env"], r["algo"]) for r in rows) == sorted((e, a) for e in ("hopper", "humanoid") for a in algos)
+  assert sorted((r["env"], r["algo"]) for r in rows) == sorted(
+    (e, a) for e in ("hopper", "humanoid") for a in algos
+  )
   assert [r["env"] for r in rows] == ["hopper"] * 40 + ["humanoid"] * 40  # the table's env order
   md = (tmp_path / "lbl" / "table.md").read_text()
   assert md.count("| hopper |") == 40 and md.count("| humanoid |") == 40
   sys.path.insert(0, str(ROOT / "experiments"))
   import smoke_matrix
+
   smoke_matrix.merge_row(tmp_path / "lbl", {**_fake_row("hopper", "a3"), "pct_change": -7.0}, "lbl")
   rows = json.loads((tmp_path / "lbl" / "table.json").read_text())
-  assert len(rows) == 80 and [r["pct_change"] for r in rows if r["algo"] == "a3" and r["env"] == "hopper"] == [-7.0]
+  assert len(rows) == 80 and [
+    r["pct_change"] for r in rows if r["algo"] == "a3" and r["env"] == "hopper"
+  ] == [-7.0]

@@ -18,7 +18,9 @@ BUDGET = {"ppo": 60_000, "sac": 12_000}
 
 
 def _config(algo: str) -> TrainConfig:
-  return TrainConfig(env="causal_chain", algo=algo, num_evals=4, overrides={"num_timesteps": BUDGET[algo]})
+  return TrainConfig(
+    env="causal_chain", algo=algo, num_evals=4, overrides={"num_timesteps": BUDGET[algo]}
+  )
 
 
 def _full_run(algo, tmp_path_factory):
@@ -65,7 +67,9 @@ def test_load_policy_is_pure_and_matches_spec(run):
 
 def test_wrong_env_is_refused(run):
   _, out = run
-  with pytest.raises(ValueError, match="trained on causal_chain, not usable on causal_chain_nonlinear"):
+  with pytest.raises(
+    ValueError, match="trained on causal_chain, not usable on causal_chain_nonlinear"
+  ):
     load_policy(out, expect_spec=envs.spec("causal_chain_nonlinear", n_state=7))
 
 
@@ -82,24 +86,34 @@ def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
   train_baseline(_config(algo), out, stop_after=1)
   first = train_loop.resumable_steps(out / "checkpoints")
   assert len(first) == 1 and not (out / "run.json").exists()
-  (out / "checkpoints" / f".tmp-{first[0] * 2:012d}-1" / f"{first[0] * 2:012d}").mkdir(parents=True)  # killed mid-write
-  io.append_jsonl(out / "metrics.jsonl", {"step": first[0] * 2})  # logged after the checkpoint, before the kill
+  (out / "checkpoints" / f".tmp-{first[0] * 2:012d}-1" / f"{first[0] * 2:012d}").mkdir(
+    parents=True
+  )  # killed mid-write
+  io.append_jsonl(
+    out / "metrics.jsonl", {"step": first[0] * 2}
+  )  # logged after the checkpoint, before the kill
   with pytest.raises(FileExistsError, match="--resume"):
     train_baseline(_config(algo), out)
   resume(out)
   final = io.read_json(full / "run.json")
   resumed = io.read_json(out / "run.json")
   assert resumed["checkpoint_steps"] == final["checkpoint_steps"]
-  assert [s for s, _ in resumed["eval_curve"]] == [r["step"] for r in io.read_jsonl(out / "metrics.jsonl")]
-  np.testing.assert_allclose([r for _, r in resumed["eval_curve"]], [r for _, r in final["eval_curve"]], atol=1e-6)
+  assert [s for s, _ in resumed["eval_curve"]] == [
+    r["step"] for r in io.read_jsonl(out / "metrics.jsonl")
+  ]
+  np.testing.assert_allclose(
+    [r for _, r in resumed["eval_curve"]], [r for _, r in final["eval_curve"]], atol=1e-6
+  )
   a, b = _loop_state(out, final["final_step"]), _loop_state(full, final["final_step"])
   assert len(a) == len(b)
   for x, y in zip(a, b):
     np.testing.assert_allclose(x, y, atol=1e-6, rtol=0)
   _, p_resumed, _ = load_policy(out)
   _, p_full, _ = load_policy(full)
-  diff = max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64)), initial=0.0))
-             for x, y in zip(jax.tree.leaves(p_resumed), jax.tree.leaves(p_full)))
+  diff = max(
+    float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64)), initial=0.0))
+    for x, y in zip(jax.tree.leaves(p_resumed), jax.tree.leaves(p_full))
+  )
   print(f"{algo}: max |resumed - uninterrupted| over final params = {diff:g}")
   assert diff <= 1e-6
   with pytest.raises(FileExistsError, match="finished run"):
@@ -109,6 +123,7 @@ def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
 def test_resume_needs_a_checkpoint(ppo_run, tmp_path):
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
+
   out = tmp_path / "run"
   train_baseline(_config("ppo"), out, stop_after=0)  # the initial evaluation only
   with pytest.raises(FileNotFoundError, match="stopped before its first checkpoint"):
@@ -123,23 +138,36 @@ def test_train_table_reads_finished_runs(ppo_run, sac_run, tmp_path):
   import subprocess
   import sys
   from pathlib import Path
+
   root = Path(__file__).resolve().parents[1]
   script = [sys.executable, str(root / "experiments" / "train_table.py")]
   for run_dir in (ppo_run[1], sac_run[1]):  # one call per run: rows accumulate across calls
-    proc = subprocess.run(script + [str(run_dir), "--out", str(tmp_path)], capture_output=True, text=True)
+    proc = subprocess.run(
+      script + [str(run_dir), "--out", str(tmp_path)], capture_output=True, text=True
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
   rows = {r["algo"]: r for r in io.read_json(tmp_path / "train_table.json")["rows"]}
   assert set(rows) == {"ppo", "sac"}
   for algo, run_dir in (("ppo", ppo_run[1]), ("sac", sac_run[1])):
     run = io.read_json(run_dir / "run.json")
     r = rows[algo]
-    assert r["env"] == "causal_chain" and r["final_eval_return"] == pytest.approx(run["final_eval_return"])
-    assert r["reference_return"] is None and r["within_15pct"] is None and r["forward_velocity_m_s"] is None
+    assert r["env"] == "causal_chain" and r["final_eval_return"] == pytest.approx(
+      run["final_eval_return"]
+    )
+    assert (
+      r["reference_return"] is None
+      and r["within_15pct"] is None
+      and r["forward_velocity_m_s"] is None
+    )
     assert r["steady_env_steps_per_s"] > 0 and r["final_step"] == run["final_step"]
     assert r["packages"] == run["packages"] and r["packages"]["brax"]
   assert (tmp_path / "train_table.md").read_text().count("| causal_chain |") == 2
-  proc = subprocess.run(script + [str(tmp_path), "--out", str(tmp_path)], capture_output=True, text=True)
-  assert proc.returncode == 1 and "not a finished run" in proc.stderr and "Traceback" not in proc.stderr
+  proc = subprocess.run(
+    script + [str(tmp_path), "--out", str(tmp_path)], capture_output=True, text=True
+  )
+  assert (
+    proc.returncode == 1 and "not a finished run" in proc.stderr and "Traceback" not in proc.stderr
+  )
 
 
 # Our loop vs Brax's own train, same seed and kwargs: equal up to float rounding (different XLA
@@ -158,8 +186,11 @@ def _brax_train(algo: str, kwargs: dict):
   else:
     from brax.training.agents.sac.train import train
   curve = []
-  _, params, _ = train(envs.make("causal_chain"), **kwargs,
-                       progress_fn=lambda step, m: curve.append((int(step), float(m["eval/episode_reward"]))))
+  _, params, _ = train(
+    envs.make("causal_chain"),
+    **kwargs,
+    progress_fn=lambda step, m: curve.append((int(step), float(m["eval/episode_reward"]))),
+  )
   return params, curve
 
 
@@ -168,8 +199,12 @@ def _assert_params_close(algo: str, ours, theirs) -> None:
   worst = 0.0  # the largest |ours - theirs| / (atol + rtol |theirs|); <= 1 passes
   for x, y in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs)):
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
-    worst = max(worst, float(np.max(np.abs(x - y) / (PARAM_ATOL + PARAM_RTOL * np.abs(y)), initial=0.0)))
-  print(f"{algo}: params vs Brax use {worst:.3g} of the tolerance (rtol {PARAM_RTOL}, atol {PARAM_ATOL})")
+    worst = max(
+      worst, float(np.max(np.abs(x - y) / (PARAM_ATOL + PARAM_RTOL * np.abs(y)), initial=0.0))
+    )
+  print(
+    f"{algo}: params vs Brax use {worst:.3g} of the tolerance (rtol {PARAM_RTOL}, atol {PARAM_ATOL})"
+  )
   assert worst <= 1.0
 
 
@@ -195,7 +230,9 @@ def test_sac_matches_brax_train():
   kwargs["num_timesteps"] = kwargs["min_replay_size"] + SAC_GRAD_STEPS * kwargs["num_envs"]
   program = train_loop.make_program(envs.make("causal_chain"), "sac", kwargs)
   curve = []
-  state = train_loop.run(program, on_eval=lambda step, m: curve.append((step, float(m["eval/episode_reward"]))))
+  state = train_loop.run(
+    program, on_eval=lambda step, m: curve.append((step, float(m["eval/episode_reward"])))
+  )
   assert int(state.training_state.gradient_steps) == SAC_GRAD_STEPS
   params, brax_curve = _brax_train("sac", kwargs)
   _assert_params_close("sac", jax.device_get(program.policy_params(state.training_state)), params)
@@ -214,8 +251,12 @@ HOPPER_SMOKE = {"ppo": 20_480, "sac": 16_384}
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_hopper_smoke_improves(algo, tmp_path):
   """PPO and SAC on MJX Hopper run end to end and beat the untrained policy's eval return."""
-  config = TrainConfig(env="hopper", algo=algo, num_evals=2,
-                       overrides={"num_timesteps": HOPPER_SMOKE[algo], "num_eval_envs": 16})
+  config = TrainConfig(
+    env="hopper",
+    algo=algo,
+    num_evals=2,
+    overrides={"num_timesteps": HOPPER_SMOKE[algo], "num_eval_envs": 16},
+  )
   out = train_baseline(config, tmp_path / "run")
   r = io.read_json(out / "run.json")
   (_, first), (step, last) = r["eval_curve"]
@@ -236,8 +277,12 @@ def test_azureloong_presets_and_missing_presets():
       assert c.policy_hidden_layer_sizes == c.value_hidden_layer_sizes == (256, 256, 256)
       if preset == "paper":
         assert c.num_envs == 4096 and 100e6 <= c.num_timesteps <= 200e6
-  assert TrainConfig(env="causal_chain_nonlinear", algo="sac").brax_kwargs()["num_timesteps"] == 20_000
-  with pytest.raises(ValueError, match="no 'smoke' preset for azureloong_forward with sac; .*ppo/paper, ppo/smoke"):
+  assert (
+    TrainConfig(env="causal_chain_nonlinear", algo="sac").brax_kwargs()["num_timesteps"] == 20_000
+  )
+  with pytest.raises(
+    ValueError, match="no 'smoke' preset for azureloong_forward with sac; .*ppo/paper, ppo/smoke"
+  ):
     TrainConfig(env="azureloong_forward", algo="sac").brax_kwargs()
   with pytest.raises(ValueError, match="no 'paper' preset for causal_chain_nonlinear with ppo"):
     TrainConfig(env="causal_chain_nonlinear", preset="paper").brax_kwargs()

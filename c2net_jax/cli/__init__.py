@@ -11,9 +11,12 @@ import sys
 
 import typer
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="C2-Net: causal correction of RL policies, in JAX/MJX.")
-
+app = typer.Typer(
+  add_completion=False,
+  no_args_is_help=True,
+  pretty_exceptions_enable=False,
+  help="C2-Net: causal correction of RL policies, in JAX/MJX.",
+)
 
 
 @app.callback()
@@ -22,8 +25,16 @@ def _root() -> None:
 
 
 # Stage command modules, in pipeline order; each defines `register(app)`.
-_COMMAND_MODULES = ("envs_cmd", "train_cmd", "collect_cmd", "discover_cmd", "fit_cmd", "evaluate_cmd",
-                    "pipeline_cmd", "render_cmd")
+_COMMAND_MODULES = (
+  "envs_cmd",
+  "train_cmd",
+  "collect_cmd",
+  "discover_cmd",
+  "fit_cmd",
+  "evaluate_cmd",
+  "pipeline_cmd",
+  "render_cmd",
+)
 
 for _name in _COMMAND_MODULES:
   try:
@@ -37,4 +48,5 @@ for _name in _COMMAND_MODULES:
 
 def main(argv: list[str] | None = None) -> None:
   from c2net_jax.cli.common import run_app
+
   sys.exit(run_app(app, argv))

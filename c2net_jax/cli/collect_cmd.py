@@ -10,20 +10,30 @@ import typer
 def register(app: typer.Typer) -> None:
   @app.command("collect")
   def collect_command(
-      policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory, or 'random'."),
-      env: str = typer.Option(None, "--env", help="Env name (required with --policy random)."),
-      step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction (e.g. 0.25)."),
-      transitions: int = typer.Option(20_000, "--transitions"),
-      num_envs: int = typer.Option(64, "--envs"),
-      noise: float = typer.Option(0.1, "--noise", help="Gaussian exploration noise added to actions."),
-      gamma: float = typer.Option(0.99, "--gamma", help="Discount of the Monte Carlo returns."),
-      seed: int = typer.Option(0, "--seed"),
-      out: Path = typer.Option(Path("transitions.npz"), "--out", help="Output .npz file (its config goes beside it, "
-                               "in <out>.config.json)."),
-      force: bool = typer.Option(False, "--force", help="Overwrite --out (and its .config.json) if they exist."),
+    policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory, or 'random'."),
+    env: str = typer.Option(None, "--env", help="Env name (required with --policy random)."),
+    step: str = typer.Option(
+      None, "--step", help="Checkpoint step or snapshot fraction (e.g. 0.25)."
+    ),
+    transitions: int = typer.Option(20_000, "--transitions"),
+    num_envs: int = typer.Option(64, "--envs"),
+    noise: float = typer.Option(
+      0.1, "--noise", help="Gaussian exploration noise added to actions."
+    ),
+    gamma: float = typer.Option(0.99, "--gamma", help="Discount of the Monte Carlo returns."),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path = typer.Option(
+      Path("transitions.npz"),
+      "--out",
+      help="Output .npz file (its config goes beside it, in <out>.config.json).",
+    ),
+    force: bool = typer.Option(
+      False, "--force", help="Overwrite --out (and its .config.json) if they exist."
+    ),
   ) -> None:
     """Collect (s_t, a_t) -> (s_t+1, reward components) with Monte Carlo returns into an .npz."""
     from c2net_jax.cli.common import check_float, check_int, check_output_file, setup_jax
+
     check_int("--transitions", transitions)
     check_int("--envs", num_envs)
     check_float("--noise", noise, nonnegative=True)
@@ -34,16 +44,21 @@ def register(app: typer.Typer) -> None:
       raise ValueError("--policy random needs --env")
     check_output_file("--out", out, force, Path(str(out) + ".config.json"))
     from c2net_jax.collect import CollectConfig
-    config = CollectConfig(num_transitions=transitions, num_envs=num_envs, noise_std=noise, gamma=gamma, seed=seed)
+
+    config = CollectConfig(
+      num_transitions=transitions, num_envs=num_envs, noise_std=noise, gamma=gamma, seed=seed
+    )
     setup_jax()
     import envs
     from c2net_jax.collect import collect_transitions, random_policy
     from c2net_jax import io
+
     if policy == "random":
       e = envs.make(env)
       pol = random_policy(e.action_size)
     else:
       from c2net_jax.policy import load_policy
+
       policy_fn, params, spec = load_policy(policy, step)
       if env is not None and env != spec.name:
         raise ValueError(f"policy {policy} was trained on {spec.name}, not {env}")
@@ -52,6 +67,11 @@ def register(app: typer.Typer) -> None:
       pol = lambda obs, key: policy_fn(params, obs, key)  # noqa: E731
     data = collect_transitions(e, pol, config, meta={"policy": policy, "step": step})
     data.save(out)
-    io.write_json(Path(str(out) + ".config.json"), {"collect": config, "policy": policy, "step": step, "env": e.spec.name})
-    print(f"collected {len(data):,} transitions of {e.spec.name} "
-          f"({data.meta['run_s']:.1f} s, compile {data.meta['compile_s']:.1f} s) -> {out}")
+    io.write_json(
+      Path(str(out) + ".config.json"),
+      {"collect": config, "policy": policy, "step": step, "env": e.spec.name},
+    )
+    print(
+      f"collected {len(data):,} transitions of {e.spec.name} "
+      f"({data.meta['run_s']:.1f} s, compile {data.meta['compile_s']:.1f} s) -> {out}"
+    )

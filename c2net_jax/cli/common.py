@@ -13,8 +13,15 @@ import typer
 PROG = "c2net"
 
 # Errors a user can cause; anything else is a bug and keeps its traceback.
-USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, KeyError, NotADirectoryError,
-               PermissionError)
+USER_ERRORS = (
+  ValueError,
+  FileNotFoundError,
+  FileExistsError,
+  IsADirectoryError,
+  KeyError,
+  NotADirectoryError,
+  PermissionError,
+)
 
 
 def _click_modules() -> list[Any]:
@@ -53,12 +60,18 @@ def _usage_message(e: Exception) -> str:
 
 def run_app(app: typer.Typer, argv: list[str] | None = None) -> int:
   """Runs the typer app; usage and user errors become one line on stderr and exit code 2."""
-  no_args_help, click_errors, aborts = _classes("NoArgsIsHelpError"), _classes("ClickException"), _classes("Abort")
+  no_args_help, click_errors, aborts = (
+    _classes("NoArgsIsHelpError"),
+    _classes("ClickException"),
+    _classes("Abort"),
+  )
   try:
     rv = app(args=argv, prog_name=PROG, standalone_mode=False)
   except SystemExit as e:
     return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-  except no_args_help as e:  # `c2net` alone: the help (already printed by typer's rich help) and exit 2
+  except (
+    no_args_help
+  ) as e:  # `c2net` alone: the help (already printed by typer's rich help) and exit 2
     text = e.format_message()
     if text.strip():
       print(text)
@@ -86,7 +99,9 @@ def check_int(flag: str, value: Any, minimum: int = 1) -> None:
     raise ValueError(f"{flag} must be an integer >= {minimum}, got {value!r}")
 
 
-def check_float(flag: str, value: Any, *, positive: bool = False, nonnegative: bool = False) -> None:
+def check_float(
+  flag: str, value: Any, *, positive: bool = False, nonnegative: bool = False
+) -> None:
   """ValueError naming `flag` unless `value` is a finite number (and > 0 / >= 0 when asked)."""
   ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
   if ok and positive:
@@ -105,8 +120,10 @@ def check_output_file(flag: str, path: Path, force: bool = False, *extra: Path) 
   for p in (Path(path), *map(Path, extra)):
     where = f"{flag} {path}" if p == Path(path) else f"{flag} {path}: {p}"
     if p.is_dir():
-      raise IsADirectoryError(f"{where} is a directory" + (f"; give a file path such as {p / 'transitions.npz'}"
-                                                            if p == Path(path) else ""))
+      raise IsADirectoryError(
+        f"{where} is a directory"
+        + (f"; give a file path such as {p / 'transitions.npz'}" if p == Path(path) else "")
+      )
     if p.exists() and not force:
       raise FileExistsError(f"{where} exists; pass --force to overwrite it")
   parent = Path(path).parent
@@ -119,7 +136,12 @@ def check_output_file(flag: str, path: Path, force: bool = False, *extra: Path) 
 def setup_jax(cache_dir: str | None = None) -> None:
   """Enables JAX's persistent compilation cache (outside any checkout) before the first compile."""
   import jax
-  cache = cache_dir or os.environ.get("C2NET_JAX_CACHE") or os.environ.get("JAX_COMPILATION_CACHE_DIR") \
-      or str(Path.home() / ".cache" / "c2net-jax" / "xla")
+
+  cache = (
+    cache_dir
+    or os.environ.get("C2NET_JAX_CACHE")
+    or os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    or str(Path.home() / ".cache" / "c2net-jax" / "xla")
+  )
   jax.config.update("jax_compilation_cache_dir", cache)
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

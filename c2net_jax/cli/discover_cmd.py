@@ -10,13 +10,19 @@ import typer
 def register(app: typer.Typer) -> None:
   @app.command("discover")
   def discover_command(
-      data: Path = typer.Option(..., "--data", help="Transitions .npz written by `c2net collect`."),
-      test: str = typer.Option("fisherz", "--test", help="CI test: fisherz (linear) or rff (nonlinear, RCIT-style)."),
-      alpha: float = typer.Option(0.01, "--alpha", help="Significance level of each CI test."),
-      threshold: float = typer.Option(0.1, "--threshold", help="Minimum influence score in [0, 1] of a kept edge."),
-      conditioning: str = typer.Option("all", "--conditioning", help="all, or backward (PC-style pruning)."),
-      seed: int = typer.Option(0, "--seed", help="Seed of the rff random features."),
-      out: Path = typer.Option(None, "--out", help="Output folder (default: beside --data)."),
+    data: Path = typer.Option(..., "--data", help="Transitions .npz written by `c2net collect`."),
+    test: str = typer.Option(
+      "fisherz", "--test", help="CI test: fisherz (linear) or rff (nonlinear, RCIT-style)."
+    ),
+    alpha: float = typer.Option(0.01, "--alpha", help="Significance level of each CI test."),
+    threshold: float = typer.Option(
+      0.1, "--threshold", help="Minimum influence score in [0, 1] of a kept edge."
+    ),
+    conditioning: str = typer.Option(
+      "all", "--conditioning", help="all, or backward (PC-style pruning)."
+    ),
+    seed: int = typer.Option(0, "--seed", help="Seed of the rff random features."),
+    out: Path = typer.Option(None, "--out", help="Output folder (default: beside --data)."),
   ) -> None:
     """Discover which inputs (s_t, a_t) drive which outputs (s_t+1, reward components)."""
     from c2net_jax import io
@@ -24,7 +30,9 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.data import Transitions
     from c2net_jax.discover import DiscoverConfig, discover_graph, draw_graph
 
-    config = DiscoverConfig(test=test, alpha=alpha, threshold=threshold, conditioning=conditioning, seed=seed)
+    config = DiscoverConfig(
+      test=test, alpha=alpha, threshold=threshold, conditioning=conditioning, seed=seed
+    )
     out = Path(out) if out is not None else Path(data).parent
     if out.exists() and not out.is_dir():
       raise NotADirectoryError(f"--out {out} is a file")
@@ -36,11 +44,22 @@ def register(app: typer.Typer) -> None:
     draw_graph(graph, out / "graph.png")
     io.write_json(out / "discover_config.json", {"data": str(data), **vars(config)})
     excluded = {**graph.meta["excluded_inputs"], **graph.meta["excluded_outputs"]}
-    print(f"{graph.meta['env']}: {graph.num_edges} edges from {len(transitions)} transitions "
-          f"({config.test}, alpha={config.alpha:g}, threshold={config.threshold:g}, {graph.meta['seconds']:.1f} s)"
-          + (f"; excluded {len(excluded)} columns: {', '.join(f'{k} ({v})' for k, v in excluded.items())}" if excluded else ""))
+    print(
+      f"{graph.meta['env']}: {graph.num_edges} edges from {len(transitions)} transitions "
+      f"({config.test}, alpha={config.alpha:g}, threshold={config.threshold:g}, {graph.meta['seconds']:.1f} s)"
+      + (
+        f"; excluded {len(excluded)} columns: {', '.join(f'{k} ({v})' for k, v in excluded.items())}"
+        if excluded
+        else ""
+      )
+    )
     for name in graph.reward_names:
-      parents = sorted(((graph.score[graph.input_names.index(p), graph.output_names.index(name)], p)
-                        for p in graph.parents(name)), reverse=True)
+      parents = sorted(
+        (
+          (graph.score[graph.input_names.index(p), graph.output_names.index(name)], p)
+          for p in graph.parents(name)
+        ),
+        reverse=True,
+      )
       print(f"  {name} <- " + (", ".join(f"{p} ({s:.2f})" for s, p in parents[:8]) or "(none)"))
     print(f"wrote {out / 'graph.json'}, graph.dot, graph.png, discover_config.json")

@@ -8,8 +8,8 @@ import typer
 def register(app: typer.Typer) -> None:
   @app.command("envs")
   def envs_command(
-      name: str = typer.Argument(None, help="Show the full spec (all variable names) of this env."),
-      json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    name: str = typer.Argument(None, help="Show the full spec (all variable names) of this env."),
+    json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
   ) -> None:
     """List the registered envs: observation/action sizes, dt and reward components."""
     import json
@@ -25,10 +25,17 @@ def register(app: typer.Typer) -> None:
       return
     from rich.console import Console
     from rich.table import Table
+
     table = Table(title="c2net envs")
     for col in ("name", "obs", "act", "dt (s)", "episode", "reward components"):
       table.add_column(col)
     for s in rows:
-      table.add_row(s.name, str(s.obs_size), str(s.action_size), f"{s.dt:g}", str(s.episode_length),
-                    ", ".join(s.reward_names))
+      table.add_row(
+        s.name,
+        str(s.obs_size),
+        str(s.action_size),
+        f"{s.dt:g}",
+        str(s.episode_length),
+        ", ".join(s.reward_names),
+      )
     Console(width=120).print(table)

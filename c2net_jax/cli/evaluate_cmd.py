@@ -7,28 +7,48 @@ from pathlib import Path
 import typer
 
 
-STATE_REFRESH_HELP = ("Mode state: recompute the NCM weights every N steps and hold them in between "
-                      "(1: every step, the paper's; N divides the NCM's per-step cost by N).")
-HEAD_HELP = ("Mode state: take W(s) from this distilled weight head (`c2net distil`) instead of the NCM's exact "
-             "reverse pass; the NCM still gives the precomputed weights.")
-DATA_HELP = ("Transitions (`c2net collect`) to fit the linear SCM of the NCM's significant edges on; each arm "
-             "then reports that causal model's state-prediction NRMSE along its own trajectories.")
-SNAPSHOTS_HELP = ("Sweep several checkpoints of the run in one compiled call: comma-separated steps or snapshot "
-                  "fractions and `latest`, e.g. 0.1,0.25,0.5,latest (the run's under-converged snapshots); each is "
-                  "chosen on its own validation seeds. Instead of --step.")
-CONTROLS_HELP = ("Also sweep placebo weightings (permuted W, -W, random W with W's spread) in the same call, each "
-                 "choosing its own setting on validation seeds; the summary says whether the gain is attributable to "
-                 "the causal weights. Mode precomputed only.")
-POLICY_MODE_HELP = ("deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
-                    "the policy distribution, as Brax's training evaluation does; all arms share the noise).")
+STATE_REFRESH_HELP = (
+  "Mode state: recompute the NCM weights every N steps and hold them in between "
+  "(1: every step, the paper's; N divides the NCM's per-step cost by N)."
+)
+HEAD_HELP = (
+  "Mode state: take W(s) from this distilled weight head (`c2net distil`) instead of the NCM's exact "
+  "reverse pass; the NCM still gives the precomputed weights."
+)
+DATA_HELP = (
+  "Transitions (`c2net collect`) to fit the linear SCM of the NCM's significant edges on; each arm "
+  "then reports that causal model's state-prediction NRMSE along its own trajectories."
+)
+SNAPSHOTS_HELP = (
+  "Sweep several checkpoints of the run in one compiled call: comma-separated steps or snapshot "
+  "fractions and `latest`, e.g. 0.1,0.25,0.5,latest (the run's under-converged snapshots); each is "
+  "chosen on its own validation seeds. Instead of --step."
+)
+CONTROLS_HELP = (
+  "Also sweep placebo weightings (permuted W, -W, random W with W's spread) in the same call, each "
+  "choosing its own setting on validation seeds; the summary says whether the gain is attributable to "
+  "the causal weights. Mode precomputed only."
+)
+POLICY_MODE_HELP = (
+  "deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
+  "the policy distribution, as Brax's training evaluation does; all arms share the noise)."
+)
 
 
-def _load(policy: str, ncm: str, step: str | None, policy_mode: str, head: Path | None = None, mode: str = "state"):
+def _load(
+  policy: str,
+  ncm: str,
+  step: str | None,
+  policy_mode: str,
+  head: Path | None = None,
+  mode: str = "state",
+):
   """(env, policy_fn, policy params, NCM, the source of mode state's W(s): the head or the NCM)."""
   import envs
   from c2net_jax.ncm import FittedNCM
   from c2net_jax.policy import load_policy
   from c2net_jax.weight_head import WeightHead
+
   if head is not None and mode != "state":
     raise ValueError(f"--head applies to mode state only (mode is {mode!r})")
   policy_fn, params, spec = load_policy(policy, step, policy_mode=policy_mode)
@@ -39,9 +59,15 @@ def _load(policy: str, ncm: str, step: str | None, policy_mode: str, head: Path 
   source = fitted
   if head is not None:
     source = WeightHead.load(head)
-    names = (source.meta.get("action_names", list(spec.action_names)), source.meta.get("reward_names", list(spec.reward_names)))
-    if (source.n_action, source.n_reward, len(source.s_mean)) != (spec.action_size, spec.num_rewards, spec.obs_size) \
-        or names != (list(spec.action_names), list(spec.reward_names)):
+    names = (
+      source.meta.get("action_names", list(spec.action_names)),
+      source.meta.get("reward_names", list(spec.reward_names)),
+    )
+    if (source.n_action, source.n_reward, len(source.s_mean)) != (
+      spec.action_size,
+      spec.num_rewards,
+      spec.obs_size,
+    ) or names != (list(spec.action_names), list(spec.reward_names)):
       raise ValueError(f"weight head {head} does not fit {spec.name}'s states, actions and rewards")
   return env, policy_fn, params, fitted, source
 
@@ -52,11 +78,15 @@ def _state_model(fitted, data: Path | None):
     return None
   from c2net_jax.data import Transitions
   from c2net_jax.ncm_eval import significant_scm
-  return significant_scm(fitted, Transitions.load(data))  # checks that data and NCM share their variables
+
+  return significant_scm(
+    fitted, Transitions.load(data)
+  )  # checks that data and NCM share their variables
 
 
 def _floats(text: str) -> tuple[float, ...]:
   import math
+
   try:
     values = tuple(float(x) for x in text.split(","))
   except ValueError:
@@ -68,6 +98,7 @@ def _floats(text: str) -> tuple[float, ...]:
 
 def _check_rollout_flags(num_envs: int, steps: int) -> None:
   from c2net_jax.cli.common import check_int
+
   check_int("--envs", num_envs, 2)
   check_int("--steps", steps)
 
@@ -80,7 +111,9 @@ def _snapshot_labels(snapshots: str | None, step: str | None) -> list[str] | Non
     raise ValueError("--step and --snapshots are exclusive (name the step among the snapshots)")
   labels = [x.strip() for x in snapshots.split(",") if x.strip()]
   if not labels or len(set(labels)) != len(labels):
-    raise ValueError(f"--snapshots expects distinct comma-separated steps, fractions or 'latest', got {snapshots!r}")
+    raise ValueError(
+      f"--snapshots expects distinct comma-separated steps, fractions or 'latest', got {snapshots!r}"
+    )
   return labels
 
 
@@ -88,53 +121,88 @@ def _step_of(label: str) -> str | None:
   return None if label == "latest" else label
 
 
-def _sweep_snapshots(policy, labels, first_params, env, policy_mode, rollout, fitted, source, mode, sweep_cfg, scm,
-                     cfg, head, out: Path) -> None:
+def _sweep_snapshots(
+  policy,
+  labels,
+  first_params,
+  env,
+  policy_mode,
+  rollout,
+  fitted,
+  source,
+  mode,
+  sweep_cfg,
+  scm,
+  cfg,
+  head,
+  out: Path,
+) -> None:
   """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`evaluate.sweep_snapshots`)."""
   from c2net_jax import io, report
   from c2net_jax.evaluate import sweep_snapshots
   from c2net_jax.policy import load_policy, resolve_step
+
   steps = [resolve_step(policy, _step_of(label)) for label in labels]
   if len(set(steps)) != len(steps):
-    raise ValueError(f"--snapshots {','.join(labels)} name the same checkpoint twice (steps {steps})")
-  params = [first_params] + [load_policy(policy, _step_of(label), expect_spec=env.spec, policy_mode=policy_mode)[1]
-                             for label in labels[1:]]
-  result = sweep_snapshots(rollout, env.spec, params, labels, fitted.precomputed_weights,
-                           source.params if mode == "state" else None, sweep_cfg, state_model=scm)
+    raise ValueError(
+      f"--snapshots {','.join(labels)} name the same checkpoint twice (steps {steps})"
+    )
+  params = [first_params] + [
+    load_policy(policy, _step_of(label), expect_spec=env.spec, policy_mode=policy_mode)[1]
+    for label in labels[1:]
+  ]
+  result = sweep_snapshots(
+    rollout,
+    env.spec,
+    params,
+    labels,
+    fitted.precomputed_weights,
+    source.params if mode == "state" else None,
+    sweep_cfg,
+    state_model=scm,
+  )
   for snap, step in zip(result["snapshots"], steps):
     snap["step"] = step
   result["num_steps"] = rollout.num_steps
-  io.write_json(out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head})
-  report.plot_bars([{"label": s["label"], "return": s["heldout"]["return"]} for s in result["snapshots"]],
-                   out / "raw_vs_corrected.png")
+  io.write_json(
+    out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head}
+  )
+  report.plot_bars(
+    [{"label": s["label"], "return": s["heldout"]["return"]} for s in result["snapshots"]],
+    out / "raw_vs_corrected.png",
+  )
   for s in result["snapshots"]:
     report.plot_heatmap(s["grid"], out / f"lambda_tau_heatmap_{s['label']}.png")
-  io.write_text(out / "summary.md", report.snapshots_markdown(f"C2-Net sweep over snapshots of {env.spec.name}", result))
+  io.write_text(
+    out / "summary.md",
+    report.snapshots_markdown(f"C2-Net sweep over snapshots of {env.spec.name}", result),
+  )
   print((out / "summary.md").read_text())
 
 
 def register(app: typer.Typer) -> None:
   @app.command("evaluate")
   def evaluate_command(
-      policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory."),
-      ncm: str = typer.Option(..., "--ncm", help="A `c2net fit` model directory."),
-      step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction."),
-      num_envs: int = typer.Option(4096, "--envs"),
-      steps: int = typer.Option(1000, "--steps"),
-      lam: float = typer.Option(0.5, "--lambda"),
-      tau: float = typer.Option(1.0, "--tau"),
-      mode: str = typer.Option("precomputed", "--mode", help="precomputed or state."),
-      reward: str = typer.Option("total", "--reward", help="total or one reward component."),
-      weighting: str = typer.Option("effect", "--weighting", help="effect or aligned."),
-      policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
-      state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
-      head: Path = typer.Option(None, "--head", help=HEAD_HELP),
-      data: Path = typer.Option(None, "--data", help=DATA_HELP),
-      seed: int = typer.Option(0, "--seed"),
-      out: Path = typer.Option(Path("evaluation"), "--out"),
+    policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory."),
+    ncm: str = typer.Option(..., "--ncm", help="A `c2net fit` model directory."),
+    step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction."),
+    num_envs: int = typer.Option(4096, "--envs"),
+    steps: int = typer.Option(1000, "--steps"),
+    lam: float = typer.Option(0.5, "--lambda"),
+    tau: float = typer.Option(1.0, "--tau"),
+    mode: str = typer.Option("precomputed", "--mode", help="precomputed or state."),
+    reward: str = typer.Option("total", "--reward", help="total or one reward component."),
+    weighting: str = typer.Option("effect", "--weighting", help="effect or aligned."),
+    policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
+    state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
+    head: Path = typer.Option(None, "--head", help=HEAD_HELP),
+    data: Path = typer.Option(None, "--data", help=DATA_HELP),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path = typer.Option(Path("evaluation"), "--out"),
   ) -> None:
     """One (lambda, tau) against the uncorrected policy on identical initial states."""
     from c2net_jax.cli.common import check_float, setup_jax
+
     _check_rollout_flags(num_envs, steps)
     check_float("--lambda", lam)
     check_float("--tau", tau)
@@ -143,77 +211,148 @@ def register(app: typer.Typer) -> None:
     from c2net_jax import io
     from c2net_jax.correct import CorrectionConfig
     from c2net_jax.evaluate import EvalConfig, rollout_for, run_arms, summarize
+
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=weighting)  # validates
-    cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting, seed=seed,
-                     policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
+    cfg = EvalConfig(
+      num_envs=num_envs,
+      num_steps=steps,
+      mode=mode,
+      reward=reward,
+      weighting=weighting,
+      seed=seed,
+      policy_mode=policy_mode,
+      state_refresh=state_refresh,
+    )  # validates before anything is loaded
     env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
     scm = _state_model(fitted, data)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
-    res, timing = run_arms(rollout, params, fitted.precomputed_weights, source.params if mode == "state" else None,
-                           [0.0, lam], [1.0, tau], jax.random.PRNGKey(seed))
+    res, timing = run_arms(
+      rollout,
+      params,
+      fitted.precomputed_weights,
+      source.params if mode == "state" else None,
+      [0.0, lam],
+      [1.0, tau],
+      jax.random.PRNGKey(seed),
+    )
     summary = summarize(res, env.spec, 0, 1, rollout.windows, scm)
-    summary.update(timing=timing, device=jax.devices()[0].device_kind, config=cfg, lam=lam, tau=tau,
-                   policy=policy, policy_mode=policy_mode, ncm=ncm, head=head)
+    summary.update(
+      timing=timing,
+      device=jax.devices()[0].device_kind,
+      config=cfg,
+      lam=lam,
+      tau=tau,
+      policy=policy,
+      policy_mode=policy_mode,
+      ncm=ncm,
+      head=head,
+    )
     io.write_json(out / "evaluation.json", summary)
     h = summary["return"]
-    print(f"{env.spec.name} ({policy_mode} policy): return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
-          f"({h['pct_change']:+.1f} %), paired p={h['paired_p']:.3g}, d={h['cohens_d']:.3f}, "
-          f"falls {summary['fall_rate']['baseline']:.3f} -> "
-          f"{summary['fall_rate']['treated']:.3f}; {timing['env_steps_per_s']:,.0f} env steps/s -> {out}")
+    print(
+      f"{env.spec.name} ({policy_mode} policy): return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
+      f"({h['pct_change']:+.1f} %), paired p={h['paired_p']:.3g}, d={h['cohens_d']:.3f}, "
+      f"falls {summary['fall_rate']['baseline']:.3f} -> "
+      f"{summary['fall_rate']['treated']:.3f}; {timing['env_steps_per_s']:,.0f} env steps/s -> {out}"
+    )
     if "state_prediction" in summary:
       sp = summary["state_prediction"]
-      print(f"causal model's next-state NRMSE along each arm ({sp['edges']} significant edges): "
-            f"{sp['baseline']['nrmse_state']:.3f} uncorrected, {sp['treated']['nrmse_state']:.3f} corrected")
+      print(
+        f"causal model's next-state NRMSE along each arm ({sp['edges']} significant edges): "
+        f"{sp['baseline']['nrmse_state']:.3f} uncorrected, {sp['treated']['nrmse_state']:.3f} corrected"
+      )
 
   @app.command("sweep")
   def sweep_command(
-      policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory."),
-      ncm: str = typer.Option(..., "--ncm", help="A `c2net fit` model directory."),
-      step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction."),
-      num_envs: int = typer.Option(1024, "--envs"),
-      steps: int = typer.Option(1000, "--steps"),
-      lams: str = typer.Option("0.1,0.25,0.5,1.0", "--lambdas"),
-      taus: str = typer.Option("0.1,0.5,1.0,5.0", "--taus"),
-      mode: str = typer.Option("precomputed", "--mode"),
-      reward: str = typer.Option("total", "--reward"),
-      weighting: str = typer.Option("effect", "--weighting"),
-      policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
-      state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
-      head: Path = typer.Option(None, "--head", help=HEAD_HELP),
-      data: Path = typer.Option(None, "--data", help=DATA_HELP),
-      snapshots: str = typer.Option(None, "--snapshots", help=SNAPSHOTS_HELP),
-      controls: bool = typer.Option(False, "--controls", help=CONTROLS_HELP),
-      out: Path = typer.Option(Path("sweep"), "--out"),
+    policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory."),
+    ncm: str = typer.Option(..., "--ncm", help="A `c2net fit` model directory."),
+    step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction."),
+    num_envs: int = typer.Option(1024, "--envs"),
+    steps: int = typer.Option(1000, "--steps"),
+    lams: str = typer.Option("0.1,0.25,0.5,1.0", "--lambdas"),
+    taus: str = typer.Option("0.1,0.5,1.0,5.0", "--taus"),
+    mode: str = typer.Option("precomputed", "--mode"),
+    reward: str = typer.Option("total", "--reward"),
+    weighting: str = typer.Option("effect", "--weighting"),
+    policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
+    state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
+    head: Path = typer.Option(None, "--head", help=HEAD_HELP),
+    data: Path = typer.Option(None, "--data", help=DATA_HELP),
+    snapshots: str = typer.Option(None, "--snapshots", help=SNAPSHOTS_HELP),
+    controls: bool = typer.Option(False, "--controls", help=CONTROLS_HELP),
+    out: Path = typer.Option(Path("sweep"), "--out"),
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
     from c2net_jax.cli.common import setup_jax
+
     _check_rollout_flags(num_envs, steps)
     setup_jax()
     from c2net_jax import io, report
     from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
+
     sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
-    cfg = EvalConfig(num_envs=num_envs, num_steps=steps, mode=mode, reward=reward, weighting=weighting,
-                     policy_mode=policy_mode, state_refresh=state_refresh)  # validates before anything is loaded
+    cfg = EvalConfig(
+      num_envs=num_envs,
+      num_steps=steps,
+      mode=mode,
+      reward=reward,
+      weighting=weighting,
+      policy_mode=policy_mode,
+      state_refresh=state_refresh,
+    )  # validates before anything is loaded
     labels = _snapshot_labels(snapshots, step)
     if controls and (labels or mode != "precomputed"):
       raise ValueError("--controls runs with --mode precomputed and without --snapshots")
-    env, policy_fn, params, fitted, source = _load(policy, ncm, _step_of(labels[0]) if labels else step, policy_mode, head, mode)
+    env, policy_fn, params, fitted, source = _load(
+      policy, ncm, _step_of(labels[0]) if labels else step, policy_mode, head, mode
+    )
     scm = _state_model(fitted, data)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
     if labels:
-      _sweep_snapshots(policy, labels, params, env, policy_mode, rollout, fitted, source, mode, sweep_cfg, scm, cfg, head, out)
+      _sweep_snapshots(
+        policy,
+        labels,
+        params,
+        env,
+        policy_mode,
+        rollout,
+        fitted,
+        source,
+        mode,
+        sweep_cfg,
+        scm,
+        cfg,
+        head,
+        out,
+      )
       return
     if controls:
       from c2net_jax import controls as controls_lib
+
       with_controls = controls_lib.sweep_with_controls(
-          rollout, env.spec, params, fitted.precomputed_weights, sweep_cfg,
-          controls_lib.control_weights(fitted.precomputed_weights), state_model=scm)
+        rollout,
+        env.spec,
+        params,
+        fitted.precomputed_weights,
+        sweep_cfg,
+        controls_lib.control_weights(fitted.precomputed_weights),
+        state_model=scm,
+      )
       result = controls_lib.as_sweep_result(with_controls)
     else:
-      result = sweep_and_select(rollout, env.spec, params, fitted.precomputed_weights,
-                                source.params if mode == "state" else None, sweep_cfg, state_model=scm)
+      result = sweep_and_select(
+        rollout,
+        env.spec,
+        params,
+        fitted.precomputed_weights,
+        source.params if mode == "state" else None,
+        sweep_cfg,
+        state_model=scm,
+      )
     result["num_steps"] = rollout.num_steps
-    io.write_json(out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head})
+    io.write_json(
+      out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head}
+    )
     report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
     report.plot_reward_curves(result, out / "reward_curves.png")
     report.plot_fall_hist(result, out / "fall_times.png", rollout.num_steps)

@@ -10,37 +10,53 @@ import typer
 def _check_fits(dataset, data: Path, graph, graph_path: Path) -> None:
   """ValueError naming both files when the dataset's variables are not the graph's."""
   spec = dataset.spec
-  if tuple(graph.input_names) == tuple(spec.input_names) and tuple(graph.output_names) == tuple(spec.output_names):
+  if tuple(graph.input_names) == tuple(spec.input_names) and tuple(graph.output_names) == tuple(
+    spec.output_names
+  ):
     return
   have = f"{spec.obs_size} states, {spec.action_size} actions, {spec.num_rewards} rewards"
   want = f"{graph.n_state} states, {graph.n_action} actions, {graph.n_reward} rewards"
   env = graph.meta.get("env") if isinstance(graph.meta, dict) else None
   detail = f"{have} vs {want}" if have != want else "same sizes, other variable names"
-  raise ValueError(f"--data {data} ({spec.name}) does not fit --graph {graph_path}"
-                   + (f" ({env})" if env else "") + f": {detail}")
+  raise ValueError(
+    f"--data {data} ({spec.name}) does not fit --graph {graph_path}"
+    + (f" ({env})" if env else "")
+    + f": {detail}"
+  )
 
 
 def register(app: typer.Typer) -> None:
   @app.command("fit")
   def fit_command(
-      data: Path = typer.Option(..., "--data", help="Transitions .npz written by `c2net collect`."),
-      graph: Path = typer.Option(..., "--graph", help="Causal graph JSON written by `c2net discover`."),
-      model: str = typer.Option("gnn", "--model", help="gnn | attention | mlp | all"),
-      seeds: int = typer.Option(1, "--seeds", help="Ensemble members, trained together (vmapped)."),
-      out: Path = typer.Option(Path("runs/fit"), "--out", help="Output directory."),
-      hidden: int = typer.Option(128, "--hidden"),
-      layers: int = typer.Option(3, "--layers"),
-      horizon: int = typer.Option(1, "--horizon", help="Time steps the graph is unrolled over (gnn)."),
-      epochs: int = typer.Option(30, "--epochs"),
-      batch_size: int = typer.Option(256, "--batch-size"),
-      lr: float = typer.Option(1e-3, "--lr"),
-      lambda_sparse: float = typer.Option(1e-3, "--lambda-sparse"),
-      state_conditioned: bool = typer.Option(False, "--state-conditioned/--static-edges"),
-      holdout: float = typer.Option(0.2, "--holdout", help="Fraction of episodes held out for the RMSE table."),
-      threshold: float = typer.Option(0.1, "--threshold", help="Normalised edge weight above which an edge is significant."),
-      seed: int = typer.Option(0, "--seed"),
-      train_dtype: str = typer.Option("float32", "--train-dtype",
-                                      help="gnn activations while training: float32 | bfloat16 (mixed precision, for GPUs)."),
+    data: Path = typer.Option(..., "--data", help="Transitions .npz written by `c2net collect`."),
+    graph: Path = typer.Option(
+      ..., "--graph", help="Causal graph JSON written by `c2net discover`."
+    ),
+    model: str = typer.Option("gnn", "--model", help="gnn | attention | mlp | all"),
+    seeds: int = typer.Option(1, "--seeds", help="Ensemble members, trained together (vmapped)."),
+    out: Path = typer.Option(Path("runs/fit"), "--out", help="Output directory."),
+    hidden: int = typer.Option(128, "--hidden"),
+    layers: int = typer.Option(3, "--layers"),
+    horizon: int = typer.Option(
+      1, "--horizon", help="Time steps the graph is unrolled over (gnn)."
+    ),
+    epochs: int = typer.Option(30, "--epochs"),
+    batch_size: int = typer.Option(256, "--batch-size"),
+    lr: float = typer.Option(1e-3, "--lr"),
+    lambda_sparse: float = typer.Option(1e-3, "--lambda-sparse"),
+    state_conditioned: bool = typer.Option(False, "--state-conditioned/--static-edges"),
+    holdout: float = typer.Option(
+      0.2, "--holdout", help="Fraction of episodes held out for the RMSE table."
+    ),
+    threshold: float = typer.Option(
+      0.1, "--threshold", help="Normalised edge weight above which an edge is significant."
+    ),
+    seed: int = typer.Option(0, "--seed"),
+    train_dtype: str = typer.Option(
+      "float32",
+      "--train-dtype",
+      help="gnn activations while training: float32 | bfloat16 (mixed precision, for GPUs).",
+    ),
   ) -> None:
     """Fit GNN-NCM (and/or the baselines) on the training split; write each model, its causal weights
     W (JSON), its learning curve, and the held-out linear-RMSE table (JSON + markdown)."""
@@ -52,18 +68,36 @@ def register(app: typer.Typer) -> None:
       raise ValueError(f"--model must be one of {', '.join(MODELS)} or all, got {model!r}")
     if not 0.0 < holdout < 1.0:
       raise ValueError(f"--holdout must be in (0, 1), got {holdout!r}")
-    for flag, value in (("--seeds", seeds), ("--hidden", hidden), ("--layers", layers), ("--horizon", horizon),
-                        ("--epochs", epochs), ("--batch-size", batch_size)):
+    for flag, value in (
+      ("--seeds", seeds),
+      ("--hidden", hidden),
+      ("--layers", layers),
+      ("--horizon", horizon),
+      ("--epochs", epochs),
+      ("--batch-size", batch_size),
+    ):
       check_int(flag, value)
     check_float("--lr", lr, positive=True)
     check_float("--lambda-sparse", lambda_sparse, nonnegative=True)
     check_float("--threshold", threshold)
     if out.exists() and not out.is_dir():
       raise NotADirectoryError(f"--out {out} is a file, not a directory")
-    configs = {m: NCMConfig(model=m, hidden=hidden, layers=layers, horizon=horizon if m == "gnn" else 1,
-                            epochs=epochs, batch_size=batch_size, lr=lr, lambda_sparse=lambda_sparse,
-                            state_conditioned=state_conditioned, seed=seed,
-                            train_dtype=train_dtype if m == "gnn" else "float32") for m in names}
+    configs = {
+      m: NCMConfig(
+        model=m,
+        hidden=hidden,
+        layers=layers,
+        horizon=horizon if m == "gnn" else 1,
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        lambda_sparse=lambda_sparse,
+        state_conditioned=state_conditioned,
+        seed=seed,
+        train_dtype=train_dtype if m == "gnn" else "float32",
+      )
+      for m in names
+    }
     setup_jax()
     from c2net_jax import io
     from c2net_jax.data import Transitions
@@ -76,14 +110,26 @@ def register(app: typer.Typer) -> None:
     train, test = dataset.split(holdout, seed=seed)
 
     def progress(event, info):
-      print(f"[fit] {event} " + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in info.items()), flush=True)
+      print(
+        f"[fit] {event} "
+        + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in info.items()),
+        flush=True,
+      )
 
-    block, fitted = evaluate_models(train, test, causal_graph, configs, seeds=seeds, threshold=threshold, progress_fn=progress)
+    block, fitted = evaluate_models(
+      train, test, causal_graph, configs, seeds=seeds, threshold=threshold, progress_fn=progress
+    )
     for name, f in fitted.items():
       f.save(out / name)
-      io.write_json(out / name / "weights.json", {"action_names": list(f.graph.action_names),
-                                                   "reward_names": list(f.graph.reward_names),
-                                                   "W": f.precomputed_weights, "by_name": f.weights_dict()})
+      io.write_json(
+        out / name / "weights.json",
+        {
+          "action_names": list(f.graph.action_names),
+          "reward_names": list(f.graph.reward_names),
+          "W": f.precomputed_weights,
+          "by_name": f.weights_dict(),
+        },
+      )
       io.write_json(out / name / "curve.json", {k: v for k, v in f.curve.items()})
       print(f"[fit] {name}: W written to {out / name / 'weights.json'}")
     io.write_json(out / "table.json", block)
@@ -96,29 +142,43 @@ def register(app: typer.Typer) -> None:
 
   @app.command("distil")
   def distil_command(
-      ncm: Path = typer.Option(..., "--ncm", help="A fitted NCM directory (`c2net fit`'s <out>/<model>)."),
-      data: Path = typer.Option(..., "--data", help="Transitions .npz whose states are the regression inputs."),
-      out: Path = typer.Option(Path("runs/head"), "--out", help="Output directory."),
-      hidden: str = typer.Option("256,256", "--hidden", help="Comma-separated layer widths of the MLP."),
-      steps: int = typer.Option(4000, "--steps", help="Adam steps."),
-      states: int = typer.Option(16384, "--states", help="Dataset states whose exact W(s) are the targets."),
-      seed: int = typer.Option(0, "--seed"),
+    ncm: Path = typer.Option(
+      ..., "--ncm", help="A fitted NCM directory (`c2net fit`'s <out>/<model>)."
+    ),
+    data: Path = typer.Option(
+      ..., "--data", help="Transitions .npz whose states are the regression inputs."
+    ),
+    out: Path = typer.Option(Path("runs/head"), "--out", help="Output directory."),
+    hidden: str = typer.Option(
+      "256,256", "--hidden", help="Comma-separated layer widths of the MLP."
+    ),
+    steps: int = typer.Option(4000, "--steps", help="Adam steps."),
+    states: int = typer.Option(
+      16384, "--states", help="Dataset states whose exact W(s) are the targets."
+    ),
+    seed: int = typer.Option(0, "--seed"),
   ) -> None:
     """Distil the NCM's state-dependent weights W(s) into a small MLP for mode state (`--head` of
     `c2net evaluate`/`sweep`); prints its held-out fidelity."""
     from c2net_jax.cli.common import setup_jax
+
     setup_jax()
     from c2net_jax.data import Transitions
     from c2net_jax.ncm import FittedNCM
     from c2net_jax.weight_head import HeadConfig, distill_weight_head
+
     try:
       widths = tuple(int(w) for w in hidden.split(","))
     except ValueError:
       raise ValueError(f"--hidden expects comma-separated integers, got {hidden!r}") from None
-    config = HeadConfig(hidden=widths, steps=steps, states=states, seed=seed)  # validates before loading
+    config = HeadConfig(
+      hidden=widths, steps=steps, states=states, seed=seed
+    )  # validates before loading
     head = distill_weight_head(FittedNCM.load(ncm), Transitions.load(data), config)
     head.save(out)
     f = head.fidelity
-    print(f"[distil] held-out r2_state {f['r2_state']:.3f} (share of W's state-dependence captured; the "
-          f"precomputed W scores 0), rel. error {f['rel_error']:.3f} (W's state variation {f['state_variation']:.3f}); "
-          f"head written to {out}")
+    print(
+      f"[distil] held-out r2_state {f['r2_state']:.3f} (share of W's state-dependence captured; the "
+      f"precomputed W scores 0), rel. error {f['rel_error']:.3f} (W's state variation {f['state_variation']:.3f}); "
+      f"head written to {out}"
+    )

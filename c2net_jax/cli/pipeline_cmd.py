@@ -10,62 +10,127 @@ import typer
 def register(app: typer.Typer) -> None:
   @app.command("pipeline")
   def pipeline_command(
-      env: str = typer.Option(None, "--env", help="Registered env name (see `c2net envs`; default hopper, or "
-                              "the env of --policy)."),
-      algo: str = typer.Option(None, "--algo", help="Baseline algorithm: ppo or sac (default ppo, or that of --policy)."),
-      policy: Path = typer.Option(None, "--policy", help="Correct this trained run or compact baseline "
-                                  "(`c2net export`) instead of training one; the train stage is skipped."),
-      preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or paper (GPU budget)."),
-      out: Path = typer.Option(None, "--out", help="Output directory (default runs/pipeline-<env>-<algo>-<preset>)."),
-      seed: int = typer.Option(0, "--seed"),
-      mode: str = typer.Option("precomputed", "--mode", help="Correction mode: precomputed or state."),
-      reward: str = typer.Option("total", "--reward", help="Reward variable to correct for: total or a component."),
-      weighting: str = typer.Option("effect", "--weighting", help="effect (the paper's reading) or aligned."),
-      policy_mode: str = typer.Option("deterministic", "--policy-mode",
-                                      help="Policy the sweep evaluates: deterministic (tanh of the Gaussian mean, "
-                                      "the default) or stochastic (sampled, as Brax's training evaluation does; "
-                                      "all arms share the noise). Changing it reruns only sweep and report."),
-      state_refresh: int = typer.Option(1, "--state-refresh",
-                                        help="Mode state: recompute the NCM weights every N steps (1: every step)."),
-      state_weights: str = typer.Option("exact", "--state-weights",
-                                        help="Mode state: exact (the NCM's W(s), a reverse pass per state and step) or "
-                                        "head (a small MLP distilled from the NCM in stage `head`; about precomputed's cost)."),
-      test: str = typer.Option("fisherz", "--test", help="Conditional-independence test: fisherz or rff."),
-      eval_envs: int = typer.Option(None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."),
-      eval_steps: int = typer.Option(None, "--eval-steps", help="Steps per evaluation episode (default: the preset's)."),
-      controls: bool = typer.Option(False, "--controls", help="Also sweep placebo weightings (permuted W, -W, random W) "
-                                    "in the same call; the summary says whether the gain is attributable to the causal weights."),
+    env: str = typer.Option(
+      None,
+      "--env",
+      help="Registered env name (see `c2net envs`; default hopper, or the env of --policy).",
+    ),
+    algo: str = typer.Option(
+      None, "--algo", help="Baseline algorithm: ppo or sac (default ppo, or that of --policy)."
+    ),
+    policy: Path = typer.Option(
+      None,
+      "--policy",
+      help="Correct this trained run or compact baseline "
+      "(`c2net export`) instead of training one; the train stage is skipped.",
+    ),
+    preset: str = typer.Option(
+      "smoke",
+      "--preset",
+      help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or paper (GPU budget).",
+    ),
+    out: Path = typer.Option(
+      None, "--out", help="Output directory (default runs/pipeline-<env>-<algo>-<preset>)."
+    ),
+    seed: int = typer.Option(0, "--seed"),
+    mode: str = typer.Option(
+      "precomputed", "--mode", help="Correction mode: precomputed or state."
+    ),
+    reward: str = typer.Option(
+      "total", "--reward", help="Reward variable to correct for: total or a component."
+    ),
+    weighting: str = typer.Option(
+      "effect", "--weighting", help="effect (the paper's reading) or aligned."
+    ),
+    policy_mode: str = typer.Option(
+      "deterministic",
+      "--policy-mode",
+      help="Policy the sweep evaluates: deterministic (tanh of the Gaussian mean, "
+      "the default) or stochastic (sampled, as Brax's training evaluation does; "
+      "all arms share the noise). Changing it reruns only sweep and report.",
+    ),
+    state_refresh: int = typer.Option(
+      1,
+      "--state-refresh",
+      help="Mode state: recompute the NCM weights every N steps (1: every step).",
+    ),
+    state_weights: str = typer.Option(
+      "exact",
+      "--state-weights",
+      help="Mode state: exact (the NCM's W(s), a reverse pass per state and step) or "
+      "head (a small MLP distilled from the NCM in stage `head`; about precomputed's cost).",
+    ),
+    test: str = typer.Option(
+      "fisherz", "--test", help="Conditional-independence test: fisherz or rff."
+    ),
+    eval_envs: int = typer.Option(
+      None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."
+    ),
+    eval_steps: int = typer.Option(
+      None, "--eval-steps", help="Steps per evaluation episode (default: the preset's)."
+    ),
+    controls: bool = typer.Option(
+      False,
+      "--controls",
+      help="Also sweep placebo weightings (permuted W, -W, random W) "
+      "in the same call; the summary says whether the gain is attributable to the causal weights.",
+    ),
   ) -> None:
     """Train -> collect -> discover -> fit -> sweep lambda/tau (held-out) -> evaluate -> summary."""
     from c2net_jax.cli.common import setup_jax
+
     setup_jax()
     import envs
     from c2net_jax import io
     from c2net_jax.pipeline import PipelineConfig, run_pipeline
+
     if policy is not None:
       if not (policy / "run.json").is_file():
-        raise ValueError(f"--policy {policy}: not a finished c2net train run or compact baseline (no run.json)")
+        raise ValueError(
+          f"--policy {policy}: not a finished c2net train run or compact baseline (no run.json)"
+        )
       run = io.read_json(policy / "run.json")
       env, algo = env or run["env"], algo or run["algo"]
     env, algo = env or "hopper", algo or "ppo"
     envs.spec(env)
-    sizes = {k: v for k, v in (("eval_envs", eval_envs), ("eval_steps", eval_steps)) if v is not None}
+    sizes = {
+      k: v for k, v in (("eval_envs", eval_envs), ("eval_steps", eval_steps)) if v is not None
+    }
     if any(v < 1 for v in sizes.values()):
       raise ValueError("--eval-envs and --eval-steps must be >= 1")
-    config = PipelineConfig.for_preset(env, algo, preset, seed=seed, mode=mode, reward=reward,
-                                       weighting=weighting, discover_test=test, policy_mode=policy_mode,
-                                       state_refresh=state_refresh, state_weights=state_weights,
-                                       policy=None if policy is None else str(policy), controls=controls, **sizes)
+    config = PipelineConfig.for_preset(
+      env,
+      algo,
+      preset,
+      seed=seed,
+      mode=mode,
+      reward=reward,
+      weighting=weighting,
+      discover_test=test,
+      policy_mode=policy_mode,
+      state_refresh=state_refresh,
+      state_weights=state_weights,
+      policy=None if policy is None else str(policy),
+      controls=controls,
+      **sizes,
+    )
     from c2net_jax.correct import reward_mix
+
     reward_mix(envs.spec(env), reward)  # an unknown component fails before training
-    out = out or Path("runs") / (f"pipeline-{env}-{algo}-{preset}" if policy is None else f"pipeline-{policy.name}")
+    out = out or Path("runs") / (
+      f"pipeline-{env}-{algo}-{preset}" if policy is None else f"pipeline-{policy.name}"
+    )
     from rich.console import Console
+
     console = Console(stderr=True)
 
     def progress(stage, event, info):
       if event == "progress":
         ret = info.get("eval/episode_reward")
-        console.print(f"  [dim]{stage}[/] step {info.get('step', 0):,}" + (f"  eval return {ret:.1f}" if ret is not None else ""))
+        console.print(
+          f"  [dim]{stage}[/] step {info.get('step', 0):,}"
+          + (f"  eval return {ret:.1f}" if ret is not None else "")
+        )
       elif event == "resume":
         console.print(f"[bold]{stage}[/] resuming from the checkpoint at step {info['step']:,}")
       elif event in ("start", "skipped", "done"):
@@ -75,8 +140,15 @@ def register(app: typer.Typer) -> None:
     summary = run_pipeline(config, out, progress_fn=progress)
     h = summary["heldout"]["return"]
     chosen = summary["chosen"]
-    verdict = (f"lambda={chosen['lam']:g}, tau={chosen['tau']:g} chosen on validation seeds"
-               if chosen["correction_helps_on_validation"] else "no correction helped on validation seeds (lambda=0 chosen)")
-    tag = "" if policy_mode == "deterministic" else f" ({policy_mode} policy)"  # the default keeps the README's line
-    print(f"{env}/{algo}{tag}: {verdict}; held-out return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
-          f"({h['pct_change']:+.1f} %, paired p={h['paired_p']:.3g}); summary in {out / 'summary.md'}")
+    verdict = (
+      f"lambda={chosen['lam']:g}, tau={chosen['tau']:g} chosen on validation seeds"
+      if chosen["correction_helps_on_validation"]
+      else "no correction helped on validation seeds (lambda=0 chosen)"
+    )
+    tag = (
+      "" if policy_mode == "deterministic" else f" ({policy_mode} policy)"
+    )  # the default keeps the README's line
+    print(
+      f"{env}/{algo}{tag}: {verdict}; held-out return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
+      f"({h['pct_change']:+.1f} %, paired p={h['paired_p']:.3g}); summary in {out / 'summary.md'}"
+    )

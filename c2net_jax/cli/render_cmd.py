@@ -14,8 +14,9 @@ from pathlib import Path
 import typer
 
 
-def render_frames(env_name: str, policy: str, steps: int, seed: int, width: int, height: int,
-                  camera: str = "track") -> list:
+def render_frames(
+  env_name: str, policy: str, steps: int, seed: int, width: int, height: int, camera: str = "track"
+) -> list:
   """RGB frames [H, W, 3] of the settled reset pose followed by `steps` policy steps (one per step).
 
   An episode ends when a robot falls (the env's termination test); the next starts from a fresh
@@ -36,11 +37,19 @@ def render_frames(env_name: str, policy: str, steps: int, seed: int, width: int,
     raise ValueError(f"render supports the AzureLoong envs only, not {env_name!r}")
   rng = np.random.default_rng(seed)
   qs = []
-  while len(qs) < steps + 1:  # episodes until `steps` are shown; a fallen robot restarts, as in training
+  while (
+    len(qs) < steps + 1
+  ):  # episodes until `steps` are shown; a fallen robot restarts, as in training
     qpos = env._home.copy()
-    qpos[env._lay.leg_qadr] += rng.uniform(-1, 1, env._lay.leg_qadr.shape) * env.config.init_joint_noise
+    qpos[env._lay.leg_qadr] += (
+      rng.uniform(-1, 1, env._lay.leg_qadr.shape) * env.config.init_joint_noise
+    )
     n = steps + 1 - len(qs)
-    actions = rng.uniform(-1, 1, (n, env.action_size)) if policy == "random" else np.zeros((n, env.action_size))
+    actions = (
+      rng.uniform(-1, 1, (n, env.action_size))
+      if policy == "random"
+      else np.zeros((n, env.action_size))
+    )
     episode, _ = al.mujoco_rollout(env, qpos, np.zeros(env.sys.nv), actions)
     fallen = np.nonzero([al.fallen(env, q) for q in episode])[0]
     qs.extend(episode[: fallen[0] + 1] if len(fallen) else episode)
@@ -79,15 +88,21 @@ def save(frames: list, out: Path, strip_frames: int, fps: int) -> None:
 def register(app: typer.Typer) -> None:
   @app.command("render")
   def render_command(
-      env: str = typer.Option("azureloong_forward", "--env", help="An AzureLoong env."),
-      policy: str = typer.Option("random", "--policy", help="zero (hold the default pose) or random (uniform actions)."),
-      steps: int = typer.Option(100, "--steps", min=1, help="Policy steps (50 Hz) after the standing frame."),
-      out: Path = typer.Option(..., "--out", help="FILE.png (image strip) or FILE.gif."),
-      frames: int = typer.Option(6, "--frames", min=1, help="PNG only: frames in the strip."),
-      width: int = typer.Option(320, "--width", min=16),
-      height: int = typer.Option(400, "--height", min=16),
-      fps: int = typer.Option(25, "--fps", min=1, help="GIF only: playback rate (the rollout is 50 steps/s)."),
-      seed: int = typer.Option(0, "--seed"),
+    env: str = typer.Option("azureloong_forward", "--env", help="An AzureLoong env."),
+    policy: str = typer.Option(
+      "random", "--policy", help="zero (hold the default pose) or random (uniform actions)."
+    ),
+    steps: int = typer.Option(
+      100, "--steps", min=1, help="Policy steps (50 Hz) after the standing frame."
+    ),
+    out: Path = typer.Option(..., "--out", help="FILE.png (image strip) or FILE.gif."),
+    frames: int = typer.Option(6, "--frames", min=1, help="PNG only: frames in the strip."),
+    width: int = typer.Option(320, "--width", min=16),
+    height: int = typer.Option(400, "--height", min=16),
+    fps: int = typer.Option(
+      25, "--fps", min=1, help="GIF only: playback rate (the rollout is 50 steps/s)."
+    ),
+    seed: int = typer.Option(0, "--seed"),
   ) -> None:
     """Render an AzureLoong env: its standing pose, then a zero- or random-action rollout."""
     images = render_frames(env, policy, steps, seed, width, height)

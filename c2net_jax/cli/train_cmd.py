@@ -26,27 +26,51 @@ def parse_overrides(items: list[str]) -> dict:
 def register(app: typer.Typer) -> None:
   @app.command("train")
   def train_command(
-      env: str = typer.Option(None, "--env", help="Registered env name (see `c2net envs`)."),
-      algo: str = typer.Option("ppo", "--algo", help="ppo or sac (Brax's implementations)."),
-      preset: str = typer.Option("smoke", "--preset", help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or paper (GPU budget)."),
-      seed: int = typer.Option(0, "--seed"),
-      out: Path = typer.Option(None, "--out", help="Run directory (default runs/<env>-<algo>-<preset>-s<seed>)."),
-      num_evals: int = typer.Option(11, "--num-evals", help="Evaluations over the budget."),
-      checkpoint_every: int = typer.Option(1, "--checkpoint-every", help="Save a checkpoint every N evaluations."),
-      resume: Path = typer.Option(None, "--resume", help="Continue the unfinished run in this directory "
-                                  "(from its latest checkpoint, with its saved config)."),
-      overrides: list[str] = typer.Argument(None, help="Training options as key=value, e.g. num_timesteps=50000."),
+    env: str = typer.Option(None, "--env", help="Registered env name (see `c2net envs`)."),
+    algo: str = typer.Option("ppo", "--algo", help="ppo or sac (Brax's implementations)."),
+    preset: str = typer.Option(
+      "smoke",
+      "--preset",
+      help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or paper (GPU budget).",
+    ),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path = typer.Option(
+      None, "--out", help="Run directory (default runs/<env>-<algo>-<preset>-s<seed>)."
+    ),
+    num_evals: int = typer.Option(11, "--num-evals", help="Evaluations over the budget."),
+    checkpoint_every: int = typer.Option(
+      1, "--checkpoint-every", help="Save a checkpoint every N evaluations."
+    ),
+    resume: Path = typer.Option(
+      None,
+      "--resume",
+      help="Continue the unfinished run in this directory "
+      "(from its latest checkpoint, with its saved config).",
+    ),
+    overrides: list[str] = typer.Argument(
+      None, help="Training options as key=value, e.g. num_timesteps=50000."
+    ),
   ) -> None:
     """Train a baseline policy; writes config, spec, checkpoints, metrics (JSONL, tensorboard) and run.json."""
     from c2net_jax.cli.common import setup_jax
+
     if resume is not None:
       if env is not None or overrides or out is not None:
-        raise ValueError("--resume DIR continues a run with its saved config; drop --env, --out and key=value options")
+        raise ValueError(
+          "--resume DIR continues a run with its saved config; drop --env, --out and key=value options"
+        )
       from c2net_jax import io
       from c2net_jax.train import resume_point
-      start = resume_point(resume)  # a finished run or one without checkpoints: a clear error before anything else
+
+      start = resume_point(
+        resume
+      )  # a finished run or one without checkpoints: a clear error before anything else
       saved = io.read_json(resume / "config.json")
-      env, algo, total = saved["train"]["env"], saved["train"]["algo"], saved["brax_kwargs"]["num_timesteps"]
+      env, algo, total = (
+        saved["train"]["env"],
+        saved["train"]["algo"],
+        saved["brax_kwargs"]["num_timesteps"],
+      )
     elif env is None:
       raise ValueError("give --env ENV to start a run, or --resume DIR to continue one")
     else:
@@ -54,27 +78,55 @@ def register(app: typer.Typer) -> None:
     setup_jax()
     from c2net_jax.train import TrainConfig, check_new_run_dir, resume as resume_run, train_baseline
     import envs
+
     if resume is None:
       envs.spec(env)  # unknown env -> clear error before anything else
-      config = TrainConfig(env=env, algo=algo, preset=preset, seed=seed, num_evals=num_evals,
-                           checkpoint_every=checkpoint_every, overrides=parse_overrides(overrides))
+      config = TrainConfig(
+        env=env,
+        algo=algo,
+        preset=preset,
+        seed=seed,
+        num_evals=num_evals,
+        checkpoint_every=checkpoint_every,
+        overrides=parse_overrides(overrides),
+      )
       kwargs = config.brax_kwargs()
       from c2net_jax import train_loop
-      train_loop.make_config(algo, {"episode_length": envs.spec(env).episode_length, **kwargs})  # every check, before any work
+
+      train_loop.make_config(
+        algo, {"episode_length": envs.spec(env).episode_length, **kwargs}
+      )  # every check, before any work
       total = kwargs["num_timesteps"]
       out = out or Path("runs") / f"{env}-{algo}-{preset}-s{seed}"
       check_new_run_dir(out)
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-    with Progress(TextColumn("[bold]train[/] {task.description}"), BarColumn(), TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
-                  TextColumn("{task.fields[sps]}"), TextColumn("eval {task.fields[ret]}"), TimeElapsedColumn(),
-                  TimeRemainingColumn()) as bar:
+    from rich.progress import (
+      BarColumn,
+      Progress,
+      TextColumn,
+      TimeElapsedColumn,
+      TimeRemainingColumn,
+    )
+
+    with Progress(
+      TextColumn("[bold]train[/] {task.description}"),
+      BarColumn(),
+      TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
+      TextColumn("{task.fields[sps]}"),
+      TextColumn("eval {task.fields[ret]}"),
+      TimeElapsedColumn(),
+      TimeRemainingColumn(),
+    ) as bar:
       task = bar.add_task(f"{env}/{algo}", total=total, completed=start, sps="", ret="-")
 
       def progress(step, record):
         sps = record.get("training/sps")
         ret = record.get("eval/episode_reward")
-        bar.update(task, completed=step, sps=f"{sps:,.0f} steps/s" if sps else "",
-                   ret=f"{ret:.1f}" if ret is not None else "-")
+        bar.update(
+          task,
+          completed=step,
+          sps=f"{sps:,.0f} steps/s" if sps else "",
+          ret=f"{ret:.1f}" if ret is not None else "-",
+        )
 
       if resume is not None:
         run_dir = resume_run(resume, progress_fn=progress)
@@ -82,27 +134,46 @@ def register(app: typer.Typer) -> None:
         run_dir = train_baseline(config, out, progress_fn=progress)
     run = json.loads((run_dir / "run.json").read_text())
     final = run.get("final_return")
-    det = (f"; deterministic return {final['return_mean']:.2f} +- {final['return_std']:.2f} over {final['episodes']} "
-           f"episodes (fall rate {final['fall_rate']:.2f})" if final else "")
-    print(f"trained {env}/{algo} to step {run['final_step']}: final training eval return {run['final_eval_return']:.2f}"
-          f"{det} -> {run_dir}")
+    det = (
+      f"; deterministic return {final['return_mean']:.2f} +- {final['return_std']:.2f} over {final['episodes']} "
+      f"episodes (fall rate {final['fall_rate']:.2f})"
+      if final
+      else ""
+    )
+    print(
+      f"trained {env}/{algo} to step {run['final_step']}: final training eval return {run['final_eval_return']:.2f}"
+      f"{det} -> {run_dir}"
+    )
 
   @app.command("export")
   def export_command(
-      run: Path = typer.Argument(..., help="A finished `c2net train` run directory."),
-      out: Path = typer.Option(..., "--out", help="The compact baseline's directory (must not exist)."),
-      episodes: int = typer.Option(64, "--episodes", help="Deterministic episodes for the final return "
-                                   "(the run's own final_return is kept when it has at least as many)."),
-      reference_episodes: int = typer.Option(16, "--reference-episodes",
-                                             help="Episodes of the reference return that tests repeat."),
+    run: Path = typer.Argument(..., help="A finished `c2net train` run directory."),
+    out: Path = typer.Option(
+      ..., "--out", help="The compact baseline's directory (must not exist)."
+    ),
+    episodes: int = typer.Option(
+      64,
+      "--episodes",
+      help="Deterministic episodes for the final return "
+      "(the run's own final_return is kept when it has at least as many).",
+    ),
+    reference_episodes: int = typer.Option(
+      16, "--reference-episodes", help="Episodes of the reference return that tests repeat."
+    ),
   ) -> None:
     """Write a finished run's final and snapshot policies (params only) with its config, curve and returns."""
     from c2net_jax.cli.common import setup_jax
+
     setup_jax()
     from c2net_jax import baseline
-    path = baseline.export_baseline(run, out, final_episodes=episodes, reference_episodes=reference_episodes)
+
+    path = baseline.export_baseline(
+      run, out, final_episodes=episodes, reference_episodes=reference_episodes
+    )
     info = baseline.read_baseline(path)
     f = info["final_return"]
-    print(f"{info['env']}/{info['algo']} ({info['preset']}, step {info['final_step']}): deterministic return "
-          f"{f['return_mean']:.2f} +- {f['return_std']:.2f} over {f['episodes']} episodes, fall rate "
-          f"{f['fall_rate']:.2f} -> {path}")
+    print(
+      f"{info['env']}/{info['algo']} ({info['preset']}, step {info['final_step']}): deterministic return "
+      f"{f['return_mean']:.2f} +- {f['return_std']:.2f} over {f['episodes']} episodes, fall rate "
+      f"{f['fall_rate']:.2f} -> {path}"
+    )

@@ -35,7 +35,9 @@ def main() -> None:
       run = run.resolve()
       if not (run / "stages").is_dir():
         raise SystemExit(f"error: {run} is not a pipeline run directory (no stages/)")
-      latest = {c: max(c.iterdir()) for c in run.glob("stages/train-*/run/checkpoints") if any(c.iterdir())}
+      latest = {
+        c: max(c.iterdir()) for c in run.glob("stages/train-*/run/checkpoints") if any(c.iterdir())
+      }
       for path in sorted(run.rglob("*")):
         if path.is_file() and keep(path, latest):
           tar.add(path, arcname=str(path.relative_to(run.parent.parent)), recursive=False)
