@@ -4,7 +4,7 @@ causal_chain (significant edges -> held-out linear-regression RMSE; see `c2net_j
     python experiments/table1.py [--cache-dir DIR] [--envs lunar_lander,hopper,causal_chain]
 
 Datasets (20k transitions each): lunar_lander from Gymnasium's heuristic + N(0, 0.3) noise
-(`envs.lunar_lander`), hopper (MJX) and causal_chain under the uniform random policy (`collect`).
+(`experiments/lunar_lander.py`), hopper (MJX) and causal_chain under the uniform random policy (`collect`).
 `--cache-dir` keeps the collected datasets so a rerun skips collection (hopper's MJX compile takes
 about a minute on CPU). Each dataset is split by episode (80/20, seed 0); the graph is discovered
 with `c2net_jax.discover.discover_graph` (default fisherz test) on the training split, the NCMs are
@@ -44,7 +44,7 @@ def dataset(name: str, cache_dir: Path | None) -> Transitions:
   if path is not None and path.exists():
     return Transitions.load(path)
   if name == "lunar_lander":
-    from envs.lunar_lander import LunarCollectConfig, collect_lunar_lander
+    from lunar_lander import LunarCollectConfig, collect_lunar_lander
 
     data = collect_lunar_lander(LunarCollectConfig(num_transitions=20_000, noise_std=0.3, seed=0))
   else:

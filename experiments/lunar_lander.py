@@ -1,6 +1,6 @@
-"""`lunar_lander`: a Transitions dataset from Gymnasium's continuous LunarLander-v3 (data only).
+"""LunarLander data for Table 1: a Transitions dataset from Gymnasium's continuous LunarLander-v3.
 
-There is no JAX version of this env (Box2D), so it is not in the env registry: this module only
+There is no JAX version of this env (Box2D), so it is not in the env registry (`envs`): this script only
 builds an `EnvSpec` and rolls Gymnasium's env in Python to produce a `Transitions` dataset that the
 discovery and NCM stages read like any other.
 
