@@ -20,7 +20,11 @@ Weighting. The paper's reading ("effect") uses c = W @ m, the signed effect of r
 on the selected reward. Because the gain scales magnitudes, a dimension the policy currently drives
 *against* its effect (a_i < 0 while raising a_i helps) would be amplified in the wrong direction. The
 named option "aligned" uses c_i = sign(a_i) * (W @ m)_i instead, so a dimension is up-weighted only
-when the policy's current direction helps. Both are offered; the sweeps say which helps.
+when the policy's current direction helps. "gain" uses c_i = a_i * (W @ m)_i, the derivative of the
+predicted return with respect to the log-gain of dimension i at the current action (a_i dR/da_i): the
+first-order change of the predicted return under the correction, sum_i (g_i - 1) c_i =
+lambda * d * (E_w[c] - mean(c)), is >= 0 by construction, since the softmax weights favour larger c.
+All three are offered; the sweeps say which helps.
 
 Causal weights come from the NCM as W[action, reward_component]; `reward_mix` turns the user's
 reward selection into the vector m so that c = W @ m.
@@ -38,7 +42,7 @@ import numpy as np
 from envs.spec import EnvSpec
 
 MODES = ("none", "precomputed", "state")
-WEIGHTINGS = ("effect", "aligned")
+WEIGHTINGS = ("effect", "aligned", "gain")
 VARIANTS = ("gain", "additive")
 
 
@@ -126,18 +130,22 @@ def entropy_change(gains: jax.Array) -> jax.Array:
 def causal_weight_vector(
   W: jax.Array, mix: jax.Array, action: jax.Array | None = None, weighting: str = "effect"
 ) -> jax.Array:
-  """Each action's causal weight on the selected reward: W @ m ("effect") or sign(a) * W @ m ("aligned")."""
+  """Each action's causal weight on the selected reward: W @ m ("effect"), sign(a) * W @ m ("aligned")
+  or a * W @ m ("gain")."""
   return orient_weight_vector(W @ mix, action, weighting)
 
 
 def orient_weight_vector(
   c: jax.Array, action: jax.Array | None = None, weighting: str = "effect"
 ) -> jax.Array:
-  """Applies the weighting to c = W @ m: unchanged ("effect") or sign-aligned with the action ("aligned")."""
+  """Applies the weighting to c = W @ m: unchanged ("effect"), sign-aligned with the action ("aligned")
+  or times the action ("gain", a_i dR/da_i)."""
+  if weighting in ("aligned", "gain") and action is None:
+    raise ValueError(f"the {weighting!r} weighting needs the action")
   if weighting == "aligned":
-    if action is None:
-      raise ValueError("the 'aligned' weighting needs the action")
     c = jnp.where(action < 0, -c, c)
+  elif weighting == "gain":
+    c = action * c
   elif weighting != "effect":
     raise ValueError(f"unknown weighting {weighting!r}; weightings: {', '.join(WEIGHTINGS)}")
   return c

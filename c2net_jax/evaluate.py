@@ -44,7 +44,7 @@ class EvalConfig:
 
   `state_refresh` (mode "state" only): the NCM's weights W(s) @ m are recomputed every that many
   steps and held in between (1, the default, is the paper's per-step weighting). The held vector is
-  still oriented by the current action under the "aligned" weighting. A refresh of k divides the
+  still oriented by the current action under the "aligned" and "gain" weightings. A refresh of k divides the
   NCM's per-step cost by k, for weights that lag the state by up to k - 1 steps.
   """
 

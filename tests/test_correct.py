@@ -86,6 +86,32 @@ def test_aligned_weighting_flips_with_action_sign():
   np.testing.assert_array_equal(np.asarray(c), [-1.0, -1.0])
 
 
+def test_gain_weighting_improves_the_predicted_return_to_first_order():
+  """With c_i = a_i dR/da_i ("gain"), the first-order change of the predicted return under the
+  correction, sum_i (a'_i - a_i) dR/da_i, is >= 0 for every action, gradient, lambda and tau, and it
+  is the derivative of R(a') in lambda at lambda = 0 (checked by finite differences on a quadratic R)."""
+  rng = np.random.default_rng(0)
+  for _ in range(200):
+    d = int(rng.integers(2, 8))
+    a = rng.uniform(-1, 1, d).astype(np.float32)
+    grad = rng.normal(size=d).astype(np.float32)
+    lam, tau = float(rng.uniform(0.05, 1.0)), float(rng.uniform(0.1, 5.0))
+    c = correct.causal_weight_vector(grad[:, None], np.ones(1, np.float32), a, "gain")
+    np.testing.assert_allclose(np.asarray(c), a * grad, rtol=1e-6)
+    gains = np.asarray(correct.action_gains(jnp.asarray(c), lam, tau))
+    assert float(np.sum((gains - 1.0) * a * grad)) >= -1e-6
+  # The first-order effect is the slope of the predicted return along lambda (no clipping here).
+  a = np.array([0.3, -0.6, 0.2], np.float32)
+  grad = np.array([1.0, 0.5, -2.0], np.float32)
+  R = lambda x: float(grad @ x - 0.1 * x @ x)  # noqa: E731
+  dR = grad - 0.2 * a
+  c = np.asarray(correct.causal_weight_vector(dR[:, None], np.ones(1, np.float32), a, "gain"))
+  eps = 1e-3
+  slope = (R(np.asarray(correct.correct_action(a, c, eps, 1.0))) - R(a)) / eps
+  w = np.exp(c) / np.exp(c).sum()
+  assert slope > 0 and abs(slope - float(np.sum((3 * w - 1) * a * dR))) < 1e-3
+
+
 def test_bad_config_is_clear():
   with pytest.raises(ValueError, match="lambda must be in"):
     correct.CorrectionConfig(lam=2.0)

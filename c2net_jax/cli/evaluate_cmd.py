@@ -192,7 +192,11 @@ def register(app: typer.Typer) -> None:
     tau: float = typer.Option(1.0, "--tau"),
     mode: str = typer.Option("precomputed", "--mode", help="precomputed or state."),
     reward: str = typer.Option("total", "--reward", help="total or one reward component."),
-    weighting: str = typer.Option("effect", "--weighting", help="effect or aligned."),
+    weighting: str = typer.Option(
+      "effect",
+      "--weighting",
+      help="effect (c = W m, the paper's reading), aligned (sign(a) W m) or gain (a W m: the derivative of the predicted return w.r.t. each log-gain).",
+    ),
     policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
     state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
     head: Path = typer.Option(None, "--head", help=HEAD_HELP),

@@ -40,7 +40,9 @@ def register(app: typer.Typer) -> None:
       "total", "--reward", help="Reward variable to correct for: total or a component."
     ),
     weighting: str = typer.Option(
-      "effect", "--weighting", help="effect (the paper's reading) or aligned."
+      "effect",
+      "--weighting",
+      help="effect (c = W m, the paper's reading), aligned (sign(a) W m) or gain (a W m).",
     ),
     policy_mode: str = typer.Option(
       "deterministic",
