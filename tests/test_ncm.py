@@ -549,3 +549,29 @@ def test_distil_command_writes_a_head(fitted_gnn, short_data, tmp_path, capsys):
   )
   assert head.meta["action_names"] == list(fitted_gnn.graph.action_names)
   assert f"held-out r2_state {head.fidelity['r2_state']:.3f}" in capsys.readouterr().out
+
+
+def test_gain_weighting_recovers_the_oracle_signs(chain, fitted_gnn):
+  """On causal_chain, the 'gain' weighting c = a * (W m) from the fitted NCM has the sign of the one from
+  the true action influence (the oracle) on every dimension with an effect, for policies of known
+  sub-optimality: timid (the optimal direction, small), wrong-signed and optimal."""
+  from c2net_jax import correct
+
+  truth = chain.true_action_influence()
+  roles = np.asarray(chain.action_roles)
+  optimal = np.where(roles == "help", 1.0, np.where(roles == "harm", -1.0, 0.0)).astype(np.float32)
+  mix = np.ones(truth.shape[1], np.float32)
+  for action in (0.3 * optimal, -0.5 * optimal, optimal):
+    oracle = np.asarray(correct.causal_weight_vector(truth, mix, action, "gain"))
+    learned = np.asarray(
+      correct.causal_weight_vector(fitted_gnn.precomputed_weights, mix, action, "gain")
+    )
+    active = roles != "idle"
+    np.testing.assert_array_equal(np.sign(learned[active]), np.sign(oracle[active]))
+    assert np.all(oracle[~active] == 0) and np.allclose(learned[~active], 0)
+    # "effect" has the oracle's signs too, but they ignore the policy: the timid policy's harmful
+    # dimension (driven the right way) gets a negative weight and is damped.
+  effect = np.asarray(
+    correct.causal_weight_vector(fitted_gnn.precomputed_weights, mix, 0.3 * optimal, "effect")
+  )
+  assert effect[roles == "harm"].max() < 0
