@@ -5,7 +5,9 @@ Each row is a `c2net pipeline --policy BASELINE_DIR` run on a committed compact 
 the quality bar, its return in Gymnasium's own env (hopper, walker2d), the (lambda, tau) chosen on
 validation seeds, the held-out change with its 95 % CI, paired p, Cohen's d, fall rates, which reward
 components moved, the paper's figure and a verdict:
-  confirmed      a (lambda, tau) was chosen on validation seeds and the held-out CI of the change is above 0
+  confirmed      a (lambda, tau) was chosen on validation seeds, the held-out CI of the change is above 0
+                 and the change is at least half the paper's
+  direction only chosen and a held-out CI above 0, but less than half the paper's change
   reversed       the reported corrected arm's held-out CI is below 0 (correction hurts)
   not confirmed  otherwise (lambda = 0 chosen, or a held-out CI that spans 0)
 The CIs are over episodes of one trained policy (within-policy), not over training seeds.
@@ -48,13 +50,34 @@ ORDER = [
 ]
 
 
-def verdict(summary: dict) -> str:
+def verdict(summary: dict, paper_pct: float | None) -> str:
   lo, hi = summary["heldout"]["return"]["diff_ci"]
   if summary["chosen"]["correction_helps_on_validation"] and lo > 0:
-    return "confirmed"
+    pct = summary["heldout"]["return"]["pct_change"]
+    return "confirmed" if paper_pct is None or pct >= paper_pct / 2 else "direction only"
   if hi < 0:
     return "reversed"
   return "not confirmed"
+
+
+def _controls_verdict(pipeline_dir: Path, summary: dict) -> dict | None:
+  """The placebo controls' verdict: the pipeline's own (`--controls`), or that of a separate
+  `c2net sweep --controls` on the same policy and NCM written to PIPELINE_DIR/controls/ (its episodes
+  and the causal arm's result in that call are recorded beside the verdict)."""
+  if summary.get("controls"):
+    return {**summary["controls"]["verdict"], "episodes": summary["heldout"]["return"]["n"]}
+  path = pipeline_dir / "controls" / "sweep.json"
+  if not path.is_file():
+    return None
+  sweep = io.read_json(path)
+  h = sweep["heldout"]["return"]
+  return {
+    **sweep["controls"]["verdict"],
+    "episodes": h["n"],
+    "causal_pct_change": h["pct_change"],
+    "causal_diff_ci": h["diff_ci"],
+    "sweep": str(path),
+  }
 
 
 def row(pipeline_dir: Path) -> dict:
@@ -94,8 +117,8 @@ def row(pipeline_dir: Path) -> dict:
     "fall_rate": h["fall_rate"],
     "components": comps,
     "paper_pct": PAPER.get((env, algo)),
-    "verdict": verdict(summary),
-    "controls": (summary.get("controls") or {}).get("verdict"),
+    "verdict": verdict(summary, PAPER.get((env, algo))),
+    "controls": _controls_verdict(pipeline_dir, summary),
     "device": summary["device"],
     "packages": summary.get("packages"),
   }
@@ -114,14 +137,15 @@ def markdown(rows: list[dict]) -> str:
     "# C2-Net on trained baselines (Brax-MJX versions of the Gym-v4 tasks)",
     "",
     "Each row corrects one committed baseline (`experiments/results/baselines/`) with `c2net pipeline --policy DIR "
-    "--preset sb3 --controls`: collect 20k transitions, discover the graph (Fisher-z), fit the GNN-NCM, sweep lambda x tau "
+    "--preset sb3`: collect 20k transitions, discover the graph (Fisher-z), fit the GNN-NCM, sweep lambda x tau "
     "(7 arms) on validation seeds and report the chosen arm on held-out seeds, paired episodes of 1000 steps. "
     "Regenerate with `python experiments/paper_table.py PIPELINE_DIR... --out experiments/results/paper`.",
     "",
     "Returns are deterministic (the mode of the policy). The CI and p-value are over episodes of one trained "
     "policy (within-policy; reset noise 0.005 makes those episodes alike), not over training seeds. "
-    "Verdict: *confirmed* when a setting was chosen on validation seeds and its held-out CI is above 0, "
-    "*reversed* when the reported arm's held-out CI is below 0, *not confirmed* otherwise.",
+    "Verdict: *confirmed* when a setting was chosen on validation seeds, its held-out CI is above 0 and the "
+    "change is at least half the paper's; *direction only* when chosen with a CI above 0 but less than half "
+    "the paper's change; *reversed* when the reported arm's held-out CI is below 0; *not confirmed* otherwise.",
     "",
     "| env | algo | baseline return (bar) | Gymnasium return | chosen (lambda, tau) | reported arm | episodes | "
     "uncorrected -> corrected | change [95 % CI of diff] | paired p | d | falls unc. / corr. | paper | verdict | "
@@ -149,13 +173,21 @@ def markdown(rows: list[dict]) -> str:
     "## Placebo controls",
     "",
     "Permuted W, -W and random W with W's spread, each choosing its own setting on "
-    "validation seeds (`--controls`):",
+    "validation seeds, in the same compiled call as the causal arms (`c2net pipeline --controls`, or a separate "
+    "`c2net sweep --controls` on the same policy and NCM kept in PIPELINE_DIR/controls/):",
     "",
   ]
-  lines += [
-    f"- {r['env']}/{r['algo']}: {r['controls']['sentence'] if r.get('controls') else 'not run.'}"
-    for r in rows
-  ]
+  for r in rows:
+    c = r.get("controls")
+    if not c:
+      lines.append(f"- {r['env']}/{r['algo']}: not run.")
+      continue
+    where = f" ({c['episodes']} paired episodes per arm" + (
+      f"; the causal arm gave {c['causal_pct_change']:+.1f} % there)"
+      if "causal_pct_change" in c
+      else ")"
+    )
+    lines.append(f"- {r['env']}/{r['algo']}{where}: {c['sentence']}")
   lines += [
     "",
     "## Reward components (held-out, reported arm)",
