@@ -3,10 +3,12 @@ reset/step compiled once per session; JAX's persistent compilation cache is enab
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import pytest
 
 _CACHE = os.environ.get("C2NET_JAX_CACHE") or str(Path.home() / ".cache" / "c2net-jax" / "xla")
@@ -15,6 +17,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 import c2net_jax  # noqa: E402, F401  (installs the JAX compatibility shim)
 import envs  # noqa: E402
+from c2net_jax import io  # noqa: E402
+from c2net_jax.train import TrainConfig  # noqa: E402
 
 
 class CompiledEnv:
@@ -63,3 +67,53 @@ def chain_nonlinear_data():
   return collect_transitions(
     env, random_policy(env.action_size), CollectConfig(num_transitions=20_000, num_envs=64)
   )
+
+
+def _write_untrained_run(env: str, algo: str, out: Path) -> Path:
+  """A run directory as `c2net train` leaves it, holding freshly initialised `algo` networks for `env`
+  at step 0 (two layers of 16)."""
+  from brax.training import checkpoint as brax_checkpoint
+  from brax.training.acme import running_statistics, specs
+
+  spec = envs.spec(env)
+  normalize = running_statistics.normalize
+  k_policy, k_value = jax.random.split(jax.random.PRNGKey(7))
+  normalizer = running_statistics.init_state(specs.Array((spec.obs_size,), jnp.dtype("float32")))
+  if algo == "ppo":
+    from brax.training.agents.ppo import networks
+
+    factory = functools.partial(
+      networks.make_ppo_networks,
+      policy_hidden_layer_sizes=(16, 16),
+      value_hidden_layer_sizes=(16, 16),
+    )
+    net = factory(spec.obs_size, spec.action_size, preprocess_observations_fn=normalize)
+    params = (normalizer, net.policy_network.init(k_policy), net.value_network.init(k_value))
+  else:
+    from brax.training.agents.sac import networks
+
+    factory = functools.partial(networks.make_sac_networks, hidden_layer_sizes=(16, 16))
+    net = factory(
+      observation_size=spec.obs_size,
+      action_size=spec.action_size,
+      preprocess_observations_fn=normalize,
+    )
+    params = (normalizer, net.policy_network.init(k_policy))
+  config = brax_checkpoint.network_config(
+    observation_size=spec.obs_size,
+    action_size=spec.action_size,
+    normalize_observations=True,
+    network_factory=factory,
+  )
+  brax_checkpoint.save(
+    out.resolve() / "checkpoints", 0, jax.device_get(params), config, f"{algo}_network_config.json"
+  )
+  io.write_json(out / "spec.json", spec.to_dict())
+  io.write_json(out / "config.json", {"train": TrainConfig(env=env, algo=algo), "brax_kwargs": {}})
+  return out
+
+
+@pytest.fixture(scope="session")
+def write_untrained_run():
+  """`write_untrained_run(env, algo, out)` -> a run directory with untrained networks (no training)."""
+  return _write_untrained_run

@@ -3,7 +3,6 @@ same MuJoCo state, dt, episode length and reset noise; and a policy scored in Gy
 
 from __future__ import annotations
 
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -11,9 +10,7 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import io
 from c2net_jax.gym_eval import gymnasium_env, gymnasium_returns
-from c2net_jax.train import TrainConfig
 
 pytest.importorskip("gymnasium")
 
@@ -42,41 +39,8 @@ def test_observation_layout_matches_gymnasium(name):
   gym.close()
 
 
-def _untrained_hopper_run(out):
-  """A run directory holding a freshly initialised hopper PPO network (as `c2net train` writes one)."""
-  from brax.training import checkpoint as brax_checkpoint
-  from brax.training.acme import running_statistics, specs
-  from brax.training.agents.ppo import networks
-
-  spec = envs.spec("hopper")
-  factory = functools.partial(
-    networks.make_ppo_networks, policy_hidden_layer_sizes=(16,), value_hidden_layer_sizes=(16,)
-  )
-  net = factory(
-    spec.obs_size, spec.action_size, preprocess_observations_fn=running_statistics.normalize
-  )
-  k1, k2 = jax.random.split(jax.random.PRNGKey(0))
-  params = (
-    running_statistics.init_state(specs.Array((spec.obs_size,), jnp.dtype("float32"))),
-    net.policy_network.init(k1),
-    net.value_network.init(k2),
-  )
-  config = brax_checkpoint.network_config(
-    observation_size=spec.obs_size,
-    action_size=spec.action_size,
-    normalize_observations=True,
-    network_factory=factory,
-  )
-  brax_checkpoint.save(
-    out.resolve() / "checkpoints", 0, jax.device_get(params), config, "ppo_network_config.json"
-  )
-  io.write_json(out / "spec.json", spec.to_dict())
-  io.write_json(out / "config.json", {"train": TrainConfig(env="hopper"), "brax_kwargs": {}})
-  return out
-
-
-def test_gymnasium_returns_of_a_policy(tmp_path):
-  run = _untrained_hopper_run(tmp_path)
+def test_gymnasium_returns_of_a_policy(tmp_path, write_untrained_run):
+  run = write_untrained_run("hopper", "ppo", tmp_path)
   r = gymnasium_returns(run, episodes=3, seed=5)
   assert r["env"] == "Hopper-v4" and r["episodes"] == 3 and len(r["returns"]) == 3
   assert np.isfinite(r["returns"]).all() and 1 <= r["episode_length_mean"] <= 1000

@@ -4,8 +4,6 @@ checkpoints (no training, no MJX), read back through `load_policy` as a trained 
 
 from __future__ import annotations
 
-import functools
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -13,60 +11,16 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import correct, io
+from c2net_jax import correct
 from c2net_jax.evaluate import EvalConfig, make_paired_rollout, run_arms
 from c2net_jax.policy import load_policy, network_from_checkpoint
-from c2net_jax.train import TrainConfig
-
-
-def _write_untrained_run(algo: str, out: Path) -> Path:
-  """A run directory as `c2net train` leaves it, holding freshly initialised networks at step 0."""
-  from brax.training import checkpoint as brax_checkpoint
-  from brax.training.acme import running_statistics, specs
-
-  spec = envs.spec("causal_chain")
-  normalize = running_statistics.normalize
-  k_policy, k_value = jax.random.split(jax.random.PRNGKey(7))
-  normalizer = running_statistics.init_state(specs.Array((spec.obs_size,), jnp.dtype("float32")))
-  if algo == "ppo":
-    from brax.training.agents.ppo import networks
-
-    factory = functools.partial(
-      networks.make_ppo_networks,
-      policy_hidden_layer_sizes=(16, 16),
-      value_hidden_layer_sizes=(16, 16),
-    )
-    net = factory(spec.obs_size, spec.action_size, preprocess_observations_fn=normalize)
-    params = (normalizer, net.policy_network.init(k_policy), net.value_network.init(k_value))
-  else:
-    from brax.training.agents.sac import networks
-
-    factory = functools.partial(networks.make_sac_networks, hidden_layer_sizes=(16, 16))
-    net = factory(
-      observation_size=spec.obs_size,
-      action_size=spec.action_size,
-      preprocess_observations_fn=normalize,
-    )
-    params = (normalizer, net.policy_network.init(k_policy))
-  config = brax_checkpoint.network_config(
-    observation_size=spec.obs_size,
-    action_size=spec.action_size,
-    normalize_observations=True,
-    network_factory=factory,
-  )
-  brax_checkpoint.save(
-    out.resolve() / "checkpoints", 0, jax.device_get(params), config, f"{algo}_network_config.json"
-  )
-  io.write_json(out / "spec.json", spec.to_dict())
-  io.write_json(
-    out / "config.json", {"train": TrainConfig(env="causal_chain", algo=algo), "brax_kwargs": {}}
-  )
-  return out
 
 
 @pytest.fixture(scope="module", params=["ppo", "sac"])
-def untrained_run(request, tmp_path_factory):
-  return request.param, _write_untrained_run(request.param, tmp_path_factory.mktemp(request.param))
+def untrained_run(request, tmp_path_factory, write_untrained_run):
+  return request.param, write_untrained_run(
+    "causal_chain", request.param, tmp_path_factory.mktemp(request.param)
+  )
 
 
 def test_stochastic_policy_samples_with_its_key(untrained_run):
@@ -119,8 +73,8 @@ def test_unknown_policy_mode_is_refused(untrained_run):
 
 
 @pytest.fixture(scope="module")
-def ppo_run(tmp_path_factory):
-  return _write_untrained_run("ppo", tmp_path_factory.mktemp("paired"))
+def ppo_run(tmp_path_factory, write_untrained_run):
+  return write_untrained_run("causal_chain", "ppo", tmp_path_factory.mktemp("paired"))
 
 
 def test_paired_arms_share_the_sampling_noise(ppo_run):
