@@ -117,9 +117,7 @@ def verdict(
   if not versus:
     return {"attributable": False, "sentence": "No controls were run."}
   h = causal["heldout"]["return"]
-  worst = min(
-    versus, key=lambda c: versus[c]["diff_ci"][0]
-  )  # the control closest to (or above) the causal arm
+  worst = min(versus, key=lambda c: versus[c]["diff_mean"])  # the strongest control
   v = versus[worst]
   gap = f"{v['diff_mean']:+.2f} [{v['diff_ci'][0]:.2f}, {v['diff_ci'][1]:.2f}]"
   if not causal["chosen"]["correction_helps_on_validation"]:
@@ -127,21 +125,26 @@ def verdict(
       "No causal setting beat the uncorrected policy on validation seeds (lambda = 0 chosen), so there is no "
       "gain to attribute."
     )
-    return {"attributable": False, "closest_control": worst, "sentence": sentence}
+    return {"attributable": False, "strongest_control": worst, "sentence": sentence}
   if h["diff_ci"][0] > 0 and all(c["diff_ci"][0] > 0 for c in versus.values()):
     sentence = (
       f"Attributable to the causal weights: the causal arm beats every one of {len(versus)} controls "
-      f"(closest: {worst}, causal minus control {gap}; within-policy 95 % CIs)."
+      f"(strongest control: {worst}, causal minus control {gap}; within-policy 95 % CIs)."
     )
-    return {"attributable": True, "closest_control": worst, "sentence": sentence}
+    return {"attributable": True, "strongest_control": worst, "sentence": sentence}
   matched = [name for name, c in versus.items() if c["diff_ci"][0] <= 0]
   helped = [name for name in matched if controls[name]["chosen"]["correction_helps_on_validation"]]
   sentence = (
     f"Not attributable to the causal weights: {len(matched)} of {len(versus)} controls matched or beat the "
-    f"causal arm (closest: {worst}, causal minus control {gap}; {len(helped)} of them also chose a setting "
+    f"causal arm (strongest: {worst}, causal minus control {gap}; {len(helped)} of them also chose a setting "
     f"on validation)."
   )
-  return {"attributable": False, "closest_control": worst, "matched": matched, "sentence": sentence}
+  return {
+    "attributable": False,
+    "strongest_control": worst,
+    "matched": matched,
+    "sentence": sentence,
+  }
 
 
 def sweep_with_controls(

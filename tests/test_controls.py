@@ -127,7 +127,7 @@ def test_verdict_rule():
   v = controls.verdict(_result(True, 1.0), beats, {k: _result(False, 0) for k in beats})
   assert (
     v["attributable"]
-    and v["closest_control"] == "negated"
+    and v["strongest_control"] == "negated"
     and "beats every one of 2 controls" in v["sentence"]
   )
   matched = {**beats, "negated": {"diff_mean": -1.0, "diff_ci": (-2.0, 0.5)}}
