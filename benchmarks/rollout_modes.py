@@ -1,6 +1,6 @@
 """Env steps/s of the fused corrected rollout in modes none / precomputed / state, compile apart.
 
-Targets (issue 7): precomputed >= 0.98x and state >= 0.90x of `none`, measured in one run on one
+Targets: precomputed >= 0.98x and state >= 0.90x of `none`, measured in one run on one
 device. The policy is a freshly initialised Brax PPO network (speed does not depend on its weights);
 the NCM is fitted briefly on random-policy data through a fisherz-discovered graph, or, with `--graph`,
 initialised over a stored graph (no collection, discovery or fit: ~2 minutes less on the GPU), since

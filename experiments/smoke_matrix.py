@@ -1,4 +1,4 @@
-"""Corrected vs uncorrected for hopper, walker2d and humanoid with PPO and SAC baselines (issue 7).
+"""Corrected vs uncorrected for hopper, walker2d and humanoid with PPO and SAC baselines.
 
 Runs `c2net pipeline --preset smoke` for every (env, algo) into RUNS/<env>-<algo> (resumable: a
 rerun skips finished stages), then copies each summary (JSON, markdown, figures) into

@@ -1,4 +1,4 @@
-"""The baseline-training table of issue 4: final eval return against Brax's reference, training env steps/s.
+"""The baseline-training table: final eval return against Brax's reference, training env steps/s.
 
 Reads finished `c2net train` run directories (run.json, metrics.jsonl, config.json) and writes
 OUT/train_table.{json,md}; rows of runs already in the table and not given again are kept, so runs
@@ -90,10 +90,10 @@ def _f(x, spec: str) -> str:
 
 def markdown(rows: list[dict]) -> str:
   lines = [
-    "# Baseline training runs (issue 4)",
+    "# Baseline training runs",
     "",
     "Final eval return: Brax's evaluator at the last epoch (stochastic policy, full episodes). "
-    "Reference: the return issue 4 names from Brax's published runs; within 15 % means >= 0.85 x "
+    "Reference: the return of Brax's published runs; within 15 % means >= 0.85 x "
     "reference. Steady env steps/s: median over the epochs after the first (the first includes "
     "compiling). Written by `experiments/train_table.py`.",
     "",

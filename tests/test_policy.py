@@ -1,4 +1,4 @@
-"""`load_policy`'s deterministic and stochastic policies (issue 7) and paired rollouts of the
+"""`load_policy`'s deterministic and stochastic policies and paired rollouts of the
 stochastic one. The runs are untrained PPO and SAC networks for causal_chain written as Brax
 checkpoints (no training, no MJX), read back through `load_policy` as a trained run would be."""
 

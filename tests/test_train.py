@@ -134,7 +134,7 @@ def test_resume_needs_a_checkpoint(ppo_run, tmp_path):
 
 
 def test_train_table_reads_finished_runs(ppo_run, sac_run, tmp_path):
-  """experiments/train_table.py (the GPU host's table of issue 4) over two finished runs, merged."""
+  """experiments/train_table.py (the GPU host's training table) over two finished runs, merged."""
   import subprocess
   import sys
   from pathlib import Path
@@ -239,7 +239,7 @@ def test_sac_matches_brax_train():
   _assert_curves_close("sac", curve, brax_curve)
 
 
-# Hopper smoke (issue 4): the smallest budgets that improved the eval return over step 0 for seeds
+# Hopper smoke: the smallest budgets that improved the eval return over step 0 for seeds
 # 0, 1 and 2 by a margin (measured with 16 eval envs: PPO 26/15/21 -> 81/91/87 at 20k steps, 10k
 # gained only +10 for seed 1; SAC 33/13/7 -> 159/167/110 at 16k steps, 12k gained only +36 for seed 1).
 # Marked slow: on the shared 2-core CPU both take 7.4 min with a cold compilation cache (1.9 min warm).
