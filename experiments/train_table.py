@@ -11,14 +11,14 @@ env, algo, preset and seed).
 Columns:
 - final eval return: Brax's evaluator at the last epoch (stochastic policy unless the run set
   `deterministic_eval`), mean over `num_eval_envs` full episodes, as Brax's notebook reports it;
-- reference: the return the issue names from Brax's published training runs (hopper PPO 2500, humanoid
+- reference: the return of Brax's published training runs (hopper PPO 2500, humanoid
   PPO 6000); "within 15 %" is final >= 0.85 x reference. Other envs/algos have no reference here;
 - steady env steps/s: the median of `training/sps` over epochs after the first (the first epoch's
   figure includes compiling the training step, so it is shown apart as `first-epoch steps/s`);
 - episode length: Brax's `eval/avg_episode_length` (1000 = no falls);
 - forward velocity (AzureLoong): the mean base speed along +x over the eval episodes, from the env's
   `forward_distance` reward component (w_forward * dx per step) divided by w_forward, the episode's
-  steps and the control step dt. Issue 4 asks for > 0.3 m/s.
+  steps and the control step dt (walking: > 0.3 m/s).
 """
 
 from __future__ import annotations

@@ -24,16 +24,16 @@ step() {  # step SECONDS NAME COMMAND...
 }
 step 150 azureloong python3 benchmarks/env_throughput_azureloong.py --batch 1024 4096 8192 --steps 100 \
   --parallel-compile 3 --out "$R/env_throughput_azureloong_gpu.json"
-# 8 vmapped seeds vs one (issue 6's target <= 2x), float32 and mixed precision (bfloat16 activations).
+# 8 vmapped seeds vs one (target <= 2x), float32 and mixed precision (bfloat16 activations).
 step 200 ncm_speed bash -c "python3 benchmarks/ncm_speed.py --out '$R' && python3 benchmarks/ncm_speed.py --train-dtype bfloat16 --out '$R'"
 # W(s) @ m over the humanoid smoke graph, joint vs split GNN call (no MJX: ~1 min).
-# Session 7: hidden 128, one seed (three paths) took the whole 120 s; hidden 32 and 4 seeds remain.
+# On an H100, hidden 128 with one seed (three paths) takes about 120 s.
 step 150 state_weight_cost python3 benchmarks/state_weight_cost.py --hidden 32 128 --seeds 1 4 --paths split batched --head 256 --states 4096 \
   --out "$R/state_weight_cost_gpu.json"
-# MJX humanoid compiles take 65-180 s each on the H100 host's CPU when 4-6 compile at once (session 7:
-# six programs at 4096 envs 183 s, at 1024 envs 163 s; 4 programs ~100 s). --graph: NCMs initialised
+# MJX humanoid compiles take 65-180 s each on an H100 host's CPU when 4-6 compile at once
+# (six programs at 4096 envs 183 s, at 1024 envs 163 s; 4 programs ~100 s). --graph: NCMs initialised
 # over the humanoid smoke pipeline's graph (4,344 edges), no collect/discover/fit. --state-head: mode
-# state on a distilled weight head (two layers of 256). Measured in session 7 (all three env counts).
+# state on a distilled weight head (two layers of 256).
 step 560 rollout_modes python3 benchmarks/rollout_modes.py --env humanoid --graph benchmarks/data/humanoid_smoke_graph.json \
   --envs 4096 1024 --steps 200 --state-refresh 1 10 --ncm-hidden 32 --state-head 256 --parallel-compile 5 \
   --out "$R/rollout_modes_humanoid_gpu.json"
@@ -41,7 +41,7 @@ step 100 ncm_segment python3 benchmarks/ncm_speed.py --aggregation segment --out
 step 170 ncm_sizes bash -c "python3 benchmarks/ncm_speed.py --hidden 64 --out '$R/h64' && python3 benchmarks/ncm_speed.py --hidden 32 --out '$R/h32'"
 step 80 discover_speed python3 benchmarks/discover_speed.py --out "$R"
 # --peer: Brax's own envs (backend mjx) timed in the same run; the anchors ask for >= 0.85x of them.
-# Session 7: 16 compiles at once took 120-150 s each and the 240 s limit cut the step after 4 rows.
+# 16 compiles at once take 120-150 s each on an H100 host; 6 at a time keep the step within its limit.
 step 450 env_throughput python3 benchmarks/env_throughput.py --envs hopper walker2d humanoid --peer \
   --batch 4096 1024 --steps 200 --parallel-compile 6 --out "$R/env_throughput_gpu.json"
 step 240 train_throughput python3 benchmarks/train_throughput.py --envs hopper walker2d humanoid --algos ppo sac \

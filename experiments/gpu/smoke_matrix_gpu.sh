@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The CPU smoke policies and NCMs re-evaluated on the GPU at 4096 envs per arm (issue 7).
+# The CPU smoke policies and NCMs re-evaluated on the GPU at 4096 envs per arm.
 #   [ENVS="hopper walker2d"] [ALGOS=ppo] [SET=ncm_hidden=32] experiments/gpu/smoke_matrix_gpu.sh [LIMIT_S]
 # (ENVS, ALGOS: which runs; SET: one --set override of experiments/smoke_matrix.py, as the CPU run had it;
 #  RUNS: the folder under runs/ that the packed runs unpack to, e.g. RUNS=smoke-mjx for runs/smoke-mjx/*;
@@ -7,7 +7,7 @@
 # Expects gpu_carry/smoke-runs.tgz: the runs under runs/smoke/ packed on the CPU host with
 #   python experiments/gpu/pack_runs.py runs/smoke/* --out gpu_carry/smoke-runs.tgz
 # (no transitions, no training resume state, only each run's latest checkpoint: a few MB).
-# (unpacked once: a runs folder that is already there, e.g. unpacked by open_issues.sh for two subsets
+# (unpacked once: a runs folder that is already there, e.g. unpacked by jobs.sh for two subsets
 # that run side by side, is used as it is).
 # With TRAIN=1 nothing is unpacked: the whole smoke pipeline (train, collect, discover, fit, sweep) runs
 # on the GPU host into runs/$RUNS (GPU-trained policies: other rows than the CPU-trained ones).

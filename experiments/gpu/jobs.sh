@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # GPU work as background jobs that share one warm GPU host.
-#   experiments/gpu/open_issues.sh start TRAIN_LIMIT_S [JOB ...]   start the jobs (default: smoke ppo sac)
-#   experiments/gpu/open_issues.sh collect WAIT_S                   wait for them, then export to $OUT/bg
+#   experiments/gpu/jobs.sh start TRAIN_LIMIT_S [JOB ...]   start the jobs (default: smoke ppo sac)
+#   experiments/gpu/jobs.sh collect WAIT_S                   wait for them, then export to $OUT/bg
 # Jobs:
 #   smoke  the six MJX smoke runs (carry gpu_carry/: smoke-runs.tgz, packed with pack_runs.py, each fit
 #          stage holding scm.npz) re-evaluated at 4096 envs: experiments/results/smoke/gpu-4096-mjx/
@@ -42,12 +42,12 @@ case "$cmd" in
                hopper/sac walker2d/sac humanoid/sac;;
         sb3-ppo) bash $G/bg.sh start sb3-ppo env OUT=runs/bg/sb3-ppo-out PRESET=sb3 NUM_EVALS=21 bash $G/train_paper.sh "$limit" \
                walker2d/ppo humanoid/ppo;;
-        *) echo "open_issues.sh: unknown job $job (smoke smoke-train ppo sac sb3-sac sb3-ppo)" >&2; exit 2;;
+        *) echo "jobs.sh: unknown job $job (smoke smoke-train ppo sac sb3-sac sb3-ppo)" >&2; exit 2;;
       esac
     done;;
   collect)
     bash $G/bg.sh wait "${1:?wait seconds}" ${JOBS:-smoke ppo sac}
     bash $G/bg.sh show ${JOBS:-smoke ppo sac}
     bash $G/bg.sh export "${OUT:-runs/gpu-out}/bg";;
-  *) echo "open_issues.sh: unknown command $cmd (start|collect)" >&2; exit 2;;
+  *) echo "jobs.sh: unknown command $cmd (start|collect)" >&2; exit 2;;
 esac
