@@ -23,22 +23,16 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-import envs
-from c2net_jax import gym_eval, io, policy
+from c2net_jax import gym_eval, io
 
 BASELINE = "baseline.json"
 COPIED = ("config.json", "spec.json", "metrics.jsonl")
 
 
-def _returns(
-  run_dir: Path, episodes: int, seed: int, step: int | str | None = None
-) -> dict[str, Any]:
-  from c2net_jax.evaluate import policy_returns
+def _returns(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
+  from c2net_jax.evaluate import run_returns
 
-  spec = policy.run_spec(run_dir)
-  env = envs.make(spec.name)
-  policy_fn, params, spec = policy.load_policy(run_dir, step, expect_spec=env.spec)
-  out = policy_returns(env, policy_fn, params, spec, episodes, seed=seed)
+  out = run_returns(run_dir, episodes, seed=seed)
   out.pop("timing")
   return out
 

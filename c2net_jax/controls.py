@@ -153,15 +153,18 @@ def sweep_with_controls(
   policy_params,
   W,
   sweep: SweepConfig,
-  controls: Sequence[tuple[str, np.ndarray]],
+  controls: Sequence[tuple[str, np.ndarray]] | None = None,
   state_model=None,
 ) -> dict[str, Any]:
   """The sweep of W and of every control weighting in one compiled call per seed set (validation, held-out).
+  `controls`: (label, W') pairs; default `control_weights(W)`.
 
   Returns {"causal": the causal weighting's `select_and_report` result (the plain sweep's, same
   arms and episodes), "controls": {label: the same for that control}, "causal_vs_control": {label:
   stats.compare(control's reported arm, causal reported arm) on held-out episodes}, "verdict", "timing"}.
   """
+  if controls is None:
+    controls = control_weights(W)
   labels = ["causal"] + [label for label, _ in controls]
   if len(set(labels)) != len(labels):
     raise ValueError(f"control labels must be distinct and not 'causal': {labels[1:]}")
@@ -191,8 +194,8 @@ def as_sweep_result(result: dict[str, Any]) -> dict[str, Any]:
   return {**result["causal"], "controls": extra, "timing": result["timing"]}
 
 
-def markdown(result: dict[str, Any]) -> str:
-  """The controls section of a summary (`result` as `sweep_with_controls` returns it): one row per
+def markdown(sweep: dict[str, Any]) -> str:
+  """The controls section of a summary of `sweep` (as `as_sweep_result` returns it): one row per
   weighting, then the verdict sentence."""
   from c2net_jax.report import choice_cells
 
@@ -206,7 +209,8 @@ def markdown(result: dict[str, Any]) -> str:
     "| weighting | chosen | reported arm | held-out change | 95 % CI of diff vs uncorrected | causal minus this |",
     "|---|---|---|---|---|---|",
   ]
-  rows = [("causal", result["causal"], None)] + [
+  result = sweep["controls"]
+  rows = [("causal", sweep, None)] + [
     (k, v, result["causal_vs_control"][k]) for k, v in result["controls"].items()
   ]
   for label, r, vs in rows:

@@ -36,6 +36,18 @@ STAGES = (
 )  # head: state_weights="head" only
 
 
+# The CPU-sized settings the `smoke` and `sb3` presets start from.
+_CPU_BASE = dict(
+  num_transitions=20_000,
+  collect_envs=64,
+  ncm_epochs=20,
+  ncm_hidden=64,
+  ncm_seeds=1,
+  eval_envs=64,
+  eval_steps=None,
+)
+
+
 @dataclasses.dataclass(frozen=True)
 class PipelineConfig:
   """The whole method's options; `preset` picks CPU-sized (`smoke`), trained-on-CPU (`sb3`) or GPU-sized
@@ -119,15 +131,7 @@ class PipelineConfig:
         taus=(0.5, 1.0, 2.0),
       )
     elif preset == "smoke":
-      base = dict(
-        num_transitions=20_000,
-        collect_envs=64,
-        ncm_epochs=20,
-        ncm_hidden=64,
-        ncm_seeds=1,
-        eval_envs=64,
-        eval_steps=None,
-      )
+      base = dict(_CPU_BASE)
       if env in ("hopper", "walker2d", "humanoid") or env.startswith("azureloong"):
         # CPU budget: the paper's 500-step window and a 3 x 2 grid (7 arms with lambda = 0).
         base.update(eval_steps=500, lams=(0.25, 0.5, 1.0), taus=(0.5, 2.0))
@@ -139,17 +143,7 @@ class PipelineConfig:
     elif preset == "sb3":
       # Trained baselines on a CPU: the smoke settings, but full 1000-step episodes and 128 paired
       # episodes per arm (a 3 x 2 grid: 7 arms).
-      base = dict(
-        num_transitions=20_000,
-        collect_envs=64,
-        ncm_epochs=20,
-        ncm_hidden=64,
-        ncm_seeds=1,
-        eval_envs=128,
-        eval_steps=None,
-        lams=(0.25, 0.5, 1.0),
-        taus=(0.5, 2.0),
-      )
+      base = dict(_CPU_BASE, eval_envs=128, lams=(0.25, 0.5, 1.0), taus=(0.5, 2.0))
       if env == "humanoid":
         base.update(ncm_hidden=32)
     else:
@@ -158,14 +152,19 @@ class PipelineConfig:
     return cls(env=env, algo=algo, preset=preset, **base)
 
 
-def _check_policy_dir(path: str, env: str, algo: str) -> None:
-  """ValueError unless `path` is a finished run (or compact baseline) of `env` with `algo`."""
+def policy_run(path: str | Path) -> dict[str, Any]:
+  """The run.json of a finished run or compact baseline given as `--policy`; ValueError otherwise."""
   run_json = Path(path) / "run.json"
   if not run_json.is_file():
     raise ValueError(
       f"--policy {path}: not a finished c2net train run or compact baseline (no run.json)"
     )
-  run = io.read_json(run_json)
+  return io.read_json(run_json)
+
+
+def _check_policy_dir(path: str, env: str, algo: str) -> None:
+  """ValueError unless `path` is a finished run (or compact baseline) of `env` with `algo`."""
+  run = policy_run(path)
   if (run.get("env"), run.get("algo")) != (env, algo):
     raise ValueError(
       f"--policy {path} holds a {run.get('env')}/{run.get('algo')} policy, not {env}/{algo}"
@@ -480,13 +479,7 @@ def run_pipeline(
       W = fitted.precomputed_weights
       result = controls.as_sweep_result(
         controls.sweep_with_controls(
-          rollout,
-          env.spec,
-          policy_params,
-          W,
-          sweep_cfg,
-          controls.control_weights(W),
-          state_model=scm,
+          rollout, env.spec, policy_params, W, sweep_cfg, state_model=scm
         )
       )
     else:
@@ -553,7 +546,7 @@ def run_pipeline(
     if "controls" in sweep:
       from c2net_jax import controls
 
-      text += "\n" + controls.markdown({"causal": sweep, **sweep["controls"]})
+      text += "\n" + controls.markdown(sweep)
     io.write_text(out / "summary.md", text)
     summary = {
       "config": config,

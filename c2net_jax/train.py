@@ -569,7 +569,12 @@ def _train(
   total = kwargs["num_timesteps"]
   snapshots = {str(f): _nearest(steps, f * total) for f in config.snapshot_fractions}
   evals = [(r["step"], r.get("eval/episode_reward")) for r in curve if "eval/episode_reward" in r]
-  final_return = _final_return(config, out) if config.final_eval_episodes else None
+  final_return = None
+  if config.final_eval_episodes:  # the saved final policy, deterministic, full episodes
+    from c2net_jax.evaluate import run_returns
+
+    env = envs.make(config.env, **config.env_overrides)
+    final_return = run_returns(out, config.final_eval_episodes, seed=config.seed, env=env)
   io.write_json(
     out / "run.json",
     {
@@ -590,15 +595,6 @@ def _train(
     },
   )
   return out
-
-
-def _final_return(config: TrainConfig, out: Path) -> dict[str, Any]:
-  """The saved final policy's deterministic return over `config.final_eval_episodes` episodes."""
-  from c2net_jax.evaluate import policy_returns
-
-  env = envs.make(config.env, **config.env_overrides)
-  policy_fn, params, spec = policy.load_policy(out, expect_spec=env.spec)
-  return policy_returns(env, policy_fn, params, spec, config.final_eval_episodes, seed=config.seed)
 
 
 def _nearest(steps: list[int], target: float) -> int | None:

@@ -333,16 +333,10 @@ def register(app: typer.Typer) -> None:
     if controls:
       from c2net_jax import controls as controls_lib
 
-      with_controls = controls_lib.sweep_with_controls(
-        rollout,
-        env.spec,
-        params,
-        fitted.precomputed_weights,
-        sweep_cfg,
-        controls_lib.control_weights(fitted.precomputed_weights),
-        state_model=scm,
+      W = fitted.precomputed_weights
+      result = controls_lib.as_sweep_result(
+        controls_lib.sweep_with_controls(rollout, env.spec, params, W, sweep_cfg, state_model=scm)
       )
-      result = controls_lib.as_sweep_result(with_controls)
     else:
       result = sweep_and_select(
         rollout,
@@ -362,6 +356,6 @@ def register(app: typer.Typer) -> None:
     report.plot_fall_hist(result, out / "fall_times.png", rollout.num_steps)
     text = report.summary_markdown(f"C2-Net sweep on {env.spec.name}", result)
     if controls:
-      text += "\n" + controls_lib.markdown(with_controls)
+      text += "\n" + controls_lib.markdown(result)
     io.write_text(out / "summary.md", text)
     print((out / "summary.md").read_text())

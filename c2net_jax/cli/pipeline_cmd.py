@@ -83,15 +83,10 @@ def register(app: typer.Typer) -> None:
 
     setup_jax()
     import envs
-    from c2net_jax import io
-    from c2net_jax.pipeline import PipelineConfig, run_pipeline
+    from c2net_jax.pipeline import PipelineConfig, policy_run, run_pipeline
 
     if policy is not None:
-      if not (policy / "run.json").is_file():
-        raise ValueError(
-          f"--policy {policy}: not a finished c2net train run or compact baseline (no run.json)"
-        )
-      run = io.read_json(policy / "run.json")
+      run = policy_run(policy)
       env, algo = env or run["env"], algo or run["algo"]
     env, algo = env or "hopper", algo or "ppo"
     envs.spec(env)
