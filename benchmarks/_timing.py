@@ -62,20 +62,20 @@ def xla_cost(lowered_or_compiled: Any) -> dict[str, float]:
 
 
 def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
-  """Writes {device, jax, packages, matmul_precision, **meta, rows} as JSON, atomically (`io.write_json`):
+  """Writes {device, jax, packages, matmul_precision, **meta, rows} as JSON, atomically (`storage.write_json`):
   callers rewrite it after every row, so a killed run keeps what finished and never a torn file."""
   import os
-  from c2net_jax import io
+  from c2net_jax import storage
 
   record = {
     "device": device_name(),
     "jax": jax.__version__,
-    "packages": io.package_versions(),
+    "packages": storage.package_versions(),
     "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
     **meta,
     "rows": rows,
   }
-  io.write_json(out, record)
+  storage.write_json(out, record)
 
 
 def print_table(rows: list[dict], columns: Sequence[tuple[str, str, str]]) -> None:

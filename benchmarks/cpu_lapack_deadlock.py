@@ -125,7 +125,9 @@ def main() -> None:
       f"{row['flag']['status'] + ' ' + str(row['flag']['wall_s']) + 's':<22}",
       flush=True,
     )
-  from c2net_jax import io  # its XLA_FLAGS change does not reach the cases: run_case sets theirs
+  from c2net_jax import (
+    storage,
+  )  # its XLA_FLAGS change does not reach the cases: run_case sets theirs
 
   out = {
     "device": "cpu",
@@ -136,7 +138,7 @@ def main() -> None:
     "timeouts_s": [args.timeout, args.mjx_timeout],
     "rows": rows,
   }
-  path = io.write_json(
+  path = storage.write_json(
     args.out / f"cpu_lapack_deadlock_cpu{len(os.sched_getaffinity(0))}.json", out
   )
   print(f"written {path}")

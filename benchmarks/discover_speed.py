@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 from c2net_jax import discover as disc  # noqa: E402
 
 
@@ -283,7 +283,7 @@ def main(argv=None) -> dict:
   )
   result["host_load_avg_1m_at_end"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
   kind = re.sub(r"[^A-Za-z0-9]+", "_", device.device_kind).strip("_").lower() or device.platform
-  path = io.write_json(args.out / f"discover_speed_{device.platform}_{kind}.json", result)
+  path = storage.write_json(args.out / f"discover_speed_{device.platform}_{kind}.json", result)
   print(f"wrote {path.relative_to(Path.cwd()) if path.is_relative_to(Path.cwd()) else path}")
   return result
 

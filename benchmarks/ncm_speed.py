@@ -32,7 +32,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import envs  # noqa: E402
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
 from c2net_jax.ncm import (
@@ -162,7 +162,7 @@ def main() -> None:
     "device_kind": jax.devices()[0].device_kind,
     "platform": jax.devices()[0].platform,
     "jax": jax.__version__,
-    "packages": io.package_versions(),
+    "packages": storage.package_versions(),
     "matmul_precision": precision,
     "persistent_cache": not args.no_cache,
     "training": {},
@@ -231,7 +231,7 @@ def main() -> None:
   suffix = ("" if precision == "default" else f"_{precision}") + (
     "" if args.train_dtype == "float32" else f"_{args.train_dtype}"
   )
-  path = io.write_json(args.out / f"ncm_speed_{kind}{suffix}.json", results)
+  path = storage.write_json(args.out / f"ncm_speed_{kind}{suffix}.json", results)
   print(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
 
 

@@ -23,7 +23,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from c2net_jax import gym_eval, io
+from c2net_jax import gym_eval, storage
 
 BASELINE = "baseline.json"
 COPIED = ("config.json", "spec.json", "metrics.jsonl")
@@ -54,7 +54,7 @@ def export_baseline(
     raise FileExistsError(f"{out} already exists; choose another --out")
   if final_episodes < 2 or reference_episodes < 2:
     raise ValueError("final_episodes and reference_episodes must be >= 2")
-  run = io.read_json(run_dir / "run.json")
+  run = storage.read_json(run_dir / "run.json")
   keep = sorted(
     {int(run["final_step"])} | {int(s) for s in run["snapshots"].values() if s is not None}
   )
@@ -71,7 +71,7 @@ def export_baseline(
         tmp / "checkpoints" / src.name,
         ignore=shutil.ignore_patterns("loop_state.npz", "loop_state.json"),
       )
-    io.write_json(
+    storage.write_json(
       tmp / "run.json", {**run, "checkpoint_steps": keep, "exported_from": str(run_dir)}
     )
     final = run.get("final_return")
@@ -88,8 +88,8 @@ def export_baseline(
         gym_return = gym_eval.gymnasium_returns(tmp, gymnasium_episodes, seed=reference_seed)
       except ImportError as e:  # a plain install: the baseline is still written, without this score
         gym_return = {"skipped": str(e)}
-    config = io.read_json(tmp / "config.json")
-    io.write_json(
+    config = storage.read_json(tmp / "config.json")
+    storage.write_json(
       tmp / BASELINE,
       {
         "env": run["env"],
@@ -105,7 +105,7 @@ def export_baseline(
         "final_return": {k: v for k, v in final.items() if k != "timing"},
         "reference_return": reference,
         "gymnasium_return": gym_return,
-        "packages": io.package_versions(),
+        "packages": storage.package_versions(),
       },
     )
     os.replace(tmp, out)
@@ -121,7 +121,7 @@ def read_baseline(path: str | Path) -> dict[str, Any]:
     raise FileNotFoundError(
       f"{path} is not a compact baseline (no {BASELINE}); make one with `c2net export`"
     )
-  return io.read_json(path / BASELINE)
+  return storage.read_json(path / BASELINE)
 
 
 def check_reference(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:

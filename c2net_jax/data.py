@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from c2net_jax import io
+from c2net_jax import storage
 from envs.spec import EnvSpec
 
 
@@ -93,10 +93,10 @@ class Transitions:
       for f in dataclasses.fields(self)
       if f.name not in ("spec", "meta")
     }
-    return io.write_npz(
+    return storage.write_npz(
       path,
-      spec_json=np.asarray(json.dumps(io._jsonable(self.spec.to_dict()))),
-      meta_json=np.asarray(json.dumps(io._jsonable(self.meta))),
+      spec_json=np.asarray(json.dumps(storage.jsonable(self.spec.to_dict()))),
+      meta_json=np.asarray(json.dumps(storage.jsonable(self.meta))),
       **arrays,
     )
 
@@ -105,7 +105,7 @@ class Transitions:
     path = Path(path)
     if not path.exists():
       raise FileNotFoundError(f"no dataset at {path}")
-    z = io.read_npz(path)
+    z = storage.read_npz(path)
     try:
       spec = EnvSpec.from_dict(json.loads(str(z["spec_json"])))
       meta = json.loads(str(z["meta_json"]))

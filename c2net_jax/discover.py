@@ -665,14 +665,14 @@ def draw_graph(
   variables touched by a drawn edge are shown, so humanoid-sized graphs stay legible. Uses
   matplotlib's Agg backend (no display, no graphviz binary) and writes atomically.
   """
-  import io as _io
+  import io
 
   import matplotlib
 
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
-  from c2net_jax import io
+  from c2net_jax import storage
 
   edges = graph.edges()[:max_edges]
   ins = sorted({graph.input_names.index(e[0]) for e in edges})
@@ -729,7 +729,7 @@ def draw_graph(
   ax.axis("off")
   if not edges:
     ax.text(0.5, 0.5, "no edges kept", ha="center", va="center")
-  buf = _io.BytesIO()
+  buf = io.BytesIO()
   fig.savefig(buf, format="png", dpi=min(110, 2400 / fig.get_figheight()), bbox_inches="tight")
   plt.close(fig)
-  return io.atomic_write_bytes(path_png, buf.getvalue())
+  return storage.atomic_write_bytes(path_png, buf.getvalue())

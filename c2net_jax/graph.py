@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from c2net_jax import io
+from c2net_jax import storage
 from envs.spec import EnvSpec
 
 
@@ -116,7 +116,7 @@ class CausalGraph:
 
   def save(self, path: str | os.PathLike) -> Path:
     """Compact JSON (scores to 6 decimals, p-values to 6 significant digits); DOT/PNG are for reading."""
-    return io.write_json(path, self.to_dict(), indent=None)
+    return storage.write_json(path, self.to_dict(), indent=None)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "CausalGraph":
@@ -124,7 +124,7 @@ class CausalGraph:
     if not path.exists():
       raise FileNotFoundError(f"no causal graph at {path}")
     try:
-      d = io.read_json(path)
+      d = storage.read_json(path)
       return cls(
         tuple(d["input_names"]),
         tuple(d["output_names"]),

@@ -82,7 +82,7 @@ import jraph
 import numpy as np
 import optax
 
-from c2net_jax import io
+from c2net_jax import storage
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 
@@ -1063,12 +1063,12 @@ class FittedNCM:
   def save(self, directory: str | os.PathLike) -> Path:
     """Writes params.msgpack, ncm.json and graph.json into `directory` (each atomically)."""
     directory = Path(directory)
-    io.atomic_write_bytes(
+    storage.atomic_write_bytes(
       directory / "params.msgpack",
       flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)),
     )
     self.graph.save(directory / "graph.json")
-    io.write_json(
+    storage.write_json(
       directory / "ncm.json",
       {
         "config": self.config.to_dict(),
@@ -1087,7 +1087,7 @@ class FittedNCM:
     directory = Path(directory)
     if not (directory / "ncm.json").exists():
       raise FileNotFoundError(f"no fitted NCM in {directory}")
-    d = io.read_json(directory / "ncm.json")
+    d = storage.read_json(directory / "ncm.json")
     params = flax.serialization.msgpack_restore((directory / "params.msgpack").read_bytes())
     return cls(
       config=NCMConfig.from_dict(d["config"]),

@@ -28,7 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from c2net_jax import io
+from c2net_jax import storage
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm import FittedNCM, NCMConfig, _check_compatible, fit_ncm
@@ -66,7 +66,7 @@ class LinearSCM:
     return self.coef[0] + np.asarray(x, np.float64) @ self.coef[1:]
 
   def save(self, path: str | os.PathLike) -> Path:
-    return io.write_npz(
+    return storage.write_npz(
       path,
       coef=self.coef,
       scale=self.scale,

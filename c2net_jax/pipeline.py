@@ -23,7 +23,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from c2net_jax import io
+from c2net_jax import storage
 
 STAGES = (
   "train",
@@ -159,7 +159,7 @@ def policy_run(path: str | Path) -> dict[str, Any]:
     raise ValueError(
       f"--policy {path}: not a finished c2net train run or compact baseline (no run.json)"
     )
-  return io.read_json(run_json)
+  return storage.read_json(run_json)
 
 
 def _check_policy_dir(path: str, env: str, algo: str) -> None:
@@ -174,11 +174,13 @@ def _check_policy_dir(path: str, env: str, algo: str) -> None:
 def _without_later_defaults(cfg: Any, later: dict[str, Any]) -> dict[str, Any]:
   """`cfg` as a key payload, without the fields in `later` (options added after runs existed) that
   are at their default, so that earlier runs keep their stage keys."""
-  return {k: v for k, v in io._jsonable(cfg).items() if not (k in later and v == later[k])}
+  return {k: v for k, v in storage.jsonable(cfg).items() if not (k in later and v == later[k])}
 
 
 def _key(payload: Any) -> str:
-  return hashlib.sha256(json.dumps(io._jsonable(payload), sort_keys=True).encode()).hexdigest()[:12]
+  return hashlib.sha256(json.dumps(storage.jsonable(payload), sort_keys=True).encode()).hexdigest()[
+    :12
+  ]
 
 
 class _Stage:
@@ -197,14 +199,14 @@ class _Stage:
     if self.dir.exists() and not keep:  # a killed earlier attempt: start this stage over
       shutil.rmtree(self.dir)
     self.dir.mkdir(parents=True, exist_ok=True)
-    io.write_json(self.dir / "config.json", self.payload)
+    storage.write_json(self.dir / "config.json", self.payload)
     return self.dir
 
   def finish(self, info: dict[str, Any]) -> None:
-    io.write_json(self.dir / "done.json", {"stage": self.name, "key": self.key, **info})
+    storage.write_json(self.dir / "done.json", {"stage": self.name, "key": self.key, **info})
 
   def info(self) -> dict[str, Any]:
-    return io.read_json(self.dir / "done.json")
+    return storage.read_json(self.dir / "done.json")
 
 
 ProgressFn = Callable[[str, str, dict[str, Any]], None]  # (stage, event, info)
@@ -246,7 +248,7 @@ def run_pipeline(
   out.mkdir(parents=True, exist_ok=True)
   emit = progress_fn or (lambda *a: None)
   spec = envs.spec(config.env)
-  io.write_json(out / "pipeline_config.json", config)
+  storage.write_json(out / "pipeline_config.json", config)
   timings: dict[str, float] = {}
 
   def run_stage(
@@ -280,7 +282,7 @@ def run_pipeline(
     s_train = _Stage(
       out,
       "train",
-      {"policy": io.read_json(given / "run.json"), "env": envs.spec(config.env).config},
+      {"policy": storage.read_json(given / "run.json"), "env": envs.spec(config.env).config},
     )
   else:
     s_train = _Stage(
@@ -296,7 +298,7 @@ def run_pipeline(
   resume_step = None if config.policy is not None else _train_resume_step(s_train.dir / "run")
 
   def do_given(d: Path):
-    r = io.read_json(given / "run.json")
+    r = storage.read_json(given / "run.json")
     return {
       "policy": str(given),
       "final_eval_return": r["final_eval_return"],
@@ -312,7 +314,7 @@ def run_pipeline(
       resume(run, progress_fn=progress)
     else:
       train_baseline(train_cfg, run, progress_fn=progress)
-    r = io.read_json(run / "run.json")
+    r = storage.read_json(run / "run.json")
     return {
       "final_eval_return": r["final_eval_return"],
       "final_step": r["final_step"],
@@ -369,7 +371,7 @@ def run_pipeline(
   def do_discover(d: Path):
     graph = discover_graph(data(), disc_cfg)
     graph.save(d / "graph.json")
-    io.write_text(d / "graph.dot", graph.to_dot())
+    storage.write_text(d / "graph.dot", graph.to_dot())
     draw_graph(graph, d / "graph.png")
     return {"edges": graph.num_edges}
 
@@ -493,14 +495,14 @@ def run_pipeline(
         state_model=scm,
       )
     result["num_steps"] = rollout.num_steps
-    io.write_json(d / "sweep.json", result)
+    storage.write_json(d / "sweep.json", result)
     return {
       "chosen": result["chosen"],
       "heldout_pct_change": result["heldout"]["return"]["pct_change"],
     }
 
   run_stage(s_sweep, do_sweep)
-  sweep = io.read_json(s_sweep.dir / "sweep.json")
+  sweep = storage.read_json(s_sweep.dir / "sweep.json")
 
   # 6. report
   s_report = _Stage(out, "report", {"sweep": s_sweep.key, "discover": s_disc.key})
@@ -547,13 +549,13 @@ def run_pipeline(
       from c2net_jax import controls
 
       text += "\n" + controls.markdown(sweep)
-    io.write_text(out / "summary.md", text)
+    storage.write_text(out / "summary.md", text)
     summary = {
       "config": config,
       "policy_mode": sweep.get("policy_mode", "deterministic"),
       "device": jax.devices()[0].device_kind,
       "jax": jax.__version__,
-      "packages": io.package_versions(),
+      "packages": storage.package_versions(),
       "stage_wall_s": stage_times,
       "stage_keys": {s.name: s.key for s in stages},
       "state_weights": {
@@ -575,8 +577,8 @@ def run_pipeline(
       "sweep_timing": sweep["timing"],
       **({"controls": sweep["controls"]} if "controls" in sweep else {}),
     }
-    io.write_json(out / "summary.json", summary)
+    storage.write_json(out / "summary.json", summary)
     return {"summary": str(out / "summary.json")}
 
   run_stage(s_report, do_report)
-  return io.read_json(out / "summary.json")
+  return storage.read_json(out / "summary.json")

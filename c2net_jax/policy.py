@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 import jax
 
-from c2net_jax import io
+from c2net_jax import storage
 from envs.spec import EnvSpec
 
 
@@ -31,7 +31,7 @@ def network_factory(algo: str):
 
 def run_spec(run_dir: Path, expect_spec: EnvSpec | None = None) -> EnvSpec:
   """The env spec a run was trained on; a ValueError naming the differences if it does not fit `expect_spec`."""
-  spec = EnvSpec.from_dict(io.read_json(run_dir / "spec.json"))
+  spec = EnvSpec.from_dict(storage.read_json(run_dir / "spec.json"))
   problems = [] if expect_spec is None else spec.compatible_with(expect_spec)
   if problems:
     raise ValueError(
@@ -61,7 +61,7 @@ def resolve_step(run_dir: str | Path, step: int | str | None = None) -> int:
   if step is None:
     return steps[-1]
   if isinstance(step, str) and not step.isdigit():
-    run = io.read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {}
+    run = storage.read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {}
     snaps = run.get("snapshots", {})
     if step not in snaps or snaps[step] is None:
       raise ValueError(f"no snapshot {step!r} in {run_dir}; snapshots: {sorted(snaps)}")
@@ -136,7 +136,7 @@ def load_policy(
   if not (run_dir / "spec.json").exists() or not (run_dir / "config.json").exists():
     raise FileNotFoundError(f"{run_dir} is not a c2net train run (no spec.json/config.json)")
   spec = run_spec(run_dir, expect_spec)
-  algo = io.read_json(run_dir / "config.json")["train"]["algo"]
+  algo = storage.read_json(run_dir / "config.json")["train"]["algo"]
   chosen = resolve_step(run_dir, step)
   from brax.training import checkpoint as brax_checkpoint
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import io as _io
+import io
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -12,14 +12,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 
 
 def _save(fig, path: str | Path) -> Path:
-  buf = _io.BytesIO()
+  buf = io.BytesIO()
   fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
   plt.close(fig)
-  return io.atomic_write_bytes(path, buf.getvalue())
+  return storage.atomic_write_bytes(path, buf.getvalue())
 
 
 def plot_reward_curves(sweep: dict[str, Any], path: str | Path, title: str = "") -> Path:

@@ -34,7 +34,7 @@ import numpy as np
 
 import c2net_jax  # noqa: F401  (installs the JAX compatibility shim before Brax trains)
 import envs
-from c2net_jax import io, policy, train_loop
+from c2net_jax import policy, storage, train_loop
 from envs.spec import EnvSpec
 
 ALGOS = ("ppo", "sac")
@@ -356,7 +356,7 @@ class TrainConfig:
 
   @classmethod
   def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
-    """The inverse of `io.write_json(..., config)` (as stored in a run's config.json)."""
+    """The inverse of `storage.write_json(..., config)` (as stored in a run's config.json)."""
     d = dict(d)
     d["snapshot_fractions"] = tuple(d.get("snapshot_fractions", cls.snapshot_fractions))
     return cls(**d)
@@ -394,7 +394,7 @@ def _program(config: TrainConfig, kwargs: dict[str, Any]) -> train_loop.Program:
   """The compiled loop for (env, kwargs), shared by runs in one process (e.g. a run and its resume)."""
 
   def dump(d):
-    return json.dumps(io._jsonable(d), sort_keys=True)
+    return json.dumps(storage.jsonable(d), sort_keys=True)
 
   return _program_cached(config.env, dump(config.env_overrides), config.algo, dump(kwargs))
 
@@ -426,8 +426,8 @@ def train_baseline(
   ):  # a run killed before its first checkpoint: start over
     shutil.rmtree(out / stale, ignore_errors=True)
   (out / "metrics.jsonl").unlink(missing_ok=True)
-  io.write_json(out / "config.json", {"train": config, "brax_kwargs": kwargs})
-  io.write_json(out / "spec.json", spec.to_dict())
+  storage.write_json(out / "config.json", {"train": config, "brax_kwargs": kwargs})
+  storage.write_json(out / "spec.json", spec.to_dict())
   return _train(config, kwargs, out, program, None, {}, progress_fn, stop_after)
 
 
@@ -454,7 +454,7 @@ def resume(
   """
   run_dir = Path(run_dir)
   step = resume_point(run_dir)
-  saved = io.read_json(run_dir / "config.json")
+  saved = storage.read_json(run_dir / "config.json")
   config, kwargs = TrainConfig.from_dict(saved["train"]), saved["brax_kwargs"]
   policy.run_spec(
     run_dir, envs.spec(config.env, **config.env_overrides)
@@ -517,7 +517,7 @@ def _train(
   """Runs (or continues) the loop, writing metrics, tensorboard scalars, checkpoints and run.json."""
   curve: list[dict[str, Any]] = list(meta.get("curve", []))
   if state is not None:  # metrics logged after the resumed checkpoint are dropped and redone
-    io.write_text(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in curve))
+    storage.write_text(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in curve))
   t_start = time.perf_counter() - meta.get("wall_s", 0.0)
   writer = _tensorboard(
     out / "tensorboard", None if state is None else train_loop.env_steps(state) + 1
@@ -530,7 +530,7 @@ def _train(
       **{k: float(np.asarray(v)) for k, v in metrics.items() if np.ndim(v) == 0},
     }
     curve.append(record)
-    io.append_jsonl(out / "metrics.jsonl", record)
+    storage.append_jsonl(out / "metrics.jsonl", record)
     if writer is not None:
       for k, v in record.items():
         if k != "step" and math.isfinite(v):
@@ -575,7 +575,7 @@ def _train(
 
     env = envs.make(config.env, **config.env_overrides)
     final_return = run_returns(out, config.final_eval_episodes, seed=config.seed, env=env)
-  io.write_json(
+  storage.write_json(
     out / "run.json",
     {
       "env": config.env,
@@ -591,7 +591,7 @@ def _train(
       "wall_s": time.perf_counter() - t_start,
       "device": jax.devices()[0].device_kind,
       "jax": jax.__version__,
-      "packages": io.package_versions(),
+      "packages": storage.package_versions(),
     },
   )
   return out

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from c2net_jax import io
+from c2net_jax import storage
 
 Metrics = dict[str, Any]
 LOOP_STATE = "loop_state.npz"
@@ -839,7 +839,7 @@ def save_checkpoint(
     np.savez(f, *[np.asarray(x) for x in leaves])
     f.flush()
     os.fsync(f.fileno())
-  io.write_json(
+  storage.write_json(
     staged / LOOP_META,
     {
       "step": step,
@@ -863,14 +863,14 @@ def load_checkpoint(path: str | Path, program: Program) -> tuple[LoopState, dict
   """The loop state of checkpoint directory `path` and its metadata; checked against `program`."""
   path = Path(path)
   try:
-    info = io.read_json(path / LOOP_META)
+    info = storage.read_json(path / LOOP_META)
   except (ValueError, UnicodeDecodeError):
     raise ValueError(
       f"{path / LOOP_META}: not a readable JSON file (truncated or empty?)"
     ) from None
   if not isinstance(info, dict) or not isinstance(info.get("meta"), dict):
     raise ValueError(f"{path / LOOP_META} is not a loop-state record")
-  arrays = io.read_npz(path / LOOP_STATE)
+  arrays = storage.read_npz(path / LOOP_STATE)
   try:
     leaves = [arrays[f"arr_{i}"] for i in range(len(arrays))]
   except KeyError:

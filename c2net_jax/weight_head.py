@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from c2net_jax import io
+from c2net_jax import storage
 from c2net_jax.data import Transitions
 from c2net_jax.ncm import FittedNCM
 
@@ -161,11 +161,11 @@ class WeightHead:
   def save(self, directory: str | os.PathLike) -> Path:
     """Writes head.msgpack and head.json into `directory` (each atomically)."""
     directory = Path(directory)
-    io.atomic_write_bytes(
+    storage.atomic_write_bytes(
       directory / "head.msgpack",
       flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)),
     )
-    io.write_json(
+    storage.write_json(
       directory / "head.json",
       {
         "config": self.config.to_dict(),
@@ -186,7 +186,7 @@ class WeightHead:
       raise FileNotFoundError(
         f"no weight head in {directory} (distil one with `distill_weight_head`)"
       )
-    d = io.read_json(directory / "head.json")
+    d = storage.read_json(directory / "head.json")
     params = flax.serialization.msgpack_restore((directory / "head.msgpack").read_bytes())
     arr = lambda k: np.asarray(d[k], np.float32)  # noqa: E731
     return cls(

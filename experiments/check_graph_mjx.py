@@ -229,7 +229,7 @@ def main() -> None:
 
   setup_jax()
   import envs
-  from c2net_jax import io
+  from c2net_jax import storage
   from c2net_jax.graph import CausalGraph
 
   for name in args.envs:
@@ -243,7 +243,7 @@ def main() -> None:
     effect, info = local_effects(env, args.states, args.steps, args.seed)
     res = compare(graph, effect, env.spec, args.effect_threshold)
     res["cross_leg"] = cross_leg(res) if name == "walker2d" else []
-    io.write_json(
+    storage.write_json(
       RESULTS / name / "mjx_check.json",
       {
         "env": name,
@@ -253,7 +253,9 @@ def main() -> None:
         **res,
       },
     )
-    io.write_text(RESULTS / name / "mjx_check.md", markdown(name, res, info, args.effect_threshold))
+    storage.write_text(
+      RESULTS / name / "mjx_check.md", markdown(name, res, info, args.effect_threshold)
+    )
     print(
       f"{name}: precision {res['precision']:.2f} recall {res['recall']:.2f} top-parent agreement "
       f"{res['top_parent_agreement']:.0%} spearman {res['spearman_score_vs_effect']:.2f} "

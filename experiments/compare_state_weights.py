@@ -21,11 +21,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 
 
 def _source(stage: Path) -> str:
-  cfg = io.read_json(stage / "config.json")
+  cfg = storage.read_json(stage / "config.json")
   mode = cfg["eval"]["mode"]
   if mode != "state":
     return mode
@@ -33,7 +33,7 @@ def _source(stage: Path) -> str:
   suffix = f"/{refresh}" if refresh != 1 else ""
   if "head" not in cfg:
     return "state[exact]" + suffix
-  head_cfg = io.read_json(stage.parent / f"head-{cfg['head']}" / "config.json")["head"]
+  head_cfg = storage.read_json(stage.parent / f"head-{cfg['head']}" / "config.json")["head"]
   steps = "" if head_cfg["steps"] == 4000 else f", {head_cfg['steps']} steps"  # 4000: the default
   return f"state[head{steps}]" + suffix
 
@@ -48,12 +48,12 @@ def main() -> None:
     for stage in sorted((run / "stages").glob("sweep-*")):
       if not (stage / "done.json").exists():
         continue
-      cfg = io.read_json(stage / "config.json")
+      cfg = storage.read_json(stage / "config.json")
       keys.add((cfg["fit"], cfg["train"]))
-      sweeps[_source(stage)] = io.read_json(stage / "sweep.json")
+      sweeps[_source(stage)] = storage.read_json(stage / "sweep.json")
     for stage in sorted((run / "stages").glob("head-*")):
       if (stage / "done.json").exists():
-        head = io.read_json(stage / "head" / "head.json")
+        head = storage.read_json(stage / "head" / "head.json")
         heads[f"{stage.name} ({head['config']['steps']} steps)"] = head["fidelity"]
   if not sweeps:
     raise SystemExit("no finished sweep stages under " + ", ".join(map(str, args.runs)))
@@ -96,7 +96,7 @@ def main() -> None:
     "heldout": {s: sweeps[s]["heldout"]["return"] for s in sources},
     "heldout_arm": {s: sweeps[s]["heldout_arm"] for s in sources},
   }
-  io.write_json(args.out / "compare.json", result)
+  storage.write_json(args.out / "compare.json", result)
   lines = [
     "# Held-out return per arm, by the source of the correction's weights",
     "",
@@ -125,7 +125,7 @@ def main() -> None:
       f"changes, same sign in {agr['same_sign']}, largest gap {agr['max_abs_diff_change_pct_points']:.1f} "
       "percentage points."
     )
-  io.write_text(args.out / "compare.md", "\n".join(lines) + "\n")
+  storage.write_text(args.out / "compare.md", "\n".join(lines) + "\n")
   print("\n".join(lines))
 
 

@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import envs  # noqa: E402
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 from c2net_jax.cli.common import setup_jax  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.data import Transitions  # noqa: E402
@@ -181,7 +181,7 @@ def run_env(
     graphs[test] = graph
     stem = "graph" if k == 0 else f"graph_{test}"
     graph.save(out / f"{stem}.json")
-    io.write_text(out / f"{stem}.dot", graph.to_dot())
+    storage.write_text(out / f"{stem}.dot", graph.to_dot())
     draw_graph(
       graph,
       out / f"{stem}.png",
@@ -190,7 +190,7 @@ def run_env(
     print(f"  {test}: {graph.num_edges} edges in {graph.meta['seconds']:.1f} s", flush=True)
     for name, ok, detail in checks(graph, env_name):
       print(f"    {'pass' if ok else 'FAIL'}  {name}: {detail}")
-  io.write_text(out / "summary.md", summary_markdown(env_name, graphs, policy_desc, len(data)))
+  storage.write_text(out / "summary.md", summary_markdown(env_name, graphs, policy_desc, len(data)))
   return {
     "env": env_name,
     "collect_s": collect_s,

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from c2net_jax import controls, io
+from c2net_jax import controls, storage
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
 from c2net_jax.correct import WEIGHTINGS
 from c2net_jax.discover import DiscoverConfig, discover_graph
@@ -130,10 +130,10 @@ def run(out: Path) -> dict:
     "action_names": list(spec.action_names),
     "reward_names": list(spec.reward_names),
     "rows": rows,
-    "packages": io.package_versions(),
+    "packages": storage.package_versions(),
   }
-  io.write_json(out / "results.json", result)
-  io.write_text(out / "table.md", markdown(result))
+  storage.write_json(out / "results.json", result)
+  storage.write_text(out / "table.md", markdown(result))
   return result
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 from c2net_jax.report import choice_cells  # noqa: E402
 
 # The paper's reported improvements of the corrected policy's return (%), and the quality bar a
@@ -69,7 +69,7 @@ def _controls_verdict(pipeline_dir: Path, summary: dict) -> dict | None:
   path = pipeline_dir / "controls" / "sweep.json"
   if not path.is_file():
     return None
-  sweep = io.read_json(path)
+  sweep = storage.read_json(path)
   h = sweep["heldout"]["return"]
   return {
     **sweep["controls"]["verdict"],
@@ -81,13 +81,13 @@ def _controls_verdict(pipeline_dir: Path, summary: dict) -> dict | None:
 
 
 def row(pipeline_dir: Path) -> dict:
-  summary = io.read_json(pipeline_dir / "summary.json")
+  summary = storage.read_json(pipeline_dir / "summary.json")
   policy = summary["config"].get("policy")
   if not policy:
     raise ValueError(
       f"{pipeline_dir} did not correct a committed baseline (run it with --policy DIR)"
     )
-  base = io.read_json(Path(policy) / "baseline.json")
+  base = storage.read_json(Path(policy) / "baseline.json")
   h = summary["heldout"]
   comps = {
     k: {"baseline": v["baseline_mean"], "treated": v["treated_mean"], "pct_change": v["pct_change"]}
@@ -212,14 +212,14 @@ def main(argv: list[str] | None = None) -> int:
   args = parser.parse_args(argv)
   table = args.out / "table.json"
   rows = {
-    (r["env"], r["algo"]): r for r in (io.read_json(table)["rows"] if table.is_file() else [])
+    (r["env"], r["algo"]): r for r in (storage.read_json(table)["rows"] if table.is_file() else [])
   }
   for d in args.pipelines:
     r = row(d)
     rows[(r["env"], r["algo"])] = r
   ordered = [rows[k] for k in ORDER if k in rows] + [v for k, v in rows.items() if k not in ORDER]
-  io.write_json(table, {"rows": ordered})
-  io.write_text(args.out / "README.md", markdown(ordered))
+  storage.write_json(table, {"rows": ordered})
+  storage.write_text(args.out / "README.md", markdown(ordered))
   print((args.out / "README.md").read_text())
   return 0
 

@@ -137,16 +137,16 @@ def _locked(path: Path):
 def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
   """Replaces the (env, algo) row of out_dir/table.{json,md} with `new`, re-reading the table under a
   lock, so that matrices of other (env, algo) subsets writing the same label keep their rows."""
-  from c2net_jax import io
+  from c2net_jax import storage
 
   with _locked(out_dir / ".table.lock"):
     table = out_dir / "table.json"
-    rows = io.read_json(table) if table.exists() else []
+    rows = storage.read_json(table) if table.exists() else []
     rows = sorted(
       [r for r in rows if (r["env"], r["algo"]) != (new["env"], new["algo"])] + [new], key=_order
     )
-    io.write_json(table, rows)  # after every run: a killed matrix keeps what finished
-    io.write_text(out_dir / "table.md", markdown(rows, label))
+    storage.write_json(table, rows)  # after every run: a killed matrix keeps what finished
+    storage.write_text(out_dir / "table.md", markdown(rows, label))
   return rows
 
 

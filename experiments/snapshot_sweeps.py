@@ -25,9 +25,9 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> list[str]:
   """The `c2net sweep` arguments that re-evaluate pipeline run `run`'s snapshots as its sweep stage did."""
-  from c2net_jax import io
+  from c2net_jax import storage
 
-  summary = io.read_json(run / "summary.json")
+  summary = storage.read_json(run / "summary.json")
   c, keys = summary["config"], summary["stage_keys"]
   if c["mode"] != "precomputed":
     raise SystemExit(
@@ -71,7 +71,7 @@ def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> l
 
 def table(results: Path) -> str:
   """Every run swept into `results` so far, one row per snapshot."""
-  from c2net_jax import io
+  from c2net_jax import storage
   from c2net_jax.report import choice_cells
   from smoke_matrix import ORDER  # the tables' env order
 
@@ -92,7 +92,7 @@ def table(results: Path) -> str:
     "|---|---|---|---|---|---|---|---|---|---|---|",
   ]
   for name in names:
-    result = io.read_json(results / name / "sweep.json")
+    result = storage.read_json(results / name / "sweep.json")
     for s in result["snapshots"]:
       h, fr = s["heldout"]["return"], s["heldout"]["fall_rate"]
       sp = s["heldout"].get("state_prediction")
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
     "--eval-envs", type=int, default=None, help="parallel envs per arm (default: the run's)"
   )
   args = p.parse_args(argv)
-  from c2net_jax import io
+  from c2net_jax import storage
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
 
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> None:
       code = run_app(app, sweep_argv(run, out, args.snapshots, args.eval_envs))
       if code:
         raise SystemExit(code)
-    io.write_text(args.results / "table.md", table(args.results))  # after every run
+    storage.write_text(args.results / "table.md", table(args.results))  # after every run
   print((args.results / "table.md").read_text())
 
 

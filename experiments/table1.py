@@ -31,7 +31,7 @@ import jax  # noqa: E402
 import scipy.stats  # noqa: E402
 
 import envs  # noqa: E402
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.data import Transitions  # noqa: E402
 from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
@@ -72,10 +72,10 @@ def main() -> None:
   )
   args = ap.parse_args()
   if args.render_only:
-    result = io.read_json(args.out / "table1.json")
+    result = storage.read_json(args.out / "table1.json")
     result["command"] = _command(result["command"].split()[2:])
-    io.write_json(args.out / "table1.json", result)
-    io.write_text(args.out / "table1.md", render_markdown(result))
+    storage.write_json(args.out / "table1.json", result)
+    storage.write_text(args.out / "table1.md", render_markdown(result))
     return
   configs = {m: NCMConfig(model=m, hidden=args.hidden, epochs=args.epochs, seed=0) for m in MODELS}
   blocks, lines = [], []
@@ -107,14 +107,14 @@ def main() -> None:
     "blocks": blocks,
     "verdicts": lines,
     "jax": jax.__version__,
-    "packages": io.package_versions(),
+    "packages": storage.package_versions(),
     "device": jax.devices()[0].device_kind,
     "configs": {k: c.to_dict() for k, c in configs.items()},
     "seeds": args.seeds,
     "command": _command(sys.argv[1:]),
   }
-  io.write_json(args.out / "table1.json", result)
-  io.write_text(args.out / "table1.md", render_markdown(result))
+  storage.write_json(args.out / "table1.json", result)
+  storage.write_text(args.out / "table1.md", render_markdown(result))
   print(render_markdown(result))
 
 

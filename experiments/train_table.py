@@ -31,7 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 
 REFERENCE = {("hopper", "ppo"): 2500.0, ("humanoid", "ppo"): 6000.0}
 
@@ -49,9 +49,9 @@ def forward_velocity(env_name: str, env_overrides: dict, last: dict) -> float | 
 
 
 def row(run_dir: Path) -> dict:
-  run = io.read_json(run_dir / "run.json")
-  config = io.read_json(run_dir / "config.json")
-  metrics = io.read_jsonl(run_dir / "metrics.jsonl")
+  run = storage.read_json(run_dir / "run.json")
+  config = storage.read_json(run_dir / "config.json")
+  metrics = storage.read_jsonl(run_dir / "metrics.jsonl")
   epochs = [m for m in metrics if "training/sps" in m]
   last = metrics[-1]
   env_name, algo = run["env"], run["algo"]
@@ -127,13 +127,13 @@ def main() -> None:
   if unfinished:
     sys.exit(f"error: not a finished run (no run.json): {', '.join(unfinished)}")
   table = args.out / "train_table.json"
-  rows = {_key(r): r for r in (io.read_json(table)["rows"] if table.is_file() else [])}
+  rows = {_key(r): r for r in (storage.read_json(table)["rows"] if table.is_file() else [])}
   for d in args.runs:
     r = row(d)
     rows[_key(r)] = r
   ordered = sorted(rows.values(), key=lambda r: (r["env"], r["algo"], r["preset"], r["run"]))
-  io.write_json(table, {"rows": ordered})
-  io.write_text(args.out / "train_table.md", markdown(ordered))
+  storage.write_json(table, {"rows": ordered})
+  storage.write_text(args.out / "train_table.md", markdown(ordered))
   print(markdown(ordered))
 
 

@@ -17,7 +17,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 import c2net_jax  # noqa: E402, F401  (installs the JAX compatibility shim)
 import envs  # noqa: E402
-from c2net_jax import io  # noqa: E402
+from c2net_jax import storage  # noqa: E402
 from c2net_jax.train import TrainConfig  # noqa: E402
 
 
@@ -108,8 +108,10 @@ def _write_untrained_run(env: str, algo: str, out: Path) -> Path:
   brax_checkpoint.save(
     out.resolve() / "checkpoints", 0, jax.device_get(params), config, f"{algo}_network_config.json"
   )
-  io.write_json(out / "spec.json", spec.to_dict())
-  io.write_json(out / "config.json", {"train": TrainConfig(env=env, algo=algo), "brax_kwargs": {}})
+  storage.write_json(out / "spec.json", spec.to_dict())
+  storage.write_json(
+    out / "config.json", {"train": TrainConfig(env=env, algo=algo), "brax_kwargs": {}}
+  )
   return out
 
 

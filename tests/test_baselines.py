@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import baseline, io, train_loop
+from c2net_jax import baseline, storage, train_loop
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 from c2net_jax.policy import load_policy
 from c2net_jax.train import PRESETS, TrainConfig, train_baseline
@@ -35,7 +35,7 @@ def exported(tmp_path_factory):
 
 def test_train_records_the_final_deterministic_return(exported):
   run, _ = exported
-  final = io.read_json(run / "run.json")["final_return"]
+  final = storage.read_json(run / "run.json")["final_return"]
   assert (
     final["episodes"] == 8
     and final["policy_mode"] == "deterministic"
@@ -47,11 +47,11 @@ def test_train_records_the_final_deterministic_return(exported):
 
 def test_export_keeps_snapshots_and_final_params_only(exported):
   run, base = exported
-  r = io.read_json(run / "run.json")
+  r = storage.read_json(run / "run.json")
   kept = sorted({r["final_step"], *r["snapshots"].values()})
   assert sorted(int(p.name) for p in (base / "checkpoints").iterdir()) == kept
   assert not list(base.rglob("loop_state.*")) and list(run.rglob("loop_state.npz"))
-  assert io.read_json(base / "run.json")["checkpoint_steps"] == kept
+  assert storage.read_json(base / "run.json")["checkpoint_steps"] == kept
   info = baseline.read_baseline(base)
   assert (info["env"], info["algo"], info["final_step"]) == ("causal_chain", "ppo", r["final_step"])
   # The run's own 8-episode final return is kept; the reference return is measured on the export.
@@ -99,7 +99,7 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   )
   train_dir = next((tmp_path / "pipe" / "stages").glob("train-*"))
   assert not (train_dir / "run").exists()  # nothing was trained
-  assert io.read_json(train_dir / "done.json")["policy"] == str(base)
+  assert storage.read_json(train_dir / "done.json")["policy"] == str(base)
   assert (
     summary["baseline_final_return"] == baseline.read_baseline(base)["final_return"]["return_mean"]
   )
@@ -117,7 +117,7 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   import paper_table
 
   paper_table.main([str(tmp_path / "pipe"), "--out", str(tmp_path / "paper")])
-  (r,) = io.read_json(tmp_path / "paper" / "table.json")["rows"]
+  (r,) = storage.read_json(tmp_path / "paper" / "table.json")["rows"]
   assert (
     r["heldout"] == summary["heldout"]["return"]
     and r["baseline_return"] == summary["baseline_final_return"]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from c2net_jax import io
+from c2net_jax import storage
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 
 # CPU-test budgets: small training, short fit, a 2 x 2 grid.
@@ -76,7 +76,7 @@ def test_pipeline_end_to_end(finished):
   # The versions that produced the numbers travel with them (the run's and the summary's).
   import jax
 
-  train_run = io.read_json(next((out / "stages").glob("train-*/run")) / "run.json")
+  train_run = storage.read_json(next((out / "stages").glob("train-*/run")) / "run.json")
   for record in (summary, train_run):
     assert record["packages"]["jax"] == jax.__version__ and record["packages"]["numpy"]
 
@@ -139,7 +139,7 @@ def test_changed_option_reruns_only_downstream(finished):
   assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
   assert (out / "causal_graph.png").stat().st_size > 0
   # Fields added to NCMConfig later stay out of the fit stage's hashed config at their defaults.
-  (fit_config,) = [io.read_json(p) for p in out.glob("stages/fit-*/config.json")]
+  (fit_config,) = [storage.read_json(p) for p in out.glob("stages/fit-*/config.json")]
   assert "train_dtype" not in fit_config["ncm"]
 
 
@@ -172,7 +172,7 @@ def test_policy_mode_reruns_only_sweep_and_report(finished):
   # The default leaves the sweep stage's hashed config as it was before the option existed.
   assert (
     "policy_mode"
-    not in io.read_json(out / "stages" / f"sweep-{old['sweep']}" / "config.json")["eval"]
+    not in storage.read_json(out / "stages" / f"sweep-{old['sweep']}" / "config.json")["eval"]
   )
 
 
@@ -261,10 +261,13 @@ def test_killed_train_stage_resumes_from_its_checkpoint(finished, tmp_path):
   )  # not step 0, not epoch 1
   (full_dir,) = (src / "stages").glob("train-*")
   assert full_dir.name == train_dir.name
-  done, full = io.read_json(train_dir / "done.json"), io.read_json(full_dir / "done.json")
+  done, full = storage.read_json(train_dir / "done.json"), storage.read_json(full_dir / "done.json")
   assert done["resumed_from_step"] == trained[0] and done["final_step"] == full["final_step"]
   assert done["final_eval_return"] == pytest.approx(full["final_eval_return"], abs=1e-6)
-  a, b = io.read_json(train_dir / "run" / "run.json"), io.read_json(full_dir / "run" / "run.json")
+  a, b = (
+    storage.read_json(train_dir / "run" / "run.json"),
+    storage.read_json(full_dir / "run" / "run.json"),
+  )
   assert [s for s, _ in a["eval_curve"]] == [s for s, _ in b["eval_curve"]]
   assert [r for _, r in a["eval_curve"]] == pytest.approx([r for _, r in b["eval_curve"]], abs=1e-6)
 
@@ -278,7 +281,7 @@ def test_snapshot_sweep_cli(finished, tmp_path, capsys):
   out, _, _ = finished
   run = next((out / "stages").glob("train-*/run"))
   ncm = next((out / "stages").glob("fit-*/ncm"))
-  info = io.read_json(run / "run.json")
+  info = storage.read_json(run / "run.json")
   by_step = {}
   for frac, step in sorted(info["snapshots"].items()):
     by_step.setdefault(step, frac)
@@ -340,12 +343,12 @@ def test_snapshot_sweeps_script(finished, tmp_path, capsys):
   import snapshot_sweeps
 
   out, summary, _ = finished
-  frac = sorted(io.read_json(next((out / "stages").glob("train-*/run")) / "run.json")["snapshots"])[
-    0
-  ]
+  frac = sorted(
+    storage.read_json(next((out / "stages").glob("train-*/run")) / "run.json")["snapshots"]
+  )[0]
   args = [str(out), "--results", str(tmp_path), "--snapshots", f"{frac},latest", "--eval-envs", "8"]
   snapshot_sweeps.main(args)
-  result = io.read_json(tmp_path / out.name / "sweep.json")
+  result = storage.read_json(tmp_path / out.name / "sweep.json")
   assert [s["label"] for s in result["snapshots"]] == [frac, "latest"]
   assert result["config"]["num_steps"] == summary["config"]["eval_steps"]
   assert [(g["lam"], g["tau"]) for g in result["snapshots"][1]["grid"]] == [

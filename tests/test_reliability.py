@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import envs
-from c2net_jax import io, train_loop
+from c2net_jax import storage, train_loop
 from c2net_jax.cli import app, main
 from c2net_jax.cli.common import run_app
 from c2net_jax.cli.train_cmd import parse_overrides
@@ -332,7 +332,7 @@ def test_collect_keeps_an_existing_file_unless_forced(capsys, tmp_path, chain):
   assert run_app(app, argv + ["--force"]) == 0
   assert out.read_bytes() != chain["data"].read_bytes()
   assert len(Transitions.load(out)) == TRANSITIONS
-  assert io.read_json(str(out) + ".config.json")["collect"]["seed"] == 1
+  assert storage.read_json(str(out) + ".config.json")["collect"]["seed"] == 1
 
 
 # --- fit --------------------------------------------------------------------------------------------
@@ -429,8 +429,8 @@ def _fake_run(root: Path, loop_state: bytes, loop_meta: str | None = None) -> Pa
     env="causal_chain", algo="ppo", num_evals=2, overrides={"num_timesteps": 2048}
   )
   kwargs = {**config.brax_kwargs(), "episode_length": envs.spec("causal_chain").episode_length}
-  io.write_json(root / "config.json", {"train": config, "brax_kwargs": kwargs})
-  io.write_json(root / "spec.json", envs.spec("causal_chain").to_dict())
+  storage.write_json(root / "config.json", {"train": config, "brax_kwargs": kwargs})
+  storage.write_json(root / "spec.json", envs.spec("causal_chain").to_dict())
   ckpt = root / "checkpoints" / f"{1024:012d}"
   ckpt.mkdir(parents=True)
   (ckpt / train_loop.LOOP_STATE).write_bytes(loop_state)

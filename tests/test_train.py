@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import io, train_loop
+from c2net_jax import storage, train_loop
 from c2net_jax.policy import load_policy
 from c2net_jax.train import TrainConfig, resume, train_baseline
 
@@ -44,11 +44,11 @@ def run(request):
 
 def test_baseline_improves(run):
   algo, out = run
-  r = io.read_json(out / "run.json")
+  r = storage.read_json(out / "run.json")
   first, last = r["eval_curve"][0][1], r["eval_curve"][-1][1]
   assert last > first + 100, f"{algo}: eval return {first:.1f} -> {last:.1f}"
   assert set(r["snapshots"]) == {"0.1", "0.25", "0.5"}
-  assert len(io.read_jsonl(out / "metrics.jsonl")) == 4
+  assert len(storage.read_jsonl(out / "metrics.jsonl")) == 4
   assert any((out / "tensorboard").iterdir())
 
 
@@ -89,17 +89,17 @@ def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
   (out / "checkpoints" / f".tmp-{first[0] * 2:012d}-1" / f"{first[0] * 2:012d}").mkdir(
     parents=True
   )  # killed mid-write
-  io.append_jsonl(
+  storage.append_jsonl(
     out / "metrics.jsonl", {"step": first[0] * 2}
   )  # logged after the checkpoint, before the kill
   with pytest.raises(FileExistsError, match="--resume"):
     train_baseline(_config(algo), out)
   resume(out)
-  final = io.read_json(full / "run.json")
-  resumed = io.read_json(out / "run.json")
+  final = storage.read_json(full / "run.json")
+  resumed = storage.read_json(out / "run.json")
   assert resumed["checkpoint_steps"] == final["checkpoint_steps"]
   assert [s for s, _ in resumed["eval_curve"]] == [
-    r["step"] for r in io.read_jsonl(out / "metrics.jsonl")
+    r["step"] for r in storage.read_jsonl(out / "metrics.jsonl")
   ]
   np.testing.assert_allclose(
     [r for _, r in resumed["eval_curve"]], [r for _, r in final["eval_curve"]], atol=1e-6
@@ -146,10 +146,10 @@ def test_train_table_reads_finished_runs(ppo_run, sac_run, tmp_path):
       script + [str(run_dir), "--out", str(tmp_path)], capture_output=True, text=True
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-  rows = {r["algo"]: r for r in io.read_json(tmp_path / "train_table.json")["rows"]}
+  rows = {r["algo"]: r for r in storage.read_json(tmp_path / "train_table.json")["rows"]}
   assert set(rows) == {"ppo", "sac"}
   for algo, run_dir in (("ppo", ppo_run[1]), ("sac", sac_run[1])):
-    run = io.read_json(run_dir / "run.json")
+    run = storage.read_json(run_dir / "run.json")
     r = rows[algo]
     assert r["env"] == "causal_chain" and r["final_eval_return"] == pytest.approx(
       run["final_eval_return"]
@@ -218,10 +218,10 @@ def _assert_curves_close(algo: str, ours, theirs) -> None:
 def test_ppo_matches_brax_train(ppo_run):
   """The fixture's run (60k steps, 3 epochs) against `brax.training.agents.ppo.train.train`."""
   _, out = ppo_run
-  params, curve = _brax_train("ppo", io.read_json(out / "config.json")["brax_kwargs"])
+  params, curve = _brax_train("ppo", storage.read_json(out / "config.json")["brax_kwargs"])
   _, ours, _ = load_policy(out)
   _assert_params_close("ppo", tuple(ours), params)  # orbax restores the params tuple as a list
-  _assert_curves_close("ppo", io.read_json(out / "run.json")["eval_curve"], curve)
+  _assert_curves_close("ppo", storage.read_json(out / "run.json")["eval_curve"], curve)
 
 
 def test_sac_matches_brax_train():
@@ -258,7 +258,7 @@ def test_hopper_smoke_improves(algo, tmp_path):
     overrides={"num_timesteps": HOPPER_SMOKE[algo], "num_eval_envs": 16},
   )
   out = train_baseline(config, tmp_path / "run")
-  r = io.read_json(out / "run.json")
+  r = storage.read_json(out / "run.json")
   (_, first), (step, last) = r["eval_curve"]
   print(f"hopper {algo}: eval return {first:.1f} at step 0 -> {last:.1f} at step {step}")
   assert step >= HOPPER_SMOKE[algo] and r["checkpoint_steps"] == [step]

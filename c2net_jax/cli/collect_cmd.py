@@ -51,7 +51,7 @@ def register(app: typer.Typer) -> None:
     setup_jax()
     import envs
     from c2net_jax.collect import collect_transitions, random_policy
-    from c2net_jax import io
+    from c2net_jax import storage
 
     if policy == "random":
       e = envs.make(env)
@@ -67,7 +67,7 @@ def register(app: typer.Typer) -> None:
       pol = lambda obs, key: policy_fn(params, obs, key)  # noqa: E731
     data = collect_transitions(e, pol, config, meta={"policy": policy, "step": step})
     data.save(out)
-    io.write_json(
+    storage.write_json(
       Path(str(out) + ".config.json"),
       {"collect": config, "policy": policy, "step": step, "env": e.spec.name},
     )

@@ -25,7 +25,7 @@ def register(app: typer.Typer) -> None:
     out: Path = typer.Option(None, "--out", help="Output folder (default: beside --data)."),
   ) -> None:
     """Discover which inputs (s_t, a_t) drive which outputs (s_t+1, reward components)."""
-    from c2net_jax import io
+    from c2net_jax import storage
     from c2net_jax.cli.common import setup_jax
     from c2net_jax.data import Transitions
     from c2net_jax.discover import DiscoverConfig, discover_graph, draw_graph
@@ -40,9 +40,9 @@ def register(app: typer.Typer) -> None:
     transitions = Transitions.load(data)
     graph = discover_graph(transitions, config)
     graph.save(out / "graph.json")
-    io.write_text(out / "graph.dot", graph.to_dot())
+    storage.write_text(out / "graph.dot", graph.to_dot())
     draw_graph(graph, out / "graph.png")
-    io.write_json(out / "discover_config.json", {"data": str(data), **vars(config)})
+    storage.write_json(out / "discover_config.json", {"data": str(data), **vars(config)})
     excluded = {**graph.meta["excluded_inputs"], **graph.meta["excluded_outputs"]}
     print(
       f"{graph.meta['env']}: {graph.num_edges} edges from {len(transitions)} transitions "

@@ -14,14 +14,14 @@ def register(app: typer.Typer) -> None:
     """List the registered envs: observation/action sizes, dt and reward components."""
     import json
     import envs
-    from c2net_jax import io
+    from c2net_jax import storage
 
     if name is not None:
-      print(json.dumps(io._jsonable(envs.spec(name).to_dict()), indent=2))
+      print(json.dumps(storage.jsonable(envs.spec(name).to_dict()), indent=2))
       return
     rows = [envs.spec(n) for n in envs.names()]
     if json_out:
-      print(json.dumps([io._jsonable(s.to_dict()) for s in rows], indent=2))
+      print(json.dumps([storage.jsonable(s.to_dict()) for s in rows], indent=2))
       return
     from rich.console import Console
     from rich.table import Table

@@ -138,7 +138,7 @@ def _sweep_snapshots(
   out: Path,
 ) -> None:
   """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`evaluate.sweep_snapshots`)."""
-  from c2net_jax import io, report
+  from c2net_jax import report, storage
   from c2net_jax.evaluate import sweep_snapshots
   from c2net_jax.policy import load_policy, resolve_step
 
@@ -164,7 +164,7 @@ def _sweep_snapshots(
   for snap, step in zip(result["snapshots"], steps):
     snap["step"] = step
   result["num_steps"] = rollout.num_steps
-  io.write_json(
+  storage.write_json(
     out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head}
   )
   report.plot_bars(
@@ -173,7 +173,7 @@ def _sweep_snapshots(
   )
   for s in result["snapshots"]:
     report.plot_heatmap(s["grid"], out / f"lambda_tau_heatmap_{s['label']}.png")
-  io.write_text(
+  storage.write_text(
     out / "summary.md",
     report.snapshots_markdown(f"C2-Net sweep over snapshots of {env.spec.name}", result),
   )
@@ -212,7 +212,7 @@ def register(app: typer.Typer) -> None:
     check_float("--tau", tau)
     setup_jax()
     import jax
-    from c2net_jax import io
+    from c2net_jax import storage
     from c2net_jax.correct import CorrectionConfig
     from c2net_jax.evaluate import EvalConfig, rollout_for, run_arms, summarize
 
@@ -251,7 +251,7 @@ def register(app: typer.Typer) -> None:
       ncm=ncm,
       head=head,
     )
-    io.write_json(out / "evaluation.json", summary)
+    storage.write_json(out / "evaluation.json", summary)
     h = summary["return"]
     print(
       f"{env.spec.name} ({policy_mode} policy): return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
@@ -291,7 +291,7 @@ def register(app: typer.Typer) -> None:
 
     _check_rollout_flags(num_envs, steps)
     setup_jax()
-    from c2net_jax import io, report
+    from c2net_jax import report, storage
     from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
 
     sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
@@ -348,7 +348,7 @@ def register(app: typer.Typer) -> None:
         state_model=scm,
       )
     result["num_steps"] = rollout.num_steps
-    io.write_json(
+    storage.write_json(
       out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head}
     )
     report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
@@ -357,5 +357,5 @@ def register(app: typer.Typer) -> None:
     text = report.summary_markdown(f"C2-Net sweep on {env.spec.name}", result)
     if controls:
       text += "\n" + controls_lib.markdown(result)
-    io.write_text(out / "summary.md", text)
+    storage.write_text(out / "summary.md", text)
     print((out / "summary.md").read_text())

@@ -99,7 +99,7 @@ def register(app: typer.Typer) -> None:
       for m in names
     }
     setup_jax()
-    from c2net_jax import io
+    from c2net_jax import storage
     from c2net_jax.data import Transitions
     from c2net_jax.graph import CausalGraph
     from c2net_jax.ncm_eval import block_markdown, evaluate_models, verdict
@@ -121,7 +121,7 @@ def register(app: typer.Typer) -> None:
     )
     for name, f in fitted.items():
       f.save(out / name)
-      io.write_json(
+      storage.write_json(
         out / name / "weights.json",
         {
           "action_names": list(f.graph.action_names),
@@ -130,12 +130,12 @@ def register(app: typer.Typer) -> None:
           "by_name": f.weights_dict(),
         },
       )
-      io.write_json(out / name / "curve.json", {k: v for k, v in f.curve.items()})
+      storage.write_json(out / name / "curve.json", {k: v for k, v in f.curve.items()})
       print(f"[fit] {name}: W written to {out / name / 'weights.json'}")
-    io.write_json(out / "table.json", block)
+    storage.write_json(out / "table.json", block)
     md = block_markdown(block)
     line = verdict(block)
-    io.write_text(out / "table.md", md + ("\n" + line + "\n" if line else ""))
+    storage.write_text(out / "table.md", md + ("\n" + line + "\n" if line else ""))
     print(md)
     if line:
       print(line)

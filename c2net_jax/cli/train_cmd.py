@@ -59,13 +59,13 @@ def register(app: typer.Typer) -> None:
         raise ValueError(
           "--resume DIR continues a run with its saved config; drop --env, --out and key=value options"
         )
-      from c2net_jax import io
+      from c2net_jax import storage
       from c2net_jax.train import resume_point
 
       start = resume_point(
         resume
       )  # a finished run or one without checkpoints: a clear error before anything else
-      saved = io.read_json(resume / "config.json")
+      saved = storage.read_json(resume / "config.json")
       env, algo, total = (
         saved["train"]["env"],
         saved["train"]["algo"],

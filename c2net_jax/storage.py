@@ -14,13 +14,13 @@ from typing import Any
 import numpy as np
 
 
-def _jsonable(x: Any) -> Any:
+def jsonable(x: Any) -> Any:
   if dataclasses.is_dataclass(x) and not isinstance(x, type):
-    return _jsonable(dataclasses.asdict(x))
+    return jsonable(dataclasses.asdict(x))
   if isinstance(x, dict):
-    return {str(k): _jsonable(v) for k, v in x.items()}
+    return {str(k): jsonable(v) for k, v in x.items()}
   if isinstance(x, (list, tuple)):
-    return [_jsonable(v) for v in x]
+    return [jsonable(v) for v in x]
   if isinstance(x, (np.generic,)):
     return x.item()
   if isinstance(x, np.ndarray):
@@ -96,7 +96,7 @@ def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2) -> Pat
   """Atomically writes `obj` (dataclasses, numpy and JAX arrays allowed) as JSON (`indent=None`: compact)."""
   separators = None if indent is not None else (",", ":")
   return atomic_write_bytes(
-    path, (json.dumps(_jsonable(obj), indent=indent, separators=separators) + "\n").encode()
+    path, (json.dumps(jsonable(obj), indent=indent, separators=separators) + "\n").encode()
   )
 
 
@@ -111,9 +111,9 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 
 def write_npz(path: str | os.PathLike, **arrays: Any) -> Path:
   """Atomically writes arrays to an .npz file."""
-  import io as _io
+  import io
 
-  buf = _io.BytesIO()
+  buf = io.BytesIO()
   np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
   return atomic_write_bytes(path, buf.getvalue())
 
@@ -143,7 +143,7 @@ def append_jsonl(path: str | os.PathLike, record: dict[str, Any]) -> None:
   path = Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
   with open(path, "a") as f:
-    f.write(json.dumps(_jsonable(record)) + "\n")
+    f.write(json.dumps(jsonable(record)) + "\n")
     f.flush()
 
 

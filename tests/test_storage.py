@@ -6,14 +6,14 @@ import stat
 import numpy as np
 import pytest
 
-from c2net_jax import io
+from c2net_jax import storage
 
 
 def test_atomic_write_gives_normal_mode_and_leaves_no_temp(tmp_path):
-  path = io.write_json(
+  path = storage.write_json(
     tmp_path / "sub" / "a.json", {"x": np.float32(1.5), "v": np.arange(3), "p": tmp_path}
   )
-  assert io.read_json(path) == {"x": 1.5, "v": [0, 1, 2], "p": str(tmp_path)}
+  assert storage.read_json(path) == {"x": 1.5, "v": [0, 1, 2], "p": str(tmp_path)}
   mask = os.umask(0)
   os.umask(mask)
   assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask  # not mkstemp's 0600
@@ -21,28 +21,28 @@ def test_atomic_write_gives_normal_mode_and_leaves_no_temp(tmp_path):
 
 
 def test_failed_write_keeps_the_old_file(tmp_path):
-  path = io.write_text(tmp_path / "r.txt", "old")
+  path = storage.write_text(tmp_path / "r.txt", "old")
 
   class Boom:
     def __array__(self, *a, **k):
       raise RuntimeError("killed mid-serialisation")
 
   with pytest.raises(RuntimeError):
-    io.write_npz(path, a=Boom())
+    storage.write_npz(path, a=Boom())
   assert path.read_text() == "old"
   assert [p.name for p in tmp_path.iterdir()] == ["r.txt"]
 
 
 def test_jsonl_skips_a_torn_last_line(tmp_path):
   path = tmp_path / "m.jsonl"
-  io.append_jsonl(path, {"step": 1})
-  io.append_jsonl(path, {"step": 2, "v": float("nan")})
+  storage.append_jsonl(path, {"step": 1})
+  storage.append_jsonl(path, {"step": 2, "v": float("nan")})
   with open(path, "a") as f:
     f.write('{"step": 3, "tor')  # a kill in the middle of a write
-  assert [r["step"] for r in io.read_jsonl(path)] == [1, 2]
+  assert [r["step"] for r in storage.read_jsonl(path)] == [1, 2]
 
 
 def test_package_versions_names_the_installed_ones():
-  v = io.package_versions()
+  v = storage.package_versions()
   assert v["numpy"] == np.__version__ and v["python"].count(".") == 2
-  assert set(io.PACKAGES) <= set(v)
+  assert set(storage.PACKAGES) <= set(v)
