@@ -360,3 +360,36 @@ def test_snapshot_sweeps_script(finished, tmp_path, capsys):
   mtime = (tmp_path / out.name / "sweep.json").stat().st_mtime
   snapshot_sweeps.main(args)
   assert (tmp_path / out.name / "sweep.json").stat().st_mtime == mtime
+
+
+GOLDEN = Path(__file__).parent / "data" / "causal_chain_pipeline_summary.json"
+
+
+def _summary_numbers(summary):
+  """The numbers a user reads off a pipeline run: its baseline, graph, chosen arm, grid, held-out."""
+  heldout = summary["heldout"]["return"]
+  return {
+    "baseline_final_return": summary["baseline_final_return"],
+    "graph_edges": summary["graph_edges"],
+    "chosen": {k: summary["chosen"][k] for k in ("lam", "tau")},
+    "grid": [[g["lam"], g["tau"], g["val_mean"], g["heldout_mean"]] for g in summary["grid"]],
+    "heldout_return": {k: v for k, v in heldout.items() if isinstance(v, (int, float))},
+  }
+
+
+def test_summary_matches_recorded_fixture(finished):
+  """The causal_chain pipeline gives the numbers recorded in tests/data before the code was
+  reorganised (C2NET_RECORD_GOLDEN=1 rewrites the file after a deliberate change of results)."""
+  _, summary, _ = finished
+  got = _summary_numbers(summary)
+  if os.environ.get("C2NET_RECORD_GOLDEN") == "1":
+    storage.write_json(GOLDEN, got)
+  want = storage.read_json(GOLDEN)
+  assert got["graph_edges"] == want["graph_edges"] and got["chosen"] == want["chosen"]
+  assert set(got["heldout_return"]) == set(want["heldout_return"])
+  for k, v in want["heldout_return"].items():
+    assert got["heldout_return"][k] == pytest.approx(v, rel=1e-5, abs=1e-6), k
+  assert got["baseline_final_return"] == pytest.approx(want["baseline_final_return"], rel=1e-5)
+  assert len(got["grid"]) == len(want["grid"])
+  for g, w in zip(got["grid"], want["grid"]):
+    assert g == pytest.approx(w, rel=1e-5, abs=1e-6)
