@@ -22,6 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from c2net_jax import storage  # noqa: E402
+from c2net_jax.pipeline.run_dir import RunDir  # noqa: E402
 
 
 def _source(stage: Path) -> str:
@@ -45,16 +46,13 @@ def main() -> None:
   args = ap.parse_args()
   sweeps, keys, heads = {}, set(), {}
   for run in args.runs:
-    for stage in sorted((run / "stages").glob("sweep-*")):
-      if not (stage / "done.json").exists():
-        continue
+    for stage in RunDir(run).stage_dirs("sweep"):
       cfg = storage.read_json(stage / "config.json")
       keys.add((cfg["fit"], cfg["train"]))
       sweeps[_source(stage)] = storage.read_json(stage / "sweep.json")
-    for stage in sorted((run / "stages").glob("head-*")):
-      if (stage / "done.json").exists():
-        head = storage.read_json(stage / "head" / "head.json")
-        heads[f"{stage.name} ({head['config']['steps']} steps)"] = head["fidelity"]
+    for stage in RunDir(run).stage_dirs("head"):
+      head = storage.read_json(stage / "head" / "head.json")
+      heads[f"{stage.name} ({head['config']['steps']} steps)"] = head["fidelity"]
   if not sweeps:
     raise SystemExit("no finished sweep stages under " + ", ".join(map(str, args.runs)))
   if len(keys) != 1:

@@ -112,7 +112,7 @@ def row(pipeline_dir: Path) -> dict:
     "chosen": summary["chosen"],
     "heldout_arm": summary["heldout_arm"],
     "episodes": h["return"]["n"],
-    "num_steps": summary["config"].get("eval_steps") or 1000,
+    "num_steps": summary["config"]["eval"]["num_steps"] or 1000,
     "heldout": h["return"],
     "fall_rate": h["fall_rate"],
     "components": comps,

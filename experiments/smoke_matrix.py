@@ -8,7 +8,7 @@ return, the (lambda, tau) chosen on validation seeds, and held-out statistics of
 
   python experiments/smoke_matrix.py                                  # CPU smoke, label cpu-smoke
   python experiments/smoke_matrix.py --eval-envs 4096 --label gpu-4096 # re-evaluates the same runs
-  python experiments/smoke_matrix.py --envs humanoid --set ncm_hidden=32  # a PipelineConfig override
+  python experiments/smoke_matrix.py --envs humanoid --set ncm.hidden=32  # a PipelineConfig override
 
 A run of a subset of (env, algo) replaces only those rows of an existing table; the table is re-read
 and rewritten under a lock after every run, so subsets may run at the same time into one label (the
@@ -151,7 +151,7 @@ def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
 
 
 def parse_overrides(items: list[str]) -> dict:
-  """["ncm_hidden=32", "lams=[0.5,1]"] -> {"ncm_hidden": 32, "lams": (0.5, 1)}; a bad item exits with a one-line error."""
+  """["ncm.hidden=32", "sweep.lams=[0.5,1]"] -> {"ncm.hidden": 32, "sweep.lams": (0.5, 1)}; a bad item exits with a one-line error."""
   import json
 
   out = {}
@@ -193,19 +193,19 @@ def main(argv: list[str] | None = None) -> None:
   from c2net_jax.cli.common import setup_jax
 
   setup_jax()
-  import dataclasses
   from c2net_jax.pipeline import PipelineConfig, run_pipeline
 
-  known = {f.name for f in dataclasses.fields(PipelineConfig)} - {"env", "algo", "preset"}
-  if set(extra) - known:
-    raise SystemExit(
-      f"error: unknown --set field(s) {sorted(set(extra) - known)}; fields: {', '.join(sorted(known))}"
-    )
+  if {"env", "algo", "preset"} & set(extra):
+    raise SystemExit("error: --set cannot change env, algo or preset (use --envs / --algos)")
+  try:  # unknown fields fail before anything runs
+    PipelineConfig.for_preset(args.envs[0], args.algos[0], "smoke", **extra)
+  except ValueError as e:
+    raise SystemExit(f"error: --set: {e}") from None
 
   out_dir = args.results / args.label
   for env in args.envs:
     for algo in args.algos:
-      overrides = {**({"eval_envs": args.eval_envs} if args.eval_envs else {}), **extra}
+      overrides = {**({"eval.num_envs": args.eval_envs} if args.eval_envs else {}), **extra}
       config = PipelineConfig.for_preset(env, algo, "smoke", **overrides)
       t0 = time.perf_counter()
       progress = lambda stage, event, info: (

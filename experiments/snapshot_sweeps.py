@@ -26,42 +26,44 @@ sys.path.insert(0, str(ROOT / "experiments"))
 def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> list[str]:
   """The `c2net sweep` arguments that re-evaluate pipeline run `run`'s snapshots as its sweep stage did."""
   from c2net_jax import storage
+  from c2net_jax.pipeline import RunDir
 
-  summary = storage.read_json(run / "summary.json")
-  c, keys = summary["config"], summary["stage_keys"]
-  if c["mode"] != "precomputed":
+  rd = RunDir(run)
+  summary = rd.summary()
+  c = summary["config"]
+  ev, grid = c["eval"], c["sweep"]
+  if ev["mode"] != "precomputed":
     raise SystemExit(
-      f"error: {run} was swept in mode {c['mode']!r}; this script re-evaluates precomputed runs only"
+      f"error: {run} was swept in mode {ev['mode']!r}; this script re-evaluates precomputed runs only"
     )
-  stages = run / "stages"
   argv = [
     "sweep",
     "--policy",
-    str(stages / f"train-{keys['train']}" / "run"),
+    str(rd.policy()),
     "--ncm",
-    str(stages / f"fit-{keys['fit']}" / "ncm"),
+    str(rd.ncm()),
     "--snapshots",
     snapshots,
     "--envs",
-    str(eval_envs or c["eval_envs"]),
+    str(eval_envs or ev["num_envs"]),
     "--steps",
-    str(c["eval_steps"]),
+    str(ev["num_steps"] or storage.read_json(rd.sweep())["num_steps"]),
     "--lambdas",
-    ",".join(f"{x:g}" for x in c["lams"]),
+    ",".join(f"{x:g}" for x in grid["lams"]),
     "--taus",
-    ",".join(f"{x:g}" for x in c["taus"]),
+    ",".join(f"{x:g}" for x in grid["taus"]),
     "--mode",
-    c["mode"],
+    ev["mode"],
     "--reward",
-    c["reward"],
+    ev["reward"],
     "--weighting",
-    c["weighting"],
+    ev["weighting"],
     "--policy-mode",
-    summary.get("policy_mode", "deterministic"),
+    ev["policy_mode"],
     "--out",
     str(out),
   ]
-  data = stages / f"collect-{keys['collect']}" / "transitions.npz"
+  data = rd.transitions()
   if (
     data.exists()
   ):  # the causal model's state prediction along each arm, as the pipeline reports it

@@ -82,15 +82,15 @@ def test_export_refusals(exported, tmp_path):
 
 def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   _, base = exported
-  small = dict(
-    num_transitions=2048,
-    ncm_epochs=2,
-    ncm_hidden=8,
-    eval_envs=8,
-    eval_steps=50,
-    lams=(0.5,),
-    taus=(1.0,),
-  )
+  small = {
+    "collect.num_transitions": 2048,
+    "ncm.epochs": 2,
+    "ncm.hidden": 8,
+    "eval.num_envs": 8,
+    "eval.num_steps": 50,
+    "sweep.lams": (0.5,),
+    "sweep.taus": (1.0,),
+  }
   events = []
   summary = run_pipeline(
     PipelineConfig.for_preset("causal_chain", "ppo", "smoke", policy=str(base), **small),

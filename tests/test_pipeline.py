@@ -14,19 +14,20 @@ from pathlib import Path
 import pytest
 
 from c2net_jax import storage
-from c2net_jax.pipeline import PipelineConfig, run_pipeline
+from c2net_jax.pipeline import PipelineConfig, RunDir, run_pipeline
+from c2net_jax.pipeline.run_dir import SCHEMA
 
 # CPU-test budgets: small training, short fit, a 2 x 2 grid.
-SMALL = dict(
-  train_overrides={"num_timesteps": 20_000},
-  num_transitions=4096,
-  ncm_epochs=3,
-  ncm_hidden=16,
-  eval_envs=16,
-  eval_steps=100,
-  lams=(0.5, 1.0),
-  taus=(0.5, 2.0),
-)
+SMALL = {
+  "train_overrides": {"num_timesteps": 20_000},
+  "collect.num_transitions": 4096,
+  "ncm.epochs": 3,
+  "ncm.hidden": 16,
+  "eval.num_envs": 16,
+  "eval.num_steps": 100,
+  "sweep.lams": (0.5, 1.0),
+  "sweep.taus": (0.5, 2.0),
+}
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +105,7 @@ def test_state_mode_with_distilled_head(finished):
     "causal_chain",
     "ppo",
     "smoke",
-    **{**SMALL, "mode": "state", "state_weights": "head", "head_steps": 300},
+    **{**SMALL, "eval.mode": "state", "state_weights": "head", "head.steps": 300},
   )
   summary = run_pipeline(
     config, out, progress_fn=lambda stage, event, info: events.append((stage, event))
@@ -130,7 +131,9 @@ def test_changed_option_reruns_only_downstream(finished):
     png.unlink()
   (out / "causal_graph.png").unlink()
   run_pipeline(
-    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**SMALL, "taus": (0.5, 3.0)}),
+    PipelineConfig.for_preset(
+      "causal_chain", "ppo", "smoke", **{**SMALL, "sweep.taus": (0.5, 3.0)}
+    ),
     out,
     progress_fn=lambda stage, event, info: events.append((stage, event)),
   )
@@ -138,9 +141,9 @@ def test_changed_option_reruns_only_downstream(finished):
   skipped = [s for s, e in events if e == "skipped"]
   assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
   assert (out / "causal_graph.png").stat().st_size > 0
-  # Fields added to NCMConfig later stay out of the fit stage's hashed config at their defaults.
+  # A stage records its whole resolved config (every field, defaults too) with the schema version.
   (fit_config,) = [storage.read_json(p) for p in out.glob("stages/fit-*/config.json")]
-  assert "train_dtype" not in fit_config["ncm"]
+  assert fit_config["schema"] == SCHEMA and fit_config["ncm"]["train_dtype"] == "float32"
 
 
 def test_policy_mode_reruns_only_sweep_and_report(finished):
@@ -149,7 +152,7 @@ def test_policy_mode_reruns_only_sweep_and_report(finished):
   out, deterministic, _ = finished
   events = []
   config = PipelineConfig.for_preset(
-    "causal_chain", "ppo", "smoke", **{**SMALL, "policy_mode": "stochastic"}
+    "causal_chain", "ppo", "smoke", **{**SMALL, "eval.policy_mode": "stochastic"}
   )
   stochastic = run_pipeline(
     config, out, progress_fn=lambda stage, event, info: events.append((stage, event))
@@ -163,17 +166,14 @@ def test_policy_mode_reruns_only_sweep_and_report(finished):
     "deterministic",
     "stochastic",
   )
-  assert stochastic["config"]["policy_mode"] == "stochastic"
+  assert stochastic["config"]["eval"]["policy_mode"] == "stochastic"
   assert "Policy evaluated: stochastic" in (out / "summary.md").read_text()
   assert (
     stochastic["heldout"]["return"]["baseline_mean"]
     != deterministic["heldout"]["return"]["baseline_mean"]
   )
-  # The default leaves the sweep stage's hashed config as it was before the option existed.
-  assert (
-    "policy_mode"
-    not in storage.read_json(out / "stages" / f"sweep-{old['sweep']}" / "config.json")["eval"]
-  )
+  sweep_dir = RunDir(out).stage_dir("sweep")
+  assert storage.read_json(sweep_dir / "config.json")["eval"]["policy_mode"] == "stochastic"
 
 
 _CHILD = """
@@ -195,7 +195,7 @@ def test_killed_during_fit_resumes_without_redoing(finished, tmp_path):
   for d in (src / "stages").iterdir():
     if d.name.startswith("train-"):
       os.symlink(d, out / "stages" / d.name)
-  small = {**SMALL, "ncm_epochs": 200, "seed": 0}
+  small = {**SMALL, "ncm.epochs": 200, "seed": 0}
   child = subprocess.Popen(
     [sys.executable, "-c", _CHILD, str(out), json.dumps(small)], stdout=subprocess.PIPE, text=True
   )
@@ -212,7 +212,7 @@ def test_killed_during_fit_resumes_without_redoing(finished, tmp_path):
   assert fit_dirs and not (fit_dirs[0] / "done.json").exists(), "fit must have been interrupted"
   events = []
   run_pipeline(
-    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**small, "ncm_epochs": 3}),
+    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **{**small, "ncm.epochs": 3}),
     out,
     progress_fn=lambda stage, event, info: events.append((stage, event)),
   )
@@ -350,7 +350,7 @@ def test_snapshot_sweeps_script(finished, tmp_path, capsys):
   snapshot_sweeps.main(args)
   result = storage.read_json(tmp_path / out.name / "sweep.json")
   assert [s["label"] for s in result["snapshots"]] == [frac, "latest"]
-  assert result["config"]["num_steps"] == summary["config"]["eval_steps"]
+  assert result["config"]["num_steps"] == summary["config"]["eval"]["num_steps"]
   assert [(g["lam"], g["tau"]) for g in result["snapshots"][1]["grid"]] == [
     (g["lam"], g["tau"]) for g in summary["grid"]
   ]

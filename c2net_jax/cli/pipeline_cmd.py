@@ -90,26 +90,24 @@ def register(app: typer.Typer) -> None:
       env, algo = env or run["env"], algo or run["algo"]
     env, algo = env or "hopper", algo or "ppo"
     envs.spec(env)
-    sizes = {
-      k: v for k, v in (("eval_envs", eval_envs), ("eval_steps", eval_steps)) if v is not None
-    }
-    if any(v < 1 for v in sizes.values()):
-      raise ValueError("--eval-envs and --eval-steps must be >= 1")
+    sizes = {k: v for k, v in (("num_envs", eval_envs), ("num_steps", eval_steps)) if v is not None}
     config = PipelineConfig.for_preset(
       env,
       algo,
       preset,
       seed=seed,
-      mode=mode,
-      reward=reward,
-      weighting=weighting,
-      discover_test=test,
-      policy_mode=policy_mode,
-      state_refresh=state_refresh,
-      state_weights=state_weights,
       policy=None if policy is None else str(policy),
+      discover={"test": test},
+      eval={
+        "mode": mode,
+        "reward": reward,
+        "weighting": weighting,
+        "policy_mode": policy_mode,
+        "state_refresh": state_refresh,
+        **sizes,
+      },
+      state_weights=state_weights,
       controls=controls,
-      **sizes,
     )
     from c2net_jax.correct import reward_mix
 
@@ -142,9 +140,7 @@ def register(app: typer.Typer) -> None:
       if chosen["correction_helps_on_validation"]
       else "no correction helped on validation seeds (lambda=0 chosen)"
     )
-    tag = (
-      "" if policy_mode == "deterministic" else f" ({policy_mode} policy)"
-    )  # the default keeps the README's line
+    tag = "" if policy_mode == "deterministic" else f" ({policy_mode} policy)"
     print(
       f"{env}/{algo}{tag}: {verdict}; held-out return {h['baseline_mean']:.2f} -> {h['treated_mean']:.2f} "
       f"({h['pct_change']:+.1f} %, paired p={h['paired_p']:.3g}); summary in {out / 'summary.md'}"

@@ -30,10 +30,10 @@ case "$cmd" in
       case "$job" in
         smoke) bash $G/bg.sh start smoke bash -c "export RUNS=smoke-mjx LABEL=gpu-4096-mjx OUT=runs/bg/smoke-out;
                  [ -d runs/smoke-mjx ] || tar xzf gpu_carry/smoke-runs.tgz -C runs || exit 1;
-                 ENVS='hopper walker2d' bash $G/smoke_matrix_gpu.sh 700 & ENVS=humanoid SET=ncm_hidden=32 bash $G/smoke_matrix_gpu.sh 600; wait";;
+                 ENVS='hopper walker2d' bash $G/smoke_matrix_gpu.sh 700 & ENVS=humanoid SET=ncm.hidden=32 bash $G/smoke_matrix_gpu.sh 600; wait";;
         smoke-train) bash $G/bg.sh start smoke-train bash -c "export TRAIN=1 RUNS=smoke-gpu LABEL=gpu-4096-mjx-gpu-trained OUT=runs/bg/smoke-train-out;
                  ENVS=hopper bash $G/smoke_matrix_gpu.sh 1500 & ENVS=walker2d bash $G/smoke_matrix_gpu.sh 1500 &
-                 ENVS=humanoid SET=ncm_hidden=32 bash $G/smoke_matrix_gpu.sh 1500; wait";;
+                 ENVS=humanoid SET=ncm.hidden=32 bash $G/smoke_matrix_gpu.sh 1500; wait";;
         ppo) bash $G/bg.sh start ppo env OUT=runs/bg/ppo-out bash $G/train_paper.sh "$limit" \
                hopper/ppo walker2d/ppo humanoid/ppo azureloong_forward/ppo;;
         sac) bash $G/bg.sh start sac env OUT=runs/bg/sac-out bash $G/train_paper.sh "$limit" \

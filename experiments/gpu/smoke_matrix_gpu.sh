@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The CPU smoke policies and NCMs re-evaluated on the GPU at 4096 envs per arm.
-#   [ENVS="hopper walker2d"] [ALGOS=ppo] [SET=ncm_hidden=32] experiments/gpu/smoke_matrix_gpu.sh [LIMIT_S]
+#   [ENVS="hopper walker2d"] [ALGOS=ppo] [SET=ncm.hidden=32] experiments/gpu/smoke_matrix_gpu.sh [LIMIT_S]
 # (ENVS, ALGOS: which runs; SET: one --set override of experiments/smoke_matrix.py, as the CPU run had it;
 #  RUNS: the folder under runs/ that the packed runs unpack to, e.g. RUNS=smoke-mjx for runs/smoke-mjx/*;
 #  LABEL: the results folder under experiments/results/smoke/, e.g. LABEL=gpu-4096-mjx)

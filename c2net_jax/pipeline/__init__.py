@@ -1,0 +1,62 @@
+"""`c2net pipeline`: train -> collect -> discover -> fit [-> head] -> sweep (held-out selection) -> report.
+
+Each stage's output lives in `OUT/stages/<stage>-<key>/` (`run_dir`): a rerun skips finished stages,
+a killed run resumes at the stage it was in, and changing one option changes the keys of that stage
+and everything downstream of it only (the sweep's `eval.policy_mode` reruns sweep and report only).
+A killed train stage whose run has a complete checkpoint continues from it (`train.resume`, the
+same final params as an uninterrupted run); any other partial stage directory is cleared and that
+stage starts over.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from c2net_jax import storage
+from c2net_jax.pipeline import stages
+from c2net_jax.pipeline.config import PipelineConfig, check_policy_dir, policy_run
+from c2net_jax.pipeline.presets import PRESETS
+from c2net_jax.pipeline.run_dir import STAGES, ProgressFn, RunDir, Stage
+
+__all__ = [
+  "PRESETS",
+  "STAGES",
+  "PipelineConfig",
+  "ProgressFn",
+  "RunDir",
+  "Stage",
+  "check_policy_dir",
+  "policy_run",
+  "run_pipeline",
+]
+
+
+def run_pipeline(
+  config: PipelineConfig, out: str | Path, progress_fn: ProgressFn | None = None
+) -> dict[str, Any]:
+  """Runs (or resumes) the pipeline into `out`; returns the summary dict (also written as JSON)."""
+  import envs
+  from c2net_jax.policy import load_policy
+
+  run = RunDir(out)
+  run.root.mkdir(parents=True, exist_ok=True)
+  storage.write_json(run.config_json, config)
+  env = envs.make(config.env)
+  ctx = stages.Context(config=config, run=run, emit=progress_fn or (lambda *a: None), env=env)
+
+  s_train, policy_dir, train_info = stages.train(ctx)
+  policy_fn, policy_params, _ = load_policy(policy_dir, expect_spec=env.spec)
+  policy = lambda obs, key: policy_fn(policy_params, obs, key)  # noqa: E731
+  s_collect = stages.collect(ctx, s_train, policy, policy_dir)
+  s_disc, graph = stages.discover(ctx, s_collect)
+  s_fit, fitted = stages.fit(ctx, s_collect, s_disc, graph)
+  s_head, head_model = None, None
+  if config.state_weights == "head":
+    s_head, head_model = stages.head(ctx, s_collect, s_fit, fitted)
+  keys = {"fit": s_fit.key, "train": s_train.key, **({"head": s_head.key} if s_head else {})}
+  s_sweep, sweep = stages.sweep(
+    ctx, keys, s_collect, s_fit, fitted, head_model, policy_fn, policy_params, policy_dir
+  )
+  done = [s for s in (s_train, s_collect, s_disc, s_fit, s_head, s_sweep) if s is not None]
+  return stages.report(ctx, done, s_disc, graph, sweep, train_info, fitted, head_model, policy_dir)

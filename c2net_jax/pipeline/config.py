@@ -1,0 +1,145 @@
+"""`PipelineConfig`: the stage configs of one pipeline run, composed, plus what ties them together."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from c2net_jax import storage
+from c2net_jax.collect import CollectConfig
+from c2net_jax.discover import DiscoverConfig
+from c2net_jax.evaluate import EvalConfig, SweepConfig
+from c2net_jax.ncm import NCMConfig
+from c2net_jax.pipeline import presets
+from c2net_jax.weight_head import HeadConfig, check_state_weights
+
+# The sub-configs, by field name.
+SECTIONS = {
+  "collect": CollectConfig,
+  "discover": DiscoverConfig,
+  "ncm": NCMConfig,
+  "head": HeadConfig,
+  "eval": EvalConfig,
+  "sweep": SweepConfig,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineConfig:
+  """The whole method's options: each stage's own config, plus the run's env, algo and seed.
+
+  `seed` seeds every stage (the stage configs' own `seed` fields are set from it). `preset` names
+  the budget the config was built from (`for_preset`); the resolved values are what count.
+  `policy`: a trained run or compact baseline directory (`c2net export`) to correct instead of
+  training one: the train stage then records that policy (keyed by its run.json) and trains
+  nothing; its env and algo must be `env` and `algo`. `train_overrides`: `TrainConfig` overrides
+  of the train stage. `ncm_seeds`: NCMs fitted (vmapped) and averaged. `state_weights`: with eval
+  mode "state", "exact" (the NCM's W(s) at every step) or "head" (a `weight_head.WeightHead`
+  distilled from the NCM in stage `head`, about the cost of mode precomputed). `controls`: the
+  sweep also runs placebo weightings (`c2net_jax.controls`) in the same call (mode precomputed).
+  The sweep's policy is `eval.policy_mode` ("deterministic" or "stochastic"; collect always uses
+  the deterministic policy plus its own exploration noise).
+  """
+
+  env: str = "hopper"
+  algo: str = "ppo"
+  preset: str = "smoke"
+  seed: int = 0
+  policy: str | None = None
+  train_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+  collect: CollectConfig = CollectConfig()
+  discover: DiscoverConfig = DiscoverConfig()
+  ncm: NCMConfig = NCMConfig()
+  ncm_seeds: int = 1
+  head: HeadConfig = HeadConfig()
+  eval: EvalConfig = EvalConfig()
+  sweep: SweepConfig = SweepConfig()
+  state_weights: str = "exact"
+  controls: bool = False
+
+  def __post_init__(self):
+    for name in SECTIONS:  # every stage runs with the run's seed
+      sub = getattr(self, name)
+      if hasattr(sub, "seed") and sub.seed != self.seed:
+        object.__setattr__(self, name, dataclasses.replace(sub, seed=self.seed))
+    if self.algo not in ("ppo", "sac"):
+      raise ValueError(f"unknown algo {self.algo!r}; algos: ppo, sac")
+    if (
+      isinstance(self.ncm_seeds, bool) or not isinstance(self.ncm_seeds, int) or self.ncm_seeds < 1
+    ):
+      raise ValueError(f"ncm_seeds must be an integer >= 1, got {self.ncm_seeds!r}")
+    if self.policy is not None:
+      check_policy_dir(self.policy, self.env, self.algo)
+    check_state_weights(self.state_weights, self.eval.mode)
+    if self.controls and self.eval.mode != "precomputed":
+      raise ValueError("controls run with mode 'precomputed' only")
+
+  @classmethod
+  def for_preset(
+    cls, env: str, algo: str = "ppo", preset: str = "smoke", **overrides: Any
+  ) -> "PipelineConfig":
+    """The config of `preset` for `env`, updated by `overrides`: top-level fields, a stage's
+    fields as a dict (`ncm={"epochs": 3}`) or as dotted names (`**{"ncm.epochs": 3}`)."""
+    resolved = presets.merge(presets.preset(preset, env), nest(overrides))
+    return cls.from_dict({**resolved, "env": env, "algo": algo, "preset": preset})
+
+  @classmethod
+  def from_dict(cls, d: dict[str, Any]) -> "PipelineConfig":
+    """The config from nested plain values (as `for_preset` resolves them or pipeline_config.json
+    holds them); unknown fields are a ValueError naming them."""
+    fields = {f.name for f in dataclasses.fields(cls)}
+    if unknown := sorted(set(d) - fields):
+      raise ValueError(
+        f"unknown pipeline option(s) {unknown}; options: {', '.join(sorted(fields))}"
+      )
+    kwargs = dict(d)
+    for name, sub_cls in SECTIONS.items():
+      if name in kwargs and isinstance(kwargs[name], dict):
+        sub = kwargs[name]
+        sub_fields = {f.name for f in dataclasses.fields(sub_cls)}
+        if unknown := sorted(set(sub) - sub_fields):
+          raise ValueError(
+            f"unknown {name} option(s) {unknown}; options: {', '.join(sorted(sub_fields))}"
+          )
+        tuples = {k: tuple(v) for k, v in sub.items() if isinstance(v, list)}
+        kwargs[name] = sub_cls(**{**sub, **tuples})
+    return cls(**kwargs)
+
+  def to_dict(self) -> dict[str, Any]:
+    return storage.jsonable(self)
+
+
+def nest(overrides: dict[str, Any]) -> dict[str, Any]:
+  """Dotted override names (`"ncm.epochs"`) as nested dicts; other entries as they are."""
+  out: dict[str, Any] = {}
+  for key, value in overrides.items():
+    if "." in key:
+      section, field = key.split(".", 1)
+      if section not in SECTIONS or "." in field:
+        raise ValueError(f"unknown pipeline option {key!r}; stage sections: {', '.join(SECTIONS)}")
+      out.setdefault(section, {})[field] = value
+    elif isinstance(value, dict) and isinstance(out.get(key), dict):
+      out[key].update(value)
+    else:
+      out[key] = value
+  return out
+
+
+def policy_run(path: str | Path) -> dict[str, Any]:
+  """The run.json of a finished run or compact baseline given as `--policy`; ValueError otherwise."""
+  run_json = Path(path) / "run.json"
+  if not run_json.is_file():
+    raise ValueError(
+      f"--policy {path}: not a finished c2net train run or compact baseline (no run.json)"
+    )
+  return storage.read_json(run_json)
+
+
+def check_policy_dir(path: str | Path, env: str, algo: str) -> None:
+  """ValueError unless `path` is a finished run (or compact baseline) of `env` with `algo`."""
+  run = policy_run(path)
+  if (run.get("env"), run.get("algo")) != (env, algo):
+    raise ValueError(
+      f"--policy {path} holds a {run.get('env')}/{run.get('algo')} policy, not {env}/{algo}"
+    )

@@ -1,0 +1,359 @@
+"""The pipeline's stages, one function each: train, collect, discover, fit, head, sweep, report.
+
+Each takes the run's `Context` and the stages it reads, returns its `Stage` (finished) and what
+later stages need, and skips its work when the stage is already finished."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import numpy as np
+
+from c2net_jax import storage
+from c2net_jax.pipeline.config import PipelineConfig
+from c2net_jax.pipeline.run_dir import ProgressFn, RunDir, Stage
+
+
+@dataclasses.dataclass
+class Context:
+  """What every stage shares: the config, the run directory, the env and the progress callback."""
+
+  config: PipelineConfig
+  run: RunDir
+  emit: ProgressFn
+  env: Any
+  _data: list = dataclasses.field(default_factory=list)
+
+  def data(self, collect: Stage):
+    """The collected transitions, read once and only by stages that still have to run (a run can
+    travel without them)."""
+    from c2net_jax.data import Transitions
+
+    if not self._data:
+      self._data.append(Transitions.load(collect.dir / "transitions.npz"))
+    return self._data[0]
+
+
+def _train_resume_step(run: Path) -> int | None:
+  """The step a killed train stage's run continues from: its latest complete checkpoint when it has
+  one and no run.json; else None (the stage starts over, or it is done)."""
+  from c2net_jax import train_loop
+
+  if (
+    (run / "run.json").exists()
+    or not (run / "config.json").exists()
+    or not (run / "spec.json").exists()
+  ):
+    return None
+  steps = train_loop.resumable_steps(run / "checkpoints")
+  return steps[-1] if steps else None
+
+
+def _returns(run_json: dict[str, Any]) -> dict[str, Any]:
+  return {
+    "final_eval_return": run_json["final_eval_return"],
+    "final_step": run_json["final_step"],
+    "final_return": (run_json.get("final_return") or {}).get("return_mean"),
+  }
+
+
+def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
+  """Trains the baseline (or records the given `policy`); returns the stage, the policy's run
+  directory and the stage's info. The env's resolved options key the stage too: a run trained on
+  another version of the env is not reused."""
+  import envs
+  from c2net_jax.train import TrainConfig, resume, train_baseline
+
+  c = ctx.config
+  if c.policy is not None:
+    given = Path(c.policy)
+    stage = ctx.run.stage(
+      "train", {"policy": storage.read_json(given / "run.json"), "env": envs.spec(c.env).config}
+    )
+    info = stage.run(
+      lambda d: {"policy": str(given), **_returns(storage.read_json(given / "run.json"))},
+      ctx.emit,
+    )
+    return stage, given, info
+
+  cfg = TrainConfig(
+    env=c.env, algo=c.algo, preset=c.preset, seed=c.seed, overrides=dict(c.train_overrides)
+  )
+  stage = ctx.run.stage(
+    "train",
+    {
+      "train": cfg,
+      "brax": cfg.brax_kwargs(),
+      "env": envs.spec(cfg.env, **cfg.env_overrides).config,
+    },
+  )
+  resume_step = _train_resume_step(stage.dir / "run")
+
+  def body(d: Path) -> dict[str, Any]:
+    run = d / "run"
+    progress = lambda step, rec: ctx.emit("train", "progress", {"step": step, **rec})  # noqa: E731
+    if resume_step is not None:
+      ctx.emit("train", "resume", {"dir": str(run), "step": resume_step})
+      resume(run, progress_fn=progress)
+    else:
+      train_baseline(cfg, run, progress_fn=progress)
+    return {**_returns(storage.read_json(run / "run.json")), "resumed_from_step": resume_step}
+
+  info = stage.run(body, ctx.emit, keep=resume_step is not None)
+  return stage, stage.dir / "run", info
+
+
+def collect(ctx: Context, s_train: Stage, policy: Callable, policy_dir: Path) -> Stage:
+  """Transitions of the deterministic policy plus the collect config's exploration noise."""
+  from c2net_jax.collect import collect_transitions
+
+  cfg = ctx.config.collect
+  stage = ctx.run.stage("collect", {"collect": cfg, "train": s_train.key})
+
+  def body(d: Path) -> dict[str, Any]:
+    data = collect_transitions(
+      ctx.env,
+      policy,
+      cfg,
+      meta={"policy": str(policy_dir)},
+      progress_fn=lambda ev, i: ctx.emit("collect", ev, i),
+    )
+    data.save(d / "transitions.npz")
+    return {"transitions": len(data), "steps_per_s": len(data) / max(data.meta["run_s"], 1e-9)}
+
+  stage.run(body, ctx.emit)
+  return stage
+
+
+def discover(ctx: Context, s_collect: Stage):
+  """The causal graph over the transitions (graph.json, graph.dot, graph.png)."""
+  from c2net_jax.discover import discover_graph, draw_graph
+  from c2net_jax.graph import CausalGraph
+
+  cfg = ctx.config.discover
+  stage = ctx.run.stage("discover", {"discover": cfg, "collect": s_collect.key})
+
+  def body(d: Path) -> dict[str, Any]:
+    graph = discover_graph(ctx.data(s_collect), cfg)
+    graph.save(d / "graph.json")
+    storage.write_text(d / "graph.dot", graph.to_dot())
+    draw_graph(graph, d / "graph.png")
+    return {"edges": graph.num_edges}
+
+  stage.run(body, ctx.emit)
+  return stage, CausalGraph.load(stage.dir / "graph.json")
+
+
+def fit(ctx: Context, s_collect: Stage, s_disc: Stage, graph):
+  """The NCM on the discovered graph (`ncm_seeds` of them, averaged)."""
+  from c2net_jax.ncm import FittedNCM, fit_ncm
+
+  c = ctx.config
+  stage = ctx.run.stage("fit", {"ncm": c.ncm, "seeds": c.ncm_seeds, "discover": s_disc.key})
+
+  def body(d: Path) -> dict[str, Any]:
+    fitted = fit_ncm(
+      ctx.data(s_collect),
+      graph,
+      c.ncm,
+      seeds=c.ncm_seeds,
+      progress_fn=lambda ev, i: ctx.emit("fit", ev, i),
+    )
+    fitted.save(d / "ncm")
+    return {"W": np.asarray(fitted.precomputed_weights).tolist()}
+
+  stage.run(body, ctx.emit)
+  return stage, FittedNCM.load(stage.dir / "ncm")
+
+
+def head(ctx: Context, s_collect: Stage, s_fit: Stage, fitted):
+  """The NCM's W(s) distilled into a small MLP for the rollout (state_weights="head")."""
+  from c2net_jax.weight_head import WeightHead, distill_weight_head
+
+  cfg = ctx.config.head
+  stage = ctx.run.stage("head", {"head": cfg, "fit": s_fit.key, "collect": s_collect.key})
+
+  def body(d: Path) -> dict[str, Any]:
+    h = distill_weight_head(
+      fitted, ctx.data(s_collect), cfg, progress_fn=lambda ev, i: ctx.emit("head", ev, i)
+    )
+    h.save(d / "head")
+    return {"fidelity": h.fidelity}
+
+  stage.run(body, ctx.emit)
+  return stage, WeightHead.load(stage.dir / "head")
+
+
+def _state_model(ctx: Context, s_collect: Stage, s_fit: Stage, fitted):
+  """The linear SCM of the NCM's significant edges (Table 1's world model), fitted on the collected
+  transitions and kept beside the NCM (fit/scm.npz, derived from that stage's output), so that a run
+  carried without its transitions still scores state prediction; None when neither is there."""
+  from c2net_jax.ncm_eval import LinearSCM, significant_scm
+
+  path = s_fit.dir / "scm.npz"
+  if path.is_file():
+    return LinearSCM.load(path)
+  if not (s_collect.dir / "transitions.npz").is_file():
+    ctx.emit(
+      "sweep", "note", {"message": "no transitions and no fit/scm.npz: state prediction not scored"}
+    )
+    return None
+  scm = significant_scm(fitted, ctx.data(s_collect))
+  scm.save(path)
+  return scm
+
+
+def sweep(
+  ctx: Context,
+  keys: dict[str, str],
+  s_collect: Stage,
+  s_fit: Stage,
+  fitted,
+  head_model,
+  policy_fn,
+  policy_params,
+  policy_dir: Path,
+):
+  """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (sweep.json)."""
+  from c2net_jax.evaluate import rollout_for, sweep_and_select
+  from c2net_jax.policy import load_policy
+
+  c = ctx.config
+  payload = {"eval": c.eval, "sweep": c.sweep, **keys, "controls": c.controls}
+  stage = ctx.run.stage("sweep", payload)
+  state_source = head_model if head_model is not None else fitted
+
+  def body(d: Path) -> dict[str, Any]:
+    eval_policy_fn = (
+      policy_fn
+      if c.eval.policy_mode == "deterministic"
+      else load_policy(policy_dir, expect_spec=ctx.env.spec, policy_mode=c.eval.policy_mode)[0]
+    )
+    scm = _state_model(ctx, s_collect, s_fit, fitted)
+    rollout = rollout_for(ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm)
+    W = fitted.precomputed_weights
+    if c.controls:
+      from c2net_jax import controls
+
+      result = controls.as_sweep_result(
+        controls.sweep_with_controls(
+          rollout, ctx.env.spec, policy_params, W, c.sweep, state_model=scm
+        )
+      )
+    else:
+      ncm_params = state_source.params if c.eval.mode == "state" else None
+      result = sweep_and_select(
+        rollout, ctx.env.spec, policy_params, W, ncm_params, c.sweep, state_model=scm
+      )
+    result["num_steps"] = rollout.num_steps
+    storage.write_json(d / "sweep.json", result)
+    return {
+      "chosen": result["chosen"],
+      "heldout_pct_change": result["heldout"]["return"]["pct_change"],
+    }
+
+  stage.run(body, ctx.emit)
+  return stage, storage.read_json(stage.dir / "sweep.json")
+
+
+def report(
+  ctx: Context,
+  stages: list[Stage],
+  s_disc: Stage,
+  graph,
+  sweep_result: dict[str, Any],
+  train_info: dict[str, Any],
+  fitted,
+  head_model,
+  policy_dir: Path,
+) -> dict[str, Any]:
+  """The run's figures, summary.md and summary.json; returns the summary."""
+  from c2net_jax import report as report_lib
+  from c2net_jax.discover import draw_graph
+
+  c, out = ctx.config, ctx.run.root
+  s_sweep = stages[-1]
+  stage = ctx.run.stage("report", {"sweep": s_sweep.key, "discover": s_disc.key})
+  spec = ctx.env.spec
+  sweep = sweep_result
+
+  def body(d: Path) -> dict[str, Any]:
+    title = f"C2-Net on {c.env} ({c.algo}, {c.preset})"
+    report_lib.plot_reward_curves(sweep, out / "reward_curves.png", title)
+    report_lib.plot_heatmap(sweep["grid"], out / "lambda_tau_heatmap.png")
+    report_lib.plot_forward(sweep, out / "forward_displacement.png")
+    report_lib.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
+    report_lib.plot_bars(
+      [{"label": f"{c.env}/{c.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png"
+    )
+    if (s_disc.dir / "graph.png").is_file():
+      shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
+    else:  # a run carried without its figures draws it again
+      draw_graph(graph, out / "causal_graph.png")
+    stage_times = {s.name: s.info().get("wall_s") for s in stages}
+    final = train_info.get("final_return")
+    extra = {
+      "device": jax.devices()[0].device_kind,
+      **({"policy": str(policy_dir)} if c.policy else {}),
+      "baseline final eval return (training eval: Brax default, stochastic policy)": (
+        f"{train_info['final_eval_return']:.2f}"
+      ),
+      **(
+        {"baseline deterministic return (run.json final_return)": f"{final:.2f}"}
+        if final is not None
+        else {}
+      ),
+      "graph edges": graph.num_edges,
+      **(
+        {
+          "state weights": (
+            "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}"
+          ).format(**head_model.fidelity)
+        }
+        if head_model is not None
+        else {}
+      ),
+      **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None},
+    }
+    text = report_lib.summary_markdown(title, sweep, extra)
+    if "controls" in sweep:
+      from c2net_jax import controls
+
+      text += "\n" + controls.markdown(sweep)
+    storage.write_text(ctx.run.summary_md, text)
+    summary = {
+      "config": c,
+      "policy_mode": sweep.get("policy_mode", "deterministic"),
+      "device": jax.devices()[0].device_kind,
+      "jax": jax.__version__,
+      "packages": storage.package_versions(),
+      "stage_wall_s": stage_times,
+      "stage_keys": {s.name: s.key for s in stages},
+      "state_weights": {
+        "source": c.state_weights,
+        **({"fidelity": head_model.fidelity} if head_model is not None else {}),
+      },
+      "baseline_final_eval_return": train_info["final_eval_return"],
+      "baseline_final_return": train_info.get("final_return"),
+      "graph_edges": graph.num_edges,
+      "precomputed_weights": {
+        "actions": list(spec.action_names),
+        "rewards": list(spec.reward_names),
+        "W": np.asarray(fitted.precomputed_weights).tolist(),
+      },
+      "chosen": sweep["chosen"],
+      "heldout_arm": sweep["heldout_arm"],
+      "heldout": sweep["heldout"],
+      "grid": sweep["grid"],
+      "sweep_timing": sweep["timing"],
+      **({"controls": sweep["controls"]} if "controls" in sweep else {}),
+    }
+    storage.write_json(ctx.run.summary_json, summary)
+    return {"summary": str(ctx.run.summary_json)}
+
+  stage.run(body, ctx.emit)
+  return storage.read_json(ctx.run.summary_json)
