@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated, Optional
 
 import typer
 
@@ -180,29 +181,66 @@ def _sweep_snapshots(
   print((out / "summary.md").read_text())
 
 
+# The options `evaluate` and `sweep` share, declared once. Rollout options left out take
+# `evaluate.EvalConfig`'s defaults, and a grid left out takes `evaluate.SweepConfig`'s.
+PolicyOpt = Annotated[
+  str, typer.Option("--policy", help="A `c2net train` run or `c2net export` baseline directory.")
+]
+NCMOpt = Annotated[str, typer.Option("--ncm", help="A `c2net fit` model directory.")]
+StepOpt = Annotated[
+  Optional[str], typer.Option("--step", help="Checkpoint step or snapshot fraction.")
+]
+StepsOpt = Annotated[int, typer.Option("--steps", help="Steps per episode.")]
+ModeOpt = Annotated[
+  Optional[str], typer.Option("--mode", help="precomputed (the default) or state.")
+]
+RewardOpt = Annotated[
+  Optional[str],
+  typer.Option(
+    "--reward", help="Reward variable to correct for: total (the default) or a component."
+  ),
+]
+WeightingOpt = Annotated[
+  Optional[str],
+  typer.Option(
+    "--weighting",
+    help="effect (c = W m, the paper's reading; the default), aligned (sign(a) W m) or gain "
+    "(a W m: the derivative of the predicted return w.r.t. each log-gain).",
+  ),
+]
+PolicyModeOpt = Annotated[Optional[str], typer.Option("--policy-mode", help=POLICY_MODE_HELP)]
+StateRefreshOpt = Annotated[Optional[int], typer.Option("--state-refresh", help=STATE_REFRESH_HELP)]
+HeadOpt = Annotated[Optional[Path], typer.Option("--head", help=HEAD_HELP)]
+DataOpt = Annotated[Optional[Path], typer.Option("--data", help=DATA_HELP)]
+SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the rollouts' initial states.")]
+
+
+def _eval_config(**options):
+  """`EvalConfig` of the options given (None: its default); validates before anything is loaded."""
+  from c2net_jax.evaluate import EvalConfig
+
+  return EvalConfig(**{k: v for k, v in options.items() if v is not None})
+
+
 def register(app: typer.Typer) -> None:
   @app.command("evaluate")
   def evaluate_command(
-    policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory."),
-    ncm: str = typer.Option(..., "--ncm", help="A `c2net fit` model directory."),
-    step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction."),
-    num_envs: int = typer.Option(4096, "--envs"),
-    steps: int = typer.Option(1000, "--steps"),
-    lam: float = typer.Option(0.5, "--lambda"),
-    tau: float = typer.Option(1.0, "--tau"),
-    mode: str = typer.Option("precomputed", "--mode", help="precomputed or state."),
-    reward: str = typer.Option("total", "--reward", help="total or one reward component."),
-    weighting: str = typer.Option(
-      "effect",
-      "--weighting",
-      help="effect (c = W m, the paper's reading), aligned (sign(a) W m) or gain (a W m: the derivative of the predicted return w.r.t. each log-gain).",
-    ),
-    policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
-    state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
-    head: Path = typer.Option(None, "--head", help=HEAD_HELP),
-    data: Path = typer.Option(None, "--data", help=DATA_HELP),
-    seed: int = typer.Option(0, "--seed"),
-    out: Path = typer.Option(Path("evaluation"), "--out"),
+    policy: PolicyOpt,
+    ncm: NCMOpt,
+    step: StepOpt = None,
+    num_envs: Annotated[int, typer.Option("--envs", help="Paired episodes per arm.")] = 4096,
+    steps: StepsOpt = 1000,
+    lam: Annotated[float, typer.Option("--lambda", help="Correction strength in (0, 1].")] = 0.5,
+    tau: Annotated[float, typer.Option("--tau", help="Softmax temperature (> 0).")] = 1.0,
+    mode: ModeOpt = None,
+    reward: RewardOpt = None,
+    weighting: WeightingOpt = None,
+    policy_mode: PolicyModeOpt = None,
+    state_refresh: StateRefreshOpt = None,
+    head: HeadOpt = None,
+    data: DataOpt = None,
+    seed: SeedOpt = 0,
+    out: Annotated[Path, typer.Option("--out")] = Path("evaluation"),
   ) -> None:
     """One (lambda, tau) against the uncorrected policy on identical initial states."""
     from c2net_jax.cli.common import check_float, setup_jax
@@ -214,10 +252,9 @@ def register(app: typer.Typer) -> None:
     import jax
     from c2net_jax import storage
     from c2net_jax.correct import CorrectionConfig
-    from c2net_jax.evaluate import EvalConfig, rollout_for, run_arms, summarize
+    from c2net_jax.evaluate import rollout_for, run_arms, summarize
 
-    CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=weighting)  # validates
-    cfg = EvalConfig(
+    cfg = _eval_config(
       num_envs=num_envs,
       num_steps=steps,
       mode=mode,
@@ -226,7 +263,9 @@ def register(app: typer.Typer) -> None:
       seed=seed,
       policy_mode=policy_mode,
       state_refresh=state_refresh,
-    )  # validates before anything is loaded
+    )
+    mode, policy_mode = cfg.mode, cfg.policy_mode
+    CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=cfg.weighting)  # validates
     env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
     scm = _state_model(fitted, data)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
@@ -268,23 +307,29 @@ def register(app: typer.Typer) -> None:
 
   @app.command("sweep")
   def sweep_command(
-    policy: str = typer.Option(..., "--policy", help="A `c2net train` run directory."),
-    ncm: str = typer.Option(..., "--ncm", help="A `c2net fit` model directory."),
-    step: str = typer.Option(None, "--step", help="Checkpoint step or snapshot fraction."),
-    num_envs: int = typer.Option(1024, "--envs"),
-    steps: int = typer.Option(1000, "--steps"),
-    lams: str = typer.Option("0.1,0.25,0.5,1.0", "--lambdas"),
-    taus: str = typer.Option("0.1,0.5,1.0,5.0", "--taus"),
-    mode: str = typer.Option("precomputed", "--mode"),
-    reward: str = typer.Option("total", "--reward"),
-    weighting: str = typer.Option("effect", "--weighting"),
-    policy_mode: str = typer.Option("deterministic", "--policy-mode", help=POLICY_MODE_HELP),
-    state_refresh: int = typer.Option(1, "--state-refresh", help=STATE_REFRESH_HELP),
-    head: Path = typer.Option(None, "--head", help=HEAD_HELP),
-    data: Path = typer.Option(None, "--data", help=DATA_HELP),
-    snapshots: str = typer.Option(None, "--snapshots", help=SNAPSHOTS_HELP),
-    controls: bool = typer.Option(False, "--controls", help=CONTROLS_HELP),
-    out: Path = typer.Option(Path("sweep"), "--out"),
+    policy: PolicyOpt,
+    ncm: NCMOpt,
+    step: StepOpt = None,
+    num_envs: Annotated[int, typer.Option("--envs", help="Paired episodes per arm.")] = 1024,
+    steps: StepsOpt = 1000,
+    lams: Annotated[
+      Optional[str],
+      typer.Option("--lambdas", help="Comma-separated lambdas (default 0.1,0.25,0.5,1)."),
+    ] = None,
+    taus: Annotated[
+      Optional[str], typer.Option("--taus", help="Comma-separated taus (default 0.1,0.5,1,5).")
+    ] = None,
+    mode: ModeOpt = None,
+    reward: RewardOpt = None,
+    weighting: WeightingOpt = None,
+    policy_mode: PolicyModeOpt = None,
+    state_refresh: StateRefreshOpt = None,
+    head: HeadOpt = None,
+    data: DataOpt = None,
+    seed: SeedOpt = 0,
+    snapshots: Annotated[Optional[str], typer.Option("--snapshots", help=SNAPSHOTS_HELP)] = None,
+    controls: Annotated[bool, typer.Option("--controls", help=CONTROLS_HELP)] = False,
+    out: Annotated[Path, typer.Option("--out")] = Path("sweep"),
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
     from c2net_jax.cli.common import setup_jax
@@ -292,18 +337,21 @@ def register(app: typer.Typer) -> None:
     _check_rollout_flags(num_envs, steps)
     setup_jax()
     from c2net_jax import report, storage
-    from c2net_jax.evaluate import EvalConfig, SweepConfig, rollout_for, sweep_and_select
+    from c2net_jax.evaluate import SweepConfig, rollout_for, sweep_and_select
 
-    sweep_cfg = SweepConfig(lams=_floats(lams), taus=_floats(taus))
-    cfg = EvalConfig(
+    grid = {k: _floats(v) for k, v in (("lams", lams), ("taus", taus)) if v is not None}
+    sweep_cfg = SweepConfig(**grid)
+    cfg = _eval_config(
       num_envs=num_envs,
       num_steps=steps,
       mode=mode,
       reward=reward,
       weighting=weighting,
+      seed=seed,
       policy_mode=policy_mode,
       state_refresh=state_refresh,
-    )  # validates before anything is loaded
+    )
+    mode, policy_mode = cfg.mode, cfg.policy_mode
     labels = _snapshot_labels(snapshots, step)
     if controls and (labels or mode != "precomputed"):
       raise ValueError("--controls runs with --mode precomputed and without --snapshots")
