@@ -6,6 +6,12 @@ weightings beside them, in the same compiled call, from the same initial states 
   permuted-<p>   W's action rows permuted (every non-identity permutation for d <= 4, else a sample)
   negated        -W
   random-<k>     i.i.d. normal weights with W's mean and spread
+and, given the transitions W was fitted on (`data_controls`), two that keep some knowledge but not
+the NCM's:
+  regression     each return component regressed (least squares) on the state and on the actions
+                 that have a path to it in W's graph: W's sparsity pattern without the GNN
+  random-graph   an NCM of the same config fitted on a random graph with the same number of parents
+                 per output: the GNN without the discovered structure
 Each weighting (the causal one and every control) gets the same lambda x tau grid, chooses its own
 setting on the validation seeds by the sweep's rule (`evaluate.select_and_report`) and is reported on
 the held-out seeds against the uncorrected arm. The causal arm's reported result is then compared with
@@ -54,6 +60,65 @@ def control_weights(
   for k in range(num_random):
     out.append((f"random-{k}", rng.normal(W.mean(), W.std() or 1.0, W.shape).astype(np.float32)))
   return out
+
+
+def regression_weights(data, W: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
+  """[A, R] least-squares coefficients of each discounted return component on (1, state, the actions
+  j with W[j, k] != 0), in return units per action unit like W; 0 where W is 0."""
+  W = np.asarray(W)
+  s = np.asarray(data.obs, np.float64)
+  a = np.asarray(data.action, np.float64)
+  G = np.asarray(data.returns, np.float64)
+  if a.shape[1] != W.shape[0] or G.shape[1] != W.shape[1]:
+    raise ValueError(
+      f"transitions with {a.shape[1]} actions and {G.shape[1]} rewards do not fit W of shape {W.shape}"
+    )
+  out = np.zeros(W.shape, np.float32)
+  for k in range(W.shape[1]):
+    cols = np.flatnonzero(W[:, k] != 0)
+    X = np.concatenate([np.ones((len(s), 1)), s, a[:, cols]], axis=1)
+    mu, sd = X.mean(0), X.std(0)
+    sd[0], mu[0] = 1.0, 0.0
+    sd[sd == 0] = 1.0
+    Z = (X - mu) / sd
+    beta = np.linalg.solve(Z.T @ Z + ridge * len(Z) * np.eye(Z.shape[1]), Z.T @ G[:, k])
+    out[cols, k] = (beta[1 + s.shape[1] :] / sd[1 + s.shape[1] :]).astype(np.float32)
+  return out
+
+
+def random_graph(graph, seed: int = 0):
+  """`graph` with each output's parents replaced by as many inputs drawn uniformly at random (the
+  discovered edge count per output kept, its structure not)."""
+  import dataclasses
+
+  rng = np.random.default_rng(seed)
+  adjacency = np.zeros_like(graph.adjacency, dtype=bool)
+  n_in = adjacency.shape[0]
+  for i, k in enumerate(graph.adjacency.sum(0)):
+    adjacency[rng.choice(n_in, size=int(k), replace=False), i] = True
+  score = np.where(adjacency, graph.score.max(initial=1.0), 0.0).astype(graph.score.dtype)
+  pvalue = np.where(adjacency, 0.0, 1.0).astype(graph.pvalue.dtype)
+  meta = {**graph.meta, "random_graph_seed": seed}
+  return dataclasses.replace(graph, adjacency=adjacency, score=score, pvalue=pvalue, meta=meta)
+
+
+def data_controls(fitted, data, seed: int = 0, progress_fn=None) -> list[tuple[str, np.ndarray]]:
+  """The controls that need the transitions: `regression` and `random-graph` (one more NCM fit,
+  with `fitted`'s config and ensemble size, on `random_graph(fitted.graph, seed)`)."""
+  from c2net_jax.ncm import fit_ncm
+
+  W = fitted.precomputed_weights
+  shuffled = fit_ncm(
+    data,
+    random_graph(fitted.graph, seed),
+    fitted.config,
+    seeds=fitted.seeds,
+    progress_fn=progress_fn,
+  )
+  return [
+    ("regression", regression_weights(data, W)),
+    ("random-graph", np.asarray(shuffled.precomputed_weights, np.float32)),
+  ]
 
 
 def _arms(sweep: SweepConfig, n_weightings: int) -> tuple[list[float], list[float], list[int]]:

@@ -141,3 +141,54 @@ def test_verdict_rule():
     controls.sweep_with_controls(
       None, None, None, np.zeros((2, 2)), SWEEP, [("causal", np.zeros((2, 2)))]
     )
+
+
+def test_regression_weights_recover_a_known_linear_effect_under_confounding():
+  """Returns G = 2 a0 - 3 a1 + 5 s0 with a0 driven by s0 (a confounder): regressing on the state too
+  recovers the actions' own effects; an action without a path in W gets 0."""
+  from types import SimpleNamespace
+
+  rng = np.random.default_rng(0)
+  n = 20_000
+  s = rng.normal(size=(n, 2))
+  a = rng.normal(size=(n, 3))
+  a[:, 0] += 2.0 * s[:, 0]
+  G = 2 * a[:, 0] - 3 * a[:, 1] + 5 * s[:, 0] + 0.1 * rng.normal(size=n)
+  data = SimpleNamespace(obs=s, action=a, returns=G[:, None])
+  W = np.array([[1.0], [1.0], [0.0]])
+  got = controls.regression_weights(data, W)
+  np.testing.assert_allclose(got[:2, 0], [2.0, -3.0], atol=0.01)
+  assert got[2, 0] == 0.0
+  naive = np.linalg.lstsq(np.c_[np.ones(n), a[:, :2]], G, rcond=None)[0][1]
+  assert abs(naive - 2.0) > 1.0  # without the state the confounded effect is far off
+
+
+def test_random_graph_keeps_edge_counts_per_output(chain_data):
+  from c2net_jax.discover import DiscoverConfig, discover_graph
+
+  graph = discover_graph(chain_data, DiscoverConfig())
+  shuffled = controls.random_graph(graph, seed=3)
+  np.testing.assert_array_equal(shuffled.adjacency.sum(0), graph.adjacency.sum(0))
+  assert shuffled.num_edges == graph.num_edges and (shuffled.adjacency != graph.adjacency).any()
+  np.testing.assert_array_equal(controls.random_graph(graph, seed=3).adjacency, shuffled.adjacency)
+
+
+def test_data_controls_fit_and_run_beside_the_causal_arm(chain_data, setup, request):
+  """regression and random-graph weightings from the transitions run in the same sweep as the rest."""
+  if request.node.callspec.params["setup"]:
+    pytest.skip("the deterministic policy covers it (the fit is the cost)")
+  from c2net_jax.discover import DiscoverConfig, discover_graph
+  from c2net_jax.ncm import NCMConfig, fit_ncm
+
+  env, spec, params, rollout, _ = setup
+  graph = discover_graph(chain_data, DiscoverConfig())
+  fitted = fit_ncm(chain_data, graph, NCMConfig(hidden=8, epochs=2))
+  extra = controls.data_controls(fitted, chain_data)
+  assert [label for label, _ in extra] == ["regression", "random-graph"]
+  W = np.asarray(fitted.precomputed_weights)
+  for _, w in extra:
+    assert w.shape == W.shape and np.isfinite(w).all()
+  assert (extra[0][1][W == 0] == 0).all()
+  result = controls.sweep_with_controls(rollout, spec, params, W, SWEEP, extra)
+  assert set(result["controls"]) == {"regression", "random-graph"}
+  assert result["verdict"]["strongest_control"] in result["controls"]

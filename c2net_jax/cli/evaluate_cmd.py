@@ -27,8 +27,9 @@ SNAPSHOTS_HELP = (
 )
 CONTROLS_HELP = (
   "Also sweep placebo weightings (permuted W, -W, random W with W's spread) in the same call, each "
-  "choosing its own setting on validation seeds; the summary says whether the gain is attributable to "
-  "the causal weights. Mode precomputed only."
+  "choosing its own setting on validation seeds; with --data also a least-squares regression on W's "
+  "graph and an NCM fitted on a random graph of the same edge counts. The summary says whether the "
+  "gain is attributable to the causal weights. Mode precomputed only."
 )
 POLICY_MODE_HELP = (
   "deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
@@ -382,8 +383,15 @@ def register(app: typer.Typer) -> None:
       from c2net_jax import controls as controls_lib
 
       W = fitted.precomputed_weights
+      weightings = controls_lib.control_weights(W, seed=seed)
+      if data is not None:
+        from c2net_jax.data import Transitions
+
+        weightings += controls_lib.data_controls(fitted, Transitions.load(data), seed=seed)
       result = controls_lib.as_sweep_result(
-        controls_lib.sweep_with_controls(rollout, env.spec, params, W, sweep_cfg, state_model=scm)
+        controls_lib.sweep_with_controls(
+          rollout, env.spec, params, W, sweep_cfg, weightings, state_model=scm
+        )
       )
     else:
       result = sweep_and_select(

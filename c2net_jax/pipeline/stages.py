@@ -17,6 +17,9 @@ from c2net_jax import storage
 from c2net_jax.pipeline.config import PipelineConfig
 from c2net_jax.pipeline.run_dir import ProgressFn, RunDir, Stage
 
+# The controls a sweep with controls runs (its stage key names them).
+CONTROLS = ("permuted", "negated", "random", "regression", "random-graph")
+
 
 @dataclasses.dataclass
 class Context:
@@ -223,7 +226,12 @@ def sweep(
   from c2net_jax.policy import load_policy
 
   c = ctx.config
-  payload = {"eval": c.eval, "sweep": c.sweep, **keys, "controls": c.controls}
+  payload = {
+    "eval": c.eval,
+    "sweep": c.sweep,
+    **keys,
+    "controls": CONTROLS if c.controls else False,
+  }
   stage = ctx.run.stage("sweep", payload)
   state_source = head_model if head_model is not None else fitted
 
@@ -239,9 +247,23 @@ def sweep(
     if c.controls:
       from c2net_jax import controls
 
+      weightings = controls.control_weights(W, seed=c.seed)
+      if (s_collect.dir / "transitions.npz").is_file():
+        weightings += controls.data_controls(
+          fitted,
+          ctx.data(s_collect),
+          seed=c.seed,
+          progress_fn=lambda ev, i: ctx.emit("sweep", ev, i),
+        )
+      else:
+        ctx.emit(
+          "sweep",
+          "note",
+          {"message": "no transitions: regression and random-graph controls not run"},
+        )
       result = controls.as_sweep_result(
         controls.sweep_with_controls(
-          rollout, ctx.env.spec, policy_params, W, c.sweep, state_model=scm
+          rollout, ctx.env.spec, policy_params, W, c.sweep, weightings, state_model=scm
         )
       )
     else:
