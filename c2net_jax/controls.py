@@ -13,7 +13,7 @@ the NCM's:
   random-graph   an NCM of the same config fitted on a random graph with the same number of parents
                  per output: the GNN without the discovered structure
 Each weighting (the causal one and every control) gets the same lambda x tau grid, chooses its own
-setting on the validation seeds by the sweep's rule (`evaluate.select_and_report`) and is reported on
+setting on the validation seeds by the sweep's rule (`sweep.select_and_report`) and is reported on
 the held-out seeds against the uncorrected arm. The causal arm's reported result is then compared with
 each control's, episode by episode (they share initial states), and a verdict sentence says whether
 the gain is attributable to the causal weights: only when the causal arm beats every control with a
@@ -30,7 +30,8 @@ import jax
 import numpy as np
 
 from c2net_jax import stats
-from c2net_jax.evaluate import SweepConfig, run_arms, select_and_report
+from c2net_jax.evaluate import run_arms
+from c2net_jax.sweep import SweepConfig, select_and_report
 from envs.spec import EnvSpec
 
 MAX_ALL_PERMUTATIONS = 4  # d <= this: every non-identity permutation of the action rows

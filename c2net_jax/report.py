@@ -194,7 +194,7 @@ def choice_cells(chosen: dict[str, Any], arm: dict[str, Any]) -> tuple[str, str]
 
 
 def snapshots_markdown(title: str, result: dict[str, Any]) -> str:
-  """A snapshot sweep (`evaluate.sweep_snapshots`): one table row per policy, then each one's summary."""
+  """A snapshot sweep (`sweep.sweep_snapshots`): one table row per policy, then each one's summary."""
   mode = result.get("policy_mode", "deterministic")
   lines = [
     f"# {title}",

@@ -139,9 +139,9 @@ def _sweep_snapshots(
   head,
   out: Path,
 ) -> None:
-  """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`evaluate.sweep_snapshots`)."""
+  """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`sweep.sweep_snapshots`)."""
   from c2net_jax import report, storage
-  from c2net_jax.evaluate import sweep_snapshots
+  from c2net_jax.sweep import sweep_snapshots
   from c2net_jax.policy import load_policy, resolve_step
 
   steps = [resolve_step(policy, _step_of(label)) for label in labels]
@@ -183,7 +183,7 @@ def _sweep_snapshots(
 
 
 # The options `evaluate` and `sweep` share, declared once. Rollout options left out take
-# `evaluate.EvalConfig`'s defaults, and a grid left out takes `evaluate.SweepConfig`'s.
+# `evaluate.EvalConfig`'s defaults, and a grid left out takes `sweep.SweepConfig`'s.
 PolicyOpt = Annotated[
   str, typer.Option("--policy", help="A `c2net train` run or `c2net export` baseline directory.")
 ]
@@ -253,7 +253,8 @@ def register(app: typer.Typer) -> None:
     import jax
     from c2net_jax import storage
     from c2net_jax.correct import CorrectionConfig
-    from c2net_jax.evaluate import rollout_for, run_arms, summarize
+    from c2net_jax.evaluate import rollout_for, run_arms
+    from c2net_jax.sweep import summarize
 
     cfg = _eval_config(
       num_envs=num_envs,
@@ -338,7 +339,8 @@ def register(app: typer.Typer) -> None:
     _check_rollout_flags(num_envs, steps)
     setup_jax()
     from c2net_jax import report, storage
-    from c2net_jax.evaluate import SweepConfig, rollout_for, sweep_and_select
+    from c2net_jax.evaluate import rollout_for
+    from c2net_jax.sweep import SweepConfig, sweep_and_select
 
     grid = {k: _floats(v) for k, v in (("lams", lams), ("taus", taus)) if v is not None}
     sweep_cfg = SweepConfig(**grid)

@@ -9,7 +9,8 @@ from typing import Any
 from c2net_jax import storage
 from c2net_jax.collect import CollectConfig
 from c2net_jax.discover import DiscoverConfig
-from c2net_jax.evaluate import EvalConfig, SweepConfig
+from c2net_jax.evaluate import EvalConfig
+from c2net_jax.sweep import SweepConfig
 from c2net_jax.ncm import NCMConfig
 from c2net_jax.pipeline import presets
 from c2net_jax.weight_head import HeadConfig, check_state_weights

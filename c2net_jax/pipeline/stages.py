@@ -222,7 +222,8 @@ def sweep(
   policy_dir: Path,
 ):
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (sweep.json)."""
-  from c2net_jax.evaluate import rollout_for, sweep_and_select
+  from c2net_jax.evaluate import rollout_for
+  from c2net_jax.sweep import sweep_and_select
   from c2net_jax.policy import load_policy
 
   c = ctx.config
