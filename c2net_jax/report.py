@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from c2net_jax import storage  # noqa: E402
+from c2net_jax.graph import CausalGraph  # noqa: E402
 
 
 def _save(fig, path: str | Path) -> Path:
@@ -223,3 +224,73 @@ def snapshots_markdown(title: str, result: dict[str, Any]) -> str:
     )
     lines += ["", "#" + section]  # its title one level down
   return "\n".join(lines) + "\n"
+
+
+def draw_graph(
+  graph: CausalGraph, path_png: str | Path, max_edges: int = 150, title: str | None = None
+) -> Path:
+  """A bipartite drawing (inputs left, outputs right) of the strongest `max_edges` kept edges.
+
+  States are blue, actions orange, rewards green; line width and opacity follow the score. Only
+  variables touched by a drawn edge are shown, so humanoid-sized graphs stay legible. Uses
+  matplotlib's Agg backend (no display, no graphviz binary) and writes atomically.
+  """
+  edges = graph.edges()[:max_edges]
+  ins = sorted({graph.input_names.index(e[0]) for e in edges})
+  outs = sorted({graph.output_names.index(e[1]) for e in edges})
+  rows = max(len(ins), len(outs), 1)
+  fig, ax = plt.subplots(figsize=(9, max(3.0, 0.28 * rows + 1.2)))
+  y_in = {j: 1 - (k + 0.5) / max(len(ins), 1) for k, j in enumerate(ins)}
+  y_out = {i: 1 - (k + 0.5) / max(len(outs), 1) for k, i in enumerate(outs)}
+  for src, dst, s, _ in edges:
+    j, i = graph.input_names.index(src), graph.output_names.index(dst)
+    ax.plot(
+      [0.3, 0.7],
+      [y_in[j], y_out[i]],
+      color="0.25",
+      lw=0.4 + 2.6 * s,
+      alpha=0.25 + 0.65 * s,
+      solid_capstyle="round",
+      zorder=1,
+    )
+  font = 8 if rows < 40 else 6
+  for j, y in y_in.items():
+    color = "#9ecae1" if j < graph.n_state else "#fdae6b"
+    ax.scatter([0.3], [y], s=40, color=color, edgecolors="k", linewidths=0.5, zorder=2)
+    ax.text(0.28, y, graph.input_names[j], ha="right", va="center", fontsize=font)
+  for i, y in y_out.items():
+    color = "#9ecae1" if i < graph.n_state else "#a1d99b"
+    ax.scatter([0.7], [y], s=40, marker="s", color=color, edgecolors="k", linewidths=0.5, zorder=2)
+    ax.text(0.72, y, graph.output_names[i], ha="left", va="center", fontsize=font)
+  shown = (
+    f"{len(edges)} of {graph.num_edges} edges"
+    if graph.num_edges > len(edges)
+    else f"{graph.num_edges} edges"
+  )
+  meta = graph.meta
+  ax.set_title(
+    title
+    or f"{meta.get('env', 'causal graph')}: {meta.get('test', '')} "
+    f"(alpha={meta.get('alpha', '')}, threshold={meta.get('threshold', '')}), {shown}",
+    fontsize=10,
+    pad=18,
+  )
+  for x, label in ((0.3, "inputs  s_t, a_t"), (0.7, "outputs  s_t+1, r_t")):
+    ax.annotate(
+      label,
+      xy=(x, 1.0),
+      xycoords="axes fraction",
+      xytext=(0, 6),
+      textcoords="offset points",
+      ha="center",
+      fontsize=9,
+    )
+  ax.set_xlim(0, 1)
+  ax.set_ylim(-0.02, 1.02)
+  ax.axis("off")
+  if not edges:
+    ax.text(0.5, 0.5, "no edges kept", ha="center", va="center")
+  buf = io.BytesIO()
+  fig.savefig(buf, format="png", dpi=min(110, 2400 / fig.get_figheight()), bbox_inches="tight")
+  plt.close(fig)
+  return storage.atomic_write_bytes(path_png, buf.getvalue())

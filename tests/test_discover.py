@@ -12,11 +12,11 @@ from c2net_jax.discover import (
   DiscoverConfig,
   discover_arrays,
   discover_graph,
-  draw_graph,
   edge_metrics,
   fisherz_all_pairs,
 )
 from c2net_jax.graph import CausalGraph
+from c2net_jax.report import draw_graph
 
 
 def _hopper_sized(n: int = 5000, seed: int = 0):

@@ -28,7 +28,8 @@ def register(app: typer.Typer) -> None:
     from c2net_jax import storage
     from c2net_jax.cli.common import setup_jax
     from c2net_jax.data import Transitions
-    from c2net_jax.discover import DiscoverConfig, discover_graph, draw_graph
+    from c2net_jax.discover import DiscoverConfig, discover_graph
+    from c2net_jax.report import draw_graph
 
     config = DiscoverConfig(
       test=test, alpha=alpha, threshold=threshold, conditioning=conditioning, seed=seed

@@ -134,7 +134,8 @@ def collect(ctx: Context, s_train: Stage, policy: Callable, policy_dir: Path) ->
 
 def discover(ctx: Context, s_collect: Stage):
   """The causal graph over the transitions (graph.json, graph.dot, graph.png)."""
-  from c2net_jax.discover import discover_graph, draw_graph
+  from c2net_jax.discover import discover_graph
+  from c2net_jax.report import draw_graph
   from c2net_jax.graph import CausalGraph
 
   cfg = ctx.config.discover
@@ -296,7 +297,6 @@ def report(
 ) -> dict[str, Any]:
   """The run's figures, summary.md and summary.json; returns the summary."""
   from c2net_jax import report as report_lib
-  from c2net_jax.discover import draw_graph
 
   c, out = ctx.config, ctx.run.root
   s_sweep = stages[-1]
@@ -316,7 +316,7 @@ def report(
     if (s_disc.dir / "graph.png").is_file():
       shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
     else:  # a run carried without its figures draws it again
-      draw_graph(graph, out / "causal_graph.png")
+      report_lib.draw_graph(graph, out / "causal_graph.png")
     stage_times = {s.name: s.info().get("wall_s") for s in stages}
     final = train_info.get("final_return")
     extra = {
