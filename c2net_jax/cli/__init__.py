@@ -33,6 +33,7 @@ _COMMAND_MODULES = (
   "fit_cmd",
   "evaluate_cmd",
   "pipeline_cmd",
+  "explain_cmd",
   "render_cmd",
 )
 
