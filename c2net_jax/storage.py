@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import importlib.metadata
 import json
 import os
@@ -156,3 +158,25 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
       except json.JSONDecodeError:
         continue
   return out
+
+
+class LockedError(FileExistsError):
+  """Another process holds the directory's lock."""
+
+
+@contextlib.contextmanager
+def locked(directory: str | os.PathLike, what: str = "run"):
+  """Holds an exclusive OS lock on `directory/.lock` (created with the directory) while the block runs;
+  a second writer is refused at once with `LockedError`. The lock ends with the process, so a killed
+  run never leaves a stale one."""
+  d = Path(directory)
+  d.mkdir(parents=True, exist_ok=True)
+  fd = os.open(d / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+  try:
+    try:
+      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+      raise LockedError(f"{d}: another {what} is writing into this directory") from None
+    yield d
+  finally:
+    os.close(fd)

@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> None:
       progress = lambda stage, event, info: (
         print(f"[{env}/{algo}] {stage} {event}", flush=True) if event != "progress" else None
       )  # noqa: E731
-      summary = run_pipeline(config, args.runs / f"{env}-{algo}", progress_fn=progress)
+      summary = run_pipeline(config, args.runs / f"{env}-{algo}", progress_fn=progress, force=True)
       print(f"[{env}/{algo}] done in {time.perf_counter() - t0:.0f} s", flush=True)
       dest = out_dir / f"{env}-{algo}"
       dest.mkdir(parents=True, exist_ok=True)

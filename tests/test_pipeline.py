@@ -108,7 +108,7 @@ def test_state_mode_with_distilled_head(finished):
     **{**SMALL, "eval.mode": "state", "state_weights": "head", "head.steps": 300},
   )
   summary = run_pipeline(
-    config, out, progress_fn=lambda stage, event, info: events.append((stage, event))
+    config, out, progress_fn=lambda stage, event, info: events.append((stage, event)), force=True
   )
   assert [s for s, e in events if e == "skipped"] == ["train", "collect", "discover", "fit"]
   assert [s for s, e in events if e == "done"] == ["head", "sweep", "report"]
@@ -120,6 +120,36 @@ def test_state_mode_with_distilled_head(finished):
   )
   assert "head" in summary["stage_keys"] and "distilled head" in (out / "summary.md").read_text()
   assert len(summary["grid"]) == 5
+
+
+def test_another_config_is_refused_without_force_and_a_second_writer_is_locked_out(finished):
+  """A finished run's directory is not taken over by another config unless forced (nothing is
+  written), and while one process holds a run directory a second is refused."""
+  out, _, _ = finished
+  before = {p: p.read_bytes() for p in (out / "summary.json", out / "pipeline_config.json")}
+  other = PipelineConfig.for_preset(
+    "causal_chain", "ppo", "smoke", **{**SMALL, "sweep.taus": (9.0,)}
+  )
+  with pytest.raises(FileExistsError, match="another config"):
+    run_pipeline(other, out)
+  assert {p: p.read_bytes() for p in before} == before
+  with storage.locked(out, "pipeline"):
+    code = subprocess.run(
+      [
+        sys.executable,
+        "-m",
+        "c2net_jax.cli",
+        "pipeline",
+        "--env",
+        "causal_chain",
+        "--out",
+        str(out),
+      ],
+      capture_output=True,
+      text=True,
+    )
+  assert code.returncode == 2 and "another pipeline is writing" in code.stderr
+  assert len(code.stderr.strip().splitlines()) == 1, code.stderr
 
 
 def test_changed_option_reruns_only_downstream(finished):
@@ -136,6 +166,7 @@ def test_changed_option_reruns_only_downstream(finished):
     ),
     out,
     progress_fn=lambda stage, event, info: events.append((stage, event)),
+    force=True,
   )
   done = [s for s, e in events if e == "done"]
   skipped = [s for s, e in events if e == "skipped"]
@@ -155,7 +186,7 @@ def test_policy_mode_reruns_only_sweep_and_report(finished):
     "causal_chain", "ppo", "smoke", **{**SMALL, "eval.policy_mode": "stochastic"}
   )
   stochastic = run_pipeline(
-    config, out, progress_fn=lambda stage, event, info: events.append((stage, event))
+    config, out, progress_fn=lambda stage, event, info: events.append((stage, event)), force=True
   )
   done = [s for s, e in events if e == "done"]
   skipped = [s for s, e in events if e == "skipped"]

@@ -77,6 +77,12 @@ def register(app: typer.Typer) -> None:
       help="Also sweep placebo weightings (permuted W, -W, random W) "
       "in the same call; the summary says whether the gain is attributable to the causal weights.",
     ),
+    force: bool = typer.Option(
+      False,
+      "--force",
+      help="Rerun into an --out that holds a finished run of another config (what changed reruns; "
+      "its summary and figures are replaced).",
+    ),
   ) -> None:
     """Train -> collect -> discover -> fit -> sweep lambda/tau (held-out) -> evaluate -> summary."""
     from c2net_jax.cli.common import setup_jax
@@ -132,7 +138,7 @@ def register(app: typer.Typer) -> None:
         extra = f" ({info['wall_s']:.1f} s)" if event == "done" else ""
         console.print(f"[bold]{stage}[/] {event}{extra}")
 
-    summary = run_pipeline(config, out, progress_fn=progress)
+    summary = run_pipeline(config, out, progress_fn=progress, force=force)
     h = summary["heldout"]["return"]
     chosen = summary["chosen"]
     verdict = (

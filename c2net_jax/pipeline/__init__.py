@@ -33,14 +33,31 @@ __all__ = [
 
 
 def run_pipeline(
-  config: PipelineConfig, out: str | Path, progress_fn: ProgressFn | None = None
+  config: PipelineConfig,
+  out: str | Path,
+  progress_fn: ProgressFn | None = None,
+  force: bool = False,
 ) -> dict[str, Any]:
-  """Runs (or resumes) the pipeline into `out`; returns the summary dict (also written as JSON)."""
+  """Runs (or resumes) the pipeline into `out`; returns the summary dict (also written as JSON).
+
+  A directory holding a finished run of another config is refused unless `force` (its summary and
+  figures would be replaced; its finished stages are kept and reused where their keys match). One
+  process at a time writes into `out` (an OS lock; a second is refused)."""
+  run = RunDir(out)
+  with storage.locked(run.root, "pipeline"):
+    if not force and run.summary_json.is_file() and run.config_json.is_file():
+      if storage.read_json(run.config_json) != storage.jsonable(config):
+        raise FileExistsError(
+          f"{run.root} holds a finished pipeline run of another config; "
+          "choose another --out, or pass --force to rerun what changed and replace its summary"
+        )
+    return _run(config, run, progress_fn)
+
+
+def _run(config: PipelineConfig, run: RunDir, progress_fn: ProgressFn | None) -> dict[str, Any]:
   import envs
   from c2net_jax.policy import load_policy
 
-  run = RunDir(out)
-  run.root.mkdir(parents=True, exist_ok=True)
   storage.write_json(run.config_json, config)
   env = envs.make(config.env)
   ctx = stages.Context(config=config, run=run, emit=progress_fn or (lambda *a: None), env=env)
