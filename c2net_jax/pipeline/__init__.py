@@ -46,12 +46,21 @@ def run_pipeline(
   run = RunDir(out)
   with storage.locked(run.root, "pipeline"):
     if not force and run.summary_json.is_file() and run.config_json.is_file():
-      if storage.read_json(run.config_json) != storage.jsonable(config):
+      if _stored_config(run) != config:
         raise FileExistsError(
           f"{run.root} holds a finished pipeline run of another config; "
           "choose another --out, or pass --force to rerun what changed and replace its summary"
         )
     return _run(config, run, progress_fn)
+
+
+def _stored_config(run: RunDir) -> PipelineConfig | None:
+  """The config a finished run recorded (options added since at their defaults); None if it no
+  longer parses."""
+  try:
+    return PipelineConfig.from_dict(storage.read_json(run.config_json))
+  except (ValueError, TypeError):
+    return None
 
 
 def _run(config: PipelineConfig, run: RunDir, progress_fn: ProgressFn | None) -> dict[str, Any]:
