@@ -1,0 +1,135 @@
+"""Checkpoints of the resumable training loop, with exact resume.
+
+A checkpoint is a directory `checkpoints/{step:012d}/`:
+  orbax params + {algo}_network_config.json   Brax's own checkpoint format (what `load_policy` reads)
+  loop_state.npz                              every leaf of `LoopState`, in `jax.tree.leaves` order
+  loop_state.json                             step, iteration, leaf count and the caller's metadata
+It is written into a temporary sibling directory and renamed into place, so a run killed while
+writing leaves no half-written checkpoint under a step name. The loop state (large for SAC: it
+holds the replay buffer) is kept in the newest `LOOP_STATES_KEPT` checkpoints only; older ones
+keep their params. Listing checkpoints needs neither Brax nor the loop's programs.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from c2net_jax import storage
+
+if TYPE_CHECKING:
+  from c2net_jax.loop_program import LoopState, Program
+
+LOOP_STATE = "loop_state.npz"
+LOOP_META = "loop_state.json"
+LOOP_STATES_KEPT = 2
+
+
+def _step_dirs(root: Path) -> list[Path]:
+  return (
+    sorted(
+      (p for p in root.iterdir() if p.name.isdigit() and p.is_dir()), key=lambda p: int(p.name)
+    )
+    if root.is_dir()
+    else []
+  )
+
+
+def resumable_steps(root: str | Path) -> list[int]:
+  """Steps of the checkpoints under `root` that hold a loop state, ascending."""
+  return [
+    int(p.name)
+    for p in _step_dirs(Path(root))
+    if (p / LOOP_STATE).exists() and (p / LOOP_META).exists()
+  ]
+
+
+def clear_partial(root: str | Path) -> None:
+  """Removes temporary directories left by a run killed while writing a checkpoint."""
+  root = Path(root)
+  if root.is_dir():
+    for p in root.glob(".tmp-*"):
+      shutil.rmtree(p, ignore_errors=True)
+
+
+def save_checkpoint(
+  root: str | Path,
+  step: int,
+  program: Program,
+  state: LoopState,
+  meta: dict[str, Any] | None = None,
+) -> Path:
+  """Writes checkpoint `root/{step:012d}` (params in Brax's format + the loop state), atomically."""
+  from brax.training import checkpoint as brax_checkpoint
+
+  root = Path(root).resolve()  # orbax wants an absolute path
+  root.mkdir(parents=True, exist_ok=True)
+  tmp = root / f".tmp-{step:012d}-{os.getpid()}"
+  shutil.rmtree(tmp, ignore_errors=True)
+  name = f"{step:012d}"
+  params = jax.device_get(program.policy_params(state.training_state))
+  brax_checkpoint.save(
+    tmp, step, params, program.network_config(), f"{program.algo}_network_config.json"
+  )
+  staged = tmp / name
+  leaves = jax.tree.leaves(state)
+  with open(staged / LOOP_STATE, "wb") as f:
+    np.savez(f, *[np.asarray(x) for x in leaves])
+    f.flush()
+    os.fsync(f.fileno())
+  storage.write_json(
+    staged / LOOP_META,
+    {
+      "step": step,
+      "iteration": int(state.iteration),
+      "algo": program.algo,
+      "num_leaves": len(leaves),
+      "meta": meta or {},
+    },
+  )
+  final = root / name
+  if final.exists():  # only when an older state was resumed on purpose: replace that checkpoint
+    shutil.rmtree(final)
+  os.replace(staged, final)
+  shutil.rmtree(tmp, ignore_errors=True)
+  for old in [root / f"{s:012d}" for s in resumable_steps(root)][:-LOOP_STATES_KEPT]:
+    (old / LOOP_STATE).unlink(missing_ok=True)
+  return final
+
+
+def load_checkpoint(path: str | Path, program: Program) -> tuple[LoopState, dict[str, Any]]:
+  """The loop state of checkpoint directory `path` and its metadata; checked against `program`."""
+  path = Path(path)
+  try:
+    info = storage.read_json(path / LOOP_META)
+  except (ValueError, UnicodeDecodeError):
+    raise ValueError(
+      f"{path / LOOP_META}: not a readable JSON file (truncated or empty?)"
+    ) from None
+  if not isinstance(info, dict) or not isinstance(info.get("meta"), dict):
+    raise ValueError(f"{path / LOOP_META} is not a loop-state record")
+  arrays = storage.read_npz(path / LOOP_STATE)
+  try:
+    leaves = [arrays[f"arr_{i}"] for i in range(len(arrays))]
+  except KeyError:
+    raise ValueError(f"{path / LOOP_STATE} is not a loop state (arrays {sorted(arrays)})") from None
+  template = jax.eval_shape(program.init)
+  expected, treedef = jax.tree.flatten(template)
+  if info.get("algo") != program.algo or len(leaves) != len(expected):
+    raise ValueError(
+      f"checkpoint {path} holds a {info.get('algo')} state with {len(leaves)} arrays; this run "
+      f"needs a {program.algo} state with {len(expected)}"
+    )
+  for i, (got, want) in enumerate(zip(leaves, expected)):
+    if got.shape != want.shape or got.dtype != want.dtype:
+      raise ValueError(
+        f"checkpoint {path} does not match this run's config: array {i} is "
+        f"{got.dtype}{list(got.shape)}, expected {want.dtype}{list(want.shape)}"
+      )
+  return jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves]), info["meta"]

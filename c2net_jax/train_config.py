@@ -1,0 +1,71 @@
+"""What the train stage trains: `TrainConfig`, a preset (`train_presets`) plus overrides, resolved to
+the training loop's keyword arguments and checked once."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from c2net_jax.loop_options import check_options
+from c2net_jax.train_presets import ALGOS, PRESETS
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+  """What to train. `overrides` replace preset entries (Brax `ppo.train` / `sac.train` argument names).
+
+  `checkpoint_every`: save a checkpoint every that many evaluations (and always at the last one);
+  snapshots are picked among the saved steps. `final_eval_episodes`: once trained, the final
+  policy's deterministic return over that many full episodes (`evaluate.run_returns`, the
+  sweep's uncorrected rollout) goes into run.json as `final_return`; 0 skips it. The evaluations
+  during training are Brax's (stochastic policy, the preset's `num_eval_envs`).
+  """
+
+  env: str
+  algo: str = "ppo"
+  preset: str = "smoke"
+  seed: int = 0
+  num_evals: int = 11
+  checkpoint_every: int = 1
+  snapshot_fractions: tuple[float, ...] = (0.1, 0.25, 0.5)
+  final_eval_episodes: int = 64
+  overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+  env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+  def __post_init__(self):
+    if self.algo not in ALGOS:
+      raise ValueError(f"unknown algo {self.algo!r}; known algos: {', '.join(ALGOS)}")
+    if self.num_evals < 2:
+      raise ValueError("num_evals must be >= 2 (one initial, one final evaluation)")
+    if self.checkpoint_every < 1:
+      raise ValueError("checkpoint_every must be >= 1")
+    if self.final_eval_episodes != 0 and self.final_eval_episodes < 2:
+      raise ValueError("final_eval_episodes must be 0 (none) or >= 2")
+
+  @classmethod
+  def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+    """The inverse of `storage.write_json(..., config)` (as stored in a run's config.json)."""
+    d = dict(d)
+    d["snapshot_fractions"] = tuple(d.get("snapshot_fractions", cls.snapshot_fractions))
+    return cls(**d)
+
+  def brax_kwargs(self) -> dict[str, Any]:
+    """The resolved keyword arguments of the training loop (Brax's names; see `loop_options`)."""
+    base_env = "causal_chain" if self.env.startswith("causal_chain") else self.env
+    key = (base_env, self.algo, self.preset)
+    if key not in PRESETS:
+      have = sorted(f"{a}/{p}" for (e, a, p) in PRESETS if e == base_env)
+      raise ValueError(
+        f"no {self.preset!r} preset for {self.env} with {self.algo}; "
+        + (
+          f"presets for {self.env}: {', '.join(have)}"
+          if have
+          else f"envs with presets: {', '.join(sorted({e for e, _, _ in PRESETS}))}"
+        )
+      )
+    base = dict(PRESETS[key])
+    check_options(self.algo, self.overrides)
+    base.update(self.overrides)
+    base["seed"] = self.seed
+    base["num_evals"] = self.num_evals
+    return base
