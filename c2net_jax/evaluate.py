@@ -16,6 +16,7 @@ A sweep over lambda x tau is the same call with more arms: one compilation for t
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -23,6 +24,7 @@ from typing import Any, Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from c2net_jax import correct as correct_lib
 from c2net_jax import stats
@@ -118,8 +120,14 @@ def make_paired_rollout(
   weight_vector_fn: Callable[..., jax.Array] | None = None,
   batch_weight_vector_fn: Callable[..., jax.Array] | None = None,
   state_model: LinearSCM | None = None,
+  mesh: Mesh | None = None,
 ) -> Callable[..., dict[str, jax.Array]]:
   """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
+
+  `mesh` (one axis, `ENV_AXIS`; see `env_mesh`): the envs are split over its devices. The computation
+  is the same program, partitioned by XLA (every per-env array carries a sharding constraint on its
+  env axis, per-step means become cross-device reductions); results stay sharded on their env axis
+  until they are read. `num_envs` must divide evenly over the devices.
 
   `W` [action, reward] is the precomputed weight matrix (used in mode "precomputed"), shared by every
   arm, or [K, action, reward]: one per arm (a control arm's re-weighting beside the causal one); in mode
@@ -209,9 +217,16 @@ def make_paired_rollout(
     )
     return action, raw, gains
 
+  if mesh is not None and config.num_envs % mesh.size:
+    raise ValueError(
+      f"{config.num_envs} envs do not split evenly over {mesh.size} devices; "
+      f"choose a multiple of {mesh.size}"
+    )
+  shard = functools.partial(_shard_envs, mesh)
+
   def rollout(policy_params, W, ncm_params, lams, taus, key):
     k_reset, k_steps = jax.random.split(key)
-    state0 = jax.vmap(env.reset)(jax.random.split(k_reset, config.num_envs))
+    state0 = shard(jax.vmap(env.reset)(shard(jax.random.split(k_reset, config.num_envs), 0)), 0)
     K = lams.shape[0]
     W_arms = W if W.ndim == 3 else jnp.broadcast_to(W, (K,) + W.shape)
     states = jax.tree.map(lambda x: jnp.broadcast_to(x[None], (K,) + x.shape), state0)
@@ -230,12 +245,13 @@ def make_paired_rollout(
     )
     if refresh > 1:
       carry0["held"] = zeros(A)
+    carry0 = shard(carry0, 1)  # [K, E, ...]
     if state_model is not None:
       carry0["model_sq"] = jnp.zeros((K, state_model.coef.shape[1]))
 
     def step(carry, inputs):
       t, key_t = inputs
-      env_keys = jax.random.split(key_t, E)  # shared by all arms: paired noise
+      env_keys = shard(jax.random.split(key_t, E), 0)  # shared by all arms: paired noise
       held = None
       if (
         refresh > 1
@@ -280,6 +296,7 @@ def make_paired_rollout(
       )
       if refresh > 1:
         out["held"] = held
+      out = shard(out, 1)
       if state_model is not None:
         x = jnp.concatenate([carry["state"].obs, action], axis=-1)
         err = (
@@ -326,6 +343,35 @@ def make_paired_rollout(
   return jitted
 
 
+ENV_AXIS = "envs"
+
+
+def env_mesh(devices: int | None = None) -> Mesh:
+  """A one-axis mesh (`ENV_AXIS`) of the first `devices` local devices (None: all of them)."""
+  local = jax.local_devices()
+  n = len(local) if devices is None else devices
+  if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(local):
+    raise ValueError(
+      f"devices must be an integer in [1, {len(local)}] (local devices), got {devices!r}"
+    )
+  return Mesh(np.asarray(local[:n]), (ENV_AXIS,))
+
+
+def _shard_envs(mesh: Mesh | None, tree, axis: int):
+  """`tree` with every leaf constrained to be split over `mesh` along `axis` (its env axis); leaves
+  without that axis, and everything when `mesh` is None, are left as they are."""
+  if mesh is None:
+    return tree
+
+  def constrain(x):
+    if x.ndim <= axis:
+      return x
+    spec = PartitionSpec(*([None] * axis + [ENV_AXIS]))
+    return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
+
+  return jax.tree.map(constrain, tree)
+
+
 def rollout_for(
   env,
   policy_fn: PolicyFn,
@@ -333,6 +379,7 @@ def rollout_for(
   config: EvalConfig,
   fitted=None,
   state_model: LinearSCM | None = None,
+  mesh: Mesh | None = None,
 ):
   """`make_paired_rollout` with the NCM functions that `config.mode` needs taken from `fitted`."""
   if config.mode == "state":
@@ -347,8 +394,9 @@ def rollout_for(
       weight_vector_fn=fitted.weight_vector_fn,
       batch_weight_vector_fn=fitted.batch_weight_vector_fn,
       state_model=state_model,
+      mesh=mesh,
     )
-  return make_paired_rollout(env, policy_fn, spec, config, state_model=state_model)
+  return make_paired_rollout(env, policy_fn, spec, config, state_model=state_model, mesh=mesh)
 
 
 def _forward_index(spec: EnvSpec) -> int | None:

@@ -214,6 +214,23 @@ StateRefreshOpt = Annotated[Optional[int], typer.Option("--state-refresh", help=
 HeadOpt = Annotated[Optional[Path], typer.Option("--head", help=HEAD_HELP)]
 DataOpt = Annotated[Optional[Path], typer.Option("--data", help=DATA_HELP)]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the rollouts' initial states.")]
+DevicesOpt = Annotated[
+  int,
+  typer.Option(
+    "--devices",
+    help="Local devices to split the envs over (0: all; the same numbers to float tolerance).",
+  ),
+]
+
+
+def _mesh(devices: int):
+  """None for one device, else the env mesh (`evaluate.env_mesh`) of `devices` (0: all)."""
+  from c2net_jax.cli.common import check_int
+
+  check_int("--devices", devices, 0)
+  from c2net_jax.evaluate import env_mesh
+
+  return None if devices == 1 else env_mesh(devices or None)
 
 
 def _eval_config(**options):
@@ -241,6 +258,7 @@ def register(app: typer.Typer) -> None:
     head: HeadOpt = None,
     data: DataOpt = None,
     seed: SeedOpt = 0,
+    devices: DevicesOpt = 1,
     out: Annotated[Path, typer.Option("--out")] = Path("evaluation"),
   ) -> None:
     """One (lambda, tau) against the uncorrected policy on identical initial states."""
@@ -270,7 +288,7 @@ def register(app: typer.Typer) -> None:
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=cfg.weighting)  # validates
     env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
     scm = _state_model(fitted, data)
-    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, _mesh(devices))
     res, timing = run_arms(
       rollout,
       params,
@@ -329,6 +347,7 @@ def register(app: typer.Typer) -> None:
     head: HeadOpt = None,
     data: DataOpt = None,
     seed: SeedOpt = 0,
+    devices: DevicesOpt = 1,
     snapshots: Annotated[Optional[str], typer.Option("--snapshots", help=SNAPSHOTS_HELP)] = None,
     controls: Annotated[bool, typer.Option("--controls", help=CONTROLS_HELP)] = False,
     out: Annotated[Path, typer.Option("--out")] = Path("sweep"),
@@ -362,7 +381,7 @@ def register(app: typer.Typer) -> None:
       policy, ncm, _step_of(labels[0]) if labels else step, policy_mode, head, mode
     )
     scm = _state_model(fitted, data)
-    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, state_model=scm)
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, _mesh(devices))
     if labels:
       _sweep_snapshots(
         policy,

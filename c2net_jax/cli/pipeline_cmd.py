@@ -77,6 +77,11 @@ def register(app: typer.Typer) -> None:
       help="Also sweep placebo weightings (permuted W, -W, random W) "
       "in the same call; the summary says whether the gain is attributable to the causal weights.",
     ),
+    devices: int = typer.Option(
+      1,
+      "--devices",
+      help="Local devices the sweep's envs are split over (0: all; the same numbers to float tolerance).",
+    ),
     force: bool = typer.Option(
       False,
       "--force",
@@ -114,6 +119,7 @@ def register(app: typer.Typer) -> None:
       },
       state_weights=state_weights,
       controls=controls,
+      devices=devices,
     )
     from c2net_jax.correct import reward_mix
 

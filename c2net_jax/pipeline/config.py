@@ -39,6 +39,8 @@ class PipelineConfig:
   mode "state", "exact" (the NCM's W(s) at every step) or "head" (a `weight_head.WeightHead`
   distilled from the NCM in stage `head`, about the cost of mode precomputed). `controls`: the
   sweep also runs placebo weightings (`c2net_jax.controls`) in the same call (mode precomputed).
+  `devices`: local devices the sweep's envs are split over (0: all; `evaluate.env_mesh`); the same
+  numbers to float tolerance, so it does not key any stage.
   The sweep's policy is `eval.policy_mode` ("deterministic" or "stochastic"; collect always uses
   the deterministic policy plus its own exploration noise).
   """
@@ -58,6 +60,7 @@ class PipelineConfig:
   sweep: SweepConfig = SweepConfig()
   state_weights: str = "exact"
   controls: bool = False
+  devices: int = 1
 
   def __post_init__(self):
     for name in SECTIONS:  # every stage runs with the run's seed
@@ -70,6 +73,10 @@ class PipelineConfig:
       isinstance(self.ncm_seeds, bool) or not isinstance(self.ncm_seeds, int) or self.ncm_seeds < 1
     ):
       raise ValueError(f"ncm_seeds must be an integer >= 1, got {self.ncm_seeds!r}")
+    if isinstance(self.devices, bool) or not isinstance(self.devices, int) or self.devices < 0:
+      raise ValueError(
+        f"devices must be an integer >= 0 (0: all local devices), got {self.devices!r}"
+      )
     if self.policy is not None:
       check_policy_dir(self.policy, self.env, self.algo)
     check_state_weights(self.state_weights, self.eval.mode)

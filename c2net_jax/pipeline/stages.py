@@ -223,7 +223,7 @@ def sweep(
   policy_dir: Path,
 ):
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (sweep.json)."""
-  from c2net_jax.evaluate import rollout_for
+  from c2net_jax.evaluate import env_mesh, rollout_for
   from c2net_jax.sweep import sweep_and_select
   from c2net_jax.policy import load_policy
 
@@ -244,7 +244,8 @@ def sweep(
       else load_policy(policy_dir, expect_spec=ctx.env.spec, policy_mode=c.eval.policy_mode)[0]
     )
     scm = _state_model(ctx, s_collect, s_fit, fitted)
-    rollout = rollout_for(ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm)
+    mesh = None if c.devices == 1 else env_mesh(c.devices or None)
+    rollout = rollout_for(ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm, mesh)
     W = fitted.precomputed_weights
     if c.controls:
       from c2net_jax import controls
@@ -376,6 +377,9 @@ def report(
       **({"controls": sweep["controls"]} if "controls" in sweep else {}),
     }
     storage.write_json(ctx.run.summary_json, summary)
+    from c2net_jax import html_report
+
+    html_report.write([out])  # RUN/report.html, from the files just written
     return {"summary": str(ctx.run.summary_json)}
 
   stage.run(body, ctx.emit)

@@ -1,0 +1,72 @@
+"""The paired rollout and the sweep split over several devices (XLA's forced host devices in a child
+process): the same numbers as one device to float tolerance, each device holding its share of the
+envs, and a clear error when the envs do not split."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+_CHILD = r"""
+import json, os
+import jax, jax.numpy as jnp, numpy as np
+import envs
+from c2net_jax.evaluate import EvalConfig, env_mesh, make_paired_rollout
+from c2net_jax.sweep import SweepConfig, sweep_and_select
+
+env = envs.make("causal_chain")
+spec = env.spec
+params = 0.3 * jax.random.normal(jax.random.PRNGKey(1), (spec.obs_size, spec.action_size))
+def policy(p, obs, key):
+  return jnp.tanh(obs @ p)
+policy.policy_mode = "deterministic"
+cfg = EvalConfig(num_envs=8, num_steps=40)
+W = np.asarray(jax.random.normal(jax.random.PRNGKey(2), (spec.action_size, spec.num_rewards)))
+lams, taus = jnp.asarray([0.0, 0.5, 1.0]), jnp.asarray([1.0, 1.0, 2.0])
+mesh = env_mesh()
+one_fn = make_paired_rollout(env, policy, spec, cfg)
+four_fn = make_paired_rollout(env, policy, spec, cfg, mesh=mesh)
+one = one_fn(params, W, None, lams, taus, jax.random.PRNGKey(0))
+four = four_fn(params, W, None, lams, taus, jax.random.PRNGKey(0))
+out = {
+  "devices": len(jax.devices()),
+  "max_diff": {k: float(np.max(np.abs(np.asarray(one[k], np.float64) - np.asarray(four[k], np.float64)))) for k in one},
+  "scale": float(np.max(np.abs(np.asarray(one["returns"])))),
+  "shards": sorted({tuple(s.data.shape) for s in four["returns"].addressable_shards}),
+  "shard_devices": len({s.device for s in four["returns"].addressable_shards}),
+}
+grid = SweepConfig(lams=(0.5, 1.0), taus=(0.5, 2.0))
+a = sweep_and_select(one_fn, spec, params, W, None, grid)
+b = sweep_and_select(four_fn, spec, params, W, None, grid)
+out["sweep"] = [[g["lam"], g["tau"], g["heldout_mean"]] for g in a["grid"]]
+out["sweep_sharded"] = [[g["lam"], g["tau"], g["heldout_mean"]] for g in b["grid"]]
+out["chosen"] = [a["chosen"]["lam"], a["chosen"]["tau"], b["chosen"]["lam"], b["chosen"]["tau"]]
+try:
+  make_paired_rollout(env, policy, spec, EvalConfig(num_envs=6, num_steps=4), mesh=mesh)
+except ValueError as e:
+  out["error"] = str(e)
+print(json.dumps(out))
+"""
+
+
+def test_sharded_rollout_and_sweep_match_one_device():
+  env = dict(os.environ)
+  env["XLA_FLAGS"] = (
+    env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+  ).strip()
+  proc = subprocess.run(
+    [sys.executable, "-c", _CHILD], capture_output=True, text=True, env=env, timeout=900
+  )
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  out = json.loads(proc.stdout.strip().splitlines()[-1])
+  assert out["devices"] == 4
+  # Each device holds 2 of the 8 envs of every arm (3 arms, 2 reward components).
+  assert out["shards"] == [[3, 2, 2]] and out["shard_devices"] == 4
+  # The same numbers up to the order of floating-point reductions.
+  assert max(out["max_diff"].values()) <= 1e-5 * max(out["scale"], 1.0)
+  assert out["chosen"][:2] == out["chosen"][2:]
+  for a, b in zip(out["sweep"], out["sweep_sharded"]):
+    assert a[:2] == b[:2] and abs(a[2] - b[2]) <= 1e-5 * max(abs(a[2]), 1.0)
+  assert "do not split evenly over 4 devices" in out["error"]
