@@ -27,6 +27,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from c2net_jax import correct as correct_lib
+from c2net_jax import distributed
 from c2net_jax import stats
 from c2net_jax.ncm_eval import LinearSCM
 from c2net_jax.policy import PolicyFn, check_policy_mode
@@ -347,8 +348,9 @@ ENV_AXIS = "envs"
 
 
 def env_mesh(devices: int | None = None) -> Mesh:
-  """A one-axis mesh (`ENV_AXIS`) of the first `devices` local devices (None: all of them)."""
-  local = jax.local_devices()
+  """A one-axis mesh (`ENV_AXIS`) of the first `devices` devices (None: all of them): this
+  process's, or every process's in a multi-process run (`c2net_jax.distributed`)."""
+  local = jax.local_devices() if jax.process_count() == 1 else jax.devices()
   n = len(local) if devices is None else devices
   if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(local):
     raise ValueError(
@@ -425,7 +427,7 @@ def run_arms(
   t0 = time.perf_counter()
   out = jax.block_until_ready(compiled(policy_params, W, ncm_params, lams, taus, key))
   run_s = time.perf_counter() - t0
-  host = jax.device_get(out)
+  host = distributed.gather(out)
   env_steps = float(np.sum(host["length"]))
   return host, {
     "compile_s": compile_s,

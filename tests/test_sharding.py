@@ -70,3 +70,54 @@ def test_sharded_rollout_and_sweep_match_one_device():
   for a, b in zip(out["sweep"], out["sweep_sharded"]):
     assert a[:2] == b[:2] and abs(a[2] - b[2]) <= 1e-5 * max(abs(a[2]), 1.0)
   assert "do not split evenly over 4 devices" in out["error"]
+
+
+def _free_port() -> int:
+  import socket
+
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    return s.getsockname()[1]
+
+
+def test_two_processes_run_one_sweep_and_process_zero_writes_it(
+  tmp_path, write_untrained_run, chain_data
+):
+  """Two `jax.distributed` processes on localhost (CPU, gloo) run `c2net sweep` together, each
+  stepping half of the envs; only process 0 writes, and its result is the single-process one."""
+  from c2net_jax.discover import DiscoverConfig, discover_graph
+  from c2net_jax.ncm import NCMConfig, fit_ncm
+
+  run = write_untrained_run("causal_chain", "ppo", tmp_path / "run")
+  fit_ncm(
+    chain_data, discover_graph(chain_data, DiscoverConfig()), NCMConfig(hidden=8, epochs=2)
+  ).save(tmp_path / "ncm")
+  argv = ["--policy", str(run), "--ncm", str(tmp_path / "ncm"), "--envs", "8", "--steps", "30"]
+  argv += ["--lambdas", "0.5,1", "--taus", "1"]
+  cmd = [sys.executable, "-m", "c2net_jax.cli", "sweep", *argv]
+  single = subprocess.run(cmd + ["--out", str(tmp_path / "one")], capture_output=True, text=True)
+  assert single.returncode == 0, single.stderr[-2000:]
+  port = _free_port()
+  procs = []
+  for i in range(2):
+    env = dict(os.environ, C2NET_COORDINATOR=f"127.0.0.1:{port}", C2NET_NUM_PROCESSES="2")
+    env["C2NET_PROCESS_ID"] = str(i)
+    procs.append(
+      subprocess.Popen(
+        cmd + ["--out", str(tmp_path / f"two-{i}")],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+      )
+    )
+  for p in procs:
+    _, err = p.communicate(timeout=900)
+    assert p.returncode == 0, err[-2000:]
+  assert (tmp_path / "two-0" / "sweep.json").is_file() and not (tmp_path / "two-1").exists()
+  one = json.loads((tmp_path / "one" / "sweep.json").read_text())
+  two = json.loads((tmp_path / "two-0" / "sweep.json").read_text())
+  assert [g["lam"] for g in two["grid"]] == [g["lam"] for g in one["grid"]]
+  for a, b in zip(one["grid"], two["grid"]):
+    assert abs(a["heldout_mean"] - b["heldout_mean"]) <= 1e-5 * max(abs(a["heldout_mean"]), 1.0)
+  assert two["heldout"]["return"]["n"] == 8

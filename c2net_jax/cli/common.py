@@ -145,3 +145,6 @@ def setup_jax(cache_dir: str | None = None) -> None:
   )
   jax.config.update("jax_compilation_cache_dir", cache)
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+  from c2net_jax import distributed
+
+  distributed.initialize()  # a multi-process run when its environment variables are set

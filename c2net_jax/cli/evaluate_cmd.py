@@ -140,7 +140,7 @@ def _sweep_snapshots(
   out: Path,
 ) -> None:
   """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`sweep.sweep_snapshots`)."""
-  from c2net_jax import report, storage
+  from c2net_jax import distributed, report, storage
   from c2net_jax.sweep import sweep_snapshots
   from c2net_jax.policy import load_policy, resolve_step
 
@@ -166,6 +166,8 @@ def _sweep_snapshots(
   for snap, step in zip(result["snapshots"], steps):
     snap["step"] = step
   result["num_steps"] = rollout.num_steps
+  if not distributed.is_writer():
+    return
   storage.write_json(
     out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head}
   )
@@ -224,12 +226,16 @@ DevicesOpt = Annotated[
 
 
 def _mesh(devices: int):
-  """None for one device, else the env mesh (`evaluate.env_mesh`) of `devices` (0: all)."""
-  from c2net_jax.cli.common import check_int
+  """None for one device, else the env mesh (`evaluate.env_mesh`) of `devices` (0: all). A
+  multi-process run (`c2net_jax.distributed`) always spans every process's devices."""
+  import jax
 
-  check_int("--devices", devices, 0)
+  from c2net_jax.cli.common import check_int
   from c2net_jax.evaluate import env_mesh
 
+  check_int("--devices", devices, 0)
+  if jax.process_count() > 1:
+    return env_mesh()
   return None if devices == 1 else env_mesh(devices or None)
 
 
@@ -269,7 +275,7 @@ def register(app: typer.Typer) -> None:
     check_float("--tau", tau)
     setup_jax()
     import jax
-    from c2net_jax import storage
+    from c2net_jax import distributed, storage
     from c2net_jax.correct import CorrectionConfig
     from c2net_jax.evaluate import rollout_for, run_arms
     from c2net_jax.sweep import summarize
@@ -310,6 +316,8 @@ def register(app: typer.Typer) -> None:
       ncm=ncm,
       head=head,
     )
+    if not distributed.is_writer():  # process 0 of a multi-process run writes the result
+      return
     storage.write_json(out / "evaluation.json", summary)
     h = summary["return"]
     print(
@@ -357,7 +365,7 @@ def register(app: typer.Typer) -> None:
 
     _check_rollout_flags(num_envs, steps)
     setup_jax()
-    from c2net_jax import report, storage
+    from c2net_jax import distributed, report, storage
     from c2net_jax.evaluate import rollout_for
     from c2net_jax.sweep import SweepConfig, sweep_and_select
 
@@ -425,6 +433,8 @@ def register(app: typer.Typer) -> None:
         state_model=scm,
       )
     result["num_steps"] = rollout.num_steps
+    if not distributed.is_writer():
+      return
     storage.write_json(
       out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head}
     )
