@@ -41,7 +41,7 @@ def test_envs_lists_the_registry(capsys):
     (["pipeline", "--env", "nope"], "unknown env 'nope'"),
     (
       ["pipeline", "--env", "hopper", "--eval-envs", "0"],
-      "--eval-envs and --eval-steps must be >= 1",
+      "evaluate needs num_envs >= 2",
     ),
     (["train", "--resume", "no/such/run"], "no/such/run"),
     (
@@ -79,3 +79,33 @@ def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):
   assert run_app(app, argv) == 2
   err = capsys.readouterr().err.strip()
   assert err.startswith("c2net: error: ") and message in err and len(err.splitlines()) == 1, err
+
+
+def test_finished_results_are_not_overwritten_without_force(tmp_path, chain_data, capsys):
+  """discover, fit, evaluate, sweep and explain refuse an --out holding their previous result
+  (before any work: the file is byte-identical afterwards); --force overwrites."""
+  from c2net_jax.cli import app
+  from c2net_jax.cli.common import run_app
+
+  data = chain_data.save(tmp_path / "t.npz")
+  argv = ["discover", "--data", str(data), "--out", str(tmp_path / "g")]
+  assert run_app(app, argv) == 0
+  before = (tmp_path / "g" / "graph.json").read_bytes()
+  capsys.readouterr()
+  assert run_app(app, argv + ["--threshold", "0.5"]) == 2
+  err = capsys.readouterr().err.strip()
+  assert "already holds graph.json" in err and "--force" in err and len(err.splitlines()) == 1
+  assert (tmp_path / "g" / "graph.json").read_bytes() == before
+  assert run_app(app, argv + ["--threshold", "0.5", "--force"]) == 0
+  assert (tmp_path / "g" / "graph.json").read_bytes() != before
+  for command, marker in (
+    (["fit", "--data", str(data), "--graph", str(tmp_path / "g" / "graph.json")], "table.json"),
+    (["evaluate", "--policy", "p", "--ncm", "n"], "evaluation.json"),
+    (["sweep", "--policy", "p", "--ncm", "n"], "sweep.json"),
+  ):
+    out = tmp_path / command[0]
+    out.mkdir()
+    (out / marker).write_text("{}")
+    assert run_app(app, command + ["--out", str(out)]) == 2
+    assert f"already holds {marker}" in capsys.readouterr().err
+    assert (out / marker).read_text() == "{}"

@@ -113,6 +113,22 @@ def check_float(
     raise ValueError(f"{flag} must be {what}, got {value!r}")
 
 
+FORCE_HELP = "Overwrite the result a previous run left in --out."
+
+
+def check_output_dir(flag: str, path: Path, force: bool, *results: str) -> None:
+  """Refuses, before any work, an output directory that is a file or already holds one of
+  `results` (file or directory names inside it) from a previous run, unless `force`."""
+  path = Path(path)
+  if path.exists() and not path.is_dir():
+    raise NotADirectoryError(f"{flag} {path} is a file, not a directory")
+  found = [name for name in results if (path / name).exists()]
+  if found and not force:
+    raise FileExistsError(
+      f"{flag} {path} already holds {found[0]} from a previous run; pass --force to overwrite it"
+    )
+
+
 def check_output_file(flag: str, path: Path, force: bool = False, *extra: Path) -> None:
   """Refuses, before any work, an output file that cannot be written or would overwrite one (without --force).
 

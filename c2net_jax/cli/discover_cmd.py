@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from c2net_jax.cli.common import FORCE_HELP
+
 
 def register(app: typer.Typer) -> None:
   @app.command("discover")
@@ -23,10 +25,11 @@ def register(app: typer.Typer) -> None:
     ),
     seed: int = typer.Option(0, "--seed", help="Seed of the rff random features."),
     out: Path = typer.Option(None, "--out", help="Output folder (default: beside --data)."),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
   ) -> None:
     """Discover which inputs (s_t, a_t) drive which outputs (s_t+1, reward components)."""
     from c2net_jax import storage
-    from c2net_jax.cli.common import setup_jax
+    from c2net_jax.cli.common import check_output_dir, setup_jax
     from c2net_jax.data import Transitions
     from c2net_jax.discover import DiscoverConfig, discover_graph
     from c2net_jax.report import draw_graph
@@ -35,8 +38,7 @@ def register(app: typer.Typer) -> None:
       test=test, alpha=alpha, threshold=threshold, conditioning=conditioning, seed=seed
     )
     out = Path(out) if out is not None else Path(data).parent
-    if out.exists() and not out.is_dir():
-      raise NotADirectoryError(f"--out {out} is a file")
+    check_output_dir("--out", out, force, "graph.json")
     setup_jax()
     transitions = Transitions.load(data)
     graph = discover_graph(transitions, config)

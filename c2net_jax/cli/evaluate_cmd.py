@@ -7,6 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from c2net_jax.cli.common import FORCE_HELP
+
 
 STATE_REFRESH_HELP = (
   "Mode state: recompute the NCM weights every N steps and hold them in between "
@@ -216,6 +218,7 @@ StateRefreshOpt = Annotated[Optional[int], typer.Option("--state-refresh", help=
 HeadOpt = Annotated[Optional[Path], typer.Option("--head", help=HEAD_HELP)]
 DataOpt = Annotated[Optional[Path], typer.Option("--data", help=DATA_HELP)]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the rollouts' initial states.")]
+ForceOpt = Annotated[bool, typer.Option("--force", help=FORCE_HELP)]
 DevicesOpt = Annotated[
   int,
   typer.Option(
@@ -266,11 +269,13 @@ def register(app: typer.Typer) -> None:
     seed: SeedOpt = 0,
     devices: DevicesOpt = 1,
     out: Annotated[Path, typer.Option("--out")] = Path("evaluation"),
+    force: ForceOpt = False,
   ) -> None:
     """One (lambda, tau) against the uncorrected policy on identical initial states."""
-    from c2net_jax.cli.common import check_float, setup_jax
+    from c2net_jax.cli.common import check_float, check_output_dir, setup_jax
 
     _check_rollout_flags(num_envs, steps)
+    check_output_dir("--out", out, force, "evaluation.json")
     check_float("--lambda", lam)
     check_float("--tau", tau)
     setup_jax()
@@ -359,11 +364,13 @@ def register(app: typer.Typer) -> None:
     snapshots: Annotated[Optional[str], typer.Option("--snapshots", help=SNAPSHOTS_HELP)] = None,
     controls: Annotated[bool, typer.Option("--controls", help=CONTROLS_HELP)] = False,
     out: Annotated[Path, typer.Option("--out")] = Path("sweep"),
+    force: ForceOpt = False,
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
-    from c2net_jax.cli.common import setup_jax
+    from c2net_jax.cli.common import check_output_dir, setup_jax
 
     _check_rollout_flags(num_envs, steps)
+    check_output_dir("--out", out, force, "sweep.json")
     setup_jax()
     from c2net_jax import distributed, report, storage
     from c2net_jax.evaluate import rollout_for

@@ -7,6 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from c2net_jax.cli.common import FORCE_HELP
+
 
 def _floats(text: str, size: int, what: str) -> list[float]:
   try:
@@ -49,17 +51,20 @@ def register(app: typer.Typer) -> None:
     out: Annotated[
       Optional[Path], typer.Option("--out", help="Output directory (default RUN/explain).")
     ] = None,
+    force: Annotated[bool, typer.Option("--force", help=FORCE_HELP)] = False,
   ) -> None:
     """The explanatory causal subgraph (PNG/SVG/DOT/JSON) and one decision explained: raw vs
     corrected action, each dimension's causal weights, why this action and not another, and a
     counterfactual."""
-    from c2net_jax.cli.common import check_int, setup_jax
+    from c2net_jax.cli.common import check_int, check_output_dir, setup_jax
 
     check_int("--episode", episode, 0)
     check_int("--step", step, 0)
     check_int("--unroll", unroll)
     if not (run / "summary.json").is_file():
       raise ValueError(f"--run {run}: not a finished c2net pipeline run (no summary.json)")
+    out = out or run / "explain"
+    check_output_dir("--out", out, force, "explanation.json")
     setup_jax()
     import envs
     from c2net_jax import explain, storage
@@ -88,7 +93,6 @@ def register(app: typer.Typer) -> None:
     a = np.asarray(dec["corrected_action"], np.float32)
     con = explain.contrast(ex, obs, a, raw if b is None else np.asarray(b, np.float32), paths)
     cf = None if cf_dim is None else explain.counterfactual(ex, obs, raw, cf_dim, cf_value)
-    out = out or run / "explain"
     result = {
       "run": str(run),
       "episode": episode,

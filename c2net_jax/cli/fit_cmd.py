@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from c2net_jax.cli.common import FORCE_HELP
+
 
 def _check_fits(dataset, data: Path, graph, graph_path: Path) -> None:
   """ValueError naming both files when the dataset's variables are not the graph's."""
@@ -35,6 +37,7 @@ def register(app: typer.Typer) -> None:
     model: str = typer.Option("gnn", "--model", help="gnn | attention | mlp | all"),
     seeds: int = typer.Option(1, "--seeds", help="Ensemble members, trained together (vmapped)."),
     out: Path = typer.Option(Path("runs/fit"), "--out", help="Output directory."),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
     hidden: int = typer.Option(128, "--hidden"),
     layers: int = typer.Option(3, "--layers"),
     horizon: int = typer.Option(
@@ -60,7 +63,7 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """Fit GNN-NCM (and/or the baselines) on the training split; write each model, its causal weights
     W (JSON), its learning curve, and the held-out linear-RMSE table (JSON + markdown)."""
-    from c2net_jax.cli.common import check_float, check_int, setup_jax
+    from c2net_jax.cli.common import check_float, check_int, check_output_dir, setup_jax
     from c2net_jax.ncm import MODELS, NCMConfig
 
     names = list(MODELS) if model == "all" else [model]
@@ -98,6 +101,7 @@ def register(app: typer.Typer) -> None:
       )
       for m in names
     }
+    check_output_dir("--out", out, force, "table.json", *names)
     setup_jax()
     from c2net_jax import storage
     from c2net_jax.data import Transitions
@@ -149,6 +153,7 @@ def register(app: typer.Typer) -> None:
       ..., "--data", help="Transitions .npz whose states are the regression inputs."
     ),
     out: Path = typer.Option(Path("runs/head"), "--out", help="Output directory."),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
     hidden: str = typer.Option(
       "256,256", "--hidden", help="Comma-separated layer widths of the MLP."
     ),
@@ -160,8 +165,9 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """Distil the NCM's state-dependent weights W(s) into a small MLP for mode state (`--head` of
     `c2net evaluate`/`sweep`); prints its held-out fidelity."""
-    from c2net_jax.cli.common import setup_jax
+    from c2net_jax.cli.common import check_output_dir, setup_jax
 
+    check_output_dir("--out", out, force, "head.npz", "head.json")
     setup_jax()
     from c2net_jax.data import Transitions
     from c2net_jax.ncm import FittedNCM
