@@ -35,6 +35,7 @@ _COMMAND_MODULES = (
   "pipeline_cmd",
   "explain_cmd",
   "render_cmd",
+  "video_cmd",
 )
 
 for _name in _COMMAND_MODULES:
