@@ -36,6 +36,7 @@ _COMMAND_MODULES = (
   "explain_cmd",
   "render_cmd",
   "video_cmd",
+  "report_cmd",
 )
 
 for _name in _COMMAND_MODULES:

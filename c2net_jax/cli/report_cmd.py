@@ -1,0 +1,60 @@
+"""`c2net report`: one self-contained HTML page of one or several finished pipeline runs."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+  @app.command("report")
+  def report_command(
+    runs: Annotated[list[Path], typer.Argument(help="Finished `c2net pipeline` run directories.")],
+    out: Annotated[
+      Optional[Path],
+      typer.Option("--out", help="HTML file (default RUN/report.html; required for several runs)."),
+    ] = None,
+    threshold: Annotated[
+      float, typer.Option("--threshold", help="Graph edges kept above this normalised NCM weight.")
+    ] = 0.1,
+    explain: Annotated[
+      bool,
+      typer.Option(
+        "--explain/--no-explain",
+        help="Explain one decision when a run has no RUN/explain/ (rolls the policy out: a compile).",
+      ),
+    ] = True,
+    episode: Annotated[int, typer.Option("--episode", help="Episode of the explanation.")] = 0,
+    step: Annotated[int, typer.Option("--step", help="Step of the explanation.")] = 100,
+    inline_video_mb: Annotated[
+      float, typer.Option("--inline-video-mb", help="Videos up to this size are inlined.")
+    ] = 16.0,
+  ) -> None:
+    """Summary table with CIs, figures, the causal graph (hover an edge for its weight), an
+    explained decision and the run's videos (from `c2net video`), in one HTML file that needs no
+    network."""
+    from c2net_jax.cli.common import check_float, check_int, setup_jax
+
+    check_int("--episode", episode, 0)
+    check_int("--step", step, 0)
+    check_float("--inline-video-mb", inline_video_mb, nonnegative=True)
+    for run in runs:
+      if not (run / "summary.json").is_file():
+        raise ValueError(f"{run}: not a finished c2net pipeline run (no summary.json)")
+    setup_jax()
+    from c2net_jax import html_report
+
+    config = html_report.ReportConfig(
+      threshold=threshold,
+      explain=explain,
+      explain_episode=episode,
+      explain_step=step,
+      inline_video_bytes=int(inline_video_mb * 2**20),
+    )
+    t0 = time.perf_counter()
+    path = html_report.write(runs, out, config)
+    size = path.stat().st_size / 2**20
+    print(f"wrote {path} ({size:.2f} MiB, {len(runs)} run(s), {time.perf_counter() - t0:.1f} s)")
