@@ -228,7 +228,8 @@ def _probe(backend: str) -> str | None:
     return str(e)
   if r.returncode == 0:
     return None
-  lines = [line.strip() for line in (r.stderr or r.stdout).splitlines() if line.strip()]
+  text = (r.stderr or r.stdout).split("Exception ignored")[0]  # not a destructor's follow-up error
+  lines = [line.strip() for line in text.splitlines() if line.strip()]
   return lines[-1] if lines else f"exit code {r.returncode}"
 
 
