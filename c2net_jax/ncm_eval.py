@@ -31,7 +31,7 @@ import numpy as np
 from c2net_jax import storage
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
-from c2net_jax.ncm import FittedNCM, NCMConfig, _check_compatible, fit_ncm
+from c2net_jax.ncm import FittedNCM, NCMConfig, check_compatible, fit_ncm
 
 MODEL_LABELS = {"gnn": "GNN-NCM", "attention": "Attention (Yu et al. 2023)", "mlp": "MLP-scored"}
 
@@ -108,7 +108,7 @@ def fit_linear_scm(train: Transitions, adjacency: np.ndarray, n_state: int) -> L
 
 def significant_scm(fitted: FittedNCM, train: Transitions, threshold: float = 0.1) -> LinearSCM:
   """The linear SCM of a fitted NCM's significant edges (what Table 1 scores), fitted on `train`."""
-  _check_compatible(train, fitted.graph)
+  check_compatible(train, fitted.graph)
   adj = significant_adjacency(fitted.edge_weights, fitted.graph.adjacency, threshold)
   return fit_linear_scm(train, adj, fitted.graph.n_state)
 

@@ -1,0 +1,139 @@
+"""`FittedNCM`: a trained NCM ensemble, its causal weights, and its files."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+import flax.linen as nn
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from c2net_jax import storage
+from c2net_jax.graph import CausalGraph
+from c2net_jax.ncm.config import NCMConfig
+from c2net_jax.ncm.models import build_model
+from c2net_jax.ncm.normalizer import Normalizer
+from c2net_jax.ncm.weights import (
+  make_batch_weight_vector_fn,
+  make_member_weights_fn,
+  make_predict_fn,
+  make_weight_vector_fn,
+  make_weights_fn,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class FittedNCM:
+  """A trained NCM ensemble. `params` carry a leading ensemble axis (size `seeds`).
+
+  Attributes:
+    config, graph: what was fitted.
+    params: flax params, every leaf [S, ...].
+    normalizer: the standardisation of inputs and returns.
+    curve: {"loss", "train_mse", "val_mse"} -> [S, epochs] per-epoch learning curves.
+    precomputed_weights: [A, R] dataset-average W (see the module docstring's mapping rule).
+    edge_weights: [n_inputs, n_outputs] mean edge strength (>= 0; 0 off the graph).
+    meta: timings and sizes.
+  """
+
+  config: NCMConfig
+  graph: CausalGraph
+  params: Any
+  normalizer: Normalizer
+  curve: dict[str, np.ndarray]
+  precomputed_weights: np.ndarray
+  edge_weights: np.ndarray
+  meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+  @property
+  def seeds(self) -> int:
+    return int(jax.tree.leaves(self.params)[0].shape[0])
+
+  @functools.cached_property
+  def model(self) -> nn.Module:
+    return build_model(self.graph, self.config)
+
+  @functools.cached_property
+  def predict_fn(self) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
+    """Pure (member params, obs [O], action [A]) -> predicted returns [R] in return units."""
+    return make_predict_fn(self.model, self.normalizer)
+
+  @functools.cached_property
+  def member_weights_fn(self) -> Callable[..., jax.Array]:
+    """Pure (member params, obs [O], action [A] or None) -> W [A, R] of one ensemble member."""
+    return make_member_weights_fn(self.model, self.normalizer, self.graph.n_state)
+
+  @functools.cached_property
+  def weights_fn(self) -> Callable[..., jax.Array]:
+    """Pure, jittable (params [S, ...], obs [O], action [A] or None) -> ensemble-mean W [A, R]."""
+    return make_weights_fn(self.model, self.normalizer, self.graph.n_state)
+
+  @functools.cached_property
+  def weight_vector_fn(self) -> Callable[..., jax.Array]:
+    """Pure, jittable (params [S, ...], obs [O], mix [R], action or None) -> W @ mix [A] (one VJP)."""
+    return make_weight_vector_fn(self.model, self.normalizer, self.graph.n_state)
+
+  @property
+  def batch_weight_vector_fn(self) -> Callable[..., jax.Array]:
+    """(params, obs [N, O], mix) -> W(s_n) @ mix [N, A] in one call (`make_batch_weight_vector_fn`)."""
+    return make_batch_weight_vector_fn(self.model, self.normalizer, self.graph.n_state)
+
+  def weights(self, obs, action=None) -> np.ndarray:
+    """W [A, R] at one state (numpy convenience around `weights_fn`)."""
+    a = None if action is None else jnp.asarray(action, jnp.float32)
+    return np.asarray(jax.jit(self.weights_fn)(self.params, jnp.asarray(obs, jnp.float32), a))
+
+  def weights_dict(self) -> dict[str, Any]:
+    """`precomputed_weights` keyed by action then reward name (for JSON)."""
+    w = self.precomputed_weights
+    return {
+      a: {r: float(w[j, k]) for k, r in enumerate(self.graph.reward_names)}
+      for j, a in enumerate(self.graph.action_names)
+    }
+
+  # --- files ---
+  def save(self, directory: str | os.PathLike) -> Path:
+    """Writes params.msgpack, ncm.json and graph.json into `directory` (each atomically)."""
+    directory = Path(directory)
+    storage.atomic_write_bytes(
+      directory / "params.msgpack",
+      flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)),
+    )
+    self.graph.save(directory / "graph.json")
+    storage.write_json(
+      directory / "ncm.json",
+      {
+        "config": self.config.to_dict(),
+        "normalizer": self.normalizer.to_dict(),
+        "curve": {k: np.asarray(v).tolist() for k, v in self.curve.items()},
+        "precomputed_weights": self.precomputed_weights.tolist(),
+        "edge_weights": self.edge_weights.tolist(),
+        "weights": self.weights_dict(),
+        "meta": self.meta,
+      },
+    )
+    return directory
+
+  @classmethod
+  def load(cls, directory: str | os.PathLike) -> "FittedNCM":
+    directory = Path(directory)
+    if not (directory / "ncm.json").exists():
+      raise FileNotFoundError(f"no fitted NCM in {directory}")
+    d = storage.read_json(directory / "ncm.json")
+    params = flax.serialization.msgpack_restore((directory / "params.msgpack").read_bytes())
+    return cls(
+      config=NCMConfig.from_dict(d["config"]),
+      graph=CausalGraph.load(directory / "graph.json"),
+      params=jax.tree.map(jnp.asarray, params),
+      normalizer=Normalizer.from_dict(d["normalizer"]),
+      curve={k: np.asarray(v, np.float32) for k, v in d["curve"].items()},
+      precomputed_weights=np.asarray(d["precomputed_weights"], np.float32),
+      edge_weights=np.asarray(d["edge_weights"], np.float32),
+      meta=d.get("meta", {}),
+    )
