@@ -8,15 +8,17 @@ the order of `spec.input_names` / `spec.output_names`.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from c2net_jax import storage
+from c2net_jax import artifact
 from envs.spec import EnvSpec
+
+KIND = "transitions"
+_META = ("spec", "meta")  # the fields that are not arrays
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,11 +70,7 @@ class Transitions:
     return np.concatenate([self.next_obs, self.rewards], axis=1)
 
   def subset(self, index: np.ndarray) -> "Transitions":
-    arrays = {
-      f.name: getattr(self, f.name)[index]
-      for f in dataclasses.fields(self)
-      if f.name not in ("spec", "meta")
-    }
+    arrays = {name: a[index] for name, a in self._arrays().items()}
     return Transitions(spec=self.spec, meta=dict(self.meta), **arrays)
 
   def split(self, holdout_fraction: float, seed: int = 0) -> tuple["Transitions", "Transitions"]:
@@ -87,37 +85,23 @@ class Transitions:
       hold = np.arange(len(self)) >= cut
     return self.subset(~hold), self.subset(hold)
 
+  def _arrays(self) -> dict[str, np.ndarray]:
+    return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in _META}
+
   def save(self, path: str | os.PathLike) -> Path:
-    arrays = {
-      f.name: getattr(self, f.name)
-      for f in dataclasses.fields(self)
-      if f.name not in ("spec", "meta")
-    }
-    return storage.write_npz(
-      path,
-      spec_json=np.asarray(json.dumps(storage.jsonable(self.spec.to_dict()))),
-      meta_json=np.asarray(json.dumps(storage.jsonable(self.meta))),
-      **arrays,
-    )
+    """One artifact (`artifact.save`): the arrays, with the env spec and `meta` as its meta."""
+    meta = {"spec": self.spec.to_dict(), "meta": self.meta}
+    return artifact.save(path, self._arrays(), meta, kind=KIND)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "Transitions":
-    path = Path(path)
-    if not path.exists():
-      raise FileNotFoundError(f"no dataset at {path}")
-    z = storage.read_npz(path)
-    try:
-      spec = EnvSpec.from_dict(json.loads(str(z["spec_json"])))
-      meta = json.loads(str(z["meta_json"]))
-      arrays = {
-        f.name: z[f.name] for f in dataclasses.fields(cls) if f.name not in ("spec", "meta")
-      }
-    except (KeyError, ValueError, TypeError) as e:
-      raise ValueError(f"{path} is not a c2net transitions file ({e})") from None
-    try:
-      return cls(spec=spec, meta=meta, **arrays)
-    except (ValueError, IndexError) as e:
-      raise ValueError(f"{path} is not a consistent c2net transitions file ({e})") from None
+    """Reads `save`'s file (or the earlier layout, whose spec_json/meta_json entries load as meta)."""
+    return artifact.read(path, cls._from_parts, "transitions file", KIND)
+
+  @classmethod
+  def _from_parts(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "Transitions":
+    fields = {f.name: arrays[f.name] for f in dataclasses.fields(cls) if f.name not in _META}
+    return cls(spec=EnvSpec.from_dict(meta["spec"]), meta=meta["meta"], **fields)
 
 
 def discounted_returns(rewards: np.ndarray, episode_end: np.ndarray, gamma: float) -> np.ndarray:

@@ -15,8 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from c2net_jax import storage
+from c2net_jax import artifact
 from envs.spec import EnvSpec
+
+KIND = "causal_graph"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,40 +104,49 @@ class CausalGraph:
     )
 
   # --- files -----------------------------------------------------------------------------------
-  def to_dict(self) -> dict[str, Any]:
-    return {
+  def to_artifact(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """(arrays, meta) as `artifact.save` takes them: the three matrices (scores to 6 decimals,
+    p-values to 6 significant digits, adjacency as 0/1), then the names, the edge list and `meta`."""
+    arrays = {
+      "adjacency": np.asarray(self.adjacency, np.int8),
+      "score": np.round(np.asarray(self.score, np.float64), 6),
+      "pvalue": np.asarray(
+        [[float(f"{v:.6g}") for v in row] for row in np.asarray(self.pvalue, np.float64)],
+        np.float64,
+      ),
+    }
+    meta = {
       "input_names": list(self.input_names),
       "output_names": list(self.output_names),
       "n_state": self.n_state,
-      "adjacency": self.adjacency.astype(int).tolist(),
-      "score": np.round(self.score.astype(np.float64), 6).tolist(),
-      "pvalue": [[float(f"{v:.6g}") for v in row] for row in np.asarray(self.pvalue, np.float64)],
       "edges": [list(e) for e in self.edges()],
       "meta": self.meta,
     }
+    return arrays, meta
+
+  @classmethod
+  def from_artifact(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "CausalGraph":
+    """The graph of `to_artifact`'s parts; a graph file written before artifacts had a header holds
+    its matrices in `meta` (and `arrays` is empty)."""
+    matrices = arrays or meta
+    return cls(
+      tuple(meta["input_names"]),
+      tuple(meta["output_names"]),
+      int(meta["n_state"]),
+      np.asarray(matrices["adjacency"], bool),
+      np.asarray(matrices["score"], np.float32),
+      np.asarray(matrices["pvalue"], np.float64),
+      meta.get("meta", {}),
+    )
 
   def save(self, path: str | os.PathLike) -> Path:
-    """Compact JSON (scores to 6 decimals, p-values to 6 significant digits); DOT/PNG are for reading."""
-    return storage.write_json(path, self.to_dict(), indent=None)
+    """One artifact (compact JSON for a .json path); DOT/PNG are for reading."""
+    arrays, meta = self.to_artifact()
+    return artifact.save(path, arrays, meta, kind=KIND)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "CausalGraph":
-    path = Path(path)
-    if not path.exists():
-      raise FileNotFoundError(f"no causal graph at {path}")
-    try:
-      d = storage.read_json(path)
-      return cls(
-        tuple(d["input_names"]),
-        tuple(d["output_names"]),
-        int(d["n_state"]),
-        np.asarray(d["adjacency"], bool),
-        np.asarray(d["score"], np.float32),
-        np.asarray(d["pvalue"], np.float64),
-        d.get("meta", {}),
-      )
-    except (KeyError, TypeError, ValueError) as e:
-      raise ValueError(f"{path} is not a c2net causal graph ({e})") from None
+    return artifact.read(path, cls.from_artifact, "causal graph", KIND)
 
   def to_dot(self) -> str:
     """Graphviz DOT: states blue, actions orange, rewards green; edge width by score."""

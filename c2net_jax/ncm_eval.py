@@ -28,11 +28,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from c2net_jax import storage
+from c2net_jax import artifact
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm import FittedNCM, NCMConfig, check_compatible, fit_ncm
 
+SCM_KIND = "linear_scm"
 MODEL_LABELS = {"gnn": "GNN-NCM", "attention": "Attention (Yu et al. 2023)", "mlp": "MLP-scored"}
 
 
@@ -66,18 +67,16 @@ class LinearSCM:
     return self.coef[0] + np.asarray(x, np.float64) @ self.coef[1:]
 
   def save(self, path: str | os.PathLike) -> Path:
-    return storage.write_npz(
-      path,
-      coef=self.coef,
-      scale=self.scale,
-      n_state=np.asarray(self.n_state),
-      edges=np.asarray(self.edges),
-    )
+    """One artifact (`artifact.save`) of the four fields as arrays."""
+    arrays = {"coef": self.coef, "scale": self.scale, "n_state": self.n_state, "edges": self.edges}
+    return artifact.save(path, arrays, {}, kind=SCM_KIND)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "LinearSCM":
-    z = np.load(path, allow_pickle=False)
-    return cls(coef=z["coef"], scale=z["scale"], n_state=int(z["n_state"]), edges=int(z["edges"]))
+    def build(a, _):
+      return cls(a["coef"], a["scale"], int(a["n_state"]), int(a["edges"]))
+
+    return artifact.read(path, build, "linear SCM", SCM_KIND)
 
   def output_nrmse(self, sq_error: np.ndarray) -> np.ndarray:
     """[n_out] sqrt(mean squared error) / scale per output; `sq_error` [n_out]."""

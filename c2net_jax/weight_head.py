@@ -1,8 +1,8 @@
 """Amortised state-dependent weights: a small MLP s -> W(s) distilled from a fitted NCM.
 
 Mode "state" of the correction needs W(s) @ m at every rollout step for every env. Computed exactly,
-that is a reverse pass through the GNN-NCM per state: on an H100 with MJX humanoid at 4096 envs it
-costs 4x the physics step (hidden 128; `benchmarks/results/rollout_modes_humanoid_mjx_*.json`). A
+that is a reverse pass through the GNN-NCM per state, which on a large graph costs more than the
+physics step it accompanies (`benchmarks/rollout_modes.py` measures both). A
 `WeightHead` learns the map s -> W(s, a_mean) (the exact ensemble-mean weights at the behaviour
 policy's mean action, which is what mode "state" evaluates) by regression on dataset states, after
 the NCM is fitted; at decision time it costs one small MLP forward pass.
@@ -23,17 +23,19 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import flax.linen as nn
-import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from c2net_jax import storage
+from c2net_jax import artifact
 from c2net_jax.data import Transitions
 from c2net_jax.ncm import FittedNCM
 
 STATE_WEIGHTS = ("exact", "head")
+FILE = "head.npz"  # the artifact inside a weight head's directory
+KIND = "weight_head"
+_SCALES = ("s_mean", "s_std", "w_mean", "w_std")  # WeightHead's arrays besides the parameters
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,46 +161,36 @@ class WeightHead:
 
   # --- files ---
   def save(self, directory: str | os.PathLike) -> Path:
-    """Writes head.msgpack and head.json into `directory` (each atomically)."""
+    """Writes the head to `directory`/head.npz (one artifact, written atomically): the parameters
+    (`params/...`) and the four scale arrays, with the config, `fidelity` and `meta` as its meta."""
     directory = Path(directory)
-    storage.atomic_write_bytes(
-      directory / "head.msgpack",
-      flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)),
-    )
-    storage.write_json(
-      directory / "head.json",
-      {
-        "config": self.config.to_dict(),
-        "s_mean": self.s_mean.tolist(),
-        "s_std": self.s_std.tolist(),
-        "w_mean": self.w_mean.tolist(),
-        "w_std": self.w_std.tolist(),
-        "fidelity": self.fidelity,
-        "meta": self.meta,
-      },
-    )
+    tree = {"params": jax.tree.map(np.asarray, self.params)}
+    tree.update({k: getattr(self, k) for k in _SCALES})
+    meta = {"config": self.config.to_dict(), "fidelity": self.fidelity, "meta": self.meta}
+    artifact.save(directory / FILE, tree, meta, kind=KIND)
     return directory
 
   @classmethod
   def load(cls, directory: str | os.PathLike) -> "WeightHead":
-    directory = Path(directory)
-    if not (directory / "head.json").exists():
-      raise FileNotFoundError(
-        f"no weight head in {directory} (distil one with `distill_weight_head`)"
-      )
-    d = storage.read_json(directory / "head.json")
-    params = flax.serialization.msgpack_restore((directory / "head.msgpack").read_bytes())
-    arr = lambda k: np.asarray(d[k], np.float32)  # noqa: E731
-    return cls(
-      config=HeadConfig.from_dict(d["config"]),
-      params=jax.tree.map(jnp.asarray, params),
-      s_mean=arr("s_mean"),
-      s_std=arr("s_std"),
-      w_mean=arr("w_mean"),
-      w_std=arr("w_std"),
-      fidelity=d.get("fidelity", {}),
-      meta=d.get("meta", {}),
+    """The head saved in `directory`: its head.npz, or the head.msgpack and head.json of the
+    earlier layout."""
+    return artifact.read_dir(
+      directory, FILE, _from_parts, "weight head", KIND, ("head.json", _legacy_parts)
     )
+
+
+def _from_parts(tree: dict[str, Any], meta: dict[str, Any]) -> WeightHead:
+  """The head of `WeightHead.save`'s arrays (nested) and meta."""
+  scales = {k: np.asarray(tree[k], np.float32) for k in _SCALES}
+  params = jax.tree.map(jnp.asarray, tree["params"])
+  config = HeadConfig.from_dict(meta["config"])
+  fidelity, provenance = meta.get("fidelity", {}), meta.get("meta", {})
+  return WeightHead(config, params, **scales, fidelity=fidelity, meta=provenance)
+
+
+def _legacy_parts(directory: Path, meta: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+  """(tree, meta) for `_from_parts` from the earlier layout (`meta`: its head.json)."""
+  return {**meta, "params": artifact.load_msgpack(directory / "head.msgpack")}, meta
 
 
 def check_state_weights(state_weights: str, mode: str) -> None:

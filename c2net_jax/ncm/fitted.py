@@ -1,4 +1,4 @@
-"""`FittedNCM`: a trained NCM ensemble, its causal weights, and its files."""
+"""`FittedNCM`: a trained NCM ensemble, its causal weights, and its file."""
 
 from __future__ import annotations
 
@@ -9,12 +9,11 @@ from pathlib import Path
 from typing import Any, Callable
 
 import flax.linen as nn
-import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from c2net_jax import storage
+from c2net_jax import artifact
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm.config import NCMConfig
 from c2net_jax.ncm.models import build_model
@@ -26,6 +25,9 @@ from c2net_jax.ncm.weights import (
   make_weight_vector_fn,
   make_weights_fn,
 )
+
+FILE = "ncm.npz"  # the artifact inside a fitted NCM's directory
+KIND = "ncm"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,41 +101,55 @@ class FittedNCM:
 
   # --- files ---
   def save(self, directory: str | os.PathLike) -> Path:
-    """Writes params.msgpack, ncm.json and graph.json into `directory` (each atomically)."""
+    """Writes the ensemble to `directory`/ncm.npz (one artifact, written atomically).
+
+    Arrays: the parameters (`params/...`), the normalizer, the learning curves, both weight
+    summaries and the graph's matrices (`graph/...`); meta: the config, the graph's names, W by name
+    (for reading) and `meta`.
+    """
     directory = Path(directory)
-    storage.atomic_write_bytes(
-      directory / "params.msgpack",
-      flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, self.params)),
-    )
-    self.graph.save(directory / "graph.json")
-    storage.write_json(
-      directory / "ncm.json",
-      {
-        "config": self.config.to_dict(),
-        "normalizer": self.normalizer.to_dict(),
-        "curve": {k: np.asarray(v).tolist() for k, v in self.curve.items()},
-        "precomputed_weights": self.precomputed_weights.tolist(),
-        "edge_weights": self.edge_weights.tolist(),
-        "weights": self.weights_dict(),
-        "meta": self.meta,
-      },
-    )
+    graph_arrays, graph_meta = self.graph.to_artifact()
+    tree = {
+      "params": jax.tree.map(np.asarray, self.params),
+      "normalizer": self.normalizer.to_dict(),
+      "curve": self.curve,
+      "precomputed_weights": self.precomputed_weights,
+      "edge_weights": self.edge_weights,
+      "graph": graph_arrays,
+    }
+    meta = {
+      "config": self.config.to_dict(),
+      "graph": graph_meta,
+      "weights": self.weights_dict(),
+      "meta": self.meta,
+    }
+    artifact.save(directory / FILE, tree, meta, kind=KIND)
     return directory
 
   @classmethod
   def load(cls, directory: str | os.PathLike) -> "FittedNCM":
-    directory = Path(directory)
-    if not (directory / "ncm.json").exists():
-      raise FileNotFoundError(f"no fitted NCM in {directory}")
-    d = storage.read_json(directory / "ncm.json")
-    params = flax.serialization.msgpack_restore((directory / "params.msgpack").read_bytes())
-    return cls(
-      config=NCMConfig.from_dict(d["config"]),
-      graph=CausalGraph.load(directory / "graph.json"),
-      params=jax.tree.map(jnp.asarray, params),
-      normalizer=Normalizer.from_dict(d["normalizer"]),
-      curve={k: np.asarray(v, np.float32) for k, v in d["curve"].items()},
-      precomputed_weights=np.asarray(d["precomputed_weights"], np.float32),
-      edge_weights=np.asarray(d["edge_weights"], np.float32),
-      meta=d.get("meta", {}),
+    """The NCM saved in `directory`: its ncm.npz, or the params.msgpack, ncm.json and graph.json
+    of the earlier layout."""
+    return artifact.read_dir(
+      directory, FILE, cls._from_parts, "fitted NCM", KIND, ("ncm.json", _legacy_parts)
     )
+
+  @classmethod
+  def _from_parts(cls, tree: dict[str, Any], meta: dict[str, Any]) -> "FittedNCM":
+    return cls(
+      config=NCMConfig.from_dict(meta["config"]),
+      graph=CausalGraph.from_artifact(tree["graph"], meta["graph"]),
+      params=jax.tree.map(jnp.asarray, tree["params"]),
+      normalizer=Normalizer.from_dict(tree["normalizer"]),
+      curve={k: np.asarray(v, np.float32) for k, v in tree["curve"].items()},
+      precomputed_weights=np.asarray(tree["precomputed_weights"], np.float32),
+      edge_weights=np.asarray(tree["edge_weights"], np.float32),
+      meta=meta.get("meta", {}),
+    )
+
+
+def _legacy_parts(directory: Path, meta: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+  """(tree, meta) for `FittedNCM._from_parts` from the earlier layout (`meta`: its ncm.json)."""
+  graph_arrays, graph_meta = artifact.load(directory / "graph.json")
+  params = artifact.load_msgpack(directory / "params.msgpack")
+  return {**meta, "params": params, "graph": graph_arrays}, {**meta, "graph": graph_meta}
