@@ -113,9 +113,20 @@ class RunDir:
     return sorted(d for d in (self.root / "stages").glob(f"{name}-*") if (d / "done.json").exists())
 
   def policy(self) -> Path:
-    """The policy the run corrected: its train stage's run, or the `--policy` directory it was given."""
+    """The policy the run corrected: its train stage's run, or the `--policy` directory it was given.
+
+    A relative `--policy` is found from the working directory, else from the run directory's
+    ancestors (a run committed in a repository names its policy relative to the repository)."""
     given = self.summary()["config"].get("policy")
-    return Path(given) if given else self.stage_dir("train") / "run"
+    if not given:
+      return self.stage_dir("train") / "run"
+    path = Path(given)
+    if path.is_absolute() or (path / "run.json").is_file():
+      return path
+    for base in self.root.resolve().parents:
+      if (base / path / "run.json").is_file():
+        return base / path
+    raise ValueError(f"{self.root}: its policy {given} is not found from here or above the run")
 
   def transitions(self) -> Path:
     return self.stage_dir("collect") / "transitions.npz"
