@@ -27,7 +27,10 @@ from c2net_jax.cli.common import setup_jax  # noqa: E402
 
 setup_jax()
 
+import dataclasses  # noqa: E402
+
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 import scipy.stats  # noqa: E402
 
 import envs  # noqa: E402
@@ -35,8 +38,16 @@ from c2net_jax import storage  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.data import Transitions  # noqa: E402
 from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
-from c2net_jax.ncm import MODELS, NCMConfig  # noqa: E402
-from c2net_jax.ncm_eval import block_markdown, evaluate_models, verdict  # noqa: E402
+from c2net_jax.ncm import MODELS, NCMConfig, fit_ncm  # noqa: E402
+from c2net_jax.ncm_eval import (  # noqa: E402
+  MODEL_LABELS,
+  block_markdown,
+  evaluate_models,
+  linear_rmse,
+  normalized_edge_weights,
+  significant_adjacency,
+  verdict,
+)
 
 
 def dataset(name: str, cache_dir: Path | None) -> Transitions:
@@ -59,6 +70,111 @@ def dataset(name: str, cache_dir: Path | None) -> Transitions:
   return data
 
 
+def _ci(values) -> dict:
+  """Mean and 95 % t-interval across seeds."""
+  v = np.asarray(values, np.float64)
+  half = (
+    float(scipy.stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
+    if len(v) > 1
+    else 0.0
+  )
+  return {
+    "mean": float(v.mean()),
+    "ci": [float(v.mean() - half), float(v.mean() + half)],
+    "n": len(v),
+  }
+
+
+def equal_edges(
+  train, test, graph, configs, seeds: int, truth=None, points: int = 5, progress_fn=None
+) -> dict:
+  """Each model's top-k discovered edges by its own normalised edge weight, for k from the smallest
+  count any model keeps at the 0.1 cut to the full graph; per k the held-out nRMSE (all outputs) of
+  the linear SCM on those edges, mean and 95 % CI over `seeds` independently fitted NCMs (and, given
+  the true adjacency, the precision and recall of the k edges). The discovery score's own ranking is
+  a reference row (one graph, no seeds)."""
+  adjacency = np.asarray(graph.adjacency, bool)
+  cand = np.argwhere(adjacency)
+  total = len(cand)
+
+  def top_k(weights: np.ndarray, k: int) -> np.ndarray:
+    order = np.lexsort((-graph.score[adjacency], -weights[adjacency]))  # ties: discovery score
+    adj = np.zeros_like(adjacency)
+    chosen = cand[order[:k]]
+    adj[chosen[:, 0], chosen[:, 1]] = True
+    return adj
+
+  weights, kept = {}, []
+  for name, cfg in configs.items():
+    weights[name] = []
+    for s in range(seeds):
+      f = fit_ncm(train, graph, dataclasses.replace(cfg, seed=s), progress_fn=progress_fn)
+      weights[name].append(normalized_edge_weights(f.edge_weights, graph.adjacency))
+      kept.append(int(significant_adjacency(f.edge_weights, graph.adjacency).sum()))
+  ks = sorted({int(round(k)) for k in np.linspace(max(min(kept), 1), total, points)})
+
+  def score(adj):
+    row = {"nrmse_all": linear_rmse(train, test, adj, graph.n_state)["nrmse_all"]}
+    if truth is not None:
+      hit = int((adj & truth).sum())
+      row.update(precision=hit / max(int(adj.sum()), 1), recall=hit / max(int(truth.sum()), 1))
+    return row
+
+  rows = []
+  for name, ws in weights.items():
+    per_k = []
+    for k in ks:
+      scores = [score(top_k(w, k)) for w in ws]
+      per_k.append({"k": k, **{m: _ci([r[m] for r in scores]) for m in scores[0]}})
+    rows.append({"model": MODEL_LABELS.get(configs[name].model, name), "key": name, "per_k": per_k})
+  reference = [
+    {"k": k, **{m: _ci([v]) for m, v in score(top_k(graph.score, k)).items()}} for k in ks
+  ]
+  rows.append({"model": "discovery score (no NCM)", "key": "score", "per_k": reference})
+  return {"ks": ks, "graph_edges": total, "kept_at_cut": kept, "seeds": seeds, "rows": rows}
+
+
+def equal_edges_markdown(env: str, eq: dict) -> str:
+  """One env's equal-edge table, then who wins at each k and whether it is within noise."""
+  ks = eq["ks"]
+  has_truth = "precision" in eq["rows"][0]["per_k"][0]
+  lines = [
+    f"#### {env}: held-out nRMSE (all outputs) of each model's top-k edges, mean [95 % CI] over "
+    f"{eq['seeds']} NCM seeds ({eq['graph_edges']} discovered edges)",
+    "",
+    "| model | " + " | ".join(f"k = {k}" for k in ks) + " |",
+    "|---|" + "---:|" * len(ks),
+  ]
+  for r in eq["rows"]:
+    cells = [
+      f"{c['nrmse_all']['mean']:.4f} [{c['nrmse_all']['ci'][0]:.4f}, {c['nrmse_all']['ci'][1]:.4f}]"
+      for c in r["per_k"]
+    ]
+    lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+  if has_truth:
+    lines += [
+      "",
+      "Edge recovery against the true graph, precision / recall (means over seeds):",
+      "",
+    ]
+    lines += ["| model | " + " | ".join(f"k = {k}" for k in ks) + " |", "|---|" + "---:|" * len(ks)]
+    for r in eq["rows"]:
+      cells = [f"{c['precision']['mean']:.2f} / {c['recall']['mean']:.2f}" for c in r["per_k"]]
+      lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+  lines += [""]
+  models = [r for r in eq["rows"] if r["key"] != "score"]
+  for i, k in enumerate(ks):
+    ranked = sorted(models, key=lambda r: r["per_k"][i]["nrmse_all"]["mean"])
+    best, second = ranked[0]["per_k"][i]["nrmse_all"], ranked[1]["per_k"][i]["nrmse_all"]
+    overlap = best["ci"][1] >= second["ci"][0]
+    lines.append(
+      f"- k = {k}: lowest {ranked[0]['model']} ({best['mean']:.4f}), then {ranked[1]['model']} "
+      f"({second['mean']:.4f}): "
+      + ("within noise (the CIs overlap)." if overlap else "the CIs do not overlap.")
+    )
+  return "\n".join(lines) + "\n"
+
+
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   ap.add_argument("--cache-dir", type=Path, default=None)
@@ -66,6 +182,12 @@ def main() -> None:
   ap.add_argument("--hidden", type=int, default=64)
   ap.add_argument("--epochs", type=int, default=15)
   ap.add_argument("--seeds", type=int, default=1)
+  ap.add_argument(
+    "--equal-edge-seeds",
+    type=int,
+    default=5,
+    help="independently fitted NCMs per model for the equal-edge table",
+  )
   ap.add_argument("--out", type=Path, default=ROOT / "experiments" / "results")
   ap.add_argument(
     "--render-only", action="store_true", help="Rewrite table1.md from the existing table1.json."
@@ -99,10 +221,23 @@ def main() -> None:
         for k, f in fitted.items()
       }
       block["true_action_influence"] = truth.tolist()
+    truth = envs.make(name).true_adjacency() if name.startswith("causal_chain") else None
+    block["equal_edges"] = equal_edges(
+      train,
+      test,
+      graph,
+      configs,
+      args.equal_edge_seeds,
+      truth,
+      progress_fn=lambda e, i: print(f"[{name}] equal-edge {e}", flush=True),
+    )
     block["seconds"] = time.perf_counter() - t0
     blocks.append(block)
     lines.append(verdict(block))
     print(block_markdown(block), flush=True)
+    storage.write_json(
+      args.out / "table1.partial.json", {"blocks": blocks}
+    )  # a killed run keeps these
   result = {
     "blocks": blocks,
     "verdicts": lines,
@@ -111,10 +246,12 @@ def main() -> None:
     "device": jax.devices()[0].device_kind,
     "configs": {k: c.to_dict() for k, c in configs.items()},
     "seeds": args.seeds,
+    "equal_edge_seeds": args.equal_edge_seeds,
     "command": _command(sys.argv[1:]),
   }
   storage.write_json(args.out / "table1.json", result)
   storage.write_text(args.out / "table1.md", render_markdown(result))
+  (args.out / "table1.partial.json").unlink(missing_ok=True)
   print(render_markdown(result))
 
 
@@ -153,9 +290,15 @@ def render_markdown(result: dict) -> str:
   md += [
     "",
     "At the 0.1 cut the GNN-NCM prunes least (its edge weights are the most uniform), so its edge-based",
-    "RMSE is close to the full graph's; an equal-edge-count comparison is not part of this table.",
+    "RMSE is close to the full graph's: the comparison above rewards keeping edges. The tables below",
+    "compare the models at equal edge counts instead.",
+    "",
+    "## Equal edge counts",
     "",
   ]
+  for b in result["blocks"]:
+    if "equal_edges" in b:
+      md.append(equal_edges_markdown(b["env"], b["equal_edges"]))
   return "\n".join(md)
 
 
