@@ -8,9 +8,10 @@ a killed run to the same final params as an uninterrupted one.
 A run directory holds:
   config.json     the resolved `TrainConfig` (preset + overrides) and the loop's keyword arguments
   spec.json       the env spec the policy was trained on (checked again at load time)
-  checkpoints/    one per evaluation (`{step:012d}/`, every `checkpoint_every`-th): Brax/orbax params
+  checkpoints/    one per epoch (`{step:012d}/`, every `checkpoint_every`-th): Brax/orbax params
                   plus the loop state (see `loop_checkpoint`); written to a temp dir and renamed
-  metrics.jsonl   one line per evaluation (Brax's namespaced metric keys)
+  metrics.jsonl   one line at step 0 and one per epoch (Brax's namespaced metric keys; `eval/` ones
+                  where that epoch was evaluated, see `TrainConfig.eval_every`)
   tensorboard/    the same scalars as tensorboard events (when tensorboardX is installed)
   run.json        written last: final step, eval curve, snapshot steps, wall time
 
@@ -36,11 +37,12 @@ import c2net_jax  # noqa: F401  (installs the JAX compatibility shim before Brax
 import envs
 from c2net_jax import policy, storage, train_loop
 from c2net_jax.train_config import TrainConfig
-from c2net_jax.train_presets import ALGOS, PRESETS
+from c2net_jax.train_presets import ALGOS, EVAL_EVERY, PRESETS
 from envs.spec import EnvSpec
 
 __all__ = [
   "ALGOS",
+  "EVAL_EVERY",
   "PRESETS",
   "ProgressFn",
   "TrainConfig",
@@ -224,6 +226,7 @@ def _train(
       on_eval=on_eval,
       on_checkpoint=on_checkpoint,
       checkpoint_every=config.checkpoint_every,
+      eval_every=config.eval_every,
       stop_after=stop_after,
     )
   finally:

@@ -7,18 +7,26 @@ import dataclasses
 from typing import Any
 
 from c2net_jax.loop_options import check_options
-from c2net_jax.train_presets import ALGOS, PRESETS
+from c2net_jax.train_presets import ALGOS, EVAL_EVERY, PRESETS
+
+
+def _is_count(value: Any, minimum: int) -> bool:
+  return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
   """What to train. `overrides` replace preset entries (Brax `ppo.train` / `sac.train` argument names).
 
-  `checkpoint_every`: save a checkpoint every that many evaluations (and always at the last one);
-  snapshots are picked among the saved steps. `final_eval_episodes`: once trained, the final
-  policy's deterministic return over that many full episodes (`evaluate.run_returns`, the
-  sweep's uncorrected rollout) goes into run.json as `final_return`; 0 skips it. The evaluations
-  during training are Brax's (stochastic policy, the preset's `num_eval_envs`).
+  `num_evals`: Brax's count of evaluations over the budget; training runs `num_evals - 1` epochs.
+  `eval_every`: the evaluations during training (Brax's evaluator: the stochastic policy over the
+  preset's `num_eval_envs` full episodes) run at step 0, after every that many epochs and after the
+  last; None takes the preset's (`train_presets.EVAL_EVERY`). Skipping evaluations changes neither
+  the trained parameters nor the saved loop state. `checkpoint_every`: save a checkpoint every that
+  many epochs (and always at the last one); snapshots are picked among the saved steps.
+  `final_eval_episodes`: once trained, the final policy's deterministic return over that many full
+  episodes (`evaluate.run_returns`, the sweep's uncorrected rollout) goes into run.json as
+  `final_return`; 0 skips it.
   """
 
   env: str
@@ -26,6 +34,7 @@ class TrainConfig:
   preset: str = "smoke"
   seed: int = 0
   num_evals: int = 11
+  eval_every: int | None = None
   checkpoint_every: int = 1
   snapshot_fractions: tuple[float, ...] = (0.1, 0.25, 0.5)
   final_eval_episodes: int = 64
@@ -37,6 +46,10 @@ class TrainConfig:
       raise ValueError(f"unknown algo {self.algo!r}; known algos: {', '.join(ALGOS)}")
     if self.num_evals < 2:
       raise ValueError("num_evals must be >= 2 (one initial, one final evaluation)")
+    if self.eval_every is None:
+      object.__setattr__(self, "eval_every", EVAL_EVERY.get(self.preset, 1))
+    if not _is_count(self.eval_every, 1):
+      raise ValueError(f"eval_every must be an integer >= 1 (epochs), got {self.eval_every!r}")
     if self.checkpoint_every < 1:
       raise ValueError("checkpoint_every must be >= 1")
     if self.final_eval_episodes != 0 and self.final_eval_episodes < 2:

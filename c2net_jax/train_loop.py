@@ -65,6 +65,7 @@ __all__ = [
   "clear_partial",
   "env_steps",
   "evaluate",
+  "evaluates",
   "load_checkpoint",
   "make_config",
   "make_ppo",
@@ -74,6 +75,7 @@ __all__ = [
   "resumable_steps",
   "run",
   "save_checkpoint",
+  "skip_evaluation",
 ]
 
 
@@ -83,11 +85,17 @@ def make_program(environment: Any, algo: str, kwargs: dict[str, Any]) -> Program
   return (make_ppo if algo == "ppo" else make_sac)(environment, config)
 
 
+def _eval_keys(state: LoopState) -> tuple[jax.Array, jax.Array]:
+  """(the evaluator's next key, this evaluation's unroll key), as `Evaluator.run_evaluation` splits."""
+  eval_key, unroll_key = jax.random.split(state.eval_key)
+  return eval_key, unroll_key
+
+
 def evaluate(
   program: Program, state: LoopState, training_metrics: Metrics
 ) -> tuple[LoopState, Metrics, float]:
   """One evaluation as Brax's `Evaluator.run_evaluation` does it; returns (state, metrics, seconds)."""
-  eval_key, unroll_key = jax.random.split(state.eval_key)
+  eval_key, unroll_key = _eval_keys(state)
   t = time.perf_counter()
   em = program.eval_unroll(program.policy_params(state.training_state), unroll_key)
   em = jax.tree.map(np.asarray, jax.block_until_ready(em))
@@ -106,8 +114,20 @@ def evaluate(
   return state.replace(eval_key=eval_key), {**training_metrics, **metrics}, seconds
 
 
+def skip_evaluation(state: LoopState) -> LoopState:
+  """The state after an evaluation that is not run: the evaluator's key advances as `evaluate`
+  advances it, so later evaluations, checkpoints and the final state do not depend on which
+  evaluations ran (and training never reads the evaluator's key)."""
+  return state.replace(eval_key=_eval_keys(state)[0])
+
+
 def env_steps(state: LoopState) -> int:
   return int(state.training_state.env_steps)
+
+
+def evaluates(iteration: int, num_iterations: int, eval_every: int) -> bool:
+  """Whether `run` evaluates after epoch `iteration` (1-based): every `eval_every`-th and the last."""
+  return iteration % eval_every == 0 or iteration == num_iterations
 
 
 def run(
@@ -120,15 +140,20 @@ def run(
     None
   ),
   checkpoint_every: int = 1,
+  eval_every: int = 1,
   stop_after: int | None = None,
 ) -> LoopState:
   """Runs the loop from `state` (None: a fresh start with the initial evaluation) to the end.
 
-  After every epoch: evaluate, `on_eval(step, metrics)`, then (every `checkpoint_every`-th epoch
-  and the last) `on_checkpoint(step, state, clock)`, where `clock` holds the host-side wall-time
-  counters to save with it and pass back as `clock` on resume. `stop_after` returns after that
-  many epochs of this call (a time-limited job, or a test's simulated kill). Host-side only.
+  After every epoch: evaluate when `evaluates(...)` says so (else `skip_evaluation`), then
+  `on_eval(step, metrics)` with the training metrics and the evaluation's, if any, then (every
+  `checkpoint_every`-th epoch and the last) `on_checkpoint(step, state, clock)`, where `clock`
+  holds the host-side wall-time counters to save with it and pass back as `clock` on resume.
+  `stop_after` returns after that many epochs of this call (a time-limited job, or a test's
+  simulated kill). Host-side only; the loop state does not depend on `eval_every`.
   """
+  if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 1:
+    raise ValueError(f"eval_every must be an integer >= 1, got {eval_every!r}")
   clock = dict(clock or {"training_walltime": 0.0, "eval_walltime": 0.0})
   if state is None:
     state = program.init()
@@ -144,16 +169,18 @@ def run(
     loss_metrics = jax.tree.map(lambda x: float(np.mean(x)), jax.block_until_ready(loss_metrics))
     seconds = time.perf_counter() - t
     clock["training_walltime"] += seconds
-    training_metrics = {
+    metrics = {
       "training/sps": program.env_steps_per_epoch / seconds,
       "training/walltime": clock["training_walltime"],
       **{f"training/{k}": v for k, v in loss_metrics.items()},
     }
-    step = env_steps(state)
-    state, metrics, eval_seconds = evaluate(program, state, training_metrics)
-    clock["eval_walltime"] += eval_seconds
+    step, it = env_steps(state), int(state.iteration)
+    if evaluates(it, program.num_iterations, eval_every):
+      state, metrics, eval_seconds = evaluate(program, state, metrics)
+      clock["eval_walltime"] += eval_seconds
+    else:
+      state = skip_evaluation(state)
     on_eval(step, {"eval/walltime": clock["eval_walltime"], **metrics})
-    it = int(state.iteration)
     if it % checkpoint_every == 0 or it == program.num_iterations:
       on_checkpoint(step, state, dict(clock))
     done += 1

@@ -272,3 +272,14 @@ _AZURELOONG_PPO_SMOKE = {
 for _env in ("azureloong_forward", "azureloong_stepping", "azureloong_team"):
   PRESETS[(_env, "ppo", "paper")] = _AZURELOONG_PPO_PAPER
   PRESETS[(_env, "ppo", "smoke")] = _AZURELOONG_PPO_SMOKE
+
+# Training-time evaluations (Brax's evaluator: `num_eval_envs` full episodes of the stochastic
+# policy) run at step 0, after every `EVAL_EVERY[preset]`-th epoch and after the last one
+# (`TrainConfig.eval_every`). With the CPU-sized `smoke` budgets one evaluation costs about as many
+# env steps as an epoch trains (SAC: several epochs), so `smoke` evaluates at step 0 and at the end
+# of its default 10 epochs. An `sb3` epoch trains tens of times an evaluation's env steps (PPO) or
+# makes one gradient update per env step (SAC), so `sb3` evaluates after every epoch. A `paper`
+# evaluation is 1000 steps of 128 envs, one after another; on a GPU, which steps thousands of
+# training envs at once, that sequence is a large part of a hopper or walker2d PPO epoch, so `paper`
+# evaluates every other epoch.
+EVAL_EVERY: dict[str, int] = {"smoke": 10, "sb3": 1, "paper": 2}

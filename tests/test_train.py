@@ -1,6 +1,6 @@
 """PPO and SAC baselines on causal_chain: they learn, match Brax's own `ppo.train` / `sac.train`,
-checkpoints load, a wrong env is refused, and a run stopped after its first checkpoint resumes to
-the same final state as an uninterrupted one."""
+checkpoints load, a wrong env is refused, a run stopped after its first checkpoint resumes to
+the same final state as an uninterrupted one, and which epochs are evaluated changes no state."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ from c2net_jax.train import TrainConfig, resume, train_baseline
 BUDGET = {"ppo": 60_000, "sac": 12_000}
 
 
-def _config(algo: str) -> TrainConfig:
+def _config(algo: str, **kwargs) -> TrainConfig:
   return TrainConfig(
-    env="causal_chain", algo=algo, num_evals=4, overrides={"num_timesteps": BUDGET[algo]}
+    env="causal_chain", algo=algo, num_evals=4, overrides={"num_timesteps": BUDGET[algo]}, **kwargs
   )
 
 
@@ -48,7 +48,11 @@ def test_baseline_improves(run):
   first, last = r["eval_curve"][0][1], r["eval_curve"][-1][1]
   assert last > first + 100, f"{algo}: eval return {first:.1f} -> {last:.1f}"
   assert set(r["snapshots"]) == {"0.1", "0.25", "0.5"}
-  assert len(storage.read_jsonl(out / "metrics.jsonl")) == 4
+  assert len(r["checkpoint_steps"]) == 3  # one per epoch
+  metrics = storage.read_jsonl(out / "metrics.jsonl")
+  assert len(metrics) == 4  # step 0 and one per epoch
+  # The smoke preset evaluates at step 0 and after the last epoch only.
+  assert [m["step"] for m in metrics if "eval/episode_reward" in m] == [0, r["final_step"]]
   assert any((out / "tensorboard").iterdir())
 
 
@@ -80,10 +84,12 @@ def _loop_state(out, step):
 
 def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
   """Stopped after its first checkpoint (as if killed), then resumed: the final loop state (params,
-  optimiser state, normaliser, env state, keys; SAC's replay buffer) equals the uninterrupted run's."""
+  optimiser state, normaliser, env state, keys; SAC's replay buffer) equals the uninterrupted run's.
+  The stopped run evaluates after every epoch, the uninterrupted one at its start and end only: the
+  states are equal bit for bit, and so are the returns of the evaluations both ran."""
   algo, full = run
   out = tmp_path / "run"
-  train_baseline(_config(algo), out, stop_after=1)
+  train_baseline(_config(algo, eval_every=1), out, stop_after=1)
   first = train_loop.resumable_steps(out / "checkpoints")
   assert len(first) == 1 and not (out / "run.json").exists()
   (out / "checkpoints" / f".tmp-{first[0] * 2:012d}-1" / f"{first[0] * 2:012d}").mkdir(
@@ -100,22 +106,18 @@ def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
   assert resumed["checkpoint_steps"] == final["checkpoint_steps"]
   assert [s for s, _ in resumed["eval_curve"]] == [
     r["step"] for r in storage.read_jsonl(out / "metrics.jsonl")
-  ]
-  np.testing.assert_allclose(
-    [r for _, r in resumed["eval_curve"]], [r for _, r in final["eval_curve"]], atol=1e-6
-  )
+  ]  # every epoch evaluated
+  every, ends = dict(resumed["eval_curve"]), dict(final["eval_curve"])
+  assert set(ends) == {0, final["final_step"]}
+  for step, ret in ends.items():
+    assert every[step] == ret
   a, b = _loop_state(out, final["final_step"]), _loop_state(full, final["final_step"])
   assert len(a) == len(b)
   for x, y in zip(a, b):
-    np.testing.assert_allclose(x, y, atol=1e-6, rtol=0)
+    np.testing.assert_array_equal(x, y)
   _, p_resumed, _ = load_policy(out)
   _, p_full, _ = load_policy(full)
-  diff = max(
-    float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64)), initial=0.0))
-    for x, y in zip(jax.tree.leaves(p_resumed), jax.tree.leaves(p_full))
-  )
-  print(f"{algo}: max |resumed - uninterrupted| over final params = {diff:g}")
-  assert diff <= 1e-6
+  jax.tree.map(np.testing.assert_array_equal, p_resumed, p_full)
   with pytest.raises(FileExistsError, match="finished run"):
     resume(out)
 
@@ -131,6 +133,8 @@ def test_resume_needs_a_checkpoint(ppo_run, tmp_path):
   assert run_app(app, ["train", "--resume", str(out)]) == 2
   assert run_app(app, ["train", "--resume", str(ppo_run[1])]) == 2  # finished
   assert run_app(app, ["train", "--resume", str(ppo_run[1]), "--env", "hopper"]) == 2
+  assert run_app(app, ["train", "--resume", str(out), "--eval-every", "2"]) == 2
+  assert run_app(app, ["train", "--env", "causal_chain", "--eval-every", "0"]) == 2
 
 
 def test_train_table_reads_finished_runs(ppo_run, sac_run, tmp_path):
@@ -209,8 +213,12 @@ def _assert_params_close(algo: str, ours, theirs) -> None:
 
 
 def _assert_curves_close(algo: str, ours, theirs) -> None:
-  assert [s for s, _ in ours] == [s for s, _ in theirs]
-  a, b = np.array([r for _, r in ours]), np.array([r for _, r in theirs])
+  """Our evaluations (step 0, the last, and those in between that ran) against Brax's at the same
+  steps: Brax evaluates after every epoch."""
+  theirs = dict(theirs)
+  steps = [s for s, _ in ours]
+  assert steps[0] == 0 and steps[-1] == max(theirs) and set(steps) <= set(theirs)
+  a, b = np.array([r for _, r in ours]), np.array([theirs[s] for s, _ in ours])
   print(f"{algo}: eval returns {a.round(3).tolist()} (ours) vs {b.round(3).tolist()} (Brax)")
   np.testing.assert_allclose(a, b, rtol=RETURN_RTOL, atol=1e-3)
 
@@ -291,5 +299,10 @@ def test_azureloong_presets_and_missing_presets():
 def test_bad_train_config():
   with pytest.raises(ValueError, match="unknown algo"):
     TrainConfig(env="hopper", algo="dqn")
+  for bad in (0, 1.5, True):
+    with pytest.raises(ValueError, match="eval_every must be an integer >= 1"):
+      TrainConfig(env="hopper", eval_every=bad)
+  presets = ("smoke", "sb3", "paper")
+  assert [TrainConfig(env="hopper", preset=p).eval_every for p in presets] == [10, 1, 2]
   with pytest.raises(ValueError, match="unknown ppo option"):
     TrainConfig(env="hopper", overrides={"learning_rat": 1e-3}).brax_kwargs()

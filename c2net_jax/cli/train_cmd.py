@@ -37,9 +37,20 @@ def register(app: typer.Typer) -> None:
     out: Path = typer.Option(
       None, "--out", help="Run directory (default runs/<env>-<algo>-<preset>-s<seed>)."
     ),
-    num_evals: int = typer.Option(11, "--num-evals", help="Evaluations over the budget."),
+    num_evals: int = typer.Option(
+      11,
+      "--num-evals",
+      help="Brax's evaluation count: the budget is trained in NUM_EVALS - 1 epochs.",
+    ),
+    eval_every: int = typer.Option(
+      None,
+      "--eval-every",
+      help="Run the training-time evaluation (Brax's, stochastic policy) after every N epochs, the "
+      "last and step 0 (default: the preset's; smoke 10, sb3 1, paper 2). Trained params are the same "
+      "for any N; the final deterministic return is measured either way.",
+    ),
     checkpoint_every: int = typer.Option(
-      1, "--checkpoint-every", help="Save a checkpoint every N evaluations."
+      1, "--checkpoint-every", help="Save a checkpoint every N epochs."
     ),
     resume: Path = typer.Option(
       None,
@@ -55,9 +66,10 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.cli.common import setup_jax
 
     if resume is not None:
-      if env is not None or overrides or out is not None:
+      if env is not None or overrides or out is not None or eval_every is not None:
         raise ValueError(
-          "--resume DIR continues a run with its saved config; drop --env, --out and key=value options"
+          "--resume DIR continues a run with its saved config; drop --env, --out, --eval-every and "
+          "key=value options"
         )
       from c2net_jax import storage
       from c2net_jax.train import resume_point
@@ -87,13 +99,14 @@ def register(app: typer.Typer) -> None:
         preset=preset,
         seed=seed,
         num_evals=num_evals,
+        eval_every=eval_every,
         checkpoint_every=checkpoint_every,
         overrides=parse_overrides(overrides),
       )
       kwargs = config.brax_kwargs()
-      from c2net_jax import train_loop
+      from c2net_jax import loop_options
 
-      train_loop.make_config(
+      loop_options.make_config(
         algo, {"episode_length": envs.spec(env).episode_length, **kwargs}
       )  # every check, before any work
       total = kwargs["num_timesteps"]
@@ -120,12 +133,12 @@ def register(app: typer.Typer) -> None:
 
       def progress(step, record):
         sps = record.get("training/sps")
-        ret = record.get("eval/episode_reward")
+        ret = record.get("eval/episode_reward")  # absent on epochs without an evaluation
         bar.update(
           task,
           completed=step,
           sps=f"{sps:,.0f} steps/s" if sps else "",
-          ret=f"{ret:.1f}" if ret is not None else "-",
+          **({} if ret is None else {"ret": f"{ret:.1f}"}),
         )
 
       if resume is not None:
