@@ -44,7 +44,7 @@ class Context:
 def _train_resume_step(run: Path) -> int | None:
   """The step a killed train stage's run continues from: its latest complete checkpoint when it has
   one and no run.json; else None (the stage starts over, or it is done)."""
-  from c2net_jax import train_loop
+  from c2net_jax import loop_checkpoint
 
   if (
     (run / "run.json").exists()
@@ -52,7 +52,7 @@ def _train_resume_step(run: Path) -> int | None:
     or not (run / "spec.json").exists()
   ):
     return None
-  steps = train_loop.resumable_steps(run / "checkpoints")
+  steps = loop_checkpoint.resumable_steps(run / "checkpoints")
   return steps[-1] if steps else None
 
 
