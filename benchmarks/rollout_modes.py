@@ -81,7 +81,6 @@ def main() -> None:
   )
   p.add_argument("--out", default=None)
   args = p.parse_args()
-  import c2net_jax  # noqa: F401
   import envs
   from brax.training.acme import running_statistics
   from brax.training.agents.ppo import networks as ppo_networks

@@ -33,7 +33,6 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-import c2net_jax  # noqa: F401  (installs the JAX compatibility shim before Brax trains)
 import envs
 from c2net_jax import policy, storage, train_loop
 from c2net_jax.train_config import TrainConfig

@@ -15,7 +15,6 @@ _CACHE = os.environ.get("C2NET_JAX_CACHE") or str(Path.home() / ".cache" / "c2ne
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
-import c2net_jax  # noqa: E402, F401  (installs the JAX compatibility shim)
 import envs  # noqa: E402
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.train import TrainConfig  # noqa: E402

@@ -29,7 +29,6 @@ def test_sharded_stacks_shards():
 
 
 def test_install_only_fills_missing_and_is_idempotent():
-  import c2net_jax  # noqa: F401  (installed on import)
-
+  compat.install()
   assert hasattr(jax, "device_put_replicated") and hasattr(jax, "device_put_sharded")
   assert compat.install() == []
