@@ -27,18 +27,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import device_name, print_table, write_results  # noqa: E402
 
 
-def measure(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
-  from c2net_jax import train, train_loop
+def preset_kwargs(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
+  """The preset's Brax keyword arguments with `epochs` training epochs of about `epoch_steps` env
+  steps (the preset's hyperparameters otherwise kept)."""
+  from c2net_jax import train
   import envs
 
   base = train.TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()
-  spec = envs.spec(env)
-  kwargs = {
+  return {
     **base,
-    "episode_length": base.get("episode_length") or spec.episode_length,
+    "episode_length": base.get("episode_length") or envs.spec(env).episode_length,
     "num_evals": epochs + 1,
     "num_timesteps": epoch_steps * epochs + base.get("min_replay_size", 0),
   }
+
+
+def measure(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
+  from c2net_jax import train_loop
+  import envs
+
+  kwargs = preset_kwargs(env, algo, preset, epoch_steps, epochs)
   t0 = time.perf_counter()
   program = train_loop.make_program(envs.make(env), algo, kwargs)
   build_s = time.perf_counter() - t0

@@ -21,20 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import device_name, print_table, write_results  # noqa: E402
-
-
-def kwargs_for(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
-  """The preset's Brax keyword arguments with `epochs` training epochs of about `epoch_steps`."""
-  import envs
-  from c2net_jax import train
-
-  base = train.TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()
-  return {
-    **base,
-    "episode_length": base.get("episode_length") or envs.spec(env).episode_length,
-    "num_evals": epochs + 1,
-    "num_timesteps": epoch_steps * epochs + base.get("min_replay_size", 0),
-  }
+from train_throughput import preset_kwargs  # noqa: E402
 
 
 def ours(env: str, algo: str, kwargs: dict) -> list[float]:
@@ -90,7 +77,7 @@ def main() -> None:
   rows = []
   for env in args.envs:
     for algo in args.algos:
-      kwargs = kwargs_for(env, algo, args.preset, args.epoch_steps, args.epochs)
+      kwargs = preset_kwargs(env, algo, args.preset, args.epoch_steps, args.epochs)
       t0 = time.perf_counter()
       a = ours(env, algo, kwargs)
       t1 = time.perf_counter()
