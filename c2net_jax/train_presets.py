@@ -257,10 +257,8 @@ _AZURELOONG_PPO_PAPER = dict(
   value_hidden_layer_sizes=(256, 256, 256),  # [G] 256x3 (ELU there,
   # Brax's swish here)
 )
-# CPU minutes (~1.1k env steps/s at 64 envs on a 2-core CPU, ~1 min of compiling per program): the
-# paper preset at 64 envs (16 x 4 = one unroll per env per update) and 61k steps; 16 eval envs keep
-# each evaluation to 16k env steps (~10 s). Measured on azureloong_forward, 3 evals, cold compilation
-# cache: 3.6 min, eval return -49 -> 7.
+# CPU minutes: the paper preset at 64 envs (16 x 4 = one unroll per env per update) and 61k steps;
+# 16 eval envs keep each evaluation to 16k env steps.
 _AZURELOONG_PPO_SMOKE = {
   **_AZURELOONG_PPO_PAPER,
   "num_timesteps": 61_440,
