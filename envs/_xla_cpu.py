@@ -7,17 +7,15 @@ independent batched LAPACK calls at once as the pool has workers, every worker w
 no free worker can run: the process sits at 0 % CPU forever. gdb shows every `tf_XLAEigen` worker in
 `CustomCallThunk` -> `CholeskyFactorization` -> `ParallelBatchMap` -> `BlockingCounter::Wait`.
 
-Measured on a 2-core machine (jax 0.10.2, `benchmarks/cpu_lapack_deadlock.py`, results in
-benchmarks/results/cpu_lapack_deadlock_cpu2.json): two or three independent Cholesky factorizations of
-1,792 7x7 matrices in one jitted function hung, as did two of 4,096 7x7 or 512 18x18 ones, and a
-rollout that steps two batches of 896 MJX walker2d envs side by side hung before its first call
-returned (killed after 420 s). With `--xla_cpu_enable_concurrency_optimized_scheduler=false` (XLA's
-memory-oriented schedule) every case finished (the walker2d one in 146 s), and MJX env steps/s at 512
-envs changed by 0.88x to 1.12x (hopper, walker2d, humanoid; two alternating runs each: run-to-run
-noise; benchmarks/results/env_throughput_mjx_cpu_scheduler_ab.json). The flag is read once, when JAX
-creates its first backend, so `configure()` runs on import of `envs` (which `c2net_jax` imports
-first), before any array exists. It is a schedule, not a lock: XLA may still run independent calls
-side by side, but it avoided every case measured here. It leaves GPU compilation alone (it is an XLA:CPU option).
+On a 2-core machine, independent batched Cholesky factorizations in one jitted function and a
+rollout stepping two batches of MJX envs side by side hung this way; with
+`--xla_cpu_enable_concurrency_optimized_scheduler=false` (XLA's memory-oriented schedule) every case
+finished and MJX env throughput stayed within run-to-run noise (`benchmarks/cpu_lapack_deadlock.py`
+and `benchmarks/results/cpu_lapack_deadlock_cpu2.json`, `env_throughput_mjx_cpu_scheduler_ab.json`).
+The flag is read once, when JAX creates its first backend, so `configure()` runs on import of
+`envs` (which `c2net_jax` imports first), before any array exists. It is a schedule, not a lock: XLA
+may still run independent calls side by side, but it avoided every case measured. It leaves GPU
+compilation alone (it is an XLA:CPU option).
 
 jaxlib 0.10.2, 0.11.2 and 0.12.1 all know the flag (checked in their libjax_common.so; XLA stops at
 start-up on a flag it does not know, so if a later release drops it, opt out as below).
