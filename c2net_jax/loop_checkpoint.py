@@ -5,7 +5,8 @@ A checkpoint is a directory `checkpoints/{step:012d}/`:
   loop_state.npz                              every leaf of `LoopState`, in `jax.tree.leaves` order
   loop_state.json                             step, iteration, leaf count and the caller's metadata
 It is written into a temporary sibling directory and renamed into place, so a run killed while
-writing leaves no half-written checkpoint under a step name. The loop state (large for SAC: it
+writing leaves no half-written checkpoint under a step name (a checkpoint being replaced is moved
+aside first and removed only once its successor is in place). The loop state (large for SAC: it
 holds the replay buffer) is kept in the newest `LOOP_STATES_KEPT` checkpoints only; older ones
 keep their params. Listing checkpoints needs neither Brax nor the loop's programs.
 """
@@ -51,11 +52,19 @@ def resumable_steps(root: str | Path) -> list[int]:
 
 
 def clear_partial(root: str | Path) -> None:
-  """Removes temporary directories left by a run killed while writing a checkpoint."""
+  """Tidies after a run killed while writing a checkpoint: removes its temporary directories, and
+  puts back a checkpoint it had moved aside to replace (or drops that copy if the new one is in
+  place)."""
   root = Path(root)
   if root.is_dir():
     for p in root.glob(".tmp-*"):
       shutil.rmtree(p, ignore_errors=True)
+    for p in root.glob(".old-*"):
+      name = p.name.split("-")[1]
+      if (root / name).exists():
+        shutil.rmtree(p, ignore_errors=True)
+      else:
+        os.replace(p, root / name)
 
 
 def save_checkpoint(
@@ -94,9 +103,11 @@ def save_checkpoint(
     },
   )
   final = root / name
+  old = root / f".old-{name}-{os.getpid()}"
   if final.exists():  # only when an older state was resumed on purpose: replace that checkpoint
-    shutil.rmtree(final)
+    os.replace(final, old)  # kept until the new one is in place (`clear_partial` restores it)
   os.replace(staged, final)
+  shutil.rmtree(old, ignore_errors=True)
   shutil.rmtree(tmp, ignore_errors=True)
   for old in [root / f"{s:012d}" for s in resumable_steps(root)][:-LOOP_STATES_KEPT]:
     (old / LOOP_STATE).unlink(missing_ok=True)

@@ -166,12 +166,12 @@ class LockedError(FileExistsError):
 
 @contextlib.contextmanager
 def locked(directory: str | os.PathLike, what: str = "run"):
-  """Holds an exclusive OS lock on `directory/.lock` (created with the directory) while the block runs;
-  a second writer is refused at once with `LockedError`. The lock ends with the process, so a killed
-  run never leaves a stale one."""
+  """Holds an exclusive OS lock (flock) on `directory` itself, created if missing, while the block
+  runs; a second writer is refused at once with `LockedError`. No file is written for it, and the
+  lock ends with the process, so a killed run never leaves a stale one."""
   d = Path(directory)
   d.mkdir(parents=True, exist_ok=True)
-  fd = os.open(d / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+  fd = os.open(d, os.O_RDONLY)
   try:
     try:
       fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

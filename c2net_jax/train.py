@@ -85,6 +85,12 @@ def train_baseline(
   """
   out = Path(out_dir)
   check_new_run_dir(out)
+  with storage.locked(out, "training run"):
+    check_new_run_dir(out)  # again, now that no other process can start one here
+    return _start(config, out, progress_fn, stop_after)
+
+
+def _start(config, out: Path, progress_fn, stop_after) -> Path:
   spec: EnvSpec = envs.spec(config.env, **config.env_overrides)
   kwargs = config.brax_kwargs()
   kwargs.setdefault("episode_length", spec.episode_length)
@@ -111,6 +117,16 @@ def check_new_run_dir(out: str | Path) -> None:
       f"{out} holds an unfinished run (checkpoint at step {resumable[-1]}); continue it with "
       f"`c2net train --resume {out}` or choose another --out"
     )
+  if policy.checkpoint_steps(out):
+    raise FileExistsError(
+      f"{out} holds checkpoints that are not a resumable c2net run (e.g. Brax's own); "
+      "choose another --out (nothing was deleted)"
+    )
+  ours = {"config.json", "spec.json", "metrics.jsonl", "tensorboard", "checkpoints"}
+  if out.is_dir() and (others := sorted(p.name for p in out.iterdir() if p.name not in ours)):
+    raise FileExistsError(
+      f"{out} holds files this command did not write ({', '.join(others[:5])}); choose another --out"
+    )
 
 
 def resume(
@@ -122,7 +138,13 @@ def resume(
   optimiser state, env state, normaliser, PRNG keys and, for SAC, the replay buffer).
   """
   run_dir = Path(run_dir)
-  step = resume_point(run_dir)
+  resume_point(run_dir)
+  with storage.locked(run_dir, "training run"):
+    return _resume(run_dir, progress_fn, stop_after)
+
+
+def _resume(run_dir: Path, progress_fn, stop_after) -> Path:
+  resume_point(run_dir)
   saved = storage.read_json(run_dir / "config.json")
   config, kwargs = TrainConfig.from_dict(saved["train"]), saved["brax_kwargs"]
   policy.run_spec(
@@ -131,13 +153,29 @@ def resume(
   ckpt = run_dir / "checkpoints"
   train_loop.clear_partial(ckpt)
   program = _program(config, kwargs)
-  state, meta = train_loop.load_checkpoint(ckpt / f"{step:012d}", program)
+  step, state, meta = _newest_intact(ckpt, program)
   for later in policy.checkpoint_steps(
     run_dir
   ):  # params-only checkpoints past the resumed one are redone
     if later > step:
       shutil.rmtree(ckpt / f"{later:012d}")
   return _train(config, kwargs, run_dir, program, state, meta, progress_fn, stop_after)
+
+
+def _newest_intact(ckpt: Path, program) -> tuple[int, Any, dict[str, Any]]:
+  """(step, loop state, meta) of the newest checkpoint that loads; a damaged newer one is passed
+  over with a note (it is redone from the one before)."""
+  steps = train_loop.resumable_steps(ckpt)
+  for i, step in enumerate(reversed(steps)):
+    try:
+      state, meta = train_loop.load_checkpoint(ckpt / f"{step:012d}", program)
+    except ValueError as e:
+      if i == len(steps) - 1:
+        raise
+      print(f"c2net: note: {e}; resuming from the checkpoint before it", file=sys.stderr)
+      continue
+    return step, state, meta
+  raise FileNotFoundError(f"{ckpt} holds no checkpoint to resume from")
 
 
 def resume_point(run_dir: str | Path) -> int:

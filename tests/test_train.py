@@ -306,3 +306,44 @@ def test_bad_train_config():
   assert [TrainConfig(env="hopper", preset=p).eval_every for p in presets] == [10, 1, 2]
   with pytest.raises(ValueError, match="unknown ppo option"):
     TrainConfig(env="hopper", overrides={"learning_rat": 1e-3}).brax_kwargs()
+
+
+def test_resume_passes_over_a_damaged_newest_checkpoint(ppo_run, tmp_path, capsys):
+  """The newest checkpoint's loop state truncated (a disk that filled up): resume says so, goes on
+  from the one before and ends with the uninterrupted run's exact final state."""
+  _, full = ppo_run
+  out = tmp_path / "run"
+  train_baseline(_config("ppo"), out, stop_after=2)
+  steps = train_loop.resumable_steps(out / "checkpoints")
+  assert len(steps) == 2
+  damaged = out / "checkpoints" / f"{steps[-1]:012d}" / train_loop.LOOP_STATE
+  damaged.write_bytes(damaged.read_bytes()[:100])
+  resume(out)
+  assert "resuming from the checkpoint before it" in capsys.readouterr().err
+  final = storage.read_json(full / "run.json")["final_step"]
+  for a, b in zip(_loop_state(out, final), _loop_state(full, final)):
+    np.testing.assert_array_equal(a, b)
+
+
+def test_two_trainings_into_one_directory_run_once(tmp_path):
+  """Two `c2net train` processes started together on one --out: exactly one trains, the other is
+  refused in one line (exit 2) and the run's metrics are one run's."""
+  import subprocess
+  import sys
+
+  out = tmp_path / "run"
+  cmd = [sys.executable, "-m", "c2net_jax.cli", "train", "--env", "causal_chain", "--out", str(out)]
+  cmd += ["num_timesteps=20000"]
+  procs = [
+    subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for _ in "ab"
+  ]
+  results = [(p.wait(timeout=900), p.stderr.read()) for p in procs]
+  codes = sorted(rc for rc, _ in results)
+  assert codes == [0, 2], results
+  (err,) = [e for rc, e in results if rc == 2]
+  line = err.strip().splitlines()[-1]
+  assert line.startswith("c2net: error: ") and (
+    "another training run is writing" in line or "already holds a finished run" in line
+  ), err
+  steps = [m["step"] for m in storage.read_jsonl(out / "metrics.jsonl")]
+  assert steps == sorted(set(steps))  # no interleaved second run
