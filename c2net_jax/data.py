@@ -14,11 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from c2net_jax import artifact
+from c2net_jax import artifact, identity
 from envs.spec import EnvSpec
 
 KIND = "transitions"
-_META = ("spec", "meta")  # the fields that are not arrays
+_META = ("spec", "meta", "spec_fingerprint")  # the fields that are not arrays
+_FROM_SPEC = ""  # `spec_fingerprint`'s default: the fingerprint of `spec`
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +35,9 @@ class Transitions:
       end of its episode (episodes cut by the end of collection are not bootstrapped).
     spec: the env spec.
     meta: provenance (policy, noise, gamma, seed, ...).
+    spec_fingerprint: `spec.fingerprint()` of the env the data came from (computed when not
+      given); None for transitions read from a file that predates recorded fingerprints, whose
+      env the loaders then check by its variable names only (`c2net_jax.identity`).
   """
 
   obs: np.ndarray
@@ -45,8 +49,11 @@ class Transitions:
   returns: np.ndarray
   spec: EnvSpec
   meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+  spec_fingerprint: str | None = _FROM_SPEC
 
   def __post_init__(self):
+    if self.spec_fingerprint == _FROM_SPEC:
+      object.__setattr__(self, "spec_fingerprint", self.spec.fingerprint())
     n = self.obs.shape[0]
     for name in ("action", "next_obs", "rewards", "done", "episode_id", "returns"):
       if getattr(self, name).shape[0] != n:
@@ -61,6 +68,13 @@ class Transitions:
   def __len__(self) -> int:
     return int(self.obs.shape[0])
 
+  @property
+  def identity(self) -> dict[str, str]:
+    """{"env", "spec_fingerprint"} of the env the data came from ({} where none was recorded)."""
+    return identity.record(
+      {identity.ENV: self.spec.name, identity.FINGERPRINT: self.spec_fingerprint}
+    )
+
   def inputs(self) -> np.ndarray:
     """[N, obs_size + action_size]: s_t then a_t."""
     return np.concatenate([self.obs, self.action], axis=1)
@@ -71,7 +85,9 @@ class Transitions:
 
   def subset(self, index: np.ndarray) -> "Transitions":
     arrays = {name: a[index] for name, a in self._arrays().items()}
-    return Transitions(spec=self.spec, meta=dict(self.meta), **arrays)
+    return Transitions(
+      spec=self.spec, meta=dict(self.meta), spec_fingerprint=self.spec_fingerprint, **arrays
+    )
 
   def split(self, holdout_fraction: float, seed: int = 0) -> tuple["Transitions", "Transitions"]:
     """Splits by episode (not by row) so held-out data shares no episode with training data."""
@@ -89,19 +105,24 @@ class Transitions:
     return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in _META}
 
   def save(self, path: str | os.PathLike) -> Path:
-    """One artifact (`artifact.save`): the arrays, with the env spec and `meta` as its meta."""
-    meta = {"spec": self.spec.to_dict(), "meta": self.meta}
+    """One artifact (`artifact.save`): the arrays, with the env spec, `meta` and the env's identity
+    (`identity.of_spec`) as its meta."""
+    spec = self.spec
+    meta = {"spec": spec.to_dict(), "meta": self.meta, **identity.of_spec(spec), **self.identity}
     return artifact.save(path, self._arrays(), meta, kind=KIND)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "Transitions":
-    """Reads `save`'s file (or the earlier layout, whose spec_json/meta_json entries load as meta)."""
+    """Reads `save`'s file (or the earlier layout, whose spec_json/meta_json entries load as meta);
+    a file without a recorded fingerprint gives `spec_fingerprint` None."""
     return artifact.read(path, cls._from_parts, "transitions file", KIND)
 
   @classmethod
   def _from_parts(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "Transitions":
     fields = {f.name: arrays[f.name] for f in dataclasses.fields(cls) if f.name not in _META}
-    return cls(spec=EnvSpec.from_dict(meta["spec"]), meta=meta["meta"], **fields)
+    recorded = identity.record(meta).get(identity.FINGERPRINT)
+    spec = EnvSpec.from_dict(meta["spec"])
+    return cls(spec=spec, meta=meta["meta"], spec_fingerprint=recorded, **fields)
 
 
 def discounted_returns(rewards: np.ndarray, episode_end: np.ndarray, gamma: float) -> np.ndarray:

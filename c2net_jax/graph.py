@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from c2net_jax import artifact
+from c2net_jax import artifact, identity
 from envs.spec import EnvSpec
 
 KIND = "causal_graph"
@@ -32,7 +32,9 @@ class CausalGraph:
     adjacency: bool [n_inputs, n_outputs], True where the edge was kept.
     score: float [n_inputs, n_outputs] influence score in [0, 1] (see `discover` for its definition).
     pvalue: float [n_inputs, n_outputs] p-value of the conditional-independence test (1.0 = untested).
-    meta: the test, alpha, threshold, sample count, excluded columns, ...
+    meta: the test, alpha, threshold, sample count, excluded columns, ...; `env` and
+      `spec_fingerprint`, the identity of the transitions it was discovered on
+      (`c2net_jax.identity`; absent in graphs that predate it).
   """
 
   input_names: tuple[str, ...]
@@ -91,8 +93,14 @@ class CausalGraph:
     j = self.input_names.index(input_name)
     return [self.output_names[i] for i in np.flatnonzero(self.adjacency[j])]
 
+  @property
+  def identity(self) -> dict[str, str]:
+    """{"env", "spec_fingerprint"} of the data the graph is over ({} where none was recorded)."""
+    return identity.record(self.meta)
+
   @classmethod
   def for_spec(cls, spec: EnvSpec, adjacency, score, pvalue, meta=None) -> "CausalGraph":
+    """A graph over `spec`'s variables, recording `spec`'s identity in its meta."""
     return cls(
       spec.input_names,
       spec.output_names,
@@ -100,13 +108,14 @@ class CausalGraph:
       np.asarray(adjacency, bool),
       np.asarray(score, np.float32),
       np.asarray(pvalue, np.float64),
-      dict(meta or {}),
+      {**(meta or {}), **identity.of_spec(spec)},
     )
 
   # --- files -----------------------------------------------------------------------------------
   def to_artifact(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """(arrays, meta) as `artifact.save` takes them: the three matrices (scores to 6 decimals,
-    p-values to 6 significant digits, adjacency as 0/1), then the names, the edge list and `meta`."""
+    p-values to 6 significant digits, adjacency as 0/1), then the names, the edge list, `meta` and,
+    at the top level, the env's identity."""
     arrays = {
       "adjacency": np.asarray(self.adjacency, np.int8),
       "score": np.round(np.asarray(self.score, np.float64), 6),
@@ -121,6 +130,7 @@ class CausalGraph:
       "n_state": self.n_state,
       "edges": [list(e) for e in self.edges()],
       "meta": self.meta,
+      **self.identity,
     }
     return arrays, meta
 
@@ -136,7 +146,7 @@ class CausalGraph:
       np.asarray(matrices["adjacency"], bool),
       np.asarray(matrices["score"], np.float32),
       np.asarray(matrices["pvalue"], np.float64),
-      meta.get("meta", {}),
+      {**meta.get("meta", {}), **identity.record(meta)},
     )
 
   def save(self, path: str | os.PathLike) -> Path:

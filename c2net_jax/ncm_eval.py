@@ -28,7 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from c2net_jax import artifact
+from c2net_jax import artifact, identity
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm import FittedNCM, NCMConfig, check_compatible, fit_ncm
@@ -56,25 +56,33 @@ class LinearSCM:
   """The linear structural model of a set of edges: every output y_i = [s_t+1, r_t]_i is an OLS
   regression (with intercept) on its parents in x = [s_t, a_t], i.e. y = coef[0] + x @ coef[1:] with
   coef zero off the parents. `scale` is each output's training std (its NRMSE divides by it; an
-  output of std <= 1e-12 has NRMSE 0)."""
+  output of std <= 1e-12 has NRMSE 0). `meta` holds the identity of the env it was fitted on
+  (`c2net_jax.identity`; empty in files that predate it)."""
 
   coef: np.ndarray  # [1 + n_in, n_out]
   scale: np.ndarray  # [n_out]
   n_state: int
   edges: int
+  meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+  @property
+  def identity(self) -> dict[str, str]:
+    """{"env", "spec_fingerprint"} of the data it was fitted on ({} where none was recorded)."""
+    return identity.record(self.meta)
 
   def predict(self, x: np.ndarray) -> np.ndarray:
     return self.coef[0] + np.asarray(x, np.float64) @ self.coef[1:]
 
   def save(self, path: str | os.PathLike) -> Path:
-    """One artifact (`artifact.save`) of the four fields as arrays."""
+    """One artifact (`artifact.save`) of the four numeric fields as arrays, with the env's identity
+    as its meta."""
     arrays = {"coef": self.coef, "scale": self.scale, "n_state": self.n_state, "edges": self.edges}
-    return artifact.save(path, arrays, {}, kind=SCM_KIND)
+    return artifact.save(path, arrays, self.identity, kind=SCM_KIND)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "LinearSCM":
-    def build(a, _):
-      return cls(a["coef"], a["scale"], int(a["n_state"]), int(a["edges"]))
+    def build(a, meta):
+      return cls(a["coef"], a["scale"], int(a["n_state"]), int(a["edges"]), identity.record(meta))
 
     return artifact.read(path, build, "linear SCM", SCM_KIND)
 
@@ -94,7 +102,8 @@ class LinearSCM:
 
 
 def fit_linear_scm(train: Transitions, adjacency: np.ndarray, n_state: int) -> LinearSCM:
-  """Per-output OLS from the parents in `adjacency` [n_in, n_out] on `train` (step 2 above)."""
+  """Per-output OLS from the parents in `adjacency` [n_in, n_out] on `train` (step 2 above); it
+  records `train`'s env."""
   x, y = train.inputs().astype(np.float64), train.outputs().astype(np.float64)
   coef = np.zeros((1 + x.shape[1], y.shape[1]))
   for i in range(y.shape[1]):
@@ -102,11 +111,19 @@ def fit_linear_scm(train: Transitions, adjacency: np.ndarray, n_state: int) -> L
     a = np.concatenate([np.ones((len(x), 1)), x[:, parents]], axis=1)
     c, *_ = np.linalg.lstsq(a, y[:, i], rcond=None)
     coef[0, i], coef[1 + parents, i] = c[0], c[1:]
-  return LinearSCM(coef=coef, scale=y.std(0), n_state=n_state, edges=int(np.sum(adjacency)))
+  return LinearSCM(
+    coef=coef,
+    scale=y.std(0),
+    n_state=n_state,
+    edges=int(np.sum(adjacency)),
+    meta=train.identity,
+  )
 
 
 def significant_scm(fitted: FittedNCM, train: Transitions, threshold: float = 0.1) -> LinearSCM:
-  """The linear SCM of a fitted NCM's significant edges (what Table 1 scores), fitted on `train`."""
+  """The linear SCM of a fitted NCM's significant edges (what Table 1 scores), fitted on `train`,
+  which must be of the NCM's env (`identity.check`, then the graph's variable names)."""
+  identity.check("the dataset", train.identity, "the NCM", fitted.identity)
   check_compatible(train, fitted.graph)
   adj = significant_adjacency(fitted.edge_weights, fitted.graph.adjacency, threshold)
   return fit_linear_scm(train, adj, fitted.graph.n_state)

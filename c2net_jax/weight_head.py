@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from c2net_jax import artifact
+from c2net_jax import artifact, identity
 from c2net_jax.data import Transitions
 from c2net_jax.ncm import FittedNCM
 
@@ -109,6 +109,11 @@ class WeightHead:
   meta: dict[str, Any] = dataclasses.field(default_factory=dict)
 
   @property
+  def identity(self) -> dict[str, str]:
+    """{"env", "spec_fingerprint"} of its NCM's data (`meta`; {} where none was recorded)."""
+    return identity.record(self.meta)
+
+  @property
   def n_action(self) -> int:
     return int(self.w_mean.shape[0])
 
@@ -162,11 +167,13 @@ class WeightHead:
   # --- files ---
   def save(self, directory: str | os.PathLike) -> Path:
     """Writes the head to `directory`/head.npz (one artifact, written atomically): the parameters
-    (`params/...`) and the four scale arrays, with the config, `fidelity` and `meta` as its meta."""
+    (`params/...`) and the four scale arrays, with the config, `fidelity`, `meta` and, at the top
+    level, the env's identity as its meta."""
     directory = Path(directory)
     tree = {"params": jax.tree.map(np.asarray, self.params)}
     tree.update({k: getattr(self, k) for k in _SCALES})
     meta = {"config": self.config.to_dict(), "fidelity": self.fidelity, "meta": self.meta}
+    meta.update(self.identity)
     artifact.save(directory / FILE, tree, meta, kind=KIND)
     return directory
 
@@ -184,7 +191,8 @@ def _from_parts(tree: dict[str, Any], meta: dict[str, Any]) -> WeightHead:
   scales = {k: np.asarray(tree[k], np.float32) for k in _SCALES}
   params = jax.tree.map(jnp.asarray, tree["params"])
   config = HeadConfig.from_dict(meta["config"])
-  fidelity, provenance = meta.get("fidelity", {}), meta.get("meta", {})
+  fidelity = meta.get("fidelity", {})
+  provenance = {**meta.get("meta", {}), **identity.record(meta)}
   return WeightHead(config, params, **scales, fidelity=fidelity, meta=provenance)
 
 
@@ -267,7 +275,9 @@ def distill_weight_head(
   """Fits a `WeightHead` to the NCM's exact W(s) on up to `config.states` of `data`'s states.
 
   Validation states come from other episodes than the training states where `data` has several.
+  `data` must be of the NCM's env (`identity.check`); the head records that env.
   """
+  identity.check("the dataset", data.identity, "the NCM", fitted.identity)
   if len(data) < 2:
     raise ValueError("distilling a weight head needs at least 2 transitions")
   n_state, n_action, n_reward = (
@@ -336,6 +346,7 @@ def distill_weight_head(
     "ncm_members": fitted.seeds,
     "action_names": list(fitted.graph.action_names),
     "reward_names": list(fitted.graph.reward_names),
+    **(fitted.identity or data.identity),
   }
   if progress_fn:
     progress_fn("fitted", {**fid, "fit_s": fit_s})

@@ -7,6 +7,9 @@ registered env must provide them.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import math
 from typing import Any
 
 
@@ -79,6 +82,21 @@ class EnvSpec:
       d[key] = tuple(d[key])
     return cls(**d)
 
+  def fingerprint(self) -> str:
+    """12 hex digits of the SHA-256 of this spec's canonical JSON: the env's identity.
+
+    It covers everything that makes data of two envs interchangeable: the name, the sizes, the
+    variable names, the action bounds, dt, the episode length and the resolved `config` (the
+    construction options, physics options such as hopper's `model` included). Two builds of the
+    same env with the same options give the same fingerprint, in any process; any difference in
+    these fields gives another. A JSON round trip keeps it (tuples are hashed as lists and
+    non-finite floats as their `str`, as `storage.jsonable` writes them), so the fingerprint of a
+    spec read back from a file is that of the spec written. Every saved artifact records it
+    (`c2net_jax.identity`), and loaders that combine artifacts compare it.
+    """
+    text = json.dumps(_canonical(dataclasses.asdict(self)), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
   def compatible_with(self, other: "EnvSpec") -> list[str]:
     """Differences that make a policy or model trained on `self` unusable on `other` (empty = ok)."""
     problems = []
@@ -93,6 +111,19 @@ class EnvSpec:
     if None not in backends and backends[0] != backends[1]:
       problems.append(f"backend: {backends[0]!r} != {backends[1]!r}")
     return problems
+
+
+def _canonical(x: Any) -> Any:
+  """`x` as the plain JSON values it is written as (see `EnvSpec.fingerprint`)."""
+  if isinstance(x, dict):
+    return {str(k): _canonical(v) for k, v in x.items()}
+  if isinstance(x, (list, tuple)):
+    return [_canonical(v) for v in x]
+  if hasattr(x, "tolist") and hasattr(x, "shape"):  # NumPy or JAX arrays and scalars
+    return _canonical(x.tolist())
+  if isinstance(x, float) and not math.isfinite(x):
+    return str(x)
+  return x
 
 
 def check_options(env_name: str, overrides: dict, allowed) -> None:

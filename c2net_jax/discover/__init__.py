@@ -226,6 +226,7 @@ def discover_graph(data: Transitions, config: DiscoverConfig = DiscoverConfig())
   meta = {
     "env": spec.name,
     "data_meta": {k: v for k, v in data.meta.items() if k in ("policy", "collect", "seed")},
+    **data.identity,  # the graph belongs to the env of its data
   }
   return discover_arrays(
     data.inputs(), data.outputs(), spec.input_names, spec.output_names, spec.obs_size, config, meta

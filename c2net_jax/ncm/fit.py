@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from c2net_jax import identity
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm.config import NCMConfig
@@ -22,8 +23,9 @@ from c2net_jax.ncm.weights import make_weights_fn
 
 
 def check_compatible(data: Transitions, graph: CausalGraph) -> None:
-  """A ValueError unless `graph` is over `data`'s variables (the same input and output names, in
-  order): the NCM reads the dataset's columns by the graph's positions."""
+  """A ValueError unless `graph` is over `data`'s env: the same input and output names, in order
+  (the NCM reads the dataset's columns by the graph's positions), and the same env fingerprint
+  where both record one (`c2net_jax.identity`)."""
   if (
     tuple(graph.input_names) != data.spec.input_names
     or tuple(graph.output_names) != data.spec.output_names
@@ -31,6 +33,7 @@ def check_compatible(data: Transitions, graph: CausalGraph) -> None:
     raise ValueError(
       f"the causal graph's variables do not match the dataset's env {data.spec.name!r}"
     )
+  identity.check("the causal graph", graph.identity, "the dataset", data.identity)
 
 
 def _sample_rows(n: int, limit: int | None, seed: int) -> np.ndarray:
@@ -156,6 +159,7 @@ def fit_ncm_sweep(
       "n_val": len(val),
       "env": data.spec.name,
       "weight_rows": len(rows),
+      **data.identity,  # the NCM belongs to the env of its data
     }
     out.append(
       FittedNCM(

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from c2net_jax import artifact
+from c2net_jax import artifact, identity
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm.config import NCMConfig
 from c2net_jax.ncm.models import build_model
@@ -41,7 +41,8 @@ class FittedNCM:
     curve: {"loss", "train_mse", "val_mse"} -> [S, epochs] per-epoch learning curves.
     precomputed_weights: [A, R] dataset-average W (see the module docstring's mapping rule).
     edge_weights: [n_inputs, n_outputs] mean edge strength (>= 0; 0 off the graph).
-    meta: timings and sizes.
+    meta: timings and sizes; `env` and `spec_fingerprint`, the identity of the transitions it was
+      fitted on (`c2net_jax.identity`; no fingerprint in NCMs that predate it).
   """
 
   config: NCMConfig
@@ -56,6 +57,11 @@ class FittedNCM:
   @property
   def seeds(self) -> int:
     return int(jax.tree.leaves(self.params)[0].shape[0])
+
+  @property
+  def identity(self) -> dict[str, str]:
+    """{"env", "spec_fingerprint"} of the data it was fitted on ({} where none was recorded)."""
+    return identity.record(self.meta)
 
   @functools.cached_property
   def model(self) -> nn.Module:
@@ -105,7 +111,7 @@ class FittedNCM:
 
     Arrays: the parameters (`params/...`), the normalizer, the learning curves, both weight
     summaries and the graph's matrices (`graph/...`); meta: the config, the graph's names, W by name
-    (for reading) and `meta`.
+    (for reading), `meta` and, at the top level, the env's identity.
     """
     directory = Path(directory)
     graph_arrays, graph_meta = self.graph.to_artifact()
@@ -122,6 +128,7 @@ class FittedNCM:
       "graph": graph_meta,
       "weights": self.weights_dict(),
       "meta": self.meta,
+      **self.identity,
     }
     artifact.save(directory / FILE, tree, meta, kind=KIND)
     return directory
@@ -144,7 +151,7 @@ class FittedNCM:
       curve={k: np.asarray(v, np.float32) for k, v in tree["curve"].items()},
       precomputed_weights=np.asarray(tree["precomputed_weights"], np.float32),
       edge_weights=np.asarray(tree["edge_weights"], np.float32),
-      meta=meta.get("meta", {}),
+      meta={**meta.get("meta", {}), **identity.record(meta)},
     )
 
 
