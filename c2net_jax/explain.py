@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from c2net_jax import correct as correct_lib
+from c2net_jax import identity
 from c2net_jax.ncm_eval import normalized_edge_weights
 
 GROUPS = ("state", "action", "reward")
@@ -57,7 +58,8 @@ def load(run_dir: str | Path) -> tuple[Explainer, Path]:
   """The explainer of a finished pipeline run and the policy directory it corrected.
 
   The correction is the one the run reported on held-out seeds (`heldout_arm`: its chosen setting,
-  or its best corrected arm when lambda = 0 was chosen)."""
+  or its best corrected arm when lambda = 0 was chosen). The NCM and the linear SCM must belong to
+  the run's env (`identity.check`)."""
   import envs
   from c2net_jax.ncm import FittedNCM
   from c2net_jax.ncm_eval import LinearSCM
@@ -69,7 +71,11 @@ def load(run_dir: str | Path) -> tuple[Explainer, Path]:
   arm = summary["heldout_arm"]
   fitted = FittedNCM.load(run.ncm())
   spec = envs.spec(summary["config"]["env"])
+  env_id = identity.of_spec(spec)
+  identity.check(str(run.ncm()), fitted.identity, f"the run {run.root}", env_id)
   scm = LinearSCM.load(run.state_model()) if run.state_model().is_file() else None
+  if scm is not None:
+    identity.check(str(run.state_model()), scm.identity, f"the run {run.root}", env_id)
   explainer = Explainer(
     spec=spec,
     fitted=fitted,

@@ -564,7 +564,12 @@ def rollout_run(run_dir: str | Path, config: VideoConfig = VideoConfig()) -> Run
   if correction.mode == "state":
     from c2net_jax.ncm import FittedNCM
 
+    from c2net_jax import identity
+
     fitted = FittedNCM.load(run.ncm())
+    identity.check(
+      str(run.ncm()), fitted.identity, f"the run {run.root}", identity.of_spec(env.spec)
+    )
     weight_vector_fn, ncm_params = fitted.weight_vector_fn, fitted.params
   t0 = time.perf_counter()
   rollout = make_rollout(env, policy_fn, correction, config.steps, weight_vector_fn)

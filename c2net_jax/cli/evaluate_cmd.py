@@ -47,8 +47,12 @@ def _load(
   head: Path | None = None,
   mode: str = "state",
 ):
-  """(env, policy_fn, policy params, NCM, the source of mode state's W(s): the head or the NCM)."""
+  """(env, policy_fn, policy params, NCM, the source of mode state's W(s): the head or the NCM).
+
+  The env is the policy's; the NCM and the head must belong to it (`identity.check`, then the
+  variable names)."""
   import envs
+  from c2net_jax import identity
   from c2net_jax.ncm import FittedNCM
   from c2net_jax.policy import load_policy
   from c2net_jax.weight_head import WeightHead
@@ -57,12 +61,16 @@ def _load(
     raise ValueError(f"--head applies to mode state only (mode is {mode!r})")
   policy_fn, params, spec = load_policy(policy, step, policy_mode=policy_mode)
   env = envs.make(spec.name)
+  spec = env.spec
   fitted = FittedNCM.load(ncm)
+  env_id = identity.of_spec(spec)
+  identity.check(f"--ncm {ncm}", fitted.identity, f"--policy {policy}", env_id)
   if tuple(fitted.graph.action_names) != tuple(spec.action_names):
     raise ValueError(f"NCM {ncm} was fitted on other actions than the policy's env {spec.name}")
   source = fitted
   if head is not None:
     source = WeightHead.load(head)
+    identity.check(f"--head {head}", source.identity, f"--policy {policy}", env_id)
     names = (
       source.meta.get("action_names", list(spec.action_names)),
       source.meta.get("reward_names", list(spec.reward_names)),
@@ -76,16 +84,20 @@ def _load(
   return env, policy_fn, params, fitted, source
 
 
-def _state_model(fitted, data: Path | None):
-  """The linear SCM of the NCM's significant edges fitted on `data` (None without --data)."""
+def _state_model(fitted, data: Path | None, env, policy: str):
+  """The linear SCM of the NCM's significant edges fitted on `data` (None without --data), which
+  must be transitions of the policy's env (`identity.check`) over the NCM's variables."""
   if data is None:
     return None
+  from c2net_jax import identity
   from c2net_jax.data import Transitions
   from c2net_jax.ncm_eval import significant_scm
 
-  return significant_scm(
-    fitted, Transitions.load(data)
-  )  # checks that data and NCM share their variables
+  transitions = Transitions.load(data)
+  identity.check(
+    f"--data {data}", transitions.identity, f"--policy {policy}", identity.of_spec(env.spec)
+  )
+  return significant_scm(fitted, transitions)
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -142,7 +154,7 @@ def _sweep_snapshots(
   out: Path,
 ) -> None:
   """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`sweep.sweep_snapshots`)."""
-  from c2net_jax import distributed, report, storage
+  from c2net_jax import distributed, identity, report, storage
   from c2net_jax.sweep import sweep_snapshots
   from c2net_jax.policy import load_policy, resolve_step
 
@@ -171,7 +183,14 @@ def _sweep_snapshots(
   if not distributed.is_writer():
     return
   storage.write_json(
-    out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head}
+    out / "sweep.json",
+    {
+      **result,
+      "config": cfg,
+      "sweep_config": sweep_cfg,
+      "head": head,
+      **identity.of_spec(env.spec),
+    },
   )
   report.plot_bars(
     [{"label": s["label"], "return": s["heldout"]["return"]} for s in result["snapshots"]],
@@ -280,7 +299,7 @@ def register(app: typer.Typer) -> None:
     check_float("--tau", tau)
     setup_jax()
     import jax
-    from c2net_jax import distributed, storage
+    from c2net_jax import distributed, identity, storage
     from c2net_jax.correct import CorrectionConfig
     from c2net_jax.evaluate import rollout_for, run_arms
     from c2net_jax.sweep import summarize
@@ -298,7 +317,7 @@ def register(app: typer.Typer) -> None:
     mode, policy_mode = cfg.mode, cfg.policy_mode
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=cfg.weighting)  # validates
     env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
-    scm = _state_model(fitted, data)
+    scm = _state_model(fitted, data, env, policy)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, _mesh(devices))
     res, timing = run_arms(
       rollout,
@@ -320,6 +339,7 @@ def register(app: typer.Typer) -> None:
       policy_mode=policy_mode,
       ncm=ncm,
       head=head,
+      **identity.of_spec(env.spec),
     )
     if not distributed.is_writer():  # process 0 of a multi-process run writes the result
       return
@@ -372,7 +392,7 @@ def register(app: typer.Typer) -> None:
     _check_rollout_flags(num_envs, steps)
     check_output_dir("--out", out, force, "sweep.json")
     setup_jax()
-    from c2net_jax import distributed, report, storage
+    from c2net_jax import distributed, identity, report, storage
     from c2net_jax.evaluate import rollout_for
     from c2net_jax.sweep import SweepConfig, sweep_and_select
 
@@ -395,7 +415,7 @@ def register(app: typer.Typer) -> None:
     env, policy_fn, params, fitted, source = _load(
       policy, ncm, _step_of(labels[0]) if labels else step, policy_mode, head, mode
     )
-    scm = _state_model(fitted, data)
+    scm = _state_model(fitted, data, env, policy)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, _mesh(devices))
     if labels:
       _sweep_snapshots(
@@ -443,7 +463,14 @@ def register(app: typer.Typer) -> None:
     if not distributed.is_writer():
       return
     storage.write_json(
-      out / "sweep.json", {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head}
+      out / "sweep.json",
+      {
+        **result,
+        "config": cfg,
+        "sweep_config": sweep_cfg,
+        "head": head,
+        **identity.of_spec(env.spec),
+      },
     )
     report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
     report.plot_reward_curves(result, out / "reward_curves.png")

@@ -10,11 +10,15 @@ from c2net_jax.cli.common import FORCE_HELP
 
 
 def _check_fits(dataset, data: Path, graph, graph_path: Path) -> None:
-  """ValueError naming both files when the dataset's variables are not the graph's."""
+  """ValueError naming both files when the graph's variables are not the dataset's, or when it was
+  discovered on another env than the dataset's (`identity.check`)."""
+  from c2net_jax import identity
+
   spec = dataset.spec
   if tuple(graph.input_names) == tuple(spec.input_names) and tuple(graph.output_names) == tuple(
     spec.output_names
   ):
+    identity.check(f"--graph {graph_path}", graph.identity, f"--data {data}", dataset.identity)
     return
   have = f"{spec.obs_size} states, {spec.action_size} actions, {spec.num_rewards} rewards"
   want = f"{graph.n_state} states, {graph.n_action} actions, {graph.n_reward} rewards"
@@ -180,7 +184,11 @@ def register(app: typer.Typer) -> None:
     config = HeadConfig(
       hidden=widths, steps=steps, states=states, seed=seed
     )  # validates before loading
-    head = distill_weight_head(FittedNCM.load(ncm), Transitions.load(data), config)
+    from c2net_jax import identity
+
+    fitted, dataset = FittedNCM.load(ncm), Transitions.load(data)
+    identity.check(f"--data {data}", dataset.identity, f"--ncm {ncm}", fitted.identity)
+    head = distill_weight_head(fitted, dataset, config)
     head.save(out)
     f = head.fidelity
     print(

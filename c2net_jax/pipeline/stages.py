@@ -13,7 +13,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from c2net_jax import storage
+from c2net_jax import identity, storage
 from c2net_jax.pipeline.config import PipelineConfig
 from c2net_jax.pipeline.run_dir import ProgressFn, RunDir, Stage
 
@@ -200,7 +200,9 @@ def _state_model(ctx: Context, s_collect: Stage, s_fit: Stage, fitted):
 
   path = s_fit.dir / "scm.npz"
   if path.is_file():
-    return LinearSCM.load(path)
+    scm = LinearSCM.load(path)
+    identity.check(str(path), scm.identity, f"the NCM in {s_fit.dir}", fitted.identity)
+    return scm
   if not (s_collect.dir / "transitions.npz").is_file():
     ctx.emit(
       "sweep", "note", {"message": "no transitions and no fit/scm.npz: state prediction not scored"}
@@ -238,6 +240,11 @@ def sweep(
   state_source = head_model if head_model is not None else fitted
 
   def body(d: Path) -> dict[str, Any]:
+    env_id = identity.of_spec(ctx.env.spec)
+    identity.check(str(s_fit.dir / "ncm"), fitted.identity, f"the run {ctx.run.root}", env_id)
+    if head_model is not None:
+      where = ctx.run.root / "stages" / f"head-{keys['head']}" / "head"
+      identity.check(str(where), head_model.identity, f"the run {ctx.run.root}", env_id)
     eval_policy_fn = (
       policy_fn
       if c.eval.policy_mode == "deterministic"
@@ -275,7 +282,7 @@ def sweep(
         rollout, ctx.env.spec, policy_params, W, ncm_params, c.sweep, state_model=scm
       )
     result["num_steps"] = rollout.num_steps
-    storage.write_json(d / "sweep.json", result)
+    storage.write_json(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)})
     return {
       "chosen": result["chosen"],
       "heldout_pct_change": result["heldout"]["return"]["pct_change"],
