@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.pipeline.run_dir import RunDir  # noqa: E402
+from c2net_jax.weight_head import WeightHead  # noqa: E402
 
 
 def _source(stage: Path) -> str:
@@ -51,8 +52,8 @@ def main() -> None:
       keys.add((cfg["fit"], cfg["train"]))
       sweeps[_source(stage)] = storage.read_json(stage / "sweep.json")
     for stage in RunDir(run).stage_dirs("head"):
-      head = storage.read_json(stage / "head" / "head.json")
-      heads[f"{stage.name} ({head['config']['steps']} steps)"] = head["fidelity"]
+      head = WeightHead.load(stage / "head")  # head.npz, or head.json of the earlier layout
+      heads[f"{stage.name} ({head.config.steps} steps)"] = head.fidelity
   if not sweeps:
     raise SystemExit("no finished sweep stages under " + ", ".join(map(str, args.runs)))
   if len(keys) != 1:
