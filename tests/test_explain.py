@@ -119,7 +119,9 @@ def test_explain_cli_writes_every_output_and_refuses_bad_input(tmp_path, capsys)
     (["--alternative", "0.1,0.2"], "--alternative"),
     (["--episode", "-1"], "--episode"),
   ):
-    assert run_app(app, argv + extra) == 2
+    assert run_app(app, argv + ["--force"] + extra) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("c2net: error: ") and message in err and len(err.splitlines()) == 1, err
   assert run_app(app, ["explain", "--run", str(tmp_path)]) == 2
+  assert run_app(app, argv) == 2  # the earlier explanation is not overwritten without --force
+  assert "already holds explanation.json" in capsys.readouterr().err
