@@ -172,6 +172,16 @@ def equal_edges_markdown(env: str, eq: dict) -> str:
       f"({second['mean']:.4f}): "
       + ("within noise (the CIs overlap)." if overlap else "the CIs do not overlap.")
     )
+  reference = next(r for r in eq["rows"] if r["key"] == "score")["per_k"]
+  below = [
+    k
+    for i, k in enumerate(ks)
+    if reference[i]["nrmse_all"]["mean"] < min(r["per_k"][i]["nrmse_all"]["ci"][0] for r in models)
+  ]
+  lines.append(
+    f"- The discovery score's own ranking (no NCM) is below every model's 95 % CI at "
+    f"{len(below)} of the {len(ks)} edge counts ({', '.join(map(str, below)) or 'none'})."
+  )
   return "\n".join(lines) + "\n"
 
 
