@@ -43,7 +43,7 @@ __all__ = [
   "ALGOS",
   "EVAL_EVERY",
   "PRESETS",
-  "ProgressFn",
+  "TrainProgressFn",
   "TrainConfig",
   "check_new_run_dir",
   "resume",
@@ -68,13 +68,13 @@ def _program(config: TrainConfig, kwargs: dict[str, Any]) -> train_loop.Program:
   return _program_cached(config.env, dump(config.env_overrides), config.algo, dump(kwargs))
 
 
-ProgressFn = Callable[[int, dict[str, float]], None]
+TrainProgressFn = Callable[[int, dict[str, float]], None]  # (env step, metrics)
 
 
 def train_baseline(
   config: TrainConfig,
   out_dir: str | Path,
-  progress_fn: ProgressFn | None = None,
+  progress_fn: TrainProgressFn | None = None,
   *,
   stop_after: int | None = None,
 ) -> Path:
@@ -130,7 +130,7 @@ def check_new_run_dir(out: str | Path) -> None:
 
 
 def resume(
-  run_dir: str | Path, progress_fn: ProgressFn | None = None, *, stop_after: int | None = None
+  run_dir: str | Path, progress_fn: TrainProgressFn | None = None, *, stop_after: int | None = None
 ) -> Path:
   """Continues an unfinished run from its latest complete checkpoint; ends as `train_baseline` does.
 
@@ -218,7 +218,7 @@ def _train(
   program: train_loop.Program,
   state: train_loop.LoopState | None,
   meta: dict[str, Any],
-  progress_fn: ProgressFn | None,
+  progress_fn: TrainProgressFn | None,
   stop_after: int | None,
 ) -> Path:
   """Runs (or continues) the loop, writing metrics, tensorboard scalars, checkpoints and run.json."""

@@ -17,13 +17,13 @@ from c2net_jax import storage
 from c2net_jax.pipeline import stages
 from c2net_jax.pipeline.config import PipelineConfig, check_policy_dir, policy_run
 from c2net_jax.pipeline.presets import PRESETS
-from c2net_jax.pipeline.run_dir import STAGES, ProgressFn, RunDir, Stage
+from c2net_jax.pipeline.run_dir import STAGES, StageProgressFn, RunDir, Stage
 
 __all__ = [
   "PRESETS",
   "STAGES",
   "PipelineConfig",
-  "ProgressFn",
+  "StageProgressFn",
   "RunDir",
   "Stage",
   "check_policy_dir",
@@ -35,7 +35,7 @@ __all__ = [
 def run_pipeline(
   config: PipelineConfig,
   out: str | Path,
-  progress_fn: ProgressFn | None = None,
+  progress_fn: StageProgressFn | None = None,
   force: bool = False,
 ) -> dict[str, Any]:
   """Runs (or resumes) the pipeline into `out`; returns the summary dict (also written as JSON).
@@ -63,7 +63,9 @@ def _stored_config(run: RunDir) -> PipelineConfig | None:
     return None
 
 
-def _run(config: PipelineConfig, run: RunDir, progress_fn: ProgressFn | None) -> dict[str, Any]:
+def _run(
+  config: PipelineConfig, run: RunDir, progress_fn: StageProgressFn | None
+) -> dict[str, Any]:
   import envs
   from c2net_jax.policy import load_policy
 

@@ -29,7 +29,7 @@ STAGES = (
   "report",
 )  # head: state_weights="head"
 
-ProgressFn = Callable[[str, str, dict[str, Any]], None]  # (stage, event, info)
+StageProgressFn = Callable[[str, str, dict[str, Any]], None]  # (stage, event, info)
 
 
 def stage_key(payload: Any) -> str:
@@ -58,7 +58,7 @@ class Stage:
     return storage.read_json(self.dir / "done.json")
 
   def run(
-    self, body: Callable[[Path], dict[str, Any]], emit: ProgressFn, keep: bool = False
+    self, body: Callable[[Path], dict[str, Any]], emit: StageProgressFn, keep: bool = False
   ) -> dict[str, Any]:
     """Runs `body(dir)` unless the stage is finished; returns its recorded info (with `wall_s`).
 

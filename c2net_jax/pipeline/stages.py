@@ -15,7 +15,7 @@ import numpy as np
 
 from c2net_jax import identity, storage
 from c2net_jax.pipeline.config import PipelineConfig
-from c2net_jax.pipeline.run_dir import ProgressFn, RunDir, Stage
+from c2net_jax.pipeline.run_dir import StageProgressFn, RunDir, Stage
 
 # The controls a sweep with controls runs (its stage key names them).
 CONTROLS = ("permuted", "negated", "random", "regression", "random-graph")
@@ -27,7 +27,7 @@ class Context:
 
   config: PipelineConfig
   run: RunDir
-  emit: ProgressFn
+  emit: StageProgressFn
   env: Any
   _data: list = dataclasses.field(default_factory=list)
 
