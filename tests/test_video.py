@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from c2net_jax import storage, video
+from c2net_jax import render, storage, video
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = REPO / "experiments" / "results" / "paper" / "hopper-ppo-sb3"
@@ -100,7 +100,7 @@ def test_gl_and_writer_errors_are_one_line(monkeypatch, run_copy):
   with pytest.raises(ValueError, match="MUJOCO_GL=egl or MUJOCO_GL=osmesa"):
     video.gl_backend()
   monkeypatch.delenv("MUJOCO_GL")
-  monkeypatch.setattr(video, "_probe", lambda backend: f"no {backend} library")
+  monkeypatch.setattr(render, "probe_backend", lambda backend: f"no {backend} library")
   monkeypatch.delitem(__import__("sys").modules, "OpenGL", raising=False)
   with pytest.raises(ValueError) as e:
     video.gl_backend()
