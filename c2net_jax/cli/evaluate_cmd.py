@@ -261,10 +261,21 @@ def _mesh(devices: int):
   return None if devices == 1 else env_mesh(devices or None)
 
 
-def _eval_config(**options):
-  """`EvalConfig` of the options given (None: its default); validates before anything is loaded."""
+def _eval_config(num_envs, num_steps, mode, reward, weighting, seed, policy_mode, state_refresh):
+  """`EvalConfig` of the shared rollout options (None: its default); validates before anything is
+  loaded."""
   from c2net_jax.evaluate import EvalConfig
 
+  options = dict(
+    num_envs=num_envs,
+    num_steps=num_steps,
+    mode=mode,
+    reward=reward,
+    weighting=weighting,
+    seed=seed,
+    policy_mode=policy_mode,
+    state_refresh=state_refresh,
+  )
   return EvalConfig(**{k: v for k, v in options.items() if v is not None})
 
 
@@ -304,16 +315,7 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.evaluate import rollout_for, run_arms
     from c2net_jax.sweep import summarize
 
-    cfg = _eval_config(
-      num_envs=num_envs,
-      num_steps=steps,
-      mode=mode,
-      reward=reward,
-      weighting=weighting,
-      seed=seed,
-      policy_mode=policy_mode,
-      state_refresh=state_refresh,
-    )
+    cfg = _eval_config(num_envs, steps, mode, reward, weighting, seed, policy_mode, state_refresh)
     mode, policy_mode = cfg.mode, cfg.policy_mode
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=cfg.weighting)  # validates
     env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
@@ -398,16 +400,7 @@ def register(app: typer.Typer) -> None:
 
     grid = {k: _floats(v) for k, v in (("lams", lams), ("taus", taus)) if v is not None}
     sweep_cfg = SweepConfig(**grid)
-    cfg = _eval_config(
-      num_envs=num_envs,
-      num_steps=steps,
-      mode=mode,
-      reward=reward,
-      weighting=weighting,
-      seed=seed,
-      policy_mode=policy_mode,
-      state_refresh=state_refresh,
-    )
+    cfg = _eval_config(num_envs, steps, mode, reward, weighting, seed, policy_mode, state_refresh)
     mode, policy_mode = cfg.mode, cfg.policy_mode
     labels = _snapshot_labels(snapshots, step)
     if controls and (labels or mode != "precomputed"):
