@@ -362,7 +362,7 @@ def test_snapshot_sweep_cli(finished, tmp_path, capsys):
     (["--snapshots", f"{labels[0]},{labels[0]}"], "distinct"),
     (["--snapshots", f"{labels[0]},0.123"], "no snapshot '0.123'"),
   ):
-    assert run_app(app, argv + extra) == 2
+    assert run_app(app, argv + ["--force"] + extra) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("c2net: error: ") and message in err and len(err.splitlines()) == 1, err
 
