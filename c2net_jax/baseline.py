@@ -69,7 +69,7 @@ def export_baseline(
       shutil.copytree(
         src,
         tmp / "checkpoints" / src.name,
-        ignore=shutil.ignore_patterns("loop_state.npz", "loop_state.json"),
+        ignore=shutil.ignore_patterns("loop_state.npz", "loop_state.json", "commit_success.txt"),
       )
     storage.write_json(
       tmp / "run.json", {**run, "checkpoint_steps": keep, "exported_from": str(run_dir)}
