@@ -137,6 +137,21 @@ def _step_of(label: str) -> str | None:
   return None if label == "latest" else label
 
 
+def _write_sweep(out: Path, result, rollout, cfg, sweep_cfg, head, spec) -> bool:
+  """Writes OUT/sweep.json (the result with its configs and env identity); False, writing nothing,
+  on a process of a multi-process run other than the writer."""
+  from c2net_jax import distributed, identity, storage
+
+  result["num_steps"] = rollout.num_steps
+  if not distributed.is_writer():
+    return False
+  storage.write_json(
+    out / "sweep.json",
+    {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head, **identity.of_spec(spec)},
+  )
+  return True
+
+
 def _sweep_snapshots(
   policy,
   labels,
@@ -154,7 +169,7 @@ def _sweep_snapshots(
   out: Path,
 ) -> None:
   """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`sweep.sweep_snapshots`)."""
-  from c2net_jax import distributed, identity, report, storage
+  from c2net_jax import report, storage
   from c2net_jax.sweep import sweep_snapshots
   from c2net_jax.policy import load_policy, resolve_step
 
@@ -179,19 +194,8 @@ def _sweep_snapshots(
   )
   for snap, step in zip(result["snapshots"], steps):
     snap["step"] = step
-  result["num_steps"] = rollout.num_steps
-  if not distributed.is_writer():
+  if not _write_sweep(out, result, rollout, cfg, sweep_cfg, head, env.spec):
     return
-  storage.write_json(
-    out / "sweep.json",
-    {
-      **result,
-      "config": cfg,
-      "sweep_config": sweep_cfg,
-      "head": head,
-      **identity.of_spec(env.spec),
-    },
-  )
   report.plot_bars(
     [{"label": s["label"], "return": s["heldout"]["return"]} for s in result["snapshots"]],
     out / "raw_vs_corrected.png",
@@ -394,7 +398,7 @@ def register(app: typer.Typer) -> None:
     _check_rollout_flags(num_envs, steps)
     check_output_dir("--out", out, force, "sweep.json")
     setup_jax()
-    from c2net_jax import distributed, identity, report, storage
+    from c2net_jax import report, storage
     from c2net_jax.evaluate import rollout_for
     from c2net_jax.sweep import SweepConfig, sweep_and_select
 
@@ -452,19 +456,8 @@ def register(app: typer.Typer) -> None:
         sweep_cfg,
         state_model=scm,
       )
-    result["num_steps"] = rollout.num_steps
-    if not distributed.is_writer():
+    if not _write_sweep(out, result, rollout, cfg, sweep_cfg, head, env.spec):
       return
-    storage.write_json(
-      out / "sweep.json",
-      {
-        **result,
-        "config": cfg,
-        "sweep_config": sweep_cfg,
-        "head": head,
-        **identity.of_spec(env.spec),
-      },
-    )
     report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
     report.plot_reward_curves(result, out / "reward_curves.png")
     report.plot_fall_hist(result, out / "fall_times.png", rollout.num_steps)
