@@ -77,6 +77,13 @@ def main() -> None:
     "this width ('state[head]'); its params are freshly initialised, since cost does not depend on them",
   )
   p.add_argument(
+    "--sharded",
+    action="store_true",
+    help="also time modes none and precomputed through the device-mesh path (`--devices`: every env "
+    "axis constrained over a mesh of all local devices; 'none[mesh]', 'precomputed[mesh]'); on one "
+    "device its cost against the plain path is the sharding overhead",
+  )
+  p.add_argument(
     "--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)"
   )
   p.add_argument("--out", default=None)
@@ -86,7 +93,7 @@ def main() -> None:
   from brax.training.agents.ppo import networks as ppo_networks
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
   from c2net_jax.discover import DiscoverConfig, discover_graph
-  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for
+  from c2net_jax.evaluate import EvalConfig, env_mesh, make_paired_rollout, rollout_for
   from c2net_jax.ncm import NCMConfig, fit_ncm
 
   import time
@@ -154,6 +161,8 @@ def main() -> None:
     w: fresh_head(spec.obs_size, spec.action_size, spec.num_rewards, w) for w in args.state_head
   }
   modes += [("state[head]", w) for w in args.state_head]
+  if args.sharded:
+    modes += [("none[mesh]", None), ("precomputed[mesh]", None)]
   out = Path(
     args.out
     or Path(__file__).parent
@@ -169,6 +178,7 @@ def main() -> None:
     ncm_edges=int(graph.adjacency.sum()),
     state_head_hidden=[[w, w] for w in args.state_head],
     parallel_compile=args.parallel_compile,
+    local_devices=jax.local_device_count(),
     note="every env steps all `steps` (masking after a fall does not skip physics)",
   )
   rows = []
@@ -178,14 +188,16 @@ def main() -> None:
     jobs = []
     for label, hidden in modes:
       fitted = heads[hidden] if label == "state[head]" else fits[hidden or args.ncm_hidden[0]]
-      mode, _, refresh = label.removesuffix("[vmap]").removesuffix("[head]").partition("/")
+      base = label.removesuffix("[vmap]").removesuffix("[head]").removesuffix("[mesh]")
+      mode, _, refresh = base.partition("/")
       cfg = EvalConfig(num_envs=n, num_steps=args.steps, mode=mode, state_refresh=int(refresh or 1))
       if label.endswith("[vmap]"):  # the per-env VJP inside the vmapped step
         rollout = make_paired_rollout(
           env, policy_fn, spec, cfg, weight_vector_fn=fitted.weight_vector_fn
         )
       else:
-        rollout = rollout_for(env, policy_fn, spec, cfg, fitted)
+        mesh = env_mesh() if label.endswith("[mesh]") else None
+        rollout = rollout_for(env, policy_fn, spec, cfg, fitted, mesh=mesh)
       lams, taus = jnp.asarray([0.0 if mode == "none" else 0.5]), jnp.asarray([1.0])
       ncm_params = fitted.params if mode == "state" else None
       jobs.append((rollout, (params, W, ncm_params, lams, taus, key)))
