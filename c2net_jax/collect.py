@@ -8,6 +8,7 @@ finished env is reset in place with a fresh key so the data covers many initial 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import Any, Callable
@@ -15,7 +16,9 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
+from c2net_jax import mesh as mesh_lib
 from c2net_jax.data import Transitions, discounted_returns
 from envs.base import reward_components
 
@@ -64,9 +67,19 @@ def random_policy(action_size: int) -> Policy:
 
 
 def make_rollout(
-  env, policy: Policy, num_envs: int, num_steps: int, noise_std: float, episode_length: int
+  env,
+  policy: Policy,
+  num_envs: int,
+  num_steps: int,
+  noise_std: float,
+  episode_length: int,
+  mesh: Mesh | None = None,
 ):
-  """A jitted function key -> per-step arrays [T, E, ...] of a noisy-policy rollout with resets."""
+  """A jitted function key -> per-step arrays [T, E, ...] of a noisy-policy rollout with resets;
+  with a `mesh` (`c2net_jax.mesh`), the envs are split over its devices (the same numbers)."""
+  mesh_lib.check_split(num_envs, mesh, "envs")
+
+  shard = functools.partial(mesh_lib.shard_axis, mesh)
 
   def reset_one(key):
     state = env.reset(key)
@@ -96,14 +109,15 @@ def make_rollout(
 
   def rollout(key):
     k_init, k_steps = jax.random.split(key)
-    carry = jax.vmap(reset_one)(jax.random.split(k_init, num_envs))
+    carry = shard(jax.vmap(reset_one)(shard(jax.random.split(k_init, num_envs), 0)), 0)
     keys = jax.random.split(k_steps, num_steps * num_envs).reshape(num_steps, num_envs, -1)
 
     def scan_step(carry, keys_t):
-      return jax.vmap(step_one)(carry, keys_t)
+      carry, record = jax.vmap(step_one)(shard(carry, 0), shard(keys_t, 0))
+      return shard(carry, 0), shard(record, 0)
 
-    _, records = jax.lax.scan(scan_step, carry, keys)
-    return records
+    _, records = jax.lax.scan(scan_step, carry, shard(keys, 1))
+    return shard(records, 1)
 
   return jax.jit(rollout)
 
@@ -114,12 +128,16 @@ def collect_transitions(
   config: CollectConfig = CollectConfig(),
   progress_fn: Callable[[str, dict[str, Any]], None] | None = None,
   meta: dict[str, Any] | None = None,
+  mesh: Mesh | None = None,
 ) -> Transitions:
-  """Collects `config.num_transitions` transitions (rounded up to a multiple of `num_envs`)."""
+  """Collects `config.num_transitions` transitions (rounded up to a multiple of `num_envs`); with a
+  `mesh`, the envs are stepped split over its devices and the records gathered to the host once."""
   spec = env.spec
   episode_length = config.episode_length or spec.episode_length
   num_steps = math.ceil(config.num_transitions / config.num_envs)
-  rollout = make_rollout(env, policy, config.num_envs, num_steps, config.noise_std, episode_length)
+  rollout = make_rollout(
+    env, policy, config.num_envs, num_steps, config.noise_std, episode_length, mesh
+  )
   key = jax.random.PRNGKey(config.seed)
   t0 = time.perf_counter()
   compiled = rollout.lower(key).compile()

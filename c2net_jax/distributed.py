@@ -8,7 +8,7 @@ Set, for every process, before the command starts:
 
 or `C2NET_DISTRIBUTED=auto` under a cluster manager JAX detects itself (SLURM, ...). `initialize`
 then calls `jax.distributed.initialize`, and every process's devices join one mesh
-(`evaluate.env_mesh` spans all processes' devices): each process steps its share of the envs,
+(`mesh.env_mesh` spans all processes' devices): each process steps its share of the envs,
 results are gathered to every process (`gather`) and process 0 alone writes them (`is_writer`).
 On CPUs, cross-process collectives use gloo. Multi-process runs apply to `c2net evaluate` and
 `c2net sweep`; the pipeline runs within one process (over all its local devices).

@@ -24,10 +24,11 @@ from typing import Any, Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh
 
 from c2net_jax import correct as correct_lib
 from c2net_jax import distributed
+from c2net_jax import mesh as mesh_lib
 from c2net_jax import stats
 from c2net_jax.ncm_eval import LinearSCM
 from c2net_jax.policy import PolicyFn, check_policy_mode
@@ -125,7 +126,7 @@ def make_paired_rollout(
 ) -> Callable[..., dict[str, jax.Array]]:
   """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
 
-  `mesh` (one axis, `ENV_AXIS`; see `env_mesh`): the envs are split over its devices. The computation
+  `mesh` (one axis, `mesh.ENV_AXIS`; see `mesh.env_mesh`): the envs are split over its devices. The computation
   is the same program, partitioned by XLA (every per-env array carries a sharding constraint on its
   env axis, per-step means become cross-device reductions); results stay sharded on their env axis
   until they are read. `num_envs` must divide evenly over the devices.
@@ -218,12 +219,8 @@ def make_paired_rollout(
     )
     return action, raw, gains
 
-  if mesh is not None and config.num_envs % mesh.size:
-    raise ValueError(
-      f"{config.num_envs} envs do not split evenly over {mesh.size} devices; "
-      f"choose a multiple of {mesh.size}"
-    )
-  shard = functools.partial(_shard_envs, mesh)
+  mesh_lib.check_split(config.num_envs, mesh, "envs")
+  shard = functools.partial(mesh_lib.shard_axis, mesh)
 
   def rollout(policy_params, W, ncm_params, lams, taus, key):
     k_reset, k_steps = jax.random.split(key)
@@ -342,36 +339,6 @@ def make_paired_rollout(
   jitted.num_steps = num_steps  # type: ignore[attr-defined]
   jitted.policy_mode = config.policy_mode  # type: ignore[attr-defined]
   return jitted
-
-
-ENV_AXIS = "envs"
-
-
-def env_mesh(devices: int | None = None) -> Mesh:
-  """A one-axis mesh (`ENV_AXIS`) of the first `devices` devices (None: all of them): this
-  process's, or every process's in a multi-process run (`c2net_jax.distributed`)."""
-  local = jax.local_devices() if jax.process_count() == 1 else jax.devices()
-  n = len(local) if devices is None else devices
-  if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(local):
-    raise ValueError(
-      f"devices must be an integer in [1, {len(local)}] (local devices), got {devices!r}"
-    )
-  return Mesh(np.asarray(local[:n]), (ENV_AXIS,))
-
-
-def _shard_envs(mesh: Mesh | None, tree, axis: int):
-  """`tree` with every leaf constrained to be split over `mesh` along `axis` (its env axis); leaves
-  without that axis, and everything when `mesh` is None, are left as they are."""
-  if mesh is None:
-    return tree
-
-  def constrain(x):
-    if x.ndim <= axis:
-      return x
-    spec = PartitionSpec(*([None] * axis + [ENV_AXIS]))
-    return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, spec))
-
-  return jax.tree.map(constrain, tree)
 
 
 def rollout_for(

@@ -143,4 +143,5 @@ def load_checkpoint(path: str | Path, program: Program) -> tuple[LoopState, dict
         f"checkpoint {path} does not match this run's config: array {i} is "
         f"{got.dtype}{list(got.shape)}, expected {want.dtype}{list(want.shape)}"
       )
-  return jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves]), info["meta"]
+  state = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in leaves])
+  return program.place(state), info["meta"]

@@ -5,12 +5,14 @@ wrapped training env, the evaluator's unroll, the first key split)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable
 
 import flax
 import jax
 import jax.numpy as jnp
 
+from c2net_jax import mesh as mesh_lib
 from c2net_jax.loop_options import PPOConfig, SACConfig
 
 Metrics = dict[str, Any]
@@ -44,6 +46,8 @@ class Program:
   eval_unroll: Callable[[Any, jax.Array], Any]  # (policy params, key) -> Brax EvalMetrics
   policy_params: Callable[[Any], tuple]  # TrainingState -> the params tuple Brax checkpoints hold
   env_steps_per_epoch: int
+  mesh: Any = None  # jax.sharding.Mesh the envs are split over; None: one device
+  place: Callable[[LoopState], LoopState] = lambda s: s  # a host or restored state onto the mesh
 
   def network_config(self):
     from brax.training import checkpoint as brax_checkpoint
@@ -63,11 +67,25 @@ def assemble(
   network_factory: Callable[..., Any],
   make_policy: Callable[..., Any],
   parts: dict[str, Any],
+  mesh: Any = None,
 ) -> Program:
   """The `Program` of `algo` from its loop functions (`parts`: init, epoch, optionally start,
   policy_params, env_steps_per_epoch); epoch and start are jitted with their state donated, and the
-  evaluator is Brax's."""
-  start = parts.get("start")
+  evaluator is Brax's.
+
+  With a `mesh` (`c2net_jax.mesh`), the loop state lives on it: the env state's per-env arrays are
+  split over its devices, everything else (params, optimiser state, replay buffer, keys) is
+  replicated, and epoch and start keep that layout; XLA partitions the rest of the program."""
+  init, start = parts["init"], parts.get("start")
+  if mesh is None:
+    place, jit_kw = (lambda s: s), {}
+  else:
+    shardings = state_shardings(jax.eval_shape(init), mesh, c.num_envs)
+    place = functools.partial(jax.device_put, device=shardings)
+    jit_kw = dict(in_shardings=(shardings,), out_shardings=shardings)
+  epoch_kw = (
+    {} if mesh is None else dict(jit_kw, out_shardings=(shardings, mesh_lib.replicated(mesh)))
+  )
   return Program(
     algo=algo,
     config=c,
@@ -75,13 +93,32 @@ def assemble(
     make_policy=make_policy,
     network_factory=network_factory,
     num_iterations=num_iterations(c),
-    init=parts["init"],
-    start=(lambda s: s) if start is None else jax.jit(start, donate_argnums=0),
-    epoch=jax.jit(parts["epoch"], donate_argnums=0),
-    eval_unroll=make_eval_unroll(environment, c, make_policy),
+    init=lambda: place(init()),
+    start=(lambda s: s) if start is None else jax.jit(start, donate_argnums=0, **jit_kw),
+    epoch=jax.jit(parts["epoch"], donate_argnums=0, **epoch_kw),
+    eval_unroll=make_eval_unroll(environment, c, make_policy, mesh),
     policy_params=parts["policy_params"],
     env_steps_per_epoch=parts["env_steps_per_epoch"],
+    mesh=mesh,
+    place=place,
   )
+
+
+def state_shardings(template: LoopState, mesh: Any, num_envs: int) -> LoopState:
+  """The `LoopState` layout on `mesh`: the env state's arrays with a leading axis of `num_envs`
+  split over the devices, every other leaf replicated."""
+  rep = mesh_lib.replicated(mesh)
+  return jax.tree.map(lambda _: rep, template).replace(
+    env_state=mesh_lib.leading_axis_shardings(mesh, template.env_state, num_envs)
+  )
+
+
+def check_mesh(c: PPOConfig | SACConfig, mesh: Any, batch: int) -> None:
+  """ValueError unless the training envs, the evaluation envs and the minibatch (`batch`
+  samples) split evenly over the mesh's devices."""
+  mesh_lib.check_split(c.num_envs, mesh, "training envs (num_envs)")
+  mesh_lib.check_split(c.num_eval_envs, mesh, "evaluation envs (num_eval_envs)")
+  mesh_lib.check_split(batch, mesh, "minibatch samples (batch_size)")
 
 
 def num_iterations(c: PPOConfig | SACConfig) -> int:
@@ -132,16 +169,21 @@ def wrap_env(environment: Any, config: PPOConfig | SACConfig):
 
 
 def make_eval_unroll(
-  environment: Any, config: PPOConfig | SACConfig, make_policy: Callable[..., Any]
+  environment: Any, config: PPOConfig | SACConfig, make_policy: Callable[..., Any], mesh: Any = None
 ):
-  """Brax's `acting.Evaluator` unroll as a pure function of (params, key)."""
+  """Brax's `acting.Evaluator` unroll as a pure function of (params, key); with a `mesh`, its envs
+  are split over the devices."""
   from brax import envs as brax_envs
   from brax.training import acting
 
   eval_env = brax_envs.training.EvalWrapper(wrap_env(environment, config))
 
   def eval_unroll(params, key):
-    state = eval_env.reset(jax.random.split(key, config.num_eval_envs))
+    state = mesh_lib.shard_axis(
+      mesh,
+      eval_env.reset(mesh_lib.shard_axis(mesh, jax.random.split(key, config.num_eval_envs), 0)),
+      0,
+    )
     state = acting.generate_unroll(
       eval_env,
       state,

@@ -13,12 +13,16 @@ import numpy as np
 import optax
 
 from c2net_jax import loop_program
+from c2net_jax import mesh as mesh_lib
 from c2net_jax.loop_options import PPOConfig
 from c2net_jax.loop_program import LoopState, Metrics, Program
 
 
-def make_ppo(environment: Any, c: PPOConfig) -> Program:
-  """Brax `ppo.train`'s loop (same math, same key splitting) as a `Program`."""
+def make_ppo(environment: Any, c: PPOConfig, mesh: Any = None) -> Program:
+  """Brax `ppo.train`'s loop (same math, same key splitting) as a `Program`; with a `mesh`, the
+  envs and every minibatch are split over its devices (gradients are means over the whole
+  minibatch, so XLA averages them across devices)."""
+  loop_program.check_mesh(c, mesh, c.batch_size)
   from brax.training import acting, gradients
   from brax.training import types as brax_types
   from brax.training.acme import running_statistics, specs
@@ -62,6 +66,7 @@ def make_ppo(environment: Any, c: PPOConfig) -> Program:
   def minibatch_step(carry, data, normalizer_params):
     optimizer_state, params, key = carry
     key, key_loss = jax.random.split(key)
+    data = mesh_lib.shard_axis(mesh, data, 0)
     (_, metrics), grads = loss_and_pgrad_fn(params, normalizer_params, data, key_loss)
     metrics["learning_rate"] = jnp.array(c.learning_rate)
     updates, optimizer_state = optimizer.update(grads, optimizer_state)
@@ -164,4 +169,5 @@ def make_ppo(environment: Any, c: PPOConfig) -> Program:
       "policy_params": lambda ts: (ts.normalizer_params, ts.params.policy, ts.params.value),
       "env_steps_per_epoch": steps_per_epoch * env_step_per_training_step,
     },
+    mesh,
   )

@@ -12,12 +12,15 @@ import jax.numpy as jnp
 import optax
 
 from c2net_jax import loop_program
+from c2net_jax import mesh as mesh_lib
 from c2net_jax.loop_options import SACConfig
 from c2net_jax.loop_program import LoopState, Metrics, Program
 
 
-def make_sac(environment: Any, c: SACConfig) -> Program:
-  """Brax `sac.train`'s loop (same math, same key splitting) as a `Program`."""
+def make_sac(environment: Any, c: SACConfig, mesh: Any = None) -> Program:
+  """Brax `sac.train`'s loop (same math, same key splitting) as a `Program`; with a `mesh`, the
+  envs and every sampled minibatch are split over its devices (the replay buffer is replicated)."""
+  loop_program.check_mesh(c, mesh, c.batch_size)
   from brax.training import acting, gradients, replay_buffers
   from brax.training import types as brax_types
   from brax.training.acme import running_statistics, specs
@@ -148,6 +151,7 @@ def make_sac(environment: Any, c: SACConfig) -> Program:
     transitions = jax.tree.map(
       lambda x: jnp.reshape(x, (c.grad_updates_per_step, -1) + x.shape[1:]), transitions
     )
+    transitions = mesh_lib.shard_axis(mesh, transitions, 1)
     (ts, _), metrics = jax.lax.scan(sgd_step, (ts, training_key), transitions)
     metrics["buffer_current_size"] = replay_buffer.size(buffer_state)
     return ts, env_state, buffer_state, metrics
@@ -233,4 +237,5 @@ def make_sac(environment: Any, c: SACConfig) -> Program:
       "policy_params": lambda ts: (ts.normalizer_params, ts.policy_params),
       "env_steps_per_epoch": steps_per_epoch * env_steps_per_actor_step,
     },
+    mesh,
   )

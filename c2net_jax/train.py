@@ -1,8 +1,8 @@
 """Stage `train`: baseline policies with Brax's PPO and SAC, trained by `c2net_jax.train_loop`, into a
 run directory. What to train is a `TrainConfig` (`train_config`, presets in `train_presets`).
 
-The loop mirrors Brax's `ppo.train` / `sac.train` (same arguments, math and key splitting, single
-device) but checkpoints its whole state, so `resume(run_dir)` (`c2net train --resume DIR`) continues
+The loop mirrors Brax's `ppo.train` / `sac.train` (same arguments, math and key splitting; on one
+device or split over several, `devices`) but checkpoints its whole state, so `resume(run_dir)` (`c2net train --resume DIR`) continues
 a killed run to the same final params as an uninterrupted one.
 
 A run directory holds:
@@ -35,6 +35,7 @@ import numpy as np
 
 import envs
 from c2net_jax import policy, storage, train_loop
+from c2net_jax.mesh import mesh_for
 from c2net_jax.train_config import TrainConfig
 from c2net_jax.train_presets import ALGOS, EVAL_EVERY, PRESETS
 from envs.spec import EnvSpec
@@ -53,19 +54,21 @@ __all__ = [
 
 
 @functools.lru_cache(maxsize=4)
-def _program_cached(env: str, env_overrides: str, algo: str, kwargs: str) -> train_loop.Program:
+def _program_cached(
+  env: str, env_overrides: str, algo: str, kwargs: str, devices: int
+) -> train_loop.Program:
   return train_loop.make_program(
-    envs.make(env, **json.loads(env_overrides)), algo, json.loads(kwargs)
+    envs.make(env, **json.loads(env_overrides)), algo, json.loads(kwargs), mesh_for(devices)
   )
 
 
-def _program(config: TrainConfig, kwargs: dict[str, Any]) -> train_loop.Program:
+def _program(config: TrainConfig, kwargs: dict[str, Any], devices: int = 1) -> train_loop.Program:
   """The compiled loop for (env, kwargs), shared by runs in one process (e.g. a run and its resume)."""
 
   def dump(d):
     return json.dumps(storage.jsonable(d), sort_keys=True)
 
-  return _program_cached(config.env, dump(config.env_overrides), config.algo, dump(kwargs))
+  return _program_cached(config.env, dump(config.env_overrides), config.algo, dump(kwargs), devices)
 
 
 TrainProgressFn = Callable[[int, dict[str, float]], None]  # (env step, metrics)
@@ -77,8 +80,13 @@ def train_baseline(
   progress_fn: TrainProgressFn | None = None,
   *,
   stop_after: int | None = None,
+  devices: int = 1,
 ) -> Path:
   """Trains a baseline and writes the run directory (see module docstring). Returns its path.
+
+  `devices`: local devices the training is split over (`mesh.mesh_for`: 1 the one-device program,
+  0 all); the envs, evaluation envs and minibatch must split evenly over them. Any count trains the
+  same run up to the order of floating-point reductions; run.json records it.
 
   `stop_after`: return after that many training epochs (their checkpoints written, no run.json);
   `resume` continues such a run, as it does a killed one.
@@ -87,14 +95,14 @@ def train_baseline(
   check_new_run_dir(out)
   with storage.locked(out, "training run"):
     check_new_run_dir(out)  # again, now that no other process can start one here
-    return _start(config, out, progress_fn, stop_after)
+    return _start(config, out, progress_fn, stop_after, devices)
 
 
-def _start(config, out: Path, progress_fn, stop_after) -> Path:
+def _start(config, out: Path, progress_fn, stop_after, devices) -> Path:
   spec: EnvSpec = envs.spec(config.env, **config.env_overrides)
   kwargs = config.brax_kwargs()
   kwargs.setdefault("episode_length", spec.episode_length)
-  program = _program(config, kwargs)
+  program = _program(config, kwargs, devices)
   for stale in (
     "checkpoints",
     "tensorboard",
@@ -130,20 +138,25 @@ def check_new_run_dir(out: str | Path) -> None:
 
 
 def resume(
-  run_dir: str | Path, progress_fn: TrainProgressFn | None = None, *, stop_after: int | None = None
+  run_dir: str | Path,
+  progress_fn: TrainProgressFn | None = None,
+  *,
+  stop_after: int | None = None,
+  devices: int = 1,
 ) -> Path:
   """Continues an unfinished run from its latest complete checkpoint; ends as `train_baseline` does.
 
   With the same seed it reaches the same params as an uninterrupted run (the checkpoint holds the
-  optimiser state, env state, normaliser, PRNG keys and, for SAC, the replay buffer).
+  optimiser state, env state, normaliser, PRNG keys and, for SAC, the replay buffer). `devices`
+  as in `train_baseline`: a run may continue on another device count.
   """
   run_dir = Path(run_dir)
   resume_point(run_dir)
   with storage.locked(run_dir, "training run"):
-    return _resume(run_dir, progress_fn, stop_after)
+    return _resume(run_dir, progress_fn, stop_after, devices)
 
 
-def _resume(run_dir: Path, progress_fn, stop_after) -> Path:
+def _resume(run_dir: Path, progress_fn, stop_after, devices) -> Path:
   resume_point(run_dir)
   saved = storage.read_json(run_dir / "config.json")
   config, kwargs = TrainConfig.from_dict(saved["train"]), saved["brax_kwargs"]
@@ -152,7 +165,7 @@ def _resume(run_dir: Path, progress_fn, stop_after) -> Path:
   )  # e.g. a run begun on another physics backend
   ckpt = run_dir / "checkpoints"
   train_loop.clear_partial(ckpt)
-  program = _program(config, kwargs)
+  program = _program(config, kwargs, devices)
   step, state, meta = _newest_intact(ckpt, program)
   for later in policy.checkpoint_steps(
     run_dir
@@ -282,7 +295,9 @@ def _train(
     from c2net_jax.evaluate import run_returns
 
     env = envs.make(config.env, **config.env_overrides)
-    final_return = run_returns(out, config.final_eval_episodes, seed=config.seed, env=env)
+    final_return = run_returns(
+      out, config.final_eval_episodes, seed=config.seed, step=steps[-1], env=env
+    )
   storage.write_json(
     out / "run.json",
     {
@@ -298,6 +313,7 @@ def _train(
       "final_return": final_return,
       "wall_s": time.perf_counter() - t_start,
       "device": jax.devices()[0].device_kind,
+      "devices": 1 if program.mesh is None else program.mesh.size,
       "jax": jax.__version__,
       "packages": storage.package_versions(),
     },

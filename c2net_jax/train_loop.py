@@ -7,8 +7,11 @@ cannot continue where it stopped. The loops here mirror their math and key split
 (`PPOConfig`, `SACConfig`), but hold the whole loop state in one pytree, `LoopState`, which a
 checkpoint saves and `load_checkpoint` restores bit for bit.
 
-Single device only: Brax `pmap`s over local devices; here every function is `jit`ted for the
-default device (the same computation as Brax's on one device). Not supported (a ValueError names
+Devices: Brax `pmap`s over local devices with per-device keys and `pmean`ed gradients. Here every
+function is `jit`ted: for the default device (the same computation as Brax's on one device), or,
+given a mesh, the same global program partitioned by XLA over its devices (envs and minibatches
+split, gradients averaged by the cross-device mean of the loss), so any device count trains the same
+run up to the order of floating-point reductions, and a checkpoint resumes on any count. Not supported (a ValueError names
 them): vision, domain randomisation, adaptive-KL learning-rate schedules, resets between evals,
 distributional critics and training-metric logging.
 
@@ -79,10 +82,11 @@ __all__ = [
 ]
 
 
-def make_program(environment: Any, algo: str, kwargs: dict[str, Any]) -> Program:
-  """The `Program` for `algo` ("ppo" or "sac") with Brax-style keyword arguments."""
+def make_program(environment: Any, algo: str, kwargs: dict[str, Any], mesh: Any = None) -> Program:
+  """The `Program` for `algo` ("ppo" or "sac") with Brax-style keyword arguments; with a `mesh`
+  (`c2net_jax.mesh`), data-parallel over its devices."""
   config = make_config(algo, kwargs)
-  return (make_ppo if algo == "ppo" else make_sac)(environment, config)
+  return (make_ppo if algo == "ppo" else make_sac)(environment, config, mesh)
 
 
 def _eval_keys(state: LoopState) -> tuple[jax.Array, jax.Array]:

@@ -13,7 +13,8 @@ _CHILD = r"""
 import json, os
 import jax, jax.numpy as jnp, numpy as np
 import envs
-from c2net_jax.evaluate import EvalConfig, env_mesh, make_paired_rollout
+from c2net_jax.evaluate import EvalConfig, make_paired_rollout
+from c2net_jax.mesh import env_mesh
 from c2net_jax.sweep import SweepConfig, sweep_and_select
 
 env = envs.make("causal_chain")
@@ -121,3 +122,83 @@ def test_two_processes_run_one_sweep_and_process_zero_writes_it(
   for a, b in zip(one["grid"], two["grid"]):
     assert abs(a["heldout_mean"] - b["heldout_mean"]) <= 1e-5 * max(abs(a["heldout_mean"]), 1.0)
   assert two["heldout"]["return"]["n"] == 8
+
+
+_TRAIN_CHILD = r"""
+import json, tempfile
+import jax, numpy as np
+import envs
+from c2net_jax import train_loop
+from c2net_jax.collect import CollectConfig, collect_transitions, make_rollout, random_policy
+from c2net_jax.mesh import env_mesh
+
+env = envs.make("causal_chain")
+KW = {
+  "ppo": dict(num_timesteps=2048, episode_length=50, num_envs=8, batch_size=8, num_minibatches=4,
+              unroll_length=8, num_updates_per_batch=2, num_evals=3, num_eval_envs=8, seed=3,
+              policy_hidden_layer_sizes=(16,), value_hidden_layer_sizes=(16,)),
+  "sac": dict(num_timesteps=1200, episode_length=50, num_envs=8, batch_size=16, min_replay_size=64,
+              grad_updates_per_step=2, num_evals=3, num_eval_envs=8, seed=3, hidden_layer_sizes=(16,)),
+}
+mesh = env_mesh(4)
+out = {"devices": len(jax.devices())}
+for algo, kw in KW.items():
+  one, four = train_loop.make_program(env, algo, kw), train_loop.make_program(env, algo, kw, mesh)
+  s1, s4 = train_loop.run(one), train_loop.run(four)
+  a = jax.tree.leaves(jax.device_get(one.policy_params(s1.training_state)))
+  b = jax.tree.leaves(jax.device_get(four.policy_params(s4.training_state)))
+  leaf = jax.tree.leaves(s4.env_state)[0]
+  with tempfile.TemporaryDirectory() as d:  # a checkpoint restores onto the mesh
+    restored, _ = train_loop.load_checkpoint(train_loop.save_checkpoint(d, 1, four, s4), four)
+  out[algo] = {
+    "rel_diff": max(float(np.max(np.abs(x - y)) / max(1.0, np.max(np.abs(x)))) for x, y in zip(a, b)),
+    "env_steps": [train_loop.env_steps(s1), train_loop.env_steps(s4)],
+    "shards": sorted({tuple(s.data.shape) for s in leaf.addressable_shards}),
+    "shard_devices": len({s.device for s in leaf.addressable_shards}),
+    "restored_spec": list(jax.tree.leaves(restored.env_state)[0].sharding.spec),
+    "params_spec": list(jax.tree.leaves(s4.training_state.normalizer_params)[0].sharding.spec),
+  }
+cfg = CollectConfig(num_transitions=400, num_envs=8)
+d1 = collect_transitions(env, random_policy(env.spec.action_size), cfg)
+d4 = collect_transitions(env, random_policy(env.spec.action_size), cfg, mesh=mesh)
+rec = make_rollout(env, random_policy(env.spec.action_size), 8, 5, 0.1, 50, mesh)(jax.random.PRNGKey(0))
+out["collect"] = {
+  "max_diff": max(float(np.max(np.abs(getattr(d1, k) - getattr(d4, k)))) for k in ("obs", "action", "next_obs", "rewards")),
+  "episodes_equal": bool(np.array_equal(d1.episode_id, d4.episode_id)),
+  "shards": sorted({tuple(s.data.shape) for s in rec["obs"].addressable_shards}),
+}
+for name, kw in (("envs", dict(num_envs=6, batch_size=6)), ("batch", dict(batch_size=6, num_envs=4))):
+  try:
+    train_loop.make_program(env, "ppo", dict(KW["ppo"], **kw), mesh)
+  except ValueError as e:
+    out["error_" + name] = str(e)
+print(json.dumps(out))
+"""
+
+
+def test_sharded_training_and_collection_match_one_device():
+  """PPO and SAC trained over 4 forced host devices reach one device's params to float tolerance,
+  with the env state split over the devices (also after a checkpoint round trip) and the params
+  replicated; collection over the mesh gives one device's transitions."""
+  env = dict(os.environ)
+  env["XLA_FLAGS"] = (
+    env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+  ).strip()
+  proc = subprocess.run(
+    [sys.executable, "-c", _TRAIN_CHILD], capture_output=True, text=True, env=env, timeout=900
+  )
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  out = json.loads(proc.stdout.strip().splitlines()[-1])
+  assert out["devices"] == 4
+  for algo in ("ppo", "sac"):
+    r = out[algo]
+    assert r["env_steps"][0] == r["env_steps"][1]
+    assert r["rel_diff"] <= 1e-4, (algo, r["rel_diff"])
+    # 8 envs over 4 devices: 2 each (causal_chain's observation has 6 entries).
+    assert r["shards"] == [[2, 6]] and r["shard_devices"] == 4
+    assert r["restored_spec"] == ["envs"]
+    assert r["params_spec"] == []
+  assert out["collect"]["max_diff"] <= 1e-5 and out["collect"]["episodes_equal"]
+  assert out["collect"]["shards"] == [[5, 2, 6]]
+  assert "training envs (num_envs) do not split evenly over 4 devices" in out["error_envs"]
+  assert "minibatch samples (batch_size) do not split evenly over 4 devices" in out["error_batch"]

@@ -185,6 +185,9 @@ SAC_GRAD_STEPS = 18
 
 def _brax_train(algo: str, kwargs: dict):
   """Brax's own `train` on causal_chain: (final params, [(step, eval return), ...])."""
+  from c2net_jax import compat
+
+  compat.install()  # Brax 0.14.2's trainers call jax.device_put_replicated
   if algo == "ppo":
     from brax.training.agents.ppo.train import train
   else:

@@ -27,6 +27,11 @@ def register(app: typer.Typer) -> None:
       "--out",
       help="Output .npz file (its config goes beside it, in <out>.config.json).",
     ),
+    devices: int = typer.Option(
+      1,
+      "--devices",
+      help="Local devices to split the envs over (0: all; the same transitions to float tolerance).",
+    ),
     force: bool = typer.Option(
       False, "--force", help="Overwrite --out (and its .config.json) if they exist."
     ),
@@ -36,6 +41,7 @@ def register(app: typer.Typer) -> None:
 
     check_int("--transitions", transitions)
     check_int("--envs", num_envs)
+    check_int("--devices", devices, 0)
     check_float("--noise", noise, nonnegative=True)
     check_float("--gamma", gamma, nonnegative=True)
     if gamma > 1:
@@ -52,6 +58,10 @@ def register(app: typer.Typer) -> None:
     import envs
     from c2net_jax.collect import collect_transitions, random_policy
     from c2net_jax import storage
+    from c2net_jax.mesh import check_split, mesh_for
+
+    mesh = mesh_for(devices)
+    check_split(num_envs, mesh, "envs (--envs)")
 
     if policy == "random":
       e = envs.make(env)
@@ -65,7 +75,7 @@ def register(app: typer.Typer) -> None:
       e = envs.make(spec.name)
       load_policy(policy, step, expect_spec=e.spec)
       pol = lambda obs, key: policy_fn(params, obs, key)  # noqa: E731
-    data = collect_transitions(e, pol, config, meta={"policy": policy, "step": step})
+    data = collect_transitions(e, pol, config, meta={"policy": policy, "step": step}, mesh=mesh)
     data.save(out)
     storage.write_json(
       Path(str(out) + ".config.json"),

@@ -252,17 +252,12 @@ DevicesOpt = Annotated[
 
 
 def _mesh(devices: int):
-  """None for one device, else the env mesh (`evaluate.env_mesh`) of `devices` (0: all). A
-  multi-process run (`c2net_jax.distributed`) always spans every process's devices."""
-  import jax
-
+  """The env mesh of `--devices` (`mesh.mesh_for`), checked as a CLI option first."""
   from c2net_jax.cli.common import check_int
-  from c2net_jax.evaluate import env_mesh
+  from c2net_jax.mesh import mesh_for
 
   check_int("--devices", devices, 0)
-  if jax.process_count() > 1:
-    return env_mesh()
-  return None if devices == 1 else env_mesh(devices or None)
+  return mesh_for(devices)
 
 
 def _eval_config(num_envs, num_steps, mode, reward, weighting, seed, policy_mode, state_refresh):

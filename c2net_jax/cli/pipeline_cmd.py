@@ -80,7 +80,8 @@ def register(app: typer.Typer) -> None:
     devices: int = typer.Option(
       1,
       "--devices",
-      help="Local devices the sweep's envs are split over (0: all; the same numbers to float tolerance).",
+      help="Local devices the training, collection and sweep are split over (0: all; the same "
+      "numbers to float tolerance).",
     ),
     force: bool = typer.Option(
       False,

@@ -52,6 +52,12 @@ def register(app: typer.Typer) -> None:
     checkpoint_every: int = typer.Option(
       1, "--checkpoint-every", help="Save a checkpoint every N epochs."
     ),
+    devices: int = typer.Option(
+      1,
+      "--devices",
+      help="Split the training envs and minibatches over this many local devices (0: all); the "
+      "same run up to float rounding (also when a resumed run continues on another count).",
+    ),
     resume: Path = typer.Option(
       None,
       "--resume",
@@ -87,9 +93,15 @@ def register(app: typer.Typer) -> None:
       raise ValueError("give --env ENV to start a run, or --resume DIR to continue one")
     else:
       start = 0
+    from c2net_jax.cli.common import check_int
+
+    check_int("--devices", devices, 0)
     setup_jax()
+    from c2net_jax.mesh import mesh_for
     from c2net_jax.train import TrainConfig, check_new_run_dir, resume as resume_run, train_baseline
     import envs
+
+    mesh = mesh_for(devices)  # more devices than this machine has: a clear error now
 
     if resume is None:
       envs.spec(env)  # unknown env -> clear error before anything else
@@ -106,9 +118,12 @@ def register(app: typer.Typer) -> None:
       kwargs = config.brax_kwargs()
       from c2net_jax import loop_options
 
-      loop_options.make_config(
+      from c2net_jax.loop_program import check_mesh
+
+      loop_config = loop_options.make_config(
         algo, {"episode_length": envs.spec(env).episode_length, **kwargs}
       )  # every check, before any work
+      check_mesh(loop_config, mesh, loop_config.batch_size)
       total = kwargs["num_timesteps"]
       out = out or Path("runs") / f"{env}-{algo}-{preset}-s{seed}"
       check_new_run_dir(out)
@@ -142,9 +157,9 @@ def register(app: typer.Typer) -> None:
         )
 
       if resume is not None:
-        run_dir = resume_run(resume, progress_fn=progress)
+        run_dir = resume_run(resume, progress_fn=progress, devices=devices)
       else:
-        run_dir = train_baseline(config, out, progress_fn=progress)
+        run_dir = train_baseline(config, out, progress_fn=progress, devices=devices)
     run = json.loads((run_dir / "run.json").read_text())
     final = run.get("final_return")
     det = (

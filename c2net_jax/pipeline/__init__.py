@@ -43,6 +43,7 @@ def run_pipeline(
   A directory holding a finished run of another config is refused unless `force` (its summary and
   figures would be replaced; its finished stages are kept and reused where their keys match). One
   process at a time writes into `out` (an OS lock; a second is refused)."""
+  check_devices(config)
   run = RunDir(out)
   with storage.locked(run.root, "pipeline"):
     if not force and run.summary_json.is_file() and run.config_json.is_file():
@@ -52,6 +53,26 @@ def run_pipeline(
           "choose another --out, or pass --force to rerun what changed and replace its summary"
         )
     return _run(config, run, progress_fn)
+
+
+def check_devices(config: PipelineConfig) -> None:
+  """ValueError, before any work, unless the batches that `config.devices` splits (training envs
+  and minibatch, collection envs, sweep envs) divide evenly over them."""
+  from c2net_jax import loop_options, loop_program
+  from c2net_jax.mesh import check_split, mesh_for
+
+  import envs
+
+  mesh = mesh_for(config.devices)
+  if mesh is None:
+    return
+  check_split(config.collect.num_envs, mesh, "collection envs (collect.num_envs)")
+  check_split(config.eval.num_envs, mesh, "sweep envs (eval.num_envs)")
+  if config.policy is None:
+    train = stages.train_config(config)
+    kwargs = {"episode_length": envs.spec(config.env).episode_length, **train.brax_kwargs()}
+    loop = loop_options.make_config(config.algo, kwargs)
+    loop_program.check_mesh(loop, mesh, loop.batch_size)
 
 
 def _stored_config(run: RunDir) -> PipelineConfig | None:

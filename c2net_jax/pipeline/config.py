@@ -39,8 +39,8 @@ class PipelineConfig:
   mode "state", "exact" (the NCM's W(s) at every step) or "head" (a `weight_head.WeightHead`
   distilled from the NCM in stage `head`, about the cost of mode precomputed). `controls`: the
   sweep also runs placebo weightings (`c2net_jax.controls`) in the same call (mode precomputed).
-  `devices`: local devices the sweep's envs are split over (0: all; `evaluate.env_mesh`); the same
-  numbers to float tolerance, so it does not key any stage.
+  `devices`: local devices the training, the collection and the sweep are split over (0: all;
+  `mesh.mesh_for`); the same numbers to float tolerance, so it does not key any stage.
   The sweep's policy is `eval.policy_mode` ("deterministic" or "stochastic"; collect always uses
   the deterministic policy plus its own exploration noise).
   """

@@ -64,12 +64,21 @@ def _returns(run_json: dict[str, Any]) -> dict[str, Any]:
   }
 
 
+def train_config(c) -> Any:
+  """The `TrainConfig` of the pipeline's train stage."""
+  from c2net_jax.train import TrainConfig
+
+  return TrainConfig(
+    env=c.env, algo=c.algo, preset=c.preset, seed=c.seed, overrides=dict(c.train_overrides)
+  )
+
+
 def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
   """Trains the baseline (or records the given `policy`); returns the stage, the policy's run
   directory and the stage's info. The env's resolved options key the stage too: a run trained on
   another version of the env is not reused."""
   import envs
-  from c2net_jax.train import TrainConfig, resume, train_baseline
+  from c2net_jax.train import resume, train_baseline
 
   c = ctx.config
   if c.policy is not None:
@@ -83,9 +92,7 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
     )
     return stage, given, info
 
-  cfg = TrainConfig(
-    env=c.env, algo=c.algo, preset=c.preset, seed=c.seed, overrides=dict(c.train_overrides)
-  )
+  cfg = train_config(c)
   stage = ctx.run.stage(
     "train",
     {
@@ -101,9 +108,9 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
     progress = lambda step, rec: ctx.emit("train", "progress", {"step": step, **rec})  # noqa: E731
     if resume_step is not None:
       ctx.emit("train", "resume", {"dir": str(run), "step": resume_step})
-      resume(run, progress_fn=progress)
+      resume(run, progress_fn=progress, devices=c.devices)
     else:
-      train_baseline(cfg, run, progress_fn=progress)
+      train_baseline(cfg, run, progress_fn=progress, devices=c.devices)
     return {**_returns(storage.read_json(run / "run.json")), "resumed_from_step": resume_step}
 
   info = stage.run(body, ctx.emit, keep=resume_step is not None)
@@ -113,6 +120,7 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
 def collect(ctx: Context, s_train: Stage, policy: Callable, policy_dir: Path) -> Stage:
   """Transitions of the deterministic policy plus the collect config's exploration noise."""
   from c2net_jax.collect import collect_transitions
+  from c2net_jax.mesh import mesh_for
 
   cfg = ctx.config.collect
   stage = ctx.run.stage("collect", {"collect": cfg, "train": s_train.key})
@@ -124,6 +132,7 @@ def collect(ctx: Context, s_train: Stage, policy: Callable, policy_dir: Path) ->
       cfg,
       meta={"policy": str(policy_dir)},
       progress_fn=lambda ev, i: ctx.emit("collect", ev, i),
+      mesh=mesh_for(ctx.config.devices),
     )
     data.save(d / "transitions.npz")
     return {"transitions": len(data), "steps_per_s": len(data) / max(data.meta["run_s"], 1e-9)}
@@ -225,7 +234,8 @@ def sweep(
   policy_dir: Path,
 ):
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (sweep.json)."""
-  from c2net_jax.evaluate import env_mesh, rollout_for
+  from c2net_jax.evaluate import rollout_for
+  from c2net_jax.mesh import mesh_for
   from c2net_jax.sweep import sweep_and_select
   from c2net_jax.policy import load_policy
 
@@ -251,7 +261,7 @@ def sweep(
       else load_policy(policy_dir, expect_spec=ctx.env.spec, policy_mode=c.eval.policy_mode)[0]
     )
     scm = _state_model(ctx, s_collect, s_fit, fitted)
-    mesh = None if c.devices == 1 else env_mesh(c.devices or None)
+    mesh = mesh_for(c.devices)
     rollout = rollout_for(ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm, mesh)
     W = fitted.precomputed_weights
     if c.controls:
