@@ -114,8 +114,19 @@ class Transitions:
   @classmethod
   def load(cls, path: str | os.PathLike) -> "Transitions":
     """Reads `save`'s file (or the earlier layout, whose spec_json/meta_json entries load as meta);
-    a file without a recorded fingerprint gives `spec_fingerprint` None."""
-    return artifact.read(path, cls._from_parts, "transitions file", KIND)
+    a file without a recorded fingerprint gives `spec_fingerprint` None. A file holding a NaN or
+    infinity is refused (ValueError naming the array and the first row): the CI tests and the NCM
+    need finite data."""
+    data = artifact.read(path, cls._from_parts, "transitions file", KIND)
+    for name in ("obs", "action", "next_obs", "rewards", "returns"):
+      bad = ~np.isfinite(getattr(data, name))
+      if bad.any():
+        rows = np.flatnonzero(bad.reshape(len(bad), -1).any(axis=1))
+        raise ValueError(
+          f"{path}: {int(bad.sum())} non-finite value(s) in {name} (first in row {int(rows[0])} of "
+          f"{len(bad)}); discovery and the NCM need finite data"
+        )
+    return data
 
   @classmethod
   def _from_parts(cls, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> "Transitions":

@@ -15,6 +15,7 @@ from typing import Any, Callable
 import jax
 
 from c2net_jax import storage
+from c2net_jax.loop_checkpoint import resumable_steps
 from envs.spec import EnvSpec
 
 
@@ -53,12 +54,20 @@ def checkpoint_steps(run_dir: str | Path) -> list[int]:
 
 def resolve_step(run_dir: str | Path, step: int | str | None = None) -> int:
   """The checkpoint step that `load_policy(run_dir, step)` loads: `step` itself, the step of snapshot
-  fraction `step` (e.g. "0.25", from run.json), or the latest (None); ValueError if there is none."""
+  fraction `step` (e.g. "0.25", from run.json), or the latest (None); ValueError if there is none.
+  The latest of an unfinished training run (a killed or still running `c2net train`: checkpoints
+  with loop states, no run.json) is refused: that policy is not the run's result, so its step must
+  be asked for."""
   run_dir = Path(run_dir)
   steps = checkpoint_steps(run_dir)
   if not steps:
     raise FileNotFoundError(f"{run_dir} has no checkpoints yet")
   if step is None:
+    if not (run_dir / "run.json").exists() and resumable_steps(run_dir / "checkpoints"):
+      raise ValueError(
+        f"{run_dir} is an unfinished training run (newest checkpoint at step {steps[-1]}): finish "
+        f"it with `c2net train --resume {run_dir}`, or choose that checkpoint with --step {steps[-1]}"
+      )
     return steps[-1]
   if isinstance(step, str) and not step.isdigit():
     run = storage.read_json(run_dir / "run.json") if (run_dir / "run.json").exists() else {}

@@ -458,3 +458,110 @@ def test_resume_from_a_damaged_checkpoint(capsys, tmp_path):
     ["train", "--resume", "run"],
     f"{ckpt.relative_to(tmp_path) / train_loop.LOOP_STATE}: not a readable .npz file (truncated or empty?)",
   )
+
+
+# --- unfinished runs, non-finite data, file-system errors -------------------------------------------
+
+
+@pytest.fixture
+def killed_run(tmp_path, write_untrained_run):
+  """A run as a killed `c2net train` leaves it: a checkpoint with its loop state, no run.json."""
+  run = write_untrained_run("causal_chain", "ppo", tmp_path / "killed")
+  ckpt = run / "checkpoints" / f"{0:012d}"
+  (ckpt / train_loop.LOOP_STATE).write_bytes(b"")
+  (ckpt / train_loop.LOOP_META).write_text("{}")
+  return run
+
+
+@pytest.mark.parametrize(
+  "argv",
+  [
+    ["evaluate", "--ncm", "ncm"],
+    ["sweep", "--ncm", "ncm"],
+    ["collect", "--transitions", "64", "--envs", "4", "--out", "t.npz"],
+  ],
+)
+def test_the_latest_checkpoint_of_an_unfinished_run_is_not_used_silently(capsys, killed_run, argv):
+  line = fails(capsys, argv + ["--policy", str(killed_run)], "is an unfinished training run")
+  assert "c2net train --resume" in line and "--step 0" in line
+
+
+def _with_value(chain, tmp_path: Path, field: str, value: float) -> Path:
+  data = Transitions.load(chain["data"])
+  arr = getattr(data, field).copy()
+  arr[3, 1] = value
+  path = tmp_path / f"{field}-{value}.npz"
+  import dataclasses
+
+  dataclasses.replace(data, **{field: arr}).save(path)
+  return path
+
+
+@pytest.fixture(scope="module")
+def chain_ncm(chain):
+  """A small NCM fitted on the chain data through the CLI (its model directory)."""
+  out = chain["dir"] / "ncm"
+  argv = ["fit", "--data", str(chain["data"]), "--graph", str(chain["graph"]), "--out", str(out)]
+  assert run_app(app, argv + ["--epochs", "1", "--hidden", "8"]) == 0
+  return out / "gnn"
+
+
+@pytest.mark.parametrize(
+  "field, value", [("obs", np.inf), ("next_obs", np.nan), ("rewards", -np.inf)]
+)
+def test_non_finite_data_is_refused_by_every_reader(
+  capsys, chain, chain_ncm, tmp_path, field, value
+):
+  path = _with_value(chain, tmp_path, field, value)
+  message = f"{path}: 1 non-finite value(s) in {field} (first in row 3 of {TRANSITIONS})"
+  fails(capsys, _fit(chain, data=path), message, chain["dir"])
+  fails(capsys, ["discover", "--data", str(path), "--out", "graph"], message, chain["dir"])
+  fails(capsys, ["distil", "--ncm", str(chain_ncm), "--data", str(path)], message, chain["dir"])
+
+
+@pytest.mark.parametrize(
+  "err",
+  [
+    OSError(28, "No space left on device", "t.npz"),
+    OSError(30, "Read-only file system", "t.npz"),
+    OSError(5, "Input/output error"),
+  ],
+)
+def test_file_system_errors_are_one_line_and_leave_the_old_file(capsys, monkeypatch, tmp_path, err):
+  """A write that fails (disk full, read-only, I/O) leaves the file that was there byte-identical
+  and no temporary file, and the CLI says so in one line."""
+  out = tmp_path / "t.npz"
+  out.write_bytes(b"an earlier result")
+
+  def no_space(path, data):
+    raise err
+
+  monkeypatch.setattr(storage, "atomic_write_bytes", no_space)
+  line = fails(capsys, COLLECT + ["--out", str(out), "--force"], err.strerror)
+  assert line.endswith("(finished results are kept)")
+
+
+def test_a_failed_atomic_write_removes_its_temporary_file(monkeypatch, tmp_path):
+  out = tmp_path / "x.json"
+  out.write_text("old")
+
+  def fail(*a, **k):
+    raise OSError(28, "No space left on device")
+
+  monkeypatch.setattr(storage.os, "fsync", fail)
+  with pytest.raises(OSError, match="No space left"):
+    storage.write_json(out, {"new": 1})
+  assert out.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
+
+
+@pytest.mark.parametrize(
+  "argv, message",
+  [
+    (["train", "--env", "causal_chain", "--devices", "-1"], "--devices must be an integer >= 0"),
+    (["train", "--env", "causal_chain", "--devices", "9"], "devices must be an integer in [1, "),
+    (COLLECT + ["--devices", "-2"], "--devices must be an integer >= 0"),
+    (["pipeline", "--env", "causal_chain", "--devices", "9"], "devices must be an integer in [1, "),
+  ],
+)
+def test_bad_device_counts(capsys, argv, message):
+  fails(capsys, argv + ["--out", "out"], message)

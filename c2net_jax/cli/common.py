@@ -87,6 +87,10 @@ def run_app(app: typer.Typer, argv: list[str] | None = None) -> int:
   except USER_ERRORS as e:
     error(e.args[0] if isinstance(e, KeyError) and e.args else e)
     return 2
+  except OSError as e:  # disk full, read-only file system, I/O error: what was written stays whole
+    where = f": {e.filename}" if e.filename else ""
+    error(f"{e.strerror or e}{where} (finished results are kept)")
+    return 2
   except KeyboardInterrupt:
     print(f"{PROG}: interrupted (finished work is kept; rerun to resume)", file=sys.stderr)
     return 130
