@@ -565,3 +565,16 @@ def test_a_failed_atomic_write_removes_its_temporary_file(monkeypatch, tmp_path)
 )
 def test_bad_device_counts(capsys, argv, message):
   fails(capsys, argv + ["--out", "out"], message)
+
+
+def test_train_keeps_checkpoints_it_did_not_write(capsys, tmp_path, write_untrained_run):
+  """An --out holding Brax-format checkpoints without c2net loop states (e.g. Brax's own run) or
+  files of another program is refused; nothing in it is deleted or changed."""
+  foreign = write_untrained_run("causal_chain", "ppo", tmp_path / "brax_run")
+  argv = ["train", "--env", "causal_chain", "--out", str(foreign)]
+  fails(capsys, argv, "holds checkpoints that are not a resumable c2net run", tmp_path)
+  other = tmp_path / "notes"
+  other.mkdir()
+  (other / "results.csv").write_text("a,b\n")
+  argv = ["train", "--env", "causal_chain", "--out", str(other)]
+  fails(capsys, argv, "holds files this command did not write (results.csv)", tmp_path)
