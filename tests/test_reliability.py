@@ -578,3 +578,51 @@ def test_train_keeps_checkpoints_it_did_not_write(capsys, tmp_path, write_untrai
   (other / "results.csv").write_text("a,b\n")
   argv = ["train", "--env", "causal_chain", "--out", str(other)]
   fails(capsys, argv, "holds files this command did not write (results.csv)", tmp_path)
+
+
+_NUMBERS = st.one_of(
+  st.integers(-(10**12), 10**12).map(str),
+  st.floats(allow_nan=True, allow_infinity=True).map(repr),
+  st.sampled_from(["nan", "-inf", "1e400", "0x10", "1_000", "", " ", "--", "1,2", "true"]),
+  st.text(max_size=8),
+)
+_NUMERIC = {  # command prefix (whose inputs do not exist), and its numeric options
+  "evaluate": (
+    ["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm"],
+    ["--envs", "--steps", "--lambda", "--tau", "--seed", "--state-refresh", "--devices"],
+  ),
+  "sweep": (
+    ["sweep", "--policy", "no/such/run", "--ncm", "no/such/ncm"],
+    ["--envs", "--steps", "--lambdas", "--taus", "--devices"],
+  ),
+  "fit": (
+    ["fit", "--data", "no/such.npz", "--graph", "no/such.json"],
+    ["--lr", "--epochs", "--seeds", "--hidden", "--lambda-sparse", "--holdout"],
+  ),
+  "collect": (
+    ["collect", "--policy", "no/such/run"],
+    ["--transitions", "--envs", "--noise", "--gamma", "--devices"],
+  ),
+}
+
+
+@settings(
+  max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+  command=st.sampled_from(sorted(_NUMERIC)),
+  picks=st.lists(st.tuples(st.integers(0, 6), _NUMBERS), min_size=1, max_size=3),
+)
+def test_fuzzed_numeric_options_fail_in_one_line(capsys, tmp_path, command, picks):
+  """Any value of any numeric option either is refused in one line or passes to the next check
+  (here: inputs that do not exist); never a traceback, never exit 0, nothing written."""
+  prefix, options = _NUMERIC[command]
+  argv = list(prefix)
+  for i, value in picks:
+    argv += [options[i % len(options)], value]
+  capsys.readouterr()
+  before = _snapshot(tmp_path)
+  assert run_app(app, argv + ["--out", str(tmp_path / "out")]) == 2, argv
+  err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+  assert len(err) == 1 and err[0].startswith("c2net: error: "), (argv, err)
+  assert _snapshot(tmp_path) == before
