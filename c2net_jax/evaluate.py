@@ -123,8 +123,14 @@ def make_paired_rollout(
   batch_weight_vector_fn: Callable[..., jax.Array] | None = None,
   state_model: LinearSCM | None = None,
   mesh: Mesh | None = None,
+  env_chunk: int | None = None,
 ) -> Callable[..., dict[str, jax.Array]]:
   """Returns jitted f(policy_params, W, ncm_params, lams [K], taus [K], key) -> per-arm results.
+
+  `env_chunk` (see `check_env_chunk`): the envs are stepped in sequential chunks of this many
+  (None: all at once), for batches that do not fit in device memory at once; every env gets the
+  keys it gets unchunked, so the episodes are the same up to float rounding, and only one chunk's
+  states are live at a time.
 
   `mesh` (one axis, `mesh.ENV_AXIS`; see `mesh.env_mesh`): the envs are split over its devices. The computation
   is the same program, partitioned by XLA (every per-env array carries a sharding constraint on its
@@ -219,16 +225,26 @@ def make_paired_rollout(
     )
     return action, raw, gains
 
-  mesh_lib.check_split(config.num_envs, mesh, "envs")
+  check_env_chunk(env_chunk, config.num_envs)
+  total_envs = config.num_envs
+  E = env_chunk or total_envs  # envs stepped at once
+  mesh_lib.check_split(E, mesh, "envs" if E == total_envs else "envs of a chunk (env_chunk)")
   shard = functools.partial(mesh_lib.shard_axis, mesh)
 
-  def rollout(policy_params, W, ncm_params, lams, taus, key):
+  def env_slice(keys, offset):
+    """This chunk's share of keys split for all envs (all of them when unchunked)."""
+    return keys if offset is None else jax.lax.dynamic_slice_in_dim(keys, offset, E)
+
+  def core(policy_params, W, ncm_params, lams, taus, key, offset=None):
+    """Envs [offset, offset + E) of the rollout: the final accumulators and the per-step curves
+    (means over these envs unchunked, sums when `offset` is given, for combining chunks)."""
     k_reset, k_steps = jax.random.split(key)
-    state0 = shard(jax.vmap(env.reset)(shard(jax.random.split(k_reset, config.num_envs), 0)), 0)
+    reset_keys = env_slice(jax.random.split(k_reset, total_envs), offset)
+    state0 = shard(jax.vmap(env.reset)(shard(reset_keys, 0)), 0)
     K = lams.shape[0]
     W_arms = W if W.ndim == 3 else jnp.broadcast_to(W, (K,) + W.shape)
     states = jax.tree.map(lambda x: jnp.broadcast_to(x[None], (K,) + x.shape), state0)
-    E, R, A = config.num_envs, spec.num_rewards, spec.action_size
+    R, A = spec.num_rewards, spec.action_size
     zeros = lambda *s: jnp.zeros((K, E) + s)  # noqa: E731
     carry0 = dict(
       state=states,
@@ -249,7 +265,8 @@ def make_paired_rollout(
 
     def step(carry, inputs):
       t, key_t = inputs
-      env_keys = shard(jax.random.split(key_t, E), 0)  # shared by all arms: paired noise
+      # shared by all arms: paired noise
+      env_keys = shard(env_slice(jax.random.split(key_t, total_envs), offset), 0)
       held = None
       if (
         refresh > 1
@@ -301,16 +318,31 @@ def make_paired_rollout(
           coef[0] + x @ coef[1:] - jnp.concatenate([nxt.obs, comps], axis=-1)
         )  # comps: 0 where masked anyway
         out["model_sq"] = carry["model_sq"] + jnp.sum(masked(err**2), axis=1)
-      curve = dict(
-        reward_mean=total.mean(-1),
-        reward_std=total.std(-1),
-        alive=live.mean(-1),
-        forward=(comps[..., fwd_index].mean(-1) if fwd_index is not None else jnp.zeros(K)),
-      )
+      forward = comps[..., fwd_index] if fwd_index is not None else jnp.zeros((K, E))
+      if offset is None:
+        curve = dict(
+          reward_mean=total.mean(-1),
+          reward_std=total.std(-1),
+          alive=live.mean(-1),
+          forward=forward.mean(-1),
+        )
+      else:
+        curve = dict(
+          reward_sum=total.sum(-1),
+          reward_sq=(total**2).sum(-1),
+          alive=live.sum(-1),
+          forward=forward.sum(-1),
+        )
       return out, curve
 
     ts = jnp.arange(num_steps)
     final, curves = jax.lax.scan(step, carry0, (ts, jax.random.split(k_steps, num_steps)))
+    final.pop("state")  # the envs' last physics state is not a result
+    final.pop("held", None)
+    return final, curves
+
+  def finish(final, curves):
+    """The results from the accumulators of all envs and the per-step mean curves."""
     n = jnp.maximum(final["length"], 1.0)
     extra = {}
     if state_model is not None:
@@ -333,12 +365,52 @@ def make_paired_rollout(
       curve_forward=jnp.cumsum(curves["forward"], axis=0).T,
     )
 
+  def rollout(policy_params, W, ncm_params, lams, taus, key):
+    if E == total_envs:
+      return finish(*core(policy_params, W, ncm_params, lams, taus, key))
+    chunks = total_envs // E
+    finals, sums = jax.lax.map(
+      lambda offset: core(policy_params, W, ncm_params, lams, taus, key, offset),
+      jnp.arange(chunks) * E,
+    )
+    # per-env accumulators [chunks, K, E, ...] -> [K, chunks * E, ...], in env order
+    final = {
+      k: jnp.moveaxis(v, 0, 1).reshape((v.shape[1], total_envs) + v.shape[3:])
+      for k, v in finals.items()
+      if k != "model_sq"
+    }
+    if "model_sq" in finals:
+      final["model_sq"] = finals["model_sq"].sum(0)
+    sums = jax.tree.map(lambda x: x.sum(0), sums)
+    mean = sums["reward_sum"] / total_envs
+    curves = dict(
+      reward_mean=mean,
+      reward_std=jnp.sqrt(jnp.maximum(sums["reward_sq"] / total_envs - mean**2, 0.0)),
+      alive=sums["alive"] / total_envs,
+      forward=sums["forward"] / total_envs,
+    )
+    return finish(final, curves)
+
   rollout.windows = windows  # type: ignore[attr-defined]
   jitted = jax.jit(rollout)
   jitted.windows = windows  # type: ignore[attr-defined]
   jitted.num_steps = num_steps  # type: ignore[attr-defined]
   jitted.policy_mode = config.policy_mode  # type: ignore[attr-defined]
   return jitted
+
+
+def check_env_chunk(env_chunk: int | None, num_envs: int) -> None:
+  """ValueError unless `env_chunk` is None or a positive divisor of `num_envs`."""
+  if env_chunk is not None and (
+    isinstance(env_chunk, bool)
+    or not isinstance(env_chunk, (int, np.integer))
+    or env_chunk < 1
+    or num_envs % env_chunk
+  ):
+    raise ValueError(
+      f"env chunk must be an integer >= 1 that divides the envs per arm ({num_envs}), "
+      f"got {env_chunk!r}"
+    )
 
 
 def rollout_for(
@@ -349,8 +421,10 @@ def rollout_for(
   fitted=None,
   state_model: LinearSCM | None = None,
   mesh: Mesh | None = None,
+  env_chunk: int | None = None,
 ):
   """`make_paired_rollout` with the NCM functions that `config.mode` needs taken from `fitted`."""
+  layout = dict(state_model=state_model, mesh=mesh, env_chunk=env_chunk)
   if config.mode == "state":
     if fitted is None:
       raise ValueError("mode 'state' needs a fitted NCM")
@@ -362,10 +436,9 @@ def rollout_for(
       weights_fn=fitted.weights_fn,
       weight_vector_fn=fitted.weight_vector_fn,
       batch_weight_vector_fn=fitted.batch_weight_vector_fn,
-      state_model=state_model,
-      mesh=mesh,
+      **layout,
     )
-  return make_paired_rollout(env, policy_fn, spec, config, state_model=state_model, mesh=mesh)
+  return make_paired_rollout(env, policy_fn, spec, config, **layout)
 
 
 def _forward_index(spec: EnvSpec) -> int | None:

@@ -249,6 +249,8 @@ def test_fuzzed_overrides_parse_or_fail_with_value_error(algo, items):
     (["sweep", "--steps", "0"], "--steps must be an integer >= 1, got 0"),
     (["sweep", "--envs", "1"], "--envs must be an integer >= 2, got 1"),
     (["sweep", "--taus", "1,nan"], "expected comma-separated finite numbers"),
+    (["evaluate", "--envs", "8", "--env-chunk", "3"], "divides the envs per arm (8), got 3"),
+    (["sweep", "--envs", "8", "--env-chunk", "0"], "divides the envs per arm (8), got 0"),
   ],
 )
 def test_bad_rollout_options(capsys, argv, message):
@@ -593,7 +595,7 @@ _NUMERIC = {  # command prefix (whose inputs do not exist), and its numeric opti
   ),
   "sweep": (
     ["sweep", "--policy", "no/such/run", "--ncm", "no/such/ncm"],
-    ["--envs", "--steps", "--lambdas", "--taus", "--devices"],
+    ["--envs", "--steps", "--lambdas", "--taus", "--devices", "--env-chunk"],
   ),
   "fit": (
     ["fit", "--data", "no/such.npz", "--graph", "no/such.json"],

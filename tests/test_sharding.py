@@ -44,10 +44,20 @@ b = sweep_and_select(four_fn, spec, params, W, None, grid)
 out["sweep"] = [[g["lam"], g["tau"], g["heldout_mean"]] for g in a["grid"]]
 out["sweep_sharded"] = [[g["lam"], g["tau"], g["heldout_mean"]] for g in b["grid"]]
 out["chosen"] = [a["chosen"]["lam"], a["chosen"]["tau"], b["chosen"]["lam"], b["chosen"]["tau"]]
+chunked = make_paired_rollout(env, policy, spec, cfg, mesh=mesh, env_chunk=4)(
+  params, W, None, lams, taus, jax.random.PRNGKey(0)
+)
+out["chunk_max_diff"] = max(
+  float(np.max(np.abs(np.asarray(one[k], np.float64) - np.asarray(chunked[k], np.float64)))) for k in one
+)
 try:
   make_paired_rollout(env, policy, spec, EvalConfig(num_envs=6, num_steps=4), mesh=mesh)
 except ValueError as e:
   out["error"] = str(e)
+try:
+  make_paired_rollout(env, policy, spec, cfg, mesh=mesh, env_chunk=2)
+except ValueError as e:
+  out["chunk_error"] = str(e)
 print(json.dumps(out))
 """
 
@@ -71,6 +81,9 @@ def test_sharded_rollout_and_sweep_match_one_device():
   for a, b in zip(out["sweep"], out["sweep_sharded"]):
     assert a[:2] == b[:2] and abs(a[2] - b[2]) <= 1e-5 * max(abs(a[2]), 1.0)
   assert "do not split evenly over 4 devices" in out["error"]
+  # Two chunks of 4 envs, each split over the 4 devices: the same episodes as one batch of 8.
+  assert out["chunk_max_diff"] <= 1e-5 * max(out["scale"], 1.0)
+  assert "2 envs of a chunk (env_chunk) do not split evenly over 4 devices" in out["chunk_error"]
 
 
 def _free_port() -> int:

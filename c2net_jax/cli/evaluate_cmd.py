@@ -251,13 +251,29 @@ DevicesOpt = Annotated[
 ]
 
 
-def _mesh(devices: int):
-  """The env mesh of `--devices` (`mesh.mesh_for`), checked as a CLI option first."""
+EnvChunkOpt = Annotated[
+  Optional[int],
+  typer.Option(
+    "--env-chunk",
+    help="Step the envs of each arm in sequential chunks of this many (a divisor of --envs), for "
+    "batches too large for device memory at once; the same episodes up to float rounding.",
+  ),
+]
+
+
+def _layout(devices: int, env_chunk: int | None, num_envs: int) -> dict:
+  """`rollout_for`'s mesh (`mesh.mesh_for` of `--devices`) and env chunk, checked as CLI options."""
   from c2net_jax.cli.common import check_int
-  from c2net_jax.mesh import mesh_for
+  from c2net_jax.evaluate import check_env_chunk
+  from c2net_jax.mesh import check_split, mesh_for
 
   check_int("--devices", devices, 0)
-  return mesh_for(devices)
+  check_env_chunk(env_chunk, num_envs)
+  mesh = mesh_for(devices)
+  check_split(
+    env_chunk or num_envs, mesh, "envs of a chunk (--env-chunk)" if env_chunk else "envs (--envs)"
+  )
+  return {"mesh": mesh, "env_chunk": env_chunk}
 
 
 def _eval_config(num_envs, num_steps, mode, reward, weighting, seed, policy_mode, state_refresh):
@@ -297,6 +313,7 @@ def register(app: typer.Typer) -> None:
     data: DataOpt = None,
     seed: SeedOpt = 0,
     devices: DevicesOpt = 1,
+    env_chunk: EnvChunkOpt = None,
     out: Annotated[Path, typer.Option("--out")] = Path("evaluation"),
     force: ForceOpt = False,
   ) -> None:
@@ -308,6 +325,7 @@ def register(app: typer.Typer) -> None:
     check_float("--lambda", lam)
     check_float("--tau", tau)
     setup_jax()
+    layout = _layout(devices, env_chunk, num_envs)
     import jax
     from c2net_jax import distributed, identity, storage
     from c2net_jax.correct import CorrectionConfig
@@ -319,7 +337,7 @@ def register(app: typer.Typer) -> None:
     CorrectionConfig(mode=mode, lam=lam, tau=tau, weighting=cfg.weighting)  # validates
     env, policy_fn, params, fitted, source = _load(policy, ncm, step, policy_mode, head, mode)
     scm = _state_model(fitted, data, env, policy)
-    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, _mesh(devices))
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, **layout)
     res, timing = run_arms(
       rollout,
       params,
@@ -382,6 +400,7 @@ def register(app: typer.Typer) -> None:
     data: DataOpt = None,
     seed: SeedOpt = 0,
     devices: DevicesOpt = 1,
+    env_chunk: EnvChunkOpt = None,
     snapshots: Annotated[Optional[str], typer.Option("--snapshots", help=SNAPSHOTS_HELP)] = None,
     controls: Annotated[bool, typer.Option("--controls", help=CONTROLS_HELP)] = False,
     out: Annotated[Path, typer.Option("--out")] = Path("sweep"),
@@ -393,6 +412,7 @@ def register(app: typer.Typer) -> None:
     _check_rollout_flags(num_envs, steps)
     check_output_dir("--out", out, force, "sweep.json")
     setup_jax()
+    layout = _layout(devices, env_chunk, num_envs)
     from c2net_jax import report, storage
     from c2net_jax.evaluate import rollout_for
     from c2net_jax.sweep import SweepConfig, sweep_and_select
@@ -408,7 +428,7 @@ def register(app: typer.Typer) -> None:
       policy, ncm, _step_of(labels[0]) if labels else step, policy_mode, head, mode
     )
     scm = _state_model(fitted, data, env, policy)
-    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, _mesh(devices))
+    rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, **layout)
     if labels:
       _sweep_snapshots(
         policy,

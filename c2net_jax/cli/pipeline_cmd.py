@@ -83,6 +83,12 @@ def register(app: typer.Typer) -> None:
       help="Local devices the training, collection and sweep are split over (0: all; the same "
       "numbers to float tolerance).",
     ),
+    env_chunk: int = typer.Option(
+      None,
+      "--env-chunk",
+      help="The sweep steps each arm's envs in sequential chunks of this many (a divisor of the "
+      "eval envs), for batches too large for device memory.",
+    ),
     force: bool = typer.Option(
       False,
       "--force",
@@ -121,6 +127,7 @@ def register(app: typer.Typer) -> None:
       state_weights=state_weights,
       controls=controls,
       devices=devices,
+      env_chunk=env_chunk,
     )
     from c2net_jax.correct import reward_mix
 

@@ -67,7 +67,11 @@ def check_devices(config: PipelineConfig) -> None:
   if mesh is None:
     return
   check_split(config.collect.num_envs, mesh, "collection envs (collect.num_envs)")
-  check_split(config.eval.num_envs, mesh, "sweep envs (eval.num_envs)")
+  check_split(
+    config.env_chunk or config.eval.num_envs,
+    mesh,
+    "sweep envs of a chunk (eval.num_envs or env_chunk)",
+  )
   if config.policy is None:
     train = stages.train_config(config)
     kwargs = {"episode_length": envs.spec(config.env).episode_length, **train.brax_kwargs()}

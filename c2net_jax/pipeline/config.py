@@ -40,7 +40,9 @@ class PipelineConfig:
   distilled from the NCM in stage `head`, about the cost of mode precomputed). `controls`: the
   sweep also runs placebo weightings (`c2net_jax.controls`) in the same call (mode precomputed).
   `devices`: local devices the training, the collection and the sweep are split over (0: all;
-  `mesh.mesh_for`); the same numbers to float tolerance, so it does not key any stage.
+  `mesh.mesh_for`); the same numbers to float tolerance, so it does not key any stage. `env_chunk`:
+  the sweep steps the envs of each arm in sequential chunks of this many (None: all at once;
+  `evaluate.make_paired_rollout`), for batches too large for device memory; it keys no stage either.
   The sweep's policy is `eval.policy_mode` ("deterministic" or "stochastic"; collect always uses
   the deterministic policy plus its own exploration noise).
   """
@@ -61,6 +63,7 @@ class PipelineConfig:
   state_weights: str = "exact"
   controls: bool = False
   devices: int = 1
+  env_chunk: int | None = None
 
   def __post_init__(self):
     for name in SECTIONS:  # every stage runs with the run's seed
@@ -77,6 +80,9 @@ class PipelineConfig:
       raise ValueError(
         f"devices must be an integer >= 0 (0: all local devices), got {self.devices!r}"
       )
+    from c2net_jax.evaluate import check_env_chunk
+
+    check_env_chunk(self.env_chunk, self.eval.num_envs)
     if self.policy is not None:
       check_policy_dir(self.policy, self.env, self.algo)
     check_state_weights(self.state_weights, self.eval.mode)

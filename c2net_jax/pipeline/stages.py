@@ -262,7 +262,9 @@ def sweep(
     )
     scm = _state_model(ctx, s_collect, s_fit, fitted)
     mesh = mesh_for(c.devices)
-    rollout = rollout_for(ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm, mesh)
+    rollout = rollout_for(
+      ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm, mesh, c.env_chunk
+    )
     W = fitted.precomputed_weights
     if c.controls:
       from c2net_jax import controls
