@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import jax
@@ -523,11 +522,10 @@ def run_returns(
   run_dir, num_episodes: int, seed: int = 0, step: int | str | None = None, env=None
 ) -> dict[str, Any]:
   """`policy_returns` of a trained run's (or compact baseline's) deterministic policy at `step` (None:
-  the latest) on `env` (default: the run's env as registered)."""
-  import envs
-  from c2net_jax.policy import load_policy, run_spec
+  the latest) on `env` (default: the run's env, with the env options it was trained with)."""
+  from c2net_jax.policy import load_policy, run_env
 
   if env is None:
-    env = envs.make(run_spec(Path(run_dir)).name)
+    env = run_env(run_dir)
   policy_fn, params, spec = load_policy(run_dir, step, expect_spec=env.spec)
   return policy_returns(env, policy_fn, params, spec, num_episodes, seed=seed)

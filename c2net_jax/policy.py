@@ -35,11 +35,27 @@ def run_spec(run_dir: Path, expect_spec: EnvSpec | None = None) -> EnvSpec:
   spec = EnvSpec.from_dict(storage.read_json(run_dir / "spec.json"))
   problems = [] if expect_spec is None else spec.compatible_with(expect_spec)
   if problems:
-    raise ValueError(
-      f"policy in {run_dir} was trained on {spec.name}, not usable on {expect_spec.name}: "
-      + "; ".join(problems)
+    on = (
+      f"{spec.name} with other env options than {expect_spec.name} has here"
+      if spec.name == expect_spec.name
+      else f"{spec.name}, not usable on {expect_spec.name}"
     )
+    raise ValueError(f"policy in {run_dir} was trained on {on}: " + "; ".join(problems))
   return spec
+
+
+def run_env(run_dir: str | Path):
+  """The env a run (or compact baseline) was trained on: its registered name with the env options
+  its config.json records (`TrainConfig.env_overrides`), checked against its spec.json."""
+  import envs
+
+  run_dir = Path(run_dir)
+  spec = EnvSpec.from_dict(storage.read_json(run_dir / "spec.json"))
+  config = run_dir / "config.json"
+  train = storage.read_json(config).get("train", {}) if config.is_file() else {}
+  env = envs.make(spec.name, **(train.get("env_overrides") or {}))
+  run_spec(run_dir, env.spec)
+  return env
 
 
 def checkpoint_steps(run_dir: str | Path) -> list[int]:

@@ -107,9 +107,12 @@ class EnvSpec:
           problems.append(f"{field} differ")
         else:
           problems.append(f"{field}: {a!r} != {b!r}")
-    backends = self.config.get("backend"), other.config.get("backend")  # the physics simulator
-    if None not in backends and backends[0] != backends[1]:
-      problems.append(f"backend: {backends[0]!r} != {backends[1]!r}")
+    # The env's options (physics backend, model, reward weights, ...): those both record must agree
+    # (a spec written before an option existed does not record it).
+    mine, theirs = _canonical(dict(self.config)), _canonical(dict(other.config))
+    for key in sorted(set(mine) & set(theirs)):
+      if mine[key] != theirs[key]:
+        problems.append(f"{key}: {mine[key]!r} != {theirs[key]!r}")
     return problems
 
 

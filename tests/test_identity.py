@@ -238,6 +238,41 @@ def test_pipeline_refuses_a_policy_of_another_env(made, capsys, tmp_path):
   assert not (tmp_path / "p").exists()
 
 
+def _variant_run(made, tmp_path) -> Path:
+  """A copy of the causal_chain policy run as if trained with the env option gain=0.9."""
+  import shutil
+
+  import envs
+
+  _, out = made
+  run = tmp_path / "variant"
+  shutil.copytree(out[LINEAR]["policy"], run)
+  storage.write_json(run / "spec.json", envs.spec(LINEAR, gain=0.9).to_dict())
+  config = storage.read_json(run / "config.json")
+  config["train"]["env_overrides"] = {"gain": 0.9}
+  storage.write_json(run / "config.json", config)
+  return run
+
+
+def test_a_policy_is_evaluated_on_the_env_options_it_was_trained_with(made, capsys, tmp_path):
+  """evaluate, sweep and collect build the policy's env with its recorded options (gain=0.9): an
+  NCM of the default build is refused, and the pipeline, which builds the default env, refuses
+  the policy before writing anything."""
+  _, out = made
+  run = _variant_run(made, tmp_path)
+  for command in ("evaluate", "sweep"):
+    argv = [command, "--policy", str(run), "--ncm", str(out[LINEAR]["ncm"]), *EVAL]
+    _refused(argv + ["--out", str(tmp_path / command)], capsys, "another build of causal_chain")
+  data = tmp_path / "variant.npz"
+  _ok(["collect", "--policy", str(run), "--transitions", "64", "--envs", "4", "--out", str(data)])
+  from c2net_jax.data import Transitions
+
+  assert Transitions.load(data).spec.config["gain"] == 0.9
+  argv = ["pipeline", "--policy", str(run), "--out", str(tmp_path / "p")]
+  _refused(argv, capsys, "with other env options than causal_chain has here", "gain: 0.9 != 0.5")
+  assert not (tmp_path / "p").exists()
+
+
 # --- artifacts that predate fingerprints ---
 
 

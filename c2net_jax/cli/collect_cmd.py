@@ -67,13 +67,12 @@ def register(app: typer.Typer) -> None:
       e = envs.make(env)
       pol = random_policy(e.action_size)
     else:
-      from c2net_jax.policy import load_policy
+      from c2net_jax.policy import load_policy, run_env
 
       policy_fn, params, spec = load_policy(policy, step)
       if env is not None and env != spec.name:
         raise ValueError(f"policy {policy} was trained on {spec.name}, not {env}")
-      e = envs.make(spec.name)
-      load_policy(policy, step, expect_spec=e.spec)
+      e = run_env(policy)  # with the env options the policy was trained with
       pol = lambda obs, key: policy_fn(params, obs, key)  # noqa: E731
     data = collect_transitions(e, pol, config, meta={"policy": policy, "step": step}, mesh=mesh)
     data.save(out)

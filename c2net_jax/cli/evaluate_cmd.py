@@ -51,16 +51,15 @@ def _load(
 
   The env is the policy's; the NCM and the head must belong to it (`identity.check`, then the
   variable names)."""
-  import envs
   from c2net_jax import identity
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.policy import load_policy
+  from c2net_jax.policy import load_policy, run_env
   from c2net_jax.weight_head import WeightHead
 
   if head is not None and mode != "state":
     raise ValueError(f"--head applies to mode state only (mode is {mode!r})")
   policy_fn, params, spec = load_policy(policy, step, policy_mode=policy_mode)
-  env = envs.make(spec.name)
+  env = run_env(policy)  # with the env options the policy was trained with
   spec = env.spec
   fitted = FittedNCM.load(ncm)
   env_id = identity.of_spec(spec)

@@ -151,9 +151,14 @@ def policy_run(path: str | Path) -> dict[str, Any]:
 
 
 def check_policy_dir(path: str | Path, env: str, algo: str) -> None:
-  """ValueError unless `path` is a finished run (or compact baseline) of `env` with `algo`."""
+  """ValueError unless `path` is a finished run (or compact baseline) of `env` with `algo`, trained
+  on the env as the pipeline builds it (its registered options)."""
+  import envs
+  from c2net_jax.policy import run_spec
+
   run = policy_run(path)
   if (run.get("env"), run.get("algo")) != (env, algo):
     raise ValueError(
       f"--policy {path} holds a {run.get('env')}/{run.get('algo')} policy, not {env}/{algo}"
     )
+  run_spec(Path(path), envs.spec(env))
