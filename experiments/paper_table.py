@@ -172,9 +172,11 @@ def markdown(rows: list[dict]) -> str:
     "",
     "## Placebo controls",
     "",
-    "Permuted W, -W and random W with W's spread, each choosing its own setting on "
-    "validation seeds, in the same compiled call as the causal arms (`c2net pipeline --controls`, or a separate "
-    "`c2net sweep --controls` on the same policy and NCM kept in PIPELINE_DIR/controls/):",
+    "Permuted W, -W, random W with W's spread and, where the transitions were given, weights from a "
+    "least-squares regression on W's graph and from an NCM fitted on a random graph of the same edge "
+    "counts; each chooses its own setting on validation seeds, in the same compiled call as the causal "
+    "arms (`c2net pipeline --controls`, or a separate `c2net sweep --controls --data` on the same policy "
+    "and NCM kept in PIPELINE_DIR/controls/):",
     "",
   ]
   for r in rows:
