@@ -1,0 +1,191 @@
+"""The training seed as the unit of replication: the pipeline (with its controls) on several seeds.
+
+For every (env, algo) and seed, runs `c2net pipeline --env ENV --algo ALGO --preset PRESET --seed S
+--controls` into RUNS/<env>-<algo>-s<S> (each seed trains its own policy and collects, discovers and
+fits with that seed; a rerun resumes), then tabulates across seeds into
+RESULTS/<env>-<algo>-<preset>/{seeds.json,README.md}:
+
+- per seed: the chosen (lambda, tau) and its held-out change (0 when lambda = 0 was chosen: nothing
+  is corrected), the best validation arm's held-out change, and the causal arm minus each control
+  (paired within that seed's episodes);
+- across seeds: the mean change with a 95 % Student-t CI over seeds, the fraction of seeds where a
+  setting was chosen and its held-out CI is above zero, and per control the mean causal-minus-control
+  difference with its CI over seeds;
+- one sentence: "attributable to the causal weights" only when the change's CI over seeds is above
+  zero and the causal arm beats every control with a CI over seeds above zero; otherwise what
+  matched it.
+
+  python experiments/seed_replication.py --envs hopper --algos ppo --seeds 0 1 2 3 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def seed_row(seed: int, sweep: dict) -> dict:
+  """One seed's figures from its sweep stage's sweep.json (a sweep run with controls)."""
+  chosen, h = sweep["chosen"], sweep["heldout"]["return"]
+  helps = bool(chosen["correction_helps_on_validation"])
+  versus = sweep["controls"]["causal_vs_control"]
+  return {
+    "seed": seed,
+    "chosen": [chosen["lam"], chosen["tau"]],
+    "chosen_on_validation": helps,
+    "baseline_return": h["baseline_mean"],
+    # lambda = 0 chosen: the corrected policy is the uncorrected one, so the change is 0.
+    "chosen_change": h["diff_mean"] if helps else 0.0,
+    "chosen_pct": h["pct_change"] if helps else 0.0,
+    "helped": helps and h["diff_ci"][0] > 0,
+    "reported_arm": [sweep["heldout_arm"]["lam"], sweep["heldout_arm"]["tau"]],
+    "reported_change": h["diff_mean"],
+    "reported_ci": h["diff_ci"],
+    "episodes": h["n"],
+    "causal_minus_control": {c: v["diff_mean"] for c, v in versus.items()},
+    "within_seed_verdict": sweep["controls"]["verdict"]["sentence"],
+  }
+
+
+def across(values: list[float]) -> dict:
+  from c2net_jax.stats import mean_ci
+
+  x = np.asarray(values, np.float64)
+  lo, hi = mean_ci(x)
+  return {"mean": float(x.mean()), "ci": [lo, hi], "n": int(x.size)}
+
+
+def summarize(rows: list[dict]) -> dict:
+  """The across-seed figures and the verdict sentence."""
+  change = across([r["chosen_change"] for r in rows])
+  pct = across([r["chosen_pct"] for r in rows])
+  names = sorted(set.intersection(*(set(r["causal_minus_control"]) for r in rows)))
+  versus = {c: across([r["causal_minus_control"][c] for r in rows]) for c in names}
+  n = len(rows)
+  if n < 2:
+    sentence = "One seed only: no spread across seeds, no verdict."
+  elif not names:
+    sentence = "No controls were run."
+  else:
+    strongest = min(versus, key=lambda c: versus[c]["mean"])
+    gap = versus[strongest]
+    beaten = [c for c in names if versus[c]["ci"][0] > 0]
+    if change["ci"][0] > 0 and len(beaten) == len(names):
+      sentence = (
+        f"Attributable to the causal weights: across {n} training seeds the change is above zero and "
+        f"the causal arm beats every one of {len(names)} controls (strongest: {strongest}, causal "
+        f"minus control {gap['mean']:+.2f} [{gap['ci'][0]:.2f}, {gap['ci'][1]:.2f}])."
+      )
+    else:
+      parts = []
+      if change["ci"][0] <= 0:
+        parts.append(
+          f"the mean change over {n} training seeds, {change['mean']:+.2f} "
+          f"[{change['ci'][0]:.2f}, {change['ci'][1]:.2f}], is not above zero"
+        )
+      matched = [c for c in names if c not in beaten]
+      if matched:
+        parts.append(
+          f"{len(matched)} of {len(names)} controls are not beaten across seeds (strongest: "
+          f"{strongest}, causal minus control {gap['mean']:+.2f} [{gap['ci'][0]:.2f}, {gap['ci'][1]:.2f}])"
+        )
+      sentence = "Not attributable to the causal weights: " + "; ".join(parts) + "."
+  return {
+    "seeds": [r["seed"] for r in rows],
+    "change": change,
+    "pct_change": pct,
+    "fraction_helped": sum(r["helped"] for r in rows) / n,
+    "fraction_chosen": sum(r["chosen_on_validation"] for r in rows) / n,
+    "causal_minus_control": versus,
+    "sentence": sentence,
+  }
+
+
+def markdown(env: str, algo: str, preset: str, rows: list[dict], s: dict, command: str) -> str:
+  lines = [
+    f"# {env}/{algo} ({preset}): {len(rows)} training seeds",
+    "",
+    f"Reproduce: `{command}`",
+    "",
+    "Each seed trains its own policy and collects, discovers and fits with that seed; the sweep "
+    "chooses (lambda, tau) on validation episodes and reports held-out episodes (the same initial "
+    "states for every arm and control of a seed). CIs across seeds are Student-t over the seeds; "
+    "the within-seed figures are over episodes of one policy.",
+    "",
+    f"**{s['sentence']}**",
+    "",
+    f"- Held-out change of the chosen setting (0 where lambda = 0 was chosen): {s['change']['mean']:+.2f} "
+    f"[{s['change']['ci'][0]:.2f}, {s['change']['ci'][1]:.2f}] ({s['pct_change']['mean']:+.2f} %), "
+    f"over {len(rows)} seeds.",
+    f"- Seeds where a setting was chosen on validation: {s['fraction_chosen']:.0%}; where it also "
+    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%}.",
+    "",
+    "| seed | baseline return | chosen (lambda, tau) | chosen change | best validation arm | its change [within-seed CI] | strongest control (causal minus it) |",
+    "|---|---|---|---|---|---|---|",
+  ]
+  for r in rows:
+    worst = min(r["causal_minus_control"], key=r["causal_minus_control"].get)
+    lines.append(
+      f"| {r['seed']} | {r['baseline_return']:.1f} | ({r['chosen'][0]:g}, {r['chosen'][1]:g}) | "
+      f"{r['chosen_change']:+.2f} | ({r['reported_arm'][0]:g}, {r['reported_arm'][1]:g}) | "
+      f"{r['reported_change']:+.2f} [{r['reported_ci'][0]:.2f}, {r['reported_ci'][1]:.2f}] | "
+      f"{worst} ({r['causal_minus_control'][worst]:+.2f}) |"
+    )
+  lines += ["", "| control | causal minus control, mean over seeds [95 % CI] |", "|---|---|"]
+  for c, v in sorted(s["causal_minus_control"].items(), key=lambda kv: kv[1]["mean"]):
+    lines.append(f"| {c} | {v['mean']:+.2f} [{v['ci'][0]:.2f}, {v['ci'][1]:.2f}] |")
+  return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("--envs", nargs="+", default=["hopper"])
+  p.add_argument("--algos", nargs="+", default=["ppo"])
+  p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+  p.add_argument("--preset", default="smoke")
+  p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
+  p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "seeds")
+  p.add_argument(
+    "--tabulate-only", action="store_true", help="tabulate the finished seeds, run nothing"
+  )
+  args = p.parse_args()
+  from c2net_jax import storage
+
+  for env in args.envs:
+    for algo in args.algos:
+      rows = []
+      for seed in args.seeds:
+        out = args.runs / f"{env}-{algo}-{args.preset}-s{seed}"
+        if not args.tabulate_only and not (out / "summary.json").is_file():
+          t0 = time.time()
+          cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline", "--env", env, "--algo", algo]
+          cmd += ["--preset", args.preset, "--seed", str(seed), "--controls", "--out", str(out)]
+          rc = subprocess.run(cmd, cwd=ROOT).returncode
+          print(f"{env}/{algo} seed {seed}: rc {rc} after {time.time() - t0:.0f} s", flush=True)
+        sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
+        if (out / "summary.json").is_file() and sweeps:
+          rows.append(seed_row(seed, storage.read_json(sweeps[-1])))
+      if not rows:
+        continue
+      s = summarize(rows)
+      command = (
+        f"python experiments/seed_replication.py --envs {env} --algos {algo} --preset "
+        f"{args.preset} --seeds {' '.join(str(r['seed']) for r in rows)}"
+      )
+      dest = args.results / f"{env}-{algo}-{args.preset}"
+      storage.write_json(dest / "seeds.json", {"rows": rows, "summary": s, "command": command})
+      storage.write_text(dest / "README.md", markdown(env, algo, args.preset, rows, s, command))
+      print(f"{env}/{algo}: {s['sentence']}", flush=True)
+
+
+if __name__ == "__main__":
+  main()
