@@ -226,3 +226,38 @@ def test_smoke_matrix_subsets_share_one_table(tmp_path):
   assert len(rows) == 80 and [
     r["pct_change"] for r in rows if r["algo"] == "a3" and r["env"] == "hopper"
   ] == [-7.0]
+
+
+def _seed(seed: int, change: float, versus: dict[str, float], chosen: bool = True) -> dict:
+  return {
+    "seed": seed,
+    "chosen_change": change if chosen else 0.0,
+    "chosen_pct": change / 10 if chosen else 0.0,
+    "chosen_on_validation": chosen,
+    "helped": chosen and change > 0,
+    "causal_minus_control": versus,
+  }
+
+
+def test_seed_replication_verdict_needs_every_control_beaten_across_seeds():
+  """Attributable only when the change's CI over seeds and causal minus every control's CI over
+  seeds are above zero; a control that matches the causal arm on one seed in three is enough to
+  leave a CI spanning zero, and lambda = 0 seeds count as no change."""
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import seed_replication
+
+  beaten = [
+    _seed(s, 10.0 + s, {"negated": 5.0 + s, "permuted-10": 3.0 + 0.5 * s}) for s in range(3)
+  ]
+  s = seed_replication.summarize(beaten)
+  assert s["sentence"].startswith("Attributable to the causal weights")
+  assert s["change"]["mean"] == 11.0 and s["change"]["ci"][0] > 0
+  assert "strongest: permuted-10" in s["sentence"]
+  matched = beaten[:2] + [_seed(2, 12.0, {"negated": -9.0, "permuted-10": 4.0})]
+  s = seed_replication.summarize(matched)
+  assert s["sentence"].startswith("Not attributable") and "1 of 2 controls" in s["sentence"]
+  none = [_seed(i, 5.0, {"negated": 1.0}, chosen=i == 0) for i in range(3)]
+  s = seed_replication.summarize(none)
+  assert s["change"]["mean"] == 5.0 / 3 and s["fraction_chosen"] == 1 / 3
+  assert "is not above zero" in s["sentence"]
+  assert seed_replication.summarize(beaten[:1])["sentence"].startswith("One seed only")
