@@ -628,3 +628,20 @@ def test_fuzzed_numeric_options_fail_in_one_line(capsys, tmp_path, command, pick
   err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
   assert len(err) == 1 and err[0].startswith("c2net: error: "), (argv, err)
   assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize(
+  "extra, message",
+  [
+    (["--test", "bogus"], "discover: unknown test 'bogus'; choose one of fisherz, rff"),
+    (["--reward", "nosuch"], "nosuch"),
+    (["--mode", "sideways"], "unknown correction mode 'sideways'"),
+    (["--eval-envs", "1"], "num_envs >= 2"),
+    (["--preset", "huge"], "unknown preset 'huge'"),
+    (["--algo", "dqn"], "unknown algo 'dqn'"),
+    (["--env-chunk", "7"], "divides the envs per arm (64), got 7"),
+  ],
+)
+def test_pipeline_refuses_bad_options_before_training(capsys, extra, message):
+  """Options of later stages are checked before the train stage starts (nothing written)."""
+  fails(capsys, ["pipeline", "--env", "causal_chain", "--out", "p", *extra], message)
