@@ -118,8 +118,10 @@ def markdown(env: str, algo: str, preset: str, rows: list[dict], s: dict, comman
     "",
     "Each seed trains its own policy and collects, discovers and fits with that seed; the sweep "
     "chooses (lambda, tau) on validation episodes and reports held-out episodes (the same initial "
-    "states for every arm and control of a seed). CIs across seeds are Student-t over the seeds; "
-    "the within-seed figures are over episodes of one policy.",
+    "states for every arm and control of a seed). Causal minus a control compares their reported "
+    "arms (the chosen one, or the best validation arm where lambda = 0 was chosen) on the same "
+    "held-out episodes. CIs across seeds are Student-t over the seeds; the within-seed figures are "
+    "over episodes of one policy.",
     "",
     f"**{s['sentence']}**",
     "",
