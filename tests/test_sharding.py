@@ -62,16 +62,21 @@ print(json.dumps(out))
 """
 
 
-def test_sharded_rollout_and_sweep_match_one_device():
+def _on_four_devices(script: str) -> dict:
+  """Runs `script` in a child process with 4 forced host devices; its last stdout line as JSON."""
   env = dict(os.environ)
   env["XLA_FLAGS"] = (
     env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
   ).strip()
   proc = subprocess.run(
-    [sys.executable, "-c", _CHILD], capture_output=True, text=True, env=env, timeout=900
+    [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=900
   )
   assert proc.returncode == 0, proc.stderr[-3000:]
-  out = json.loads(proc.stdout.strip().splitlines()[-1])
+  return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_sharded_rollout_and_sweep_match_one_device():
+  out = _on_four_devices(_CHILD)
   assert out["devices"] == 4
   # Each device holds 2 of the 8 envs of every arm (3 arms, 2 reward components).
   assert out["shards"] == [[3, 2, 2]] and out["shard_devices"] == 4
@@ -193,15 +198,7 @@ def test_sharded_training_and_collection_match_one_device():
   """PPO and SAC trained over 4 forced host devices reach one device's params to float tolerance,
   with the env state split over the devices (also after a checkpoint round trip) and the params
   replicated; collection over the mesh gives one device's transitions."""
-  env = dict(os.environ)
-  env["XLA_FLAGS"] = (
-    env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
-  ).strip()
-  proc = subprocess.run(
-    [sys.executable, "-c", _TRAIN_CHILD], capture_output=True, text=True, env=env, timeout=900
-  )
-  assert proc.returncode == 0, proc.stderr[-3000:]
-  out = json.loads(proc.stdout.strip().splitlines()[-1])
+  out = _on_four_devices(_TRAIN_CHILD)
   assert out["devices"] == 4
   for algo in ("ppo", "sac"):
     r = out[algo]
