@@ -249,12 +249,18 @@ COMMITTED_NCMS = sorted(RESULTS.glob("paper/*/stages/fit-*/ncm"))
 
 @pytest.mark.parametrize("directory", COMMITTED_NCMS, ids=lambda p: p.parents[2].name)
 def test_committed_ncm_loads_and_saves_again(tmp_path, directory):
-  """An NCM that an earlier version committed (params.msgpack, ncm.json, graph.json) loads with
-  the weights its ncm.json records, and saved again as one artifact it loads the same."""
+  """A committed NCM, in either layout (one ncm.npz, or an earlier version's params.msgpack, ncm.json
+  and graph.json), loads with the weights its run's summary (and an old ncm.json) records, and saved
+  again as one artifact it loads the same."""
   old = FittedNCM.load(directory)
-  recorded = storage.read_json(directory / "ncm.json")
-  np.testing.assert_array_equal(old.precomputed_weights, recorded["precomputed_weights"])
-  assert old.weights_dict() == recorded["weights"]
+  summary = storage.read_json(directory.parents[2] / "summary.json")
+  np.testing.assert_allclose(
+    old.precomputed_weights, summary["precomputed_weights"]["W"], rtol=1e-6
+  )
+  if (directory / "ncm.json").exists():
+    recorded = storage.read_json(directory / "ncm.json")
+    np.testing.assert_array_equal(old.precomputed_weights, recorded["precomputed_weights"])
+    assert old.weights_dict() == recorded["weights"]
   new = FittedNCM.load(old.save(tmp_path / "ncm"))
   assert new.config == old.config and new.meta == old.meta
   for a, b in zip(jax.tree.leaves(new.params), jax.tree.leaves(old.params), strict=True):
