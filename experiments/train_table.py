@@ -2,7 +2,7 @@
 
 Reads finished `c2net train` run directories (run.json, metrics.jsonl, config.json) and writes
 OUT/train_table.{json,md}; rows of runs already in the table and not given again are kept, so runs
-finished in different device calls accumulate (a row is replaced by the same run directory name,
+finished in different GPU jobs accumulate (a row is replaced by the same run directory name,
 env, algo, preset and seed).
 
   python experiments/train_table.py runs/train-hopper-ppo-paper runs/train-humanoid-ppo-paper \

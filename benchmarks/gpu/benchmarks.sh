@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Every GPU benchmark of the project in one device call (about 10 minutes on an H100/H200).
+# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 35 minutes).
 #   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed state_weight_cost rollout_modes ncm_segment ncm_sizes
 #                                             discover_speed env_throughput train_throughput; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
-# are packed into results.tgz. On the offline GPU host, install the carried wheels first (README).
+# are packed into results.tgz. A host without network access installs the
+# wheels the project needs first (docs/gpu.md, Install).
 # Each step has its own time limit so that one slow step cannot take the rest down with it.
 set -u
 cd "$(dirname "$0")/../.."

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Background jobs on the GPU host that outlive the device call that started them.
-#   experiments/gpu/bg.sh start NAME CMD...    run CMD detached (its own process session, so the call's
+# Background jobs on the GPU host that outlive the shell command that started them.
+#   experiments/gpu/bg.sh start NAME CMD...    run CMD detached (its own process session, so the command's
 #                                              end does not kill it); log runs/bg/NAME.log, exit code
 #                                              in runs/bg/NAME.rc when it ends
 #   experiments/gpu/bg.sh wait SECONDS NAME... wait until every NAME has ended or SECONDS have passed
@@ -9,8 +9,8 @@
 #   experiments/gpu/bg.sh export DIR           DIR/logs.tgz (every job's log, the small files under
 #                                              runs/bg/*-out/) and DIR/bundle-N.tar: the runs/bg/JOB-out/*.tgz
 #                                              archives (as JOB-out-NAME.tgz) in tars of <= 15 MiB
-# A warm device machine keeps runs/ (ignored) and such processes between calls, so one call can start
-# several trainings that share the GPU while later calls wait for them and bring their results back.
+# A GPU host that stays up keeps runs/ (ignored) and such processes between commands, so one command can start
+# several trainings that share the GPU while later commands wait for them and export their results.
 # Set XLA_PYTHON_CLIENT_PREALLOCATE=false for jobs that share a GPU (JAX takes 75 % of it otherwise).
 set -u
 cd "$(dirname "$0")/../.."
@@ -45,7 +45,7 @@ case "$cmd" in
       else echo "== $n: ended without an exit code (stopped or killed)"; fi
       grep -v "Failed to import" "$B/$n.log" 2>/dev/null | tail -n 8
     done;;
-  export)  # a call brings back at most 8 files: every log and small file in one logs.tgz, plus each .tgz
+  export)  # at most 8 files to copy back: every log and small file in one logs.tgz, plus each .tgz
     dir=${1:?dir}; mkdir -p "$dir"
     tar czf "$dir/logs.tgz" $(ls "$B"/*.log 2>/dev/null) $(find "$B" -path "$B/*-out/*" -type f ! -name "*.tgz" 2>/dev/null)
     # Result archives, bundled greedily into tars of at most 15 MiB (bundle-N.tar; a larger archive goes alone).
@@ -65,7 +65,7 @@ for i, (_, fs) in enumerate(bundles):
     for f in fs:
       t.add(f, arcname=f"{f.parent.name}-{f.name}")
 PY
-    n=$(ls "$dir" | wc -l); [ "$n" -le 8 ] || echo "bg.sh export: $n files in $dir, more than the 8 that a device call brings back" >&2
+    n=$(ls "$dir" | wc -l); [ "$n" -le 8 ] || echo "bg.sh export: $n files in $dir, more than the 8 this export promises" >&2
     ls -la "$dir";;
   *) echo "bg.sh: unknown command $cmd (start|wait|stop|show|export)" >&2; exit 2;;
 esac

@@ -3,19 +3,19 @@
 #   experiments/gpu/jobs.sh start TRAIN_LIMIT_S [JOB ...]   start the jobs (default: smoke ppo sac)
 #   experiments/gpu/jobs.sh collect WAIT_S                   wait for them, then export to $OUT/bg
 # Jobs:
-#   smoke  the six MJX smoke runs (carry gpu_carry/: smoke-runs.tgz, packed with pack_runs.py, each fit
+#   smoke  the six MJX smoke runs (from gpu_carry/smoke-runs.tgz, packed with pack_runs.py, each fit
 #          stage holding scm.npz) re-evaluated at 4096 envs: experiments/results/smoke/gpu-4096-mjx/
 #          (hopper/walker2d and humanoid side by side: about 4 min on an H100 of their own)
 #   smoke-train  the same matrix with the smoke policies trained on the GPU host (nothing carried; all
 #          six pipelines run there, one process per env): experiments/results/smoke/gpu-4096-mjx-gpu-trained/
 #   ppo    `paper` PPO on hopper, walker2d, humanoid, azureloong_forward (one after another; an unfinished
-#          run travels back with its newest checkpoint and resumes from gpu_carry/train-*-paper.tgz)
-#   sac    `paper` SAC on walker2d, hopper, humanoid (a SAC run must finish on one held machine: its
-#          replay buffer is too large to travel)
+#          run is packed with its newest checkpoint and resumes from gpu_carry/train-*-paper.tgz)
+#   sac    `paper` SAC on walker2d, hopper, humanoid (a SAC run must finish on the host it started on:
+#          its replay buffer is too large to copy around)
 #   sb3-sac  `sb3` SAC (the zoo's 1M steps, one gradient step per env step) on hopper, walker2d, humanoid:
 #          about 1.5 h of a 2-core CPU per million updates, minutes on a GPU
 #   sb3-ppo  `sb3` PPO on walker2d and humanoid (humanoid's 20M steps are hours of CPU)
-# A call brings back at most 8 files; `collect` packs the logs into one and copies each result archive.
+# Results come back as at most 8 files; `collect` packs the logs into one and copies each result archive.
 # Timings of jobs that share the card are not benchmarks (train_throughput and benchmarks.sh are).
 set -u
 cd "$(dirname "$0")/../.."

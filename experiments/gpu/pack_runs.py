@@ -1,4 +1,4 @@
-"""Packs pipeline run directories for a GPU call that only re-evaluates them (carry gpu_carry/).
+"""Packs pipeline run directories for a GPU job that only re-evaluates them (copy the archive to gpu_carry/ there).
 
     python experiments/gpu/pack_runs.py runs/smoke/hopper-ppo runs/smoke/walker2d-sac ... --out gpu_carry/smoke-runs.tgz
 

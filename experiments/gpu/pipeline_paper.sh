@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# `c2net pipeline --env ENV --preset paper` on the GPU host, resumable across device calls.
+# `c2net pipeline --env ENV --preset paper` on the GPU host, resumable across time-limited GPU jobs.
 #   experiments/gpu/pipeline_paper.sh ENV [ALGO] [LIMIT_S]
-# A run left by an earlier call travels as gpu_carry/pipeline-ENV-ALGO-paper.tgz (carry gpu_carry/):
+# A run left by an earlier job, copied to gpu_carry/pipeline-ENV-ALGO-paper.tgz,
 # it is unpacked first, so the pipeline skips its finished stages. The pipeline gets LIMIT_S seconds
-# (default 540), then the run directory is packed into $OUT (transitions left out once the NCM is fitted) for the next call.
+# (default 540), then the run directory is packed into $OUT (transitions left out once the NCM is fitted) for the next job.
 set -u
 cd "$(dirname "$0")/../.."
 ENV_NAME=${1:?env}; ALGO=${2:-ppo}; LIMIT=${3:-540}

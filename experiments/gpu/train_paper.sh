@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
-# `c2net train --preset paper` (or PRESET=sb3 ...) runs on the GPU host, resumable across device calls.
+# `c2net train --preset paper` (or PRESET=sb3 ...) runs on the GPU host, resumable across time-limited GPU jobs.
 #   experiments/gpu/train_paper.sh LIMIT_S ENV/ALGO [ENV/ALGO ...]
 #   e.g. experiments/gpu/train_paper.sh 540 humanoid/ppo azureloong_forward/ppo
 #        PRESET=sb3 NUM_EVALS=21 experiments/gpu/train_paper.sh 1500 hopper/sac walker2d/sac
 # Runs them one after another within LIMIT_S seconds in all. A run left unfinished by an earlier
-# call travels as gpu_carry/train-ENV-ALGO-paper.tgz (carry gpu_carry/) and continues from its latest
-# checkpoint (`c2net train --resume`, the same final params as an uninterrupted run). Every run
-# directory is packed into $OUT/train-ENV-ALGO-paper.tgz afterwards, with only the newest checkpoint's
-# loop state (a SAC loop state holds the replay buffer: 1M transitions are ~100 MB, more than a call
-# can carry back, so paper SAC runs must finish within one call). A finished run travels back with
-# only its snapshot and final checkpoints (`run.json` still lists every step that was saved).
+# job, copied to gpu_carry/train-ENV-ALGO-paper.tgz, continues from its latest checkpoint
+# (`c2net train --resume`, the same final params as an uninterrupted run). Every run directory is
+# packed into $OUT/train-ENV-ALGO-paper.tgz afterwards, with only the newest checkpoint's loop state
+# (a SAC loop state holds the replay buffer: 1M transitions are 110 MB to 2 GB, too large to copy
+# around, so paper SAC runs must finish within one job). A finished run is packed with only its
+# snapshot and final checkpoints (`run.json` still lists every step that was saved).
 set -u
 cd "$(dirname "$0")/../.."
 LIMIT=${1:?limit seconds}; shift
@@ -34,9 +34,9 @@ for job in "$@"; do
       | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
   fi
   echo "$NAME: rc ${PIPESTATUS[0]} at $SECONDS s" | tee -a "$LOG"
-  # Only the newest loop state travels back (enough to resume); older checkpoints keep their params.
-  # A finished run keeps only its snapshot and final checkpoints, params only (files from $OUT are
-  # limited to 16 MiB each: ten humanoid PPO checkpoints and a loop state are ~18 MB).
+  # Only the newest loop state is packed (enough to resume); older checkpoints keep their params.
+  # A finished run keeps only its snapshot and final checkpoints, params only (archives are kept
+  # under 16 MiB each: ten humanoid PPO checkpoints and a loop state are ~18 MB).
   OLD=$(ls -d runs/"$NAME"/checkpoints/0* 2>/dev/null | sort | head -n -1)
   for d in $OLD; do rm -f "$d/loop_state.npz"; done
   [ -f "runs/$NAME/run.json" ] && python3 - "runs/$NAME" <<'PY'
