@@ -16,6 +16,11 @@ RESULTS/<env>-<algo>-<preset>/{seeds.json,README.md}:
   matched it.
 
   python experiments/seed_replication.py --envs hopper --algos ppo --seeds 0 1 2 3 4
+
+Trained baselines, one per seed (e.g. `c2net train --preset sb3 --seed S` then `c2net export`): with
+`--policy 'experiments/results/baselines/hopper-sac-sb3-s{seed}'` each seed's pipeline corrects that
+policy (`c2net pipeline --policy DIR`, no training) with collection and NCM seed S. `--eval-envs N`
+sizes every sweep (paired episodes per arm); the command recorded beside the table names it.
 """
 
 from __future__ import annotations
@@ -157,9 +162,22 @@ def main() -> None:
   p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
   p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "seeds")
   p.add_argument(
+    "--policy",
+    default=None,
+    help="a trained policy directory per seed, with {seed} in it (one env and algo; no training)",
+  )
+  p.add_argument("--eval-envs", type=int, default=None, help="paired episodes per sweep arm")
+  p.add_argument(
     "--tabulate-only", action="store_true", help="tabulate the finished seeds, run nothing"
   )
   args = p.parse_args()
+  if args.policy is not None and (
+    "{seed}" not in args.policy or len(args.envs) != 1 or len(args.algos) != 1
+  ):
+    p.error("--policy needs {seed} in it and exactly one --envs and one --algos (its env and algo)")
+  if args.eval_envs is not None and args.eval_envs < 1:
+    p.error(f"--eval-envs must be an integer >= 1, got {args.eval_envs}")
+  extra = [] if args.eval_envs is None else ["--eval-envs", str(args.eval_envs)]
   from c2net_jax import storage
 
   for env in args.envs:
@@ -169,8 +187,14 @@ def main() -> None:
         out = args.runs / f"{env}-{algo}-{args.preset}-s{seed}"
         if not args.tabulate_only and not (out / "summary.json").is_file():
           t0 = time.time()
-          cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline", "--env", env, "--algo", algo]
+          cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
+          cmd += (
+            ["--env", env, "--algo", algo]
+            if args.policy is None
+            else ["--policy", args.policy.format(seed=seed)]
+          )
           cmd += ["--preset", args.preset, "--seed", str(seed), "--controls", "--out", str(out)]
+          cmd += extra
           rc = subprocess.run(cmd, cwd=ROOT).returncode
           print(f"{env}/{algo} seed {seed}: rc {rc} after {time.time() - t0:.0f} s", flush=True)
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
@@ -182,6 +206,8 @@ def main() -> None:
       command = (
         f"python experiments/seed_replication.py --envs {env} --algos {algo} --preset "
         f"{args.preset} --seeds {' '.join(str(r['seed']) for r in rows)}"
+        + ("" if args.policy is None else f" --policy '{args.policy}'")
+        + "".join(f" {a}" for a in extra)
       )
       dest = args.results / f"{env}-{algo}-{args.preset}"
       storage.write_json(dest / "seeds.json", {"rows": rows, "summary": s, "command": command})
