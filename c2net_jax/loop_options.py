@@ -48,9 +48,29 @@ class PPOConfig(_SharedOptions):
   vf_loss_coefficient: float = 0.5
   policy_hidden_layer_sizes: tuple[int, ...] = (32,) * 4
   value_hidden_layer_sizes: tuple[int, ...] = (256,) * 5
+  # Brax's `make_ppo_networks` arguments (its names and defaults). `tanh_normal`: the MLP outputs
+  # the mean and a state-dependent std of a Gaussian squashed by tanh. `normal`: an unsquashed
+  # Gaussian with a learned state-independent std that starts at `init_noise_std` (`noise_std_type`
+  # "log" learns its log, as Stable-Baselines3 does; "scalar" the std itself); its actions are
+  # clipped to [-1, 1] where the policy acts (`policy.load_policy`), and MuJoCo clamps the controls.
+  activation: str = "swish"
+  distribution_type: str = "tanh_normal"
+  noise_std_type: str = "scalar"
+  init_noise_std: float = 1.0
 
   def __post_init__(self):
     super().__post_init__()
+    if self.distribution_type == "tanh_normal" and (
+      self.noise_std_type != "scalar" or self.init_noise_std != 1.0
+    ):
+      raise ValueError(
+        "noise_std_type and init_noise_std apply only with distribution_type normal (a "
+        "tanh_normal policy's std is an output of its network)"
+      )
+    if self.noise_std_type == "log" and self.init_noise_std <= 0:
+      raise ValueError(
+        f"init_noise_std must be > 0 with noise_std_type log, got {self.init_noise_std}"
+      )
     if self.batch_size * self.num_minibatches % self.num_envs:
       raise ValueError(
         f"batch_size * num_minibatches ({self.batch_size} * {self.num_minibatches}) must be "
@@ -83,6 +103,19 @@ def _is_number(value: Any) -> bool:
   return _is_int(value) or (isinstance(value, (float, np.floating)) and bool(np.isfinite(value)))
 
 
+# Elementwise activations of Brax's `networks.ACTIVATION` that its checkpoints can name.
+_ACTIVATIONS = (
+  "swish",
+  "silu",
+  "relu",
+  "tanh",
+  "elu",
+  "gelu",
+  "selu",
+  "leaky_relu",
+  "softplus",
+  "mish",
+)
 # What each option must be: (test, description for the error). Integer sizes are >= 1.
 _SIZE = (lambda v: _is_int(v) and v >= 1, "an integer >= 1")
 _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
@@ -107,6 +140,13 @@ _RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "a finite number > 0 or null",
   ),
   "entropy_cost": (_is_number, "a finite number"),
+  "init_noise_std": (_is_number, "a finite number"),
+  "distribution_type": (lambda v: v in ("tanh_normal", "normal"), "tanh_normal or normal"),
+  "noise_std_type": (lambda v: v in ("scalar", "log"), "scalar or log"),
+  "activation": (
+    lambda v: isinstance(v, str) and v in _ACTIVATIONS,
+    "one of " + ", ".join(_ACTIVATIONS),
+  ),
   "reward_scaling": (_is_number, "a finite number"),
   "vf_loss_coefficient": (_is_number, "a finite number"),
   "discounting": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 
 from c2net_jax import storage
 from c2net_jax.loop_checkpoint import resumable_steps
@@ -174,7 +175,7 @@ def load_policy(
 
   def policy_fn(params, obs, key):
     action, _ = make_policy(params, deterministic=deterministic)(obs, key)
-    return action
+    return jnp.clip(action, -1.0, 1.0)  # a `normal` policy's Gaussian is not squashed by tanh
 
   policy_fn.policy_mode = policy_mode  # type: ignore[attr-defined]  (checked by evaluate.make_paired_rollout)
   return policy_fn, params, spec

@@ -24,6 +24,7 @@ def make_ppo(environment: Any, c: PPOConfig, mesh: Any = None) -> Program:
   minibatch, so XLA averages them across devices)."""
   loop_program.check_mesh(c, mesh, c.batch_size)
   from brax.training import acting, gradients
+  from brax.training import networks as brax_networks
   from brax.training import types as brax_types
   from brax.training.acme import running_statistics, specs
   from brax.training.agents.ppo import losses as ppo_losses
@@ -40,6 +41,10 @@ def make_ppo(environment: Any, c: PPOConfig, mesh: Any = None) -> Program:
     ppo_networks.make_ppo_networks,
     policy_hidden_layer_sizes=c.policy_hidden_layer_sizes,
     value_hidden_layer_sizes=c.value_hidden_layer_sizes,
+    activation=brax_networks.ACTIVATION[c.activation],
+    distribution_type=c.distribution_type,
+    noise_std_type=c.noise_std_type,
+    init_noise_std=float(c.init_noise_std),
   )
   network = network_factory(
     obs_shape,

@@ -142,10 +142,13 @@ PRESETS: dict[tuple[str, str, str], dict[str, Any]] = {
 # - PPO: Brax updates on unrolls of many envs, not on one env's 512-step rollout: 32 envs x 16-step
 #   unrolls make the zoo's 512-transition minibatch (batch_size 32 unrolls x 16 steps); the zoo's
 #   gamma, GAE lambda, clip range, epochs (num_updates_per_batch), entropy and value coefficients,
-#   gradient clip and two layers of 256 for both networks are kept (Brax's swish activation, where
-#   the zoo uses ReLU; Brax's learned state-independent log std, initialised by Brax, where the zoo
-#   starts at log std -2). PPO's budget is the one that reaches the quality bar on a CPU (see the
-#   baselines' results), not the zoo's 1M.
+#   gradient clip and two layers of 256 for both networks are kept. The policy is Brax's default, not
+#   the zoo's: swish where the zoo uses ReLU, and a tanh-squashed Gaussian whose std the network
+#   outputs (about 0.7 at initialisation) where the zoo's Gaussian is unsquashed, clipped, with a
+#   state-independent log std that starts at -2 (std 0.135). The zoo's policy is
+#   `activation=relu distribution_type=normal noise_std_type=log init_noise_std=0.1353`.
+#   PPO's budget is the one that reaches the quality bar on a CPU (see the baselines' results), not
+#   the zoo's 1M.
 # Training-time evaluations use 16 envs (stochastic, as Brax's); the committed baselines are scored
 # afterwards on >= 64 deterministic episodes.
 _SAC_SB3 = dict(

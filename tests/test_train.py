@@ -4,6 +4,7 @@ the same final state as an uninterrupted one, and which epochs are evaluated cha
 
 from __future__ import annotations
 
+import flax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -350,3 +351,50 @@ def test_two_trainings_into_one_directory_run_once(tmp_path):
   ), err
   steps = [m["step"] for m in storage.read_jsonl(out / "metrics.jsonl")]
   assert steps == sorted(set(steps))  # no interleaved second run
+
+
+def test_ppo_network_options_start_at_their_std_and_survive_a_checkpoint(tmp_path):
+  """Brax's network options reach its networks: a `normal` policy with a log-parametrised std starts
+  at exactly `init_noise_std` in every state (Stable-Baselines3's exp(-2)), a checkpoint rebuilds
+  the same network (ReLU, not Brax's swish) with the same actions, and the loaded policy clips the
+  unsquashed Gaussian's actions to [-1, 1]. The defaults are Brax's, and options that a tanh_normal
+  policy would ignore are refused."""
+  from c2net_jax import policy
+
+  env = envs.make("causal_chain")
+  kwargs = dict(num_timesteps=1000, episode_length=10, num_envs=4, batch_size=4, num_minibatches=2)
+  keys = train_loop.make_program(env, "ppo", kwargs).network_config().network_factory_kwargs
+  assert keys["activation"] is flax.linen.swish and keys["distribution_type"] == "tanh_normal"
+  assert keys["noise_std_type"] == "scalar" and keys["init_noise_std"] == 1.0
+  with pytest.raises(ValueError, match="apply only with distribution_type normal"):
+    train_loop.make_config("ppo", {**kwargs, "init_noise_std": 0.5})
+  sb3 = dict(activation="relu", distribution_type="normal", noise_std_type="log")
+  program = train_loop.make_program(env, "ppo", {**kwargs, **sb3, "init_noise_std": np.exp(-2.0)})
+  state = program.init()
+  params = program.policy_params(state.training_state)
+  obs = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (64, env.observation_size))
+  net = program.network_factory(env.observation_size, env.action_size).policy_network
+  loc, std = net.apply(params[0], params[1], obs)
+  np.testing.assert_allclose(np.asarray(std), np.exp(-2.0), rtol=1e-6)
+  path = train_loop.save_checkpoint(tmp_path / "checkpoints", 0, program, state)
+  saved = storage.read_json(path / "ppo_network_config.json")["network_factory_kwargs"]
+  assert saved["activation"] == "relu" and saved["distribution_type"] == "normal"
+  rebuilt = policy.network_from_checkpoint(path, "ppo", env.spec)
+  np.testing.assert_array_equal(
+    np.asarray(rebuilt.policy_network.apply(params[0], params[1], obs)[0]), np.asarray(loc)
+  )
+  make = policy.network_factory("ppo")[1]
+  for deterministic in (True, False):
+    key = jax.random.PRNGKey(2)
+    ours = program.make_policy(params, deterministic=deterministic)(obs, key)[0]
+    again = make(rebuilt)(params, deterministic=deterministic)(obs, key)[0]
+    np.testing.assert_array_equal(np.asarray(ours), np.asarray(again))
+  storage.write_json(tmp_path / "spec.json", env.spec.to_dict())
+  storage.write_json(tmp_path / "config.json", {"train": {"algo": "ppo"}})
+  fn, loaded, _ = load_policy(tmp_path, 0)
+  big = fn(loaded, 1e3 * obs, jax.random.PRNGKey(0))
+  assert float(jnp.max(jnp.abs(big))) <= 1.0
+  raw = make(rebuilt)(loaded, deterministic=True)(1e3 * obs, jax.random.PRNGKey(0))[0]
+  assert (
+    float(jnp.max(jnp.abs(raw))) > 1.0
+  )  # the unsquashed mean leaves [-1, 1]; the policy clips it
