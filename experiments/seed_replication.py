@@ -175,8 +175,6 @@ def main() -> None:
     "{seed}" not in args.policy or len(args.envs) != 1 or len(args.algos) != 1
   ):
     p.error("--policy needs {seed} in it and exactly one --envs and one --algos (its env and algo)")
-  if args.eval_envs is not None and args.eval_envs < 1:
-    p.error(f"--eval-envs must be an integer >= 1, got {args.eval_envs}")
   extra = [] if args.eval_envs is None else ["--eval-envs", str(args.eval_envs)]
   from c2net_jax import storage
 

@@ -394,7 +394,6 @@ def test_ppo_network_options_start_at_their_std_and_survive_a_checkpoint(tmp_pat
   fn, loaded, _ = load_policy(tmp_path, 0)
   big = fn(loaded, 1e3 * obs, jax.random.PRNGKey(0))
   assert float(jnp.max(jnp.abs(big))) <= 1.0
+  # The unsquashed mean leaves [-1, 1]; the loaded policy clips it.
   raw = make(rebuilt)(loaded, deterministic=True)(1e3 * obs, jax.random.PRNGKey(0))[0]
-  assert (
-    float(jnp.max(jnp.abs(raw))) > 1.0
-  )  # the unsquashed mean leaves [-1, 1]; the policy clips it
+  assert float(jnp.max(jnp.abs(raw))) > 1.0
