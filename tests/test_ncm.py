@@ -7,6 +7,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import jraph
 import numpy as np
 import pytest
 import scipy.stats
@@ -21,6 +22,7 @@ from c2net_jax.ncm import (
   build_topology,
   fit_ncm,
   fit_ncm_sweep,
+  graphs_tuple,
   make_train_fn,
   member_keys,
 )
@@ -145,20 +147,22 @@ def test_vmapped_seeds_match_separate_runs(chain, short_data):
 
 
 def _literal_gnn(topo, params, x, layers: int, state_conditioned: bool):
-  """The GNN-NCM of the module docstring computed literally: every node in every layer, per-edge messages."""
+  """The GNN-NCM of the module docstring computed literally over the graph's `jraph.GraphsTuple`: every
+  node in every layer, per-edge messages summed by `jraph.segment_sum`."""
 
   def dense(p, h):
     return h @ p["kernel"] + p["bias"]
 
-  var, step, inp = (np.asarray(a) for a in (topo.node_var, topo.node_step, topo.node_input))
-  snd, rcv = np.asarray(topo.senders), np.asarray(topo.receivers)
+  g = graphs_tuple(topo)
+  var, step, inp = g.nodes["var"], g.nodes["step"], g.nodes["input"]
+  snd, rcv, n_nodes = g.senders, g.receivers, int(g.n_node[0])
   vals = jnp.where((inp >= 0)[:, None], x.T[np.maximum(inp, 0)], 0.0)
   h = (
     vals[..., None] * params["value_proj"][var][:, None]
     + (params["var_embed"][var] + params["step_embed"][step])[:, None]
   )
   omega = jnp.broadcast_to(
-    params["edge_weight"][np.asarray(topo.base_edge)][:, None], (len(snd), x.shape[0])
+    params["edge_weight"][g.edges["base_edge"]][:, None], (len(snd), x.shape[0])
   )
   if state_conditioned:
     gate = dense(
@@ -166,10 +170,10 @@ def _literal_gnn(topo, params, x, layers: int, state_conditioned: bool):
       jax.nn.relu(dense(params["gate_hidden"], jnp.concatenate([h[snd], h[rcv]], -1))),
     )
     omega = omega * 2.0 * jax.nn.sigmoid(gate[..., 0])
-  norm = np.asarray(topo.in_norm, np.float32)[:, None, None]
+  norm = g.nodes["in_norm"][:, None, None]
   for layer in range(layers):
-    agg = jax.ops.segment_sum(
-      dense(params[f"message_{layer}"], h)[snd] * omega[..., None], rcv, topo.n_nodes
+    agg = jraph.segment_sum(
+      dense(params[f"message_{layer}"], h)[snd] * omega[..., None], rcv, n_nodes
     )
     h = jax.nn.relu(dense(params[f"update_{layer}"], h) + agg * norm)
   z = jnp.transpose(h[np.asarray(topo.readout)], (1, 0, 2)).reshape(x.shape[0], -1)

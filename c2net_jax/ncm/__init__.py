@@ -62,7 +62,7 @@ functions call an ungated GNN split (`GNN.__call__`): the same function, whose d
 actions then skips every node that does not depend on them (`benchmarks/state_weight_cost.py`
 measures the saving).
 
-Modules, each importing only those above it: `config` (NCMConfig), `topology` (the unrolled graph),
+Modules, each importing only those above it: `config` (NCMConfig), `topology` (the unrolled graph, also as a `jraph.GraphsTuple`),
 `schedule` (which nodes each round computes), `layers` (readout, rank-one Dense, message sum), `gnn`,
 `models` (the baselines and `build_model`), `normalizer`, `training` (loss, step, epochs), `weights`
 (the weight functions), `fitted` (FittedNCM and its file) and `fit` (fit_ncm).
@@ -77,7 +77,7 @@ from c2net_jax.ncm.gnn import GNN
 from c2net_jax.ncm.layers import Readout
 from c2net_jax.ncm.models import Attention, MLPScored, build_model
 from c2net_jax.ncm.normalizer import Normalizer
-from c2net_jax.ncm.topology import Topology, build_topology
+from c2net_jax.ncm.topology import Topology, build_topology, graphs_tuple
 from c2net_jax.ncm.training import make_step_fn, make_train_fn, member_keys
 from c2net_jax.ncm.weights import (
   make_batch_weight_vector_fn,
@@ -103,6 +103,7 @@ __all__ = [
   "check_compatible",
   "fit_ncm",
   "fit_ncm_sweep",
+  "graphs_tuple",
   "make_batch_weight_vector_fn",
   "make_member_weights_fn",
   "make_predict_fn",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jraph
 import numpy as np
 
 from c2net_jax.graph import CausalGraph
@@ -121,3 +122,27 @@ def action_dependent(topo: Topology) -> np.ndarray:
     frontier = [c for v in frontier for c in children.get(v, []) if not dep[c]]
     dep[frontier] = True
   return dep
+
+
+def graphs_tuple(topo: Topology) -> jraph.GraphsTuple:
+  """The unrolled graph as one `jraph.GraphsTuple` (numpy arrays), for jraph-style models and tools.
+
+  `nodes` holds each node's `var`, `step`, `input` and `in_norm`, `edges` each edge's `base_edge` (the
+  shared parameter it copies); `senders` / `receivers` are the topology's. One message-passing round
+  of the GNN-NCM over it is `jraph.segment_sum(omega[base_edge] * Dense(h)[senders], receivers,
+  n_nodes)` scaled by `in_norm`, which the tests check the optimised `GNN` against.
+  """
+  return jraph.GraphsTuple(
+    nodes={
+      "var": np.asarray(topo.node_var, np.int32),
+      "step": np.asarray(topo.node_step, np.int32),
+      "input": np.asarray(topo.node_input, np.int32),
+      "in_norm": np.asarray(topo.in_norm, np.float32),
+    },
+    edges={"base_edge": np.asarray(topo.base_edge, np.int32)},
+    senders=np.asarray(topo.senders, np.int32),
+    receivers=np.asarray(topo.receivers, np.int32),
+    n_node=np.asarray([topo.n_nodes], np.int32),
+    n_edge=np.asarray([len(topo.senders)], np.int32),
+    globals=None,
+  )
