@@ -65,7 +65,8 @@ class PPOConfig(_SharedOptions):
     ):
       raise ValueError(
         "noise_std_type and init_noise_std apply only with distribution_type normal (a "
-        "tanh_normal policy's std is an output of its network)"
+        "tanh_normal policy's std is an output of its network); with distribution_type=tanh_normal "
+        "leave them at noise_std_type=scalar init_noise_std=1.0"
       )
     if self.noise_std_type == "log" and self.init_noise_std <= 0:
       raise ValueError(

@@ -142,11 +142,13 @@ PRESETS: dict[tuple[str, str, str], dict[str, Any]] = {
 # - PPO: Brax updates on unrolls of many envs, not on one env's 512-step rollout: 32 envs x 16-step
 #   unrolls make the zoo's 512-transition minibatch (batch_size 32 unrolls x 16 steps); the zoo's
 #   gamma, GAE lambda, clip range, epochs (num_updates_per_batch), entropy and value coefficients,
-#   gradient clip and two layers of 256 for both networks are kept. The policy is Brax's default, not
-#   the zoo's: swish where the zoo uses ReLU, and a tanh-squashed Gaussian whose std the network
-#   outputs (about 0.7 at initialisation) where the zoo's Gaussian is unsquashed, clipped, with a
-#   state-independent log std that starts at -2 (std 0.135). The zoo's policy is
-#   `activation=relu distribution_type=normal noise_std_type=log init_noise_std=0.1353`.
+#   gradient clip and two layers of 256 for both networks are kept. Brax's default policy is not the
+#   zoo's: swish where the zoo uses ReLU, and a tanh-squashed Gaussian whose std the network outputs
+#   (about 0.7 at initialisation) where the zoo's Gaussian is unsquashed, clipped, with a
+#   state-independent log std that starts at -2 (std 0.135). Hopper uses the zoo's policy
+#   (`_ZOO_POLICY`): with Brax's default the same budget ended at a deterministic return of 1259 (it
+#   stood still), with the zoo's at 2813. Walker2d and humanoid keep Brax's default, which is what
+#   their committed baselines were trained with; `key=value` overrides select the zoo's policy there.
 #   PPO's budget is the one that reaches the quality bar on a CPU (see the baselines' results), not
 #   the zoo's 1M.
 # Training-time evaluations use 16 envs (stochastic, as Brax's); the committed baselines are scored
@@ -168,6 +170,9 @@ _SAC_SB3 = dict(
   hidden_layer_sizes=(256, 256),
   num_eval_envs=16,
 )
+_ZOO_POLICY = dict(
+  activation="relu", distribution_type="normal", noise_std_type="log", init_noise_std=0.1353
+)
 _PPO_SB3 = dict(
   episode_length=1000,
   normalize_observations=True,
@@ -187,9 +192,10 @@ PRESETS.update(
     ("walker2d", "sac", "sb3"): _SAC_SB3,
     ("humanoid", "sac", "sb3"): {**_SAC_SB3, "num_timesteps": 2_000_000},
     # [Z] Hopper-v4: gamma 0.999, lr 9.80828e-05, ent_coef 0.00229519, clip 0.2, n_epochs 5,
-    # gae_lambda 0.99, max_grad_norm 0.7, vf_coef 0.835671.
+    # gae_lambda 0.99, max_grad_norm 0.7, vf_coef 0.835671; policy_kwargs log_std_init -2, ReLU.
     ("hopper", "ppo", "sb3"): {
       **_PPO_SB3,
+      **_ZOO_POLICY,
       "num_timesteps": 10_000_000,
       "discounting": 0.999,
       "learning_rate": 9.80828e-05,

@@ -310,6 +310,17 @@ def test_bad_train_config():
   assert [TrainConfig(env="hopper", preset=p).eval_every for p in presets] == [10, 1, 2]
   with pytest.raises(ValueError, match="unknown ppo option"):
     TrainConfig(env="hopper", overrides={"learning_rat": 1e-3}).brax_kwargs()
+  # hopper's sb3 preset acts with the zoo's policy; switching it back to Brax's names what else to set.
+  back = {"distribution_type": "tanh_normal"}
+  with pytest.raises(ValueError, match="leave them at noise_std_type=scalar init_noise_std=1.0"):
+    train_loop.make_config(
+      "ppo", TrainConfig(env="hopper", preset="sb3", overrides=back).brax_kwargs()
+    )
+  back.update(noise_std_type="scalar", init_noise_std=1.0)
+  c = train_loop.make_config(
+    "ppo", TrainConfig(env="hopper", preset="sb3", overrides=back).brax_kwargs()
+  )
+  assert (c.activation, c.distribution_type) == ("relu", "tanh_normal")
 
 
 def test_resume_passes_over_a_damaged_newest_checkpoint(ppo_run, tmp_path, capsys):
