@@ -18,8 +18,9 @@ RESULTS/<env>-<algo>-<preset>/{seeds.json,README.md}:
   python experiments/seed_replication.py --envs hopper --algos ppo --seeds 0 1 2 3 4
 
 Trained baselines, one per seed (e.g. `c2net train --preset sb3 --seed S` then `c2net export`): with
-`--policy 'experiments/results/baselines/hopper-sac-sb3-s{seed}'` each seed's pipeline corrects that
-policy (`c2net pipeline --policy DIR`, no training) with collection and NCM seed S. `--eval-envs N`
+`--policy 'experiments/results/baselines/hopper-sac-sb3-s{seed}'`, or one directory per seed
+(`--seeds 0 1 --policy DIR0 DIR1`), each seed's pipeline corrects that policy (`c2net pipeline
+--policy DIR`, no training) with collection and NCM seed S. `--eval-envs N`
 sizes every sweep (paired episodes per arm); the command recorded beside the table names it.
 """
 
@@ -163,18 +164,29 @@ def main() -> None:
   p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "seeds")
   p.add_argument(
     "--policy",
+    nargs="+",
     default=None,
-    help="a trained policy directory per seed, with {seed} in it (one env and algo; no training)",
+    help="the trained policy directory of each seed (one env and algo; no training): one path with "
+    "{seed} in it, or one path per --seeds entry, in that order",
   )
   p.add_argument("--eval-envs", type=int, default=None, help="paired episodes per sweep arm")
   p.add_argument(
     "--tabulate-only", action="store_true", help="tabulate the finished seeds, run nothing"
   )
   args = p.parse_args()
-  if args.policy is not None and (
-    "{seed}" not in args.policy or len(args.envs) != 1 or len(args.algos) != 1
-  ):
-    p.error("--policy needs {seed} in it and exactly one --envs and one --algos (its env and algo)")
+  policies = None
+  if args.policy is not None:
+    if len(args.envs) != 1 or len(args.algos) != 1:
+      p.error("--policy needs exactly one --envs and one --algos (its env and algo)")
+    if len(args.policy) == 1 and "{seed}" in args.policy[0]:
+      policies = {s: args.policy[0].format(seed=s) for s in args.seeds}
+    elif len(args.policy) == len(args.seeds):
+      policies = dict(zip(args.seeds, args.policy))
+    else:
+      p.error(
+        f"--policy takes one path with {{seed}} in it or one path per seed ({len(args.seeds)}), "
+        f"got {len(args.policy)}"
+      )
   extra = [] if args.eval_envs is None else ["--eval-envs", str(args.eval_envs)]
   from c2net_jax import storage
 
@@ -187,9 +199,7 @@ def main() -> None:
           t0 = time.time()
           cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
           cmd += (
-            ["--env", env, "--algo", algo]
-            if args.policy is None
-            else ["--policy", args.policy.format(seed=seed)]
+            ["--env", env, "--algo", algo] if policies is None else ["--policy", policies[seed]]
           )
           cmd += ["--preset", args.preset, "--seed", str(seed), "--controls", "--out", str(out)]
           cmd += extra
@@ -204,7 +214,7 @@ def main() -> None:
       command = (
         f"python experiments/seed_replication.py --envs {env} --algos {algo} --preset "
         f"{args.preset} --seeds {' '.join(str(r['seed']) for r in rows)}"
-        + ("" if args.policy is None else f" --policy '{args.policy}'")
+        + ("" if policies is None else " --policy " + " ".join(policies[r["seed"]] for r in rows))
         + "".join(f" {a}" for a in extra)
       )
       dest = args.results / f"{env}-{algo}-{args.preset}"
