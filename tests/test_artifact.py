@@ -244,19 +244,26 @@ def test_old_weight_head_layout_loads(tmp_path):
     WeightHead.load(tmp_path)
 
 
-COMMITTED_NCMS = sorted(RESULTS.glob("paper/*/stages/fit-*/ncm"))
+# An earlier version's NCM (params.msgpack, ncm.json and graph.json; no identity), kept for the tests.
+LEGACY_NCM = Path(__file__).resolve().parent / "data" / "pre-fingerprint-ncm" / "ncm"
+COMMITTED_NCMS = sorted(RESULTS.glob("paper/*/stages/fit-*/ncm")) + [LEGACY_NCM]
 
 
-@pytest.mark.parametrize("directory", COMMITTED_NCMS, ids=lambda p: p.parents[2].name)
+@pytest.mark.parametrize(
+  "directory", COMMITTED_NCMS, ids=lambda p: "legacy" if p == LEGACY_NCM else p.parents[2].name
+)
 def test_committed_ncm_loads_and_saves_again(tmp_path, directory):
   """A committed NCM, in either layout (one ncm.npz, or an earlier version's params.msgpack, ncm.json
-  and graph.json), loads with the weights its run's summary (and an old ncm.json) records, and saved
+  and graph.json), loads with the weights its run's summary (or an old ncm.json) records, and saved
   again as one artifact it loads the same."""
   old = FittedNCM.load(directory)
-  summary = storage.read_json(directory.parents[2] / "summary.json")
-  np.testing.assert_allclose(
-    old.precomputed_weights, summary["precomputed_weights"]["W"], rtol=1e-6
-  )
+  if directory != LEGACY_NCM:
+    summary = storage.read_json(directory.parents[2] / "summary.json")
+    np.testing.assert_allclose(
+      old.precomputed_weights, summary["precomputed_weights"]["W"], rtol=1e-6
+    )
+  else:
+    assert (directory / "ncm.json").exists()
   if (directory / "ncm.json").exists():
     recorded = storage.read_json(directory / "ncm.json")
     np.testing.assert_array_equal(old.precomputed_weights, recorded["precomputed_weights"])
@@ -269,7 +276,9 @@ def test_committed_ncm_loads_and_saves_again(tmp_path, directory):
   np.testing.assert_array_equal(new.graph.score, old.graph.score)
 
 
-@pytest.mark.parametrize("path", sorted(RESULTS.glob("paper/*/stages/fit-*/scm.npz")))
+@pytest.mark.parametrize(
+  "path", sorted(RESULTS.glob("paper/*/stages/fit-*/scm.npz")) + [LEGACY_NCM.parent / "scm.npz"]
+)
 def test_committed_scm_loads(tmp_path, path):
   scm = LinearSCM.load(path)
   assert scm.coef.shape[1] == len(scm.scale) and scm.n_state < len(scm.scale)

@@ -317,7 +317,7 @@ def test_committed_pre_fingerprint_artifacts_load():
   from c2net_jax.ncm_eval import LinearSCM
 
   results = Path(__file__).resolve().parents[1] / "experiments" / "results"
-  stage = next(results.glob("paper/hopper-ppo-sb3/stages/fit-*"))
+  stage = Path(__file__).resolve().parent / "data" / "pre-fingerprint-ncm"  # an earlier version's
   fitted = FittedNCM.load(stage / "ncm")
   assert fitted.identity == {} and fitted.graph.identity == {}
   assert LinearSCM.load(stage / "scm.npz").identity == {}
