@@ -10,7 +10,10 @@ components moved, the paper's figure and a verdict:
   direction only chosen and a held-out CI above 0, but less than half the paper's change
   reversed       the reported corrected arm's held-out CI is below 0 (correction hurts)
   not confirmed  otherwise (lambda = 0 chosen, or a held-out CI that spans 0)
-The CIs are over episodes of one trained policy (within-policy), not over training seeds.
+The CIs are over episodes of one trained policy (within-policy), not over training seeds. Where
+`experiments/seed_replication.py` has tabulated several training seeds of a row's baseline (SEEDS_DIR/
+<env>-<algo>-<preset>/seeds.json, `--seeds-dir`), a second table gives the mean change across seeds
+with its CI over seeds and that script's verdict sentence.
 
     python experiments/paper_table.py runs/pipeline-hopper-ppo-sb3 ... --out experiments/results/paper
 
@@ -124,6 +127,18 @@ def row(pipeline_dir: Path) -> dict:
   }
 
 
+def across_seeds(seeds_dir: Path, env: str, algo: str, preset: str) -> dict | None:
+  """`seed_replication.py`'s across-seed summary of this baseline's training seeds, if tabulated."""
+  path = seeds_dir / f"{env}-{algo}-{preset}" / "seeds.json"
+  if not path.is_file():
+    return None
+  s = storage.read_json(path)
+  return {
+    **s["summary"],
+    "path": str(path.relative_to(ROOT) if path.is_relative_to(ROOT) else path),
+  }
+
+
 def _controls(v: dict | None) -> str:
   return "not run" if not v else ("yes" if v["attributable"] else "no")
 
@@ -190,6 +205,26 @@ def markdown(rows: list[dict]) -> str:
       else ")"
     )
     lines.append(f"- {r['env']}/{r['algo']}{where}: {c['sentence']}")
+  seeded = [r for r in rows if r.get("seeds")]
+  if seeded:
+    lines += [
+      "",
+      "## Across training seeds",
+      "",
+      "Each seed's own trained baseline corrected by its own pipeline (collection and NCM with that seed; "
+      "`experiments/seed_replication.py`, fewer paired episodes per arm than the table above). The CI is "
+      "Student-t over seeds; the change is 0 for a seed where lambda = 0 was chosen.",
+      "",
+      "| env | algo | seeds | mean change [95 % CI over seeds] | seeds helped | verdict across seeds |",
+      "|---|---|---|---|---|---|",
+    ]
+    for r in seeded:
+      v = r["seeds"]
+      c, pct = v["change"], v["pct_change"]
+      lines.append(
+        f"| {r['env']} | {r['algo']} | {len(v['seeds'])} | {c['mean']:+.1f} [{c['ci'][0]:.1f}, {c['ci'][1]:.1f}] "
+        f"({pct['mean']:+.1f} %) | {v['fraction_helped']:.0%} | {v['sentence']} (`{v['path']}`) |"
+      )
   lines += [
     "",
     "## Reward components (held-out, reported arm)",
@@ -211,6 +246,12 @@ def main(argv: list[str] | None = None) -> int:
     "pipelines", nargs="+", type=Path, help="`c2net pipeline --policy` output directories"
   )
   parser.add_argument("--out", type=Path, default=ROOT / "experiments" / "results" / "paper")
+  parser.add_argument(
+    "--seeds-dir",
+    type=Path,
+    default=ROOT / "experiments" / "results" / "seeds",
+    help="where seed_replication.py wrote its tables (<env>-<algo>-<preset>/seeds.json)",
+  )
   args = parser.parse_args(argv)
   table = args.out / "table.json"
   rows = {
@@ -220,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     r = row(d)
     rows[(r["env"], r["algo"])] = r
   ordered = [rows[k] for k in ORDER if k in rows] + [v for k, v in rows.items() if k not in ORDER]
+  for r in ordered:
+    r["seeds"] = across_seeds(args.seeds_dir, r["env"], r["algo"], r["preset"])
   storage.write_json(table, {"rows": ordered})
   storage.write_text(args.out / "README.md", markdown(ordered))
   print((args.out / "README.md").read_text())

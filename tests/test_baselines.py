@@ -3,6 +3,7 @@ pipeline corrects one without training, and the `sb3` presets they are trained w
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -115,9 +116,25 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
     PipelineConfig.for_preset("causal_chain", "sac", "smoke", policy=str(base))
   # The reproduction table's row is that summary's, with the verdict its rule gives.
   import paper_table
+  import seed_replication
 
-  paper_table.main([str(tmp_path / "pipe"), "--out", str(tmp_path / "paper")])
+  # Two training seeds of this baseline, as seed_replication.py tabulates them.
+  seeds = [
+    {"seed": k, "chosen_change": d, "chosen_pct": d / 10, "helped": d > 0}
+    | {"chosen_on_validation": True, "causal_minus_control": {"negated": d / 2}}
+    for k, d in ((0, 4.0), (1, 6.0))
+  ]
+  seeds_dir = tmp_path / "seeds"
+  storage.write_json(
+    seeds_dir / "causal_chain-ppo-smoke" / "seeds.json",
+    {"rows": seeds, "summary": seed_replication.summarize(seeds)},
+  )
+  paper_table.main(
+    [str(tmp_path / "pipe"), "--out", str(tmp_path / "paper"), "--seeds-dir", str(seeds_dir)]
+  )
   (r,) = storage.read_json(tmp_path / "paper" / "table.json")["rows"]
+  assert r["seeds"]["seeds"] == [0, 1] and r["seeds"]["change"]["mean"] == 5.0
+  assert "| causal_chain | ppo | 2 | +5.0 [" in (tmp_path / "paper" / "README.md").read_text()
   assert (
     r["heldout"] == summary["heldout"]["return"]
     and r["baseline_return"] == summary["baseline_final_return"]
@@ -151,8 +168,13 @@ def test_sb3_presets(env, algo):
   assert (env, algo, "sb3") in PRESETS
 
 
+# The headline hopper baselines (not the further training seeds `<name>-s<seed>`, to keep CI short).
 COMMITTED = sorted(
-  (Path(__file__).resolve().parents[1] / "experiments" / "results" / "baselines").glob("hopper-*")
+  p
+  for p in (Path(__file__).resolve().parents[1] / "experiments" / "results" / "baselines").glob(
+    "hopper-*"
+  )
+  if not re.search(r"-s\d+$", p.name)
 )
 
 
