@@ -116,14 +116,22 @@ def summarize(rows: list[dict]) -> dict:
   }
 
 
-def markdown(env: str, algo: str, preset: str, rows: list[dict], s: dict, command: str) -> str:
+def markdown(
+  env: str, algo: str, preset: str, rows: list[dict], s: dict, command: str, given: bool = False
+) -> str:
+  """The README of one (env, algo): `given` when each seed's policy was trained beforehand (--policy)."""
   lines = [
     f"# {env}/{algo} ({preset}): {len(rows)} training seeds",
     "",
     f"Reproduce: `{command}`",
     "",
-    "Each seed trains its own policy and collects, discovers and fits with that seed; the sweep "
-    "chooses (lambda, tau) on validation episodes and reports held-out episodes (the same initial "
+    (
+      "Each seed corrects its own trained baseline (given, trained with that seed) and collects, "
+      "discovers and fits with that seed; the sweep "
+      if given
+      else "Each seed trains its own policy and collects, discovers and fits with that seed; the sweep "
+    )
+    + "chooses (lambda, tau) on validation episodes and reports held-out episodes (the same initial "
     "states for every arm and control of a seed). Causal minus a control compares their reported "
     "arms (the chosen one, or the best validation arm where lambda = 0 was chosen) on the same "
     "held-out episodes. CIs across seeds are Student-t over the seeds; the within-seed figures are "
@@ -219,7 +227,9 @@ def main() -> None:
       )
       dest = args.results / f"{env}-{algo}-{args.preset}"
       storage.write_json(dest / "seeds.json", {"rows": rows, "summary": s, "command": command})
-      storage.write_text(dest / "README.md", markdown(env, algo, args.preset, rows, s, command))
+      storage.write_text(
+        dest / "README.md", markdown(env, algo, args.preset, rows, s, command, policies is not None)
+      )
       print(f"{env}/{algo}: {s['sentence']}", flush=True)
 
 
