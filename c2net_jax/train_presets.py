@@ -147,8 +147,9 @@ PRESETS: dict[tuple[str, str, str], dict[str, Any]] = {
 #   (about 0.7 at initialisation) where the zoo's Gaussian is unsquashed, clipped, with a
 #   state-independent log std that starts at -2 (std 0.135). Hopper uses the zoo's policy
 #   (`_ZOO_POLICY`): with Brax's default the same budget ended at a deterministic return of 1259 (it
-#   stood still), with the zoo's at 2813, 2059 and 199 for training seeds 0, 1 and 2. Walker2d and humanoid keep Brax's default, which is what
-#   their committed baselines were trained with; `key=value` overrides select the zoo's policy there.
+#   stood still), with the zoo's at 2813, 2059 and 199 for training seeds 0, 1 and 2. Walker2d and
+#   humanoid keep Brax's default, which is what their committed baselines were trained with;
+#   `key=value` overrides select the zoo's policy there.
 #   PPO's budget is the one that reaches the quality bar on a CPU (see the baselines' results), not
 #   the zoo's 1M.
 # Training-time evaluations use 16 envs (stochastic, as Brax's); the committed baselines are scored

@@ -120,18 +120,16 @@ def markdown(
   env: str, algo: str, preset: str, rows: list[dict], s: dict, command: str, given: bool = False
 ) -> str:
   """The README of one (env, algo): `given` when each seed's policy was trained beforehand (--policy)."""
+  policy = (
+    "corrects its own baseline, trained with that seed," if given else "trains its own policy"
+  )
   lines = [
     f"# {env}/{algo} ({preset}): {len(rows)} training seeds",
     "",
     f"Reproduce: `{command}`",
     "",
-    (
-      "Each seed corrects its own trained baseline (given, trained with that seed) and collects, "
-      "discovers and fits with that seed; the sweep "
-      if given
-      else "Each seed trains its own policy and collects, discovers and fits with that seed; the sweep "
-    )
-    + "chooses (lambda, tau) on validation episodes and reports held-out episodes (the same initial "
+    f"Each seed {policy} and collects, discovers and fits with that seed; the sweep "
+    "chooses (lambda, tau) on validation episodes and reports held-out episodes (the same initial "
     "states for every arm and control of a seed). Causal minus a control compares their reported "
     "arms (the chosen one, or the best validation arm where lambda = 0 was chosen) on the same "
     "held-out episodes. CIs across seeds are Student-t over the seeds; the within-seed figures are "

@@ -62,10 +62,11 @@ functions call an ungated GNN split (`GNN.__call__`): the same function, whose d
 actions then skips every node that does not depend on them (`benchmarks/state_weight_cost.py`
 measures the saving).
 
-Modules, each importing only those above it: `config` (NCMConfig), `topology` (the unrolled graph, also as a `jraph.GraphsTuple`),
-`schedule` (which nodes each round computes), `layers` (readout, rank-one Dense, message sum), `gnn`,
-`models` (the baselines and `build_model`), `normalizer`, `training` (loss, step, epochs), `weights`
-(the weight functions), `fitted` (FittedNCM and its file) and `fit` (fit_ncm).
+Modules, each importing only those above it: `config` (NCMConfig), `topology` (the unrolled graph,
+also as a `jraph.GraphsTuple`), `schedule` (which nodes each round computes), `layers` (readout,
+rank-one Dense, message sum), `gnn`, `models` (the baselines and `build_model`), `normalizer`,
+`training` (loss, step, epochs), `weights` (the weight functions), `fitted` (FittedNCM and its file)
+and `fit` (fit_ncm).
 """
 
 from __future__ import annotations
