@@ -13,7 +13,9 @@ components moved, the paper's figure and a verdict:
 The CIs are over episodes of one trained policy (within-policy), not over training seeds. Where
 `experiments/seed_replication.py` has tabulated several training seeds of a row's baseline (SEEDS_DIR/
 <env>-<algo>-<preset>/seeds.json, `--seeds-dir`), a second table gives the mean change across seeds
-with its CI over seeds and that script's verdict sentence.
+with its CI over seeds and that script's verdict sentence. Where `experiments/weighting_sweeps.py` has
+swept a row's run under the other weightings of W (PIPELINE_DIR/weightings/), a third table gives each
+weighting's choice, held-out change and verdict on the same episodes.
 
     python experiments/paper_table.py runs/pipeline-hopper-ppo-sb3 ... --out experiments/results/paper
 
@@ -83,6 +85,30 @@ def _controls_verdict(pipeline_dir: Path, summary: dict) -> dict | None:
   }
 
 
+def _weighting(result: dict, paper_pct: float | None) -> dict:
+  """One weighting's choice and held-out result (from a summary.json or a sweep.json)."""
+  return {
+    "chosen": result["chosen"],
+    "heldout_arm": result["heldout_arm"],
+    "heldout": result["heldout"]["return"],
+    "fall_rate": result["heldout"]["fall_rate"],
+    "verdict": verdict(result, paper_pct),
+  }
+
+
+def _weightings(pipeline_dir: Path, summary: dict, paper_pct: float | None) -> dict:
+  """The pipeline's own weighting and those `experiments/weighting_sweeps.py` swept on the same
+  policy, NCM and episodes (PIPELINE_DIR/weightings/<weighting>/sweep.json), in WEIGHTINGS order."""
+  from c2net_jax.correct import WEIGHTINGS
+
+  found = {summary["config"]["eval"]["weighting"]: _weighting(summary, paper_pct)}
+  for w in WEIGHTINGS:
+    path = pipeline_dir / "weightings" / w / "sweep.json"
+    if w not in found and path.is_file():
+      found[w] = _weighting(storage.read_json(path), paper_pct)
+  return {w: found[w] for w in WEIGHTINGS if w in found}
+
+
 def row(pipeline_dir: Path) -> dict:
   summary = storage.read_json(pipeline_dir / "summary.json")
   policy = summary["config"].get("policy")
@@ -122,6 +148,8 @@ def row(pipeline_dir: Path) -> dict:
     "paper_pct": PAPER.get((env, algo)),
     "verdict": verdict(summary, PAPER.get((env, algo))),
     "controls": _controls_verdict(pipeline_dir, summary),
+    "weighting": summary["config"]["eval"]["weighting"],
+    "weightings": _weightings(pipeline_dir, summary, PAPER.get((env, algo))),
     "device": summary["device"],
     "packages": summary.get("packages"),
   }
@@ -205,6 +233,33 @@ def markdown(rows: list[dict]) -> str:
       else ")"
     )
     lines.append(f"- {r['env']}/{r['algo']}{where}: {c['sentence']}")
+  weighted = [r for r in rows if len(r.get("weightings", {})) > 1]
+  if weighted:
+    lines += [
+      "",
+      "## Weightings",
+      "",
+      "The same policy, NCM, grid and episodes under each weighting of the causal weights "
+      "(`experiments/weighting_sweeps.py`): *effect* c = W m (the paper's reading), *aligned* "
+      "sign(a) W m (a dimension is up-weighted only when its action pushes the reward up), *gain* a W m "
+      "(the first-order effect of each dimension's log-gain on the predicted return, positive by "
+      "construction where the NCM is right). Each chooses its own setting on validation seeds and is "
+      "reported on held-out seeds, with the verdict rule above.",
+      "",
+      "| env | algo | weighting | chosen (lambda, tau) | reported arm | change [95 % CI of diff] | "
+      "falls unc. / corr. | verdict |",
+      "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in weighted:
+      for w, v in r["weightings"].items():
+        h, fr = v["heldout"], v["fall_rate"]
+        chosen, arm = choice_cells(v["chosen"], v["heldout_arm"])
+        own = " (the table's)" if w == r["weighting"] else ""
+        lines.append(
+          f"| {r['env']} | {r['algo']} | {w}{own} | {chosen} | {arm} | {h['pct_change']:+.1f} % "
+          f"[{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}] | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
+          f"{v['verdict']} |"
+        )
   seeded = [r for r in rows if r.get("seeds")]
   if seeded:
     lines += [

@@ -23,8 +23,16 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "experiments"))
 
 
-def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> list[str]:
-  """The `c2net sweep` arguments that re-evaluate pipeline run `run`'s snapshots as its sweep stage did."""
+def sweep_argv(
+  run: Path,
+  out: Path,
+  snapshots: str | None,
+  eval_envs: int | None,
+  weighting: str | None = None,
+) -> list[str]:
+  """The `c2net sweep` arguments that re-evaluate pipeline run `run` as its sweep stage did: its
+  snapshots (`snapshots`, or only its final policy when None), under its own weighting or
+  `weighting`."""
   from c2net_jax import storage
   from c2net_jax.pipeline import RunDir
 
@@ -42,8 +50,7 @@ def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> l
     str(rd.policy()),
     "--ncm",
     str(rd.ncm()),
-    "--snapshots",
-    snapshots,
+    *(["--snapshots", snapshots] if snapshots else []),
     "--envs",
     str(eval_envs or ev["num_envs"]),
     "--steps",
@@ -57,9 +64,11 @@ def sweep_argv(run: Path, out: Path, snapshots: str, eval_envs: int | None) -> l
     "--reward",
     ev["reward"],
     "--weighting",
-    ev["weighting"],
+    weighting or ev["weighting"],
     "--policy-mode",
     ev["policy_mode"],
+    "--seed",
+    str(ev["seed"]),
     "--out",
     str(out),
   ]

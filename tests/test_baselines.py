@@ -129,10 +129,22 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
     seeds_dir / "causal_chain-ppo-smoke" / "seeds.json",
     {"rows": seeds, "summary": seed_replication.summarize(seeds)},
   )
+  # The same run under the `gain` weighting: the same policy on the same episodes.
+  import weighting_sweeps
+
+  weighting_sweeps.main([str(tmp_path / "pipe"), "--weightings", "gain"])
+  gain = storage.read_json(tmp_path / "pipe" / "weightings" / "gain" / "sweep.json")
+  assert gain["config"]["weighting"] == "gain" and gain["config"]["num_steps"] == 50
+  assert gain["heldout"]["return"]["baseline_mean"] == summary["heldout"]["return"]["baseline_mean"]
+  with pytest.raises(SystemExit, match="unknown weighting 'gian'"):
+    weighting_sweeps.main([str(tmp_path / "pipe"), "--weightings", "gian"])
   paper_table.main(
     [str(tmp_path / "pipe"), "--out", str(tmp_path / "paper"), "--seeds-dir", str(seeds_dir)]
   )
   (r,) = storage.read_json(tmp_path / "paper" / "table.json")["rows"]
+  assert list(r["weightings"]) == ["effect", "gain"]
+  assert r["weightings"]["gain"]["heldout"] == gain["heldout"]["return"]
+  assert "| causal_chain | ppo | gain | " in (tmp_path / "paper" / "README.md").read_text()
   assert r["seeds"]["seeds"] == [0, 1] and r["seeds"]["change"]["mean"] == 5.0
   assert "| causal_chain | ppo | 2 | +5.0 [" in (tmp_path / "paper" / "README.md").read_text()
   assert (
