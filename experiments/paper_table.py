@@ -101,12 +101,15 @@ def _weightings(pipeline_dir: Path, summary: dict, paper_pct: float | None) -> d
   policy, NCM and episodes (PIPELINE_DIR/weightings/<weighting>/sweep.json), in WEIGHTINGS order."""
   from c2net_jax.correct import WEIGHTINGS
 
-  found = {summary["config"]["eval"]["weighting"]: _weighting(summary, paper_pct)}
+  own = summary["config"]["eval"]["weighting"]
+  found = {}
   for w in WEIGHTINGS:
     path = pipeline_dir / "weightings" / w / "sweep.json"
-    if w not in found and path.is_file():
+    if w == own:
+      found[w] = _weighting(summary, paper_pct)
+    elif path.is_file():
       found[w] = _weighting(storage.read_json(path), paper_pct)
-  return {w: found[w] for w in WEIGHTINGS if w in found}
+  return found
 
 
 def row(pipeline_dir: Path) -> dict:
