@@ -261,3 +261,38 @@ def test_seed_replication_verdict_needs_every_control_beaten_across_seeds():
   assert s["change"]["mean"] == 5.0 / 3 and s["fraction_chosen"] == 1 / 3
   assert "is not above zero" in s["sentence"]
   assert seed_replication.summarize(beaten[:1])["sentence"].startswith("One seed only")
+
+
+def test_slim_wheels_drops_mjx_test_models_and_keeps_record_consistent(tmp_path):
+  """experiments/gpu/slim_wheels.py: the test models leave the wheel and its RECORD, everything else
+  stays byte-identical, a second run changes nothing, and other wheels are not touched."""
+  import zipfile
+
+  files = {
+    "mujoco/mjx/__init__.py": b"x = 1\n",
+    "mujoco/mjx/test_data/humanoid.xml": b"<mujoco/>" * 100,
+    "mujoco_mjx-9.9.dist-info/METADATA": b"Name: mujoco-mjx\n",
+  }
+  record = "".join(f"{name},sha256=abc,{len(data)}\n" for name, data in files.items())
+  wheel = tmp_path / "mujoco_mjx-9.9-py3-none-any.whl"
+  with zipfile.ZipFile(wheel, "w") as z:
+    for name, data in files.items():
+      z.writestr(name, data)
+    z.writestr("mujoco_mjx-9.9.dist-info/RECORD", record + "mujoco_mjx-9.9.dist-info/RECORD,,\n")
+  other = tmp_path / "brax-1.0-py3-none-any.whl"
+  with zipfile.ZipFile(other, "w") as z:
+    z.writestr("brax/test_data/a.xml", b"keep")
+  other_bytes = other.read_bytes()
+
+  out = _run("experiments/gpu/slim_wheels.py", str(tmp_path)).stdout
+  assert "mujoco_mjx-9.9-py3-none-any.whl: -" in out
+  with zipfile.ZipFile(wheel) as z:
+    names = set(z.namelist())
+    assert "mujoco/mjx/test_data/humanoid.xml" not in names
+    assert z.read("mujoco/mjx/__init__.py") == files["mujoco/mjx/__init__.py"]
+    listed = {ln.split(",")[0] for ln in z.read("mujoco_mjx-9.9.dist-info/RECORD").decode().split()}
+  assert listed == names
+  assert other.read_bytes() == other_bytes
+  before = wheel.read_bytes()
+  assert "unchanged" in _run("experiments/gpu/slim_wheels.py", str(tmp_path)).stdout
+  assert wheel.read_bytes() == before
