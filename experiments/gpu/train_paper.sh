@@ -5,7 +5,7 @@
 #        PRESET=sb3 NUM_EVALS=21 experiments/gpu/train_paper.sh 1500 hopper/sac walker2d/sac
 #        PRESET=sb3 SEED=1 experiments/gpu/train_paper.sh 1500 hopper/sac   (runs/train-hopper-sac-sb3-s1)
 # Runs them one after another within LIMIT_S seconds in all. A run left unfinished by an earlier
-# job, copied to gpu_carry/train-ENV-ALGO-paper.tgz, continues from its latest checkpoint
+# job, copied to gpu_carry/<run name>.tgz, continues from its latest checkpoint
 # (`c2net train --resume`, the same final params as an uninterrupted run). Every run directory is
 # packed into $OUT/train-ENV-ALGO-paper.tgz afterwards, with only the newest checkpoint's loop state
 # (a SAC loop state holds the replay buffer: 1M transitions are 110 MB to 2 GB, too large to copy
@@ -17,12 +17,13 @@ LIMIT=${1:?limit seconds}; shift
 PRESET=${PRESET:-paper}; NUM_EVALS=${NUM_EVALS:-11}; SEED=${SEED:-0}
 # Seed 0 keeps the plain run name; other training seeds add -sSEED.
 SUFFIX=""; [ "$SEED" = 0 ] || SUFFIX="-s$SEED"
+run_name() { echo "train-${1%/*}-${1#*/}-$PRESET$SUFFIX"; }  # ENV/ALGO -> its run directory name
 R="${OUT:-runs/gpu-out}"; mkdir -p "$R" runs
 export PYTHONUNBUFFERED=1 JAX_DEFAULT_MATMUL_PRECISION=highest MPLBACKEND=Agg
 LOG="$R/train_paper.log"
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee -a "$LOG"
 for job in "$@"; do
-  ENV_NAME=${job%/*}; ALGO=${job#*/}; NAME="train-$ENV_NAME-$ALGO-$PRESET$SUFFIX"
+  ENV_NAME=${job%/*}; ALGO=${job#*/}; NAME=$(run_name "$job")
   LEFT=$((LIMIT - SECONDS))
   [ "$LEFT" -gt 60 ] || { echo "$NAME: no time left" | tee -a "$LOG"; continue; }
   if [ -f "gpu_carry/$NAME.tgz" ]; then
@@ -56,6 +57,6 @@ PY
   [ -d "runs/$NAME" ] && tar czf "$R/$NAME.tgz" -C runs "$NAME"
 done
 # The table rows of the finished runs (experiments/results/train/ once merged on the CPU host).
-DONE=$(for job in "$@"; do d="runs/train-${job%/*}-${job#*/}-$PRESET$SUFFIX"; [ -f "$d/run.json" ] && echo "$d"; done)
+DONE=$(for job in "$@"; do d="runs/$(run_name "$job")"; [ -f "$d/run.json" ] && echo "$d"; done)
 [ -n "$DONE" ] && python3 experiments/train_table.py $DONE --out "$R/train" 2>&1 | grep --line-buffered -v "Failed to import" | tail -n 12
 ls -la "$R"
