@@ -10,6 +10,7 @@ import json
 import os
 import platform
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -165,18 +166,37 @@ class LockedError(FileExistsError):
 
 
 @contextlib.contextmanager
-def locked(directory: str | os.PathLike, what: str = "run"):
+def locked(directory: str | os.PathLike, what: str = "run", wait: float = 1.0):
   """Holds an exclusive OS lock (flock) on `directory` itself, created if missing, while the block
-  runs; a second writer is refused at once with `LockedError`. No file is written for it, and the
-  lock ends with the process, so a killed run never leaves a stale one."""
+  runs; a second writer is refused with `LockedError` after `wait` seconds of retrying (so a brief
+  `check_unlocked` probe never turns a real writer away). No file is written for it, and the lock
+  ends with the process, so a killed run never leaves a stale one."""
   d = Path(directory)
   d.mkdir(parents=True, exist_ok=True)
   fd = os.open(d, os.O_RDONLY)
   try:
-    try:
-      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-      raise LockedError(f"{d}: another {what} is writing into this directory") from None
+    deadline = time.monotonic() + wait
+    while True:
+      try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        break
+      except BlockingIOError:
+        if time.monotonic() >= deadline:
+          raise LockedError(f"{d}: another {what} is writing into this directory") from None
+        time.sleep(0.01)
     yield d
   finally:
     os.close(fd)
+
+
+def check_unlocked(directory: str | os.PathLike, what: str = "run") -> None:
+  """Raises `LockedError` when another process holds `directory`'s lock (see `locked`); a missing
+  directory is unlocked. Holds the lock only for the check, so call it before, not inside, `locked`."""
+  if Path(directory).is_dir():
+    with locked(directory, what, wait=0.0):
+      pass
+
+
+def is_temporary(name: str) -> bool:
+  """Whether `name` is a temporary file of an atomic write in progress (or killed) in its directory."""
+  return name.startswith(".") and name.endswith(".tmp")

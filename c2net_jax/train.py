@@ -92,9 +92,8 @@ def train_baseline(
   `resume` continues such a run, as it does a killed one.
   """
   out = Path(out_dir)
-  check_new_run_dir(out)
   with storage.locked(out, "training run"):
-    check_new_run_dir(out)  # again, now that no other process can start one here
+    _check_contents(out)  # under the lock: no other process can start a run here meanwhile
     return _start(config, out, progress_fn, stop_after, devices)
 
 
@@ -115,8 +114,14 @@ def _start(config, out: Path, progress_fn, stop_after, devices) -> Path:
 
 
 def check_new_run_dir(out: str | Path) -> None:
-  """Refuses a directory holding a finished or resumable run (FileExistsError naming what to do)."""
+  """Refuses a directory that another training is writing into (`storage.LockedError`) or that
+  holds a finished or resumable run (FileExistsError naming what to do)."""
   out = Path(out)
+  storage.check_unlocked(out, "training run")
+  _check_contents(out)
+
+
+def _check_contents(out: Path) -> None:
   if (out / "run.json").exists():
     raise FileExistsError(f"{out} already holds a finished run; choose another --out")
   resumable = train_loop.resumable_steps(out / "checkpoints")
@@ -131,7 +136,11 @@ def check_new_run_dir(out: str | Path) -> None:
       "choose another --out (nothing was deleted)"
     )
   ours = {"config.json", "spec.json", "metrics.jsonl", "tensorboard", "checkpoints"}
-  if out.is_dir() and (others := sorted(p.name for p in out.iterdir() if p.name not in ours)):
+  if out.is_dir() and (
+    others := sorted(
+      p.name for p in out.iterdir() if p.name not in ours and not storage.is_temporary(p.name)
+    )
+  ):
     raise FileExistsError(
       f"{out} holds files this command did not write ({', '.join(others[:5])}); choose another --out"
     )

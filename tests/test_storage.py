@@ -46,3 +46,55 @@ def test_package_versions_names_the_installed_ones():
   v = storage.package_versions()
   assert v["numpy"] == np.__version__ and v["python"].count(".") == 2
   assert set(storage.PACKAGES) <= set(v)
+
+
+def test_a_probe_refuses_a_held_lock_and_never_turns_a_writer_away(tmp_path):
+  """`check_unlocked` fails at once on a directory another holder has locked; a writer that meets
+  a brief hold (a probe) waits it out instead of being refused."""
+  import threading
+  import time
+
+  d = tmp_path / "run"
+  storage.check_unlocked(d)  # missing: unlocked, and not created
+  assert not d.exists()
+  held, release = threading.Event(), threading.Event()
+
+  def hold(seconds):
+    with storage.locked(d, "training run"):
+      held.set()
+      release.wait(seconds)
+
+  t = threading.Thread(target=hold, args=(30,))
+  t.start()
+  held.wait()
+  with pytest.raises(storage.LockedError, match="another training run is writing"):
+    storage.check_unlocked(d, "training run")
+  with pytest.raises(storage.LockedError):
+    with storage.locked(d, "training run", wait=0.05):
+      pass
+  release.set()
+  t.join()
+  held.clear()
+  t = threading.Thread(target=hold, args=(0.2,))
+  t.start()
+  held.wait()
+  start = time.monotonic()
+  with storage.locked(d, "training run"):  # the default wait outlasts the 0.2 s hold
+    assert time.monotonic() - start < 1.0
+  t.join()
+
+
+def test_a_write_killed_before_its_rename_leaves_a_temporary_file(tmp_path, monkeypatch):
+  """What a kill between writing and renaming leaves behind is recognised as temporary."""
+
+  def killed(src, dst):
+    raise KeyboardInterrupt
+
+  monkeypatch.setattr(os, "replace", killed)
+  monkeypatch.setattr(os, "unlink", lambda p: None)  # the kill skips the clean-up too
+  with pytest.raises(KeyboardInterrupt):
+    storage.write_json(tmp_path / "config.json", {"a": 1})
+  monkeypatch.undo()
+  (left,) = [p.name for p in tmp_path.iterdir()]
+  assert storage.is_temporary(left) and not (tmp_path / "config.json").exists()
+  assert not storage.is_temporary("config.json") and not storage.is_temporary("notes.tmp")

@@ -340,6 +340,42 @@ def test_resume_passes_over_a_damaged_newest_checkpoint(ppo_run, tmp_path, capsy
     np.testing.assert_array_equal(a, b)
 
 
+def test_a_new_run_dir_check_tolerates_writes_in_flight_and_refuses_a_writer(tmp_path):
+  """The check `c2net train` makes before any work: an atomic write's temporary file (a run that
+  is starting, or was killed while writing) is no foreign file; a directory another process is
+  training into is refused as such, whatever it holds so far; a foreign file is refused."""
+  from c2net_jax.train import check_new_run_dir
+
+  out = tmp_path / "run"
+  storage.write_json(out / "config.json", {})
+  (out / ".spec.json.k3j2_x.tmp").write_text("{")
+  check_new_run_dir(out)
+  with storage.locked(out, "training run"):
+    pass  # released: a lock held only while a process lives
+  check_new_run_dir(out)
+  import threading
+
+  held, release = threading.Event(), threading.Event()
+
+  def train_elsewhere():
+    with storage.locked(out, "training run"):
+      held.set()
+      release.wait(30)
+
+  t = threading.Thread(target=train_elsewhere)
+  t.start()
+  held.wait()
+  try:
+    with pytest.raises(storage.LockedError, match="another training run is writing"):
+      check_new_run_dir(out)
+  finally:
+    release.set()
+    t.join()
+  (out / "notes.txt").write_text("mine")
+  with pytest.raises(FileExistsError, match=r"did not write \(notes.txt\)"):
+    check_new_run_dir(out)
+
+
 def test_two_trainings_into_one_directory_run_once(tmp_path):
   """Two `c2net train` processes started together on one --out: exactly one trains, the other is
   refused in one line (exit 2) and the run's metrics are one run's."""
