@@ -170,10 +170,16 @@ def choose_and_report(
   }
   return {
     "causal": per[causal],
-    "controls": {label: per[label] for label in labels[1:]},
+    "controls": {label: _without_curves(per[label]) for label in labels[1:]},
     "causal_vs_control": versus,
     "verdict": verdict(per[causal], versus, {c: per[c] for c in labels[1:]}),
   }
+
+
+def _without_curves(result: dict[str, Any]) -> dict[str, Any]:
+  """A control's result less its per-step curves: the figures plot the causal arm's only, and a
+  sweep's controls would otherwise hold most of its file."""
+  return {k: v for k, v in result.items() if k != "curves"}
 
 
 def verdict(
@@ -226,7 +232,7 @@ def sweep_with_controls(
   `controls`: (label, W') pairs; default `control_weights(W)`.
 
   Returns {"causal": the causal weighting's `select_and_report` result (the plain sweep's, same
-  arms and episodes), "controls": {label: the same for that control}, "causal_vs_control": {label:
+  arms and episodes), "controls": {label: the same for that control, less its per-step curves}, "causal_vs_control": {label:
   stats.compare(control's reported arm, causal reported arm) on held-out episodes}, "verdict", "timing"}.
   """
   if controls is None:

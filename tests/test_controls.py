@@ -68,6 +68,7 @@ def test_identity_control_reproduces_the_causal_arm_bit_for_bit(setup):
   assert [g["heldout_mean"] for g in same["grid"]] == [g["heldout_mean"] for g in causal["grid"]]
   assert [g["val_mean"] for g in same["grid"]] == [g["val_mean"] for g in causal["grid"]]
   assert same["heldout"]["return"] == causal["heldout"]["return"]
+  assert "curves" in causal and "curves" not in same  # only the causal arm's are plotted
   assert res["causal_vs_control"]["identity"]["diff_mean"] == 0.0
   # The causal weighting's result is the plain sweep's (to float tolerance: the call has more arms).
   plain = sweep_and_select(rollout, spec, params, W, None, SWEEP)
