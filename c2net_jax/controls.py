@@ -18,7 +18,8 @@ the held-out seeds against the uncorrected arm. The causal arm's reported result
 each control's, episode by episode (they share initial states), and a verdict sentence says whether
 the gain is attributable to the causal weights: only when the causal arm beats every control with a
 95 % CI of the difference above zero. These CIs are over the episodes of one policy (within-policy).
-Controls apply to precomputed weights (mode "precomputed").
+Controls apply to precomputed weights (mode "precomputed"), to one policy or to several of one
+network at once (a run's snapshots, `sweep_snapshots_with_controls`).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import numpy as np
 
 from c2net_jax import stats
 from c2net_jax.evaluate import run_arms
-from c2net_jax.sweep import SweepConfig, select_and_report
+from c2net_jax.sweep import SweepConfig, over_policies, select_and_report, stack_policies
 from envs.spec import EnvSpec
 
 MAX_ALL_PERMUTATIONS = 4  # d <= this: every non-identity permutation of the action rows
@@ -219,6 +220,24 @@ def verdict(
   }
 
 
+def _weighting_arms(W, controls, sweep: SweepConfig):
+  """(labels, controls, per-arm weights [A, d, R], lams, taus): arm 0 uncorrected, then W's grid, then
+  each control's. `controls` None: `control_weights(W)`."""
+  if controls is None:
+    controls = control_weights(W)
+  labels = ["causal"] + [label for label, _ in controls]
+  if len(set(labels)) != len(labels):
+    raise ValueError(f"control labels must be distinct and not 'causal': {labels[1:]}")
+  weights = [np.asarray(W, np.float32)] + [np.asarray(w, np.float32) for _, w in controls]
+  if any(w.shape != weights[0].shape for w in weights):
+    raise ValueError(f"every control weighting must have W's shape {weights[0].shape}")
+  lams, taus, owner = _arms(sweep, len(weights))
+  W_arms = np.stack(
+    [weights[g] for g in owner]
+  )  # arm 0 (lambda = 0) is the identity whatever its W
+  return labels, controls, W_arms, lams, taus
+
+
 def sweep_with_controls(
   rollout,
   spec: EnvSpec,
@@ -232,21 +251,11 @@ def sweep_with_controls(
   `controls`: (label, W') pairs; default `control_weights(W)`.
 
   Returns {"causal": the causal weighting's `select_and_report` result (the plain sweep's, same
-  arms and episodes), "controls": {label: the same for that control, less its per-step curves}, "causal_vs_control": {label:
-  stats.compare(control's reported arm, causal reported arm) on held-out episodes}, "verdict", "timing"}.
+  arms and episodes), "controls": {label: the same for that control, less its per-step curves},
+  "causal_vs_control": {label: stats.compare(control's reported arm, causal reported arm) on
+  held-out episodes}, "verdict", "control_weights", "timing"}.
   """
-  if controls is None:
-    controls = control_weights(W)
-  labels = ["causal"] + [label for label, _ in controls]
-  if len(set(labels)) != len(labels):
-    raise ValueError(f"control labels must be distinct and not 'causal': {labels[1:]}")
-  weights = [np.asarray(W, np.float32)] + [np.asarray(w, np.float32) for _, w in controls]
-  if any(w.shape != weights[0].shape for w in weights):
-    raise ValueError(f"every control weighting must have W's shape {weights[0].shape}")
-  lams, taus, owner = _arms(sweep, len(weights))
-  W_arms = np.stack(
-    [weights[g] for g in owner]
-  )  # arm 0 (lambda = 0) is the identity whatever its W
+  labels, controls, W_arms, lams, taus = _weighting_arms(W, controls, sweep)
   val, val_t = run_arms(
     rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
   )
@@ -259,6 +268,54 @@ def sweep_with_controls(
   return out
 
 
+def sweep_snapshots_with_controls(
+  rollout,
+  spec: EnvSpec,
+  policy_params: Sequence[Any],
+  policy_labels: Sequence[str],
+  W,
+  sweep: SweepConfig,
+  controls: Sequence[tuple[str, np.ndarray]] | None = None,
+  state_model=None,
+) -> dict[str, Any]:
+  """`sweep_with_controls` for several policies of one network (`sweep.sweep_snapshots`): every
+  policy's causal and control arms in one compiled call per seed set. Each policy and each weighting
+  chooses its own setting on validation seeds; the controls are the same W' for every policy.
+
+  Returns {"snapshots": [{"label", **the causal weighting's `select_and_report` result, "controls":
+  {"controls", "causal_vs_control", "verdict", "control_weights"} as `as_sweep_result` gives}],
+  "timing", "policy_mode"}: `sweep.sweep_snapshots`' shape, with each snapshot's controls.
+  """
+  labels, controls, W_arms, lams, taus = _weighting_arms(W, controls, sweep)
+  stacked = stack_policies(policy_params, policy_labels)
+  vmapped = over_policies(rollout)
+  val, val_t = run_arms(
+    vmapped, stacked, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
+  )
+  test, test_t = run_arms(
+    vmapped, stacked, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.heldout_seed)
+  )
+  weights = {label: w.tolist() for label, w in controls}
+  per = []
+  for p, label in enumerate(policy_labels):
+    res = choose_and_report(
+      {k: v[p] for k, v in val.items()},
+      {k: v[p] for k, v in test.items()},
+      spec,
+      sweep,
+      rollout,
+      labels,
+      state_model,
+    )
+    extra = {k: res[k] for k in ("controls", "causal_vs_control", "verdict")}
+    per.append({"label": label, **res["causal"], "controls": {**extra, "control_weights": weights}})
+  return {
+    "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
+    "snapshots": per,
+    "timing": {"validation": val_t, "heldout": test_t, "arms": len(lams)},
+  }
+
+
 def as_sweep_result(result: dict[str, Any]) -> dict[str, Any]:
   """`sweep_with_controls`'s result shaped as a plain sweep's (the causal weighting's), with the
   controls under "controls", so every reader of sweep results reads it."""
@@ -266,13 +323,13 @@ def as_sweep_result(result: dict[str, Any]) -> dict[str, Any]:
   return {**result["causal"], "controls": extra, "timing": result["timing"]}
 
 
-def markdown(sweep: dict[str, Any]) -> str:
-  """The controls section of a summary of `sweep` (as `as_sweep_result` returns it): one row per
-  weighting, then the verdict sentence."""
+def markdown(sweep: dict[str, Any], title: str = "Placebo controls") -> str:
+  """The controls section of a summary of `sweep` (as `as_sweep_result` returns it, or one snapshot
+  of `sweep_snapshots_with_controls`): one row per weighting, then the verdict sentence."""
   from c2net_jax.report import choice_cells
 
   lines = [
-    "## Placebo controls",
+    f"## {title}",
     "",
     "Each weighting chose its own (lambda, tau) on validation seeds and is reported on held-out seeds, paired "
     "with the uncorrected arm and with the causal arm (same initial states and policy noise; within-policy "

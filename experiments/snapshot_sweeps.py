@@ -7,7 +7,11 @@ the run's own NCM, eval settings and lambda x tau grid (from its summary.json). 
 RESULTS/<run name>/ (sweep.json, summary.md, figures) and RESULTS/table.md (every run swept there).
 
   python experiments/snapshot_sweeps.py runs/smoke-mjx/hopper-ppo runs/smoke-mjx/walker2d-ppo \
-      --results experiments/results/snapshots/cpu-smoke-mjx [--snapshots 0.1,0.25,0.5,latest] [--eval-envs N]
+      --results experiments/results/snapshots/cpu-smoke-mjx [--snapshots 0.1,0.25,0.5,latest] [--eval-envs N] \
+      [--controls]
+
+`--controls`: every snapshot's placebo controls in the same call (`c2net sweep --controls`); the
+table then says per snapshot whether its gain beats every control.
 
 Resumable: a run whose RESULTS/<name>/sweep.json exists is not swept again (delete it to redo).
 """
@@ -29,10 +33,11 @@ def sweep_argv(
   snapshots: str | None,
   eval_envs: int | None,
   weighting: str | None = None,
+  controls: bool = False,
 ) -> list[str]:
   """The `c2net sweep` arguments that re-evaluate pipeline run `run` as its sweep stage did: its
   snapshots (`snapshots`, or only its final policy when None), under its own weighting or
-  `weighting`."""
+  `weighting`, with placebo controls when `controls`."""
   from c2net_jax import storage
   from c2net_jax.pipeline import RunDir
 
@@ -51,6 +56,7 @@ def sweep_argv(
     "--ncm",
     str(rd.ncm()),
     *(["--snapshots", snapshots] if snapshots else []),
+    *(["--controls"] if controls else []),
     "--envs",
     str(eval_envs or ev["num_envs"]),
     "--steps",
@@ -80,6 +86,16 @@ def sweep_argv(
   return argv
 
 
+def _controls_cell(controls: dict | None) -> str:
+  """yes / no (the strongest control) / not run: whether the snapshot's gain is attributable."""
+  if not controls:
+    return "not run"
+  v = controls["verdict"]
+  if v["attributable"]:
+    return "yes"
+  return f"no ({v['strongest_control']})" if "strongest_control" in v else "no"
+
+
 def table(results: Path) -> str:
   """Every run swept into `results` so far, one row per snapshot."""
   from c2net_jax import storage
@@ -99,8 +115,8 @@ def table(results: Path) -> str:
     "then shows its best corrected arm, not chosen.",
     "",
     "| run | snapshot | step | chosen (lambda, tau) | reported arm | uncorrected | corrected | change | paired p | "
-    "falls unc. / corr. | next-state NRMSE unc. / corr. |",
-    "|---|---|---|---|---|---|---|---|---|---|---|",
+    "falls unc. / corr. | next-state NRMSE unc. / corr. | beats every placebo control |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
   for name in names:
     result = storage.read_json(results / name / "sweep.json")
@@ -113,7 +129,8 @@ def table(results: Path) -> str:
       chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
       lines.append(
         f"| {name} | {s['label']} | {s['step']} | {chosen} | {arm} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
-        f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} |"
+        f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} | "
+        f"{_controls_cell(s.get('controls'))} |"
       )
   return "\n".join(lines) + "\n"
 
@@ -126,6 +143,9 @@ def main(argv: list[str] | None = None) -> None:
   p.add_argument(
     "--eval-envs", type=int, default=None, help="parallel envs per arm (default: the run's)"
   )
+  p.add_argument(
+    "--controls", action="store_true", help="sweep every snapshot's placebo controls too"
+  )
   args = p.parse_args(argv)
   from c2net_jax import storage
   from c2net_jax.cli import app
@@ -137,7 +157,9 @@ def main(argv: list[str] | None = None) -> None:
     name = run.name
     out = args.results / name
     if not (out / "sweep.json").exists():
-      code = run_app(app, sweep_argv(run, out, args.snapshots, args.eval_envs))
+      code = run_app(
+        app, sweep_argv(run, out, args.snapshots, args.eval_envs, controls=args.controls)
+      )
       if code:
         raise SystemExit(code)
     storage.write_text(args.results / "table.md", table(args.results))  # after every run

@@ -194,3 +194,35 @@ def test_data_controls_fit_and_run_beside_the_causal_arm(chain_data, setup, requ
   result = controls.sweep_with_controls(rollout, spec, params, W, SWEEP, extra)
   assert set(result["controls"]) == {"regression", "random-graph"}
   assert result["verdict"]["strongest_control"] in result["controls"]
+
+
+def test_snapshot_controls_are_each_policys_own_controls_sweep(setup):
+  """`sweep_snapshots_with_controls` gives every policy what `sweep_with_controls` gives it alone:
+  the same choices, grid and causal-vs-control comparisons (the same episodes), in one call."""
+  env, spec, params, rollout, W = setup
+  weak = 0.3 * params
+  ctl = [("negated", -W), ("random-0", controls.control_weights(W, seed=0)[-1][1])]
+  out = controls.sweep_snapshots_with_controls(
+    rollout, spec, [weak, params], ["0.5", "latest"], W, SWEEP, ctl
+  )
+  assert [s["label"] for s in out["snapshots"]] == ["0.5", "latest"]
+  assert out["timing"]["arms"] == 1 + 3 * 4
+  baselines = []
+  for snap, p in zip(out["snapshots"], [weak, params]):
+    alone = controls.sweep_with_controls(rollout, spec, p, W, SWEEP, ctl)
+    assert snap["chosen"] == alone["causal"]["chosen"]
+    np.testing.assert_allclose(
+      [g["heldout_mean"] for g in snap["grid"]],
+      [g["heldout_mean"] for g in alone["causal"]["grid"]],
+      rtol=1e-5,
+    )
+    for label in ("negated", "random-0"):
+      assert snap["controls"]["controls"][label]["chosen"] == alone["controls"][label]["chosen"]
+      assert snap["controls"]["causal_vs_control"][label]["diff_mean"] == pytest.approx(
+        alone["causal_vs_control"][label]["diff_mean"], rel=1e-4, abs=1e-4
+      )
+    for key in ("attributable", "strongest_control"):
+      assert snap["controls"]["verdict"].get(key) == alone["verdict"].get(key)
+    assert "curves" in snap and "curves" not in snap["controls"]["controls"]["negated"]
+    baselines.append(snap["heldout"]["return"]["baseline_mean"])
+  assert baselines[0] != pytest.approx(baselines[1])  # the two policies really differ

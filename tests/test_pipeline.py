@@ -305,7 +305,8 @@ def test_killed_train_stage_resumes_from_its_checkpoint(finished, tmp_path):
 
 def test_snapshot_sweep_cli(finished, tmp_path, capsys):
   """`c2net sweep --snapshots`: the run's under-converged snapshots and its latest checkpoint in one call,
-  each with its own choice; bad snapshot lists are one-line errors."""
+  each with its own choice, and with `--controls` each with its own placebo controls (the same
+  episodes); bad snapshot lists are one-line errors."""
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
 
@@ -356,6 +357,21 @@ def test_snapshot_sweep_cli(finished, tmp_path, capsys):
   assert (
     first[0]["heldout"] == result["snapshots"][-1]["heldout"]
   )  # the same policy, the same episodes
+  ctl = tmp_path / "controls" / "run"
+  both = f"{labels[0]},latest"
+  assert run_app(app, argv[:-1] + [str(ctl), "--snapshots", both, "--controls"]) == 0
+  with_controls = json.loads((ctl / "sweep.json").read_text())["snapshots"]
+  for s, alone in zip(with_controls, [result["snapshots"][0], result["snapshots"][-1]]):
+    for key in ("baseline_mean", "treated_mean"):
+      assert s["heldout"]["return"][key] == pytest.approx(alone["heldout"]["return"][key], rel=1e-5)
+    assert "negated" in s["controls"]["controls"] and s["controls"]["verdict"]["sentence"]
+  md = (ctl / "summary.md").read_text()
+  assert f"## Placebo controls, snapshot {labels[0]}" in md and "snapshot latest" in md
+  sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+  import snapshot_sweeps
+
+  rows = [r for r in snapshot_sweeps.table(ctl.parent).splitlines() if r.startswith("| run |")][1:]
+  assert len(rows) == 2 and not any(r.endswith("| not run |") for r in rows), rows
   capsys.readouterr()
   for extra, message in (
     (["--snapshots", "latest", "--step", labels[0]], "--step and --snapshots are exclusive"),

@@ -31,7 +31,7 @@ CONTROLS_HELP = (
   "Also sweep placebo weightings (permuted W, -W, random W with W's spread) in the same call, each "
   "choosing its own setting on validation seeds; with --data also a least-squares regression on W's "
   "graph and an NCM fitted on a random graph of the same edge counts. The summary says whether the "
-  "gain is attributable to the causal weights. Mode precomputed only."
+  "gain is attributable to the causal weights (per snapshot, with --snapshots). Mode precomputed only."
 )
 POLICY_MODE_HELP = (
   "deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled from "
@@ -166,9 +166,12 @@ def _sweep_snapshots(
   cfg,
   head,
   out: Path,
+  weightings=None,
 ) -> None:
-  """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`sweep.sweep_snapshots`)."""
-  from c2net_jax import report, storage
+  """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`sweep.sweep_snapshots`),
+  and every control weighting's with it when `weightings` is given
+  (`controls.sweep_snapshots_with_controls`)."""
+  from c2net_jax import controls as controls_lib, report, storage
   from c2net_jax.sweep import sweep_snapshots
   from c2net_jax.policy import load_policy, resolve_step
 
@@ -181,16 +184,21 @@ def _sweep_snapshots(
     load_policy(policy, _step_of(label), expect_spec=env.spec, policy_mode=policy_mode)[1]
     for label in labels[1:]
   ]
-  result = sweep_snapshots(
-    rollout,
-    env.spec,
-    params,
-    labels,
-    fitted.precomputed_weights,
-    source.params if mode == "state" else None,
-    sweep_cfg,
-    state_model=scm,
-  )
+  if weightings is None:
+    result = sweep_snapshots(
+      rollout,
+      env.spec,
+      params,
+      labels,
+      fitted.precomputed_weights,
+      source.params if mode == "state" else None,
+      sweep_cfg,
+      state_model=scm,
+    )
+  else:
+    result = controls_lib.sweep_snapshots_with_controls(
+      rollout, env.spec, params, labels, fitted.precomputed_weights, sweep_cfg, weightings, scm
+    )
   for snap, step in zip(result["snapshots"], steps):
     snap["step"] = step
   if not _write_sweep(out, result, rollout, cfg, sweep_cfg, head, env.spec):
@@ -201,10 +209,10 @@ def _sweep_snapshots(
   )
   for s in result["snapshots"]:
     report.plot_heatmap(s["grid"], out / f"lambda_tau_heatmap_{s['label']}.png")
-  storage.write_text(
-    out / "summary.md",
-    report.snapshots_markdown(f"C2-Net sweep over snapshots of {env.spec.name}", result),
-  )
+  text = report.snapshots_markdown(f"C2-Net sweep over snapshots of {env.spec.name}", result)
+  for s in result["snapshots"] if weightings is not None else []:
+    text += "\n" + controls_lib.markdown(s, f"Placebo controls, snapshot {s['label']}")
+  storage.write_text(out / "summary.md", text)
   print((out / "summary.md").read_text())
 
 
@@ -421,13 +429,22 @@ def register(app: typer.Typer) -> None:
     cfg = _eval_config(num_envs, steps, mode, reward, weighting, seed, policy_mode, state_refresh)
     mode, policy_mode = cfg.mode, cfg.policy_mode
     labels = _snapshot_labels(snapshots, step)
-    if controls and (labels or mode != "precomputed"):
-      raise ValueError("--controls runs with --mode precomputed and without --snapshots")
+    if controls and mode != "precomputed":
+      raise ValueError("--controls runs with --mode precomputed")
     env, policy_fn, params, fitted, source = _load(
       policy, ncm, _step_of(labels[0]) if labels else step, policy_mode, head, mode
     )
     scm = _state_model(fitted, data, env, policy)
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, **layout)
+    weightings = None
+    if controls:
+      from c2net_jax import controls as controls_lib
+
+      weightings = controls_lib.control_weights(fitted.precomputed_weights, seed=seed)
+      if data is not None:
+        from c2net_jax.data import Transitions
+
+        weightings += controls_lib.data_controls(fitted, Transitions.load(data), seed=seed)
     if labels:
       _sweep_snapshots(
         policy,
@@ -444,20 +461,19 @@ def register(app: typer.Typer) -> None:
         cfg,
         head,
         out,
+        weightings,
       )
       return
     if controls:
-      from c2net_jax import controls as controls_lib
-
-      W = fitted.precomputed_weights
-      weightings = controls_lib.control_weights(W, seed=seed)
-      if data is not None:
-        from c2net_jax.data import Transitions
-
-        weightings += controls_lib.data_controls(fitted, Transitions.load(data), seed=seed)
       result = controls_lib.as_sweep_result(
         controls_lib.sweep_with_controls(
-          rollout, env.spec, params, W, sweep_cfg, weightings, state_model=scm
+          rollout,
+          env.spec,
+          params,
+          fitted.precomputed_weights,
+          sweep_cfg,
+          weightings,
+          state_model=scm,
         )
       )
     else:
