@@ -86,14 +86,18 @@ def sweep_argv(
   return argv
 
 
-def _controls_cell(controls: dict | None) -> str:
-  """yes / no (the strongest control) / not run: whether the snapshot's gain is attributable."""
+def _controls_cell(snapshot: dict) -> str:
+  """Whether the snapshot's gain is attributable: yes, no (the strongest control), no gain chosen, or
+  not run."""
+  controls = snapshot.get("controls")
   if not controls:
     return "not run"
   v = controls["verdict"]
   if v["attributable"]:
     return "yes"
-  return f"no ({v['strongest_control']})" if "strongest_control" in v else "no"
+  if not snapshot["chosen"]["correction_helps_on_validation"]:
+    return "no gain chosen"
+  return f"no ({v['strongest_control']})"
 
 
 def table(results: Path) -> str:
@@ -112,11 +116,13 @@ def table(results: Path) -> str:
     "Each run's NCM (fitted on its final policy's data), eval settings and grid; each snapshot's (lambda, tau) "
     "chosen on its own validation seeds, reported on held-out seeds (`experiments/snapshot_sweeps.py`). "
     "`lambda = 0 (no gain)`: no setting beat the uncorrected snapshot on validation (paired p < 0.05); the row "
-    "then shows its best corrected arm, not chosen.",
+    "then shows its best corrected arm, not chosen. Last column (`--controls`): whether the chosen gain beats every "
+    "placebo control on the same episodes (within-policy 95 % CIs; the strongest control named), `no gain chosen` "
+    "when lambda = 0 was chosen.",
     "",
-    "| run | snapshot | step | chosen (lambda, tau) | reported arm | uncorrected | corrected | change | paired p | "
+    "| run | snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | change | paired p | "
     "falls unc. / corr. | next-state NRMSE unc. / corr. | beats every placebo control |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
   for name in names:
     result = storage.read_json(results / name / "sweep.json")
@@ -128,9 +134,9 @@ def table(results: Path) -> str:
       )
       chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
       lines.append(
-        f"| {name} | {s['label']} | {s['step']} | {chosen} | {arm} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
+        f"| {name} | {s['label']} | {s['step']} | {chosen} | {arm} | {h['n']} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
         f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} | "
-        f"{_controls_cell(s.get('controls'))} |"
+        f"{_controls_cell(s)} |"
       )
   return "\n".join(lines) + "\n"
 
