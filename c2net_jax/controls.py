@@ -307,8 +307,7 @@ def sweep_snapshots_with_controls(
       labels,
       state_model,
     )
-    extra = {k: res[k] for k in ("controls", "causal_vs_control", "verdict")}
-    per.append({"label": label, **res["causal"], "controls": {**extra, "control_weights": weights}})
+    per.append({"label": label, **_causal_with_controls(res, weights)})
   return {
     "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
     "snapshots": per,
@@ -316,11 +315,16 @@ def sweep_snapshots_with_controls(
   }
 
 
+def _causal_with_controls(result: dict[str, Any], control_weights) -> dict[str, Any]:
+  """The causal weighting's result of `choose_and_report`, with the controls under "controls"."""
+  extra = {k: result[k] for k in ("controls", "causal_vs_control", "verdict")}
+  return {**result["causal"], "controls": {**extra, "control_weights": control_weights}}
+
+
 def as_sweep_result(result: dict[str, Any]) -> dict[str, Any]:
   """`sweep_with_controls`'s result shaped as a plain sweep's (the causal weighting's), with the
   controls under "controls", so every reader of sweep results reads it."""
-  extra = {k: result[k] for k in ("controls", "causal_vs_control", "verdict", "control_weights")}
-  return {**result["causal"], "controls": extra, "timing": result["timing"]}
+  return {**_causal_with_controls(result, result["control_weights"]), "timing": result["timing"]}
 
 
 def markdown(sweep: dict[str, Any], title: str = "Placebo controls") -> str:

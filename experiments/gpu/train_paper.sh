@@ -7,7 +7,7 @@
 # Runs them one after another within LIMIT_S seconds in all. A run left unfinished by an earlier
 # job, copied to gpu_carry/<run name>.tgz, continues from its latest checkpoint
 # (`c2net train --resume`, the same final params as an uninterrupted run). Every run directory is
-# packed into $OUT/train-ENV-ALGO-paper.tgz afterwards, with only the newest checkpoint's loop state
+# packed into $OUT/<run name>.tgz afterwards, with only the newest checkpoint's loop state
 # (a SAC loop state holds the replay buffer: 1M transitions are 110 MB to 2 GB, too large to copy
 # around, so paper SAC runs must finish within one job). A finished run is packed with only its
 # snapshot and final checkpoints (`run.json` still lists every step that was saved).
