@@ -17,6 +17,10 @@ RESULTS/<env>-<algo>-<preset>/{seeds.json,README.md}:
 
   python experiments/seed_replication.py --envs hopper --algos ppo --seeds 0 1 2 3 4
 
+The table is rewritten after every seed. A seed whose run directory is gone keeps the row recorded in
+seeds.json when that row was made with the same preset, `--eval-envs` and policy, so seeds run on
+different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3 4` later).
+
 Trained baselines, one per seed (e.g. `c2net train --preset sb3 --seed S` then `c2net export`): with
 `--policy 'experiments/results/baselines/hopper-sac-sb3-s{seed}'`, or one directory per seed
 (`--seeds 0 1 --policy DIR0 DIR1`), each seed's pipeline corrects that policy (`c2net pipeline
@@ -198,10 +202,13 @@ def main() -> None:
 
   for env in args.envs:
     for algo in args.algos:
+      dest = args.results / f"{env}-{algo}-{args.preset}"
+      settings = {"preset": args.preset, "eval_envs": args.eval_envs}
+      recorded = recorded_rows(dest / "seeds.json", settings, policies)
       rows = []
       for seed in args.seeds:
         out = args.runs / f"{env}-{algo}-{args.preset}-s{seed}"
-        if not args.tabulate_only and not (out / "summary.json").is_file():
+        if not args.tabulate_only and not (out / "summary.json").is_file() and seed not in recorded:
           t0 = time.time()
           cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
           cmd += (
@@ -214,21 +221,65 @@ def main() -> None:
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
         if (out / "summary.json").is_file() and sweeps:
           rows.append(seed_row(seed, storage.read_json(sweeps[-1])))
-      if not rows:
-        continue
-      s = summarize(rows)
-      command = (
-        f"python experiments/seed_replication.py --envs {env} --algos {algo} --preset "
-        f"{args.preset} --seeds {' '.join(str(r['seed']) for r in rows)}"
-        + ("" if policies is None else " --policy " + " ".join(policies[r["seed"]] for r in rows))
-        + "".join(f" {a}" for a in extra)
-      )
-      dest = args.results / f"{env}-{algo}-{args.preset}"
-      storage.write_json(dest / "seeds.json", {"rows": rows, "summary": s, "command": command})
-      storage.write_text(
-        dest / "README.md", markdown(env, algo, args.preset, rows, s, command, policies is not None)
-      )
-      print(f"{env}/{algo}: {s['sentence']}", flush=True)
+        elif seed in recorded:
+          rows.append(recorded[seed])
+        else:
+          continue
+        # Tabulated after every seed, so a stopped run keeps the seeds that finished.
+        write_table(dest, env, algo, args.preset, rows, settings, policies, extra)
+      if rows:
+        print(f"{env}/{algo}: {summarize(rows)['sentence']}", flush=True)
+
+
+def recorded_rows(path: Path, settings: dict, policies: dict[int, str] | None) -> dict[int, dict]:
+  """Rows of an earlier tabulation made with the same settings, by seed.
+
+  A seed whose run directory is gone (another machine, a cleaned `runs/`) keeps its recorded row
+  instead of being run again; a row made with another preset, sweep size or policy is not reused.
+  """
+  if not path.is_file():
+    return {}
+  from c2net_jax import storage
+
+  old = storage.read_json(path)
+  if old.get("settings") != settings:
+    print(f"note: {path} was made with other settings; its rows are not reused", flush=True)
+    return {}
+  given = old.get("policies") or {}
+  return {
+    r["seed"]: r
+    for r in old["rows"]
+    if (policies is None and not given)
+    or (policies and given.get(str(r["seed"])) == policies.get(r["seed"]))
+  }
+
+
+def write_table(
+  dest: Path,
+  env: str,
+  algo: str,
+  preset: str,
+  rows: list[dict],
+  settings: dict,
+  policies: dict[int, str] | None,
+  extra: list[str],
+) -> None:
+  """seeds.json and README.md of one (env, algo) over the given rows."""
+  from c2net_jax import storage
+
+  s = summarize(rows)
+  command = (
+    f"python experiments/seed_replication.py --envs {env} --algos {algo} --preset "
+    f"{preset} --seeds {' '.join(str(r['seed']) for r in rows)}"
+    + ("" if policies is None else " --policy " + " ".join(policies[r["seed"]] for r in rows))
+    + "".join(f" {a}" for a in extra)
+  )
+  used = None if policies is None else {str(r["seed"]): policies[r["seed"]] for r in rows}
+  record = {"rows": rows, "summary": s, "command": command, "settings": settings, "policies": used}
+  storage.write_json(dest / "seeds.json", record)
+  storage.write_text(
+    dest / "README.md", markdown(env, algo, preset, rows, s, command, policies is not None)
+  )
 
 
 if __name__ == "__main__":

@@ -263,6 +263,60 @@ def test_seed_replication_verdict_needs_every_control_beaten_across_seeds():
   assert seed_replication.summarize(beaten[:1])["sentence"].startswith("One seed only")
 
 
+def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
+  """A tabulation over seeds whose run directories are gone keeps their recorded rows (so seeds run
+  on different days add up), but never rows made with another preset, sweep size or policy."""
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import seed_replication
+
+  rows = [
+    {
+      **_seed(s, 10.0 + s, {"negated": 5.0 + s}),
+      "baseline_return": 100.0,
+      "chosen": [0.5, 1.0],
+      "reported_arm": [0.5, 1.0],
+      "reported_change": 10.0 + s,
+      "reported_ci": [9.0, 11.0 + s],
+    }
+    for s in range(2)
+  ]
+  settings = {"preset": "smoke", "eval_envs": 16}
+  policies = {0: "dir0", 1: "dir1"}
+  dest = tmp_path / "results" / "hopper-ppo-smoke"
+  seed_replication.write_table(dest, "hopper", "ppo", "smoke", rows, settings, policies, [])
+  path = dest / "seeds.json"
+  assert seed_replication.recorded_rows(path, settings, policies) == {0: rows[0], 1: rows[1]}
+  assert seed_replication.recorded_rows(path, {**settings, "eval_envs": 128}, policies) == {}
+  assert seed_replication.recorded_rows(path, settings, {0: "dir0", 1: "other"}) == {0: rows[0]}
+  assert seed_replication.recorded_rows(path, settings, None) == {}
+  # The script, with no run directories at all, re-tabulates from the recorded rows.
+  _run(
+    "experiments/seed_replication.py",
+    "--envs",
+    "hopper",
+    "--algos",
+    "ppo",
+    "--preset",
+    "smoke",
+    "--seeds",
+    "0",
+    "1",
+    "--policy",
+    "dir0",
+    "dir1",
+    "--eval-envs",
+    "16",
+    "--tabulate-only",
+    "--runs",
+    str(tmp_path / "no-runs"),
+    "--results",
+    str(tmp_path / "results"),
+  )
+  again = json.loads(path.read_text())
+  assert again["rows"] == rows and again["summary"] == seed_replication.summarize(rows)
+  assert "--seeds 0 1 --policy dir0 dir1 --eval-envs 16" in again["command"]
+
+
 def test_slim_wheels_drops_mjx_test_models_and_keeps_record_consistent(tmp_path):
   """experiments/gpu/slim_wheels.py: the test models leave the wheel and its RECORD, everything else
   stays byte-identical, a second run changes nothing, and other wheels are not touched."""
