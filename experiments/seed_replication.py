@@ -20,6 +20,7 @@ RESULTS/<env>-<algo>-<preset>/{seeds.json,README.md}:
 The table is rewritten after every seed. A seed whose run directory is gone keeps the row recorded in
 seeds.json when that row was made with the same preset, `--eval-envs` and policy, so seeds run on
 different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3 4` later).
+RESULTS/README.md indexes every tabulated (env, algo, preset) with its verdict.
 
 Trained baselines, one per seed (e.g. `c2net train --preset sb3 --seed S` then `c2net export`): with
 `--policy 'experiments/results/baselines/hopper-sac-sb3-s{seed}'`, or one directory per seed
@@ -205,10 +206,10 @@ def main() -> None:
       dest = args.results / f"{env}-{algo}-{args.preset}"
       settings = {"preset": args.preset, "eval_envs": args.eval_envs}
       recorded = recorded_rows(dest / "seeds.json", settings, policies)
-      rows = []
+      rows = {seed: recorded[seed] for seed in args.seeds if seed in recorded}
       for seed in args.seeds:
         out = args.runs / f"{env}-{algo}-{args.preset}-s{seed}"
-        if not args.tabulate_only and not (out / "summary.json").is_file() and seed not in recorded:
+        if not args.tabulate_only and not (out / "summary.json").is_file() and seed not in rows:
           t0 = time.time()
           cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
           cmd += (
@@ -220,15 +221,13 @@ def main() -> None:
           print(f"{env}/{algo} seed {seed}: rc {rc} after {time.time() - t0:.0f} s", flush=True)
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
         if (out / "summary.json").is_file() and sweeps:
-          rows.append(seed_row(seed, storage.read_json(sweeps[-1])))
-        elif seed in recorded:
-          rows.append(recorded[seed])
-        else:
-          continue
+          rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]))
         # Tabulated after every seed, so a stopped run keeps the seeds that finished.
-        write_table(dest, env, algo, args.preset, rows, settings, policies, extra)
+        if rows:
+          table = [rows[k] for k in sorted(rows)]
+          write_table(dest, env, algo, args.preset, table, settings, policies, extra)
       if rows:
-        print(f"{env}/{algo}: {summarize(rows)['sentence']}", flush=True)
+        print(f"{env}/{algo}: {summarize(list(rows.values()))['sentence']}", flush=True)
 
 
 def recorded_rows(path: Path, settings: dict, policies: dict[int, str] | None) -> dict[int, dict]:
@@ -280,6 +279,46 @@ def write_table(
   storage.write_text(
     dest / "README.md", markdown(env, algo, preset, rows, s, command, policies is not None)
   )
+  write_index(dest.parent)
+
+
+ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
+
+
+def write_index(results: Path) -> None:
+  """RESULTS/README.md: one line per tabulated (env, algo, preset), from every RESULTS/*/seeds.json."""
+  from c2net_jax import storage
+
+  tables = []
+  for path in sorted(results.glob("*/seeds.json")):
+    t = storage.read_json(path)
+    env, algo = path.parent.name.split("-")[:2]
+    tables.append(
+      (ORDER.get(env, len(ORDER)), t["settings"]["preset"] != "smoke", path, env, algo, t)
+    )
+  lines = [
+    "# Across training seeds",
+    "",
+    "Each row: the pipeline (with its placebo controls) on several training seeds of one env and "
+    "algorithm, each seed with its own policy, collection and NCM. The change is the chosen setting's "
+    "held-out change (0 where lambda = 0 was chosen), its CI Student-t over seeds; a seed is helped "
+    "when a setting was chosen and its held-out CI is above 0. Each row's folder has the per-seed "
+    "table and the command that reproduces it.",
+    "",
+    "| env | algo | preset | seeds | episodes per arm | mean change [95 % CI over seeds] | seeds helped | verdict |",
+    "|---|---|---|---|---|---|---|---|",
+  ]
+  for *_, path, env, algo, t in sorted(tables, key=lambda x: x[:3]):
+    s, rows = t["summary"], t["rows"]
+    c, pct = s["change"], s["pct_change"]
+    episodes = sorted({r["episodes"] for r in rows})
+    ci = "n/a" if len(rows) < 2 else f"{c['ci'][0]:.2f}, {c['ci'][1]:.2f}"
+    lines.append(
+      f"| {env} | {algo} | {t['settings']['preset']} | {len(rows)} | "
+      f"{', '.join(str(e) for e in episodes)} | {c['mean']:+.2f} [{ci}] "
+      f"({pct['mean']:+.1f} %) | {s['fraction_helped']:.0%} | [{s['sentence']}]({path.parent.name}/README.md) |"
+    )
+  storage.write_text(results / "README.md", "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

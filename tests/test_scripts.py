@@ -277,6 +277,7 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
       "reported_arm": [0.5, 1.0],
       "reported_change": 10.0 + s,
       "reported_ci": [9.0, 11.0 + s],
+      "episodes": 16,
     }
     for s in range(2)
   ]
@@ -315,6 +316,10 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   again = json.loads(path.read_text())
   assert again["rows"] == rows and again["summary"] == seed_replication.summarize(rows)
   assert "--seeds 0 1 --policy dir0 dir1 --eval-envs 16" in again["command"]
+  # The index of every tabulated row beside it.
+  index = (tmp_path / "results" / "README.md").read_text()
+  assert "| hopper | ppo | smoke | 2 | 16 | +10.50 [" in index
+  assert "(hopper-ppo-smoke/README.md)" in index
 
 
 def test_slim_wheels_drops_mjx_test_models_and_keeps_record_consistent(tmp_path):
