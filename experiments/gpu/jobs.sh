@@ -15,6 +15,13 @@
 #   sb3-sac  `sb3` SAC (the zoo's 1M steps, one gradient step per env step) on hopper, walker2d, humanoid:
 #          about 1.5 h of a 2-core CPU per million updates, minutes on a GPU
 #   sb3-ppo  `sb3` PPO on walker2d and humanoid (humanoid's 20M steps are hours of CPU)
+#   sb3-seeds  training seeds 1 and 2 of the `sb3` baselines that have one seed: SAC on hopper and
+#          walker2d (one job each, sb3-sac-ENV-sS; they must finish on this host) and walker2d PPO
+#          (sb3-ppo-walker2d-sS, resumable from gpu_carry/)
+#   smoke-seeds  `experiments/seed_replication.py` on walker2d and humanoid x PPO and SAC, smoke preset,
+#          seeds 0-4 (one job each, seeds-ENV-ALGO; on a 2-core CPU a walker2d seed with its controls
+#          takes over an hour): tables under runs/bg/smoke-seeds-out/, exported in logs.tgz; their
+#          seeds.json files go to experiments/results/seeds/ (then `--tabulate-only` there)
 # Results come back as at most 8 files; `collect` packs the logs into one and copies each result archive.
 # Timings of jobs that share the card are not benchmarks (train_throughput and benchmarks.sh are).
 set -u
@@ -42,12 +49,26 @@ case "$cmd" in
                hopper/sac walker2d/sac humanoid/sac;;
         sb3-ppo) bash $G/bg.sh start sb3-ppo env OUT=runs/bg/sb3-ppo-out PRESET=sb3 NUM_EVALS=21 bash $G/train_paper.sh "$limit" \
                walker2d/ppo humanoid/ppo;;
-        *) echo "jobs.sh: unknown job $job (smoke smoke-train ppo sac sb3-sac sb3-ppo)" >&2; exit 2;;
+        sb3-seeds) for seed in 1 2; do
+                 for e in hopper walker2d; do
+                   bash $G/bg.sh start sb3-sac-$e-s$seed env OUT=runs/bg/sb3-sac-$e-s$seed-out PRESET=sb3 NUM_EVALS=21 \
+                     SEED=$seed bash $G/train_paper.sh "$limit" $e/sac
+                 done
+                 bash $G/bg.sh start sb3-ppo-walker2d-s$seed env OUT=runs/bg/sb3-ppo-walker2d-s$seed-out PRESET=sb3 \
+                   NUM_EVALS=21 SEED=$seed bash $G/train_paper.sh "$limit" walker2d/ppo
+               done;;
+        smoke-seeds) for e in walker2d humanoid; do for a in ppo sac; do
+                 bash $G/bg.sh start seeds-$e-$a timeout "$limit" python3 experiments/seed_replication.py --envs $e \
+                   --algos $a --preset smoke --seeds 0 1 2 3 4 --runs runs/seeds --results runs/bg/smoke-seeds-out
+               done; done;;
+        *) echo "jobs.sh: unknown job $job (smoke smoke-train ppo sac sb3-sac sb3-ppo sb3-seeds smoke-seeds)" >&2; exit 2;;
       esac
     done;;
   collect)
-    bash $G/bg.sh wait "${1:?wait seconds}" ${JOBS:-smoke ppo sac}
-    bash $G/bg.sh show ${JOBS:-smoke ppo sac}
+    # Every job started on this host unless JOBS names some.
+    jobs=${JOBS:-$(ls runs/bg/*.pid 2>/dev/null | xargs -r -n1 basename | sed 's/\.pid$//')}
+    bash $G/bg.sh wait "${1:?wait seconds}" $jobs
+    bash $G/bg.sh show $jobs
     bash $G/bg.sh export "${OUT:-runs/gpu-out}/bg";;
   *) echo "jobs.sh: unknown command $cmd (start|collect)" >&2; exit 2;;
 esac
