@@ -210,6 +210,8 @@ def main() -> None:
       for seed in args.seeds:
         out = args.runs / f"{env}-{algo}-{args.preset}-s{seed}"
         if not args.tabulate_only and not (out / "summary.json").is_file() and seed not in rows:
+          if rows:  # the seeds so far, so a run stopped during this one keeps them
+            write_table(dest, env, algo, args.preset, rows, settings, policies, extra)
           t0 = time.time()
           cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
           cmd += (
@@ -222,11 +224,8 @@ def main() -> None:
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
         if (out / "summary.json").is_file() and sweeps:
           rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]))
-        # Tabulated after every seed, so a stopped run keeps the seeds that finished.
-        if rows:
-          table = [rows[k] for k in sorted(rows)]
-          write_table(dest, env, algo, args.preset, table, settings, policies, extra)
       if rows:
+        write_table(dest, env, algo, args.preset, rows, settings, policies, extra)
         print(f"{env}/{algo}: {summarize(list(rows.values()))['sentence']}", flush=True)
 
 
@@ -258,14 +257,15 @@ def write_table(
   env: str,
   algo: str,
   preset: str,
-  rows: list[dict],
+  by_seed: dict[int, dict],
   settings: dict,
   policies: dict[int, str] | None,
   extra: list[str],
 ) -> None:
-  """seeds.json and README.md of one (env, algo) over the given rows."""
+  """seeds.json and README.md of one (env, algo) over its rows by seed, then RESULTS/README.md."""
   from c2net_jax import storage
 
+  rows = [by_seed[k] for k in sorted(by_seed)]
   s = summarize(rows)
   command = (
     f"python experiments/seed_replication.py --envs {env} --algos {algo} --preset "
@@ -282,20 +282,17 @@ def write_table(
   write_index(dest.parent)
 
 
-ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
-
-
 def write_index(results: Path) -> None:
   """RESULTS/README.md: one line per tabulated (env, algo, preset), from every RESULTS/*/seeds.json."""
   from c2net_jax import storage
+  from smoke_matrix import ORDER
 
   tables = []
-  for path in sorted(results.glob("*/seeds.json")):
+  for path in results.glob("*/seeds.json"):
     t = storage.read_json(path)
     env, algo = path.parent.name.split("-")[:2]
-    tables.append(
-      (ORDER.get(env, len(ORDER)), t["settings"]["preset"] != "smoke", path, env, algo, t)
-    )
+    preset = t["settings"]["preset"]
+    tables.append(((ORDER.get(env, len(ORDER)), preset != "smoke", path.parent.name), env, algo, t))
   lines = [
     "# Across training seeds",
     "",
@@ -308,7 +305,7 @@ def write_index(results: Path) -> None:
     "| env | algo | preset | seeds | episodes per arm | mean change [95 % CI over seeds] | seeds helped | verdict |",
     "|---|---|---|---|---|---|---|---|",
   ]
-  for *_, path, env, algo, t in sorted(tables, key=lambda x: x[:3]):
+  for (*_, name), env, algo, t in sorted(tables, key=lambda x: x[0]):
     s, rows = t["summary"], t["rows"]
     c, pct = s["change"], s["pct_change"]
     episodes = sorted({r["episodes"] for r in rows})
@@ -316,7 +313,7 @@ def write_index(results: Path) -> None:
     lines.append(
       f"| {env} | {algo} | {t['settings']['preset']} | {len(rows)} | "
       f"{', '.join(str(e) for e in episodes)} | {c['mean']:+.2f} [{ci}] "
-      f"({pct['mean']:+.1f} %) | {s['fraction_helped']:.0%} | [{s['sentence']}]({path.parent.name}/README.md) |"
+      f"({pct['mean']:+.1f} %) | {s['fraction_helped']:.0%} | [{s['sentence']}]({name}/README.md) |"
     )
   storage.write_text(results / "README.md", "\n".join(lines) + "\n")
 

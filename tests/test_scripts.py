@@ -284,7 +284,9 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   settings = {"preset": "smoke", "eval_envs": 16}
   policies = {0: "dir0", 1: "dir1"}
   dest = tmp_path / "results" / "hopper-ppo-smoke"
-  seed_replication.write_table(dest, "hopper", "ppo", "smoke", rows, settings, policies, [])
+  seed_replication.write_table(
+    dest, "hopper", "ppo", "smoke", {r["seed"]: r for r in rows}, settings, policies, []
+  )
   path = dest / "seeds.json"
   assert seed_replication.recorded_rows(path, settings, policies) == {0: rows[0], 1: rows[1]}
   assert seed_replication.recorded_rows(path, {**settings, "eval_envs": 128}, policies) == {}
