@@ -44,13 +44,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def seed_row(seed: int, sweep: dict) -> dict:
-  """One seed's figures from its sweep stage's sweep.json (a sweep run with controls)."""
+def seed_row(seed: int, sweep: dict, device: str) -> dict:
+  """One seed's figures from its sweep stage's sweep.json (a sweep run with controls), and the
+  device its pipeline ran on (summary.json's: trained policies differ between machines)."""
   chosen, h = sweep["chosen"], sweep["heldout"]["return"]
   helps = bool(chosen["correction_helps_on_validation"])
   versus = sweep["controls"]["causal_vs_control"]
   return {
     "seed": seed,
+    "device": device,
     "chosen": [chosen["lam"], chosen["tau"]],
     "chosen_on_validation": helps,
     "baseline_return": h["baseline_mean"],
@@ -148,13 +150,13 @@ def markdown(
     f"- Seeds where a setting was chosen on validation: {s['fraction_chosen']:.0%}; where it also "
     f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%}.",
     "",
-    "| seed | baseline return | chosen (lambda, tau) | chosen change | best validation arm | its change [within-seed CI] | strongest control (causal minus it) |",
-    "|---|---|---|---|---|---|---|",
+    "| seed | device | baseline return | chosen (lambda, tau) | chosen change | best validation arm | its change [within-seed CI] | strongest control (causal minus it) |",
+    "|---|---|---|---|---|---|---|---|",
   ]
   for r in rows:
     worst = min(r["causal_minus_control"], key=r["causal_minus_control"].get)
     lines.append(
-      f"| {r['seed']} | {r['baseline_return']:.1f} | ({r['chosen'][0]:g}, {r['chosen'][1]:g}) | "
+      f"| {r['seed']} | {r['device']} | {r['baseline_return']:.1f} | ({r['chosen'][0]:g}, {r['chosen'][1]:g}) | "
       f"{r['chosen_change']:+.2f} | ({r['reported_arm'][0]:g}, {r['reported_arm'][1]:g}) | "
       f"{r['reported_change']:+.2f} [{r['reported_ci'][0]:.2f}, {r['reported_ci'][1]:.2f}] | "
       f"{worst} ({r['causal_minus_control'][worst]:+.2f}) |"
@@ -223,7 +225,8 @@ def main() -> None:
           print(f"{env}/{algo} seed {seed}: rc {rc} after {time.time() - t0:.0f} s", flush=True)
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
         if (out / "summary.json").is_file() and sweeps:
-          rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]))
+          device = storage.read_json(out / "summary.json")["device"]
+          rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device)
       if rows:
         write_table(dest, env, algo, args.preset, rows, settings, policies, extra)
         print(f"{env}/{algo}: {summarize(list(rows.values()))['sentence']}", flush=True)

@@ -272,6 +272,7 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   rows = [
     {
       **_seed(s, 10.0 + s, {"negated": 5.0 + s}),
+      "device": "cpu",
       "baseline_return": 100.0,
       "chosen": [0.5, 1.0],
       "reported_arm": [0.5, 1.0],
@@ -318,6 +319,7 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   again = json.loads(path.read_text())
   assert again["rows"] == rows and again["summary"] == seed_replication.summarize(rows)
   assert "--seeds 0 1 --policy dir0 dir1 --eval-envs 16" in again["command"]
+  assert "| 0 | cpu | 100.0 | (0.5, 1) |" in (dest / "README.md").read_text()
   # The index of every tabulated row beside it.
   index = (tmp_path / "results" / "README.md").read_text()
   assert "| hopper | ppo | smoke | 2 | 16 | +10.50 [" in index
