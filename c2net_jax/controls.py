@@ -27,12 +27,16 @@ from __future__ import annotations
 import itertools
 from typing import Any, Sequence
 
-import jax
 import numpy as np
 
 from c2net_jax import stats
-from c2net_jax.evaluate import run_arms
-from c2net_jax.sweep import SweepConfig, over_policies, select_and_report, stack_policies
+from c2net_jax.sweep import (
+  SweepConfig,
+  run_snapshots,
+  run_validation_and_heldout,
+  select_and_report,
+  take_leading,
+)
 from envs.spec import EnvSpec
 
 MAX_ALL_PERMUTATIONS = 4  # d <= this: every non-identity permutation of the action rows
@@ -135,10 +139,6 @@ def _arms(sweep: SweepConfig, n_weightings: int) -> tuple[list[float], list[floa
   return all_l, all_t, owner
 
 
-def _slice(results: dict[str, np.ndarray], arms: list[int]) -> dict[str, np.ndarray]:
-  return {k: v[arms] for k, v in results.items()}
-
-
 def choose_and_report(
   val: dict[str, np.ndarray],
   test: dict[str, np.ndarray],
@@ -155,7 +155,7 @@ def choose_and_report(
   for g, label in enumerate(labels):
     arms = [0] + list(range(1 + g * n_grid, 1 + (g + 1) * n_grid))
     result = select_and_report(
-      _slice(val, arms), _slice(test, arms), spec, sweep, rollout, state_model
+      take_leading(val, arms), take_leading(test, arms), spec, sweep, rollout, state_model
     )
     per[label] = result
     reported = result["heldout_arm"]
@@ -246,6 +246,7 @@ def sweep_with_controls(
   sweep: SweepConfig,
   controls: Sequence[tuple[str, np.ndarray]] | None = None,
   state_model=None,
+  progress_fn=None,
 ) -> dict[str, Any]:
   """The sweep of W and of every control weighting in one compiled call per seed set (validation, held-out).
   `controls`: (label, W') pairs; default `control_weights(W)`.
@@ -256,15 +257,12 @@ def sweep_with_controls(
   held-out episodes}, "verdict", "control_weights", "timing"}.
   """
   labels, controls, W_arms, lams, taus = _weighting_arms(W, controls, sweep)
-  val, val_t = run_arms(
-    rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
-  )
-  test, test_t = run_arms(
-    rollout, policy_params, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.heldout_seed)
+  val, test, timing = run_validation_and_heldout(
+    rollout, policy_params, W_arms, None, lams, taus, sweep, progress_fn
   )
   out = choose_and_report(val, test, spec, sweep, rollout, labels, state_model)
   out["control_weights"] = {label: w.tolist() for label, w in controls}
-  out["timing"] = {"validation": val_t, "heldout": test_t, "arms": len(lams)}
+  out["timing"] = {**timing, "arms": len(lams)}
   return out
 
 
@@ -277,6 +275,7 @@ def sweep_snapshots_with_controls(
   sweep: SweepConfig,
   controls: Sequence[tuple[str, np.ndarray]] | None = None,
   state_model=None,
+  progress_fn=None,
 ) -> dict[str, Any]:
   """`sweep_with_controls` for several policies of one network (`sweep.sweep_snapshots`): every
   policy's causal and control arms in one compiled call per seed set. Each policy and each weighting
@@ -287,20 +286,15 @@ def sweep_snapshots_with_controls(
   "timing", "policy_mode"}: `sweep.sweep_snapshots`' shape, with each snapshot's controls.
   """
   labels, controls, W_arms, lams, taus = _weighting_arms(W, controls, sweep)
-  stacked = stack_policies(policy_params, policy_labels)
-  vmapped = over_policies(rollout)
-  val, val_t = run_arms(
-    vmapped, stacked, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
-  )
-  test, test_t = run_arms(
-    vmapped, stacked, W_arms, None, lams, taus, jax.random.PRNGKey(sweep.heldout_seed)
+  val, test, timing = run_snapshots(
+    rollout, policy_params, policy_labels, W_arms, None, lams, taus, sweep, progress_fn
   )
   weights = {label: w.tolist() for label, w in controls}
   per = []
   for p, label in enumerate(policy_labels):
     res = choose_and_report(
-      {k: v[p] for k, v in val.items()},
-      {k: v[p] for k, v in test.items()},
+      take_leading(val, p),
+      take_leading(test, p),
       spec,
       sweep,
       rollout,
@@ -311,7 +305,7 @@ def sweep_snapshots_with_controls(
   return {
     "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
     "snapshots": per,
-    "timing": {"validation": val_t, "heldout": test_t, "arms": len(lams)},
+    "timing": {**timing, "arms": len(lams)},
   }
 
 

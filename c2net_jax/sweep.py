@@ -101,6 +101,22 @@ class SweepConfig:
     return lams, taus
 
 
+def run_validation_and_heldout(
+  rollout, policy_params, W, ncm_params, lams, taus, sweep: SweepConfig, progress_fn=None
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, dict[str, float]]]:
+  """Every arm on the validation seeds, then on the held-out seeds: one executable, only the key
+  differs. Returns (validation results, held-out results, {"validation": timing, "heldout": timing});
+  `progress_fn(event, info)` hears "validation_done" and "heldout_done" with each run's timing."""
+  runs, timing = {}, {}
+  for name, seed in (("validation", sweep.validation_seed), ("heldout", sweep.heldout_seed)):
+    runs[name], timing[name] = run_arms(
+      rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(seed)
+    )
+    if progress_fn:
+      progress_fn(f"{name}_done", {"arms": len(lams), **timing[name]})
+  return runs["validation"], runs["heldout"], timing
+
+
 def sweep_and_select(
   rollout,
   spec: EnvSpec,
@@ -109,25 +125,20 @@ def sweep_and_select(
   ncm_params,
   sweep: SweepConfig,
   state_model: LinearSCM | None = None,
+  progress_fn=None,
 ) -> dict[str, Any]:
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds.
 
-  Both runs evaluate the whole grid in one compiled call (the same executable: only the key
-  differs). The chosen arm is the best validation mean *if* it beats lambda = 0 with paired p <
-  `min_validation_gain_p`; otherwise lambda = 0 is chosen and the report says correction did not help.
-  The headline statistics come from the held-out run only.
+  Both runs evaluate the whole grid in one compiled call (`run_validation_and_heldout`). The chosen
+  arm is the best validation mean *if* it beats lambda = 0 with paired p < `min_validation_gain_p`;
+  otherwise lambda = 0 is chosen and the report says correction did not help. The headline
+  statistics come from the held-out run only.
   """
   lams, taus = sweep.arms()
-  val, val_t = run_arms(
-    rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
+  val, test, timing = run_validation_and_heldout(
+    rollout, policy_params, W, ncm_params, lams, taus, sweep, progress_fn
   )
-  test, test_t = run_arms(
-    rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed)
-  )
-  return {
-    **select_and_report(val, test, spec, sweep, rollout, state_model),
-    "timing": {"validation": val_t, "heldout": test_t},
-  }
+  return {**select_and_report(val, test, spec, sweep, rollout, state_model), "timing": timing}
 
 
 def select_and_report(
@@ -224,6 +235,29 @@ def stack_policies(policy_params: Sequence[Any], labels: Sequence[str]) -> Any:
   return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *policy_params)
 
 
+def take_leading(results: dict[str, np.ndarray], p) -> dict[str, np.ndarray]:
+  """`results` indexed on their leading axis: policy `p` of a run over stacked policies
+  (`over_policies`), or a list of arms."""
+  return {k: v[p] for k, v in results.items()}
+
+
+def run_snapshots(
+  rollout, policy_params, labels, W, ncm_params, lams, taus, sweep: SweepConfig, progress_fn=None
+):
+  """`run_validation_and_heldout` for several policies of one network, stacked and vmapped
+  (`stack_policies`, `over_policies`): every result gets a leading [P] axis (`take_leading`)."""
+  return run_validation_and_heldout(
+    over_policies(rollout),
+    stack_policies(policy_params, labels),
+    W,
+    ncm_params,
+    lams,
+    taus,
+    sweep,
+    progress_fn,
+  )
+
+
 def sweep_snapshots(
   rollout,
   spec: EnvSpec,
@@ -233,34 +267,25 @@ def sweep_snapshots(
   ncm_params,
   sweep: SweepConfig,
   state_model: LinearSCM | None = None,
+  progress_fn=None,
 ) -> dict[str, Any]:
   """`sweep_and_select` for several policies of one network (a run's under-converged snapshots) at once.
 
   The validation run and the held-out run each evaluate every policy's whole lambda x tau grid in one
-  compiled call (`over_policies`), so P snapshots cost one compile, not P. Each policy's (lambda, tau)
+  compiled call (`run_snapshots`), so P snapshots cost one compile, not P. Each policy's (lambda, tau)
   is chosen on its own validation results and reported on its own held-out results, exactly as
   `sweep_and_select` would for that policy alone (the same keys: the same episodes).
   Returns {"snapshots": [{"label", **sweep_and_select's result without timing}], "timing", "policy_mode"}.
   """
-  stacked = stack_policies(policy_params, labels)
-  vmapped = over_policies(rollout)
   lams, taus = sweep.arms()
-  val, val_t = run_arms(
-    vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.validation_seed)
-  )
-  test, test_t = run_arms(
-    vmapped, stacked, W, ncm_params, lams, taus, jax.random.PRNGKey(sweep.heldout_seed)
+  val, test, timing = run_snapshots(
+    rollout, policy_params, labels, W, ncm_params, lams, taus, sweep, progress_fn
   )
   per = [
     {
       "label": label,
       **select_and_report(
-        {k: v[p] for k, v in val.items()},
-        {k: v[p] for k, v in test.items()},
-        spec,
-        sweep,
-        rollout,
-        state_model,
+        take_leading(val, p), take_leading(test, p), spec, sweep, rollout, state_model
       ),
     }
     for p, label in enumerate(labels)
@@ -268,5 +293,5 @@ def sweep_snapshots(
   return {
     "policy_mode": getattr(rollout, "policy_mode", "deterministic"),
     "snapshots": per,
-    "timing": {"validation": val_t, "heldout": test_t},
+    "timing": timing,
   }

@@ -278,6 +278,7 @@ def test_sweep_selects_on_validation_and_reports_heldout():
   rollout = make_paired_rollout(
     env, _timid_policy(spec), spec, EvalConfig(num_envs=16, num_steps=60)
   )
+  heard = []
   out = sweep_and_select(
     rollout,
     spec,
@@ -285,7 +286,11 @@ def test_sweep_selects_on_validation_and_reports_heldout():
     env.true_action_influence(),
     None,
     SweepConfig(lams=(0.5, 1.0), taus=(0.2, 5.0)),
+    progress_fn=lambda event, info: heard.append((event, info)),
   )
+  # One progress event per seed set, in order, with the timing the result records.
+  assert [e for e, _ in heard] == ["validation_done", "heldout_done"]
+  assert heard[1][1] == {"arms": 5, **out["timing"]["heldout"]}
   assert out["chosen"]["correction_helps_on_validation"]
   assert out["chosen"]["lam"] > 0
   assert out["heldout"]["return"]["diff_mean"] > 0

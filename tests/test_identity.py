@@ -189,14 +189,22 @@ def test_evaluate_refuses_a_head_or_data_of_another_env(made, capsys, tmp_path):
   _refused(base + ["--data", str(data)], capsys, f"--data {data}", NONLINEAR)
 
 
-def test_evaluate_and_sweep_pass_on_a_matching_set(made, tmp_path):
+def test_evaluate_and_sweep_pass_on_a_matching_set(made, tmp_path, capsys):
   _, out = made
   f = out[LINEAR]
   common = ["--policy", str(f["policy"]), "--ncm", str(f["ncm"]), "--data", str(f["data"]), *EVAL]
   state = ["--mode", "state", "--head", str(f["head"])]
   _ok(["evaluate", *common, *state, "--out", str(tmp_path / "eval")])
   assert (tmp_path / "eval" / "evaluation.json").is_file()
+  capsys.readouterr()
   _ok(["sweep", *common, "--lambdas", "0.5", "--taus", "1", "--out", str(tmp_path / "sweep")])
+  # One progress line on stderr as each seed set ends (2 arms: lambda = 0 and the grid's one).
+  progress = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("[sweep]")]
+  assert [ln.split(":")[0] for ln in progress] == [
+    "[sweep] validation seeds done",
+    "[sweep] held-out seeds done",
+  ]
+  assert all(" 2 arms, compile " in ln for ln in progress)
   sweep = storage.read_json(tmp_path / "sweep" / "sweep.json")
   assert sweep["env"] == LINEAR and sweep["spec_fingerprint"] == envs.spec(LINEAR).fingerprint()
 

@@ -64,6 +64,11 @@ def test_pipeline_end_to_end(finished):
     "sweep",
     "report",
   ]
+  # The sweep stage reports each of its two seed sets as it ends.
+  assert [e for s, e in events if s == "sweep" and e.endswith("_done")] == [
+    "validation_done",
+    "heldout_done",
+  ]
   assert summary["graph_edges"] > 0
   assert len(summary["grid"]) == 5
   # The causal model's state prediction is scored along both reported arms (Table 1's NRMSE; ~1 = the mean).

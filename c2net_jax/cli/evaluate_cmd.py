@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -151,6 +152,17 @@ def _write_sweep(out: Path, result, rollout, cfg, sweep_cfg, head, spec) -> bool
   return True
 
 
+def _sweep_progress(event: str, info: dict) -> None:
+  """One line on stderr as each seed set of a sweep ends (a large CPU sweep runs for hours)."""
+  seeds = event.removesuffix("_done").replace("heldout", "held-out")
+  print(
+    f"[sweep] {seeds} seeds done: {info['arms']} arms, compile {info['compile_s']:.1f} s, "
+    f"run {info['run_s']:.1f} s ({info['env_steps_per_s']:,.0f} env steps/s)",
+    file=sys.stderr,
+    flush=True,
+  )
+
+
 def _sweep_snapshots(
   policy,
   labels,
@@ -194,10 +206,19 @@ def _sweep_snapshots(
       source.params if mode == "state" else None,
       sweep_cfg,
       state_model=scm,
+      progress_fn=_sweep_progress,
     )
   else:
     result = controls_lib.sweep_snapshots_with_controls(
-      rollout, env.spec, params, labels, fitted.precomputed_weights, sweep_cfg, weightings, scm
+      rollout,
+      env.spec,
+      params,
+      labels,
+      fitted.precomputed_weights,
+      sweep_cfg,
+      weightings,
+      scm,
+      progress_fn=_sweep_progress,
     )
   for snap, step in zip(result["snapshots"], steps):
     snap["step"] = step
@@ -474,6 +495,7 @@ def register(app: typer.Typer) -> None:
           sweep_cfg,
           weightings,
           state_model=scm,
+          progress_fn=_sweep_progress,
         )
       )
     else:
@@ -485,6 +507,7 @@ def register(app: typer.Typer) -> None:
         source.params if mode == "state" else None,
         sweep_cfg,
         state_model=scm,
+        progress_fn=_sweep_progress,
       )
     if not _write_sweep(out, result, rollout, cfg, sweep_cfg, head, env.spec):
       return

@@ -266,6 +266,7 @@ def sweep(
       ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm, mesh, c.env_chunk
     )
     W = fitted.precomputed_weights
+    progress = lambda ev, i: ctx.emit("sweep", ev, i)  # noqa: E731
     if c.controls:
       from c2net_jax import controls
 
@@ -275,7 +276,7 @@ def sweep(
           fitted,
           ctx.data(s_collect),
           seed=c.seed,
-          progress_fn=lambda ev, i: ctx.emit("sweep", ev, i),
+          progress_fn=progress,
         )
       else:
         ctx.emit(
@@ -285,13 +286,27 @@ def sweep(
         )
       result = controls.as_sweep_result(
         controls.sweep_with_controls(
-          rollout, ctx.env.spec, policy_params, W, c.sweep, weightings, state_model=scm
+          rollout,
+          ctx.env.spec,
+          policy_params,
+          W,
+          c.sweep,
+          weightings,
+          state_model=scm,
+          progress_fn=progress,
         )
       )
     else:
       ncm_params = state_source.params if c.eval.mode == "state" else None
       result = sweep_and_select(
-        rollout, ctx.env.spec, policy_params, W, ncm_params, c.sweep, state_model=scm
+        rollout,
+        ctx.env.spec,
+        policy_params,
+        W,
+        ncm_params,
+        c.sweep,
+        state_model=scm,
+        progress_fn=progress,
       )
     result["num_steps"] = rollout.num_steps
     storage.write_json(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)})
