@@ -1,7 +1,7 @@
 """AzureLoong envs: the derived model, the env contract, MJX-vs-MuJoCo agreement and stability.
 
 MJX compiles dominate the cost (1-2 min per env on a 2-core CPU), so each task's env is compiled
-once per session (`get_env`) and used at one batch size (64) throughout.
+once per session (`get_env`) and used at one batch size (`B`) throughout.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from mujoco import mjx
 import envs
 from envs import azureloong as al
 
-B = 64
+B = 32
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +31,7 @@ def forward_reset(forward):
 
 @pytest.fixture(scope="module")
 def standing(forward, forward_reset):
-  """The 64 envs after 5 s (250 steps) of zero action, and whether each fell on the way."""
+  """The B envs after 5 s (250 steps) of zero action, and whether each fell on the way."""
   state, fell = forward_reset, np.zeros(B, bool)
   zero = jnp.zeros((B, forward.spec.action_size))
   for _ in range(250):
@@ -156,11 +156,44 @@ def test_reset_and_step_contract(forward, forward_reset):
   assert (energy < 0).all()  # the PD does work every step
 
 
+def _random_rollout(env, key, steps: int = 10):
+  """B envs from reset(key) under uniform random actions: (initial obs, per step (obs, reward,
+  reward components, done)), as host arrays."""
+  k_reset, k_act = jax.random.split(key)
+  state = env.reset(jax.random.split(k_reset, B))
+  obs0, traj = np.asarray(state.obs), []
+  for k in jax.random.split(k_act, steps):
+    state = env.step(state, jax.random.uniform(k, (B, env.spec.action_size), minval=-1, maxval=1))
+    comps = envs.reward_components(state)
+    traj.append(tuple(np.asarray(x) for x in (state.obs, state.reward, comps, state.done)))
+  return obs0, [np.stack(x) for x in zip(*traj)]
+
+
+@pytest.mark.mjx
+@pytest.mark.parametrize("name", ["azureloong_forward", "azureloong_team"])
+def test_env_contract_and_determinism(get_env, name):
+  """tests/test_envs.py's contract on the shared compiled reset and step: shapes, finite values, the
+  reward split, done flags, the same key giving the same episode and another key another start."""
+  env = get_env(name)
+  spec = env.spec
+  obs0, (obs, reward, comps, done) = _random_rollout(env, jax.random.PRNGKey(0))
+  assert spec.name == name and obs0.shape == (B, spec.obs_size)
+  assert obs.shape == (10, B, spec.obs_size) and comps.shape == (10, B, spec.num_rewards)
+  assert np.isfinite(obs).all() and np.isfinite(reward).all() and np.isfinite(comps).all()
+  np.testing.assert_allclose(comps.sum(-1), reward, rtol=1e-5, atol=1e-4)
+  assert set(np.unique(done)) <= {0.0, 1.0}
+  again = _random_rollout(env, jax.random.PRNGKey(0))
+  for x, y in zip(jax.tree.leaves((obs0, obs, reward, comps, done)), jax.tree.leaves(again)):
+    np.testing.assert_array_equal(x, y)
+  other, _ = _random_rollout(env, jax.random.PRNGKey(1), steps=0)
+  assert not np.array_equal(obs0, other), "different keys should give different initial states"
+
+
 @pytest.mark.mjx
 def test_zero_action_stands_for_5s(forward, standing):
   state, fell = standing
   upright = 1.0 - fell.mean()
-  assert upright >= 0.95, f"only {upright:.1%} of 64 randomised envs stayed upright for 5 s"
+  assert upright >= 0.95, f"only {upright:.1%} of {B} randomised envs stayed upright for 5 s"
   z = np.asarray(state.pipeline_state.qpos[~fell, 2])
   assert abs(np.median(z) - 1.1) < 0.03
   gz = np.asarray(state.obs[~fell, forward.spec.state_names.index("gravity_z")])
@@ -196,7 +229,7 @@ def test_mjx_agrees_with_mujoco_c_over_50_steps(forward, forward_reset):
 
 @pytest.mark.mjx
 def test_no_nan_over_500_random_steps(forward, forward_reset):
-  """64 envs, uniform random actions, fallen envs reset (as Brax's auto-reset does)."""
+  """B envs, uniform random actions, fallen envs reset (as Brax's auto-reset does)."""
   where = jax.jit(
     lambda d, a, b: jax.tree.map(
       lambda x, y: jnp.where(d.reshape(d.shape + (1,) * (x.ndim - 1)), x, y), a, b

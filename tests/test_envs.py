@@ -1,7 +1,9 @@
-"""Every registered env: jit(vmap) reset/step for 64 envs, shapes, finiteness, reward split, determinism.
+"""Every registered env: jit(vmap) reset/step for 16 envs, shapes, finiteness, reward split, determinism.
 
 One compiled function per env (reset + a 100-step random-action scan) keeps the MJX compile cost to
-one trace per env for the whole module.
+one trace per env for the whole module. The AzureLoong envs, the costliest MJX programs to compile on
+a CPU, get the same checks in tests/test_azureloong.py on the session-shared compiled reset and step
+that its other tests use.
 """
 
 from __future__ import annotations
@@ -14,8 +16,9 @@ import pytest
 
 import envs
 
-NUM_ENVS = 64
+NUM_ENVS = 16  # the batch is vmapped either way; on a CPU, its run time grows with it
 NUM_STEPS = 100
+NAMES = [name for name in envs.names() if not name.startswith("azureloong")]
 
 
 @functools.lru_cache(maxsize=None)
@@ -43,7 +46,7 @@ def _run(name: str, seed: int):
   return jax.device_get(fn(jax.random.PRNGKey(seed)))
 
 
-@pytest.mark.parametrize("name", envs.names())
+@pytest.mark.parametrize("name", NAMES)
 def test_env_contract(name):
   env, _ = _rollout_fn(name)
   spec = env.spec
@@ -58,7 +61,7 @@ def test_env_contract(name):
   assert set(np.unique(done)).issubset({0.0, 1.0})
 
 
-@pytest.mark.parametrize("name", envs.names())
+@pytest.mark.parametrize("name", NAMES)
 def test_env_deterministic(name):
   a = _run(name, 0)
   env, fn = _rollout_fn(name)
