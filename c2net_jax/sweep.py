@@ -106,14 +106,19 @@ def run_validation_and_heldout(
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, dict[str, float]]]:
   """Every arm on the validation seeds, then on the held-out seeds: one executable, only the key
   differs. Returns (validation results, held-out results, {"validation": timing, "heldout": timing});
-  `progress_fn(event, info)` hears "validation_done" and "heldout_done" with each run's timing."""
+  `progress_fn(event, info)` hears "validation_done" and "heldout_done", info holding the seed set's
+  name for people ("seeds": "validation" / "held-out"), the arm count and the run's timing."""
   runs, timing = {}, {}
-  for name, seed in (("validation", sweep.validation_seed), ("heldout", sweep.heldout_seed)):
+  seed_sets = (
+    ("validation", "validation", sweep.validation_seed),
+    ("heldout", "held-out", sweep.heldout_seed),
+  )
+  for name, label, seed in seed_sets:
     runs[name], timing[name] = run_arms(
       rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(seed)
     )
     if progress_fn:
-      progress_fn(f"{name}_done", {"arms": len(lams), **timing[name]})
+      progress_fn(f"{name}_done", {"seeds": label, "arms": len(lams), **timing[name]})
   return runs["validation"], runs["heldout"], timing
 
 

@@ -290,7 +290,7 @@ def test_sweep_selects_on_validation_and_reports_heldout():
   )
   # One progress event per seed set, in order, with the timing the result records.
   assert [e for e, _ in heard] == ["validation_done", "heldout_done"]
-  assert heard[1][1] == {"arms": 5, **out["timing"]["heldout"]}
+  assert heard[1][1] == {"seeds": "held-out", "arms": 5, **out["timing"]["heldout"]}
   assert out["chosen"]["correction_helps_on_validation"]
   assert out["chosen"]["lam"] > 0
   assert out["heldout"]["return"]["diff_mean"] > 0

@@ -154,9 +154,8 @@ def _write_sweep(out: Path, result, rollout, cfg, sweep_cfg, head, spec) -> bool
 
 def _sweep_progress(event: str, info: dict) -> None:
   """One line on stderr as each seed set of a sweep ends (a large CPU sweep runs for hours)."""
-  seeds = event.removesuffix("_done").replace("heldout", "held-out")
   print(
-    f"[sweep] {seeds} seeds done: {info['arms']} arms, compile {info['compile_s']:.1f} s, "
+    f"[sweep] {info['seeds']} seeds done: {info['arms']} arms, compile {info['compile_s']:.1f} s, "
     f"run {info['run_s']:.1f} s ({info['env_steps_per_s']:,.0f} env steps/s)",
     file=sys.stderr,
     flush=True,

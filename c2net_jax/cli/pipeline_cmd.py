@@ -149,9 +149,8 @@ def register(app: typer.Typer) -> None:
       elif event == "resume":
         console.print(f"[bold]{stage}[/] resuming from the checkpoint at step {info['step']:,}")
       elif event in ("validation_done", "heldout_done"):
-        seeds = "validation" if event == "validation_done" else "held-out"
         console.print(
-          f"  [dim]{stage}[/] {seeds} seeds done: {info['arms']} arms, run {info['run_s']:.1f} s"
+          f"  [dim]{stage}[/] {info['seeds']} seeds done: {info['arms']} arms, run {info['run_s']:.1f} s"
         )
       elif event in ("start", "skipped", "done"):
         extra = f" ({info['wall_s']:.1f} s)" if event == "done" else ""
