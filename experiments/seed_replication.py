@@ -17,6 +17,11 @@ RESULTS/<env>-<algo>-<preset>/{seeds.json,README.md}:
 
   python experiments/seed_replication.py --envs hopper --algos ppo --seeds 0 1 2 3 4
 
+A seed whose pipeline stops with an error (say, discovery finds no action->reward path, so there
+is nothing to correct) is listed as stopped, with the error: it counts among the seeds tried, so the
+fractions of seeds chosen and helped are over every seed, and the change and controls are over the
+seeds that reached the sweep.
+
 The table is rewritten after every seed. A seed whose run directory is gone keeps the row recorded in
 seeds.json when that row was made with the same preset, `--eval-envs` and policy, so seeds run on
 different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3 4` later).
@@ -77,13 +82,49 @@ def across(values: list[float]) -> dict:
   return {"mean": float(x.mean()), "ci": [lo, hi], "n": int(x.size)}
 
 
-def summarize(rows: list[dict]) -> dict:
-  """The across-seed figures and the verdict sentence."""
+def stopped_row(seed: int, rc: int, error: str | None) -> dict:
+  """A seed whose pipeline exited with `rc` before its sweep, with the CLI's one-line error."""
+  return {"seed": seed, "rc": rc, "error": error or f"exit code {rc}"}
+
+
+def run_pipeline(cmd: list[str]) -> tuple[int, str | None]:
+  """Run one seed's `c2net pipeline`, passing its stderr through; its exit code and the text of its
+  `c2net: error:` line, if any."""
+  proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+  error = None
+  for line in proc.stderr:
+    sys.stderr.write(line)
+    if line.startswith("c2net: error:"):
+      error = line[len("c2net: error:") :].strip()
+  return proc.wait(), error
+
+
+def control_slots(rows: list[dict]) -> list[dict[str, float]]:
+  """Each row's causal-minus-control figures keyed so that the seeds line up. Where the action
+  dimension is too large for every permutation of W's rows, each seed samples its own, so the
+  permuted controls of different seeds differ: they are then matched by their order,
+  `permuted-sample-<k>` (each an independent random permutation per seed); every other control, and
+  the permutations of a small action space (the same on every seed), by name."""
+  perms = [[c for c in r["causal_minus_control"] if c.startswith("permuted-")] for r in rows]
+  if all(p == perms[0] for p in perms):
+    return [r["causal_minus_control"] for r in rows]
+  out = []
+  for r, p in zip(rows, perms):
+    slot = {c: f"permuted-sample-{k}" for k, c in enumerate(p)}
+    out.append({slot.get(c, c): v for c, v in r["causal_minus_control"].items()})
+  return out
+
+
+def summarize(rows: list[dict], stopped: list[dict] = ()) -> dict:
+  """The across-seed figures and the verdict sentence; `stopped` seeds count among the seeds tried
+  (the fractions chosen and helped), not in the change or the controls."""
   change = across([r["chosen_change"] for r in rows])
   pct = across([r["chosen_pct"] for r in rows])
-  names = sorted(set.intersection(*(set(r["causal_minus_control"]) for r in rows)))
-  versus = {c: across([r["causal_minus_control"][c] for r in rows]) for c in names}
+  diffs = control_slots(rows)
+  names = sorted(set.intersection(*(set(d) for d in diffs)))
+  versus = {c: across([d[c] for d in diffs]) for c in names}
   n = len(rows)
+  tried = n + len(stopped)
   if n < 2:
     sentence = "One seed only: no spread across seeds, no verdict."
   elif not names:
@@ -112,26 +153,42 @@ def summarize(rows: list[dict]) -> dict:
           f"{strongest}, causal minus control {gap['mean']:+.2f} [{gap['ci'][0]:.2f}, {gap['ci'][1]:.2f}])"
         )
       sentence = "Not attributable to the causal weights: " + "; ".join(parts) + "."
+  if stopped:
+    reasons = "; ".join(f"seed {r['seed']}: {_short(r['error'])}" for r in stopped)
+    sentence += f" {len(stopped)} of {tried} seeds stopped before the sweep ({reasons})."
   return {
     "seeds": [r["seed"] for r in rows],
+    "stopped": [r["seed"] for r in stopped],
     "change": change,
     "pct_change": pct,
-    "fraction_helped": sum(r["helped"] for r in rows) / n,
-    "fraction_chosen": sum(r["chosen_on_validation"] for r in rows) / n,
+    "fraction_helped": sum(r["helped"] for r in rows) / tried,
+    "fraction_chosen": sum(r["chosen_on_validation"] for r in rows) / tried,
     "causal_minus_control": versus,
     "sentence": sentence,
   }
 
 
+def _short(error: str) -> str:
+  """An error's first clause (the CLI's messages go on with details in parentheses or after ':')."""
+  return error.split(" (")[0].split(": ")[0]
+
+
 def markdown(
-  env: str, algo: str, preset: str, rows: list[dict], s: dict, command: str, given: bool = False
+  env: str,
+  algo: str,
+  preset: str,
+  rows: list[dict],
+  s: dict,
+  command: str,
+  given: bool = False,
+  stopped: list[dict] = (),
 ) -> str:
   """The README of one (env, algo): `given` when each seed's policy was trained beforehand (--policy)."""
   policy = (
     "corrects its own baseline, trained with that seed," if given else "trains its own policy"
   )
   lines = [
-    f"# {env}/{algo} ({preset}): {len(rows)} training seeds",
+    f"# {env}/{algo} ({preset}): {len(rows) + len(stopped)} training seeds",
     "",
     f"Reproduce: `{command}`",
     "",
@@ -146,9 +203,14 @@ def markdown(
     "",
     f"- Held-out change of the chosen setting (0 where lambda = 0 was chosen): {s['change']['mean']:+.2f} "
     f"[{s['change']['ci'][0]:.2f}, {s['change']['ci'][1]:.2f}] ({s['pct_change']['mean']:+.2f} %), "
-    f"over {len(rows)} seeds.",
+    f"over the {len(rows)} seeds that reached the sweep.",
     f"- Seeds where a setting was chosen on validation: {s['fraction_chosen']:.0%}; where it also "
-    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%}.",
+    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%} (of "
+    f"{len(rows) + len(stopped)} seeds tried).",
+    *[
+      f"- Seed {r['seed']} stopped before the sweep (exit code {r['rc']}): {r['error']}"
+      for r in stopped
+    ],
     "",
     "| seed | device | baseline return | chosen (lambda, tau) | chosen change | best validation arm | its change [within-seed CI] | strongest control (causal minus it) |",
     "|---|---|---|---|---|---|---|---|",
@@ -207,13 +269,15 @@ def main() -> None:
     for algo in args.algos:
       dest = args.results / f"{env}-{algo}-{args.preset}"
       settings = {"preset": args.preset, "eval_envs": args.eval_envs}
-      recorded = recorded_rows(dest / "seeds.json", settings, policies)
+      recorded, recorded_stops = recorded_rows(dest / "seeds.json", settings, policies)
       rows = {seed: recorded[seed] for seed in args.seeds if seed in recorded}
+      stops = {seed: recorded_stops[seed] for seed in args.seeds if seed in recorded_stops}
       for seed in args.seeds:
         out = args.runs / f"{env}-{algo}-{args.preset}-s{seed}"
-        if not args.tabulate_only and not (out / "summary.json").is_file() and seed not in rows:
+        done = seed in rows or seed in stops
+        if not args.tabulate_only and not (out / "summary.json").is_file() and not done:
           if rows:  # the seeds so far, so a run stopped during this one keeps them
-            write_table(dest, env, algo, args.preset, rows, settings, policies, extra)
+            write_table(dest, env, algo, args.preset, rows, settings, policies, extra, stops)
           t0 = time.time()
           cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
           cmd += (
@@ -221,38 +285,51 @@ def main() -> None:
           )
           cmd += ["--preset", args.preset, "--seed", str(seed), "--controls", "--out", str(out)]
           cmd += extra
-          rc = subprocess.run(cmd, cwd=ROOT).returncode
+          rc, error = run_pipeline(cmd)
           print(f"{env}/{algo} seed {seed}: rc {rc} after {time.time() - t0:.0f} s", flush=True)
+          if rc != 0:
+            stops[seed] = stopped_row(seed, rc, error)
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
         if (out / "summary.json").is_file() and sweeps:
           device = storage.read_json(out / "summary.json")["device"]
           rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device)
+          stops.pop(seed, None)
       if rows:
-        write_table(dest, env, algo, args.preset, rows, settings, policies, extra)
-        print(f"{env}/{algo}: {summarize(list(rows.values()))['sentence']}", flush=True)
+        write_table(dest, env, algo, args.preset, rows, settings, policies, extra, stops)
+        s = summarize(list(rows.values()), [stops[k] for k in sorted(stops)])
+        print(f"{env}/{algo}: {s['sentence']}", flush=True)
+      elif stops:  # a table needs one seed that reached the sweep
+        print(f"{env}/{algo}: no seed reached the sweep; nothing tabulated", flush=True)
 
 
-def recorded_rows(path: Path, settings: dict, policies: dict[int, str] | None) -> dict[int, dict]:
-  """Rows of an earlier tabulation made with the same settings, by seed.
+def recorded_rows(
+  path: Path, settings: dict, policies: dict[int, str] | None
+) -> tuple[dict[int, dict], dict[int, dict]]:
+  """Rows and stopped seeds of an earlier tabulation made with the same settings, each by seed.
 
   A seed whose run directory is gone (another machine, a cleaned `runs/`) keeps its recorded row
-  instead of being run again; a row made with another preset, sweep size or policy is not reused.
+  (or its stop) instead of being run again; a row made with another preset, sweep size or policy is
+  not reused.
   """
   if not path.is_file():
-    return {}
+    return {}, {}
   from c2net_jax import storage
 
   old = storage.read_json(path)
   if old.get("settings") != settings:
     print(f"note: {path} was made with other settings; its rows are not reused", flush=True)
-    return {}
+    return {}, {}
   given = old.get("policies") or {}
-  return {
-    r["seed"]: r
-    for r in old["rows"]
-    if (policies is None and not given)
-    or (policies and given.get(str(r["seed"])) == policies.get(r["seed"]))
-  }
+
+  def same_policy(seed: int) -> bool:
+    return (policies is None and not given) or bool(
+      policies and given.get(str(seed)) == policies.get(seed)
+    )
+
+  return (
+    {r["seed"]: r for r in old["rows"] if same_policy(r["seed"])},
+    {r["seed"]: r for r in old.get("stopped", []) if same_policy(r["seed"])},
+  )
 
 
 def write_table(
@@ -264,23 +341,30 @@ def write_table(
   settings: dict,
   policies: dict[int, str] | None,
   extra: list[str],
+  stopped_by_seed: dict[int, dict] | None = None,
 ) -> None:
-  """seeds.json and README.md of one (env, algo) over its rows by seed, then RESULTS/README.md."""
+  """seeds.json and README.md of one (env, algo) over its rows (and stopped seeds) by seed, then
+  RESULTS/README.md."""
   from c2net_jax import storage
 
   rows = [by_seed[k] for k in sorted(by_seed)]
-  s = summarize(rows)
+  stopped = [stopped_by_seed[k] for k in sorted(stopped_by_seed or {})]
+  s = summarize(rows, stopped)
+  tried = sorted([r["seed"] for r in rows + stopped])
   command = (
     f"python experiments/seed_replication.py --envs {env} --algos {algo} --preset "
-    f"{preset} --seeds {' '.join(str(r['seed']) for r in rows)}"
-    + ("" if policies is None else " --policy " + " ".join(policies[r["seed"]] for r in rows))
+    f"{preset} --seeds {' '.join(str(k) for k in tried)}"
+    + ("" if policies is None else " --policy " + " ".join(policies[k] for k in tried))
     + "".join(f" {a}" for a in extra)
   )
-  used = None if policies is None else {str(r["seed"]): policies[r["seed"]] for r in rows}
+  used = None if policies is None else {str(k): policies[k] for k in tried}
   record = {"rows": rows, "summary": s, "command": command, "settings": settings, "policies": used}
+  if stopped:
+    record["stopped"] = stopped
   storage.write_json(dest / "seeds.json", record)
   storage.write_text(
-    dest / "README.md", markdown(env, algo, preset, rows, s, command, policies is not None)
+    dest / "README.md",
+    markdown(env, algo, preset, rows, s, command, policies is not None, stopped),
   )
   write_index(dest.parent)
 
@@ -309,12 +393,13 @@ def write_index(results: Path) -> None:
     "|---|---|---|---|---|---|---|---|",
   ]
   for (*_, name), env, algo, t in sorted(tables, key=lambda x: x[0]):
-    s, rows = t["summary"], t["rows"]
+    s, rows, stops = t["summary"], t["rows"], t.get("stopped", [])
     c, pct = s["change"], s["pct_change"]
     episodes = sorted({r["episodes"] for r in rows})
     ci = "n/a" if len(rows) < 2 else f"{c['ci'][0]:.2f}, {c['ci'][1]:.2f}"
     lines.append(
-      f"| {env} | {algo} | {t['settings']['preset']} | {len(rows)} | "
+      f"| {env} | {algo} | {t['settings']['preset']} | "
+      f"{len(rows)}{f' (+{len(stops)} stopped)' if stops else ''} | "
       f"{', '.join(str(e) for e in episodes)} | {c['mean']:+.2f} [{ci}] "
       f"({pct['mean']:+.1f} %) | {s['fraction_helped']:.0%} | [{s['sentence']}]({name}/README.md) |"
     )

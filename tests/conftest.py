@@ -15,6 +15,27 @@ _CACHE = os.environ.get("C2NET_JAX_CACHE") or str(Path.home() / ".cache" / "c2ne
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
+# C2NET_TEST_COMPILE_LOG=FILE appends one JSON line per XLA compilation (or cache retrieval): the test
+# running it (fixtures count toward the first test that needs them), the program and its seconds.
+_COMPILE_LOG = os.environ.get("C2NET_TEST_COMPILE_LOG")
+_current_test = "collection"
+
+
+def pytest_runtest_setup(item):
+  global _current_test
+  _current_test = item.nodeid
+
+
+if _COMPILE_LOG:
+  import json
+
+  def _log_compile(event: str, seconds: float, **kwargs):
+    if event == "/jax/core/compile/backend_compile_duration":
+      with open(_COMPILE_LOG, "a") as f:
+        f.write(json.dumps({"test": _current_test, "fun": kwargs.get("fun_name"), "s": seconds}) + "\n")
+
+  jax.monitoring.register_event_duration_secs_listener(_log_compile)
+
 import envs  # noqa: E402
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.train import TrainConfig  # noqa: E402

@@ -261,6 +261,11 @@ def test_seed_replication_verdict_needs_every_control_beaten_across_seeds():
   assert s["change"]["mean"] == 5.0 / 3 and s["fraction_chosen"] == 1 / 3
   assert "is not above zero" in s["sentence"]
   assert seed_replication.summarize(beaten[:1])["sentence"].startswith("One seed only")
+  # Sampled permutations differ between seeds: they line up by their order, the rest by name.
+  sampled = [_seed(s, 10.0, {f"permuted-{s}{s + 1}": 1.0 + s, "negated": 2.0}) for s in range(2)]
+  assert (
+    seed_replication.summarize(sampled)["causal_minus_control"]["permuted-sample-0"]["mean"] == 1.5
+  )
 
 
 def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
@@ -289,10 +294,13 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
     dest, "hopper", "ppo", "smoke", {r["seed"]: r for r in rows}, settings, policies, []
   )
   path = dest / "seeds.json"
-  assert seed_replication.recorded_rows(path, settings, policies) == {0: rows[0], 1: rows[1]}
-  assert seed_replication.recorded_rows(path, {**settings, "eval_envs": 128}, policies) == {}
-  assert seed_replication.recorded_rows(path, settings, {0: "dir0", 1: "other"}) == {0: rows[0]}
-  assert seed_replication.recorded_rows(path, settings, None) == {}
+  assert seed_replication.recorded_rows(path, settings, policies) == ({0: rows[0], 1: rows[1]}, {})
+  assert seed_replication.recorded_rows(path, {**settings, "eval_envs": 128}, policies) == ({}, {})
+  assert seed_replication.recorded_rows(path, settings, {0: "dir0", 1: "other"}) == (
+    {0: rows[0]},
+    {},
+  )
+  assert seed_replication.recorded_rows(path, settings, None) == ({}, {})
   # The script, with no run directories at all, re-tabulates from the recorded rows.
   _run(
     "experiments/seed_replication.py",
@@ -324,6 +332,43 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   index = (tmp_path / "results" / "README.md").read_text()
   assert "| hopper | ppo | smoke | 2 | 16 | +10.50 [" in index
   assert "(hopper-ppo-smoke/README.md)" in index
+
+
+def test_seed_replication_lists_stopped_seeds_among_those_tried(tmp_path):
+  """A seed whose pipeline exits with an error is recorded with that error, kept on re-tabulation,
+  and counted in the fractions of seeds chosen and helped (not in the change)."""
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import seed_replication
+
+  rc, error = seed_replication.run_pipeline(
+    [sys.executable, "-c", "import sys; sys.exit('c2net: error: no path from any action (here)')"]
+  )
+  assert (rc, error) == (1, "no path from any action (here)")
+  stop = seed_replication.stopped_row(2, rc, error)
+  rows = [_seed(s, 10.0 + s, {"negated": 5.0 + s}) for s in range(2)]
+  s = seed_replication.summarize(rows, [stop])
+  assert s["stopped"] == [2] and s["fraction_chosen"] == 2 / 3 and s["change"]["mean"] == 10.5
+  assert s["sentence"].endswith(
+    "1 of 3 seeds stopped before the sweep (seed 2: no path from any action)."
+  )
+  rows = [
+    {**r, "device": "cpu", "baseline_return": 1.0, "chosen": [0.5, 1.0], "reported_arm": [0.5, 1.0]}
+    | {"reported_change": 1.0, "reported_ci": [0.0, 2.0], "episodes": 16}
+    for r in rows
+  ]
+  dest = tmp_path / "hopper-ppo-smoke"
+  settings = {"preset": "smoke", "eval_envs": None}
+  seed_replication.write_table(
+    dest, "hopper", "ppo", "smoke", dict(enumerate(rows)), settings, None, [], {2: stop}
+  )
+  assert seed_replication.recorded_rows(dest / "seeds.json", settings, None) == (
+    dict(enumerate(rows)),
+    {2: stop},
+  )
+  text = (dest / "README.md").read_text()
+  assert "3 training seeds" in text and "--seeds 0 1 2" in text
+  assert "Seed 2 stopped before the sweep (exit code 1): no path from any action (here)" in text
+  assert "| hopper | ppo | smoke | 2 (+1 stopped) |" in (tmp_path / "README.md").read_text()
 
 
 def test_slim_wheels_drops_mjx_test_models_and_keeps_record_consistent(tmp_path):
