@@ -32,7 +32,9 @@ if _COMPILE_LOG:
   def _log_compile(event: str, seconds: float, **kwargs):
     if event == "/jax/core/compile/backend_compile_duration":
       with open(_COMPILE_LOG, "a") as f:
-        f.write(json.dumps({"test": _current_test, "fun": kwargs.get("fun_name"), "s": seconds}) + "\n")
+        f.write(
+          json.dumps({"test": _current_test, "fun": kwargs.get("fun_name"), "s": seconds}) + "\n"
+        )
 
   jax.monitoring.register_event_duration_secs_listener(_log_compile)
 
