@@ -191,7 +191,12 @@ COMMITTED = sorted(
 
 
 @pytest.mark.mjx
-@pytest.mark.parametrize("path", COMMITTED, ids=[p.name for p in COMMITTED])
+@pytest.mark.parametrize(
+  "path",
+  # PPO's runs by default; each further policy network is another 1000-step MJX program to compile.
+  [pytest.param(p, marks=[] if "-ppo-" in p.name else pytest.mark.slow) for p in COMMITTED],
+  ids=[p.name for p in COMMITTED],
+)
 def test_committed_hopper_baseline_reproduces_its_return(path):
   """A committed hopper policy, loaded on the CPU, gives its recorded reference return (16 episodes,
   the same seed) again."""

@@ -18,13 +18,21 @@ RUN = Path(__file__).resolve().parents[1] / "experiments" / "results" / "paper" 
 
 
 @pytest.fixture(scope="module")
-def hopper(get_env):
+def hopper():
+  """The committed run's explainer, hopper's initial pose at rest as an observation (Gym's layout:
+  qpos without x, then qvel; read off MuJoCo's model, so no MJX program is compiled) and the policy's
+  action there."""
+  import mujoco
+
+  import envs
   from c2net_jax.policy import load_policy
 
   ex, policy_dir = explain.load(RUN)
-  ce = get_env("hopper")
-  obs = np.asarray(ce.reset(jax.random.split(jax.random.PRNGKey(0), 2)).obs[0])
-  policy_fn, params, _ = load_policy(policy_dir, expect_spec=ce.spec)
+  env = envs.make("hopper")
+  data = mujoco.MjData(env.unwrapped.sys.mj_model)
+  obs = np.concatenate([data.qpos[1:], data.qvel]).astype(np.float32)
+  assert obs.shape == (env.spec.obs_size,)
+  policy_fn, params, _ = load_policy(policy_dir, expect_spec=env.spec)
   raw = np.asarray(policy_fn(params, obs, jax.random.PRNGKey(0)))
   return ex, obs, raw
 

@@ -183,12 +183,12 @@ def _literal_gnn(topo, params, x, layers: int, state_conditioned: bool):
 
 
 @pytest.mark.parametrize("aggregation", ["segment", "dense"])
-@pytest.mark.parametrize("kw", [{}, {"horizon": 2, "layers": 3, "state_conditioned": True}])
-def test_gnn_computes_the_literal_message_passing(chain, kw, aggregation):
+def test_gnn_computes_the_literal_message_passing(chain, aggregation):
   """The GNN only computes what the readout needs, the first layer factored (see GNN), and sums messages
   per edge or through the weighted adjacency: its outputs and gradients equal the literal every-node,
-  every-layer computation up to float rounding."""
-  cfg = dataclasses.replace(SMALL, **kw)
+  every-layer computation up to float rounding. Horizon 2 with the state-conditioned gate: every part
+  of the model at once (horizon 1 without the gate is the split call's, below)."""
+  cfg = dataclasses.replace(SMALL, horizon=2, layers=3, state_conditioned=True)
   graph = _graph(
     chain.spec, chain.true_adjacency()
   )  # the idle action has no edge: its node is never used
@@ -239,11 +239,13 @@ def test_gnn_computes_the_literal_message_passing(chain, kw, aggregation):
   )
 
 
-@pytest.mark.parametrize("aggregation", ["segment", "dense"])
-@pytest.mark.parametrize("horizon", [1, 2])
+@pytest.mark.parametrize(
+  "horizon, aggregation", [(1, "segment"), (2, "dense")], ids=["1-segment", "2-dense"]
+)
 def test_split_call_is_the_same_function(chain, horizon, aggregation):
   """GNN(x_state, x_action), the call the causal weights differentiate, equals the literal GNN in its
-  outputs and in its gradients w.r.t. the actions and the params, and does less work for the former."""
+  outputs and in its gradients w.r.t. the actions and the params, and does less work for the former.
+  Each horizon and each aggregation once (the literal test above covers horizon 2 with both)."""
   cfg = dataclasses.replace(SMALL, horizon=horizon, layers=3)
   graph = _graph(chain.spec, chain.true_adjacency())
   model, topo = (

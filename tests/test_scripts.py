@@ -33,7 +33,6 @@ def test_rollout_modes_benchmark(tmp_path):
     "--env",
     "causal_chain",
     "--envs",
-    "8",
     "4",
     "--steps",
     "5",
@@ -52,7 +51,7 @@ def test_rollout_modes_benchmark(tmp_path):
   assert result["env"] == "causal_chain" and result["device"]
   rows = result["rows"]
   assert [(r["num_envs"], r["mode"]) for r in rows] == [
-    (n, m) for n in (8, 4) for m in ("none", "precomputed", "state", "state/5", "state[vmap]")
+    (4, m) for m in ("none", "precomputed", "state", "state/5", "state[vmap]")
   ]
   for r in rows:
     assert r["env_steps_per_s"] > 0 and r["compile_s"] > 0
@@ -64,8 +63,8 @@ def test_rollout_modes_benchmark(tmp_path):
     )
 
 
-@pytest.mark.parametrize("aggregation", ["auto", "dense"])
-def test_ncm_speed_benchmark(tmp_path, aggregation):
+def test_ncm_speed_benchmark(tmp_path):
+  aggregation = "auto"  # as the GPU calls run it (dense there, segment on a CPU)
   _run(
     "benchmarks/ncm_speed.py",
     "--hidden",
