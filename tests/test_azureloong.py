@@ -16,6 +16,7 @@ from mujoco import mjx
 import envs
 from envs import azureloong as al
 
+pytestmark = pytest.mark.mjx  # MJX programs: XLA's optimisations on (see conftest)
 B = 32
 
 

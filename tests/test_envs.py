@@ -16,6 +16,7 @@ import pytest
 
 import envs
 
+pytestmark = pytest.mark.mjx  # MJX programs: XLA's optimisations on (see conftest)
 NUM_ENVS = 16  # the batch is vmapped either way; on a CPU, its run time grows with it
 NUM_STEPS = 100
 NAMES = [name for name in envs.names() if not name.startswith("azureloong")]

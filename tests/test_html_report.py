@@ -18,6 +18,7 @@ import pytest
 
 from c2net_jax import html_report, storage, video
 
+pytestmark = pytest.mark.mjx  # MJX programs: XLA's optimisations on (see conftest)
 REPO = Path(__file__).resolve().parents[1]
 RUN = REPO / "experiments" / "results" / "paper" / "hopper-ppo-sb3"
 CHROMIUM = next(

@@ -14,6 +14,7 @@ import pytest
 
 from c2net_jax import render, storage, video
 
+pytestmark = pytest.mark.mjx  # MJX programs: XLA's optimisations on (see conftest)
 REPO = Path(__file__).resolve().parents[1]
 RUN = REPO / "experiments" / "results" / "paper" / "hopper-ppo-sb3"
 CONFIG = video.VideoConfig(steps=40, stride=4, width=96, height=72, fps=10)
