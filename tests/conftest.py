@@ -27,13 +27,14 @@ def pytest_runtest_setup(item):
   A test that steps no MJX env is compile-bound: its programs (causal_chain rollouts, NCM and Brax
   trainings at toy sizes) compile 2-5x faster without XLA's optimisation passes
   (`jax_disable_most_optimizations`) and still run in a fraction of a second. An MJX program runs
-  about 100x slower without them, so tests marked `mjx` keep them. Subprocesses the test starts get
-  the same setting through JAX_DISABLE_MOST_OPTIMIZATIONS. The two settings compile different
-  programs and are cached apart.
+  about 100x slower without them, so tests marked `mjx` keep them, as do tests marked `optimized`
+  (trainings of tens of thousands of steps). Subprocesses the test starts get the same setting
+  through JAX_DISABLE_MOST_OPTIMIZATIONS. The two settings compile different programs and are cached
+  apart.
   """
   global _current_test
   _current_test = item.nodeid
-  fast = item.get_closest_marker("mjx") is None
+  fast = not any(item.get_closest_marker(m) for m in ("mjx", "optimized"))
   jax.config.update("jax_disable_most_optimizations", fast)
   os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1" if fast else "0"
 

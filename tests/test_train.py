@@ -15,6 +15,9 @@ from c2net_jax import storage, train_loop
 from c2net_jax.policy import load_policy
 from c2net_jax.train import TrainConfig, resume, train_baseline
 
+# Trainings of tens of thousands of steps: run time outweighs compile time (see conftest).
+pytestmark = pytest.mark.optimized
+
 BUDGET = {"ppo": 60_000, "sac": 12_000}
 
 
