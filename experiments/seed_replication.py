@@ -187,8 +187,9 @@ def markdown(
   policy = (
     "corrects its own baseline, trained with that seed," if given else "trains its own policy"
   )
+  tried = len(rows) + len(stopped)
   lines = [
-    f"# {env}/{algo} ({preset}): {len(rows) + len(stopped)} training seeds",
+    f"# {env}/{algo} ({preset}): {tried} training seeds",
     "",
     f"Reproduce: `{command}`",
     "",
@@ -205,8 +206,7 @@ def markdown(
     f"[{s['change']['ci'][0]:.2f}, {s['change']['ci'][1]:.2f}] ({s['pct_change']['mean']:+.2f} %), "
     f"over the {len(rows)} seeds that reached the sweep.",
     f"- Seeds where a setting was chosen on validation: {s['fraction_chosen']:.0%}; where it also "
-    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%} (of "
-    f"{len(rows) + len(stopped)} seeds tried).",
+    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%} (of {tried} seeds tried).",
     *[
       f"- Seed {r['seed']} stopped before the sweep (exit code {r['rc']}): {r['error']}"
       for r in stopped

@@ -130,7 +130,6 @@ def test_domain_randomisation_is_off_by_default_and_scales_the_model():
 # ---- the MJX env ------------------------------------------------------------------------------
 
 
-@pytest.mark.mjx
 def test_reset_and_step_contract(forward, forward_reset):
   s0 = forward_reset
   assert s0.obs.shape == (B, 173) and bool(jnp.all(jnp.isfinite(s0.obs)))
@@ -170,7 +169,6 @@ def _random_rollout(env, key, steps: int = 10):
   return obs0, [np.stack(x) for x in zip(*traj)]
 
 
-@pytest.mark.mjx
 @pytest.mark.parametrize("name", ["azureloong_forward", "azureloong_team"])
 def test_env_contract_and_determinism(get_env, name):
   """tests/test_envs.py's contract on the shared compiled reset and step: shapes, finite values, the
@@ -190,7 +188,6 @@ def test_env_contract_and_determinism(get_env, name):
   assert not np.array_equal(obs0, other), "different keys should give different initial states"
 
 
-@pytest.mark.mjx
 def test_zero_action_stands_for_5s(forward, standing):
   state, fell = standing
   upright = 1.0 - fell.mean()
@@ -201,7 +198,6 @@ def test_zero_action_stands_for_5s(forward, standing):
   assert (gz < -0.95).all()
 
 
-@pytest.mark.mjx
 def test_mjx_agrees_with_mujoco_c_over_50_steps(forward, forward_reset):
   """Same start state, same actions (uniform in [-0.2, 0.2]), 50 steps = 1 s.
 
@@ -228,7 +224,6 @@ def test_mjx_agrees_with_mujoco_c_over_50_steps(forward, forward_reset):
     assert err[:, 7:].max() < 0.15, f"env {e}: joint error {err[:, 7:].max():.4f} rad"
 
 
-@pytest.mark.mjx
 def test_no_nan_over_500_random_steps(forward, forward_reset):
   """B envs, uniform random actions, fallen envs reset (as Brax's auto-reset does)."""
   where = jax.jit(
@@ -258,7 +253,6 @@ def test_no_nan_over_500_random_steps(forward, forward_reset):
 # ---- the other tasks --------------------------------------------------------------------------
 
 
-@pytest.mark.mjx
 def test_stepping_task_commands_zero_and_penalises_drift(forward, standing):
   """`azureloong_stepping` is the same env class as forward with another command and progress term.
 
@@ -296,7 +290,6 @@ def test_stepping_task_commands_zero_and_penalises_drift(forward, standing):
   )
 
 
-@pytest.mark.mjx
 def test_team_env(get_env):
   env = get_env("azureloong_team")
   state = env.reset(jax.random.split(jax.random.PRNGKey(0), B))
