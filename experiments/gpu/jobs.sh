@@ -13,7 +13,9 @@
 #   sac    `paper` SAC on walker2d, hopper, humanoid (a SAC run must finish on the host it started on:
 #          its replay buffer is too large to copy around)
 #   sb3-sac  `sb3` SAC (the zoo's 1M steps, one gradient step per env step) on hopper, walker2d, humanoid:
-#          about 1.5 h of a 2-core CPU per million updates, minutes on a GPU
+#          about 2 h of a 2-core CPU per million updates. Its 8 envs leave a GPU idle between small
+#          kernels; five `sb3` trainings on one H100 had each
+#          finished only its compile and initial evaluation after 8 minutes
 #   sb3-ppo  `sb3` PPO on walker2d and humanoid (humanoid's 20M steps are hours of CPU)
 #   sb3-seeds  training seeds 1 and 2 of the `sb3` baselines that have one seed: SAC on hopper and
 #          walker2d (one job each, sb3-sac-ENV-sS; they must finish on this host) and walker2d PPO
