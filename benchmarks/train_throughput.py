@@ -6,8 +6,13 @@ ahead of time (`lower().compile()`, timed as compile), then times `--epochs` epo
 The preset's hyperparameters are kept; only `num_timesteps` / `num_evals` are set so that an epoch
 has the requested size, so the figure is the preset's steady training speed.
 
+`--seeds 1 4` also times 4 training seeds in one program (their loop states stacked, the epoch
+`jax.vmap`ped over them), the figure counting every seed's env steps: what a small-batch preset
+gains from training seeds side by side on one device.
+
     python benchmarks/train_throughput.py --envs hopper walker2d --algos ppo sac --preset smoke
     python benchmarks/train_throughput.py --envs humanoid --algos ppo --preset paper --epoch-steps 2000000
+    python benchmarks/train_throughput.py --envs hopper --algos sac --preset sb3 --epoch-steps 4000 --seeds 1 4
 
 Writes benchmarks/results/train_throughput_<preset>_<device>.json (or --out).
 """
@@ -42,20 +47,41 @@ def preset_kwargs(env: str, algo: str, preset: str, epoch_steps: int, epochs: in
   }
 
 
-def measure(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
+def seed_batch(programs: list) -> tuple:
+  """(initial state, start, epoch) of the training programs of several seeds run as one: their
+  initial loop states stacked on a leading axis and the first program's start and epoch vmapped over
+  it (programs that differ only in their seed differ only in their initial state). One program is
+  returned as it is."""
+  program = programs[0]
+  if len(programs) == 1:
+    return program.init(), program.start, program.epoch
+  state = jax.tree.map(lambda *leaves: jax.numpy.stack(leaves), *(p.init() for p in programs))
+  start = jax.jit(jax.vmap(program.start), donate_argnums=0)
+  return state, start, jax.jit(jax.vmap(program.epoch), donate_argnums=0)
+
+
+def measure(
+  env: str, algo: str, preset: str, epoch_steps: int, epochs: int, seeds: int = 1
+) -> dict:
   from c2net_jax import train_loop
   import envs
 
   kwargs = preset_kwargs(env, algo, preset, epoch_steps, epochs)
+  environment = envs.make(env)
   t0 = time.perf_counter()
-  program = train_loop.make_program(envs.make(env), algo, kwargs)
+  programs = [
+    train_loop.make_program(environment, algo, {**kwargs, "seed": kwargs.get("seed", 0) + s})
+    for s in range(seeds)
+  ]
+  program = programs[0]
   build_s = time.perf_counter() - t0
-  state = jax.block_until_ready(program.init())
+  state, start, epoch_fn = seed_batch(programs)
+  state = jax.block_until_ready(state)
   t0 = time.perf_counter()
-  state = jax.block_until_ready(program.start(state))
+  state = jax.block_until_ready(start(state))
   start_s = time.perf_counter() - t0  # SAC: compile + replay prefill; PPO: nothing
   t0 = time.perf_counter()
-  epoch = program.epoch.lower(state).compile()
+  epoch = epoch_fn.lower(state).compile()
   compile_s = time.perf_counter() - t0
   times = []
   for _ in range(epochs):
@@ -64,19 +90,21 @@ def measure(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> 
     jax.block_until_ready((state, metrics))
     times.append(time.perf_counter() - t0)
   best = min(times)
+  steps = program.env_steps_per_epoch * seeds
   return {
     "env": env,
     "algo": algo,
     "preset": preset,
+    "seeds": seeds,
     "num_envs": kwargs["num_envs"],
-    "env_steps_per_epoch": program.env_steps_per_epoch,
+    "env_steps_per_epoch": steps,
     "epochs": epochs,
     "build_s": build_s,
     "start_s": start_s,
     "compile_s": compile_s,
     "epoch_s": times,
-    "env_steps_per_s": program.env_steps_per_epoch / best,
-    "env_steps_per_s_mean": program.env_steps_per_epoch * len(times) / sum(times),
+    "env_steps_per_s": steps / best,
+    "env_steps_per_s_mean": steps * len(times) / sum(times),
   }
 
 
@@ -96,6 +124,13 @@ def main() -> None:
     "env step make its epochs far slower than PPO's)",
   )
   p.add_argument("--epochs", type=int, default=3)
+  p.add_argument(
+    "--seeds",
+    type=int,
+    nargs="+",
+    default=[1],
+    help="training seeds per program, vmapped (each count timed on its own, e.g. 1 4)",
+  )
   p.add_argument("--out", default=None)
   args = p.parse_args()
   from c2net_jax.cli.common import setup_jax
@@ -113,30 +148,35 @@ def main() -> None:
   rows = []
   for env in args.envs:
     for algo in args.algos:
-      try:
-        steps = args.sac_epoch_steps if algo == "sac" and args.sac_epoch_steps else args.epoch_steps
-        r = measure(env, algo, args.preset, steps, args.epochs)
-      except ValueError as e:  # e.g. no preset for this (env, algo)
-        print(f"{env}/{algo}: skipped ({e})", flush=True)
-        continue
-      rows.append(r)
-      print(
-        f"{env}/{algo} ({args.preset}, {r['num_envs']} envs): {r['env_steps_per_s']:,.0f} env steps/s "
-        f"(compile {r['compile_s']:.1f} s, start {r['start_s']:.1f} s)",
-        flush=True,
-      )
-      write_results(
-        out,
-        rows,
-        preset=args.preset,
-        note="training epochs only (no evaluation); best of the timed epochs",
-      )
+      for seeds in args.seeds:
+        try:
+          steps = (
+            args.sac_epoch_steps if algo == "sac" and args.sac_epoch_steps else args.epoch_steps
+          )
+          r = measure(env, algo, args.preset, steps, args.epochs, seeds)
+        except ValueError as e:  # e.g. no preset for this (env, algo)
+          print(f"{env}/{algo}: skipped ({e})", flush=True)
+          break
+        rows.append(r)
+        print(
+          f"{env}/{algo} ({args.preset}, {r['num_envs']} envs, {seeds} seed(s)): "
+          f"{r['env_steps_per_s']:,.0f} env steps/s (compile {r['compile_s']:.1f} s, "
+          f"start {r['start_s']:.1f} s)",
+          flush=True,
+        )
+        write_results(
+          out,
+          rows,
+          preset=args.preset,
+          note="training epochs only (no evaluation); best of the timed epochs; env steps of all seeds",
+        )
   print_table(
     rows,
     [
       ("env", "env", ""),
       ("algo", "algo", ""),
       ("envs", "num_envs", ""),
+      ("seeds", "seeds", ""),
       ("env steps/s", "env_steps_per_s", ",.0f"),
       ("compile s", "compile_s", ".1f"),
     ],

@@ -85,6 +85,8 @@ def test_locomotion_runs_mujoco_physics():
   step = jax.jit(env.step)
   model = env.unwrapped.sys.mj_model
   data = mujoco.MjData(model)
+  n_frames = round(float(env.unwrapped.dt) / model.opt.timestep)  # physics steps per env step
+  assert n_frames >= 1
   data.qpos[:], data.qvel[:] = (
     np.asarray(state.pipeline_state.qpos),
     np.asarray(state.pipeline_state.qvel),
@@ -92,7 +94,7 @@ def test_locomotion_runs_mujoco_physics():
   for action in ([0.5, -0.3, 0.8], [-1.0, 0.2, 0.4], [0.1, 0.9, -0.7]):
     state = step(state, jax.numpy.asarray(action, jax.numpy.float32))
     data.ctrl[:] = action
-    for _ in range(env.unwrapped._n_frames):
+    for _ in range(n_frames):
       mujoco.mj_step(model, data)
     np.testing.assert_allclose(np.asarray(state.pipeline_state.qpos), data.qpos, atol=1e-6)
     np.testing.assert_allclose(np.asarray(state.pipeline_state.qvel), data.qvel, atol=1e-4)

@@ -403,3 +403,34 @@ def test_slim_wheels_drops_mjx_test_models_and_keeps_record_consistent(tmp_path)
   before = wheel.read_bytes()
   assert "unchanged" in _run("experiments/gpu/slim_wheels.py", str(tmp_path)).stdout
   assert wheel.read_bytes() == before
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_train_throughput_seed_batch_trains_each_seed_as_its_own_program(algo):
+  """The benchmark's vmapped seeds (`seed_batch`) compute what each seed's own program computes:
+  after the start and one epoch, every leaf of seed i's slice matches seed i trained alone (up to
+  float rounding: the batched matrix products sum in another order)."""
+  import jax
+  import numpy as np
+
+  import envs
+  from c2net_jax import train_loop
+
+  sys.path.insert(0, str(ROOT / "benchmarks"))
+  import train_throughput
+
+  small = (
+    dict(num_envs=16, batch_size=8, num_minibatches=2, unroll_length=4)
+    if algo == "ppo"
+    else dict(num_envs=16, batch_size=32, grad_updates_per_step=2, min_replay_size=64)
+  )
+  base = train_throughput.preset_kwargs("causal_chain", algo, "smoke", 256, 1)
+  kwargs = {**base, **small, "num_timesteps": 256 + small.get("min_replay_size", 0)}
+  env = envs.make("causal_chain")
+  programs = [train_loop.make_program(env, algo, {**kwargs, "seed": s}) for s in (3, 4)]
+  state, start, epoch = train_throughput.seed_batch(programs)
+  batched = jax.device_get(epoch(start(state)))
+  for i, program in enumerate(programs):
+    alone = jax.device_get(program.epoch(program.start(program.init())))
+    for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves(batched), strict=True):
+      np.testing.assert_allclose(np.asarray(b)[i], np.asarray(a), rtol=1e-4, atol=5e-5)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 35 minutes).
+# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 42 minutes).
 #   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed state_weight_cost rollout_modes ncm_segment ncm_sizes
-#                                             discover_speed env_throughput train_throughput; default all)
+#                                             discover_speed env_throughput train_throughput train_seeds; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
 # are packed into results.tgz. A host without network access installs the
 # wheels the project needs first (docs/gpu.md, Install).
@@ -47,5 +47,9 @@ step 450 env_throughput python3 benchmarks/env_throughput.py --envs hopper walke
   --batch 4096 1024 --steps 200 --parallel-compile 6 --out "$R/env_throughput_gpu.json"
 step 240 train_throughput python3 benchmarks/train_throughput.py --envs hopper walker2d humanoid --algos ppo sac \
   --preset paper --epoch-steps 1000000 --sac-epoch-steps 30000 --epochs 2 --out "$R/train_throughput_paper_gpu.json"
+# The small-batch `sb3` preset alone and with 4 or 16 training seeds vmapped in one program (its 8-32
+# envs leave the card mostly idle; the figure counts every seed's env steps).
+step 420 train_seeds python3 benchmarks/train_throughput.py --envs walker2d humanoid --algos sac ppo \
+  --preset sb3 --epoch-steps 65536 --sac-epoch-steps 2000 --epochs 2 --seeds 1 4 16 --out "$R/train_throughput_sb3_gpu.json"
 (cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 ./segment 2>/dev/null) log.txt)
 ls -la "$R"
