@@ -75,6 +75,42 @@ def test_rff_finds_nonlinear_edges_fisherz_misses(chain_nonlinear_data):
   assert lin.pvalue[lin.input_names.index("s0"), lin.output_names.index("next_s1")] > 0.01
 
 
+def test_action_squares_find_a_quadratic_cost_the_linear_test_misses():
+  """A known system: a control cost -(a0^2 + a1^2) with actions centred on zero is uncorrelated with
+  either action, so plain Fisher-z drops both edges; with `action_squares` both are found, the
+  linear edges stay as they were and no edge appears that the system does not have."""
+  rng = np.random.default_rng(0)
+  n = 20_000
+  s = rng.normal(size=(n, 3))
+  a = rng.uniform(-1, 1, size=(n, 2))
+  x = np.concatenate([s, a], axis=1)
+  y = np.stack(
+    [
+      s[:, 0] + 0.5 * a[:, 1] + 0.1 * rng.normal(size=n),  # next_s0 <- s0, a1
+      s[:, 2] + 0.1 * rng.normal(size=n),  # next_s2 <- s2
+      -(a[:, 0] ** 2 + a[:, 1] ** 2) + 0.05 * rng.normal(size=n),  # ctrl <- a0, a1 (quadratic)
+      s[:, 1] + 0.1 * rng.normal(size=n),  # forward <- s1
+    ],
+    axis=1,
+  )
+  names_in = ["s0", "s1", "s2", "a0", "a1"]
+  names_out = ["next_s0", "next_s2", "ctrl", "forward"]
+  true = np.zeros((5, 4), bool)
+  true[[0, 4], 0] = True
+  true[2, 1] = True
+  true[[3, 4], 2] = True
+  true[1, 3] = True
+  plain = discover_arrays(x, y, names_in, names_out, 3, DiscoverConfig())
+  squares = discover_arrays(x, y, names_in, names_out, 3, DiscoverConfig(action_squares=True))
+  assert not plain.adjacency[3:, 2].any()  # both quadratic edges missed
+  assert plain.pvalue[3, 2] > 0.01 and plain.pvalue[4, 2] > 0.01
+  np.testing.assert_array_equal(squares.adjacency, true)
+  assert squares.pvalue[3, 2] < 1e-12 and squares.score[3, 2] > 0.5
+  assert squares.meta["squared_edges"] == 2 and squares.meta["config"]["action_squares"]
+  assert squares.input_names == tuple(names_in) and squares.pvalue.shape == (5, 4)
+  np.testing.assert_array_equal(squares.adjacency[:3], plain.adjacency[:3])
+
+
 def test_fisherz_pvalues_match_causallearn():
   from causallearn.utils.cit import CIT
 
@@ -158,6 +194,8 @@ def test_nan_and_too_few_samples_raise(chain_data):
     dict(conditioning="pc"),
     dict(screen_alpha=0.001),
     dict(num_features=11),
+    dict(test="rff", action_squares=True),
+    dict(action_squares="yes"),
   ],
 )
 def test_bad_config_raises(bad):

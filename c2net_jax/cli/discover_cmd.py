@@ -23,6 +23,12 @@ def register(app: typer.Typer) -> None:
     conditioning: str = typer.Option(
       "all", "--conditioning", help="all, or backward (PC-style pruning)."
     ),
+    action_squares: bool = typer.Option(
+      False,
+      "--action-squares",
+      help="fisherz: also test each action's squared deviation from its mean (finds effects "
+      "symmetric in an action, e.g. a quadratic control cost).",
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the rff random features."),
     out: Path = typer.Option(None, "--out", help="Output folder (default: beside --data)."),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
@@ -35,7 +41,12 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.report import draw_graph
 
     config = DiscoverConfig(
-      test=test, alpha=alpha, threshold=threshold, conditioning=conditioning, seed=seed
+      test=test,
+      alpha=alpha,
+      threshold=threshold,
+      conditioning=conditioning,
+      action_squares=action_squares,
+      seed=seed,
     )
     out = Path(out) if out is not None else Path(data).parent
     check_output_dir("--out", out, force, "graph.json")

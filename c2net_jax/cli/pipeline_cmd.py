@@ -65,6 +65,12 @@ def register(app: typer.Typer) -> None:
     test: str = typer.Option(
       "fisherz", "--test", help="Conditional-independence test: fisherz or rff."
     ),
+    action_squares: bool = typer.Option(
+      False,
+      "--action-squares",
+      help="fisherz: also test each action's squared deviation from its mean (finds effects "
+      "symmetric in an action, e.g. a quadratic control cost).",
+    ),
     eval_envs: int = typer.Option(
       None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."
     ),
@@ -115,7 +121,7 @@ def register(app: typer.Typer) -> None:
       preset,
       seed=seed,
       policy=None if policy is None else str(policy),
-      discover={"test": test},
+      discover={"test": test, "action_squares": action_squares},
       eval={
         "mode": mode,
         "reward": reward,

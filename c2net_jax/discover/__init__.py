@@ -29,6 +29,10 @@ Tests (`DiscoverConfig.test`):
   between conditioning variables. Leaving x_j out of its own conditioning set costs one small
   partitioned inverse per pair, not one regression per pair.
 
+`action_squares=True` (fisherz) adds each action's squared deviation from its mean as a second
+input feature of that action: an effect symmetric in an action (a quadratic control cost, when the
+actions centre on zero) has no linear correlation with it, and the linear test alone misses it.
+
 `conditioning="backward"` (both tests) is a PC-style variant: start from the full conditioning set
 and repeatedly drop, in one vectorised sweep per round, every input that tests independent of y_i
 given the current parent set, until nothing changes; each surviving edge is tested given the final
@@ -108,7 +112,10 @@ def discover_arrays(
   config: DiscoverConfig = DiscoverConfig(),
   meta: dict[str, Any] | None = None,
 ) -> CausalGraph:
-  """`discover_graph` on raw arrays: inputs [N, n_in], outputs [N, n_out] with their names."""
+  """`discover_graph` on raw arrays: inputs [N, n_in], outputs [N, n_out] with their names; the
+  inputs after the first `n_state` are the actions."""
+  if config.action_squares:
+    return _with_action_squares(inputs, outputs, input_names, output_names, n_state, config, meta)
   t0 = time.perf_counter()
   inputs, outputs = np.asarray(inputs, np.float64), np.asarray(outputs, np.float64)
   n, p = inputs.shape
@@ -218,6 +225,36 @@ def discover_arrays(
     pval.astype(np.float64),
     info,
   )
+
+
+def _with_action_squares(inputs, outputs, input_names, output_names, n_state, config, meta):
+  """`DiscoverConfig.action_squares`: one Fisher-z pass over the inputs plus each action's squared
+  deviation from its mean, folded back onto the actions (the smaller p-value of the two terms,
+  doubled, with that term's score)."""
+  inputs = np.asarray(inputs, np.float64)
+  actions = inputs[:, n_state:]
+  squares = (actions - actions.mean(axis=0)) ** 2
+  names = [*input_names, *(f"{name}^2" for name in input_names[n_state:])]
+  plain = dataclasses.replace(config, action_squares=False)
+  g = discover_arrays(
+    np.concatenate([inputs, squares], axis=1), outputs, names, output_names, n_state, plain, meta
+  )
+  p = len(input_names)
+  pval, score = g.pvalue[:p].copy(), g.score[:p].copy()
+  sq_p, sq_s = g.pvalue[p:], g.score[p:]
+  lin_p, lin_s = pval[n_state:], score[n_state:]
+  squared_wins = sq_p < lin_p
+  pval[n_state:] = np.minimum(2 * np.where(squared_wins, sq_p, lin_p), 1.0)
+  score[n_state:] = np.where(squared_wins, sq_s, lin_s)
+  adjacency = (pval < config.alpha) & (score > config.threshold)
+  info = dict(g.meta)
+  for key in ("excluded_inputs",):  # a squared feature is reported through its action
+    info[key] = {k: v for k, v in info[key].items() if not k.endswith("^2")}
+  info.update(
+    config=dataclasses.asdict(config),
+    squared_edges=int((adjacency[n_state:] & squared_wins).sum()),
+  )
+  return CausalGraph(tuple(input_names), tuple(output_names), n_state, adjacency, score, pval, info)
 
 
 def discover_graph(data: Transitions, config: DiscoverConfig = DiscoverConfig()) -> CausalGraph:

@@ -20,6 +20,11 @@ class DiscoverConfig:
     threshold: minimum influence score (in [0, 1], see the module docstring) of a kept edge.
     conditioning: "all" (fisherz: all other inputs; rff: the screened candidate parents) or
       "backward" (PC-style iterative pruning of the conditioning set, see the module docstring).
+    action_squares: fisherz: also test each action's squared deviation from its mean,
+      (a_j - mean a_j)^2, as a second feature of a_j (given every other input and feature); the edge
+      a_j -> y_i takes the term with the smaller p-value, doubled (Bonferroni over the two terms), and
+      that term's score. Finds effects symmetric in an action, such as a quadratic control cost, that
+      the linear test misses when the actions centre on zero. rff's features are nonlinear already.
     max_prune_iters: rounds of the backward pruning at most.
     num_features: rff: random Fourier features per variable in the test (plus the variable itself).
     num_condition_features: rff: random Fourier features per conditioning variable (>= num_features;
@@ -41,6 +46,7 @@ class DiscoverConfig:
   alpha: float = 0.01
   threshold: float = 0.1
   conditioning: str = "all"
+  action_squares: bool = False
   max_prune_iters: int = 20
   num_features: int = 5
   num_condition_features: int = 10
@@ -59,6 +65,14 @@ class DiscoverConfig:
     if self.conditioning not in CONDITIONINGS:
       raise ValueError(
         f"discover: unknown conditioning {self.conditioning!r}; choose one of {', '.join(CONDITIONINGS)}"
+      )
+    if not isinstance(self.action_squares, bool):
+      raise ValueError(
+        f"discover: action_squares must be true or false, got {self.action_squares!r}"
+      )
+    if self.action_squares and self.test != "fisherz":
+      raise ValueError(
+        "discover: action_squares applies to the fisherz test (rff's features are nonlinear already)"
       )
     if not 0.0 < self.alpha < 1.0:
       raise ValueError("discover needs 0 < alpha < 1")
