@@ -48,6 +48,9 @@ class Program:
   env_steps_per_epoch: int
   mesh: Any = None  # jax.sharding.Mesh the envs are split over; None: one device
   place: Callable[[LoopState], LoopState] = lambda s: s  # a host or restored state onto the mesh
+  num_seeds: int | None = (
+    None  # `stack_seeds`: the seeds on the state's leading axis; None: one run
+  )
 
   def network_config(self):
     from brax.training import checkpoint as brax_checkpoint
@@ -101,6 +104,33 @@ def assemble(
     env_steps_per_epoch=parts["env_steps_per_epoch"],
     mesh=mesh,
     place=place,
+  )
+
+
+def stack_seeds(programs: list[Program]) -> Program:
+  """The programs of several training seeds (the same env and options but the seed) as one: their
+  initial states stacked on a leading seed axis, and start, epoch and the evaluator `jax.vmap`ped
+  over it, so one compiled program steps every seed's envs and updates every seed's networks. Each
+  seed computes what its own program computes, up to float rounding (batched products sum in another
+  order). On a GPU a small-batch preset leaves the card mostly idle, so extra seeds come almost free."""
+  first = programs[0]
+  if len(programs) < 2:
+    raise ValueError("stack_seeds needs at least two programs")
+  if any(p.mesh is not None for p in programs):
+    raise ValueError("training seeds side by side runs on one device (no --devices)")
+  if any(dataclasses.replace(p.config, seed=first.config.seed) != first.config for p in programs):
+    raise ValueError("stack_seeds: the programs differ in more than their seed")
+
+  def init() -> LoopState:
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *(p.init() for p in programs))
+
+  return dataclasses.replace(
+    first,
+    init=init,
+    start=jax.jit(jax.vmap(first.start), donate_argnums=0),
+    epoch=jax.jit(jax.vmap(first.epoch), donate_argnums=0),
+    eval_unroll=jax.jit(jax.vmap(first.eval_unroll)),
+    num_seeds=len(programs),
   )
 
 

@@ -15,12 +15,17 @@ A run directory holds:
   tensorboard/    the same scalars as tensorboard events (when tensorboardX is installed)
   run.json        written last: final step, eval curve, snapshot steps, wall time
 
+Several seeds of one config can train side by side (`train_seeds`, `c2net train --seeds`): one
+program vmapped over their stacked loop states, one ordinary run directory per seed.
+
 Under-converged snapshots: `run.json` maps each fraction in `TrainConfig.snapshot_fractions` of the
 budget to the checkpoint step nearest to it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import functools
 import json
 import math
@@ -28,7 +33,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -50,6 +55,7 @@ __all__ = [
   "resume",
   "resume_point",
   "train_baseline",
+  "train_seeds",
 ]
 
 
@@ -98,6 +104,12 @@ def train_baseline(
 
 
 def _start(config, out: Path, progress_fn, stop_after, devices) -> Path:
+  kwargs, program = _prepare(config, out, devices)
+  return _train(config, kwargs, out, program, None, {}, progress_fn, stop_after)
+
+
+def _prepare(config: TrainConfig, out: Path, devices: int) -> tuple[dict[str, Any], Any]:
+  """A fresh run directory's config.json and spec.json; returns (the loop's kwargs, its program)."""
   spec: EnvSpec = envs.spec(config.env, **config.env_overrides)
   kwargs = config.brax_kwargs()
   kwargs.setdefault("episode_length", spec.episode_length)
@@ -110,7 +122,7 @@ def _start(config, out: Path, progress_fn, stop_after, devices) -> Path:
   (out / "metrics.jsonl").unlink(missing_ok=True)
   storage.write_json(out / "config.json", {"train": config, "brax_kwargs": kwargs})
   storage.write_json(out / "spec.json", spec.to_dict())
-  return _train(config, kwargs, out, program, None, {}, progress_fn, stop_after)
+  return kwargs, program
 
 
 def check_new_run_dir(out: str | Path) -> None:
@@ -233,6 +245,93 @@ def _tensorboard(log_dir: Path, purge_step: int | None):
   return SummaryWriter(logdir=str(log_dir), purge_step=purge_step)
 
 
+class _Recorder:
+  """What a run directory records while its loop runs: metrics.jsonl, tensorboard scalars and
+  checkpoints; then `finish` writes run.json. `resumed_at`: the env step a resumed run continues
+  from (None for a fresh run)."""
+
+  def __init__(self, config, kwargs, out: Path, program, resumed_at, meta, progress_fn):
+    self.config, self.kwargs, self.out, self.program = config, kwargs, out, program
+    self.curve: list[dict[str, Any]] = list(meta.get("curve", []))
+    if resumed_at is not None:  # metrics logged after the resumed checkpoint are dropped and redone
+      storage.write_text(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in self.curve))
+    self.t_start = time.perf_counter() - meta.get("wall_s", 0.0)
+    self.writer = _tensorboard(out / "tensorboard", None if resumed_at is None else resumed_at + 1)
+    self.progress_fn = progress_fn
+
+  def on_eval(self, step: int, metrics: dict[str, Any]) -> None:
+    record = {
+      "step": int(step),
+      "wall_s": time.perf_counter() - self.t_start,
+      **{k: float(np.asarray(v)) for k, v in metrics.items() if np.ndim(v) == 0},
+    }
+    self.curve.append(record)
+    storage.append_jsonl(self.out / "metrics.jsonl", record)
+    if self.writer is not None:
+      for k, v in record.items():
+        if k != "step" and math.isfinite(v):
+          self.writer.add_scalar(k, v, global_step=record["step"])
+      self.writer.flush()
+    if self.progress_fn:
+      self.progress_fn(int(step), record)
+
+  def on_checkpoint(self, step: int, state: train_loop.LoopState, clock: dict[str, float]) -> None:
+    train_loop.save_checkpoint(
+      self.out / "checkpoints",
+      step,
+      self.program,
+      state,
+      {"curve": self.curve, "wall_s": time.perf_counter() - self.t_start, "clock": clock},
+    )
+
+  def close(self) -> None:
+    if self.writer is not None:
+      self.writer.close()
+
+  def finish(self, state: train_loop.LoopState, **extra: Any) -> Path:
+    """run.json (with `extra`), unless the loop stopped early (`stop_after`: resumable)."""
+    config, kwargs, out = self.config, self.kwargs, self.out
+    if train_loop.iteration(state) < self.program.num_iterations:
+      return out
+    if train_loop.env_steps(state) < kwargs["num_timesteps"]:
+      raise AssertionError(f"trained {train_loop.env_steps(state)} steps, fewer than num_timesteps")
+    steps = policy.checkpoint_steps(out)
+    total = kwargs["num_timesteps"]
+    snapshots = {str(f): _nearest(steps, f * total) for f in config.snapshot_fractions}
+    curve = self.curve
+    evals = [(r["step"], r.get("eval/episode_reward")) for r in curve if "eval/episode_reward" in r]
+    final_return = None
+    if config.final_eval_episodes:  # the saved final policy, deterministic, full episodes
+      from c2net_jax.evaluate import run_returns
+
+      env = envs.make(config.env, **config.env_overrides)
+      final_return = run_returns(
+        out, config.final_eval_episodes, seed=config.seed, step=steps[-1], env=env
+      )
+    storage.write_json(
+      out / "run.json",
+      {
+        "env": config.env,
+        "algo": config.algo,
+        "preset": config.preset,
+        "seed": config.seed,
+        "final_step": steps[-1] if steps else 0,
+        "checkpoint_steps": steps,
+        "snapshots": snapshots,
+        "eval_curve": evals,
+        "final_eval_return": evals[-1][1] if evals else None,
+        "final_return": final_return,
+        "wall_s": time.perf_counter() - self.t_start,
+        "device": jax.devices()[0].device_kind,
+        "devices": 1 if self.program.mesh is None else self.program.mesh.size,
+        **extra,
+        "jax": jax.__version__,
+        "packages": storage.package_versions(),
+      },
+    )
+    return out
+
+
 def _train(
   config: TrainConfig,
   kwargs: dict[str, Any],
@@ -244,90 +343,79 @@ def _train(
   stop_after: int | None,
 ) -> Path:
   """Runs (or continues) the loop, writing metrics, tensorboard scalars, checkpoints and run.json."""
-  curve: list[dict[str, Any]] = list(meta.get("curve", []))
-  if state is not None:  # metrics logged after the resumed checkpoint are dropped and redone
-    storage.write_text(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in curve))
-  t_start = time.perf_counter() - meta.get("wall_s", 0.0)
-  writer = _tensorboard(
-    out / "tensorboard", None if state is None else train_loop.env_steps(state) + 1
-  )
-
-  def on_eval(step: int, metrics: dict[str, Any]) -> None:
-    record = {
-      "step": int(step),
-      "wall_s": time.perf_counter() - t_start,
-      **{k: float(np.asarray(v)) for k, v in metrics.items() if np.ndim(v) == 0},
-    }
-    curve.append(record)
-    storage.append_jsonl(out / "metrics.jsonl", record)
-    if writer is not None:
-      for k, v in record.items():
-        if k != "step" and math.isfinite(v):
-          writer.add_scalar(k, v, global_step=record["step"])
-      writer.flush()
-    if progress_fn:
-      progress_fn(int(step), record)
-
-  def on_checkpoint(step: int, state: train_loop.LoopState, clock: dict[str, float]) -> None:
-    train_loop.save_checkpoint(
-      out / "checkpoints",
-      step,
-      program,
-      state,
-      {"curve": curve, "wall_s": time.perf_counter() - t_start, "clock": clock},
-    )
-
+  resumed_at = None if state is None else train_loop.env_steps(state)
+  rec = _Recorder(config, kwargs, out, program, resumed_at, meta, progress_fn)
   try:
     state = train_loop.run(
       program,
       state,
       clock=meta.get("clock"),
-      on_eval=on_eval,
-      on_checkpoint=on_checkpoint,
+      on_eval=rec.on_eval,
+      on_checkpoint=rec.on_checkpoint,
       checkpoint_every=config.checkpoint_every,
       eval_every=config.eval_every,
       stop_after=stop_after,
     )
   finally:
-    if writer is not None:
-      writer.close()
-  if int(state.iteration) < program.num_iterations:
-    return out  # stopped early (`stop_after`): resumable, no run.json yet
-  if train_loop.env_steps(state) < kwargs["num_timesteps"]:
-    raise AssertionError(f"trained {train_loop.env_steps(state)} steps, fewer than num_timesteps")
-  steps = policy.checkpoint_steps(out)
-  total = kwargs["num_timesteps"]
-  snapshots = {str(f): _nearest(steps, f * total) for f in config.snapshot_fractions}
-  evals = [(r["step"], r.get("eval/episode_reward")) for r in curve if "eval/episode_reward" in r]
-  final_return = None
-  if config.final_eval_episodes:  # the saved final policy, deterministic, full episodes
-    from c2net_jax.evaluate import run_returns
+    rec.close()
+  return rec.finish(state)
 
-    env = envs.make(config.env, **config.env_overrides)
-    final_return = run_returns(
-      out, config.final_eval_episodes, seed=config.seed, step=steps[-1], env=env
-    )
-  storage.write_json(
-    out / "run.json",
-    {
-      "env": config.env,
-      "algo": config.algo,
-      "preset": config.preset,
-      "seed": config.seed,
-      "final_step": steps[-1] if steps else 0,
-      "checkpoint_steps": steps,
-      "snapshots": snapshots,
-      "eval_curve": evals,
-      "final_eval_return": evals[-1][1] if evals else None,
-      "final_return": final_return,
-      "wall_s": time.perf_counter() - t_start,
-      "device": jax.devices()[0].device_kind,
-      "devices": 1 if program.mesh is None else program.mesh.size,
-      "jax": jax.__version__,
-      "packages": storage.package_versions(),
-    },
-  )
-  return out
+
+def train_seeds(
+  config: TrainConfig,
+  seeds: Sequence[int],
+  out_dirs: Sequence[str | Path],
+  progress_fn: TrainProgressFn | None = None,
+  *,
+  stop_after: int | None = None,
+) -> list[Path]:
+  """Trains `config` for several seeds in one program (`train_loop.stack_seeds`: every seed's envs
+  and networks in one vmapped epoch), one ordinary run directory per seed (`out_dirs`, in the order
+  of `seeds`; config.json holds that seed). Each seed gets the params its own `train_baseline` would
+  give, up to float rounding; a stopped one continues alone with `resume(dir)`. run.json records the
+  seeds trained together. `progress_fn` follows the first seed. On one device."""
+  seeds, outs = [int(s) for s in seeds], [Path(o) for o in out_dirs]
+  if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+    raise ValueError(f"--seeds needs two or more different seeds, got {seeds}")
+  if len(outs) != len(seeds) or len(set(outs)) != len(outs):
+    raise ValueError("train_seeds needs one run directory per seed, each its own")
+  with contextlib.ExitStack() as stack:
+    for out in outs:
+      stack.enter_context(storage.locked(out, "training run"))
+      _check_contents(out)
+    configs = [dataclasses.replace(config, seed=s) for s in seeds]
+    prepared = [_prepare(c, out, 1) for c, out in zip(configs, outs)]
+    programs = [program for _, program in prepared]
+    recs = [
+      _Recorder(c, kwargs, out, program, None, {}, progress_fn if i == 0 else None)
+      for i, (c, out, (kwargs, program)) in enumerate(zip(configs, outs, prepared))
+    ]
+
+    def on_eval(step: int, metrics: dict[str, Any]) -> None:
+      for i, rec in enumerate(recs):
+        rec.on_eval(step, {k: (v[i] if np.ndim(v) else v) for k, v in metrics.items()})
+
+    def on_checkpoint(step: int, state: train_loop.LoopState, clock: dict[str, float]) -> None:
+      for i, rec in enumerate(recs):
+        rec.on_checkpoint(step, jax.tree.map(lambda x: x[i], state), clock)
+
+    try:
+      state = train_loop.run(
+        train_loop.stack_seeds(programs),
+        None,
+        on_eval=on_eval,
+        on_checkpoint=on_checkpoint,
+        checkpoint_every=config.checkpoint_every,
+        eval_every=config.eval_every,
+        stop_after=stop_after,
+      )
+    finally:
+      for rec in recs:
+        rec.close()
+    return [
+      rec.finish(jax.tree.map(lambda x: x[i], state), seeds_trained_together=seeds)
+      for i, rec in enumerate(recs)
+    ]
 
 
 def _nearest(steps: list[int], target: float) -> int | None:

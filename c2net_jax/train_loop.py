@@ -50,7 +50,7 @@ from c2net_jax.loop_options import (
   make_config,
   options,
 )
-from c2net_jax.loop_program import LoopState, Metrics, Program
+from c2net_jax.loop_program import LoopState, Metrics, Program, stack_seeds
 from c2net_jax.ppo_loop import make_ppo
 from c2net_jax.sac_loop import make_sac
 
@@ -69,6 +69,7 @@ __all__ = [
   "env_steps",
   "evaluate",
   "evaluates",
+  "iteration",
   "load_checkpoint",
   "make_config",
   "make_ppo",
@@ -79,6 +80,7 @@ __all__ = [
   "run",
   "save_checkpoint",
   "skip_evaluation",
+  "stack_seeds",
 ]
 
 
@@ -90,7 +92,11 @@ def make_program(environment: Any, algo: str, kwargs: dict[str, Any], mesh: Any 
 
 
 def _eval_keys(state: LoopState) -> tuple[jax.Array, jax.Array]:
-  """(the evaluator's next key, this evaluation's unroll key), as `Evaluator.run_evaluation` splits."""
+  """(the evaluator's next key, this evaluation's unroll key), as `Evaluator.run_evaluation` splits;
+  per seed for a state of stacked seeds (`loop_program.stack_seeds`)."""
+  if np.ndim(state.eval_key) > 1:
+    keys = jax.vmap(jax.random.split)(state.eval_key)
+    return keys[:, 0], keys[:, 1]
   eval_key, unroll_key = jax.random.split(state.eval_key)
   return eval_key, unroll_key
 
@@ -98,7 +104,8 @@ def _eval_keys(state: LoopState) -> tuple[jax.Array, jax.Array]:
 def evaluate(
   program: Program, state: LoopState, training_metrics: Metrics
 ) -> tuple[LoopState, Metrics, float]:
-  """One evaluation as Brax's `Evaluator.run_evaluation` does it; returns (state, metrics, seconds)."""
+  """One evaluation as Brax's `Evaluator.run_evaluation` does it; returns (state, metrics, seconds).
+  For stacked seeds every episode metric holds one value per seed."""
   eval_key, unroll_key = _eval_keys(state)
   t = time.perf_counter()
   em = program.eval_unroll(program.policy_params(state.training_state), unroll_key)
@@ -106,13 +113,13 @@ def evaluate(
   seconds = time.perf_counter() - t
   lengths = np.maximum(em.episode_steps, 1.0).astype(float)
   metrics: Metrics = {}
-  for fn, suffix in ((np.mean, ""), (np.std, "_std")):
+  for fn, suffix in ((np.mean, ""), (np.std, "_std")):  # over the episodes (the last axis)
     for name, value in em.episode_metrics.items():
       metrics[f"eval/episode_{name}{suffix}"] = fn(
-        value / lengths if name.endswith("per_step") else value
+        value / lengths if name.endswith("per_step") else value, axis=-1
       )
-  metrics["eval/avg_episode_length"] = np.mean(em.episode_steps)
-  metrics["eval/std_episode_length"] = np.std(em.episode_steps)
+  metrics["eval/avg_episode_length"] = np.mean(em.episode_steps, axis=-1)
+  metrics["eval/std_episode_length"] = np.std(em.episode_steps, axis=-1)
   metrics["eval/epoch_eval_time"] = seconds
   metrics["eval/sps"] = program.config.episode_length * program.config.num_eval_envs / seconds
   return state.replace(eval_key=eval_key), {**training_metrics, **metrics}, seconds
@@ -126,7 +133,16 @@ def skip_evaluation(state: LoopState) -> LoopState:
 
 
 def env_steps(state: LoopState) -> int:
-  return int(state.training_state.env_steps)
+  """Env steps trained so far (of each seed, for stacked seeds: they step alike)."""
+  steps = state.training_state.env_steps
+  if np.ndim(state.iteration):
+    steps = jax.tree.map(lambda x: x[0], steps)
+  return int(steps)
+
+
+def iteration(state: LoopState) -> int:
+  """Training epochs done (of each seed, for stacked seeds)."""
+  return int(np.asarray(state.iteration).reshape(-1)[0])
 
 
 def evaluates(iteration: int, num_iterations: int, eval_every: int) -> bool:
@@ -155,6 +171,8 @@ def run(
   holds the host-side wall-time counters to save with it and pass back as `clock` on resume.
   `stop_after` returns after that many epochs of this call (a time-limited job, or a test's
   simulated kill). Host-side only; the loop state does not depend on `eval_every`.
+  With stacked seeds (`loop_program.stack_seeds`) the state and every metric but the timings hold
+  one entry per seed.
   """
   if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 1:
     raise ValueError(f"eval_every must be an integer >= 1, got {eval_every!r}")
@@ -167,10 +185,13 @@ def run(
       on_eval(0, {"eval/walltime": clock["eval_walltime"], **metrics})
     state = jax.block_until_ready(program.start(state))
   done = 0
-  while int(state.iteration) < program.num_iterations and (stop_after is None or done < stop_after):
+  while iteration(state) < program.num_iterations and (stop_after is None or done < stop_after):
     t = time.perf_counter()
     state, loss_metrics = program.epoch(state)
-    loss_metrics = jax.tree.map(lambda x: float(np.mean(x)), jax.block_until_ready(loss_metrics))
+    loss_metrics = jax.tree.map(  # one value per seed for stacked seeds
+      lambda x: np.asarray(x, np.float64) if program.num_seeds else float(np.mean(x)),
+      jax.block_until_ready(loss_metrics),
+    )
     seconds = time.perf_counter() - t
     clock["training_walltime"] += seconds
     metrics = {
@@ -178,7 +199,7 @@ def run(
       "training/walltime": clock["training_walltime"],
       **{f"training/{k}": v for k, v in loss_metrics.items()},
     }
-    step, it = env_steps(state), int(state.iteration)
+    step, it = env_steps(state), iteration(state)
     if evaluates(it, program.num_iterations, eval_every):
       state, metrics, eval_seconds = evaluate(program, state, metrics)
       clock["eval_walltime"] += eval_seconds

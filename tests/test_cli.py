@@ -73,6 +73,11 @@ def test_envs_lists_the_registry(capsys):
       "--hidden expects comma-separated integers",
     ),
     (["distil", "--ncm", "no/such/ncm", "--data", "d.npz"], "no fitted NCM in no/such/ncm"),
+    (["train", "--env", "causal_chain", "--seeds", "0,0"], "two or more different seeds"),
+    (["train", "--env", "causal_chain", "--seeds", "0,x"], "comma-separated integers"),
+    (["train", "--env", "causal_chain", "--seeds", "0,1", "--devices", "2"], "one device"),
+    (["train", "--env", "causal_chain", "--seeds", "0,1", "--out", "r"], "--out must hold {seed}"),
+    (["train", "--env", "causal_chain", "--seeds", "0,1", "--resume", "r"], "--resume continues"),
   ],
 )
 def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):

@@ -13,7 +13,7 @@ import pytest
 import envs
 from c2net_jax import storage, train_loop
 from c2net_jax.policy import load_policy
-from c2net_jax.train import TrainConfig, resume, train_baseline
+from c2net_jax.train import TrainConfig, resume, train_baseline, train_seeds
 
 # Trainings of tens of thousands of steps: run time outweighs compile time (see conftest).
 pytestmark = pytest.mark.optimized
@@ -124,6 +124,51 @@ def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
   jax.tree.map(np.testing.assert_array_equal, p_resumed, p_full)
   with pytest.raises(FileExistsError, match="finished run"):
     resume(out)
+
+
+def _final_params(out):
+  return load_policy(out)[1]
+
+
+def test_seeds_trained_together_match_each_seed_trained_alone(ppo_run, tmp_path):
+  """`train_seeds`: seeds 0 and 1 in one vmapped program. Seed 0's run directory matches the run of
+  seed 0 trained alone (final params up to float rounding, the same checkpoints and evaluations),
+  seed 1's holds seed 1 (other params), and each run.json names the seeds trained together. A run
+  of seeds stopped after one epoch continues alone (`resume`) to the same params."""
+  algo, alone = ppo_run
+  outs = [tmp_path / "s0", tmp_path / "s1"]
+  train_seeds(_config(algo), [0, 1], outs)
+  ref = storage.read_json(alone / "run.json")
+  runs = [storage.read_json(o / "run.json") for o in outs]
+  assert [r["seed"] for r in runs] == [0, 1]
+  assert [storage.read_json(o / "config.json")["train"]["seed"] for o in outs] == [0, 1]
+  assert all(r["seeds_trained_together"] == [0, 1] for r in runs)
+  assert runs[0]["checkpoint_steps"] == ref["checkpoint_steps"] == runs[1]["checkpoint_steps"]
+  assert [s for s, _ in runs[0]["eval_curve"]] == [s for s, _ in ref["eval_curve"]]
+  np.testing.assert_allclose(
+    [r for _, r in runs[0]["eval_curve"]], [r for _, r in ref["eval_curve"]], rtol=1e-3
+  )
+  p_alone, p0, p1 = _final_params(alone), _final_params(outs[0]), _final_params(outs[1])
+  close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4)  # noqa: E731
+  jax.tree.map(close, p0, p_alone)
+  assert any(
+    not np.allclose(a, b, rtol=1e-2, atol=1e-3)
+    for a, b in zip(jax.tree.leaves(p1), jax.tree.leaves(p_alone))
+  )
+  assert len(storage.read_jsonl(outs[1] / "metrics.jsonl")) == len(
+    storage.read_jsonl(alone / "metrics.jsonl")
+  )
+
+  stopped = [tmp_path / "stopped0", tmp_path / "stopped1"]
+  train_seeds(_config(algo), [0, 1], stopped, stop_after=1)
+  assert (
+    not (stopped[0] / "run.json").exists()
+    and len(train_loop.resumable_steps(stopped[0] / "checkpoints")) == 1
+  )
+  resume(stopped[0])
+  jax.tree.map(close, _final_params(stopped[0]), p_alone)
+  with pytest.raises(ValueError, match="two or more different seeds"):
+    train_seeds(_config(algo), [3, 3], [tmp_path / "a", tmp_path / "b"])
 
 
 def test_resume_needs_a_checkpoint(ppo_run, tmp_path):

@@ -23,6 +23,25 @@ def parse_overrides(items: list[str]) -> dict:
   return out
 
 
+def _seed_list(seeds: str, seed: int, devices: int, resume, out) -> list[int]:
+  """`--seeds 0,1,2` as a list, with every option it cannot go with refused."""
+  try:
+    seed_list = [int(s) for s in seeds.split(",") if s.strip()]
+  except ValueError:
+    raise ValueError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {seeds!r}") from None
+  if len(seed_list) < 2 or len(set(seed_list)) != len(seed_list):
+    raise ValueError(f"--seeds needs two or more different seeds, got {seeds!r}")
+  if resume is not None:
+    raise ValueError("--seeds starts new runs; --resume continues one seed's run alone")
+  if seed != 0:
+    raise ValueError("--seeds replaces --seed; give one of them")
+  if devices != 1:
+    raise ValueError("--seeds trains side by side on one device; drop --devices")
+  if out is not None and "{seed}" not in str(out):
+    raise ValueError("with --seeds, --out must hold {seed} (one run directory per seed)")
+  return seed_list
+
+
 def register(app: typer.Typer) -> None:
   @app.command("train")
   def train_command(
@@ -64,6 +83,14 @@ def register(app: typer.Typer) -> None:
       help="Continue the unfinished run in this directory "
       "(from its latest checkpoint, with its saved config).",
     ),
+    seeds: str = typer.Option(
+      None,
+      "--seeds",
+      help="Train these seeds side by side in one program on one device, e.g. 0,1,2 (each seed's "
+      "params as if trained alone, up to float rounding): one run directory per seed, --out with "
+      "{seed} in it (default runs/<env>-<algo>-<preset>-s{seed}). Worth it where the batch leaves "
+      "the device idle (small-batch presets on a GPU); a stopped seed continues alone with --resume.",
+    ),
     overrides: list[str] = typer.Argument(
       None, help="Training options as key=value, e.g. num_timesteps=50000."
     ),
@@ -71,6 +98,7 @@ def register(app: typer.Typer) -> None:
     """Train a baseline policy; writes config, spec, checkpoints, metrics (JSONL, tensorboard) and run.json."""
     from c2net_jax.cli.common import setup_jax
 
+    seed_list = _seed_list(seeds, seed, devices, resume, out) if seeds is not None else None
     if resume is not None:
       if env is not None or overrides or out is not None or eval_every is not None:
         raise ValueError(
@@ -125,8 +153,14 @@ def register(app: typer.Typer) -> None:
       )  # every check, before any work
       check_mesh(loop_config, mesh, loop_config.batch_size)
       total = kwargs["num_timesteps"]
-      out = out or Path("runs") / f"{env}-{algo}-{preset}-s{seed}"
-      check_new_run_dir(out)
+      if seed_list is None:
+        out = out or Path("runs") / f"{env}-{algo}-{preset}-s{seed}"
+        check_new_run_dir(out)
+      else:
+        pattern = str(out or Path("runs") / f"{env}-{algo}-{preset}-s{{seed}}")
+        outs = [Path(pattern.replace("{seed}", str(s))) for s in seed_list]
+        for o in outs:
+          check_new_run_dir(o)
     from rich.progress import (
       BarColumn,
       Progress,
@@ -144,7 +178,8 @@ def register(app: typer.Typer) -> None:
       TimeElapsedColumn(),
       TimeRemainingColumn(),
     ) as bar:
-      task = bar.add_task(f"{env}/{algo}", total=total, completed=start, sps="", ret="-")
+      name = f"{env}/{algo}" + ("" if seed_list is None else f" seeds {seeds} (first shown)")
+      task = bar.add_task(name, total=total, completed=start, sps="", ret="-")
 
       def progress(step, record):
         sps = record.get("training/sps")
@@ -157,21 +192,26 @@ def register(app: typer.Typer) -> None:
         )
 
       if resume is not None:
-        run_dir = resume_run(resume, progress_fn=progress, devices=devices)
+        run_dirs = [resume_run(resume, progress_fn=progress, devices=devices)]
+      elif seed_list is not None:
+        from c2net_jax.train import train_seeds
+
+        run_dirs = train_seeds(config, seed_list, outs, progress_fn=progress)
       else:
-        run_dir = train_baseline(config, out, progress_fn=progress, devices=devices)
-    run = json.loads((run_dir / "run.json").read_text())
-    final = run.get("final_return")
-    det = (
-      f"; deterministic return {final['return_mean']:.2f} +- {final['return_std']:.2f} over {final['episodes']} "
-      f"episodes (fall rate {final['fall_rate']:.2f})"
-      if final
-      else ""
-    )
-    print(
-      f"trained {env}/{algo} to step {run['final_step']}: final training eval return {run['final_eval_return']:.2f}"
-      f"{det} -> {run_dir}"
-    )
+        run_dirs = [train_baseline(config, out, progress_fn=progress, devices=devices)]
+    for run_dir in run_dirs:
+      run = json.loads((run_dir / "run.json").read_text())
+      final = run.get("final_return")
+      det = (
+        f"; deterministic return {final['return_mean']:.2f} +- {final['return_std']:.2f} over {final['episodes']} "
+        f"episodes (fall rate {final['fall_rate']:.2f})"
+        if final
+        else ""
+      )
+      print(
+        f"trained {env}/{algo} seed {run['seed']} to step {run['final_step']}: final training eval "
+        f"return {run['final_eval_return']:.2f}{det} -> {run_dir}"
+      )
 
   @app.command("export")
   def export_command(
