@@ -6,8 +6,8 @@ ahead of time (`lower().compile()`, timed as compile), then times `--epochs` epo
 The preset's hyperparameters are kept; only `num_timesteps` / `num_evals` are set so that an epoch
 has the requested size, so the figure is the preset's steady training speed.
 
-`--seeds 1 4` also times 4 training seeds in one program (their loop states stacked, the epoch
-`jax.vmap`ped over them), the figure counting every seed's env steps: what a small-batch preset
+`--seeds 1 4` also times 4 training seeds in one program (`train_loop.stack_seeds`, as `c2net
+train --seeds` runs them), the figure counting every seed's env steps: what a small-batch preset
 gains from training seeds side by side on one device.
 
     python benchmarks/train_throughput.py --envs hopper walker2d --algos ppo sac --preset smoke
@@ -47,19 +47,6 @@ def preset_kwargs(env: str, algo: str, preset: str, epoch_steps: int, epochs: in
   }
 
 
-def seed_batch(programs: list) -> tuple:
-  """(initial state, start, epoch) of the training programs of several seeds run as one: their
-  initial loop states stacked on a leading axis and the first program's start and epoch vmapped over
-  it (programs that differ only in their seed differ only in their initial state). One program is
-  returned as it is."""
-  program = programs[0]
-  if len(programs) == 1:
-    return program.init(), program.start, program.epoch
-  state = jax.tree.map(lambda *leaves: jax.numpy.stack(leaves), *(p.init() for p in programs))
-  start = jax.jit(jax.vmap(program.start), donate_argnums=0)
-  return state, start, jax.jit(jax.vmap(program.epoch), donate_argnums=0)
-
-
 def measure(
   env: str, algo: str, preset: str, epoch_steps: int, epochs: int, seeds: int = 1
 ) -> dict:
@@ -73,10 +60,9 @@ def measure(
     train_loop.make_program(environment, algo, {**kwargs, "seed": kwargs.get("seed", 0) + s})
     for s in range(seeds)
   ]
-  program = programs[0]
   build_s = time.perf_counter() - t0
-  state, start, epoch_fn = seed_batch(programs)
-  state = jax.block_until_ready(state)
+  program = programs[0] if seeds == 1 else train_loop.stack_seeds(programs)
+  state, start, epoch_fn = jax.block_until_ready(program.init()), program.start, program.epoch
   t0 = time.perf_counter()
   state = jax.block_until_ready(start(state))
   start_s = time.perf_counter() - t0  # SAC: compile + replay prefill; PPO: nothing

@@ -48,9 +48,8 @@ class Program:
   env_steps_per_epoch: int
   mesh: Any = None  # jax.sharding.Mesh the envs are split over; None: one device
   place: Callable[[LoopState], LoopState] = lambda s: s  # a host or restored state onto the mesh
-  num_seeds: int | None = (
-    None  # `stack_seeds`: the seeds on the state's leading axis; None: one run
-  )
+  # `stack_seeds`: how many seeds the state stacks on its leading axis; None: one run.
+  num_seeds: int | None = None
 
   def network_config(self):
     from brax.training import checkpoint as brax_checkpoint
@@ -112,7 +111,8 @@ def stack_seeds(programs: list[Program]) -> Program:
   initial states stacked on a leading seed axis, and start, epoch and the evaluator `jax.vmap`ped
   over it, so one compiled program steps every seed's envs and updates every seed's networks. Each
   seed computes what its own program computes, up to float rounding (batched products sum in another
-  order). On a GPU a small-batch preset leaves the card mostly idle, so extra seeds come almost free."""
+  order). Meant for presets whose batch leaves the device idle, such as small-batch presets on a GPU
+  (`benchmarks/train_throughput.py --seeds` measures the gain)."""
   first = programs[0]
   if len(programs) < 2:
     raise ValueError("stack_seeds needs at least two programs")

@@ -63,6 +63,21 @@ def test_rollout_modes_benchmark(tmp_path):
     )
 
 
+def test_train_throughput_benchmark_times_seeds_side_by_side(tmp_path):
+  out = tmp_path / "train_throughput.json"
+  _run(
+    "benchmarks/train_throughput.py",
+    *("--envs", "causal_chain", "--algos", "ppo", "--preset", "smoke"),
+    *("--epoch-steps", "4096", "--epochs", "1", "--seeds", "1", "2", "--out", str(out)),
+  )
+  rows = json.loads(out.read_text())["rows"]
+  assert [(r["env"], r["algo"], r["seeds"]) for r in rows] == [
+    ("causal_chain", "ppo", s) for s in (1, 2)
+  ]
+  assert rows[1]["env_steps_per_epoch"] == 2 * rows[0]["env_steps_per_epoch"]  # every seed's steps
+  assert all(r["env_steps_per_s"] > 0 and r["compile_s"] > 0 for r in rows)
+
+
 def test_ncm_speed_benchmark(tmp_path):
   aggregation = "auto"  # as the GPU calls run it (dense there, segment on a CPU)
   _run(
@@ -403,34 +418,3 @@ def test_slim_wheels_drops_mjx_test_models_and_keeps_record_consistent(tmp_path)
   before = wheel.read_bytes()
   assert "unchanged" in _run("experiments/gpu/slim_wheels.py", str(tmp_path)).stdout
   assert wheel.read_bytes() == before
-
-
-@pytest.mark.parametrize("algo", ["ppo", "sac"])
-def test_train_throughput_seed_batch_trains_each_seed_as_its_own_program(algo):
-  """The benchmark's vmapped seeds (`seed_batch`) compute what each seed's own program computes:
-  after the start and one epoch, every leaf of seed i's slice matches seed i trained alone (up to
-  float rounding: the batched matrix products sum in another order)."""
-  import jax
-  import numpy as np
-
-  import envs
-  from c2net_jax import train_loop
-
-  sys.path.insert(0, str(ROOT / "benchmarks"))
-  import train_throughput
-
-  small = (
-    dict(num_envs=16, batch_size=8, num_minibatches=2, unroll_length=4)
-    if algo == "ppo"
-    else dict(num_envs=16, batch_size=32, grad_updates_per_step=2, min_replay_size=64)
-  )
-  base = train_throughput.preset_kwargs("causal_chain", algo, "smoke", 256, 1)
-  kwargs = {**base, **small, "num_timesteps": 256 + small.get("min_replay_size", 0)}
-  env = envs.make("causal_chain")
-  programs = [train_loop.make_program(env, algo, {**kwargs, "seed": s}) for s in (3, 4)]
-  state, start, epoch = train_throughput.seed_batch(programs)
-  batched = jax.device_get(epoch(start(state)))
-  for i, program in enumerate(programs):
-    alone = jax.device_get(program.epoch(program.start(program.init())))
-    for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves(batched), strict=True):
-      np.testing.assert_allclose(np.asarray(b)[i], np.asarray(a), rtol=1e-4, atol=5e-5)

@@ -126,6 +126,36 @@ def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
     resume(out)
 
 
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_stacked_seeds_compute_what_each_seed_computes_alone(algo):
+  """`stack_seeds`: after the start and one epoch, every leaf of seed i's slice matches seed i's own
+  program (up to float rounding: the batched matrix products sum in another order)."""
+  small = (
+    dict(num_envs=16, batch_size=8, num_minibatches=2, unroll_length=4)
+    if algo == "ppo"
+    else dict(num_envs=16, batch_size=32, grad_updates_per_step=2, min_replay_size=64)
+  )
+  kwargs = {
+    **TrainConfig(env="causal_chain", algo=algo).brax_kwargs(),
+    **small,
+    "episode_length": 200,
+    "num_evals": 2,
+    "num_timesteps": 256 + small.get("min_replay_size", 0),
+  }
+  env = envs.make("causal_chain")
+  programs = [train_loop.make_program(env, algo, {**kwargs, "seed": s}) for s in (3, 4)]
+  stacked = train_loop.stack_seeds(programs)
+  batched = jax.device_get(stacked.epoch(stacked.start(stacked.init())))
+  for i, program in enumerate(programs):
+    alone = jax.device_get(program.epoch(program.start(program.init())))
+    for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves(batched), strict=True):
+      np.testing.assert_allclose(np.asarray(b)[i], np.asarray(a), rtol=1e-4, atol=5e-5)
+  with pytest.raises(ValueError, match="more than their seed"):
+    train_loop.stack_seeds(
+      [programs[0], train_loop.make_program(env, algo, {**kwargs, "learning_rate": 1e-2})]
+    )
+
+
 def _final_params(out):
   return load_policy(out)[1]
 
