@@ -88,8 +88,9 @@ def register(app: typer.Typer) -> None:
       "--seeds",
       help="Train these seeds side by side in one program on one device, e.g. 0,1,2 (each seed's "
       "params as if trained alone, up to float rounding): one run directory per seed, --out with "
-      "{seed} in it (default runs/<env>-<algo>-<preset>-s{seed}). Worth it where the batch leaves "
-      "the device idle (small-batch presets on a GPU); a stopped seed continues alone with --resume.",
+      "{seed} in it (default runs/<env>-<algo>-<preset>-s{seed}). Meant for small-batch presets on a "
+      "GPU (benchmarks/train_throughput.py --seeds measures the gain; on a CPU there is none); a "
+      "stopped seed continues alone with --resume.",
     ),
     overrides: list[str] = typer.Argument(
       None, help="Training options as key=value, e.g. num_timesteps=50000."
