@@ -62,12 +62,12 @@ def measure(
   ]
   build_s = time.perf_counter() - t0
   program = programs[0] if seeds == 1 else train_loop.stack_seeds(programs)
-  state, start, epoch_fn = jax.block_until_ready(program.init()), program.start, program.epoch
+  state = jax.block_until_ready(program.init())
   t0 = time.perf_counter()
-  state = jax.block_until_ready(start(state))
+  state = jax.block_until_ready(program.start(state))
   start_s = time.perf_counter() - t0  # SAC: compile + replay prefill; PPO: nothing
   t0 = time.perf_counter()
-  epoch = epoch_fn.lower(state).compile()
+  epoch = program.epoch.lower(state).compile()
   compile_s = time.perf_counter() - t0
   times = []
   for _ in range(epochs):

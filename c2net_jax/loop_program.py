@@ -48,8 +48,6 @@ class Program:
   env_steps_per_epoch: int
   mesh: Any = None  # jax.sharding.Mesh the envs are split over; None: one device
   place: Callable[[LoopState], LoopState] = lambda s: s  # a host or restored state onto the mesh
-  # `stack_seeds`: how many seeds the state stacks on its leading axis; None: one run.
-  num_seeds: int | None = None
 
   def network_config(self):
     from brax.training import checkpoint as brax_checkpoint
@@ -130,7 +128,6 @@ def stack_seeds(programs: list[Program]) -> Program:
     start=jax.jit(jax.vmap(first.start), donate_argnums=0),
     epoch=jax.jit(jax.vmap(first.epoch), donate_argnums=0),
     eval_unroll=jax.jit(jax.vmap(first.eval_unroll)),
-    num_seeds=len(programs),
   )
 
 

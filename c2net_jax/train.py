@@ -41,7 +41,7 @@ import numpy as np
 import envs
 from c2net_jax import policy, storage, train_loop
 from c2net_jax.mesh import mesh_for
-from c2net_jax.train_config import TrainConfig
+from c2net_jax.train_config import TrainConfig, check_seeds
 from c2net_jax.train_presets import ALGOS, EVAL_EVERY, PRESETS
 from envs.spec import EnvSpec
 
@@ -52,6 +52,7 @@ __all__ = [
   "TrainProgressFn",
   "TrainConfig",
   "check_new_run_dir",
+  "check_seeds",
   "resume",
   "resume_point",
   "train_baseline",
@@ -375,8 +376,7 @@ def train_seeds(
   give, up to float rounding; a stopped one continues alone with `resume(dir)`. run.json records the
   seeds trained together. `progress_fn` follows the first seed. On one device."""
   seeds, outs = [int(s) for s in seeds], [Path(o) for o in out_dirs]
-  if len(seeds) < 2 or len(set(seeds)) != len(seeds):
-    raise ValueError(f"--seeds needs two or more different seeds, got {seeds}")
+  check_seeds(seeds)
   if len(outs) != len(seeds) or len(set(outs)) != len(outs):
     raise ValueError("train_seeds needs one run directory per seed, each its own")
   with contextlib.ExitStack() as stack:

@@ -4,7 +4,7 @@ the training loop's keyword arguments and checked once."""
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Sequence
 
 from c2net_jax.loop_options import check_options
 from c2net_jax.train_presets import ALGOS, EVAL_EVERY, PRESETS
@@ -82,3 +82,10 @@ class TrainConfig:
     base["seed"] = self.seed
     base["num_evals"] = self.num_evals
     return base
+
+
+def check_seeds(seeds: Sequence[int]) -> None:
+  """ValueError unless `seeds` (training seeds side by side, `train.train_seeds`) are two or more
+  different seeds."""
+  if len(seeds) < 2 or len(set(seeds)) != len(seeds):
+    raise ValueError(f"--seeds needs two or more different seeds, got {list(seeds)}")

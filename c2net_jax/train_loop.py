@@ -91,10 +91,15 @@ def make_program(environment: Any, algo: str, kwargs: dict[str, Any], mesh: Any 
   return (make_ppo if algo == "ppo" else make_sac)(environment, config, mesh)
 
 
+def _stacked(state: LoopState) -> bool:
+  """Whether `state` stacks several seeds on a leading axis (`loop_program.stack_seeds`)."""
+  return np.ndim(state.iteration) > 0
+
+
 def _eval_keys(state: LoopState) -> tuple[jax.Array, jax.Array]:
   """(the evaluator's next key, this evaluation's unroll key), as `Evaluator.run_evaluation` splits;
-  per seed for a state of stacked seeds (`loop_program.stack_seeds`)."""
-  if np.ndim(state.eval_key) > 1:
+  per seed for a state of stacked seeds."""
+  if _stacked(state):
     keys = jax.vmap(jax.random.split)(state.eval_key)
     return keys[:, 0], keys[:, 1]
   eval_key, unroll_key = jax.random.split(state.eval_key)
@@ -135,7 +140,7 @@ def skip_evaluation(state: LoopState) -> LoopState:
 def env_steps(state: LoopState) -> int:
   """Env steps trained so far (of each seed, for stacked seeds: they step alike)."""
   steps = state.training_state.env_steps
-  if np.ndim(state.iteration):
+  if _stacked(state):
     steps = jax.tree.map(lambda x: x[0], steps)
   return int(steps)
 
@@ -188,8 +193,9 @@ def run(
   while iteration(state) < program.num_iterations and (stop_after is None or done < stop_after):
     t = time.perf_counter()
     state, loss_metrics = program.epoch(state)
+    stacked = _stacked(state)
     loss_metrics = jax.tree.map(  # one value per seed for stacked seeds
-      lambda x: np.asarray(x, np.float64) if program.num_seeds else float(np.mean(x)),
+      lambda x: np.asarray(x, np.float64) if stacked else float(np.mean(x)),
       jax.block_until_ready(loss_metrics),
     )
     seconds = time.perf_counter() - t

@@ -29,8 +29,9 @@ def _seed_list(seeds: str, seed: int, devices: int, resume, out) -> list[int]:
     seed_list = [int(s) for s in seeds.split(",") if s.strip()]
   except ValueError:
     raise ValueError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {seeds!r}") from None
-  if len(seed_list) < 2 or len(set(seed_list)) != len(seed_list):
-    raise ValueError(f"--seeds needs two or more different seeds, got {seeds!r}")
+  from c2net_jax.train_config import check_seeds
+
+  check_seeds(seed_list)
   if resume is not None:
     raise ValueError("--seeds starts new runs; --resume continues one seed's run alone")
   if seed != 0:

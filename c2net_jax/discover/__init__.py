@@ -248,9 +248,9 @@ def _with_action_squares(inputs, outputs, input_names, output_names, n_state, co
   score[n_state:] = np.where(squared_wins, sq_s, lin_s)
   adjacency = (pval < config.alpha) & (score > config.threshold)
   info = dict(g.meta)
-  for key in ("excluded_inputs",):  # a squared feature is reported through its action
-    info[key] = {k: v for k, v in info[key].items() if not k.endswith("^2")}
   info.update(
+    # a squared feature is reported through its action
+    excluded_inputs={k: v for k, v in info["excluded_inputs"].items() if not k.endswith("^2")},
     config=dataclasses.asdict(config),
     squared_edges=int((adjacency[n_state:] & squared_wins).sum()),
   )
