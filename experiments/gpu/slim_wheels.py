@@ -6,6 +6,9 @@ mujoco-mjx's wheel ships its test models (`mujoco/mjx/test_data/`, about 6.5 MB 
 7 MB); the envs load their own model files. Each matching wheel is rewritten in place without those
 files, with its RECORD rewritten to match, so `pip install --no-index` installs it as usual. A wheel
 that holds none of them is left untouched, so running this twice changes nothing.
+
+`--no-rendering` also deletes the OpenGL wheels (pyopengl, glfw; about 3.3 MB) for hosts that train
+and evaluate but never render: mujoco imports its GL backends inside `try` and runs without them.
 """
 
 import argparse
@@ -15,6 +18,8 @@ from pathlib import Path
 
 # (wheel name prefix, path prefix inside the wheel to drop)
 DROP = (("mujoco_mjx-", "mujoco/mjx/test_data/"),)
+# Wheels that only rendering needs (`--no-rendering`).
+RENDERING = ("pyopengl-", "glfw-")
 
 
 def slim(wheel: Path, prefix: str) -> int:
@@ -42,6 +47,9 @@ def slim(wheel: Path, prefix: str) -> int:
 def main(argv=None) -> int:
   ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   ap.add_argument("wheel_dir", type=Path)
+  ap.add_argument(
+    "--no-rendering", action="store_true", help="also delete the OpenGL wheels (no video on that host)"
+  )
   args = ap.parse_args(argv)
   if not args.wheel_dir.is_dir():
     print(f"slim_wheels: {args.wheel_dir} is not a directory", file=sys.stderr)
@@ -50,6 +58,11 @@ def main(argv=None) -> int:
     for wheel in sorted(args.wheel_dir.glob(f"{name}*.whl")):
       saved = slim(wheel, prefix)
       print(f"{wheel.name}: {'-' + format(saved, ',') + ' bytes' if saved else 'unchanged'}")
+  for name in RENDERING if args.no_rendering else ():
+    for wheel in sorted(args.wheel_dir.glob(f"{name}*.whl")):
+      size = wheel.stat().st_size
+      wheel.unlink()
+      print(f"{wheel.name}: deleted (-{size:,} bytes)")
   return 0
 
 
