@@ -32,6 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import device_name, print_table, write_results  # noqa: E402
 
 
+NOTE = "training epochs only (no evaluation); best of the timed epochs; env steps of all seeds"
+
+
 def preset_kwargs(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
   """The preset's Brax keyword arguments with `epochs` training epochs of about `epoch_steps` env
   steps (the preset's hyperparameters otherwise kept)."""
@@ -143,6 +146,14 @@ def main() -> None:
         except ValueError as e:  # e.g. no preset for this (env, algo)
           print(f"{env}/{algo}: skipped ({e})", flush=True)
           break
+        except jax.errors.JaxRuntimeError as e:  # out of device memory: record it, larger counts too
+          if "RESOURCE_EXHAUSTED" not in str(e):
+            raise
+          error = str(e).splitlines()[0][:200]
+          rows.append({"env": env, "algo": algo, "preset": args.preset, "seeds": seeds, "error": error})
+          print(f"{env}/{algo} ({seeds} seed(s)): out of memory ({error})", flush=True)
+          write_results(out, rows, preset=args.preset, note=NOTE)
+          break
         rows.append(r)
         print(
           f"{env}/{algo} ({args.preset}, {r['num_envs']} envs, {seeds} seed(s)): "
@@ -154,7 +165,7 @@ def main() -> None:
           out,
           rows,
           preset=args.preset,
-          note="training epochs only (no evaluation); best of the timed epochs; env steps of all seeds",
+          note=NOTE,
         )
   print_table(
     rows,

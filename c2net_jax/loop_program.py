@@ -120,7 +120,14 @@ def stack_seeds(programs: list[Program]) -> Program:
     raise ValueError("stack_seeds: the programs differ in more than their seed")
 
   def init() -> LoopState:
-    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *(p.init() for p in programs))
+    # Seed by seed into one preallocated stack (donated, so updated in place): the peak is the stack
+    # plus one seed's state, not twice the stack (a 1M-transition replay buffer is GBs per seed).
+    stacked = None
+    for i, p in enumerate(programs):
+      state = p.init()
+      stacked = _broadcast(state, len(programs)) if stacked is None else _put(stacked, state, i)
+      del state
+    return stacked
 
   return dataclasses.replace(
     first,
@@ -129,6 +136,16 @@ def stack_seeds(programs: list[Program]) -> Program:
     epoch=jax.jit(jax.vmap(first.epoch), donate_argnums=0),
     eval_unroll=jax.jit(jax.vmap(first.eval_unroll)),
   )
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _broadcast(state: LoopState, n: int) -> LoopState:
+  return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), state)
+
+
+@functools.partial(jax.jit, donate_argnums=0)
+def _put(stacked: LoopState, state: LoopState, i: int) -> LoopState:
+  return jax.tree.map(lambda s, x: s.at[i].set(x), stacked, state)
 
 
 def state_shardings(template: LoopState, mesh: Any, num_envs: int) -> LoopState:

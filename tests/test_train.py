@@ -128,8 +128,9 @@ def test_stopped_run_resumes_to_the_same_state(run, tmp_path):
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_stacked_seeds_compute_what_each_seed_computes_alone(algo):
-  """`stack_seeds`: after the start and one epoch, every leaf of seed i's slice matches seed i's own
-  program (up to float rounding: the batched matrix products sum in another order)."""
+  """`stack_seeds`: its initial state is every seed's own, stacked (bit for bit); after the start and
+  one epoch, every leaf of seed i's slice matches seed i's own program (up to float rounding: the
+  batched matrix products sum in another order)."""
   small = (
     dict(num_envs=16, batch_size=8, num_minibatches=2, unroll_length=4)
     if algo == "ppo"
@@ -145,6 +146,11 @@ def test_stacked_seeds_compute_what_each_seed_computes_alone(algo):
   env = envs.make("causal_chain")
   programs = [train_loop.make_program(env, algo, {**kwargs, "seed": s}) for s in (3, 4)]
   stacked = train_loop.stack_seeds(programs)
+  inits = [jax.device_get(p.init()) for p in programs]
+  stacked_init = jax.device_get(stacked.init())
+  for i, init in enumerate(inits):
+    for a, b in zip(jax.tree.leaves(init), jax.tree.leaves(stacked_init), strict=True):
+      np.testing.assert_array_equal(np.asarray(b)[i], np.asarray(a))
   batched = jax.device_get(stacked.epoch(stacked.start(stacked.init())))
   for i, program in enumerate(programs):
     alone = jax.device_get(program.epoch(program.start(program.init())))
