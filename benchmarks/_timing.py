@@ -62,8 +62,9 @@ def xla_cost(lowered_or_compiled: Any) -> dict[str, float]:
 
 
 def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
-  """Writes {device, jax, packages, matmul_precision, **meta, rows} as JSON, atomically (`storage.write_json`):
-  callers rewrite it after every row, so a killed run keeps what finished and never a torn file."""
+  """Writes {device, jax, packages, matmul_precision, xla_flags, **meta, rows} as JSON, atomically
+  (`storage.write_json`): callers rewrite it after every row, so a killed run keeps what finished
+  and never a torn file. `xla_flags` is $XLA_FLAGS (empty when unset), since flags change timings."""
   import os
   from c2net_jax import storage
 
@@ -72,6 +73,7 @@ def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
     "jax": jax.__version__,
     "packages": storage.package_versions(),
     "matmul_precision": os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"),
+    "xla_flags": os.environ.get("XLA_FLAGS", ""),
     **meta,
     "rows": rows,
   }

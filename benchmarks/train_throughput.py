@@ -146,11 +146,15 @@ def main() -> None:
         except ValueError as e:  # e.g. no preset for this (env, algo)
           print(f"{env}/{algo}: skipped ({e})", flush=True)
           break
-        except jax.errors.JaxRuntimeError as e:  # out of device memory: record it, larger counts too
+        except (
+          jax.errors.JaxRuntimeError
+        ) as e:  # out of device memory: record it, larger counts too
           if "RESOURCE_EXHAUSTED" not in str(e):
             raise
           error = str(e).splitlines()[0][:200]
-          rows.append({"env": env, "algo": algo, "preset": args.preset, "seeds": seeds, "error": error})
+          rows.append(
+            {"env": env, "algo": algo, "preset": args.preset, "seeds": seeds, "error": error}
+          )
           print(f"{env}/{algo} ({seeds} seed(s)): out of memory ({error})", flush=True)
           write_results(out, rows, preset=args.preset, note=NOTE)
           break

@@ -422,7 +422,11 @@ def test_slim_wheels_drops_mjx_test_models_and_keeps_record_consistent(tmp_path)
 
 def test_slim_wheels_no_rendering_deletes_only_the_opengl_wheels(tmp_path):
   """--no-rendering removes pyopengl and glfw wheels and leaves the others; without it they stay."""
-  names = ("pyopengl-4.0-py3-none-any.whl", "glfw-2.1-py3-none-any.whl", "brax-1.0-py3-none-any.whl")
+  names = (
+    "pyopengl-4.0-py3-none-any.whl",
+    "glfw-2.1-py3-none-any.whl",
+    "brax-1.0-py3-none-any.whl",
+  )
   for name in names:
     (tmp_path / name).write_bytes(b"PK")
   _run("experiments/gpu/slim_wheels.py", str(tmp_path))

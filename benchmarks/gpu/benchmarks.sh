@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 42 minutes).
+# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 50 minutes).
 #   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed state_weight_cost rollout_modes ncm_segment ncm_sizes
-#                                             discover_speed env_throughput train_throughput train_seeds; default all)
+#                                             discover_speed env_throughput train_throughput train_seeds sac_graphs; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
 # are packed into results.tgz. A host without network access installs the
 # wheels the project needs first (docs/gpu.md, Install).
@@ -49,7 +49,12 @@ step 240 train_throughput python3 benchmarks/train_throughput.py --envs hopper w
   --preset paper --epoch-steps 1000000 --sac-epoch-steps 30000 --epochs 2 --out "$R/train_throughput_paper_gpu.json"
 # The small-batch `sb3` preset alone and with 4 or 16 training seeds vmapped in one program (its 8-32
 # envs leave the card mostly idle; the figure counts every seed's env steps).
-step 420 train_seeds python3 benchmarks/train_throughput.py --envs walker2d humanoid --algos sac ppo \
+step 720 train_seeds python3 benchmarks/train_throughput.py --envs walker2d humanoid --algos sac ppo \
   --preset sb3 --epoch-steps 65536 --sac-epoch-steps 2000 --epochs 2 --seeds 1 4 16 --out "$R/train_throughput_sb3_gpu.json"
+# One SAC `sb3` seed with XLA's command buffers (CUDA graphs) extended to loops and conditionals: SAC
+# makes one small gradient update per env step, so its epochs wait on kernel launches.
+step 200 sac_graphs env XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL" \
+  python3 benchmarks/train_throughput.py --envs humanoid walker2d --algos sac --preset sb3 --sac-epoch-steps 2000 \
+  --epochs 2 --out "$R/train_throughput_sb3_sac_command_buffers_gpu.json"
 (cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 ./segment 2>/dev/null) log.txt)
 ls -la "$R"

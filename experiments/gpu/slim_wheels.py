@@ -48,7 +48,9 @@ def main(argv=None) -> int:
   ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   ap.add_argument("wheel_dir", type=Path)
   ap.add_argument(
-    "--no-rendering", action="store_true", help="also delete the OpenGL wheels (no video on that host)"
+    "--no-rendering",
+    action="store_true",
+    help="also delete the OpenGL wheels (no video on that host)",
   )
   args = ap.parse_args(argv)
   if not args.wheel_dir.is_dir():
