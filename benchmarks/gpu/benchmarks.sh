@@ -51,10 +51,13 @@ step 240 train_throughput python3 benchmarks/train_throughput.py --envs hopper w
 # envs leave the card mostly idle; the figure counts every seed's env steps).
 step 720 train_seeds python3 benchmarks/train_throughput.py --envs walker2d humanoid --algos sac ppo \
   --preset sb3 --epoch-steps 65536 --sac-epoch-steps 2000 --epochs 2 --seeds 1 4 16 --out "$R/train_throughput_sb3_gpu.json"
-# One SAC `sb3` seed with XLA's command buffers (CUDA graphs) extended to loops and conditionals: SAC
-# makes one small gradient update per env step, so its epochs wait on kernel launches.
-step 200 sac_graphs env XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL" \
-  python3 benchmarks/train_throughput.py --envs humanoid walker2d --algos sac --preset sb3 --sac-epoch-steps 2000 \
-  --epochs 2 --out "$R/train_throughput_sb3_sac_command_buffers_gpu.json"
+# One humanoid SAC `sb3` seed without and with XLA's command buffers (CUDA graphs) extended to loops and
+# conditionals, one after the other on the same card: SAC makes one small gradient update per env
+# step, so its epochs wait on kernel launches.
+step 200 sac_graphs bash -c "python3 benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 \
+  --sac-epoch-steps 2000 --epochs 2 --out '$R/train_throughput_sb3_sac_plain_gpu.json' &&
+  XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL \
+  python3 benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 --sac-epoch-steps 2000 \
+  --epochs 2 --out '$R/train_throughput_sb3_sac_command_buffers_gpu.json'"
 (cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 ./segment 2>/dev/null) log.txt)
 ls -la "$R"
