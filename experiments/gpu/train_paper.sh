@@ -4,6 +4,8 @@
 #   e.g. experiments/gpu/train_paper.sh 540 humanoid/ppo azureloong_forward/ppo
 #        PRESET=sb3 NUM_EVALS=21 experiments/gpu/train_paper.sh 1500 hopper/sac walker2d/sac
 #        PRESET=sb3 SEED=1 experiments/gpu/train_paper.sh 1500 hopper/sac   (runs/train-hopper-sac-sb3-s1)
+#        PRESET=sb3 OVERRIDES="num_timesteps=1000000" experiments/gpu/train_paper.sh 1500 humanoid/sac
+#   (OVERRIDES: `c2net train` key=value options for a fresh run, recorded in its config.json)
 # Runs them one after another within LIMIT_S seconds in all. A run left unfinished by an earlier
 # job, copied to gpu_carry/<run name>.tgz, continues from its latest checkpoint
 # (`c2net train --resume`, the same final params as an uninterrupted run). Every run directory is
@@ -34,7 +36,7 @@ for job in "$@"; do
   elif [ -d "runs/$NAME/checkpoints" ]; then
     timeout "$LEFT" python3 -m c2net_jax.cli train --resume "runs/$NAME" 2>&1 | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
   else
-    timeout "$LEFT" python3 -m c2net_jax.cli train --env "$ENV_NAME" --algo "$ALGO" --preset "$PRESET" --num-evals "$NUM_EVALS" --seed "$SEED" --out "runs/$NAME" 2>&1 \
+    timeout "$LEFT" python3 -m c2net_jax.cli train --env "$ENV_NAME" --algo "$ALGO" --preset "$PRESET" --num-evals "$NUM_EVALS" --seed "$SEED" --out "runs/$NAME" ${OVERRIDES:-} 2>&1 \
       | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
   fi
   echo "$NAME: rc ${PIPESTATUS[0]} at $SECONDS s" | tee -a "$LOG"
