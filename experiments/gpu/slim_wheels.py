@@ -3,7 +3,8 @@
   python experiments/gpu/slim_wheels.py WHEEL_DIR
 
 mujoco-mjx's wheel ships its test models (`mujoco/mjx/test_data/`, about 6.5 MB of the wheel's
-7 MB); the envs load their own model files. Each matching wheel is rewritten in place without those
+7 MB; the envs load their own model files), mujoco-core its documentation sources (`mujoco/doc/`,
+0.7 MB). Each matching wheel is rewritten in place without those
 files, with its RECORD rewritten to match, so `pip install --no-index` installs it as usual. A wheel
 that holds none of them is left untouched, so running this twice changes nothing.
 
@@ -17,7 +18,7 @@ import zipfile
 from pathlib import Path
 
 # (wheel name prefix, path prefix inside the wheel to drop)
-DROP = (("mujoco_mjx-", "mujoco/mjx/test_data/"),)
+DROP = (("mujoco_mjx-", "mujoco/mjx/test_data/"), ("mujoco_core-", "mujoco/doc/"))
 # Wheels that only rendering needs (`--no-rendering`).
 RENDERING = ("pyopengl-", "glfw-")
 
