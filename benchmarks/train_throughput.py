@@ -13,6 +13,8 @@ gains from training seeds side by side on one device.
     python benchmarks/train_throughput.py --envs hopper walker2d --algos ppo sac --preset smoke
     python benchmarks/train_throughput.py --envs humanoid --algos ppo --preset paper --epoch-steps 2000000
     python benchmarks/train_throughput.py --envs hopper --algos sac --preset sb3 --epoch-steps 4000 --seeds 1 4
+    python benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 --epoch-steps 4000 \
+      --set num_envs=32 grad_updates_per_step=32   (the preset with `c2net train` key=value options)
 
 Writes benchmarks/results/train_throughput_<preset>_<device>.json (or --out).
 """
@@ -35,13 +37,16 @@ from _timing import device_name, print_table, write_results  # noqa: E402
 NOTE = "training epochs only (no evaluation); best of the timed epochs; env steps of all seeds"
 
 
-def preset_kwargs(env: str, algo: str, preset: str, epoch_steps: int, epochs: int) -> dict:
-  """The preset's Brax keyword arguments with `epochs` training epochs of about `epoch_steps` env
-  steps (the preset's hyperparameters otherwise kept)."""
+def preset_kwargs(
+  env: str, algo: str, preset: str, epoch_steps: int, epochs: int, overrides: dict | None = None
+) -> dict:
+  """The preset's Brax keyword arguments (with `overrides`, as `c2net train key=value`) with `epochs`
+  training epochs of about `epoch_steps` env steps (the other hyperparameters kept)."""
   from c2net_jax import train
   import envs
 
-  base = train.TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()
+  config = train.TrainConfig(env=env, algo=algo, preset=preset, overrides=overrides or {})
+  base = config.brax_kwargs()
   return {
     **base,
     "episode_length": base.get("episode_length") or envs.spec(env).episode_length,
@@ -51,12 +56,18 @@ def preset_kwargs(env: str, algo: str, preset: str, epoch_steps: int, epochs: in
 
 
 def measure(
-  env: str, algo: str, preset: str, epoch_steps: int, epochs: int, seeds: int = 1
+  env: str,
+  algo: str,
+  preset: str,
+  epoch_steps: int,
+  epochs: int,
+  seeds: int = 1,
+  overrides: dict | None = None,
 ) -> dict:
   from c2net_jax import train_loop
   import envs
 
-  kwargs = preset_kwargs(env, algo, preset, epoch_steps, epochs)
+  kwargs = preset_kwargs(env, algo, preset, epoch_steps, epochs, overrides)
   environment = envs.make(env)
   t0 = time.perf_counter()
   programs = [
@@ -85,6 +96,7 @@ def measure(
     "algo": algo,
     "preset": preset,
     "seeds": seeds,
+    "overrides": overrides or {},
     "num_envs": kwargs["num_envs"],
     "env_steps_per_epoch": steps,
     "epochs": epochs,
@@ -120,9 +132,22 @@ def main() -> None:
     default=[1],
     help="training seeds per program, vmapped (each count timed on its own, e.g. 1 4)",
   )
+  p.add_argument(
+    "--set",
+    nargs="+",
+    default=[],
+    metavar="KEY=VALUE",
+    help="training options over the preset's, as `c2net train key=value` takes them",
+  )
   p.add_argument("--out", default=None)
   args = p.parse_args()
   from c2net_jax.cli.common import setup_jax
+  from c2net_jax.cli.train_cmd import parse_overrides
+
+  try:
+    overrides = parse_overrides(args.set)
+  except ValueError as e:
+    p.error(str(e))
 
   setup_jax()
   device = device_name()
@@ -142,7 +167,7 @@ def main() -> None:
           steps = (
             args.sac_epoch_steps if algo == "sac" and args.sac_epoch_steps else args.epoch_steps
           )
-          r = measure(env, algo, args.preset, steps, args.epochs, seeds)
+          r = measure(env, algo, args.preset, steps, args.epochs, seeds, overrides)
         except ValueError as e:  # e.g. no preset for this (env, algo)
           print(f"{env}/{algo}: skipped ({e})", flush=True)
           break

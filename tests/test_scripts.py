@@ -69,11 +69,13 @@ def test_train_throughput_benchmark_times_seeds_side_by_side(tmp_path):
     "benchmarks/train_throughput.py",
     *("--envs", "causal_chain", "--algos", "ppo", "--preset", "smoke"),
     *("--epoch-steps", "4096", "--epochs", "1", "--seeds", "1", "2", "--out", str(out)),
+    *("--set", "num_envs=32"),
   )
   rows = json.loads(out.read_text())["rows"]
   assert [(r["env"], r["algo"], r["seeds"]) for r in rows] == [
     ("causal_chain", "ppo", s) for s in (1, 2)
   ]
+  assert all(r["num_envs"] == 32 and r["overrides"] == {"num_envs": 32} for r in rows)
   assert rows[1]["env_steps_per_epoch"] == 2 * rows[0]["env_steps_per_epoch"]  # every seed's steps
   assert all(r["env_steps_per_s"] > 0 and r["compile_s"] > 0 for r in rows)
 

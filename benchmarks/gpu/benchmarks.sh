@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 52 minutes).
+# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 57 minutes).
 #   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed state_weight_cost rollout_modes ncm_segment ncm_sizes
-#                                             discover_speed env_throughput train_throughput train_seeds sac_graphs; default all)
+#                                             discover_speed env_throughput train_throughput train_seeds sac_graphs sac_envs; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
 # are packed into results.tgz. A host without network access installs the
 # wheels the project needs first (docs/gpu.md, Install).
@@ -59,5 +59,11 @@ step 300 sac_graphs bash -c "python3 benchmarks/train_throughput.py --envs human
   XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL \
   python3 benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 --sac-epoch-steps 2000 \
   --epochs 2 --out '$R/train_throughput_sb3_sac_command_buffers_gpu.json'"
+# Humanoid SAC `sb3` with 16 and 32 envs at the preset's one gradient update per env step
+# (grad_updates_per_step = num_envs): fewer, larger env steps for the same updates.
+step 300 sac_envs bash -c "python3 benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 \
+  --sac-epoch-steps 4000 --epochs 2 --set num_envs=16 grad_updates_per_step=16 --out '$R/train_throughput_sb3_sac_16envs_gpu.json' &&
+  python3 benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 --sac-epoch-steps 8000 --epochs 2 \
+  --set num_envs=32 grad_updates_per_step=32 --out '$R/train_throughput_sb3_sac_32envs_gpu.json'"
 (cd "$R" && tar czf results.tgz --exclude results.tgz $(ls -d ./*.json ./h64 ./h32 ./segment 2>/dev/null) log.txt)
 ls -la "$R"
