@@ -32,6 +32,11 @@ Trained baselines, one per seed (e.g. `c2net train --preset sb3 --seed S` then `
 (`--seeds 0 1 --policy DIR0 DIR1`), each seed's pipeline corrects that policy (`c2net pipeline
 --policy DIR`, no training) with collection and NCM seed S. `--eval-envs N`
 sizes every sweep (paired episodes per arm); the command recorded beside the table names it.
+
+Discovery variants (`--test rff`, `--action-squares`, passed to every seed's pipeline) are rows of
+their own: RESULTS/<env>-<algo>-<preset>-rff (or -squares) and RUNS/<env>-<algo>-<preset>-rff-s<S>.
+A table made with other settings (preset, `--eval-envs`, variant) is never overwritten: the script
+refuses it.
 """
 
 from __future__ import annotations
@@ -47,6 +52,18 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+
+# Row-name suffix of each discovery variant.
+VARIANT_SUFFIX = {"test": "rff", "action_squares": "squares"}
+
+
+def label(settings: dict) -> str:
+  """The preset as tables show it, with the discovery variant a row was made with."""
+  flags = (["--test rff"] if settings.get("test") == "rff" else []) + (
+    ["--action-squares"] if settings.get("action_squares") else []
+  )
+  return settings["preset"] + (f" ({', '.join(flags)})" if flags else "")
 
 
 def seed_row(seed: int, sweep: dict, device: str) -> dict:
@@ -246,6 +263,17 @@ def main() -> None:
   )
   p.add_argument("--eval-envs", type=int, default=None, help="paired episodes per sweep arm")
   p.add_argument(
+    "--test",
+    choices=["fisherz", "rff"],
+    default="fisherz",
+    help="the pipeline's CI test (rff: a row of its own)",
+  )
+  p.add_argument(
+    "--action-squares",
+    action="store_true",
+    help="the pipeline's --action-squares (a row of its own)",
+  )
+  p.add_argument(
     "--tabulate-only", action="store_true", help="tabulate the finished seeds, run nothing"
   )
   args = p.parse_args()
@@ -263,17 +291,29 @@ def main() -> None:
         f"got {len(args.policy)}"
       )
   extra = [] if args.eval_envs is None else ["--eval-envs", str(args.eval_envs)]
+  # Variants only enter the settings (and the row's name) when used, so plain rows keep theirs.
+  variant = {"test": "rff"} if args.test == "rff" else {}
+  if args.action_squares:
+    variant["action_squares"] = True
+  extra += (["--test", "rff"] if "test" in variant else []) + (
+    ["--action-squares"] if args.action_squares else []
+  )
+  name = args.preset + "".join(f"-{VARIANT_SUFFIX[k]}" for k in variant)
   from c2net_jax import storage
 
   for env in args.envs:
     for algo in args.algos:
-      dest = args.results / f"{env}-{algo}-{args.preset}"
-      settings = {"preset": args.preset, "eval_envs": args.eval_envs}
-      recorded, recorded_stops = recorded_rows(dest / "seeds.json", settings, policies)
+      dest = args.results / f"{env}-{algo}-{name}"
+      settings = {"preset": args.preset, "eval_envs": args.eval_envs, **variant}
+      try:
+        recorded, recorded_stops = recorded_rows(dest / "seeds.json", settings, policies)
+      except ValueError as e:
+        print(f"seed_replication.py: error: {e}", file=sys.stderr)
+        sys.exit(2)
       rows = {seed: recorded[seed] for seed in args.seeds if seed in recorded}
       stops = {seed: recorded_stops[seed] for seed in args.seeds if seed in recorded_stops}
       for seed in args.seeds:
-        out = args.runs / f"{env}-{algo}-{args.preset}-s{seed}"
+        out = args.runs / f"{env}-{algo}-{name}-s{seed}"
         done = seed in rows or seed in stops
         if not args.tabulate_only and not (out / "summary.json").is_file() and not done:
           if rows:  # the seeds so far, so a run stopped during this one keeps them
@@ -308,8 +348,8 @@ def recorded_rows(
   """Rows and stopped seeds of an earlier tabulation made with the same settings, each by seed.
 
   A seed whose run directory is gone (another machine, a cleaned `runs/`) keeps its recorded row
-  (or its stop) instead of being run again; a row made with another preset, sweep size or policy is
-  not reused.
+  (or its stop) instead of being run again; a row made with another policy is not reused. A table
+  made with other settings raises ValueError (it would be overwritten).
   """
   if not path.is_file():
     return {}, {}
@@ -317,8 +357,10 @@ def recorded_rows(
 
   old = storage.read_json(path)
   if old.get("settings") != settings:
-    print(f"note: {path} was made with other settings; its rows are not reused", flush=True)
-    return {}, {}
+    raise ValueError(
+      f"{path} was made with other settings ({old.get('settings')}, now {settings}); "
+      "move it away or pass the settings it was made with"
+    )
   given = old.get("policies") or {}
 
   def same_policy(seed: int) -> bool:
@@ -364,7 +406,7 @@ def write_table(
   storage.write_json(dest / "seeds.json", record)
   storage.write_text(
     dest / "README.md",
-    markdown(env, algo, preset, rows, s, command, policies is not None, stopped),
+    markdown(env, algo, label(settings), rows, s, command, policies is not None, stopped),
   )
   write_index(dest.parent)
 
@@ -398,7 +440,7 @@ def write_index(results: Path) -> None:
     episodes = sorted({r["episodes"] for r in rows})
     ci = "n/a" if len(rows) < 2 else f"{c['ci'][0]:.2f}, {c['ci'][1]:.2f}"
     lines.append(
-      f"| {env} | {algo} | {t['settings']['preset']} | "
+      f"| {env} | {algo} | {label(t['settings'])} | "
       f"{len(rows)}{f' (+{len(stops)} stopped)' if stops else ''} | "
       f"{', '.join(str(e) for e in episodes)} | {c['mean']:+.2f} [{ci}] "
       f"({pct['mean']:+.1f} %) | {s['fraction_helped']:.0%} | [{s['sentence']}]({name}/README.md) |"

@@ -286,7 +286,8 @@ def test_seed_replication_verdict_needs_every_control_beaten_across_seeds():
 
 def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   """A tabulation over seeds whose run directories are gone keeps their recorded rows (so seeds run
-  on different days add up), but never rows made with another preset, sweep size or policy."""
+  on different days add up), never rows made with another policy, and refuses (exit 2) a table made
+  with other settings; a discovery variant is a row of its own, named and labelled by it."""
   sys.path.insert(0, str(ROOT / "experiments"))
   import seed_replication
 
@@ -311,7 +312,8 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   )
   path = dest / "seeds.json"
   assert seed_replication.recorded_rows(path, settings, policies) == ({0: rows[0], 1: rows[1]}, {})
-  assert seed_replication.recorded_rows(path, {**settings, "eval_envs": 128}, policies) == ({}, {})
+  with pytest.raises(ValueError, match="other settings"):  # it would be overwritten
+    seed_replication.recorded_rows(path, {**settings, "eval_envs": 128}, policies)
   assert seed_replication.recorded_rows(path, settings, {0: "dir0", 1: "other"}) == (
     {0: rows[0]},
     {},
@@ -343,6 +345,27 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   again = json.loads(path.read_text())
   assert again["rows"] == rows and again["summary"] == seed_replication.summarize(rows)
   assert "--seeds 0 1 --policy dir0 dir1 --eval-envs 16" in again["command"]
+  args = ["experiments/seed_replication.py", "--envs", "hopper", "--algos", "ppo", "--seeds", "0"]
+  args += ["--tabulate-only", "--results", str(tmp_path / "results")]
+  refused = subprocess.run(
+    [sys.executable, *args, "--eval-envs", "64"], cwd=ROOT, capture_output=True, text=True
+  )
+  assert refused.returncode == 2 and "other settings" in refused.stderr
+  assert "Traceback" not in refused.stderr and json.loads(path.read_text()) == again
+  # An --action-squares row lives beside the plain one, its settings and label saying so.
+  squares = tmp_path / "results" / "hopper-ppo-smoke-squares"
+  variant = {**settings, "action_squares": True}
+  seed_replication.write_table(
+    squares, "hopper", "ppo", "smoke", {0: rows[0]}, variant, policies, []
+  )
+  assert seed_replication.recorded_rows(squares / "seeds.json", variant, policies)[0] == {
+    0: rows[0]
+  }
+  assert (squares / "README.md").read_text().startswith("# hopper/ppo (smoke (--action-squares))")
+  index = (tmp_path / "results" / "README.md").read_text()
+  assert (
+    "| hopper | ppo | smoke |" in index and "| hopper | ppo | smoke (--action-squares) |" in index
+  )
   assert "| 0 | cpu | 100.0 | (0.5, 1) |" in (dest / "README.md").read_text()
   # The index of every tabulated row beside it.
   index = (tmp_path / "results" / "README.md").read_text()
