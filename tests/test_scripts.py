@@ -80,6 +80,21 @@ def test_train_throughput_benchmark_times_seeds_side_by_side(tmp_path):
   assert all(r["env_steps_per_s"] > 0 and r["compile_s"] > 0 for r in rows)
 
 
+def test_stack_memory_benchmark_measures_both_ways(tmp_path):
+  """benchmarks/stack_memory.py: one row per way of stacking, each from its own process, sized by the
+  seed state it built."""
+  out = tmp_path / "stack_memory.json"
+  _run(
+    "benchmarks/stack_memory.py",
+    *("--env", "causal_chain", "--preset", "smoke", "--seeds", "2", "--out", str(out)),
+  )
+  rows = json.loads(out.read_text())["rows"]
+  assert [r["way"] for r in rows] == ["all_at_once", "stack_seeds"]
+  for r in rows:
+    assert r["seed_state_gb"] > 0 and r["stack_gb"] == 2 * r["seed_state_gb"]
+    assert r["peak_above_one_seed_gb"] >= 0
+
+
 def test_ncm_speed_benchmark(tmp_path):
   aggregation = "auto"  # as the GPU calls run it (dense there, segment on a CPU)
   _run(
