@@ -55,6 +55,13 @@ ORDER = [
 ]
 
 
+def preset_budget(env: str, algo: str, preset: str) -> int:
+  """The env steps a baseline of that preset trains (a row trained for fewer says so)."""
+  from c2net_jax.train import TrainConfig
+
+  return TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()["num_timesteps"]
+
+
 def verdict(summary: dict, paper_pct: float | None) -> str:
   lo, hi = summary["heldout"]["return"]["diff_ci"]
   if summary["chosen"]["correction_helps_on_validation"] and lo > 0:
@@ -134,6 +141,7 @@ def row(pipeline_dir: Path) -> dict:
     "baseline_dir": policy,
     "pipeline_dir": str(pipeline_dir),
     "num_timesteps": base["num_timesteps"],
+    "preset_num_timesteps": preset_budget(env, algo, base["preset"]),
     "baseline_return": final["return_mean"],
     "baseline_return_std": final["return_std"],
     "baseline_episodes": final["episodes"],
@@ -211,6 +219,13 @@ def markdown(rows: list[dict]) -> str:
       f"{h['paired_p']:.2g} | {h['cohens_d']:.2f} | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
       f"{_pct(r['paper_pct'])} | {r['verdict']} | {_controls(r.get('controls'))} |"
     )
+  short = [r for r in rows if r["num_timesteps"] < r.get("preset_num_timesteps", 0)]
+  if short:
+    lines += [""] + [
+      f"- {r['env']}/{r['algo']}: trained {r['num_timesteps']:,} env steps, fewer than the "
+      f"`{r['preset']}` preset's {r['preset_num_timesteps']:,}."
+      for r in short
+    ]
   missing = [f"{e}/{a}" for e, a in ORDER if not any((r["env"], r["algo"]) == (e, a) for r in rows)]
   if missing:
     lines += ["", "Not yet run: " + ", ".join(missing) + "."]

@@ -157,6 +157,12 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
     "confirmed" if helps and lo > 0 else "reversed" if hi < 0 else "not confirmed"
   )
   assert "| causal_chain | ppo |" in (tmp_path / "paper" / "README.md").read_text()
+  # The baseline trained 20k of its preset's 100k env steps, and the table says so.
+  assert (r["num_timesteps"], r["preset_num_timesteps"]) == (20_000, 100_000)
+  assert (
+    "- causal_chain/ppo: trained 20,000 env steps, fewer than the `smoke` preset's 100,000."
+    in (tmp_path / "paper" / "README.md").read_text()
+  )
 
 
 @pytest.mark.parametrize("env", ["hopper", "walker2d", "humanoid"])
