@@ -171,9 +171,8 @@ def main() -> None:
         except ValueError as e:  # e.g. no preset for this (env, algo)
           print(f"{env}/{algo}: skipped ({e})", flush=True)
           break
-        except (
-          jax.errors.JaxRuntimeError
-        ) as e:  # out of device memory: record it, larger counts too
+        except jax.errors.JaxRuntimeError as e:
+          # Out of device memory: record it and skip the larger seed counts, which need more.
           if "RESOURCE_EXHAUSTED" not in str(e):
             raise
           error = str(e).splitlines()[0][:200]
