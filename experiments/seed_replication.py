@@ -66,15 +66,17 @@ def label(settings: dict) -> str:
   return settings["preset"] + (f" ({', '.join(flags)})" if flags else "")
 
 
-def seed_row(seed: int, sweep: dict, device: str) -> dict:
-  """One seed's figures from its sweep stage's sweep.json (a sweep run with controls), and the
-  device its pipeline ran on (summary.json's: trained policies differ between machines)."""
+def seed_row(seed: int, sweep: dict, device: str, train_device: str | None = None) -> dict:
+  """One seed's figures from its sweep stage's sweep.json (a sweep run with controls), the device
+  its pipeline ran on (summary.json's) and, where another, the one its policy was trained on
+  (trained policies differ between machines)."""
   chosen, h = sweep["chosen"], sweep["heldout"]["return"]
   helps = bool(chosen["correction_helps_on_validation"])
   versus = sweep["controls"]["causal_vs_control"]
   return {
     "seed": seed,
     "device": device,
+    **({"train_device": train_device} if train_device and train_device != device else {}),
     "chosen": [chosen["lam"], chosen["tau"]],
     "chosen_on_validation": helps,
     "baseline_return": h["baseline_mean"],
@@ -190,6 +192,11 @@ def _short(error: str) -> str:
   return error.split(" (")[0].split(": ")[0]
 
 
+def _device(row: dict) -> str:
+  trained = row.get("train_device")
+  return row["device"] + (f" (trained on {trained})" if trained else "")
+
+
 def markdown(
   env: str,
   algo: str,
@@ -235,7 +242,7 @@ def markdown(
   for r in rows:
     worst = min(r["causal_minus_control"], key=r["causal_minus_control"].get)
     lines.append(
-      f"| {r['seed']} | {r['device']} | {r['baseline_return']:.1f} | ({r['chosen'][0]:g}, {r['chosen'][1]:g}) | "
+      f"| {r['seed']} | {_device(r)} | {r['baseline_return']:.1f} | ({r['chosen'][0]:g}, {r['chosen'][1]:g}) | "
       f"{r['chosen_change']:+.2f} | ({r['reported_arm'][0]:g}, {r['reported_arm'][1]:g}) | "
       f"{r['reported_change']:+.2f} [{r['reported_ci'][0]:.2f}, {r['reported_ci'][1]:.2f}] | "
       f"{worst} ({r['causal_minus_control'][worst]:+.2f}) |"
@@ -332,7 +339,13 @@ def main() -> None:
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
         if (out / "summary.json").is_file() and sweeps:
           device = storage.read_json(out / "summary.json")["device"]
-          rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device)
+          trained = policies[seed] if policies else next(iter(out.glob("stages/train-*/run")), None)
+          train_device = (
+            storage.read_json(Path(trained) / "run.json").get("device")
+            if trained and (Path(trained) / "run.json").is_file()
+            else None
+          )
+          rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device, train_device)
           stops.pop(seed, None)
       if rows:
         write_table(dest, env, algo, args.preset, rows, settings, policies, extra, stops)

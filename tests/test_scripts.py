@@ -370,13 +370,11 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   # An --action-squares row lives beside the plain one, its settings and label saying so.
   squares = tmp_path / "results" / "hopper-ppo-smoke-squares"
   variant = {**settings, "action_squares": True}
-  seed_replication.write_table(
-    squares, "hopper", "ppo", "smoke", {0: rows[0]}, variant, policies, []
-  )
-  assert seed_replication.recorded_rows(squares / "seeds.json", variant, policies)[0] == {
-    0: rows[0]
-  }
+  moved = {**rows[0], "train_device": "gpu0"}  # trained on one device, corrected on another
+  seed_replication.write_table(squares, "hopper", "ppo", "smoke", {0: moved}, variant, policies, [])
+  assert seed_replication.recorded_rows(squares / "seeds.json", variant, policies)[0] == {0: moved}
   assert (squares / "README.md").read_text().startswith("# hopper/ppo (smoke (--action-squares))")
+  assert "| 0 | cpu (trained on gpu0) |" in (squares / "README.md").read_text()
   index = (tmp_path / "results" / "README.md").read_text()
   assert (
     "| hopper | ppo | smoke |" in index and "| hopper | ppo | smoke (--action-squares) |" in index
