@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 57 minutes).
+# Every GPU benchmark of the project in one go (each step has a time limit; the limits add up to 60 minutes).
 #   benchmarks/gpu/benchmarks.sh [STEP ...]   (steps: azureloong ncm_speed state_weight_cost rollout_modes ncm_segment ncm_sizes
 #                                             discover_speed env_throughput train_throughput train_seeds sac_graphs sac_envs; default all)
 # Results (JSON per benchmark, log) go to $OUT, or benchmarks/results/gpu/ when OUT is unset, and
@@ -54,11 +54,7 @@ step 720 train_seeds python3 benchmarks/train_throughput.py --envs walker2d huma
 # One humanoid SAC `sb3` seed without and with XLA's command buffers (CUDA graphs) extended to loops and
 # conditionals, one after the other on the same card: SAC makes one small gradient update per env
 # step, so its epochs wait on kernel launches.
-step 300 sac_graphs bash -c "python3 benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 \
-  --sac-epoch-steps 2000 --epochs 2 --out '$R/train_throughput_sb3_sac_plain_gpu.json' &&
-  XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL \
-  python3 benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 --sac-epoch-steps 2000 \
-  --epochs 2 --out '$R/train_throughput_sb3_sac_command_buffers_gpu.json'"
+step 480 sac_graphs env OUT="$R" bash experiments/gpu/sac_fit.sh 0 humanoid  # $R/rate_plain.json, rate_graphs.json
 # Humanoid SAC `sb3` with 16 and 32 envs at the preset's one gradient update per env step
 # (grad_updates_per_step = num_envs): fewer, larger env steps for the same updates.
 step 300 sac_envs bash -c "python3 benchmarks/train_throughput.py --envs humanoid --algos sac --preset sb3 \

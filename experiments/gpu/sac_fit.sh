@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # `sb3` SAC (or PRESET=...) on one env within LIMIT_S seconds: as many of the preset's env steps as fit.
 #   experiments/gpu/sac_fit.sh LIMIT_S ENV [SEED]    e.g. experiments/gpu/sac_fit.sh 1500 humanoid
+#   experiments/gpu/sac_fit.sh 0 ENV                  only the two rates (the `sac_graphs` benchmark step)
 # SAC makes one gradient update per env step, one after another, so its rate is set by kernel-launch
 # latency, not by the card's size. This first times one training epoch without and with XLA's command
 # buffers over loops and conditionals ($OUT/rate_plain.json, $OUT/rate_graphs.json), keeps the faster,
@@ -21,6 +22,7 @@ rate() {  # rate OUT_JSON [XLA_FLAGS]
 rm -f "$R/rate_plain.json" "$R/rate_graphs.json"
 rate "$R/rate_plain.json"
 rate "$R/rate_graphs.json" "$GRAPHS"
+[ "$LIMIT" -gt 0 ] || exit 0
 LEFT=$((LIMIT - SECONDS))
 CHOICE=$(python3 - "$R" "$ENV_NAME" "$LEFT" "$GRAPHS" "$PRESET" <<'PY'
 import json, sys
