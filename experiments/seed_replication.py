@@ -54,15 +54,21 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-# Row-name suffix of each discovery variant.
-VARIANT_SUFFIX = {"test": "rff", "action_squares": "squares"}
+# Each discovery variant: its settings key, the suffix of its row's name and the pipeline's flags.
+VARIANTS = {
+  "test": ("rff", ("--test", "rff")),
+  "action_squares": ("squares", ("--action-squares",)),
+}
+
+
+def variant_flags(settings: dict) -> list[tuple[str, ...]]:
+  """The pipeline flags of the discovery variants in `settings`, one tuple per variant."""
+  return [flags for key, (_, flags) in VARIANTS.items() if settings.get(key)]
 
 
 def label(settings: dict) -> str:
   """The preset as tables show it, with the discovery variant a row was made with."""
-  flags = (["--test rff"] if settings.get("test") == "rff" else []) + (
-    ["--action-squares"] if settings.get("action_squares") else []
-  )
+  flags = [" ".join(f) for f in variant_flags(settings)]
   return settings["preset"] + (f" ({', '.join(flags)})" if flags else "")
 
 
@@ -302,10 +308,8 @@ def main() -> None:
   variant = {"test": "rff"} if args.test == "rff" else {}
   if args.action_squares:
     variant["action_squares"] = True
-  extra += (["--test", "rff"] if "test" in variant else []) + (
-    ["--action-squares"] if args.action_squares else []
-  )
-  name = args.preset + "".join(f"-{VARIANT_SUFFIX[k]}" for k in variant)
+  extra += [arg for flags in variant_flags(variant) for arg in flags]
+  name = args.preset + "".join(f"-{VARIANTS[k][0]}" for k in variant)
   from c2net_jax import storage
 
   for env in args.envs:
