@@ -472,3 +472,49 @@ def test_slim_wheels_no_rendering_deletes_only_the_opengl_wheels(tmp_path):
   out = _run("experiments/gpu/slim_wheels.py", str(tmp_path), "--no-rendering").stdout
   assert "pyopengl-4.0-py3-none-any.whl: deleted" in out
   assert [p.name for p in tmp_path.iterdir()] == ["brax-1.0-py3-none-any.whl"]
+
+
+def test_train_paper_packs_a_finished_run_and_takes_it_back_from_carry(tmp_path):
+  """experiments/gpu/train_paper.sh: a finished run is packed with only its snapshot and final
+  checkpoints, params only (no loop state), and its table row written; a later job that finds the
+  archive in CARRY unpacks it and does not train again."""
+  import tarfile
+
+  def train_paper(runs: Path, carry: Path, out: Path) -> str:
+    env = dict(
+      os.environ,
+      PRESET="smoke",
+      NUM_EVALS="5",
+      OVERRIDES="num_timesteps=20480",
+      OUT=str(out),
+      RUNS=str(runs),
+      CARRY=str(carry),
+      PYTHONPATH=str(ROOT),
+    )
+    proc = subprocess.run(
+      ["bash", str(ROOT / "experiments" / "gpu" / "train_paper.sh"), "300", "causal_chain/ppo"],
+      cwd=ROOT,
+      env=env,
+      capture_output=True,
+      text=True,
+      timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return proc.stdout
+
+  name = "train-causal_chain-ppo-smoke"
+  train_paper(tmp_path / "runs", tmp_path / "none", tmp_path / "out")
+  info = json.loads((tmp_path / "runs" / name / "run.json").read_text())
+  with tarfile.open(tmp_path / "out" / f"{name}.tgz") as t:
+    names = t.getnames()
+  steps = {int(n.split("/")[2]) for n in names if n.count("/") >= 2 and "/checkpoints/0" in n}
+  assert steps == {int(s) for s in info["snapshots"].values()} | {int(info["final_step"])}
+  assert set(info["checkpoint_steps"]) - steps  # some checkpoint was saved and left out
+  assert not [n for n in names if n.endswith("loop_state.npz")]
+  assert (
+    "| causal_chain | ppo | smoke |" in (tmp_path / "out" / "train" / "train_table.md").read_text()
+  )
+
+  again = train_paper(tmp_path / "runs2", tmp_path / "out", tmp_path / "out2")
+  assert f"{name}: resumed from" in again and f"{name}: already finished" in again
+  assert json.loads((tmp_path / "runs2" / name / "run.json").read_text()) == info

@@ -5,7 +5,9 @@
 #        PRESET=sb3 NUM_EVALS=21 experiments/gpu/train_paper.sh 1500 hopper/sac walker2d/sac
 #        PRESET=sb3 SEED=1 experiments/gpu/train_paper.sh 1500 hopper/sac   (runs/train-hopper-sac-sb3-s1)
 #        PRESET=sb3 OVERRIDES="num_timesteps=1000000" experiments/gpu/train_paper.sh 1500 humanoid/sac
-#   (OVERRIDES: `c2net train` key=value options for a fresh run, recorded in its config.json)
+#   (OVERRIDES: `c2net train` key=value options for a fresh run, recorded in its config.json;
+#    RUNS: where run directories live, default runs/; CARRY: where unfinished runs are looked for,
+#    default gpu_carry/)
 # Runs them one after another within LIMIT_S seconds in all. A run left unfinished by an earlier
 # job, copied to gpu_carry/<run name>.tgz, continues from its latest checkpoint
 # (`c2net train --resume`, the same final params as an uninterrupted run). Every run directory is
@@ -20,7 +22,7 @@ PRESET=${PRESET:-paper}; NUM_EVALS=${NUM_EVALS:-11}; SEED=${SEED:-0}
 # Seed 0 keeps the plain run name; other training seeds add -sSEED.
 SUFFIX=""; [ "$SEED" = 0 ] || SUFFIX="-s$SEED"
 run_name() { echo "train-${1%/*}-${1#*/}-$PRESET$SUFFIX"; }  # ENV/ALGO -> its run directory name
-R="${OUT:-runs/gpu-out}"; mkdir -p "$R" runs
+R="${OUT:-runs/gpu-out}"; RUNS=${RUNS:-runs}; CARRY=${CARRY:-gpu_carry}; mkdir -p "$R" "$RUNS"
 export PYTHONUNBUFFERED=1 JAX_DEFAULT_MATMUL_PRECISION=highest MPLBACKEND=Agg
 LOG="$R/train_paper.log"
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee -a "$LOG"
@@ -28,24 +30,24 @@ for job in "$@"; do
   ENV_NAME=${job%/*}; ALGO=${job#*/}; NAME=$(run_name "$job")
   LEFT=$((LIMIT - SECONDS))
   [ "$LEFT" -gt 60 ] || { echo "$NAME: no time left" | tee -a "$LOG"; continue; }
-  if [ -f "gpu_carry/$NAME.tgz" ]; then
-    tar xzf "gpu_carry/$NAME.tgz" -C runs && echo "$NAME: resumed from gpu_carry/$NAME.tgz" | tee -a "$LOG"
+  if [ -f "$CARRY/$NAME.tgz" ]; then
+    tar xzf "$CARRY/$NAME.tgz" -C "$RUNS" && echo "$NAME: resumed from $CARRY/$NAME.tgz" | tee -a "$LOG"
   fi
-  if [ -f "runs/$NAME/run.json" ]; then
+  if [ -f "$RUNS/$NAME/run.json" ]; then
     echo "$NAME: already finished" | tee -a "$LOG"
-  elif [ -d "runs/$NAME/checkpoints" ]; then
-    timeout "$LEFT" python3 -m c2net_jax.cli train --resume "runs/$NAME" 2>&1 | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
+  elif [ -d "$RUNS/$NAME/checkpoints" ]; then
+    timeout "$LEFT" python3 -m c2net_jax.cli train --resume "$RUNS/$NAME" 2>&1 | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
   else
-    timeout "$LEFT" python3 -m c2net_jax.cli train --env "$ENV_NAME" --algo "$ALGO" --preset "$PRESET" --num-evals "$NUM_EVALS" --seed "$SEED" --out "runs/$NAME" ${OVERRIDES:-} 2>&1 \
+    timeout "$LEFT" python3 -m c2net_jax.cli train --env "$ENV_NAME" --algo "$ALGO" --preset "$PRESET" --num-evals "$NUM_EVALS" --seed "$SEED" --out "$RUNS/$NAME" ${OVERRIDES:-} 2>&1 \
       | grep --line-buffered -v "Failed to import" | tee -a "$LOG"
   fi
   echo "$NAME: rc ${PIPESTATUS[0]} at $SECONDS s" | tee -a "$LOG"
   # Only the newest loop state is packed (enough to resume); older checkpoints keep their params.
   # A finished run keeps only its snapshot and final checkpoints, params only (archives are kept
   # under 16 MiB each: ten humanoid PPO checkpoints and a loop state are ~18 MB).
-  OLD=$(ls -d runs/"$NAME"/checkpoints/0* 2>/dev/null | sort | head -n -1)
+  OLD=$(ls -d "$RUNS/$NAME"/checkpoints/0* 2>/dev/null | sort | head -n -1)
   for d in $OLD; do rm -f "$d/loop_state.npz"; done
-  [ -f "runs/$NAME/run.json" ] && python3 - "runs/$NAME" <<'PY'
+  [ -f "$RUNS/$NAME/run.json" ] && python3 - "$RUNS/$NAME" <<'PY'
 import json, shutil, sys
 from pathlib import Path
 run = Path(sys.argv[1]); info = json.loads((run / "run.json").read_text())
@@ -56,9 +58,9 @@ for d in (run / "checkpoints").iterdir():
   elif d.name.isdigit():
     (d / "loop_state.npz").unlink(missing_ok=True)
 PY
-  [ -d "runs/$NAME" ] && tar czf "$R/$NAME.tgz" -C runs "$NAME"
+  [ -d "$RUNS/$NAME" ] && tar czf "$R/$NAME.tgz" -C "$RUNS" "$NAME"
 done
 # The table rows of the finished runs (experiments/results/train/ once merged on the CPU host).
-DONE=$(for job in "$@"; do d="runs/$(run_name "$job")"; [ -f "$d/run.json" ] && echo "$d"; done)
+DONE=$(for job in "$@"; do d="$RUNS/$(run_name "$job")"; [ -f "$d/run.json" ] && echo "$d"; done)
 [ -n "$DONE" ] && python3 experiments/train_table.py $DONE --out "$R/train" 2>&1 | grep --line-buffered -v "Failed to import" | tail -n 12
 ls -la "$R"
