@@ -6,7 +6,9 @@ as they read the run itself:
   config.json, spec.json, metrics.jsonl   copied from the run (the training curve is metrics.jsonl)
   run.json        the run's, with `checkpoint_steps` listing the checkpoints kept here
   checkpoints/    the final checkpoint and the run's snapshots (Brax params with the observation
-                  normaliser; no optimiser state, env state or replay buffer)
+                  normaliser; no optimiser state, env state or replay buffer; of PPO's params only
+                  the normaliser and the policy, as Brax's inference function reads them: the value
+                  network, half a PPO checkpoint, only trains)
   baseline.json   what the policy is and how good it is: env, algo, preset, seed, steps, wall time,
                   `final_return` (deterministic, >= 64 full episodes: the run's own or measured
                   here), `reference_return` (a short measurement that `check_reference` repeats
@@ -27,6 +29,11 @@ from c2net_jax import gym_eval, storage
 
 BASELINE = "baseline.json"
 COPIED = ("config.json", "spec.json", "metrics.jsonl")
+LOOP_FILES = (
+  "loop_state.npz",
+  "loop_state.json",
+  "commit_success.txt",
+)  # training state, not params
 
 
 def _returns(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
@@ -35,6 +42,31 @@ def _returns(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
   out = run_returns(run_dir, episodes, seed=seed)
   out.pop("timing")
   return out
+
+
+def compact_checkpoint(src: str | Path, dst: str | Path, algo: str) -> Path:
+  """Copies the Brax checkpoint `src` to `dst` with only what acting needs (see the module docstring).
+
+  A PPO checkpoint keeps its first two params (normaliser, policy) and drops the value network; the
+  policy's arrays are unchanged bit for bit. Other checkpoints are copied as they are, without the
+  training loop's state.
+  """
+  src, dst = (
+    Path(src).resolve(),
+    Path(dst).resolve(),
+  )  # orbax saves and restores absolute paths only
+  if algo != "ppo":
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(*LOOP_FILES))
+    return dst
+  from brax.training import checkpoint as brax_checkpoint
+  from flax.training import orbax_utils
+  from orbax import checkpoint as ocp
+
+  params = brax_checkpoint.load(src)[:2]
+  ocp.PyTreeCheckpointer().save(dst, params, save_args=orbax_utils.save_args_from_target(params))
+  for config in src.glob("*_network_config.json"):
+    shutil.copyfile(config, dst / config.name)
+  return dst
 
 
 def export_baseline(
@@ -65,12 +97,8 @@ def export_baseline(
     for name in COPIED:
       shutil.copyfile(run_dir / name, tmp / name)
     for step in keep:
-      src = run_dir / "checkpoints" / f"{step:012d}"
-      shutil.copytree(
-        src,
-        tmp / "checkpoints" / src.name,
-        ignore=shutil.ignore_patterns("loop_state.npz", "loop_state.json", "commit_success.txt"),
-      )
+      name = f"{step:012d}"
+      compact_checkpoint(run_dir / "checkpoints" / name, tmp / "checkpoints" / name, run["algo"])
     storage.write_json(
       tmp / "run.json", {**run, "checkpoint_steps": keep, "exported_from": str(run_dir)}
     )

@@ -58,11 +58,12 @@ def test_export_keeps_snapshots_and_final_params_only(exported):
   # The run's own 8-episode final return is kept; the reference return is measured on the export.
   assert info["final_return"]["return_mean"] == r["final_return"]["return_mean"]
   assert info["reference_return"]["episodes"] == 4
-  # The exported params are the run's, at every kept step.
+  # The exported params are the run's normaliser and policy (not its value network), at every kept step.
   for step in kept:
     _, ours, _ = load_policy(base, step)
     _, theirs, _ = load_policy(run, step)
-    jax.tree.map(np.testing.assert_array_equal, ours, theirs)
+    assert len(theirs) == 3 and len(ours) == 2
+    jax.tree.map(np.testing.assert_array_equal, ours, theirs[:2])
 
 
 def test_reference_return_is_reproduced(exported):
