@@ -43,7 +43,13 @@ from c2net_jax import storage
 FORMAT = "c2net-artifact"
 VERSION = 1
 HEADER = "__artifact__"  # the .npz entry that holds the header
-_TAKEN = (HEADER, "path", "file", "allow_pickle")  # names that the .npz writers take themselves
+_TAKEN = (
+  HEADER,
+  "path",
+  "file",
+  "allow_pickle",
+  "compress",
+)  # names that the .npz writers take themselves
 T = TypeVar("T")
 
 
@@ -92,9 +98,11 @@ def save(
   meta: Mapping[str, Any],
   *,
   kind: str | None = None,
+  compress: bool = False,
 ) -> Path:
   """Writes `arrays` (name -> array; a nested dict of arrays is stored under "/"-joined names) and
-  `meta` (a JSON-able dict) to the one file `path`, atomically."""
+  `meta` (a JSON-able dict) to the one file `path`, atomically. `compress` deflates an .npz (models
+  and graphs shrink by about half; large transition files gain little for the time it costs)."""
   path = Path(path)
   header, arrays = _header(kind, meta), _flat(arrays)
   if _is_json(path):
@@ -103,7 +111,9 @@ def save(
       for k, a in arrays.items()
     }
     return storage.write_json(path, header, indent=None)
-  return storage.write_npz(path, **arrays, **{HEADER: np.asarray(json.dumps(header))})
+  return storage.write_npz(
+    path, compress=compress, **arrays, **{HEADER: np.asarray(json.dumps(header))}
+  )
 
 
 def _meta_of(path: Path, header: Any, kind: str | None) -> dict[str, Any]:

@@ -108,15 +108,35 @@ def random_graph(graph, seed: int = 0):
   return dataclasses.replace(graph, adjacency=adjacency, score=score, pvalue=pvalue, meta=meta)
 
 
+def random_graph_with_path(graph, seed: int = 0, horizon: int = 1, tries: int = 1000):
+  """`random_graph(graph, s)` for the first s = seed, seed + 1, ... in which some action reaches a
+  reward within `horizon` steps (recorded as `random_graph_seed`). A graph without such a path
+  attributes no return to any action, so it would be no placebo: with few parents per reward among
+  many inputs (humanoid: 244 state dims, 17 actions) most draws have none."""
+  from c2net_jax.ncm import build_topology
+
+  for s in range(seed, seed + tries):
+    shuffled = random_graph(graph, s)
+    try:
+      build_topology(shuffled, horizon)
+    except ValueError:
+      continue
+    return shuffled
+  raise ValueError(
+    f"no random graph with the discovered edge counts per output (seeds {seed}-{seed + tries - 1}) "
+    f"lets an action reach a reward within horizon {horizon}"
+  )
+
+
 def data_controls(fitted, data, seed: int = 0, progress_fn=None) -> list[tuple[str, np.ndarray]]:
   """The controls that need the transitions: `regression` and `random-graph` (one more NCM fit,
-  with `fitted`'s config and ensemble size, on `random_graph(fitted.graph, seed)`)."""
+  with `fitted`'s config and ensemble size, on `random_graph_with_path(fitted.graph, seed)`)."""
   from c2net_jax.ncm import fit_ncm
 
   W = fitted.precomputed_weights
   shuffled = fit_ncm(
     data,
-    random_graph(fitted.graph, seed),
+    random_graph_with_path(fitted.graph, seed, fitted.config.horizon),
     fitted.config,
     seeds=fitted.seeds,
     progress_fn=progress_fn,

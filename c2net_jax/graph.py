@@ -152,7 +152,7 @@ class CausalGraph:
   def save(self, path: str | os.PathLike) -> Path:
     """One artifact (compact JSON for a .json path); DOT/PNG are for reading."""
     arrays, meta = self.to_artifact()
-    return artifact.save(path, arrays, meta, kind=KIND)
+    return artifact.save(path, arrays, meta, kind=KIND, compress=True)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "CausalGraph":

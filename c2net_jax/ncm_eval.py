@@ -77,7 +77,7 @@ class LinearSCM:
     """One artifact (`artifact.save`) of the four numeric fields as arrays, with the env's identity
     as its meta."""
     arrays = {"coef": self.coef, "scale": self.scale, "n_state": self.n_state, "edges": self.edges}
-    return artifact.save(path, arrays, self.identity, kind=SCM_KIND)
+    return artifact.save(path, arrays, self.identity, kind=SCM_KIND, compress=True)
 
   @classmethod
   def load(cls, path: str | os.PathLike) -> "LinearSCM":

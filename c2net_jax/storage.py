@@ -112,12 +112,14 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
   return atomic_write_bytes(path, text.encode())
 
 
-def write_npz(path: str | os.PathLike, **arrays: Any) -> Path:
-  """Atomically writes arrays to an .npz file."""
+def write_npz(path: str | os.PathLike, compress: bool = False, **arrays: Any) -> Path:
+  """Atomically writes arrays to an .npz file (zip-deflated with `compress`; `np.load` reads both)."""
   import io
 
   buf = io.BytesIO()
-  np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+  (np.savez_compressed if compress else np.savez)(
+    buf, **{k: np.asarray(v) for k, v in arrays.items()}
+  )
   return atomic_write_bytes(path, buf.getvalue())
 
 

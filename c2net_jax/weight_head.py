@@ -174,7 +174,7 @@ class WeightHead:
     tree.update({k: getattr(self, k) for k in _SCALES})
     meta = {"config": self.config.to_dict(), "fidelity": self.fidelity, "meta": self.meta}
     meta.update(self.identity)
-    artifact.save(directory / FILE, tree, meta, kind=KIND)
+    artifact.save(directory / FILE, tree, meta, kind=KIND, compress=True)
     return directory
 
   @classmethod

@@ -41,10 +41,19 @@ def _assert_same(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> Non
     np.testing.assert_array_equal(got[k], a, err_msg=k)
 
 
-@pytest.mark.parametrize("name", ["thing.npz", "thing.json"])
-def test_round_trip(tmp_path, name):
-  path = artifact.save(tmp_path / name, {**ARRAYS, "tree": {"a": {"b": ARRAYS["i64"]}}}, META)
+@pytest.mark.parametrize(
+  "name,compress", [("thing.npz", False), ("thing.npz", True), ("thing.json", False)]
+)
+def test_round_trip(tmp_path, name, compress):
+  tree = {**ARRAYS, "tree": {"a": {"b": ARRAYS["i64"]}}}
+  path = artifact.save(tmp_path / name, tree, META, compress=compress)
   assert path == tmp_path / name
+  if name.endswith(".npz"):
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+      kinds = {i.compress_type for i in z.infolist()}
+    assert kinds == {zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED}
   arrays, meta = artifact.load(path)
   _assert_same(arrays, {**ARRAYS, "tree/a/b": ARRAYS["i64"]})
   assert meta == META
@@ -65,7 +74,9 @@ def test_kind_is_checked(tmp_path):
     artifact.load(path, kind="ncm")
 
 
-@pytest.mark.parametrize("bad", [{"": 1}, {"a/b": 1}, {"path": 1}, {"__artifact__": 1}])
+@pytest.mark.parametrize(
+  "bad", [{"": 1}, {"a/b": 1}, {"path": 1}, {"compress": 1}, {"__artifact__": 1}]
+)
 def test_bad_names_are_refused(tmp_path, bad):
   with pytest.raises(ValueError, match="cannot name an artifact array"):
     artifact.save(tmp_path / "x.npz", bad, {})

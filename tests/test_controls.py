@@ -4,6 +4,8 @@ causal_chain stands in for a trained one (no training, no MJX)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 
 import jax
@@ -173,6 +175,41 @@ def test_random_graph_keeps_edge_counts_per_output(chain_data):
   np.testing.assert_array_equal(shuffled.adjacency.sum(0), graph.adjacency.sum(0))
   assert shuffled.num_edges == graph.num_edges and (shuffled.adjacency != graph.adjacency).any()
   np.testing.assert_array_equal(controls.random_graph(graph, seed=3).adjacency, shuffled.adjacency)
+
+
+def test_random_graph_control_is_redrawn_until_an_action_reaches_a_reward(chain_data):
+  """A random graph in which no action reaches a reward attributes nothing; the control draws the
+  next seed instead, and keeps the first draw that has a path."""
+  from c2net_jax.discover import DiscoverConfig, discover_graph
+  from c2net_jax.ncm import build_topology
+
+  graph = discover_graph(chain_data, DiscoverConfig())
+  # One reward with one parent, an action: a random draw of that one parent misses the actions
+  # whenever it picks a state input.
+  adjacency = graph.adjacency.copy()
+  adjacency[:, graph.n_state :] = False
+  adjacency[graph.n_state, graph.n_state] = True
+  sparse = dataclasses.replace(graph, adjacency=adjacency)
+
+  def has_path(g) -> bool:
+    try:
+      build_topology(g, 1)
+      return True
+    except ValueError:
+      return False
+
+  draws = [has_path(controls.random_graph(sparse, s)) for s in range(40)]
+  assert has_path(sparse) and not all(draws) and any(draws)
+  bad = draws.index(False)
+  got = controls.random_graph_with_path(sparse, seed=bad)
+  first = bad + draws[bad:].index(True)
+  assert got.meta["random_graph_seed"] == first and has_path(got)
+  np.testing.assert_array_equal(got.adjacency, controls.random_graph(sparse, first).adjacency)
+  good = draws.index(True)  # a draw that has a path is kept as it is
+  np.testing.assert_array_equal(
+    controls.random_graph_with_path(sparse, seed=good).adjacency,
+    controls.random_graph(sparse, good).adjacency,
+  )
 
 
 def test_data_controls_fit_and_run_beside_the_causal_arm(chain_data, setup, request):

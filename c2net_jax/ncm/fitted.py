@@ -130,7 +130,7 @@ class FittedNCM:
       "meta": self.meta,
       **self.identity,
     }
-    artifact.save(directory / FILE, tree, meta, kind=KIND)
+    artifact.save(directory / FILE, tree, meta, kind=KIND, compress=True)
     return directory
 
   @classmethod
