@@ -43,13 +43,8 @@ from c2net_jax import storage
 FORMAT = "c2net-artifact"
 VERSION = 1
 HEADER = "__artifact__"  # the .npz entry that holds the header
-_TAKEN = (
-  HEADER,
-  "path",
-  "file",
-  "allow_pickle",
-  "compress",
-)  # names that the .npz writers take themselves
+# Names that the .npz writers take themselves.
+_TAKEN = (HEADER, "path", "file", "allow_pickle", "compress")
 T = TypeVar("T")
 
 

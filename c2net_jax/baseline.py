@@ -29,11 +29,8 @@ from c2net_jax import gym_eval, storage
 
 BASELINE = "baseline.json"
 COPIED = ("config.json", "spec.json", "metrics.jsonl")
-LOOP_FILES = (
-  "loop_state.npz",
-  "loop_state.json",
-  "commit_success.txt",
-)  # training state, not params
+# A checkpoint's training-loop state, not params.
+LOOP_FILES = ("loop_state.npz", "loop_state.json", "commit_success.txt")
 
 
 def _returns(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
@@ -51,10 +48,8 @@ def compact_checkpoint(src: str | Path, dst: str | Path, algo: str) -> Path:
   policy's arrays are unchanged bit for bit. Other checkpoints are copied as they are, without the
   training loop's state.
   """
-  src, dst = (
-    Path(src).resolve(),
-    Path(dst).resolve(),
-  )  # orbax saves and restores absolute paths only
+  # orbax saves and restores absolute paths only
+  src, dst = Path(src).resolve(), Path(dst).resolve()
   if algo != "ppo":
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns(*LOOP_FILES))
     return dst
