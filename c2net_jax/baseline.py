@@ -59,6 +59,7 @@ def compact_checkpoint(src: str | Path, dst: str | Path, algo: str) -> Path:
 
   params = brax_checkpoint.load(src)[:2]
   ocp.PyTreeCheckpointer().save(dst, params, save_args=orbax_utils.save_args_from_target(params))
+  (dst / "commit_success.txt").unlink(missing_ok=True)  # orbax's marker names the absolute path
   for config in src.glob("*_network_config.json"):
     shutil.copyfile(config, dst / config.name)
   return dst

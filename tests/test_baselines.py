@@ -52,6 +52,7 @@ def test_export_keeps_snapshots_and_final_params_only(exported):
   kept = sorted({r["final_step"], *r["snapshots"].values()})
   assert sorted(int(p.name) for p in (base / "checkpoints").iterdir()) == kept
   assert not list(base.rglob("loop_state.*")) and list(run.rglob("loop_state.npz"))
+  assert not list(base.rglob("commit_success.txt"))  # orbax's marker holds a machine's path
   assert storage.read_json(base / "run.json")["checkpoint_steps"] == kept
   info = baseline.read_baseline(base)
   assert (info["env"], info["algo"], info["final_step"]) == ("causal_chain", "ppo", r["final_step"])
