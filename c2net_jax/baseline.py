@@ -29,8 +29,9 @@ from c2net_jax import gym_eval, storage
 
 BASELINE = "baseline.json"
 COPIED = ("config.json", "spec.json", "metrics.jsonl")
-# A checkpoint's training-loop state, not params.
-LOOP_FILES = ("loop_state.npz", "loop_state.json", "commit_success.txt")
+# A checkpoint's files that are not params: the training loop's state and orbax's commit marker
+# (which names the absolute path it was written to).
+NOT_PARAMS = ("loop_state.npz", "loop_state.json", "commit_success.txt")
 
 
 def _returns(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
@@ -51,7 +52,7 @@ def compact_checkpoint(src: str | Path, dst: str | Path, algo: str) -> Path:
   # orbax saves and restores absolute paths only
   src, dst = Path(src).resolve(), Path(dst).resolve()
   if algo != "ppo":
-    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(*LOOP_FILES))
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(*NOT_PARAMS))
     return dst
   from brax.training import checkpoint as brax_checkpoint
   from flax.training import orbax_utils
@@ -59,7 +60,8 @@ def compact_checkpoint(src: str | Path, dst: str | Path, algo: str) -> Path:
 
   params = brax_checkpoint.load(src)[:2]
   ocp.PyTreeCheckpointer().save(dst, params, save_args=orbax_utils.save_args_from_target(params))
-  (dst / "commit_success.txt").unlink(missing_ok=True)  # orbax's marker names the absolute path
+  for name in NOT_PARAMS:
+    (dst / name).unlink(missing_ok=True)
   for config in src.glob("*_network_config.json"):
     shutil.copyfile(config, dst / config.name)
   return dst
