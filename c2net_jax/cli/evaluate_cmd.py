@@ -145,9 +145,10 @@ def _write_sweep(out: Path, result, rollout, cfg, sweep_cfg, head, spec) -> bool
   result["num_steps"] = rollout.num_steps
   if not distributed.is_writer():
     return False
-  storage.write_json(
+  storage.write_json(  # compact: the per-episode arrays would take one line per number
     out / "sweep.json",
     {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head, **identity.of_spec(spec)},
+    indent=None,
   )
   return True
 

@@ -309,7 +309,8 @@ def sweep(
         progress_fn=progress,
       )
     result["num_steps"] = rollout.num_steps
-    storage.write_json(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)})
+    # compact, as `c2net sweep` writes it: one line per number of the per-episode arrays otherwise
+    storage.write_json(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)}, indent=None)
     return {
       "chosen": result["chosen"],
       "heldout_pct_change": result["heldout"]["return"]["pct_change"],
