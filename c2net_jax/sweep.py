@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from c2net_jax import stats
+from c2net_jax import stats, storage
 from c2net_jax.evaluate import run_arms
 from c2net_jax.ncm_eval import LinearSCM
 from envs.spec import EnvSpec
@@ -300,3 +300,9 @@ def sweep_snapshots(
     "snapshots": per,
     "timing": timing,
   }
+
+
+def write_result(path, result: dict[str, Any]):
+  """Writes a sweep's result (`sweep.json`) as compact JSON: indented, its per-episode arrays would
+  take one line per number."""
+  return storage.write_json(path, result, indent=None)

@@ -140,15 +140,16 @@ def _step_of(label: str) -> str | None:
 def _write_sweep(out: Path, result, rollout, cfg, sweep_cfg, head, spec) -> bool:
   """Writes OUT/sweep.json (the result with its configs and env identity); False, writing nothing,
   on a process of a multi-process run other than the writer."""
-  from c2net_jax import distributed, identity, storage
+  from c2net_jax import distributed, identity
 
   result["num_steps"] = rollout.num_steps
   if not distributed.is_writer():
     return False
-  storage.write_json(  # compact: the per-episode arrays would take one line per number
+  from c2net_jax.sweep import write_result
+
+  write_result(
     out / "sweep.json",
     {**result, "config": cfg, "sweep_config": sweep_cfg, "head": head, **identity.of_spec(spec)},
-    indent=None,
   )
   return True
 

@@ -236,7 +236,7 @@ def sweep(
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (sweep.json)."""
   from c2net_jax.evaluate import rollout_for
   from c2net_jax.mesh import mesh_for
-  from c2net_jax.sweep import sweep_and_select
+  from c2net_jax.sweep import sweep_and_select, write_result
   from c2net_jax.policy import load_policy
 
   c = ctx.config
@@ -309,8 +309,7 @@ def sweep(
         progress_fn=progress,
       )
     result["num_steps"] = rollout.num_steps
-    # compact, as `c2net sweep` writes it: one line per number of the per-episode arrays otherwise
-    storage.write_json(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)}, indent=None)
+    write_result(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)})
     return {
       "chosen": result["chosen"],
       "heldout_pct_change": result["heldout"]["return"]["pct_change"],
