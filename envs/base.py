@@ -54,7 +54,11 @@ class ComponentEnv(Wrapper):
     return self._with_components(self.env.reset(rng))
 
   def step(self, state: State, action: jax.Array) -> State:
-    return self._with_components(self.env.step(state, action))
+    """Brax's step, its leaves strongly typed: Brax's locomotion envs return `done` and the healthy
+    reward weakly typed (`jnp.where(c, 0.0, 1.0)`), unlike their reset, so a jitted step would
+    compile a second time for the state it returns. The values and dtypes are unchanged."""
+    out = self._with_components(self.env.step(state, action))
+    return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.result_type(x)), out)
 
 
 def reward_components(state: State) -> jax.Array:

@@ -98,6 +98,10 @@ def test_locomotion_runs_mujoco_physics():
       mujoco.mj_step(model, data)
     np.testing.assert_allclose(np.asarray(state.pipeline_state.qpos), data.qpos, atol=1e-6)
     np.testing.assert_allclose(np.asarray(state.pipeline_state.qvel), data.qvel, atol=1e-4)
+  # A stepped state has the types of a reset one (Brax's own step returns `done` weakly typed), so
+  # the jitted step above compiled once for both.
+  avals = lambda s: [(x.dtype, x.shape, x.weak_type) for x in jax.tree.leaves(s)]  # noqa: E731
+  assert avals(state) == avals(jax.jit(env.reset)(jax.random.PRNGKey(1)))
 
 
 def test_backend_override_is_checked():
