@@ -81,7 +81,7 @@ def test_locomotion_runs_mujoco_physics():
 
   env = envs.make("hopper")
   assert env.unwrapped.backend == "mjx" and env.spec.config["backend"] == "mjx"
-  state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+  state = reset_state = jax.jit(env.reset)(jax.random.PRNGKey(0))
   step = jax.jit(env.step)
   model = env.unwrapped.sys.mj_model
   data = mujoco.MjData(model)
@@ -101,7 +101,7 @@ def test_locomotion_runs_mujoco_physics():
   # A stepped state has the types of a reset one (Brax's own step returns `done` weakly typed), so
   # the jitted step above compiled once for both.
   avals = lambda s: [(x.dtype, x.shape, x.weak_type) for x in jax.tree.leaves(s)]  # noqa: E731
-  assert avals(state) == avals(jax.jit(env.reset)(jax.random.PRNGKey(1)))
+  assert avals(state) == avals(reset_state)
 
 
 def test_backend_override_is_checked():
