@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "experiments" / "results" / "seeds"
 sys.path.insert(0, str(ROOT))
 
 
@@ -198,6 +199,19 @@ def _short(error: str) -> str:
   return error.split(" (")[0].split(": ")[0]
 
 
+def _ci(ci: list[float]) -> str:
+  """A CI over seeds as 'lo, hi', or 'n/a' where one seed gives none (NaN)."""
+  return "n/a" if not np.all(np.isfinite(ci)) else f"{ci[0]:.2f}, {ci[1]:.2f}"
+
+
+def _shown(path: Path) -> str:
+  """`path` relative to the repository where it lies inside it (commands recorded in results)."""
+  try:
+    return str(path.resolve().relative_to(ROOT))
+  except ValueError:
+    return str(path)
+
+
 def _device(row: dict) -> str:
   trained = row.get("train_device")
   return row["device"] + (f" (trained on {trained})" if trained else "")
@@ -219,7 +233,7 @@ def markdown(
   )
   tried = len(rows) + len(stopped)
   lines = [
-    f"# {env}/{algo} ({preset}): {tried} training seeds",
+    f"# {env}/{algo} ({preset}): {tried} training seed{'s' if tried != 1 else ''}",
     "",
     f"Reproduce: `{command}`",
     "",
@@ -233,7 +247,7 @@ def markdown(
     f"**{s['sentence']}**",
     "",
     f"- Held-out change of the chosen setting (0 where lambda = 0 was chosen): {s['change']['mean']:+.2f} "
-    f"[{s['change']['ci'][0]:.2f}, {s['change']['ci'][1]:.2f}] ({s['pct_change']['mean']:+.2f} %), "
+    f"[{_ci(s['change']['ci'])}] ({s['pct_change']['mean']:+.2f} %), "
     f"over the {len(rows)} seeds that reached the sweep.",
     f"- Seeds where a setting was chosen on validation: {s['fraction_chosen']:.0%}; where it also "
     f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%} (of {tried} seeds tried).",
@@ -255,7 +269,7 @@ def markdown(
     )
   lines += ["", "| control | causal minus control, mean over seeds [95 % CI] |", "|---|---|"]
   for c, v in sorted(s["causal_minus_control"].items(), key=lambda kv: kv[1]["mean"]):
-    lines.append(f"| {c} | {v['mean']:+.2f} [{v['ci'][0]:.2f}, {v['ci'][1]:.2f}] |")
+    lines.append(f"| {c} | {v['mean']:+.2f} [{_ci(v['ci'])}] |")
   return "\n".join(lines) + "\n"
 
 
@@ -266,7 +280,7 @@ def main() -> None:
   p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
   p.add_argument("--preset", default="smoke")
   p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
-  p.add_argument("--results", type=Path, default=ROOT / "experiments" / "results" / "seeds")
+  p.add_argument("--results", type=Path, default=RESULTS)
   p.add_argument(
     "--policy",
     nargs="+",
@@ -310,6 +324,8 @@ def main() -> None:
     variant["action_squares"] = True
   extra += [arg for flags in variant_flags(variant) for arg in flags]
   name = args.preset + "".join(f"-{VARIANTS[k][0]}" for k in variant)
+  # The recorded command names a results folder other than the default (so it reproduces there).
+  where = [] if args.results.resolve() == RESULTS.resolve() else ["--results", _shown(args.results)]
   from c2net_jax import storage
 
   for env in args.envs:
@@ -328,7 +344,7 @@ def main() -> None:
         done = seed in rows or seed in stops
         if not args.tabulate_only and not (out / "summary.json").is_file() and not done:
           if rows:  # the seeds so far, so a run stopped during this one keeps them
-            write_table(dest, env, algo, args.preset, rows, settings, policies, extra, stops)
+            write_table(dest, env, algo, args.preset, rows, settings, policies, extra + where, stops)
           t0 = time.time()
           cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
           cmd += (
@@ -352,7 +368,7 @@ def main() -> None:
           rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device, train_device)
           stops.pop(seed, None)
       if rows:
-        write_table(dest, env, algo, args.preset, rows, settings, policies, extra, stops)
+        write_table(dest, env, algo, args.preset, rows, settings, policies, extra + where, stops)
         s = summarize(list(rows.values()), [stops[k] for k in sorted(stops)])
         print(f"{env}/{algo}: {s['sentence']}", flush=True)
       elif stops:  # a table needs one seed that reached the sweep
@@ -455,7 +471,7 @@ def write_index(results: Path) -> None:
     s, rows, stops = t["summary"], t["rows"], t.get("stopped", [])
     c, pct = s["change"], s["pct_change"]
     episodes = sorted({r["episodes"] for r in rows})
-    ci = "n/a" if len(rows) < 2 else f"{c['ci'][0]:.2f}, {c['ci'][1]:.2f}"
+    ci = "n/a" if len(rows) < 2 else _ci(c["ci"])
     lines.append(
       f"| {env} | {algo} | {label(t['settings'])} | "
       f"{len(rows)}{f' (+{len(stops)} stopped)' if stops else ''} | "

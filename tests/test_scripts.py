@@ -359,7 +359,10 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   )
   again = json.loads(path.read_text())
   assert again["rows"] == rows and again["summary"] == seed_replication.summarize(rows)
-  assert "--seeds 0 1 --policy dir0 dir1 --eval-envs 16" in again["command"]
+  # The recorded command names the results folder it was written to (not the default one).
+  assert again["command"].endswith(
+    f"--seeds 0 1 --policy dir0 dir1 --eval-envs 16 --results {tmp_path / 'results'}"
+  )
   args = ["experiments/seed_replication.py", "--envs", "hopper", "--algos", "ppo", "--seeds", "0"]
   args += ["--tabulate-only", "--results", str(tmp_path / "results")]
   refused = subprocess.run(
@@ -375,6 +378,7 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   assert seed_replication.recorded_rows(squares / "seeds.json", variant, policies)[0] == {0: moved}
   assert (squares / "README.md").read_text().startswith("# hopper/ppo (smoke (--action-squares))")
   assert "| 0 | cpu (trained on gpu0) |" in (squares / "README.md").read_text()
+  assert "| negated | +5.00 [n/a] |" in (squares / "README.md").read_text()  # one seed: no CI
   index = (tmp_path / "results" / "README.md").read_text()
   assert (
     "| hopper | ppo | smoke |" in index and "| hopper | ppo | smoke (--action-squares) |" in index
