@@ -36,7 +36,8 @@ sizes every sweep (paired episodes per arm); the command recorded beside the tab
 Discovery variants (`--test rff`, `--action-squares`, passed to every seed's pipeline) are rows of
 their own: RESULTS/<env>-<algo>-<preset>-rff (or -squares) and RUNS/<env>-<algo>-<preset>-rff-s<S>.
 A table made with other settings (preset, `--eval-envs`, variant) is never overwritten: the script
-refuses it.
+refuses it. Tabulate such a rerun into a folder of its own with `--results DIR` (the recorded command
+names it), e.g. `--eval-envs 64 --results experiments/results/seeds-64`.
 """
 
 from __future__ import annotations
