@@ -201,8 +201,9 @@ def _short(error: str) -> str:
 
 
 def _ci(ci: list[float]) -> str:
-  """A CI over seeds as 'lo, hi', or 'n/a' where one seed gives none (NaN)."""
-  return "n/a" if not np.all(np.isfinite(ci)) else f"{ci[0]:.2f}, {ci[1]:.2f}"
+  """A CI over seeds as 'lo, hi', or 'n/a' where one seed gives none (NaN, "nan" once in JSON)."""
+  lo, hi = (float("nan") if v is None else float(v) for v in ci)
+  return f"{lo:.2f}, {hi:.2f}" if np.isfinite(lo) and np.isfinite(hi) else "n/a"
 
 
 def _shown(path: Path) -> str:
@@ -345,7 +346,9 @@ def main() -> None:
         done = seed in rows or seed in stops
         if not args.tabulate_only and not (out / "summary.json").is_file() and not done:
           if rows:  # the seeds so far, so a run stopped during this one keeps them
-            write_table(dest, env, algo, args.preset, rows, settings, policies, extra + where, stops)
+            write_table(
+              dest, env, algo, args.preset, rows, settings, policies, extra + where, stops
+            )
           t0 = time.time()
           cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
           cmd += (
@@ -472,7 +475,7 @@ def write_index(results: Path) -> None:
     s, rows, stops = t["summary"], t["rows"], t.get("stopped", [])
     c, pct = s["change"], s["pct_change"]
     episodes = sorted({r["episodes"] for r in rows})
-    ci = "n/a" if len(rows) < 2 else _ci(c["ci"])
+    ci = _ci(c["ci"])
     lines.append(
       f"| {env} | {algo} | {label(t['settings'])} | "
       f"{len(rows)}{f' (+{len(stops)} stopped)' if stops else ''} | "
