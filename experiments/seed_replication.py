@@ -164,20 +164,20 @@ def summarize(rows: list[dict], stopped: list[dict] = ()) -> dict:
       sentence = (
         f"Attributable to the causal weights: across {n} training seeds the change is above zero and "
         f"the causal arm beats every one of {len(names)} controls (strongest: {strongest}, causal "
-        f"minus control {gap['mean']:+.2f} [{gap['ci'][0]:.2f}, {gap['ci'][1]:.2f}])."
+        f"minus control {gap['mean']:+.2f} [{_ci(gap['ci'])}])."
       )
     else:
       parts = []
       if change["ci"][0] <= 0:
         parts.append(
           f"the mean change over {n} training seeds, {change['mean']:+.2f} "
-          f"[{change['ci'][0]:.2f}, {change['ci'][1]:.2f}], is not above zero"
+          f"[{_ci(change['ci'])}], is not above zero"
         )
       matched = [c for c in names if c not in beaten]
       if matched:
         parts.append(
           f"{len(matched)} of {len(names)} controls are not beaten across seeds (strongest: "
-          f"{strongest}, causal minus control {gap['mean']:+.2f} [{gap['ci'][0]:.2f}, {gap['ci'][1]:.2f}])"
+          f"{strongest}, causal minus control {gap['mean']:+.2f} [{_ci(gap['ci'])}])"
         )
       sentence = "Not attributable to the causal weights: " + "; ".join(parts) + "."
   if stopped:
@@ -204,14 +204,6 @@ def _ci(ci: list[float]) -> str:
   """A CI over seeds as 'lo, hi', or 'n/a' where one seed gives none (NaN, "nan" once in JSON)."""
   lo, hi = (float("nan") if v is None else float(v) for v in ci)
   return f"{lo:.2f}, {hi:.2f}" if np.isfinite(lo) and np.isfinite(hi) else "n/a"
-
-
-def _shown(path: Path) -> str:
-  """`path` relative to the repository where it lies inside it (commands recorded in results)."""
-  try:
-    return str(path.resolve().relative_to(ROOT))
-  except ValueError:
-    return str(path)
 
 
 def _device(row: dict) -> str:
@@ -327,7 +319,9 @@ def main() -> None:
   extra += [arg for flags in variant_flags(variant) for arg in flags]
   name = args.preset + "".join(f"-{VARIANTS[k][0]}" for k in variant)
   # The recorded command names a results folder other than the default (so it reproduces there).
-  where = [] if args.results.resolve() == RESULTS.resolve() else ["--results", _shown(args.results)]
+  results = args.results.resolve()
+  shown = results.relative_to(ROOT) if results.is_relative_to(ROOT) else args.results
+  recorded_args = extra + ([] if results == RESULTS else ["--results", str(shown)])
   from c2net_jax import storage
 
   for env in args.envs:
@@ -347,7 +341,7 @@ def main() -> None:
         if not args.tabulate_only and not (out / "summary.json").is_file() and not done:
           if rows:  # the seeds so far, so a run stopped during this one keeps them
             write_table(
-              dest, env, algo, args.preset, rows, settings, policies, extra + where, stops
+              dest, env, algo, args.preset, rows, settings, policies, recorded_args, stops
             )
           t0 = time.time()
           cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
@@ -372,7 +366,7 @@ def main() -> None:
           rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device, train_device)
           stops.pop(seed, None)
       if rows:
-        write_table(dest, env, algo, args.preset, rows, settings, policies, extra + where, stops)
+        write_table(dest, env, algo, args.preset, rows, settings, policies, recorded_args, stops)
         s = summarize(list(rows.values()), [stops[k] for k in sorted(stops)])
         print(f"{env}/{algo}: {s['sentence']}", flush=True)
       elif stops:  # a table needs one seed that reached the sweep
