@@ -182,7 +182,7 @@ def summarize(rows: list[dict], stopped: list[dict] = ()) -> dict:
       sentence = "Not attributable to the causal weights: " + "; ".join(parts) + "."
   if stopped:
     reasons = "; ".join(f"seed {r['seed']}: {_short(r['error'])}" for r in stopped)
-    sentence += f" {len(stopped)} of {tried} seeds stopped before the sweep ({reasons})."
+    sentence += f" {len(stopped)} of {_count(tried, 'seed')} stopped before the sweep ({reasons})."
   return {
     "seeds": [r["seed"] for r in rows],
     "stopped": [r["seed"] for r in stopped],
@@ -193,6 +193,11 @@ def summarize(rows: list[dict], stopped: list[dict] = ()) -> dict:
     "causal_minus_control": versus,
     "sentence": sentence,
   }
+
+
+def _count(n: int, noun: str) -> str:
+  """'1 seed', '3 seeds'."""
+  return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def _short(error: str) -> str:
@@ -227,7 +232,7 @@ def markdown(
   )
   tried = len(rows) + len(stopped)
   lines = [
-    f"# {env}/{algo} ({preset}): {tried} training seed{'s' if tried != 1 else ''}",
+    f"# {env}/{algo} ({preset}): {_count(tried, 'training seed')}",
     "",
     f"Reproduce: `{command}`",
     "",
@@ -242,9 +247,9 @@ def markdown(
     "",
     f"- Held-out change of the chosen setting (0 where lambda = 0 was chosen): {s['change']['mean']:+.2f} "
     f"[{_ci(s['change']['ci'])}] ({s['pct_change']['mean']:+.2f} %), "
-    f"over the {len(rows)} seeds that reached the sweep.",
+    f"over the {_count(len(rows), 'seed')} that reached the sweep.",
     f"- Seeds where a setting was chosen on validation: {s['fraction_chosen']:.0%}; where it also "
-    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%} (of {tried} seeds tried).",
+    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%} (of {_count(tried, 'seed')} tried).",
     *[
       f"- Seed {r['seed']} stopped before the sweep (exit code {r['rc']}): {r['error']}"
       for r in stopped

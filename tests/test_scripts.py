@@ -379,6 +379,7 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   assert (squares / "README.md").read_text().startswith("# hopper/ppo (smoke (--action-squares))")
   assert "| 0 | cpu (trained on gpu0) |" in (squares / "README.md").read_text()
   assert "| negated | +5.00 [n/a] |" in (squares / "README.md").read_text()  # one seed: no CI
+  assert "over the 1 seed that reached the sweep" in (squares / "README.md").read_text()
   index = (tmp_path / "results" / "README.md").read_text()
   assert (
     "| hopper | ppo | smoke |" in index and "| hopper | ppo | smoke (--action-squares) |" in index
