@@ -73,6 +73,23 @@ def test_reference_return_is_reproduced(exported):
   assert again["returns"] == recorded["returns"]
 
 
+def test_an_export_exports_again(exported, tmp_path):
+  """Exporting a compact baseline again (say, where gymnasium is installed, for a policy exported on a
+  host without it) keeps its params and recorded final return and measures the reference again."""
+  _, base = exported
+  again = baseline.export_baseline(base, tmp_path / "again", final_episodes=8, reference_episodes=4)
+  first, second = baseline.read_baseline(base), baseline.read_baseline(again)
+  assert second["final_return"] == first["final_return"]
+  assert second["reference_return"]["returns"] == first["reference_return"]["returns"]
+  assert sorted(p.name for p in (again / "checkpoints").iterdir()) == sorted(
+    p.name for p in (base / "checkpoints").iterdir()
+  )
+  for step in storage.read_json(base / "run.json")["checkpoint_steps"]:
+    jax.tree.map(
+      np.testing.assert_array_equal, load_policy(again, step)[1], load_policy(base, step)[1]
+    )
+
+
 def test_export_refusals(exported, tmp_path):
   run, base = exported
   with pytest.raises(FileExistsError, match="already exists"):
