@@ -82,9 +82,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import warnings
-from typing import Any
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -513,7 +514,7 @@ def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
 
 
 # ----------------------------------------------------------------------------------------------
-# A MuJoCo C reference of the same controller (for the MJX-vs-C check and for rendering)
+# A MuJoCo C reference of the same controller (MJX-vs-C checks, policy rollouts, rendering)
 
 
 def fallen(env: AzureLoongEnv, qpos: np.ndarray) -> bool:
@@ -534,6 +535,42 @@ def fallen(env: AzureLoongEnv, qpos: np.ndarray) -> bool:
   return False
 
 
+def _initial_target(env: AzureLoongEnv, target: np.ndarray | None) -> np.ndarray:
+  """The target filter's state at an episode's start: the default pose (as `reset`), or `target`."""
+  if target is None:
+    return np.broadcast_to(DEFAULT_POSE, (env._n, 12)).copy()
+  return np.array(target)
+
+
+def _mujoco_policy_step(
+  env: AzureLoongEnv, data: mujoco.MjData, filt: np.ndarray, action: np.ndarray
+) -> np.ndarray:
+  """One policy step of the env's controller in MuJoCo C: the action's targets through the filter
+  and the PD torques at each of the `n_substeps` physics steps (`mj_step`), as `step` does in MJX.
+  Updates `data` in place and returns the filter's new state."""
+  cfg, lay = env.config, env._lay
+  model = env.sys.mj_model
+  tgt = DEFAULT_POSE + cfg.action_scale * np.clip(action, -1, 1).reshape(env._n, 12)
+  for _ in range(cfg.n_substeps):
+    filt = filt + env._alpha * (tgt - filt)
+    tau = np.clip(
+      KP * cfg.kp_scale * (filt - data.qpos[lay.leg_qadr])
+      - KD * cfg.kd_scale * data.qvel[lay.leg_dadr],
+      -lay.torque_limit,
+      lay.torque_limit,
+    )
+    data.ctrl[lay.leg_ctrl] = tau
+    mujoco.mj_step(model, data)
+  return filt
+
+
+def _mujoco_data(env: AzureLoongEnv, qpos: np.ndarray, qvel: np.ndarray) -> mujoco.MjData:
+  data = mujoco.MjData(env.sys.mj_model)
+  data.qpos[:], data.qvel[:] = qpos, qvel
+  mujoco.mj_forward(env.sys.mj_model, data)
+  return data
+
+
 def mujoco_rollout(
   env: AzureLoongEnv,
   qpos: np.ndarray,
@@ -545,28 +582,94 @@ def mujoco_rollout(
 
   Returns qpos [T+1, nq] and qvel [T+1, nv]. Domain randomisation and pushes are not applied.
   """
-  cfg, lay = env.config, env._lay
-  model = env.sys.mj_model
-  data = mujoco.MjData(model)
-  data.qpos[:], data.qvel[:] = qpos, qvel
-  mujoco.mj_forward(model, data)
-  filt = np.broadcast_to(DEFAULT_POSE, (env._n, 12)).copy() if target is None else np.array(target)
+  data = _mujoco_data(env, qpos, qvel)
+  filt = _initial_target(env, target)
   qs, vs = [data.qpos.copy()], [data.qvel.copy()]
   for a in np.asarray(actions):
-    tgt = DEFAULT_POSE + cfg.action_scale * np.clip(a, -1, 1).reshape(env._n, 12)
-    for _ in range(cfg.n_substeps):
-      filt = filt + env._alpha * (tgt - filt)
-      tau = np.clip(
-        KP * cfg.kp_scale * (filt - data.qpos[lay.leg_qadr])
-        - KD * cfg.kd_scale * data.qvel[lay.leg_dadr],
-        -lay.torque_limit,
-        lay.torque_limit,
-      )
-      data.ctrl[lay.leg_ctrl] = tau
-      mujoco.mj_step(model, data)
+    filt = _mujoco_policy_step(env, data, filt, a)
     qs.append(data.qpos.copy())
     vs.append(data.qvel.copy())
   return np.stack(qs), np.stack(vs)
+
+
+class MujocoPolicyRollout(NamedTuple):
+  """A closed-loop MuJoCo C episode (`mujoco_policy_rollout`); T is the number of steps taken."""
+
+  qpos: np.ndarray  # [T+1, nq], the reset state first
+  qvel: np.ndarray  # [T+1, nv]
+  actions: np.ndarray  # [T, N*12], clipped to [-1, 1]
+  obs: np.ndarray  # [T+1, obs_size], the observation each action was chosen from (and the last)
+  fallen: bool  # whether the episode ended by the env's termination test (at step T)
+
+
+class _HostState(NamedTuple):
+  """The two fields of a pipeline state that the env's observation functions read."""
+
+  qpos: jax.Array
+  qvel: jax.Array
+
+
+@functools.lru_cache(maxsize=8)
+def _host_observers(env: AzureLoongEnv):
+  """Jitted (first, next) observation functions of MuJoCo's qpos/qvel, built from the env's own
+  `_frame`, `_obs` and `_fallen` with the bookkeeping of `reset` and `step` (history, gait
+  phase)."""
+  n = env._n
+
+  def first(qpos, qvel):
+    frame = env._frame(_HostState(qpos, qvel), jnp.zeros((n, 12)))
+    history = jnp.repeat(frame[:, None], NUM_HISTORY, axis=1)
+    return env._obs(frame, history, jnp.zeros(())), history
+
+  def next_(qpos, qvel, action, history, step):
+    ps = _HostState(qpos, qvel)
+    frame = env._frame(ps, action.reshape(n, 12))
+    phase = jnp.mod(step * env._dt / env.config.gait_period, 1.0)
+    obs = env._obs(frame, history, phase)
+    history = jnp.concatenate([frame[:, None], history[:, :-1]], axis=1)
+    return obs, history, jnp.any(env._fallen(ps, frame))
+
+  return jax.jit(first), jax.jit(next_)
+
+
+def mujoco_policy_rollout(
+  env: AzureLoongEnv,
+  policy_fn: Callable[[jax.Array], jax.Array],
+  qpos: np.ndarray,
+  qvel: np.ndarray,
+  steps: int,
+) -> MujocoPolicyRollout:
+  """Runs `policy_fn` (obs [obs_size] -> action [N*12]) closed loop in MuJoCo C from (qpos, qvel).
+
+  Each policy step builds the observation from MuJoCo's qpos/qvel with the MJX env's own functions
+  (frame, gait phase, last action, NUM_HISTORY frames of history, as `reset` and `step` keep them),
+  then applies the env's target filter and PD torques at every physics step (`mj_step`, as
+  `mujoco_rollout`). No MJX physics is involved. The episode stops after `steps` steps or at the
+  env's termination test. Domain randomisation and pushes are not applied.
+  """
+  first, next_ = _host_observers(env)
+  data = _mujoco_data(env, qpos, qvel)
+  filt = _initial_target(env, None)
+  obs, history = first(data.qpos, data.qvel)
+  qs, vs, acts, obss = [data.qpos.copy()], [data.qvel.copy()], [], [np.asarray(obs)]
+  fell = False
+  for t in range(steps):
+    action = np.clip(np.asarray(policy_fn(obs), np.float64), -1.0, 1.0)
+    filt = _mujoco_policy_step(env, data, filt, action)
+    obs, history, fell = next_(data.qpos, data.qvel, action.astype(np.float32), history, t + 1)
+    qs.append(data.qpos.copy())
+    vs.append(data.qvel.copy())
+    acts.append(action)
+    obss.append(np.asarray(obs))
+    if bool(fell):
+      break
+  return MujocoPolicyRollout(
+    np.stack(qs),
+    np.stack(vs),
+    np.asarray(acts).reshape(-1, env.action_size),
+    np.stack(obss),
+    bool(fell),
+  )
 
 
 # ----------------------------------------------------------------------------------------------
