@@ -183,6 +183,56 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
   return "\n".join(lines) + "\n"
 
 
+def pipeline_summary_markdown(summary: dict[str, Any]) -> str:
+  """A finished pipeline run's summary.md from its summary.json: the held-out result, the run's
+  facts (device, policy, baseline returns, graph, state weights, stage wall times) and, for a run
+  with controls, the controls section."""
+  c = summary["config"]
+  title = f"C2-Net on {c['env']} ({c['algo']}, {c['preset']})"
+  final_eval, final = (
+    summary.get("baseline_final_eval_return"),
+    summary.get("baseline_final_return"),
+  )
+  fidelity = summary.get("state_weights", {}).get("fidelity")
+  extra = {
+    "device": summary["device"],
+    **({"policy": str(Path(c["policy"]))} if c.get("policy") else {}),
+    **(
+      {
+        "baseline final eval return (training eval: Brax default, stochastic policy)": (
+          f"{final_eval:.2f}"
+        )
+      }
+      if final_eval is not None
+      else {}
+    ),
+    **(
+      {"baseline deterministic return (run.json final_return)": f"{final:.2f}"}
+      if final is not None
+      else {}
+    ),
+    "graph edges": summary["graph_edges"],
+    **(
+      {
+        "state weights": (
+          "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}"
+        ).format(**fidelity)
+      }
+      if fidelity is not None
+      else {}
+    ),
+    **{
+      f"wall time, {k}": f"{v:.1f} s" for k, v in summary["stage_wall_s"].items() if v is not None
+    },
+  }
+  text = summary_markdown(title, summary, extra)
+  if "controls" in summary:
+    from c2net_jax import controls
+
+    text += "\n" + controls.markdown(summary)
+  return text
+
+
 def choice_cells(chosen: dict[str, Any], arm: dict[str, Any]) -> tuple[str, str]:
   """Table cells of a sweep's choice and reported arm: '(0.5, 2)' or 'lambda = 0 (no gain)', and the arm
   with ' not chosen' when it is the best corrected arm shown in place of a lambda = 0 choice."""

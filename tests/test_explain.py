@@ -1,4 +1,4 @@
-"""`c2net explain` on the committed hopper run: the text names the env's variables and its numbers are
+"""`c2net explain` on the frozen hopper run (tests/data/hopper-ppo-sb3): the text names the env's variables and its numbers are
 those of the W the correction used; the contrast's first-order shares agree with the NCM's own
 predictions; causal paths on a graph of known structure."""
 
@@ -14,7 +14,7 @@ import pytest
 from c2net_jax import explain
 from c2net_jax.graph import CausalGraph
 
-RUN = Path(__file__).resolve().parents[1] / "experiments" / "results" / "paper" / "hopper-ppo-sb3"
+RUN = Path(__file__).resolve().parents[1] / "tests" / "data" / "hopper-ppo-sb3"  # a frozen run
 
 
 @pytest.fixture(scope="module")

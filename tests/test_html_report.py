@@ -1,4 +1,4 @@
-"""`c2net report` on a copy of the committed hopper run, opened in headless Chromium: the page holds
+"""`c2net report` on a copy of the frozen hopper run (tests/data/hopper-ppo-sb3), opened in headless Chromium: the page holds
 the summary table with the run's numbers and CIs, every pipeline figure, the causal subgraph as
 inline SVG (one titled element per edge), the explanation and a playable video; it raised no
 JavaScript error and loads nothing from the network. Several runs side by side, linked videos and
@@ -20,7 +20,7 @@ from c2net_jax import html_report, storage, video
 
 pytestmark = pytest.mark.mjx  # MJX programs: XLA's optimisations on (see conftest)
 REPO = Path(__file__).resolve().parents[1]
-RUN = REPO / "experiments" / "results" / "paper" / "hopper-ppo-sb3"
+RUN = REPO / "tests" / "data" / "hopper-ppo-sb3"  # a frozen run (its README.md)
 CHROMIUM = next(
   (p for p in map(shutil.which, ("chromium", "chromium-browser", "google-chrome")) if p), None
 )
@@ -54,8 +54,9 @@ PROBE = """<script>
 
 
 def copy_run(dst: Path) -> Path:
-  """The committed hopper run copied to `dst`, its policy path made absolute."""
-  shutil.copytree(RUN, dst, ignore=shutil.ignore_patterns("sweep.json"))
+  """The frozen hopper run copied to `dst`, its policy path made absolute, without its page and its
+  RUN/explain/ (so the page explains a decision itself)."""
+  shutil.copytree(RUN, dst, ignore=shutil.ignore_patterns("sweep.json", "explain", "report.html"))
   summary = storage.read_json(dst / "summary.json")
   summary["config"]["policy"] = str(REPO / summary["config"]["policy"])
   storage.write_json(dst / "summary.json", summary)
@@ -221,7 +222,7 @@ def test_chromium_renders_the_page_without_javascript_errors(built, tmp_path):
   assert len(dom.find("table", **{"class": "summary"})) == 1
   pngs = [n for n, _ in html_report.FIGURES if (run / n).is_file()]
   figures = {a["data-name"]: a["src"] for a in dom.find("img") if "data-name" in a}
-  assert sorted(figures) == sorted(pngs) and len(pngs) == 6
+  assert sorted(figures) == sorted(pngs) == ["fall_times.png"]  # the figure the run keeps
   assert all(src.startswith("data:image/png;base64,") for src in figures.values())
   (vid,) = dom.find("video")
   assert vid["src"].startswith("data:video/mp4;base64,")
@@ -272,7 +273,9 @@ def test_cli_writes_the_page_and_refuses_bad_input(tmp_path, capsys):
 
   run = copy_run(tmp_path / "run")
   assert run_app(app, ["report", str(run), "--no-explain", "--out", str(tmp_path / "r.html")]) == 0
-  assert (tmp_path / "r.html").stat().st_size > 100_000
+  text = (tmp_path / "r.html").read_text()
+  assert 'data-name="fall_times.png" alt="Fall times" src="data:image/png;base64,' in text
+  assert len(text) > 50_000  # the figure and the causal graph are inlined
   assert "wrote" in capsys.readouterr().out
   assert run_app(app, ["report", str(tmp_path)]) == 2
   err = capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""`c2net video` on a copy of the committed hopper run: both arms start from one state, their halves
+"""`c2net video` on a copy of the frozen hopper run (tests/data/hopper-ppo-sb3): both arms start from one state, their halves
 are identical there and differ once the corrected actions have moved the corrected hopper; MP4 and
 GIF are written and read back; a missing OpenGL backend or writer is a one-line error. Rendering
 tests skip when no offscreen OpenGL backend (EGL or OSMesa) works here."""
@@ -16,12 +16,12 @@ from c2net_jax import render, storage, video
 
 pytestmark = pytest.mark.mjx  # MJX programs: XLA's optimisations on (see conftest)
 REPO = Path(__file__).resolve().parents[1]
-RUN = REPO / "experiments" / "results" / "paper" / "hopper-ppo-sb3"
+RUN = REPO / "tests" / "data" / "hopper-ppo-sb3"  # a frozen run (its README.md)
 CONFIG = video.VideoConfig(steps=40, stride=4, width=96, height=72, fps=10)
 
 
 def copy_run(dst: Path) -> Path:
-  """The committed hopper run copied to `dst`, its policy path made absolute."""
+  """The frozen hopper run copied to `dst`, its policy path made absolute."""
   shutil.copytree(RUN, dst, ignore=shutil.ignore_patterns("sweep.json"))
   summary = storage.read_json(dst / "summary.json")
   summary["config"]["policy"] = str(REPO / summary["config"]["policy"])

@@ -397,42 +397,6 @@ def report(
     else:  # a run carried without its figures draws it again
       report_lib.draw_graph(graph, out / "causal_graph.png")
     stage_times = {s.name: s.info().get("wall_s") for s in stages}
-    final = train_info.get("final_return")
-    extra = {
-      "device": jax.devices()[0].device_kind,
-      **({"policy": str(train_info.get("policy", policy_dir))} if c.policy else {}),
-      **(
-        {
-          "baseline final eval return (training eval: Brax default, stochastic policy)": (
-            f"{train_info['final_eval_return']:.2f}"
-          )
-        }
-        if train_info.get("final_eval_return") is not None
-        else {}
-      ),
-      **(
-        {"baseline deterministic return (run.json final_return)": f"{final:.2f}"}
-        if final is not None
-        else {}
-      ),
-      "graph edges": graph.num_edges,
-      **(
-        {
-          "state weights": (
-            "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}"
-          ).format(**head_model.fidelity)
-        }
-        if head_model is not None
-        else {}
-      ),
-      **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None},
-    }
-    text = report_lib.summary_markdown(title, sweep, extra)
-    if "controls" in sweep:
-      from c2net_jax import controls
-
-      text += "\n" + controls.markdown(sweep)
-    storage.write_text(ctx.run.summary_md, text)
     summary = {
       "config": c,
       "policy_mode": sweep.get("policy_mode", "deterministic"),
@@ -460,6 +424,9 @@ def report(
       "sweep_timing": sweep["timing"],
       **({"controls": sweep["controls"]} if "controls" in sweep else {}),
     }
+    storage.write_text(
+      ctx.run.summary_md, report_lib.pipeline_summary_markdown(storage.jsonable(summary))
+    )
     storage.write_json(ctx.run.summary_json, summary)
     from c2net_jax import html_report
 
