@@ -73,10 +73,10 @@ def child(baseline_dir: str, repeats: int) -> dict:
   import jax.numpy as jnp
   import numpy as np
 
-  from c2net_jax import baseline
+  from c2net_jax.training import export as baseline
   from c2net_jax.cli.common import setup_jax
   from c2net_jax.evaluate import EvalConfig, make_paired_rollout
-  from c2net_jax.policy import load_policy, run_env
+  from c2net_jax.training.policy import load_policy, run_env
 
   setup_jax()
   recorded = baseline.read_baseline(baseline_dir)["reference_return"]
@@ -202,7 +202,8 @@ def main(argv: list[str] | None = None) -> None:
   if args.child:
     print(json.dumps(child(args.child, args.repeats)))
     return
-  from c2net_jax import baseline, storage
+  from c2net_jax.training import export as baseline
+  from c2net_jax import storage
 
   out = Path(args.out)
   old = storage.read_json(out) if args.merge and out.is_file() else {}

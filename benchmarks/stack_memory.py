@@ -35,7 +35,7 @@ def measure(env_name: str, preset: str, seeds: int, way: str) -> dict:
   import jax.numpy as jnp
 
   import envs
-  from c2net_jax import train_loop
+  from c2net_jax.training import loop as train_loop
   from train_throughput import preset_kwargs
 
   kwargs = preset_kwargs(env_name, "sac", preset, 1000, 1)

@@ -33,8 +33,8 @@ def measure(env: str, preset: str) -> dict:
   import jax
 
   import envs
-  from c2net_jax import train_loop
-  from c2net_jax.train import TrainConfig
+  from c2net_jax.training import loop as train_loop
+  from c2net_jax.training.train import TrainConfig
 
   config = TrainConfig(env=env, algo="ppo", preset=preset)
   kwargs = {"episode_length": envs.spec(env).episode_length, **config.brax_kwargs()}

@@ -42,7 +42,7 @@ def preset_kwargs(
 ) -> dict:
   """The preset's Brax keyword arguments (with `overrides`, as `c2net train key=value`) with `epochs`
   training epochs of about `epoch_steps` env steps (the other hyperparameters kept)."""
-  from c2net_jax import train
+  from c2net_jax.training import train
   import envs
 
   config = train.TrainConfig(env=env, algo=algo, preset=preset, overrides=overrides or {})
@@ -64,7 +64,7 @@ def measure(
   seeds: int = 1,
   overrides: dict | None = None,
 ) -> dict:
-  from c2net_jax import train_loop
+  from c2net_jax.training import loop as train_loop
   import envs
 
   kwargs = preset_kwargs(env, algo, preset, epoch_steps, epochs, overrides)

@@ -27,7 +27,7 @@ from train_throughput import preset_kwargs  # noqa: E402
 def ours(env: str, algo: str, kwargs: dict) -> list[float]:
   """training/sps of every epoch of our loop."""
   import envs
-  from c2net_jax import train_loop
+  from c2net_jax.training import loop as train_loop
 
   sps: list[float] = []
   program = train_loop.make_program(envs.make(env), algo, kwargs)

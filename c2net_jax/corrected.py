@@ -33,7 +33,7 @@ import numpy as np
 from c2net_jax import correct as correct_lib
 from c2net_jax import storage
 from c2net_jax.correct import CorrectionConfig
-from c2net_jax.policy import PolicyFn
+from c2net_jax.training.policy import PolicyFn
 from envs.spec import EnvSpec
 
 ARTIFACT = "corrected_policy.npz"
@@ -252,7 +252,7 @@ def load_corrected(
   from. Needs neither the pipeline run nor the env; `expect_spec`, if given, must match its env."""
   from brax.training.acme import running_statistics, specs
 
-  from c2net_jax import policy as policy_lib
+  from c2net_jax.training import policy as policy_lib
 
   file = artifact_path(path)
   meta = read_meta(file)
@@ -295,7 +295,7 @@ def export_corrected(
   chosen setting (summary.json `chosen`) unless both are given. Returns the .npz's path."""
   import envs
   from c2net_jax import identity
-  from c2net_jax import policy as policy_lib
+  from c2net_jax.training import policy as policy_lib
   from c2net_jax.ncm import FittedNCM
   from c2net_jax.pipeline import RunDir
 

@@ -30,7 +30,7 @@ from c2net_jax import distributed
 from c2net_jax import mesh as mesh_lib
 from c2net_jax import stats
 from c2net_jax.ncm_eval import LinearSCM
-from c2net_jax.policy import PolicyFn, check_policy_mode
+from c2net_jax.training.policy import PolicyFn, check_policy_mode
 from envs.base import reward_components
 from envs.spec import EnvSpec
 
@@ -523,7 +523,7 @@ def run_returns(
 ) -> dict[str, Any]:
   """`policy_returns` of a trained run's (or compact baseline's) deterministic policy at `step` (None:
   the latest) on `env` (default: the run's env, with the env options it was trained with)."""
-  from c2net_jax.policy import load_policy, run_env
+  from c2net_jax.training.policy import load_policy, run_env
 
   if env is None:
     env = run_env(run_dir)

@@ -19,7 +19,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from c2net_jax import policy, stats
+from c2net_jax.training import policy
+from c2net_jax import stats
 
 GYMNASIUM_ENVS = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}
 

@@ -102,7 +102,7 @@ def _explanation(run, config: ReportConfig) -> dict[str, Any] | None:
 
   import envs
   from c2net_jax import explain
-  from c2net_jax.policy import load_policy
+  from c2net_jax.training.policy import load_policy
 
   ex, policy_dir = explain.load(run.root)
   if not ((Path(policy_dir) / "spec.json").is_file() or Path(policy_dir).is_file()):

@@ -265,7 +265,7 @@ def _train_job(job: Job, root: Path, state: Path, work: Path, deadline: float, l
 def _keep_finished(run: Path, dest: Path) -> None:
   """The finished `run` as the next attempt needs it to export its baseline: its records and its
   final and snapshot checkpoints, params only (`baseline.compact_checkpoint`)."""
-  from c2net_jax import baseline
+  from c2net_jax.training import export as baseline
 
   info = storage.read_json(run / "run.json")
   keep = {int(info["final_step"])} | {int(s) for s in info["snapshots"].values() if s is not None}
@@ -296,7 +296,7 @@ def _export_finished(job: Job, root: Path, state: Path, deadline: float, log: _L
 
 
 def _resume_steps(run: Path) -> list[int]:
-  from c2net_jax import loop_checkpoint
+  from c2net_jax.training import checkpoint as loop_checkpoint
 
   return loop_checkpoint.resume_steps(run / "checkpoints")
 
@@ -322,7 +322,7 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
   attempt: dict[str, Any] = {"resumed": resumed, "rc": rc, "stages_done": done}
   # What later stages no longer need: the transitions once the NCM is fitted, a trained policy's
   # loop states once its training is done.
-  from c2net_jax import loop_checkpoint
+  from c2net_jax.training import checkpoint as loop_checkpoint
 
   spent = ["transitions.npz"] if any(run.glob("stages/fit-*/done.json")) else []
   if any(run.glob("stages/train-*/done.json")):

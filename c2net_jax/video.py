@@ -288,7 +288,7 @@ def rollout_run(run_dir: str | Path, config: VideoConfig = VideoConfig()) -> Run
 
   import envs
   from c2net_jax.pipeline import RunDir
-  from c2net_jax.policy import load_policy
+  from c2net_jax.training.policy import load_policy
 
   run = RunDir(run_dir)
   summary = run.summary()

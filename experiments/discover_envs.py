@@ -41,7 +41,7 @@ def make_policy(env, run_dir: str | None):
   """(policy, description): the random policy, or the deterministic policy of a `c2net train` run."""
   if run_dir is None:
     return random_policy(env.action_size), "random uniform"
-  from c2net_jax.policy import load_policy
+  from c2net_jax.training.policy import load_policy
 
   policy_fn, params, _ = load_policy(run_dir, expect_spec=env.spec)
   return (lambda obs, key: policy_fn(params, obs, key)), f"trained ({Path(run_dir).name})"

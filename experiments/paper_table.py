@@ -63,7 +63,7 @@ ORDER = [
 
 def preset_budget(env: str, algo: str, preset: str) -> int:
   """The env steps a baseline of that preset trains (a row trained for fewer says so)."""
-  from c2net_jax.train import TrainConfig
+  from c2net_jax.training.train import TrainConfig
 
   return TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()["num_timesteps"]
 

@@ -53,7 +53,7 @@ if _COMPILE_LOG:
 
 import envs  # noqa: E402
 from c2net_jax import storage  # noqa: E402
-from c2net_jax.train import TrainConfig  # noqa: E402
+from c2net_jax.training.train import TrainConfig  # noqa: E402
 
 
 class CompiledEnv:

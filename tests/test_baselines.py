@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import baseline, storage, train_loop
+from c2net_jax.training import export as baseline, loop as train_loop
+from c2net_jax import storage
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
-from c2net_jax.policy import load_policy
-from c2net_jax.train import PRESETS, TrainConfig, train_baseline
+from c2net_jax.training.policy import load_policy
+from c2net_jax.training.train import PRESETS, TrainConfig, train_baseline
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 

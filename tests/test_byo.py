@@ -19,7 +19,7 @@ import envs
 from c2net_jax import storage
 from c2net_jax.cli import app
 from c2net_jax.cli.common import run_app
-from c2net_jax.policy import (
+from c2net_jax.training.policy import (
   BraxPolicyConfig,
   brax_policy_config,
   load_policy,
@@ -117,7 +117,7 @@ def brax_pipeline(tmp_path_factory):
   """A causal_chain PPO policy trained for a few seconds, saved with Brax's `save_params` (no
   sidecar), and `c2net pipeline --policy` on it with test budgets."""
   from c2net_jax.pipeline import presets
-  from c2net_jax.train import TrainConfig, train_baseline
+  from c2net_jax.training.train import TrainConfig, train_baseline
 
   root = tmp_path_factory.mktemp("byo")
   overrides = {

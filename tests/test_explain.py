@@ -25,7 +25,7 @@ def hopper():
   import mujoco
 
   import envs
-  from c2net_jax.policy import load_policy
+  from c2net_jax.training.policy import load_policy
 
   ex, policy_dir = explain.load(RUN)
   env = envs.make("hopper")

@@ -13,7 +13,7 @@ import pytest
 import envs
 from c2net_jax import correct
 from c2net_jax.evaluate import EvalConfig, make_paired_rollout, run_arms
-from c2net_jax.policy import load_policy, network_from_checkpoint
+from c2net_jax.training.policy import load_policy, network_from_checkpoint
 
 
 @pytest.fixture(scope="module", params=["ppo", "sac"])

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import storage, train_loop
-from c2net_jax.baseline import export_state
-from c2net_jax.train import TrainConfig, resume, train_baseline
+from c2net_jax import storage
+from c2net_jax.training import loop as train_loop
+from c2net_jax.training.export import export_state
+from c2net_jax.training.train import TrainConfig, resume, train_baseline
 
 pytestmark = pytest.mark.optimized  # a training of tens of thousands of steps (see conftest)
 

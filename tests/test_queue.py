@@ -11,7 +11,7 @@ import shutil
 import pytest
 
 from c2net_jax import jobqueue, storage
-from c2net_jax.policy import load_policy
+from c2net_jax.training.policy import load_policy
 
 JOBS = [
   {

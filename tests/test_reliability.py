@@ -13,13 +13,14 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import envs
-from c2net_jax import storage, train_loop
+from c2net_jax import storage
+from c2net_jax.training import loop as train_loop
 from c2net_jax.cli import app, main
 from c2net_jax.cli.common import run_app
 from c2net_jax.cli.train_cmd import parse_overrides
 from c2net_jax.data import Transitions
 from c2net_jax.evaluate import EvalConfig
-from c2net_jax.train import PRESETS, TrainConfig
+from c2net_jax.training.train import PRESETS, TrainConfig
 
 TRANSITIONS, ENVS = 2048, 16
 

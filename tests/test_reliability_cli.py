@@ -362,9 +362,9 @@ def _stop(*args, **kwargs):
 
 
 def test_num_timesteps_rounding_is_said_before_training(capsys, monkeypatch):
-  import c2net_jax.train
+  import c2net_jax.training.train
 
-  monkeypatch.setattr(c2net_jax.train, "train_baseline", _stop)
+  monkeypatch.setattr(c2net_jax.training.train, "train_baseline", _stop)
   argv = ["train", "--env", "causal_chain", "--out", "r", "num_timesteps=5000"]
   assert run_app(app, argv) == 2
   err = capsys.readouterr().err.splitlines()
@@ -382,8 +382,8 @@ def test_num_timesteps_rounding_is_said_before_training(capsys, monkeypatch):
 def test_trained_steps_is_what_the_loop_trains(algo, overrides):
   """`trained_steps` counts as the loop's program does (epochs of `env_steps_per_epoch`)."""
   import envs
-  from c2net_jax import loop_options, train_loop
-  from c2net_jax.train import TrainConfig
+  from c2net_jax.training import options as loop_options, loop as train_loop
+  from c2net_jax.training.train import TrainConfig
 
   kwargs = {
     "episode_length": envs.spec("causal_chain").episode_length,
@@ -509,7 +509,7 @@ def test_a_write_in_progress_keeps_its_temporary_file(tmp_path):
 def test_a_full_disk_leaves_no_half_made_run(capsys, monkeypatch, tmp_path, existed):
   """Training that fails for want of space before its first checkpoint removes what it wrote; an
   --out that existed is left as it was."""
-  import c2net_jax.train
+  import c2net_jax.training.train
 
   out = tmp_path / "run"
   if existed:
@@ -521,7 +521,7 @@ def test_a_full_disk_leaves_no_half_made_run(capsys, monkeypatch, tmp_path, exis
     (out_dir / "tensorboard").mkdir()
     raise OSError(28, "No space left on device", str(out_dir / "checkpoints"))
 
-  monkeypatch.setattr(c2net_jax.train, "train_baseline", no_space)
+  monkeypatch.setattr(c2net_jax.training.train, "train_baseline", no_space)
   assert run_app(app, ["train", "--env", "causal_chain", "--out", str(out)]) == 2
   err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("c2net: error")]
   assert err and "No space left on device" in err[0] and "finished results are kept" in err[0]
@@ -639,15 +639,15 @@ def test_hostile_numeric_options_on_real_inputs(capsys, finished, monkeypatch, c
   import c2net_jax.collect
   import c2net_jax.explain
   import c2net_jax.ncm_eval
-  import c2net_jax.policy
-  import c2net_jax.train
+  import c2net_jax.training.policy
+  import c2net_jax.training.train
 
   for module, name in (
-    (c2net_jax.policy, "load_policy"),
+    (c2net_jax.training.policy, "load_policy"),
     (c2net_jax.collect, "collect_transitions"),
     (c2net_jax.ncm_eval, "evaluate_models"),
     (c2net_jax.explain, "state_at"),
-    (c2net_jax.train, "train_baseline"),
+    (c2net_jax.training.train, "train_baseline"),
   ):
     monkeypatch.setattr(module, name, _stop)
   prefix, options = _COMMANDS[command]
@@ -662,7 +662,7 @@ def test_a_truncated_checkpoint_is_named_without_orbax_noise(finished):
   restore's orphaned callbacks, orbax's warnings and logging) in a fresh interpreter."""
   newest = sorted((finished["trunc"] / "checkpoints").iterdir())[-1]
   code = (
-    "import gc, sys, time\nfrom c2net_jax.policy import load_params\n"
+    "import gc, sys, time\nfrom c2net_jax.training.policy import load_params\n"
     f"try:\n  load_params({str(newest)!r})\nexcept ValueError as e:\n  print(e, file=sys.stderr)\n"
     "gc.collect(); time.sleep(1)\n"
   )

@@ -146,7 +146,7 @@ _TRAIN_CHILD = r"""
 import json, tempfile
 import jax, numpy as np
 import envs
-from c2net_jax import train_loop
+from c2net_jax.training import loop as train_loop
 from c2net_jax.collect import CollectConfig, collect_transitions, make_rollout, random_policy
 from c2net_jax.mesh import env_mesh
 

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import storage, train_loop
-from c2net_jax.policy import load_policy
-from c2net_jax.train import TrainConfig, resume, train_baseline, train_seeds
+from c2net_jax import storage
+from c2net_jax.training import loop as train_loop
+from c2net_jax.training.policy import load_policy
+from c2net_jax.training.train import TrainConfig, resume, train_baseline, train_seeds
 
 # Trainings of tens of thousands of steps: run time outweighs compile time (see conftest).
 pytestmark = pytest.mark.optimized
@@ -428,7 +429,7 @@ def test_a_new_run_dir_check_tolerates_writes_in_flight_and_refuses_a_writer(tmp
   """The check `c2net train` makes before any work: an atomic write's temporary file (a run that
   is starting, or was killed while writing) is no foreign file; a directory another process is
   training into is refused as such, whatever it holds so far; a foreign file is refused."""
-  from c2net_jax.train import check_new_run_dir
+  from c2net_jax.training.train import check_new_run_dir
 
   out = tmp_path / "run"
   storage.write_json(out / "config.json", {})
@@ -490,7 +491,7 @@ def test_ppo_network_options_start_at_their_std_and_survive_a_checkpoint(tmp_pat
   the same network (ReLU, not Brax's swish) with the same actions, and the loaded policy clips the
   unsquashed Gaussian's actions to [-1, 1]. The defaults are Brax's, and options that a tanh_normal
   policy would ignore are refused."""
-  from c2net_jax import policy
+  from c2net_jax.training import policy
 
   env = envs.make("causal_chain")
   kwargs = dict(num_timesteps=1000, episode_length=10, num_envs=4, batch_size=4, num_minibatches=2)

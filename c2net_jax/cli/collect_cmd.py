@@ -83,7 +83,7 @@ def register(app: typer.Typer) -> None:
       e = envs.make(env)
       pol = random_policy(e.action_size)
     else:
-      from c2net_jax.policy import load_policy, network_with_defaults, run_env
+      from c2net_jax.training.policy import load_policy, network_with_defaults, run_env
 
       network = network_with_defaults(policy, policy_network, env=env)
       policy_fn, params, spec = load_policy(policy, step, network=network)

@@ -61,7 +61,7 @@ def _load(
   variable names). `network`: a Brax-saved policy's --policy-network."""
   from c2net_jax import identity
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.policy import load_policy, run_env
+  from c2net_jax.training.policy import load_policy, run_env
   from c2net_jax.weight_head import WeightHead
 
   if head is not None and mode != "state":
@@ -197,7 +197,7 @@ def _sweep_snapshots(
   (`controls.sweep_snapshots_with_controls`)."""
   from c2net_jax import controls as controls_lib, report, storage
   from c2net_jax.sweep import sweep_snapshots
-  from c2net_jax.policy import load_policy, resolve_step
+  from c2net_jax.training.policy import load_policy, resolve_step
 
   steps = [resolve_step(policy, _step_of(label)) for label in labels]
   if len(set(steps)) != len(steps):

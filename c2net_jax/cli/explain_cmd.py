@@ -84,7 +84,7 @@ def register(app: typer.Typer) -> None:
     setup_jax()
     import envs
     from c2net_jax import explain, storage
-    from c2net_jax.policy import load_policy
+    from c2net_jax.training.policy import load_policy
 
     ex, policy_dir = explain.load(run)
     if unroll > ex.spec.episode_length:

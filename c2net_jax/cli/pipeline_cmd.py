@@ -122,7 +122,7 @@ def register(app: typer.Typer) -> None:
     setup_jax()
     import envs
     from c2net_jax.pipeline import PipelineConfig, run_pipeline
-    from c2net_jax.policy import parse_policy_network, policy_env_algo, policy_format
+    from c2net_jax.training.policy import parse_policy_network, policy_env_algo, policy_format
 
     network = parse_policy_network(policy_network)
     if policy is not None:
@@ -173,7 +173,7 @@ def register(app: typer.Typer) -> None:
     check_output_path("--out", out)
     storage.remove_stale_temporaries(out, recursive=True)  # what killed writes left in the run
     if policy is not None and Path(policy).is_dir():
-      from c2net_jax.policy import check_params
+      from c2net_jax.training.policy import check_params
 
       check_params(policy)  # a damaged checkpoint is named before the first stage
     from rich.console import Console

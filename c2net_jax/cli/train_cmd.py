@@ -59,7 +59,7 @@ def check_sizes(algo: str, c) -> None:
 def trained_steps(algo: str, c) -> tuple[int, int]:
   """(env steps a run of loop config `c` trains, its epochs): `num_timesteps` rounded up to whole
   epochs as the training loops count them (SAC: after its replay prefill)."""
-  from c2net_jax.loop_program import num_iterations
+  from c2net_jax.training.program import num_iterations
 
   n = num_iterations(c)
   if algo == "ppo":
@@ -76,7 +76,7 @@ def _remove_partial(out: Path, before: set[str] | None) -> None:
   half-made run directory is left. A run with a checkpoint is kept to resume."""
   import shutil
 
-  from c2net_jax.policy import checkpoint_steps
+  from c2net_jax.training.policy import checkpoint_steps
 
   if not out.is_dir() or checkpoint_steps(out):
     return
@@ -96,7 +96,7 @@ def _seed_list(seeds: str, seed: int, devices: int, resume, out) -> list[int]:
     seed_list = [int(s) for s in seeds.split(",") if s.strip()]
   except ValueError:
     raise ValueError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {seeds!r}") from None
-  from c2net_jax.train_config import check_seeds
+  from c2net_jax.training.config import check_seeds
 
   check_seeds(seed_list)
   if resume is not None:
@@ -114,7 +114,7 @@ def _bar_total(algo: str, kwargs: dict, env: str, num_timesteps: int) -> int:
   """The steps the progress bar counts to: what the run trains (`trained_steps`), or
   `num_timesteps` where a saved config no longer validates."""
   import envs
-  from c2net_jax import loop_options
+  from c2net_jax.training import options as loop_options
 
   kwargs = kwargs.get("brax_kwargs", kwargs)
   try:
@@ -148,8 +148,9 @@ def _remove_killed_exports(out: Path) -> None:
 def _check_export_params(run: Path, state: bool) -> None:
   """Before any work: the params of every checkpoint `c2net export` copies load (a damaged one is
   named in one line, not met halfway through the export)."""
-  from c2net_jax import loop_checkpoint, storage
-  from c2net_jax.policy import checkpoint_steps, load_params
+  from c2net_jax.training import checkpoint as loop_checkpoint
+  from c2net_jax import storage
+  from c2net_jax.training.policy import checkpoint_steps, load_params
 
   if state:
     portable = loop_checkpoint.portable_steps(run / "checkpoints")
@@ -237,13 +238,13 @@ def register(app: typer.Typer) -> None:
           "key=value options"
         )
       from c2net_jax import storage
-      from c2net_jax.train import resume_point
+      from c2net_jax.training.train import resume_point
 
       start = resume_point(
         resume
       )  # a finished run or one without checkpoints: a clear error before anything else
       from c2net_jax.cli.common import check_output_path, note
-      from c2net_jax.policy import drop_unloadable_checkpoints
+      from c2net_jax.training.policy import drop_unloadable_checkpoints
 
       check_output_path("--resume", resume, "checkpoints")
       with storage.locked(resume, "training run"):
@@ -269,7 +270,12 @@ def register(app: typer.Typer) -> None:
       raise ValueError(f"--time-limit must be a number of seconds > 0, got {time_limit}")
     setup_jax()
     from c2net_jax.mesh import mesh_for
-    from c2net_jax.train import TrainConfig, check_new_run_dir, resume as resume_run, train_baseline
+    from c2net_jax.training.train import (
+      TrainConfig,
+      check_new_run_dir,
+      resume as resume_run,
+      train_baseline,
+    )
     import envs
 
     mesh = mesh_for(devices)  # more devices than this machine has: a clear error now
@@ -292,9 +298,9 @@ def register(app: typer.Typer) -> None:
         overrides=given,
       )
       kwargs = config.brax_kwargs()
-      from c2net_jax import loop_options
+      from c2net_jax.training import options as loop_options
 
-      from c2net_jax.loop_program import check_mesh
+      from c2net_jax.training.program import check_mesh
 
       loop_config = loop_options.make_config(
         algo, {"episode_length": envs.spec(env).episode_length, **kwargs}
@@ -363,7 +369,7 @@ def register(app: typer.Typer) -> None:
       else:
         try:
           if seed_list is not None:
-            from c2net_jax.train import train_seeds
+            from c2net_jax.training.train import train_seeds
 
             run_dirs = train_seeds(
               config, seed_list, outs, progress_fn=progress, time_limit_s=limit
@@ -381,7 +387,7 @@ def register(app: typer.Typer) -> None:
           raise
     for run_dir in run_dirs:
       if not (run_dir / "run.json").exists():
-        from c2net_jax.train import resume_point
+        from c2net_jax.training.train import resume_point
 
         print(
           f"stopped at the time limit after step {resume_point(run_dir):,} of {total:,}: continue "
@@ -465,12 +471,12 @@ def register(app: typer.Typer) -> None:
     _remove_killed_exports(out)
     _check_export_params(run, state)
     setup_jax()
-    from c2net_jax import baseline
+    from c2net_jax.training import export as baseline
 
     if state:
       path = baseline.export_state(run, out)
       size = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-      from c2net_jax import loop_checkpoint
+      from c2net_jax.training import checkpoint as loop_checkpoint
 
       step = loop_checkpoint.portable_steps(path / "checkpoints")[-1]
       print(

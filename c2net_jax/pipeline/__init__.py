@@ -87,7 +87,7 @@ def check_out(out: str | Path) -> None:
 def check_devices(config: PipelineConfig) -> None:
   """ValueError, before any work, unless the batches that `config.devices` splits (training envs
   and minibatch, collection envs, sweep envs) divide evenly over them."""
-  from c2net_jax import loop_options, loop_program
+  from c2net_jax.training import options as loop_options, program as loop_program
   from c2net_jax.mesh import check_split, mesh_for
 
   import envs
@@ -121,7 +121,7 @@ def _run(
   config: PipelineConfig, run: RunDir, progress_fn: StageProgressFn | None
 ) -> dict[str, Any]:
   import envs
-  from c2net_jax.policy import load_policy
+  from c2net_jax.training.policy import load_policy
 
   storage.write_json(run.config_json, config)
   env = envs.make(config.env)

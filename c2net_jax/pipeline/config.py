@@ -165,7 +165,7 @@ def check_policy_dir(
   network (its sidecar and `network`, env and algo defaulting to `env` and `algo`) is one of `algo`
   for `env` that its params fit."""
   import envs
-  from c2net_jax import policy as policy_lib
+  from c2net_jax.training import policy as policy_lib
 
   if policy_lib.policy_format(path) == "brax":
     config = policy_lib.brax_policy_config(path, network, defaults={"env": env, "algo": algo})

@@ -44,7 +44,7 @@ class Context:
 def _train_resume_step(run: Path) -> int | None:
   """The step a killed train stage's run continues from: its latest complete checkpoint when it has
   one and no run.json; else None (the stage starts over, or it is done)."""
-  from c2net_jax import loop_checkpoint
+  from c2net_jax.training import checkpoint as loop_checkpoint
 
   if (
     (run / "run.json").exists()
@@ -66,7 +66,7 @@ def _returns(run_json: dict[str, Any]) -> dict[str, Any]:
 
 def train_config(c) -> Any:
   """The `TrainConfig` of the pipeline's train stage."""
-  from c2net_jax.train import TrainConfig
+  from c2net_jax.training.train import TrainConfig
 
   return TrainConfig(
     env=c.env, algo=c.algo, preset=c.preset, seed=c.seed, overrides=dict(c.train_overrides)
@@ -78,7 +78,7 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
   directory and the stage's info. The env's resolved options key the stage too: a run trained on
   another version of the env is not reused."""
   import envs
-  from c2net_jax.train import resume, train_baseline
+  from c2net_jax.training.train import resume, train_baseline
 
   c = ctx.config
   if c.policy is not None and _is_brax_file(c.policy):
@@ -111,7 +111,7 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
     if resume_step is not None:
       import sys
 
-      from c2net_jax.policy import drop_unloadable_checkpoints
+      from c2net_jax.training.policy import drop_unloadable_checkpoints
 
       drop_unloadable_checkpoints(run, lambda m: print(f"c2net: note: {m}", file=sys.stderr))
       ctx.emit("train", "resume", {"dir": str(run), "step": _train_resume_step(run)})
@@ -125,7 +125,7 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
 
 
 def _is_brax_file(path: str) -> bool:
-  from c2net_jax.policy import policy_format
+  from c2net_jax.training.policy import policy_format
 
   return policy_format(path) == "brax"
 
@@ -135,7 +135,7 @@ def _given_brax_policy(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
   resolved network, hidden sizes read off the params), so that the run's later readers (sweep,
   export, explain, video) load it with no options. Keyed by the file's bytes and the network."""
   import envs
-  from c2net_jax import policy as policy_lib
+  from c2net_jax.training import policy as policy_lib
   from c2net_jax.pipeline.run_dir import BRAX_POLICY
 
   c = ctx.config
@@ -281,7 +281,7 @@ def sweep(
   from c2net_jax.evaluate import rollout_for
   from c2net_jax.mesh import mesh_for
   from c2net_jax.sweep import sweep_and_select, write_result
-  from c2net_jax.policy import load_policy
+  from c2net_jax.training.policy import load_policy
 
   c = ctx.config
   payload = {

@@ -39,7 +39,7 @@ if not rates:
   sys.exit("sac_fit.sh: neither rate could be measured")
 best = max(rates, key=lambda k: rates[k][0])
 sps, flags = rates[best]
-from c2net_jax.train import TrainConfig
+from c2net_jax.training.train import TrainConfig
 budget = TrainConfig(env=env, algo="sac", preset=preset).brax_kwargs()["num_timesteps"]
 # Evaluations, compile, the final evaluation and packing: a fifth of the time left, at least 4 minutes.
 train_s = left - max(240, left // 5)

@@ -11,10 +11,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from c2net_jax import loop_program
+from c2net_jax.training import program as loop_program
 from c2net_jax import mesh as mesh_lib
-from c2net_jax.loop_options import SACConfig
-from c2net_jax.loop_program import LoopState, Metrics, Program
+from c2net_jax.training.options import SACConfig
+from c2net_jax.training.program import LoopState, Metrics, Program
 
 
 def make_sac(environment: Any, c: SACConfig, mesh: Any = None) -> Program:

@@ -34,7 +34,7 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from c2net_jax.loop_checkpoint import (
+from c2net_jax.training.checkpoint import (
   LOOP_META,
   LOOP_STATE,
   LOOP_STATES_KEPT,
@@ -47,7 +47,7 @@ from c2net_jax.loop_checkpoint import (
   resume_steps,
   save_checkpoint,
 )
-from c2net_jax.loop_options import (
+from c2net_jax.training.options import (
   CONFIGS,
   PPOConfig,
   SACConfig,
@@ -55,9 +55,9 @@ from c2net_jax.loop_options import (
   make_config,
   options,
 )
-from c2net_jax.loop_program import LoopState, Metrics, Program, portable, stack_seeds
-from c2net_jax.ppo_loop import make_ppo
-from c2net_jax.sac_loop import make_sac
+from c2net_jax.training.program import LoopState, Metrics, Program, portable, stack_seeds
+from c2net_jax.training.ppo import make_ppo
+from c2net_jax.training.sac import make_sac
 
 __all__ = [
   "CONFIGS",

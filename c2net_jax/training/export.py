@@ -64,7 +64,7 @@ def compact_checkpoint(src: str | Path, dst: str | Path, algo: str) -> Path:
   from flax.training import orbax_utils
   from orbax import checkpoint as ocp
 
-  from c2net_jax.policy import load_params
+  from c2net_jax.training.policy import load_params
 
   params = load_params(src)[:2]
   ocp.PyTreeCheckpointer().save(dst, params, save_args=orbax_utils.save_args_from_target(params))
@@ -152,7 +152,7 @@ def export_state(run_dir: str | Path, out: str | Path) -> Path:
   """Writes the portable state of the unfinished run `run_dir` into `out` (see the module
   docstring); returns `out`. The newest checkpoint with a portable state is the one kept to resume
   from; checkpoints written after it (params only) are left out, as a resume would redo them."""
-  from c2net_jax import loop_checkpoint, policy
+  from c2net_jax.training import checkpoint as loop_checkpoint, policy
 
   run_dir, out = Path(run_dir), Path(out)
   if (run_dir / "run.json").is_file():

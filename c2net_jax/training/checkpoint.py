@@ -27,10 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from c2net_jax import loop_program, storage
+from c2net_jax.training import program as loop_program
+from c2net_jax import storage
 
 if TYPE_CHECKING:
-  from c2net_jax.loop_program import LoopState, Program
+  from c2net_jax.training.program import LoopState, Program
 
 LOOP_STATE = "loop_state.npz"
 PORTABLE_STATE = "portable_state.npz"

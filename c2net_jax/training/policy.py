@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from c2net_jax import storage
-from c2net_jax.loop_checkpoint import resume_steps
+from c2net_jax.training.checkpoint import resume_steps
 from envs.spec import EnvSpec
 
 

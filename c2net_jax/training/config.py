@@ -6,8 +6,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Sequence
 
-from c2net_jax.loop_options import check_options
-from c2net_jax.train_presets import ALGOS, EVAL_EVERY, PRESETS
+from c2net_jax.training.options import check_options
+from c2net_jax.training.presets import ALGOS, EVAL_EVERY, PRESETS
 
 
 def _is_count(value: Any, minimum: int) -> bool:

@@ -12,10 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from c2net_jax import loop_program
+from c2net_jax.training import program as loop_program
 from c2net_jax import mesh as mesh_lib
-from c2net_jax.loop_options import PPOConfig
-from c2net_jax.loop_program import LoopState, Metrics, Program
+from c2net_jax.training.options import PPOConfig
+from c2net_jax.training.program import LoopState, Metrics, Program
 
 
 def make_ppo(environment: Any, c: PPOConfig, mesh: Any = None) -> Program:

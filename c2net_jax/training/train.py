@@ -45,10 +45,11 @@ import jax
 import numpy as np
 
 import envs
-from c2net_jax import policy, storage, train_loop
+from c2net_jax.training import policy, loop as train_loop
+from c2net_jax import storage
 from c2net_jax.mesh import mesh_for
-from c2net_jax.train_config import TrainConfig, check_seeds
-from c2net_jax.train_presets import ALGOS, EVAL_EVERY, PRESETS
+from c2net_jax.training.config import TrainConfig, check_seeds
+from c2net_jax.training.presets import ALGOS, EVAL_EVERY, PRESETS
 from envs.spec import EnvSpec
 
 __all__ = [

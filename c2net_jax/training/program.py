@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from c2net_jax import mesh as mesh_lib
-from c2net_jax.loop_options import PPOConfig, SACConfig
+from c2net_jax.training.options import PPOConfig, SACConfig
 
 Metrics = dict[str, Any]
 
