@@ -75,7 +75,7 @@ def child(baseline_dir: str, repeats: int) -> dict:
 
   from c2net_jax.training import export as baseline
   from c2net_jax.cli.common import setup_jax
-  from c2net_jax.evaluate import EvalConfig, make_paired_rollout
+  from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout
   from c2net_jax.training.policy import load_policy, run_env
 
   setup_jax()

@@ -93,7 +93,7 @@ def main() -> None:
   from brax.training.agents.ppo import networks as ppo_networks
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
   from c2net_jax.discover import DiscoverConfig, discover_graph
-  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for
+  from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout, rollout_for
   from c2net_jax.mesh import env_mesh
   from c2net_jax.ncm import NCMConfig, fit_ncm
 

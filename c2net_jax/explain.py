@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from c2net_jax import correct as correct_lib
+from c2net_jax.evaluate import correct as correct_lib
 from c2net_jax import identity
 from c2net_jax.ncm_eval import normalized_edge_weights
 

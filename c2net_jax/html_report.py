@@ -159,7 +159,7 @@ def _videos(run, out_dir: Path, config: ReportConfig) -> list[dict[str, Any]]:
 
 def _controls(run, summary: dict[str, Any]) -> str:
   if "controls" in summary:
-    from c2net_jax import controls
+    from c2net_jax.evaluate import controls
 
     return markdown_html(controls.markdown(summary))
   md = run.root / "controls" / "summary.md"

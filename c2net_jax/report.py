@@ -227,7 +227,7 @@ def pipeline_summary_markdown(summary: dict[str, Any]) -> str:
   }
   text = summary_markdown(title, summary, extra)
   if "controls" in summary:
-    from c2net_jax import controls
+    from c2net_jax.evaluate import controls
 
     text += "\n" + controls.markdown(summary)
   return text

@@ -115,7 +115,7 @@ def make_rollout(env, policy_fn, correction: Correction, steps: int, weight_vect
   import jax
   import jax.numpy as jnp
 
-  from c2net_jax import correct as correct_lib
+  from c2net_jax.evaluate import correct as correct_lib
 
   spec = env.spec
   if correction.mode not in ("precomputed", "state"):

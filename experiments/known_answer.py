@@ -38,12 +38,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from c2net_jax import controls, storage
+from c2net_jax.evaluate import controls
+from c2net_jax import storage
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
-from c2net_jax.correct import WEIGHTINGS
+from c2net_jax.evaluate.correct import WEIGHTINGS
 from c2net_jax.discover import DiscoverConfig, discover_graph
-from c2net_jax.evaluate import EvalConfig, make_paired_rollout
-from c2net_jax.sweep import SweepConfig, sweep_and_select
+from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout
+from c2net_jax.evaluate.sweep import SweepConfig, sweep_and_select
 from c2net_jax.ncm import NCMConfig, fit_ncm
 
 GAMMA = 0.99  # the Monte Carlo returns the NCM is fitted on (CollectConfig's default)

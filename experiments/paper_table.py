@@ -106,7 +106,7 @@ def _controls_verdict(pipeline_dir: Path, summary: dict) -> dict | None:
   """The placebo controls' verdict: the pipeline's own (`--controls`), or that of a separate
   `c2net sweep --controls` on the same policy and NCM written to PIPELINE_DIR/controls/ (its episodes
   and the causal arm's result in that call are recorded beside the verdict)."""
-  from c2net_jax.controls import screen
+  from c2net_jax.evaluate.controls import screen
 
   if summary.get("controls"):
     part = screen(summary)["controls"]
@@ -145,7 +145,7 @@ def _weighting(result: dict, paper_pct: float | None) -> dict:
 def _weightings(pipeline_dir: Path, summary: dict, paper_pct: float | None) -> dict:
   """The pipeline's own weighting and those `experiments/weighting_sweeps.py` swept on the same
   policy, NCM and episodes (PIPELINE_DIR/weightings/<weighting>/sweep.json), in WEIGHTINGS order."""
-  from c2net_jax.correct import WEIGHTINGS
+  from c2net_jax.evaluate.correct import WEIGHTINGS
 
   own = summary["config"]["eval"]["weighting"]
   found = {}

@@ -93,7 +93,7 @@ def seed_row(seed: int, sweep: dict, device: str, train_device: str | None = Non
   """One seed's figures from its sweep stage's sweep.json (a sweep run with controls), the device
   its pipeline ran on (summary.json's) and, where another, the one its policy was trained on
   (trained policies differ between machines)."""
-  from c2net_jax.controls import screen
+  from c2net_jax.evaluate.controls import screen
 
   sweep = screen(sweep)
   chosen, h = sweep["chosen"], sweep["heldout"]["return"]
@@ -132,7 +132,7 @@ def seed_row(seed: int, sweep: dict, device: str, train_device: str | None = Non
 
 
 def across(values: list[float]) -> dict:
-  from c2net_jax.stats import mean_ci
+  from c2net_jax.evaluate.stats import mean_ci
 
   x = np.asarray(values, np.float64)
   lo, hi = mean_ci(x)

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> None:
   from c2net_jax import storage
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
-  from c2net_jax.correct import WEIGHTINGS
+  from c2net_jax.evaluate.correct import WEIGHTINGS
   from snapshot_sweeps import sweep_argv
 
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])

@@ -156,7 +156,7 @@ def test_brax_saved_policy_through_the_pipeline(brax_pipeline):
   assert side["env"] == "causal_chain" and side["algo"] == "ppo"
   assert side["network_factory_kwargs"]["policy_hidden_layer_sizes"] == [16, 16]
   # The sweep's uncorrected arm is the trained policy: the same returns as its own run's.
-  from c2net_jax.evaluate import policy_returns
+  from c2net_jax.evaluate.rollout import policy_returns
 
   fn, params, spec = load_policy(run)
   ev, seed = summary["config"]["eval"], summary["config"]["sweep"]["heldout_seed"]
@@ -170,7 +170,7 @@ def test_brax_saved_policy_through_the_pipeline(brax_pipeline):
 def test_exported_corrected_policy_reproduces_the_sweep_arm(brax_pipeline, tmp_path, capsys):
   """`c2net export --corrected` of the run's held-out arm: its actions, rolled out from the sweep's
   held-out states, give that arm's episodes (returns and mean |action| per episode)."""
-  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for, run_arms
+  from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout, rollout_for, run_arms
   from c2net_jax.pipeline import RunDir
 
   _, _, out = brax_pipeline
@@ -208,7 +208,7 @@ def test_exported_corrected_policy_reproduces_the_sweep_arm(brax_pipeline, tmp_p
     mine["returns"][0].sum(-1).mean(), summary["heldout"]["return"]["treated_mean"], rtol=1e-5
   )
   # The .npz alone, without the run: the same corrected actions on any states.
-  from c2net_jax.corrected import load_corrected
+  from c2net_jax.training.policy import load_corrected
 
   alone, alone_params, _ = load_corrected(exported / "corrected_policy.npz")
   obs = jax.random.normal(jax.random.PRNGKey(3), (7, spec.obs_size))
@@ -234,8 +234,8 @@ def test_export_corrected_refusals(brax_pipeline, tmp_path, capsys):
 def test_fit_correction_corrects_any_policy_fn():
   """The in-memory API on a hand-written linear policy: W and a (lambda, tau) chosen for it, and a
   corrected function that applies `correct.correct_action` to the policy's actions."""
-  from c2net_jax import correct
-  from c2net_jax.corrected import fit_correction
+  from c2net_jax.evaluate import correct
+  from c2net_jax.pipeline.correction import fit_correction
   from c2net_jax.pipeline import PipelineConfig
 
   env = envs.make("causal_chain")

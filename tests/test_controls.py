@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import controls
-from c2net_jax.evaluate import EvalConfig, make_paired_rollout
-from c2net_jax.sweep import SweepConfig, sweep_and_select
+from c2net_jax.evaluate import controls
+from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout
+from c2net_jax.evaluate.sweep import SweepConfig, sweep_and_select
 
 SWEEP = SweepConfig(lams=(0.5, 1.0), taus=(0.5, 2.0))
 

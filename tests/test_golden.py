@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from c2net_jax import controls, html_report, html_tables, report, storage
+from c2net_jax.evaluate import controls
+from c2net_jax import html_report, html_tables, report, storage
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = Path("tests") / "data" / "hopper-ppo-sb3"  # relative: the page names the run as given

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax.gym_eval import gymnasium_env, gymnasium_returns
+from c2net_jax.evaluate.gym import gymnasium_env, gymnasium_returns
 
 pytest.importorskip("gymnasium")
 

@@ -350,7 +350,7 @@ def test_batch_weight_vector_equals_per_state(fitted_gnn):
 def _assert_batched_state_rollout_equals_per_env(chain, source) -> None:
   """Mode state through `rollout_for` (one batched weight call for all envs) against the per-env
   weight call inside the vmapped step, for `source` (a FittedNCM or a WeightHead); the correction acts."""
-  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for, run_arms
+  from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout, rollout_for, run_arms
 
   spec = chain.spec
   policy = lambda params, obs, key: jnp.clip(0.5 * jnp.tanh(obs[: spec.action_size]) + 0.2, -1, 1)  # noqa: E731
@@ -561,7 +561,7 @@ def test_gain_weighting_recovers_the_oracle_signs(chain, fitted_gnn):
   """On causal_chain, the 'gain' weighting c = a * (W m) from the fitted NCM has the sign of the one from
   the true action influence (the oracle) on every dimension with an effect, for policies of known
   sub-optimality: timid (the optimal direction, small), wrong-signed and optimal."""
-  from c2net_jax import correct
+  from c2net_jax.evaluate import correct
 
   truth = chain.true_action_influence()
   roles = np.asarray(chain.action_roles)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import correct
-from c2net_jax.evaluate import EvalConfig, make_paired_rollout, run_arms
+from c2net_jax.evaluate import correct
+from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout, run_arms
 from c2net_jax.training.policy import load_policy, network_from_checkpoint
 
 

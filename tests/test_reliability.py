@@ -19,7 +19,7 @@ from c2net_jax.cli import app, main
 from c2net_jax.cli.common import run_app
 from c2net_jax.cli.train_cmd import parse_overrides
 from c2net_jax.data import Transitions
-from c2net_jax.evaluate import EvalConfig
+from c2net_jax.evaluate.rollout import EvalConfig
 from c2net_jax.training.train import PRESETS, TrainConfig
 
 TRANSITIONS, ENVS = 2048, 16

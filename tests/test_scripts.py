@@ -534,7 +534,7 @@ def test_seed_rows_leave_out_inert_controls_and_flag_collapsed_policies(tmp_path
   flagged as a collapsed policy. `--sweep SEED=PATH` rebuilds a gone seed's row from such a file."""
   sys.path.insert(0, str(ROOT / "experiments"))
   import seed_replication
-  from c2net_jax import controls
+  from c2net_jax.evaluate import controls
 
   path = "experiments/results/paper/humanoid-ppo-sb3/controls/sweep.json"
   sweep = json.loads((ROOT / path).read_text())

@@ -13,9 +13,9 @@ _CHILD = r"""
 import json, os
 import jax, jax.numpy as jnp, numpy as np
 import envs
-from c2net_jax.evaluate import EvalConfig, make_paired_rollout
+from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout
 from c2net_jax.mesh import env_mesh
-from c2net_jax.sweep import SweepConfig, sweep_and_select
+from c2net_jax.evaluate.sweep import SweepConfig, sweep_and_select
 
 env = envs.make("causal_chain")
 spec = env.spec

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from c2net_jax import stats
-from c2net_jax.sweep import SweepConfig, select_and_report
+from c2net_jax.evaluate import stats
+from c2net_jax.evaluate.sweep import SweepConfig, select_and_report
 from envs.spec import EnvSpec
 
 SPEC = EnvSpec(

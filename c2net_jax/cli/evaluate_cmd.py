@@ -156,7 +156,7 @@ def _write_sweep(out: Path, result, rollout, cfg, sweep_cfg, head, spec) -> bool
   result["num_steps"] = rollout.num_steps
   if not distributed.is_writer():
     return False
-  from c2net_jax.sweep import write_result
+  from c2net_jax.evaluate.sweep import write_result
 
   write_result(
     out / "sweep.json",
@@ -195,8 +195,9 @@ def _sweep_snapshots(
   """`c2net sweep --snapshots`: every snapshot's grid in one compiled call (`sweep.sweep_snapshots`),
   and every control weighting's with it when `weightings` is given
   (`controls.sweep_snapshots_with_controls`)."""
-  from c2net_jax import controls as controls_lib, report, storage
-  from c2net_jax.sweep import sweep_snapshots
+  from c2net_jax.evaluate import controls as controls_lib
+  from c2net_jax import report, storage
+  from c2net_jax.evaluate.sweep import sweep_snapshots
   from c2net_jax.training.policy import load_policy, resolve_step
 
   steps = [resolve_step(policy, _step_of(label)) for label in labels]
@@ -312,7 +313,7 @@ EnvChunkOpt = Annotated[
 def _layout(devices: int, env_chunk: int | None, num_envs: int) -> dict:
   """`rollout_for`'s mesh (`mesh.mesh_for` of `--devices`) and env chunk, checked as CLI options."""
   from c2net_jax.cli.common import check_int
-  from c2net_jax.evaluate import check_env_chunk
+  from c2net_jax.evaluate.rollout import check_env_chunk
   from c2net_jax.mesh import check_split, mesh_for
 
   check_int("--devices", devices, 0)
@@ -327,7 +328,7 @@ def _layout(devices: int, env_chunk: int | None, num_envs: int) -> dict:
 def _eval_config(num_envs, num_steps, mode, reward, weighting, seed, policy_mode, state_refresh):
   """`EvalConfig` of the shared rollout options (None: its default); validates before anything is
   loaded."""
-  from c2net_jax.evaluate import EvalConfig
+  from c2net_jax.evaluate.rollout import EvalConfig
 
   options = dict(
     num_envs=num_envs,
@@ -377,9 +378,9 @@ def register(app: typer.Typer) -> None:
     layout = _layout(devices, env_chunk, num_envs)
     import jax
     from c2net_jax import distributed, identity, storage
-    from c2net_jax.correct import CorrectionConfig
-    from c2net_jax.evaluate import rollout_for, run_arms
-    from c2net_jax.sweep import summarize
+    from c2net_jax.evaluate.correct import CorrectionConfig
+    from c2net_jax.evaluate.rollout import rollout_for, run_arms
+    from c2net_jax.evaluate.sweep import summarize
 
     cfg = _eval_config(num_envs, steps, mode, reward, weighting, seed, policy_mode, state_refresh)
     mode, policy_mode = cfg.mode, cfg.policy_mode
@@ -466,8 +467,8 @@ def register(app: typer.Typer) -> None:
     setup_jax()
     layout = _layout(devices, env_chunk, num_envs)
     from c2net_jax import report, storage
-    from c2net_jax.evaluate import rollout_for
-    from c2net_jax.sweep import SweepConfig, sweep_and_select
+    from c2net_jax.evaluate.rollout import rollout_for
+    from c2net_jax.evaluate.sweep import SweepConfig, sweep_and_select
 
     grid = {k: _floats(v) for k, v in (("lams", lams), ("taus", taus)) if v is not None}
     sweep_cfg = SweepConfig(**grid)
@@ -483,7 +484,7 @@ def register(app: typer.Typer) -> None:
     rollout = rollout_for(env, policy_fn, env.spec, cfg, source, scm, **layout)
     weightings = None
     if controls:
-      from c2net_jax import controls as controls_lib
+      from c2net_jax.evaluate import controls as controls_lib
 
       weightings = controls_lib.control_weights(fitted.precomputed_weights, seed=seed)
       if data is not None:

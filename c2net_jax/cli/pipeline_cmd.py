@@ -157,7 +157,7 @@ def register(app: typer.Typer) -> None:
       devices=devices,
       env_chunk=env_chunk,
     )
-    from c2net_jax.correct import reward_mix
+    from c2net_jax.evaluate.correct import reward_mix
 
     reward_mix(envs.spec(env), reward)  # an unknown component fails before training
     out = out or Path("runs") / (

@@ -455,10 +455,10 @@ def register(app: typer.Typer) -> None:
 
       check_writable("--out", out)
       setup_jax()
-      from c2net_jax import corrected as corrected_lib
+      from c2net_jax.training import export, policy
 
-      path = corrected_lib.export_corrected(run, out, lam, tau)
-      c = corrected_lib.read_meta(path)["correction"]
+      path = export.export_corrected(run, out, lam, tau)
+      c = policy.read_meta(path)["correction"]
       print(
         f"corrected policy (lambda={c['lam']:g}, tau={c['tau']:g}"
         + (", the policy itself: lambda = 0 was chosen" if c["lam"] == 0 else "")

@@ -9,8 +9,8 @@ from typing import Any
 from c2net_jax import storage
 from c2net_jax.collect import CollectConfig
 from c2net_jax.discover import DiscoverConfig
-from c2net_jax.evaluate import EvalConfig
-from c2net_jax.sweep import SweepConfig
+from c2net_jax.evaluate.rollout import EvalConfig
+from c2net_jax.evaluate.sweep import SweepConfig
 from c2net_jax.ncm import NCMConfig
 from c2net_jax.pipeline import presets
 from c2net_jax.weight_head import HeadConfig, check_state_weights
@@ -85,7 +85,7 @@ class PipelineConfig:
       raise ValueError(
         f"devices must be an integer >= 0 (0: all local devices), got {self.devices!r}"
       )
-    from c2net_jax.evaluate import check_env_chunk
+    from c2net_jax.evaluate.rollout import check_env_chunk
 
     check_env_chunk(self.env_chunk, self.eval.num_envs)
     if self.policy is not None:

@@ -278,9 +278,9 @@ def sweep(
   policy_dir: Path,
 ):
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (sweep.json)."""
-  from c2net_jax.evaluate import rollout_for
+  from c2net_jax.evaluate.rollout import rollout_for
   from c2net_jax.mesh import mesh_for
-  from c2net_jax.sweep import sweep_and_select, write_result
+  from c2net_jax.evaluate.sweep import sweep_and_select, write_result
   from c2net_jax.training.policy import load_policy
 
   c = ctx.config
@@ -312,7 +312,7 @@ def sweep(
     W = fitted.precomputed_weights
     progress = lambda ev, i: ctx.emit("sweep", ev, i)  # noqa: E731
     if c.controls:
-      from c2net_jax import controls
+      from c2net_jax.evaluate import controls
 
       weightings = controls.control_weights(W, seed=c.seed)
       if (s_collect.dir / "transitions.npz").is_file():

@@ -1,4 +1,6 @@
-"""Compact baselines: a finished `c2net train` run reduced to what evaluation needs, small enough to commit.
+"""Exports: a finished `c2net train` run reduced to what evaluation needs (a compact baseline, small
+enough to commit), an unfinished one as a portable training state, and a finished pipeline run's
+corrected policy as one file.
 
 `export_baseline(run_dir, out)` (`c2net export RUN_DIR --out DIR`) writes DIR with the run's layout,
 so `policy.load_policy`, `c2net evaluate`, `c2net sweep` and `c2net pipeline --policy DIR` read it
@@ -23,16 +25,34 @@ params of every checkpoint (compact, as above) and, in the newest, the portable 
 (`loop_checkpoint`: params, optimiser state, normaliser, step counters and PRNG keys; the env states
 are drawn anew at resume). Megabytes where the full state of thousands of MJX envs is tens, so an
 unfinished run can travel between machines and be committed.
+
+`export_corrected(run, out)` (`c2net export RUN --corrected --out DIR`) writes a finished pipeline
+run's corrected policy (its chosen (lambda, tau), or one given) as `OUT/corrected_policy.npz`: the
+base policy's inference params (Brax's normalizer and policy params, as leaves), its network
+(`policy.BraxPolicyConfig`), W, the correction and the env's spec, with `OUT/corrected.json`, the
+same description for people. No pickle: the file loads with `allow_pickle=False`, through
+`policy.load_policy` (every command's `--policy` takes it) or `policy.load_corrected`. Mode "state"
+(weights that follow the state through the NCM) is not exported.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import shutil
 from pathlib import Path
 from typing import Any
 
-from c2net_jax import gym_eval, storage
+import jax
+import numpy as np
+
+from c2net_jax.evaluate import gym as gym_eval
+from c2net_jax import identity, storage
+from c2net_jax.evaluate import correct as correct_lib
+from c2net_jax.evaluate.correct import CorrectionConfig
+from c2net_jax.training import policy as policy_lib
+from envs.spec import EnvSpec
 
 BASELINE = "baseline.json"
 COPIED = ("config.json", "spec.json", "metrics.jsonl")
@@ -42,7 +62,7 @@ NOT_PARAMS = ("loop_state.npz", "loop_state.json", "commit_success.txt")
 
 
 def _returns(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
-  from c2net_jax.evaluate import run_returns
+  from c2net_jax.evaluate.rollout import run_returns
 
   out = run_returns(run_dir, episodes, seed=seed)
   out.pop("timing")
@@ -209,3 +229,114 @@ def check_reference(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
   """(recorded, measured again): the baseline's reference return, measured with the same episodes and seed."""
   recorded = read_baseline(path)["reference_return"]
   return recorded, _returns(Path(path), recorded["episodes"], recorded["seed"])
+
+
+# --- a corrected policy as one file -----------------------------------------------------------
+
+CORRECTED_DESCRIPTION = "corrected.json"  # the corrected policy file's description, for people
+
+
+def save_corrected(
+  path: str | Path,
+  params: Any,
+  network,
+  W: Any,
+  correction: CorrectionConfig,
+  spec: EnvSpec,
+  policy_mode: str = "deterministic",
+  extra: dict[str, Any] | None = None,
+) -> Path:
+  """Writes a corrected policy as one .npz (see the module docstring): `params` are a Brax PPO/SAC
+  policy's (normalizer, policy[, ...]) params, of which the first two (all inference needs) are
+  kept; `network` its `policy.BraxPolicyConfig`."""
+  normalizer, policy = jax.device_get(params[0]), jax.device_get(params[1])
+  meta = {
+    "format": policy_lib.CORRECTED_FORMAT,
+    "policy": {"network": network.to_dict(), "policy_mode": policy_mode},
+    "correction": dataclasses.asdict(correction),
+    "spec": spec.to_dict(),
+    **identity.of_spec(spec),
+    "packages": storage.package_versions(),
+    **(extra or {}),
+  }
+  arrays = {"W": np.asarray(W, np.float32)}
+  for name, tree in (("normalizer", normalizer), ("policy", policy)):
+    for i, leaf in enumerate(jax.tree.leaves(tree)):
+      arrays[f"{name}/{i}"] = np.asarray(leaf)
+  arrays["meta"] = np.asarray(json.dumps(storage.jsonable(meta)))
+  path = Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  import io
+
+  buf = io.BytesIO()
+  np.savez(buf, **arrays)
+  storage.atomic_write_bytes(path, buf.getvalue())
+  return path
+
+
+def export_corrected(
+  run_dir: str | Path, out: str | Path, lam: float | None = None, tau: float | None = None
+) -> Path:
+  """Writes the corrected policy of a finished pipeline run (mode "precomputed") into `out`:
+  `corrected_policy.npz` and `corrected.json` (see the module docstring). (lam, tau): the run's
+  chosen setting (summary.json `chosen`) unless both are given. Returns the .npz's path."""
+  import envs
+  from c2net_jax.ncm import FittedNCM
+  from c2net_jax.pipeline import RunDir
+
+  if (lam is None) != (tau is None):
+    raise ValueError("give both --lambda and --tau, or neither (the run's chosen setting)")
+  out = Path(out)
+  if out.exists() and (not out.is_dir() or any(out.iterdir())):
+    raise FileExistsError(f"--out {out} already exists; choose a new directory")
+  run = RunDir(run_dir)
+  summary = run.summary()
+  ev = summary["config"]["eval"]
+  if ev["mode"] != "precomputed":
+    raise ValueError(
+      f"{run_dir} corrects in mode {ev['mode']!r}; a corrected policy is exported for mode "
+      "precomputed (one W) only"
+    )
+  chosen = summary["chosen"]
+  lam, tau = (chosen["lam"], chosen["tau"]) if lam is None else (lam, tau)
+  correction = correct_lib.correction_config(ev, lam, tau)
+  spec = envs.spec(summary["config"]["env"])
+  fitted = FittedNCM.load(run.ncm())
+  identity.check(str(run.ncm()), fitted.identity, f"the run {run.root}", identity.of_spec(spec))
+  policy_path = run.policy()
+  policy_mode = summary.get("policy_mode", "deterministic")
+  _, params, _ = policy_lib.load_policy(policy_path, expect_spec=spec, policy_mode=policy_mode)
+  network = policy_lib.policy_network_config(policy_path)
+  arm = summary.get("heldout_arm", {})
+  same_arm = (float(arm.get("lam", -1)), float(arm.get("tau", -1))) == (
+    correction.lam,
+    correction.tau,
+  )
+  extra = {
+    "source": {
+      "run": str(run_dir),
+      "policy": str(policy_path),
+      "stage_keys": summary.get("stage_keys"),
+      "chosen": chosen,
+      "setting": "chosen"
+      if (correction.lam, correction.tau) == (chosen["lam"], chosen["tau"])
+      else "given",
+      **({"heldout_return": summary["heldout"]["return"]} if same_arm else {}),
+    }
+  }
+  path = save_corrected(
+    out / policy_lib.CORRECTED_ARTIFACT,
+    params,
+    network,
+    fitted.precomputed_weights,
+    correction,
+    spec,
+    policy_mode,
+    extra,
+  )
+  meta = policy_lib.read_meta(path)
+  meta.pop("packages", None)
+  storage.write_json(
+    out / CORRECTED_DESCRIPTION, {**meta, "W": np.asarray(fitted.precomputed_weights)}
+  )
+  return path

@@ -13,6 +13,11 @@ normalisation and Brax's `network_factory_kwargs`): in a JSON sidecar `<file>.js
 as `key=value` options (`parse_policy_network`, the CLI's `--policy-network`), which override the
 sidecar. The policy network's hidden layer sizes, when not given, are read off the params' shapes.
 The file is a pickle, as Brax writes it: load only files you trust.
+
+A corrected policy is the `corrected_policy.npz` that `export.export_corrected` writes (or its
+directory): the base policy's inference params, its network, W and the correction, no pickle;
+`load_corrected` (and so `load_policy`) gives the corrected policy function, which acts as the sweep
+arm it was exported from.
 """
 
 from __future__ import annotations
@@ -28,8 +33,10 @@ from typing import Any, Callable, Mapping
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from c2net_jax import storage
+from c2net_jax.evaluate import correct as correct_lib
 from c2net_jax.training.checkpoint import resume_steps
 from envs.spec import EnvSpec
 
@@ -69,8 +76,6 @@ def run_env(run_dir: str | Path, network: Mapping[str, Any] | str | None = None)
   if fmt == "brax":
     return envs.make(brax_policy_config(run_dir, network).env)
   if fmt == "corrected":
-    from c2net_jax.corrected import read_meta
-
     spec = EnvSpec.from_dict(read_meta(run_dir)["spec"])
     env = envs.make(spec.name)
     problems = spec.compatible_with(env.spec)
@@ -266,16 +271,14 @@ def load_policy(
   check_policy_mode(policy_mode)
   fmt = policy_format(run_dir)
   if fmt == "corrected":
-    from c2net_jax import corrected
-
     if step is not None or network:
       raise ValueError(f"{run_dir} is a corrected policy: --step and --policy-network do not apply")
-    recorded = corrected.read_meta(run_dir)["policy"]["policy_mode"]
+    recorded = read_meta(run_dir)["policy"]["policy_mode"]
     if recorded != policy_mode:
       raise ValueError(
         f"the corrected policy {run_dir} was exported with the {recorded} policy, not {policy_mode}"
       )
-    return corrected.load_corrected(run_dir, expect_spec)
+    return load_corrected(run_dir, expect_spec)
   if fmt == "brax":
     if step is not None:
       raise ValueError(f"--step applies to c2net train runs; {run_dir} is a Brax-saved policy file")
@@ -325,8 +328,6 @@ def policy_format(path: str | Path) -> str:
   directory or its .npz), "run" for another directory (a `c2net train` run or compact baseline),
   "brax" for another file (params saved with `brax.io.model.save_params`); FileNotFoundError for
   none of these."""
-  from c2net_jax.corrected import is_corrected
-
   path = Path(path)
   if path.exists() and is_corrected(path):
     return "corrected"
@@ -653,8 +654,6 @@ def policy_network_config(path: str | Path, step: int | str | None = None) -> Br
   if fmt == "brax":
     return brax_policy_config(path)
   if fmt == "corrected":
-    from c2net_jax.corrected import read_meta
-
     return BraxPolicyConfig.from_dict(read_meta(path)["policy"]["network"])
   run_dir = Path(path)
   spec = run_spec(run_dir)
@@ -690,3 +689,75 @@ def policy_env_algo(path: str | Path, network: Mapping[str, Any] | str | None = 
   run_json = Path(path) / "run.json"
   run = storage.read_json(run_json) if run_json.is_file() else {}
   return run.get("env"), run.get("algo")
+
+
+# --- corrected policies (`export.export_corrected`) ------------------------------------------------
+
+CORRECTED_ARTIFACT = "corrected_policy.npz"
+CORRECTED_FORMAT = "c2net-corrected-policy/1"
+
+
+def artifact_path(path: str | Path) -> Path:
+  """The .npz of a corrected policy given as the file or its export directory."""
+  path = Path(path)
+  return path / CORRECTED_ARTIFACT if path.is_dir() else path
+
+
+def is_corrected(path: str | Path) -> bool:
+  """Whether `path` is a corrected policy (`export_corrected`'s directory or its .npz)."""
+  path = Path(path)
+  return (path / CORRECTED_ARTIFACT).is_file() if path.is_dir() else path.suffix == ".npz"
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+  """The description a corrected policy file holds (its network, correction, spec, provenance)."""
+  file = artifact_path(path)
+  try:
+    with np.load(file, allow_pickle=False) as z:
+      meta = json.loads(str(z["meta"]))
+  except (OSError, KeyError, ValueError) as e:
+    raise ValueError(f"{file}: not a corrected policy file ({type(e).__name__}: {e})") from None
+  if meta.get("format") != CORRECTED_FORMAT:
+    raise ValueError(f"{file}: format {meta.get('format')!r}, expected {CORRECTED_FORMAT!r}")
+  return meta
+
+
+def load_corrected(
+  path: str | Path, expect_spec: EnvSpec | None = None
+) -> tuple[PolicyFn, Any, EnvSpec]:
+  """(policy_fn, params, spec) of a corrected policy file (or its export directory):
+  `policy_fn(params, obs, key)` is pure and jittable and acts as the corrected arm it was exported
+  from. Needs neither the pipeline run nor the env; `expect_spec`, if given, must match its env."""
+  from brax.training.acme import running_statistics, specs
+
+  file = artifact_path(path)
+  meta = read_meta(file)
+  spec = EnvSpec.from_dict(meta["spec"])
+  problems = [] if expect_spec is None else spec.compatible_with(expect_spec)
+  if problems:
+    raise ValueError(
+      f"the corrected policy {file} acts in {spec.name}, not usable on {expect_spec.name}: "
+      + "; ".join(problems)
+    )
+  config = BraxPolicyConfig.from_dict(meta["policy"]["network"])
+  network = brax_network(config, spec)
+  templates = (
+    running_statistics.init_state(specs.Array((spec.obs_size,), jnp.dtype("float32"))),
+    jax.eval_shape(network.policy_network.init, jax.random.PRNGKey(0)),
+  )
+  params = []
+  with np.load(file, allow_pickle=False) as z:
+    W = np.asarray(z["W"])
+    for name, template in zip(("normalizer", "policy"), templates):
+      leaves, treedef = jax.tree.flatten(template)
+      saved = [z[f"{name}/{i}"] for i in range(len(leaves)) if f"{name}/{i}" in z]
+      if len(saved) != len(leaves) or any(
+        np.shape(s) != np.shape(t) for s, t in zip(saved, leaves)
+      ):
+        raise ValueError(f"{file}: its {name} params do not fit its network {config.to_dict()}")
+      params.append(jax.tree.unflatten(treedef, [jnp.asarray(s) for s in saved]))
+  mode = meta["policy"]["policy_mode"]
+  base = _policy_fn(network_factory(config.algo)[1](network), mode)
+  correction = correct_lib.CorrectionConfig(**meta["correction"])
+  fn = correct_lib.correct_policy_fn(base, spec, correction)
+  return fn, correct_lib.corrected_params(tuple(params), W, spec, correction), spec

@@ -331,7 +331,7 @@ class _Recorder:
     evals = [(r["step"], r.get("eval/episode_reward")) for r in curve if "eval/episode_reward" in r]
     final_return = None
     if config.final_eval_episodes:  # the saved final policy, deterministic, full episodes
-      from c2net_jax.evaluate import run_returns
+      from c2net_jax.evaluate.rollout import run_returns
 
       env = envs.make(config.env, **config.env_overrides)
       final_return = run_returns(

@@ -33,7 +33,7 @@ reward selection into the vector m so that c = W @ m.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -153,3 +153,66 @@ def orient_weight_vector(
 
 def describe(config: CorrectionConfig) -> dict[str, Any]:
   return dataclasses.asdict(config)
+
+
+# --- a corrected policy as one function ---------------------------------------------------------
+
+
+def correct_policy_fn(policy_fn: Callable, spec, correction: CorrectionConfig) -> Callable:
+  """`policy_fn` corrected with `correction`'s reward, weighting and variant (mode "precomputed"):
+  pure and jittable, for one observation or a batch. Its params are `corrected_params(...)`: the
+  base policy's params, W, lambda and tau, which enter as arrays (as in the paired rollout, whose
+  corrected arms they reproduce on the same states to the bit; changing them needs no recompile).
+  Keeps `policy_fn.policy_mode` when it has one."""
+  if correction.mode != "precomputed":
+    raise ValueError(
+      f"a corrected policy function takes mode 'precomputed' (one W), got {correction.mode!r}"
+    )
+  mix = jnp.asarray(reward_mix(spec, correction.reward))
+  c = correction
+  low, high = spec.action_low, spec.action_high
+
+  def corrected(params, obs, key):
+    raw = policy_fn(params["policy"], obs, key)
+    weights = orient_weight_vector(params["W"] @ mix, raw, c.weighting)
+    return correct_action(
+      raw, weights, params["lam"], params["tau"], low, high, c.variant, c.additive_scale
+    )
+
+  if hasattr(policy_fn, "policy_mode"):
+    corrected.policy_mode = policy_fn.policy_mode  # type: ignore[attr-defined]
+  return corrected
+
+
+def corrected_params(
+  policy_params: Any, W: Any, spec, correction: CorrectionConfig
+) -> dict[str, Any]:
+  """The params of `correct_policy_fn`'s function: {"policy", "W" [actions, rewards], "lam", "tau"}
+  (float32, as the paired rollout computes with them)."""
+  W = jnp.asarray(W, jnp.float32)
+  if W.shape != (spec.action_size, spec.num_rewards):
+    raise ValueError(
+      f"W has shape {tuple(W.shape)}; {spec.name} needs [actions, rewards] = "
+      f"{(spec.action_size, spec.num_rewards)}"
+    )
+  return {
+    "policy": policy_params,
+    "W": W,
+    "lam": jnp.float32(correction.lam),
+    "tau": jnp.float32(correction.tau),
+  }
+
+
+def correction_config(ev: Any, lam: float, tau: float) -> CorrectionConfig:
+  """The `CorrectionConfig` of (lam, tau) under an `EvalConfig` (or its dict in a summary.json)."""
+  get = ev.get if isinstance(ev, dict) else lambda k, d=None: getattr(ev, k, d)
+  reward = get("reward", "total")
+  return CorrectionConfig(
+    mode="precomputed",
+    lam=float(lam),
+    tau=float(tau),
+    reward=reward if isinstance(reward, str) else dict(reward),
+    variant=get("variant", "gain"),
+    weighting=get("weighting", "effect"),
+    additive_scale=float(get("additive_scale", 0.1)),
+  )

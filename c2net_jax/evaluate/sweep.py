@@ -11,8 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from c2net_jax import stats, storage
-from c2net_jax.evaluate import run_arms
+from c2net_jax.evaluate import stats
+from c2net_jax import storage
+from c2net_jax.evaluate.rollout import run_arms
 from c2net_jax.ncm_eval import LinearSCM
 from envs.spec import EnvSpec
 

@@ -39,8 +39,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from c2net_jax import stats
-from c2net_jax.sweep import (
+from c2net_jax.evaluate import stats
+from c2net_jax.evaluate.sweep import (
   SweepConfig,
   run_snapshots,
   run_validation_and_heldout,

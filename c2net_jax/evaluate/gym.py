@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from c2net_jax.training import policy
-from c2net_jax import stats
+from c2net_jax.evaluate import stats
 
 GYMNASIUM_ENVS = {"hopper": "Hopper-v4", "walker2d": "Walker2d-v4"}
 
