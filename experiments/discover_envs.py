@@ -31,7 +31,7 @@ from c2net_jax.cli.common import setup_jax  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.data import Transitions  # noqa: E402
 from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
-from c2net_jax.report import draw_graph  # noqa: E402
+from c2net_jax.report.figures import draw_graph  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
 
 FORWARD_VELOCITY = {"hopper": "torso_x_vel", "walker2d": "torso_x_vel", "humanoid": "torso_vx"}

@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from c2net_jax import storage  # noqa: E402
-from c2net_jax.report import choice_cells  # noqa: E402
+from c2net_jax.report.markdown import choice_cells  # noqa: E402
 
 # The paper's reported improvements of the corrected policy's return (%), and the quality bar a
 # baseline must reach here (deterministic, >= 64 episodes of 1000 steps).

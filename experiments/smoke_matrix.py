@@ -84,7 +84,7 @@ def _p(p: float) -> str:
 
 
 def markdown(rows: list[dict], label: str) -> str:
-  from c2net_jax.report import choice_cells
+  from c2net_jax.report.markdown import choice_cells
 
   lines = [
     f"# Corrected vs uncorrected ({label})",

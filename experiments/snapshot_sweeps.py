@@ -103,7 +103,7 @@ def _controls_cell(snapshot: dict) -> str:
 def table(results: Path) -> str:
   """Every run swept into `results` so far, one row per snapshot."""
   from c2net_jax import storage
-  from c2net_jax.report import choice_cells
+  from c2net_jax.report.markdown import choice_cells
   from smoke_matrix import ORDER  # the tables' env order
 
   names = sorted(

@@ -17,6 +17,7 @@ import envs
 from c2net_jax.evaluate import controls
 from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout
 from c2net_jax.evaluate.sweep import SweepConfig, sweep_and_select
+from c2net_jax.report.markdown import controls_markdown
 
 SWEEP = SweepConfig(lams=(0.5, 1.0), taus=(0.5, 2.0))
 
@@ -291,7 +292,7 @@ def test_inert_controls_are_left_out_and_named(setup):
   )
   assert res["verdict"]["strongest_control"] == "negated"
   assert "Excluded as no placebo: zero (" in res["verdict"]["sentence"]
-  text = controls.markdown(controls.as_sweep_result(res))
+  text = controls_markdown(controls.as_sweep_result(res))
   assert "| zero | excluded: " in text and "| uniform | excluded: " in text
   assert "- negated: drawn twice" in text
   # A sweep recorded before the rule (the inert control kept, and the strongest by construction

@@ -16,7 +16,7 @@ from c2net_jax.discover import (
   fisherz_all_pairs,
 )
 from c2net_jax.graph import CausalGraph
-from c2net_jax.report import draw_graph
+from c2net_jax.report.figures import draw_graph
 
 
 def _hopper_sized(n: int = 5000, seed: int = 0):

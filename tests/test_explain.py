@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from c2net_jax import explain
+from c2net_jax.report import explain
 from c2net_jax.graph import CausalGraph
 
 RUN = Path(__file__).resolve().parents[1] / "tests" / "data" / "hopper-ppo-sb3"  # a frozen run

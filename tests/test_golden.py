@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from c2net_jax.evaluate import controls
-from c2net_jax import html_report, html_tables, report, storage
+from c2net_jax import storage
+from c2net_jax.report import markdown
+from c2net_jax.report.html import page, tables
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = Path("tests") / "data" / "hopper-ppo-sb3"  # relative: the page names the run as given
@@ -26,36 +27,36 @@ def experiments(monkeypatch):
 
 def test_pipeline_summary_md_from_summary_json():
   summary = storage.read_json(REPO / RUN / "summary.json")
-  assert report.pipeline_summary_markdown(summary) == (REPO / RUN / "summary.md").read_text()
+  assert markdown.pipeline_summary_markdown(summary) == (REPO / RUN / "summary.md").read_text()
 
 
 def test_sweep_summary_with_controls():
   result = storage.read_json(REPO / RUN / "controls" / "sweep.json")
   text = (
-    report.summary_markdown("C2-Net sweep on hopper", result) + "\n" + controls.markdown(result)
+    markdown.summary_markdown("C2-Net sweep on hopper", result)
+    + "\n"
+    + markdown.controls_markdown(result)
   )
   assert text == (REPO / RUN / "controls" / "summary.md").read_text()
 
 
 def test_snapshot_sweep_summary_with_controls():
   result = storage.read_json(TABLES / "snapshots_sweep.json")
-  text = report.snapshots_markdown("C2-Net sweep over snapshots of hopper", result)
+  text = markdown.snapshots_markdown("C2-Net sweep over snapshots of hopper", result)
   for s in result["snapshots"]:
-    text += "\n" + controls.markdown(s, f"Placebo controls, snapshot {s['label']}")
+    text += "\n" + markdown.controls_markdown(s, f"Placebo controls, snapshot {s['label']}")
   assert text == (TABLES / "snapshots_summary.md").read_text()
 
 
 def test_report_page(monkeypatch):
   monkeypatch.chdir(REPO)
-  page = html_report.build([RUN], RUN / "report.html")
-  assert page == (RUN / "report.html").read_text()
+  assert page.build([RUN], RUN / "report.html") == (RUN / "report.html").read_text()
 
 
 def test_comparison_table(monkeypatch):
   monkeypatch.chdir(REPO)
-  config = html_report.ReportConfig(explain=False)
-  sections = [html_report.run_section(RUN, RUN, config, k) for k in range(2)]
-  assert html_tables.comparison_table(sections) + "\n" == (TABLES / "comparison.html").read_text()
+  sections = [page.run_section(RUN, RUN, page.ReportConfig(), k) for k in range(2)]
+  assert tables.comparison_table(sections) + "\n" == (TABLES / "comparison.html").read_text()
 
 
 def test_paper_table(experiments):

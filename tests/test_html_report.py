@@ -1,7 +1,7 @@
-"""`c2net report` on a copy of the frozen hopper run (tests/data/hopper-ppo-sb3), opened in headless Chromium: the page holds
-the summary table with the run's numbers and CIs, every pipeline figure, the causal subgraph as
-inline SVG (one titled element per edge), the explanation and a playable video; it raised no
-JavaScript error and loads nothing from the network. Several runs side by side, linked videos and
+"""`c2net report` on a copy of the frozen hopper run (tests/data/hopper-ppo-sb3), opened in headless
+Chromium: the page holds the summary table with the run's numbers and CIs, the run's figure, the
+causal subgraph as inline SVG (one titled element per edge), the explanation and a playable video;
+it raised no JavaScript error and loads nothing from the network. Several runs side by side, linked videos and
 the pipeline's own report.html are checked without a browser."""
 
 from __future__ import annotations
@@ -16,7 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from c2net_jax import html_report, storage, video
+from c2net_jax import storage
+from c2net_jax.report import explain
+from c2net_jax.report.html import page as html_page
+from c2net_jax.report.html.format import markdown_html, wilson_ci
+from c2net_jax.report.video import writers
 
 pytestmark = pytest.mark.mjx  # MJX programs: XLA's optimisations on (see conftest)
 REPO = Path(__file__).resolve().parents[1]
@@ -65,13 +69,13 @@ def copy_run(dst: Path) -> Path:
 
 def tiny_video(run: Path, frames: int = 6) -> dict:
   """A small MP4 in RUN/video/ as `c2net video` leaves one (synthetic frames: no GL needed)."""
-  video.check_writers(("mp4",))
+  writers.check_writers(("mp4",))
   y, x = np.mgrid[0:48, 0:128]
   images = [
     np.stack([(x * 2 + 20 * k) % 256, y * 5, np.full_like(x, 40 * k)], -1).astype(np.uint8)
     for k in range(frames)
   ]
-  video.write_mp4(images, run / "video" / "episode0.mp4", fps=10)
+  writers.write_mp4(images, run / "video" / "episode0.mp4", fps=10)
   rec = {
     "episode": 0,
     "steps": 5 * (frames - 1),
@@ -156,7 +160,7 @@ def built(tmp_path_factory):
   run = copy_run(tmp / "run")
   rec = tiny_video(run)
   t0 = time.perf_counter()
-  page = html_report.write([run])
+  page = html_page.write([run], explanations=[explain.page_explanation(run)])
   return run, page, rec, time.perf_counter() - t0
 
 
@@ -186,7 +190,6 @@ def test_page_is_self_contained_and_holds_the_runs_numbers(built):
 
 def test_graph_has_one_titled_element_per_edge(built):
   run, page, _, _ = built
-  from c2net_jax import explain
   from c2net_jax.ncm import FittedNCM
   from c2net_jax.pipeline import RunDir
 
@@ -220,7 +223,7 @@ def test_chromium_renders_the_page_without_javascript_errors(built, tmp_path):
   assert len(dom.find("svg", **{"class": "causal-graph"})) == 1
   assert len(dom.find("g", **{"class": "edge"})) > 0
   assert len(dom.find("table", **{"class": "summary"})) == 1
-  pngs = [n for n, _ in html_report.FIGURES if (run / n).is_file()]
+  pngs = [n for n, _ in html_page.FIGURES if (run / n).is_file()]
   figures = {a["data-name"]: a["src"] for a in dom.find("img") if "data-name" in a}
   assert sorted(figures) == sorted(pngs) == ["fall_times.png"]  # the figure the run keeps
   assert all(src.startswith("data:image/png;base64,") for src in figures.values())
@@ -253,8 +256,8 @@ def test_several_runs_side_by_side_and_a_linked_video(tmp_path):
   a, b = copy_run(tmp_path / "a"), copy_run(tmp_path / "b")
   tiny_video(b)
   out = tmp_path / "pages" / "both.html"
-  config = html_report.ReportConfig(explain=False, inline_video_bytes=0)
-  html_report.write([a, b], out, config)
+  config = html_page.ReportConfig(inline_video_bytes=0)
+  html_page.write([a, b], out, config)
   dom = parse(out.read_text())
   assert len(dom.find("section", **{"class": "run"})) == 2
   assert len(dom.find("table", **{"class": "comparison"})) == 1
@@ -262,9 +265,9 @@ def test_several_runs_side_by_side_and_a_linked_video(tmp_path):
   assert len(ids) == 2 and len(set(ids)) == 2
   (vid,) = dom.find("video")
   assert vid["src"] == "../b/video/episode0.mp4" and (out.parent / vid["src"]).is_file()
-  assert "One decision explained" not in out.read_text()  # explain=False and no RUN/explain/
+  assert "One decision explained" not in out.read_text()  # no explanation given and no RUN/explain/
   with pytest.raises(ValueError, match="--out"):
-    html_report.write([a, b])
+    html_page.write([a, b])
 
 
 def test_cli_writes_the_page_and_refuses_bad_input(tmp_path, capsys):
@@ -285,12 +288,10 @@ def test_cli_writes_the_page_and_refuses_bad_input(tmp_path, capsys):
 
 
 def test_markdown_and_wilson_interval():
-  out = html_report.markdown_html(
-    "## T\n\n| a | b |\n|---|---|\n| `x` | 2 |\n\n- one\n- two\n\ntext"
-  )
+  out = markdown_html("## T\n\n| a | b |\n|---|---|\n| `x` | 2 |\n\n- one\n- two\n\ntext")
   assert "<h4>T</h4>" in out and "<td><code>x</code></td>" in out and "<li>two</li>" in out
   assert "<p>text</p>" in out
-  lo, hi = html_report.wilson_ci(0.0, 128)
+  lo, hi = wilson_ci(0.0, 128)
   assert lo == 0.0 and hi == pytest.approx(0.0291, abs=1e-3)
-  lo, hi = html_report.wilson_ci(0.5, 100)
+  lo, hi = wilson_ci(0.5, 100)
   assert (lo, hi) == pytest.approx((0.4038, 0.5962), abs=1e-3)

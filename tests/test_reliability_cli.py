@@ -328,7 +328,7 @@ def test_a_read_only_out_is_refused_before_any_work(capsys, finished, monkeypatc
 
 def test_no_opengl_is_one_line_before_any_work(capsys, finished, monkeypatch):
   """`render` where no offscreen OpenGL works: one line naming both backends, no MuJoCo error."""
-  from c2net_jax import render
+  from c2net_jax.report.video import render
 
   monkeypatch.delenv("MUJOCO_GL", raising=False)
   monkeypatch.delitem(sys.modules, "OpenGL", raising=False)
@@ -637,7 +637,7 @@ def test_hostile_numeric_options_on_real_inputs(capsys, finished, monkeypatch, c
   """Any hostile value of any numeric option, the other inputs real: one line and exit 2, never a
   traceback, nothing written, nothing of the finished runs changed."""
   import c2net_jax.collect
-  import c2net_jax.explain
+  import c2net_jax.report.explain
   import c2net_jax.ncm_eval
   import c2net_jax.training.policy
   import c2net_jax.training.train
@@ -646,7 +646,7 @@ def test_hostile_numeric_options_on_real_inputs(capsys, finished, monkeypatch, c
     (c2net_jax.training.policy, "load_policy"),
     (c2net_jax.collect, "collect_transitions"),
     (c2net_jax.ncm_eval, "evaluate_models"),
-    (c2net_jax.explain, "state_at"),
+    (c2net_jax.report.explain, "state_at"),
     (c2net_jax.training.train, "train_baseline"),
   ):
     monkeypatch.setattr(module, name, _stop)

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from c2net_jax import render, storage, video
+from c2net_jax.report.video import render, episode as video
+from c2net_jax import storage
 
 pytestmark = pytest.mark.mjx  # MJX programs: XLA's optimisations on (see conftest)
 REPO = Path(__file__).resolve().parents[1]

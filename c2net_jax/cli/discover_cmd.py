@@ -38,7 +38,7 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.cli.common import check_output_dir, check_seed, setup_jax
     from c2net_jax.data import Transitions
     from c2net_jax.discover import DiscoverConfig, discover_graph
-    from c2net_jax.report import draw_graph
+    from c2net_jax.report.figures import draw_graph
 
     check_seed("--seed", seed)
     config = DiscoverConfig(

@@ -196,7 +196,8 @@ def _sweep_snapshots(
   and every control weighting's with it when `weightings` is given
   (`controls.sweep_snapshots_with_controls`)."""
   from c2net_jax.evaluate import controls as controls_lib
-  from c2net_jax import report, storage
+  from c2net_jax.report import markdown, figures
+  from c2net_jax import storage
   from c2net_jax.evaluate.sweep import sweep_snapshots
   from c2net_jax.training.policy import load_policy, resolve_step
 
@@ -237,15 +238,15 @@ def _sweep_snapshots(
     snap["step"] = step
   if not _write_sweep(out, result, rollout, cfg, sweep_cfg, head, env.spec):
     return
-  report.plot_bars(
+  figures.plot_bars(
     [{"label": s["label"], "return": s["heldout"]["return"]} for s in result["snapshots"]],
     out / "raw_vs_corrected.png",
   )
   for s in result["snapshots"]:
-    report.plot_heatmap(s["grid"], out / f"lambda_tau_heatmap_{s['label']}.png")
-  text = report.snapshots_markdown(f"C2-Net sweep over snapshots of {env.spec.name}", result)
+    figures.plot_heatmap(s["grid"], out / f"lambda_tau_heatmap_{s['label']}.png")
+  text = markdown.snapshots_markdown(f"C2-Net sweep over snapshots of {env.spec.name}", result)
   for s in result["snapshots"] if weightings is not None else []:
-    text += "\n" + controls_lib.markdown(s, f"Placebo controls, snapshot {s['label']}")
+    text += "\n" + markdown.controls_markdown(s, f"Placebo controls, snapshot {s['label']}")
   storage.write_text(out / "summary.md", text)
   print((out / "summary.md").read_text())
 
@@ -466,7 +467,8 @@ def register(app: typer.Typer) -> None:
     check_output_dir("--out", out, force, "sweep.json")
     setup_jax()
     layout = _layout(devices, env_chunk, num_envs)
-    from c2net_jax import report, storage
+    from c2net_jax.report import markdown, figures
+    from c2net_jax import storage
     from c2net_jax.evaluate.rollout import rollout_for
     from c2net_jax.evaluate.sweep import SweepConfig, sweep_and_select
 
@@ -536,11 +538,11 @@ def register(app: typer.Typer) -> None:
       )
     if not _write_sweep(out, result, rollout, cfg, sweep_cfg, head, env.spec):
       return
-    report.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
-    report.plot_reward_curves(result, out / "reward_curves.png")
-    report.plot_fall_hist(result, out / "fall_times.png", rollout.num_steps)
-    text = report.summary_markdown(f"C2-Net sweep on {env.spec.name}", result)
+    figures.plot_heatmap(result["grid"], out / "lambda_tau_heatmap.png")
+    figures.plot_reward_curves(result, out / "reward_curves.png")
+    figures.plot_fall_hist(result, out / "fall_times.png", rollout.num_steps)
+    text = markdown.summary_markdown(f"C2-Net sweep on {env.spec.name}", result)
     if controls:
-      text += "\n" + controls_lib.markdown(result)
+      text += "\n" + markdown.controls_markdown(result)
     storage.write_text(out / "summary.md", text)
     print((out / "summary.md").read_text())

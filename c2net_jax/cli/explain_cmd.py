@@ -83,7 +83,8 @@ def register(app: typer.Typer) -> None:
     check_output_dir("--out", out, force, "explanation.json")
     setup_jax()
     import envs
-    from c2net_jax import explain, storage
+    from c2net_jax.report import explain
+    from c2net_jax import storage
     from c2net_jax.training.policy import load_policy
 
     ex, policy_dir = explain.load(run)

@@ -32,7 +32,7 @@ def render_frames(
   """
   import numpy as np
 
-  from c2net_jax.render import OffscreenRenderer, gl_backend
+  from c2net_jax.report.video.render import OffscreenRenderer, gl_backend
 
   import envs
   from envs import azureloong as al
@@ -119,7 +119,7 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """Render an AzureLoong env: its standing pose, then a zero- or random-action rollout."""
     from c2net_jax.cli.common import check_int, check_output_file, check_seed
-    from c2net_jax.render import gl_backend
+    from c2net_jax.report.video.render import gl_backend
 
     check_seed("--seed", seed)
     check_int("--steps", steps)

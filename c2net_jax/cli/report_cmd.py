@@ -54,19 +54,20 @@ def register(app: typer.Typer) -> None:
         raise ValueError(f"{run}: not a finished c2net pipeline run (no summary.json)")
     if out is None and len(runs) != 1:
       raise ValueError("report: give --out FILE.html when reporting several runs")
-    from c2net_jax import html_report
+    from c2net_jax.report import explain as explain_lib
+    from c2net_jax.report.html import page
 
-    config = html_report.ReportConfig(
-      threshold=threshold,
-      explain=explain,
-      explain_episode=episode,
-      explain_step=step,
-      inline_video_bytes=int(inline_video_mb * 2**20),
-    )
-    flag, page = ("--out", out) if out is not None else ("report:", runs[0] / "report.html")
-    check_output_file(flag, page, force, suffixes=(".html", ".htm"), example="report.html")
+    config = page.ReportConfig(threshold=threshold, inline_video_bytes=int(inline_video_mb * 2**20))
+    flag, path = ("--out", out) if out is not None else ("report:", runs[0] / "report.html")
+    check_output_file(flag, path, force, suffixes=(".html", ".htm"), example="report.html")
     setup_jax()
     t0 = time.perf_counter()
-    path = html_report.write(runs, out, config)
+    explanations = [
+      explain_lib.page_explanation(run, episode, step, threshold=threshold)
+      if explain and explain_lib.written(run) is None
+      else None
+      for run in runs
+    ]
+    path = page.write(runs, out, config, explanations)
     size = path.stat().st_size / 2**20
     print(f"wrote {path} ({size:.2f} MiB, {len(runs)} run(s), {time.perf_counter() - t0:.1f} s)")

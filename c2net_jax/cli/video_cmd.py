@@ -51,7 +51,7 @@ def register(app: typer.Typer) -> None:
       check_int(flag, value, low)
     if not (run / "summary.json").is_file():
       raise ValueError(f"--run {run}: not a finished c2net pipeline run (no summary.json)")
-    from c2net_jax import video
+    from c2net_jax.report.video import episode as video
 
     config = video.VideoConfig(
       episode=episode,

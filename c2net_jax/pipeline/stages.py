@@ -188,7 +188,7 @@ def collect(ctx: Context, s_train: Stage, policy: Callable, policy_dir: Path) ->
 def discover(ctx: Context, s_collect: Stage):
   """The causal graph over the transitions (graph.json, graph.dot, graph.png)."""
   from c2net_jax.discover import discover_graph
-  from c2net_jax.report import draw_graph
+  from c2net_jax.report.figures import draw_graph
   from c2net_jax.graph import CausalGraph
 
   cfg = ctx.config.discover
@@ -375,7 +375,7 @@ def report(
   policy_dir: Path,
 ) -> dict[str, Any]:
   """The run's figures, summary.md and summary.json; returns the summary."""
-  from c2net_jax import report as report_lib
+  from c2net_jax.report import figures, markdown
 
   c, out = ctx.config, ctx.run.root
   s_sweep = stages[-1]
@@ -385,17 +385,17 @@ def report(
 
   def body(d: Path) -> dict[str, Any]:
     title = f"C2-Net on {c.env} ({c.algo}, {c.preset})"
-    report_lib.plot_reward_curves(sweep, out / "reward_curves.png", title)
-    report_lib.plot_heatmap(sweep["grid"], out / "lambda_tau_heatmap.png")
-    report_lib.plot_forward(sweep, out / "forward_displacement.png")
-    report_lib.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
-    report_lib.plot_bars(
+    figures.plot_reward_curves(sweep, out / "reward_curves.png", title)
+    figures.plot_heatmap(sweep["grid"], out / "lambda_tau_heatmap.png")
+    figures.plot_forward(sweep, out / "forward_displacement.png")
+    figures.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
+    figures.plot_bars(
       [{"label": f"{c.env}/{c.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png"
     )
     if (s_disc.dir / "graph.png").is_file():
       shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
     else:  # a run carried without its figures draws it again
-      report_lib.draw_graph(graph, out / "causal_graph.png")
+      figures.draw_graph(graph, out / "causal_graph.png")
     stage_times = {s.name: s.info().get("wall_s") for s in stages}
     summary = {
       "config": c,
@@ -425,12 +425,14 @@ def report(
       **({"controls": sweep["controls"]} if "controls" in sweep else {}),
     }
     storage.write_text(
-      ctx.run.summary_md, report_lib.pipeline_summary_markdown(storage.jsonable(summary))
+      ctx.run.summary_md, markdown.pipeline_summary_markdown(storage.jsonable(summary))
     )
     storage.write_json(ctx.run.summary_json, summary)
-    from c2net_jax import html_report
+    from c2net_jax.report import explain
+    from c2net_jax.report.html import page
 
-    html_report.write([out])  # RUN/report.html, from the files just written
+    explanation = None if explain.written(out) else explain.page_explanation(out)
+    page.write([out], explanations=[explanation])  # RUN/report.html, from the files just written
     return {"summary": str(ctx.run.summary_json)}
 
   stage.run(body, ctx.emit)

@@ -461,3 +461,65 @@ def draw_paths(paths: Sequence[dict[str, Any]], path: str | Path, top: int = 12)
     out.append(storage.atomic_write_bytes(Path(path).with_suffix(f".{fmt}"), buf.getvalue()))
   plt.close(fig)
   return out
+
+
+# --- for the report page ---------------------------------------------------------------------------
+
+
+def written(run_dir: str | Path) -> dict[str, Any] | None:
+  """The explanation `c2net explain` wrote to RUN/explain/, as the report page shows it:
+  {"text", "source", "paths_svg" (the SVG's path, or None)}; None when there is none."""
+  d = Path(run_dir) / "explain"
+  if not (d / "explanation.md").is_file():
+    return None
+  svg = d / "causal_paths.svg"
+  return {
+    "text": (d / "explanation.md").read_text(),
+    "source": "RUN/explain/ (written by c2net explain)",
+    "paths_svg": svg if svg.is_file() else None,
+  }
+
+
+def page_explanation(
+  run_dir: str | Path,
+  episode: int = 0,
+  step: int = 100,
+  seed: int = 0,
+  unroll: int = 2,
+  threshold: float = 0.1,
+) -> dict[str, Any]:
+  """One decision of a finished run explained for the report page: {"text", "source", "paths_svg"
+  (the SVG's bytes, or None)}. The state is step `step` of episode `episode` (reset seed `seed`),
+  or the episode's initial state when it ends first; it rolls the policy out in the MJX env (a
+  compile). `unroll` and `threshold` shape the causal paths (`action_paths`)."""
+  import tempfile
+
+  import envs
+  from c2net_jax.training.policy import load_policy
+
+  ex, policy_dir = load(run_dir)
+  if not ((Path(policy_dir) / "spec.json").is_file() or Path(policy_dir).is_file()):
+    raise ValueError(
+      f"the run's policy {policy_dir} (summary.json config.policy) is not a train run here; "
+      "run from the directory the pipeline ran in, or leave the explanation out (--no-explain)"
+    )
+  env = envs.make(ex.spec.name)
+  policy_fn, params, _ = load_policy(policy_dir, expect_spec=env.spec)
+  note = ""
+  try:
+    obs = state_at(env, policy_fn, params, seed, episode, step)
+  except ValueError as e:  # the episode ended first: explain its initial state
+    step, note = 0, f" ({e}; its initial state is explained)"
+    obs = state_at(env, policy_fn, params, seed, episode, 0)
+  raw = np.asarray(policy_fn(params, obs, jax.random.PRNGKey(0)))
+  dec = decision(ex, obs, raw)
+  paths = action_paths(ex.graph, ex.fitted.edge_weights, unroll, threshold)
+  con = contrast(ex, obs, np.asarray(dec["corrected_action"], np.float32), raw, paths)
+  with tempfile.TemporaryDirectory() as tmp:
+    drawn = draw_paths(paths, Path(tmp) / "causal_paths") if paths else []
+    svg_bytes = next((p.read_bytes() for p in drawn if p.suffix == ".svg"), None)
+  return {
+    "text": f"Episode {episode} (reset seed {seed}), step {step}{note}.\n\n" + text(dec, con),
+    "source": "computed for this page (c2net_jax.report.explain)",
+    "paths_svg": svg_bytes,
+  }

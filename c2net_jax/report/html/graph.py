@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from c2net_jax.html_format import esc, num
+from c2net_jax.report.html.format import esc, num
 
 GROUP_COLOURS = {"state": "#4c72b0", "action": "#dd8452", "reward": "#55a868"}
 

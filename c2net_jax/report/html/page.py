@@ -6,12 +6,13 @@ highlights its edges), styles and the one small script are in the page, and noth
 the network. Per run: the held-out result with 95 % CIs (return, reward components, short windows,
 fall rates, episode lengths, action gains), the chosen (lambda, tau), the controls section if the
 run has one, the pipeline's figures, the explanatory causal subgraph, an explanation of one
-decision (`c2net_jax.explain`, or RUN/explain/ when `c2net explain` wrote it) and the videos that
-`c2net video` wrote to RUN/video/ (inline up to `ReportConfig.inline_video_bytes`, else linked by a
-path relative to the page). Several runs are laid out side by side after one comparison table.
+decision (RUN/explain/ when `c2net explain` wrote it, else the one the caller gives, which
+`explain.page_explanation` computes) and the videos that `c2net video` wrote to RUN/video/ (inline up
+to `ReportConfig.inline_video_bytes`, else linked by a path relative to the page). Several runs are
+laid out side by side after one comparison table. The page only reads and lays out: nothing here
+rolls a policy out.
 
-The parts are built by `c2net_jax.html_format` (text), `c2net_jax.html_tables` (tables) and
-`c2net_jax.html_graph` (the SVG graph).
+The parts are built by `format` (text), `tables` (tables) and `graph` (the SVG graph).
 """
 
 from __future__ import annotations
@@ -19,16 +20,16 @@ from __future__ import annotations
 import base64
 import dataclasses
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
-import numpy as np
 
-from c2net_jax.html_format import data_uri, esc, fmt, markdown_html
-from c2net_jax.html_format import wilson_ci as wilson_ci
-from c2net_jax.html_graph import GRAPH_SCRIPT, graph_svg
-from c2net_jax.html_tables import (
+from c2net_jax.report import explain
+from c2net_jax.report.html.format import data_uri, esc, fmt, markdown_html
+from c2net_jax.report.html.format import wilson_ci as wilson_ci
+from c2net_jax.report.html.graph import GRAPH_SCRIPT, graph_svg
+from c2net_jax.report.markdown import controls_markdown
+from c2net_jax.report.html.tables import (
   choice_sentence,
   comparison_table,
   grid_table,
@@ -51,90 +52,29 @@ FIGURES = (
 class ReportConfig:
   """What the page shows.
 
-  `threshold`: the subgraph keeps edges above this normalised NCM edge weight. `explain`: explain
-  one decision (episode `explain_episode`, step `explain_step`, reset seed `explain_seed`) when the
-  run has no RUN/explain/explanation.md; it rolls the policy out in the MJX env (a compile).
-  `inline_video_bytes`: larger videos are linked, not inlined."""
+  `threshold`: the subgraph keeps edges above this normalised NCM edge weight.
+  `inline_video_bytes`: larger videos are linked, not inlined. `title`: the page's, else one naming
+  the runs."""
 
   threshold: float = 0.1
-  explain: bool = True
-  explain_episode: int = 0
-  explain_step: int = 100
-  explain_seed: int = 0
-  unroll: int = 2
   inline_video_bytes: int = 16 * 2**20
   title: str | None = None
 
   def __post_init__(self):
     if not 0.0 <= self.threshold < 1.0:
       raise ValueError(f"threshold must be in [0, 1), got {self.threshold}")
-    for name in ("explain_episode", "explain_step", "explain_seed", "inline_video_bytes"):
-      if getattr(self, name) < 0:
-        raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-    if self.unroll < 1:
-      raise ValueError(f"unroll must be >= 1, got {self.unroll}")
+    if self.inline_video_bytes < 0:
+      raise ValueError(f"inline_video_bytes must be >= 0, got {self.inline_video_bytes}")
 
 
 # --- one run ---
 
 
 def _load_subgraph(run, threshold: float) -> dict[str, Any]:
-  from c2net_jax import explain
   from c2net_jax.ncm import FittedNCM
 
   fitted = FittedNCM.load(run.ncm())
   return explain.subgraph(fitted.graph, fitted.edge_weights, threshold)
-
-
-def _explanation(run, config: ReportConfig) -> dict[str, Any] | None:
-  """{"text", "source", "paths_svg"} of one explained decision, or None when not asked for."""
-  d = run.root / "explain"
-  if (d / "explanation.md").is_file():
-    svg = d / "causal_paths.svg"
-    return {
-      "text": (d / "explanation.md").read_text(),
-      "source": "RUN/explain/ (written by c2net explain)",
-      "paths_svg": svg if svg.is_file() else None,
-    }
-  if not config.explain:
-    return None
-  import jax
-
-  import envs
-  from c2net_jax import explain
-  from c2net_jax.training.policy import load_policy
-
-  ex, policy_dir = explain.load(run.root)
-  if not ((Path(policy_dir) / "spec.json").is_file() or Path(policy_dir).is_file()):
-    raise ValueError(
-      f"the run's policy {policy_dir} (summary.json config.policy) is not a train run here; "
-      "run from the directory the pipeline ran in, or leave the explanation out (--no-explain)"
-    )
-  env = envs.make(ex.spec.name)
-  policy_fn, params, _ = load_policy(policy_dir, expect_spec=env.spec)
-  step, note = config.explain_step, ""
-  try:
-    obs = explain.state_at(
-      env, policy_fn, params, config.explain_seed, config.explain_episode, step
-    )
-  except ValueError as e:  # the episode ended first: explain its initial state
-    step, note = 0, f" ({e}; its initial state is explained)"
-    obs = explain.state_at(env, policy_fn, params, config.explain_seed, config.explain_episode, 0)
-  raw = np.asarray(policy_fn(params, obs, jax.random.PRNGKey(0)))
-  dec = explain.decision(ex, obs, raw)
-  paths = explain.action_paths(ex.graph, ex.fitted.edge_weights, config.unroll, config.threshold)
-  con = explain.contrast(ex, obs, np.asarray(dec["corrected_action"], np.float32), raw, paths)
-  with tempfile.TemporaryDirectory() as tmp:
-    written = explain.draw_paths(paths, Path(tmp) / "causal_paths") if paths else []
-    svg_bytes = next((p.read_bytes() for p in written if p.suffix == ".svg"), None)
-  header = (
-    f"Episode {config.explain_episode} (reset seed {config.explain_seed}), step {step}{note}.\n\n"
-  )
-  return {
-    "text": header + explain.text(dec, con),
-    "source": "computed for this page (c2net_jax.explain)",
-    "paths_svg": svg_bytes,
-  }
 
 
 def _videos(run, out_dir: Path, config: ReportConfig) -> list[dict[str, Any]]:
@@ -159,9 +99,7 @@ def _videos(run, out_dir: Path, config: ReportConfig) -> list[dict[str, Any]]:
 
 def _controls(run, summary: dict[str, Any]) -> str:
   if "controls" in summary:
-    from c2net_jax.evaluate import controls
-
-    return markdown_html(controls.markdown(summary))
+    return markdown_html(controls_markdown(summary))
   md = run.root / "controls" / "summary.md"
   if md.is_file():
     text = md.read_text()
@@ -199,8 +137,16 @@ def _video_html(videos: list[dict[str, Any]]) -> str:
   return "\n".join(parts)
 
 
-def run_section(run_dir: str | Path, out_dir: Path, config: ReportConfig, index: int = 0) -> dict:
-  """One run's parts of the page: {"title", "summary", "html"}."""
+def run_section(
+  run_dir: str | Path,
+  out_dir: Path,
+  config: ReportConfig,
+  index: int = 0,
+  explanation: dict[str, Any] | None = None,
+) -> dict:
+  """One run's parts of the page: {"title", "summary", "html"}. `explanation`: one decision
+  explained ({"text", "source", "paths_svg"}, as `explain.page_explanation` gives it), shown when
+  the run has no RUN/explain/ of its own."""
   from c2net_jax.pipeline import RunDir
 
   run = RunDir(run_dir)
@@ -221,7 +167,7 @@ def run_section(run_dir: str | Path, out_dir: Path, config: ReportConfig, index:
     "baseline deterministic return": fmt(summary.get("baseline_final_return")),
   }
   sub = _load_subgraph(run, config.threshold)
-  ex = _explanation(run, config)
+  ex = explain.written(run.root) or explanation
   videos = _videos(run, out_dir, config)
   parts = [
     f'<section class="run" id="run-{index}">',
@@ -299,13 +245,22 @@ code{font-size:12px;background:#f3f3f3;padding:0 3px}
 
 
 def build(
-  run_dirs: Sequence[str | Path], out: str | Path, config: ReportConfig = ReportConfig()
+  run_dirs: Sequence[str | Path],
+  out: str | Path,
+  config: ReportConfig = ReportConfig(),
+  explanations: Sequence[dict[str, Any] | None] | None = None,
 ) -> str:
-  """The page for `run_dirs` (its relative links are relative to `out`'s directory)."""
+  """The page for `run_dirs` (its relative links are relative to `out`'s directory), with each
+  run's `explanations` entry where it has no RUN/explain/ (see `run_section`)."""
   if not run_dirs:
     raise ValueError("report: give at least one finished pipeline run directory")
+  explanations = list(explanations) if explanations is not None else [None] * len(run_dirs)
+  if len(explanations) != len(run_dirs):
+    raise ValueError(f"{len(explanations)} explanations for {len(run_dirs)} runs")
   out_dir = Path(out).parent
-  sections = [run_section(r, out_dir, config, k) for k, r in enumerate(run_dirs)]
+  sections = [
+    run_section(r, out_dir, config, k, ex) for k, (r, ex) in enumerate(zip(run_dirs, explanations))
+  ]
   title = config.title or "C2-Net report: " + ", ".join(s["title"] for s in sections)
   cols = len(sections)
   body = [
@@ -333,6 +288,7 @@ def write(
   run_dirs: Sequence[str | Path],
   out: str | Path | None = None,
   config: ReportConfig = ReportConfig(),
+  explanations: Sequence[dict[str, Any] | None] | None = None,
 ) -> Path:
   """Writes the page to `out` (default RUN/report.html for one run; required for several)."""
   from c2net_jax import storage
@@ -344,4 +300,4 @@ def write(
   out = Path(out)
   if out.is_dir():
     raise ValueError(f"--out {out} is a directory; give a file path such as {out / 'report.html'}")
-  return storage.write_text(out, build(run_dirs, out, config))
+  return storage.write_text(out, build(run_dirs, out, config, explanations))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from c2net_jax.html_format import esc, fmt, fmt_ci, num, wilson_ci
+from c2net_jax.report.html.format import esc, fmt, fmt_ci, num, wilson_ci
 
 
 def _stat_row(label: str, s: dict[str, Any], spec: str = ".2f") -> str:

@@ -25,8 +25,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from c2net_jax.render import OffscreenRenderer, compose, gl_backend
-from c2net_jax.video_writers import FORMATS, check_writers, write_gif, write_mp4
+from c2net_jax.report.video.render import OffscreenRenderer, compose, gl_backend
+from c2net_jax.report.video.writers import FORMATS, check_writers, write_gif, write_mp4
 
 
 @dataclasses.dataclass(frozen=True)
