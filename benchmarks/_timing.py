@@ -119,7 +119,7 @@ def fresh_head(n_state: int, n_action: int, n_reward: int, width: int):
   import jax.numpy as jnp
   import numpy as np
 
-  from c2net_jax.weight_head import MLP, HeadConfig, WeightHead
+  from c2net_jax.ncm.head import MLP, HeadConfig, WeightHead
 
   config = HeadConfig(hidden=(width, width))
   params = MLP(config.hidden, n_action * n_reward).init(

@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from c2net_jax import storage  # noqa: E402
 from c2net_jax import discover as disc  # noqa: E402
+from c2net_jax.discover import citests  # noqa: E402
 
 
 def synthetic_scm(n: int, n_state: int, n_action: int, n_out: int, parents: int, seed: int):
@@ -62,9 +63,9 @@ def time_ours(x: np.ndarray, y: np.ndarray, repeats: int) -> dict:
     on_cpu = jax.default_backend() == "cpu"
     xj, yj = (x, y) if on_cpu else (jax.device_put(jnp.asarray(x)), jax.device_put(jnp.asarray(y)))
     t0 = time.perf_counter()
-    moments = disc.moments_blocks if on_cpu else disc._moments_blocks.lower(xj, yj).compile()
+    moments = citests.moments_blocks if on_cpu else citests._moments_blocks.lower(xj, yj).compile()
     m = moments(xj, yj)
-    fisherz = disc._fisherz_all.lower(m["cxx"], m["cxy"], m["cyy"], float(n)).compile()
+    fisherz = citests.fisherz_all.lower(m["cxx"], m["cxy"], m["cyy"], float(n)).compile()
     compile_s = time.perf_counter() - t0
     runs = []
     for _ in range(repeats):

@@ -22,8 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from c2net_jax import storage  # noqa: E402
-from c2net_jax.pipeline.run_dir import RunDir  # noqa: E402
-from c2net_jax.weight_head import WeightHead  # noqa: E402
+from c2net_jax.run_dir import RunDir  # noqa: E402
+from c2net_jax.ncm.head import WeightHead  # noqa: E402
 
 
 def _source(stage: Path) -> str:

@@ -39,7 +39,7 @@ def sweep_argv(
   snapshots (`snapshots`, or only its final policy when None), under its own weighting or
   `weighting`, with placebo controls when `controls`."""
   from c2net_jax import storage
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
 
   rd = RunDir(run)
   summary = rd.summary()

@@ -39,7 +39,7 @@ from c2net_jax.collect import CollectConfig, collect_transitions, random_policy 
 from c2net_jax.data import Transitions  # noqa: E402
 from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
 from c2net_jax.ncm import MODELS, NCMConfig, fit_ncm  # noqa: E402
-from c2net_jax.ncm_eval import (  # noqa: E402
+from c2net_jax.ncm.evaluation import (
   MODEL_LABELS,
   block_markdown,
   evaluate_models,

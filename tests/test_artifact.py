@@ -17,8 +17,8 @@ from c2net_jax import artifact, storage
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm import FittedNCM
-from c2net_jax.ncm_eval import LinearSCM
-from c2net_jax.weight_head import HeadConfig, WeightHead
+from c2net_jax.ncm.evaluation import LinearSCM
+from c2net_jax.ncm.head import HeadConfig, WeightHead
 
 RESULTS = Path(__file__).resolve().parents[1] / "experiments" / "results"
 

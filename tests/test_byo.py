@@ -143,7 +143,7 @@ def brax_pipeline(tmp_path_factory):
 
 
 def test_brax_saved_policy_through_the_pipeline(brax_pipeline):
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
 
   path, run, out = brax_pipeline
   summary = storage.read_json(out / "summary.json")
@@ -171,7 +171,7 @@ def test_exported_corrected_policy_reproduces_the_sweep_arm(brax_pipeline, tmp_p
   """`c2net export --corrected` of the run's held-out arm: its actions, rolled out from the sweep's
   held-out states, give that arm's episodes (returns and mean |action| per episode)."""
   from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout, rollout_for, run_arms
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
 
   _, _, out = brax_pipeline
   summary = storage.read_json(out / "summary.json")

@@ -14,7 +14,7 @@ from brax.envs.base import Wrapper
 from c2net_jax.evaluate import correct
 from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout, run_arms
 from c2net_jax.evaluate.sweep import SweepConfig, summarize, sweep_and_select, sweep_snapshots
-from c2net_jax.ncm_eval import LinearSCM, fit_linear_scm, linear_rmse
+from c2net_jax.ncm.evaluation import LinearSCM, fit_linear_scm, linear_rmse
 
 # XLA flushes subnormals to zero on CPU, so they are excluded (policies never emit them).
 floats = st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False, width=32)

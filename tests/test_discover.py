@@ -8,13 +8,8 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax.discover import (
-  DiscoverConfig,
-  discover_arrays,
-  discover_graph,
-  edge_metrics,
-  fisherz_all_pairs,
-)
+from c2net_jax.discover import DiscoverConfig, discover_arrays, discover_graph, edge_metrics
+from c2net_jax.discover.citests import fisherz_all_pairs
 from c2net_jax.graph import CausalGraph
 from c2net_jax.report.figures import draw_graph
 

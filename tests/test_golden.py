@@ -97,7 +97,7 @@ def test_seed_index(experiments, tmp_path):
 
 def test_fixture_is_self_contained():
   """The frozen run names its policy inside tests/data: nothing of it is read from experiments/."""
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
 
   run = RunDir(REPO / RUN)
   assert run.policy().resolve() == (REPO / RUN / "policy").resolve()

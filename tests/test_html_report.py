@@ -191,7 +191,7 @@ def test_page_is_self_contained_and_holds_the_runs_numbers(built):
 def test_graph_has_one_titled_element_per_edge(built):
   run, page, _, _ = built
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
 
   fitted = FittedNCM.load(RunDir(run).ncm())
   sub = explain.subgraph(fitted.graph, fitted.edge_weights, 0.1)

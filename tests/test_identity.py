@@ -127,7 +127,7 @@ def test_fingerprint_is_stable_and_tells_envs_and_options_apart():
 def test_every_artifact_records_its_env(made, tmp_path):
   from c2net_jax.data import Transitions
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.ncm_eval import LinearSCM, significant_scm
+  from c2net_jax.ncm.evaluation import LinearSCM, significant_scm
 
   _, out = made
   for env, files in out.items():
@@ -290,7 +290,7 @@ def test_artifacts_without_a_fingerprint_still_load_and_combine(made, tmp_path):
   from c2net_jax.data import Transitions
   from c2net_jax.graph import CausalGraph
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.weight_head import WeightHead
+  from c2net_jax.ncm.head import WeightHead
 
   _, out = made
   lin, non = out[LINEAR], out[NONLINEAR]
@@ -322,7 +322,7 @@ def test_artifacts_without_a_fingerprint_still_load_and_combine(made, tmp_path):
 def test_committed_pre_fingerprint_artifacts_load():
   from c2net_jax.graph import CausalGraph
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.ncm_eval import LinearSCM
+  from c2net_jax.ncm.evaluation import LinearSCM
 
   results = Path(__file__).resolve().parents[1] / "experiments" / "results"
   stage = Path(__file__).resolve().parent / "data" / "pre-fingerprint-ncm"  # an earlier version's

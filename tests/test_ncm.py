@@ -452,7 +452,7 @@ def test_save_load_round_trip(tmp_path, fitted_gnn):
 
 @pytest.fixture(scope="module")
 def weight_head(fitted_gnn, short_data):
-  from c2net_jax.weight_head import HeadConfig, distill_weight_head
+  from c2net_jax.ncm.head import HeadConfig, distill_weight_head
 
   return distill_weight_head(
     fitted_gnn, short_data, HeadConfig(hidden=(64, 64), steps=1500, states=4096)
@@ -462,7 +462,7 @@ def weight_head(fitted_gnn, short_data):
 def test_weight_head_captures_state_dependence(fitted_gnn, short_data, weight_head):
   """The head explains part of W(s)'s variation over held-out states (the constant mean W scores 0)
   and its error is below that variation; its interface agrees with itself (vector = W @ mix)."""
-  from c2net_jax.weight_head import exact_state_weights, fidelity
+  from c2net_jax.ncm.head import exact_state_weights, fidelity
 
   fid = weight_head.fidelity
   assert fid["r2_state"] > 0.3 and fid["rel_error"] < fid["state_variation"], fid
@@ -488,7 +488,7 @@ def test_weight_head_captures_state_dependence(fitted_gnn, short_data, weight_he
 
 
 def test_weight_head_exact_targets_match_ncm_jacobian(fitted_gnn, short_data):
-  from c2net_jax.weight_head import exact_state_weights
+  from c2net_jax.ncm.head import exact_state_weights
 
   obs = short_data.obs[:5]
   ref = np.stack([fitted_gnn.weights(o) for o in obs])
@@ -500,7 +500,7 @@ def test_weight_head_exact_targets_match_ncm_jacobian(fitted_gnn, short_data):
 def test_weight_head_save_load_and_rollout(chain, weight_head, tmp_path):
   """A saved head loads to the same function, and drives mode state through `rollout_for` like the
   per-env path does."""
-  from c2net_jax.weight_head import WeightHead
+  from c2net_jax.ncm.head import WeightHead
 
   loaded = WeightHead.load(weight_head.save(tmp_path / "head"))
   obs = jnp.linspace(-1, 1, chain.spec.obs_size)
@@ -515,7 +515,7 @@ def test_weight_head_save_load_and_rollout(chain, weight_head, tmp_path):
 
 
 def test_head_config_is_checked():
-  from c2net_jax.weight_head import HeadConfig
+  from c2net_jax.ncm.head import HeadConfig
 
   for bad in (dict(hidden=()), dict(steps=0), dict(val_fraction=1.0), dict(lr=0.0)):
     with pytest.raises(ValueError):
@@ -527,7 +527,7 @@ def test_distil_command_writes_a_head(fitted_gnn, short_data, tmp_path, capsys):
   """`c2net distil` on a saved NCM and dataset writes a loadable head and prints its fidelity."""
   from c2net_jax.cli import app
   from c2net_jax.cli.common import run_app
-  from c2net_jax.weight_head import WeightHead
+  from c2net_jax.ncm.head import WeightHead
 
   fitted_gnn.save(tmp_path / "ncm")
   short_data.save(tmp_path / "data.npz")

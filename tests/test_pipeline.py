@@ -14,8 +14,9 @@ from pathlib import Path
 import pytest
 
 from c2net_jax import storage
-from c2net_jax.pipeline import PipelineConfig, RunDir, run_pipeline
-from c2net_jax.pipeline.run_dir import SCHEMA
+from c2net_jax.pipeline import PipelineConfig, run_pipeline
+from c2net_jax.run_dir import RunDir
+from c2net_jax.run_dir import SCHEMA
 
 # CPU-test budgets: small training, short fit, a 2 x 2 grid.
 SMALL = {

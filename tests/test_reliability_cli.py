@@ -399,11 +399,11 @@ def test_trained_steps_is_what_the_loop_trains(algo, overrides):
 
 
 def test_clamped_sizes_are_said(capsys, finished, monkeypatch):
-  import c2net_jax.ncm_eval
-  import c2net_jax.weight_head
+  import c2net_jax.ncm.evaluation
+  import c2net_jax.ncm.head
 
-  monkeypatch.setattr(c2net_jax.ncm_eval, "evaluate_models", _stop)
-  monkeypatch.setattr(c2net_jax.weight_head, "distill_weight_head", _stop)
+  monkeypatch.setattr(c2net_jax.ncm.evaluation, "evaluate_models", _stop)
+  monkeypatch.setattr(c2net_jax.ncm.head, "distill_weight_head", _stop)
   fit = ["fit", "--data", str(finished["data"]), "--graph", str(finished["graph"]), "--out", "f"]
   assert run_app(app, fit + ["--batch-size", "1000000000"]) == 2
   err = capsys.readouterr().err
@@ -638,14 +638,14 @@ def test_hostile_numeric_options_on_real_inputs(capsys, finished, monkeypatch, c
   traceback, nothing written, nothing of the finished runs changed."""
   import c2net_jax.collect
   import c2net_jax.report.explain
-  import c2net_jax.ncm_eval
+  import c2net_jax.ncm.evaluation
   import c2net_jax.training.policy
   import c2net_jax.training.train
 
   for module, name in (
     (c2net_jax.training.policy, "load_policy"),
     (c2net_jax.collect, "collect_transitions"),
-    (c2net_jax.ncm_eval, "evaluate_models"),
+    (c2net_jax.ncm.evaluation, "evaluate_models"),
     (c2net_jax.report.explain, "state_at"),
     (c2net_jax.training.train, "train_baseline"),
   ):

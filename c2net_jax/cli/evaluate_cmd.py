@@ -62,7 +62,7 @@ def _load(
   from c2net_jax import identity
   from c2net_jax.ncm import FittedNCM
   from c2net_jax.training.policy import load_policy, run_env
-  from c2net_jax.weight_head import WeightHead
+  from c2net_jax.ncm.head import WeightHead
 
   if head is not None and mode != "state":
     raise ValueError(f"--head applies to mode state only (mode is {mode!r})")
@@ -101,7 +101,7 @@ def _state_model(fitted, data: Path | None, env, policy: str):
     return None
   from c2net_jax import identity
   from c2net_jax.data import Transitions
-  from c2net_jax.ncm_eval import significant_scm
+  from c2net_jax.ncm.evaluation import significant_scm
 
   transitions = Transitions.load(data)
   identity.check(

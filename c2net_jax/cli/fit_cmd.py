@@ -141,7 +141,7 @@ def register(app: typer.Typer) -> None:
     from c2net_jax import storage
     from c2net_jax.data import Transitions
     from c2net_jax.graph import CausalGraph
-    from c2net_jax.ncm_eval import block_markdown, evaluate_models, verdict
+    from c2net_jax.ncm.evaluation import block_markdown, evaluate_models, verdict
 
     dataset = Transitions.load(data)
     causal_graph = CausalGraph.load(graph)
@@ -222,7 +222,7 @@ def register(app: typer.Typer) -> None:
     setup_jax()
     from c2net_jax.data import Transitions
     from c2net_jax.ncm import FittedNCM
-    from c2net_jax.weight_head import HeadConfig, distill_weight_head
+    from c2net_jax.ncm.head import HeadConfig, distill_weight_head
 
     try:
       widths = tuple(int(w) for w in hidden.split(","))

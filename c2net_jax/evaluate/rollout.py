@@ -29,7 +29,7 @@ from c2net_jax.evaluate import correct as correct_lib
 from c2net_jax import distributed
 from c2net_jax import mesh as mesh_lib
 from c2net_jax.evaluate import stats
-from c2net_jax.ncm_eval import LinearSCM
+from c2net_jax.ncm.evaluation import LinearSCM
 from c2net_jax.training.policy import PolicyFn, check_policy_mode
 from envs.base import reward_components
 from envs.spec import EnvSpec

@@ -14,7 +14,7 @@ import numpy as np
 from c2net_jax.evaluate import stats
 from c2net_jax import storage
 from c2net_jax.evaluate.rollout import run_arms
-from c2net_jax.ncm_eval import LinearSCM
+from c2net_jax.ncm.evaluation import LinearSCM
 from envs.spec import EnvSpec
 
 

@@ -13,7 +13,7 @@ from c2net_jax.evaluate.rollout import EvalConfig
 from c2net_jax.evaluate.sweep import SweepConfig
 from c2net_jax.ncm import NCMConfig
 from c2net_jax.pipeline import presets
-from c2net_jax.weight_head import HeadConfig, check_state_weights
+from c2net_jax.ncm.head import HeadConfig, check_state_weights
 
 # The sub-configs, by field name.
 SECTIONS = {

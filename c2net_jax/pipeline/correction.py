@@ -59,7 +59,7 @@ def fit_correction(
   from c2net_jax.discover import discover_graph
   from c2net_jax.evaluate.rollout import rollout_for
   from c2net_jax.ncm import fit_ncm
-  from c2net_jax.pipeline import PipelineConfig
+  from c2net_jax.pipeline.config import PipelineConfig
   from c2net_jax.evaluate.sweep import sweep_and_select
 
   spec = env.spec

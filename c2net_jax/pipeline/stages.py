@@ -15,7 +15,7 @@ import numpy as np
 
 from c2net_jax import identity, storage
 from c2net_jax.pipeline.config import PipelineConfig
-from c2net_jax.pipeline.run_dir import StageProgressFn, RunDir, Stage
+from c2net_jax.run_dir import StageProgressFn, RunDir, Stage
 
 # The controls a sweep with controls runs (its stage key names them).
 CONTROLS = ("permuted", "negated", "random", "regression", "random-graph")
@@ -136,7 +136,7 @@ def _given_brax_policy(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
   export, explain, video) load it with no options. Keyed by the file's bytes and the network."""
   import envs
   from c2net_jax.training import policy as policy_lib
-  from c2net_jax.pipeline.run_dir import BRAX_POLICY
+  from c2net_jax.run_dir import BRAX_POLICY
 
   c = ctx.config
   given = Path(c.policy)
@@ -229,7 +229,7 @@ def fit(ctx: Context, s_collect: Stage, s_disc: Stage, graph):
 
 def head(ctx: Context, s_collect: Stage, s_fit: Stage, fitted):
   """The NCM's W(s) distilled into a small MLP for the rollout (state_weights="head")."""
-  from c2net_jax.weight_head import WeightHead, distill_weight_head
+  from c2net_jax.ncm.head import WeightHead, distill_weight_head
 
   cfg = ctx.config.head
   stage = ctx.run.stage("head", {"head": cfg, "fit": s_fit.key, "collect": s_collect.key})
@@ -249,7 +249,7 @@ def _state_model(ctx: Context, s_collect: Stage, s_fit: Stage, fitted):
   """The linear SCM of the NCM's significant edges (Table 1's world model), fitted on the collected
   transitions and kept beside the NCM (fit/scm.npz, derived from that stage's output), so that a run
   carried without its transitions still scores state prediction; None when neither is there."""
-  from c2net_jax.ncm_eval import LinearSCM, significant_scm
+  from c2net_jax.ncm.evaluation import LinearSCM, significant_scm
 
   path = s_fit.dir / "scm.npz"
   if path.is_file():

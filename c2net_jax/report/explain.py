@@ -31,7 +31,7 @@ import numpy as np
 
 from c2net_jax.evaluate import correct as correct_lib
 from c2net_jax import identity
-from c2net_jax.ncm_eval import normalized_edge_weights
+from c2net_jax.ncm.evaluation import normalized_edge_weights
 
 GROUPS = ("state", "action", "reward")
 
@@ -62,8 +62,8 @@ def load(run_dir: str | Path) -> tuple[Explainer, Path]:
   the run's env (`identity.check`)."""
   import envs
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.ncm_eval import LinearSCM
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.ncm.evaluation import LinearSCM
+  from c2net_jax.run_dir import RunDir
 
   run = RunDir(run_dir)
   summary = run.summary()

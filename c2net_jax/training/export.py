@@ -282,7 +282,7 @@ def export_corrected(
   chosen setting (summary.json `chosen`) unless both are given. Returns the .npz's path."""
   import envs
   from c2net_jax.ncm import FittedNCM
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
 
   if (lam is None) != (tau is None):
     raise ValueError("give both --lambda and --tau, or neither (the run's chosen setting)")

@@ -147,7 +147,7 @@ def run_section(
   """One run's parts of the page: {"title", "summary", "html"}. `explanation`: one decision
   explained ({"text", "source", "paths_svg"}, as `explain.page_explanation` gives it), shown when
   the run has no RUN/explain/ of its own."""
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
 
   run = RunDir(run_dir)
   summary = run.summary()

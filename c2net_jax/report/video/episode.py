@@ -287,7 +287,7 @@ def rollout_run(run_dir: str | Path, config: VideoConfig = VideoConfig()) -> Run
   import jax
 
   import envs
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
   from c2net_jax.training.policy import load_policy
 
   run = RunDir(run_dir)
@@ -337,7 +337,7 @@ def make_video(
   """Rolls out both policies of a finished pipeline run and writes OUT/episodeE.{mp4,gif,json}
   (OUT defaults to RUN/video); returns what the JSON records (files, returns, fall steps, timings)."""
   from c2net_jax import storage
-  from c2net_jax.pipeline import RunDir
+  from c2net_jax.run_dir import RunDir
 
   run = RunDir(run_dir)
   run_correction(run.summary())  # a run without its reported arm fails before any work
