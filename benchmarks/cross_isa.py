@@ -3,7 +3,7 @@
 XLA:CPU compiles for the host's instruction set (`--xla_cpu_max_isa` caps it), so one program can
 round differently on another CPU. For each setting (extra XLA flags, or the process pinned to one
 core) and each instruction set, a fresh process measures committed baselines' reference returns: the
-rollout `c2net_jax.baseline.check_reference` runs (its recorded episodes, seed and 1000 steps), compile
+rollout `c2net_jax.training.export.check_reference` runs (its recorded episodes, seed and 1000 steps), compile
 apart, then the best of `--repeats` runs for env steps/s (every repeat must give the same returns).
 `--rounds N` measures every row N times, alternating, and keeps the best round (for throughput on a
 shared CPU). The JSON holds every row's returns and, per (baseline, setting), whether every

@@ -73,7 +73,7 @@ def main() -> None:
     nargs="*",
     type=int,
     default=[],
-    help="also time mode state with a distilled weight head (c2net_jax.weight_head) of two layers of "
+    help="also time mode state with a distilled weight head (c2net_jax.ncm.head) of two layers of "
     "this width ('state[head]'); its params are freshly initialised, since cost does not depend on them",
   )
   p.add_argument(

@@ -121,7 +121,7 @@ def main() -> None:
       )
     results = {}
     for path in paths:
-      if path == "head":  # W(s) @ m from a distilled MLP (c2net_jax.weight_head)
+      if path == "head":  # W(s) @ m from a distilled MLP (c2net_jax.ncm.head)
         fn = jax.jit(head.batch_weight_vector_fn)
       elif path == "batched":  # split, applied to all states at once (make_batch_weight_vector_fn)
         fn = jax.jit(make_batch_weight_vector_fn(model, nz, ns))

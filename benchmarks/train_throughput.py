@@ -1,4 +1,4 @@
-"""Training env steps/s of the baselines (Brax PPO / SAC through `c2net_jax.train_loop`), compile apart.
+"""Training env steps/s of the baselines (Brax PPO / SAC through `c2net_jax.training.loop`), compile apart.
 
 For every (env, algo) it builds the training program of a preset, compiles one training epoch
 ahead of time (`lower().compile()`, timed as compile), then times `--epochs` epochs of about

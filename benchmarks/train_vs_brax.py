@@ -1,4 +1,4 @@
-"""Our training loop (`c2net_jax.train_loop`) against Brax's own `ppo.train` / `sac.train`: the same
+"""Our training loop (`c2net_jax.training.loop`) against Brax's own `ppo.train` / `sac.train`: the same
 env, hyperparameters (a preset's) and device, in one process, one after the other.
 
 Both report `training/sps` after every epoch (env steps of the epoch / its training wall time,

@@ -19,7 +19,7 @@ GNN-NCM fit). Every (policy, weighting, source) is swept over the same lambda x
 tau grid, chosen on validation seeds and reported on held-out seeds (64 paired episodes of 200 steps).
 The table says which weighting recovers the return oracle's correction (the same choice, a setting or
 lambda = 0, and when a setting is chosen a held-out change of the same sign), and whether the
-pipeline's gain beats every placebo control (`c2net_jax.controls`: permuted, negated and random W).
+pipeline's gain beats every placebo control (`c2net_jax.evaluate.controls`: permuted, negated and random W).
 
     python experiments/known_answer.py [--out experiments/results/known_answer]
 """

@@ -15,7 +15,7 @@ and `verdict_words`, which the tables show, says the same in words; where nothin
 "no setting chosen (lambda = 0); best validation arm -X % held out" (the arm the row reports). The bar column says "meets" / "below" where the baseline's 95 % CI over its
 episodes is above / below the bar, and "mean meets, CI spans" / "mean below, CI spans" where the CI
 holds it; the Gymnasium return is marked where it is below the bar. Placebo controls are read through
-`c2net_jax.controls.screen`, so an inert control recorded before that rule is named as left out, not
+`c2net_jax.evaluate.controls.screen`, so an inert control recorded before that rule is named as left out, not
 as the strongest. The CIs are over episodes of one trained policy (within-policy), not over training seeds. Where
 `experiments/seed_replication.py` has tabulated several training seeds of a row's baseline (SEEDS_DIR/
 <env>-<algo>-<preset>/seeds.json, `--seeds-dir`), a second table gives the mean change across seeds

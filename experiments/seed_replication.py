@@ -9,7 +9,7 @@ RESULTS/<env>-<algo>-<preset>/{seeds.json,README.md}:
   is corrected), the best validation arm's validation change and paired p, its held-out change and
   fall rates, the causal arm minus each control (paired within that seed's episodes, with its CI),
   the setting each control that chose one on validation chose, and the controls left out as inert
-  (`c2net_jax.controls.screen`: a sweep recorded before that rule gets it too);
+  (`c2net_jax.evaluate.controls.screen`: a sweep recorded before that rule gets it too);
 - a seed whose uncorrected return is below a quarter of the median over the row's seeds is flagged
   as collapsed (a training run that failed where the others did not: hopper PPO sb3 seed 2, 200 of
   a median 2063); it stays in every figure, flagged;

@@ -1,5 +1,5 @@
 """Table 1 reproduction: GNN-NCM vs the attention and MLP-scored baselines on lunar_lander, hopper and
-causal_chain (significant edges -> held-out linear-regression RMSE; see `c2net_jax.ncm_eval`).
+causal_chain (significant edges -> held-out linear-regression RMSE; see `c2net_jax.ncm.evaluation`).
 
     python experiments/table1.py [--cache-dir DIR] [--envs lunar_lander,hopper,causal_chain]
 

@@ -1,4 +1,4 @@
-"""Placebo controls (`c2net_jax.controls`): the control weightings, that they run paired with the causal
+"""Placebo controls (`c2net_jax.evaluate.controls`): the control weightings, that they run paired with the causal
 arm in one call, that none is chosen on held-out seeds, and the verdict's rule. A linear policy on
 causal_chain stands in for a trained one (no training, no MJX)."""
 

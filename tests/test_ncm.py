@@ -447,7 +447,7 @@ def test_save_load_round_trip(tmp_path, fitted_gnn):
     FittedNCM.load(tmp_path / "missing")
 
 
-# --- the distilled weight head (c2net_jax.weight_head) ----------------------------------------------
+# --- the distilled weight head (c2net_jax.ncm.head) ----------------------------------------------
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Paired statistics (`c2net_jax.stats.compare`), including exactly constant paired differences."""
+"""Paired statistics (`c2net_jax.evaluate.stats.compare`), including exactly constant paired differences."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """`c2net render`: pictures of an AzureLoong env, standing and under a zero or random policy.
 
-Rendering runs on the host, offscreen (`c2net_jax.render`: MUJOCO_GL=egl or osmesa, the first that
+Rendering runs on the host, offscreen (`c2net_jax.report.video.render`: MUJOCO_GL=egl or osmesa, the first that
 works when unset; checked before any work, as the output file is). The rollout is the env's MuJoCo C reference
 (`envs.azureloong.mujoco_rollout`: the same model and PD controller as the MJX env, which the tests
 check agree), so no MJX compile is needed to make a picture.
@@ -28,7 +28,7 @@ def render_frames(
   An episode ends when a robot falls (the env's termination test); the next starts from a fresh
   randomised reset, so a random-policy strip shows falls and restarts rather than a body sinking
   through the floor (only the feet collide). `backend`: the offscreen OpenGL backend (default:
-  `c2net_jax.render.gl_backend()`).
+  `c2net_jax.report.video.render.gl_backend()`).
   """
   import numpy as np
 

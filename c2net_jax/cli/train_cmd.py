@@ -1,5 +1,5 @@
 """`c2net train`: a Brax PPO/SAC baseline with checkpoints, metrics and a progress bar; `--resume DIR`.
-`c2net export`: a finished run as a compact baseline (`c2net_jax.baseline`), or a finished pipeline
+`c2net export`: a finished run as a compact baseline (`c2net_jax.training.export`), or a finished pipeline
 run's corrected policy as one file (`--corrected`, `c2net_jax.corrected`)."""
 
 from __future__ import annotations
@@ -438,7 +438,7 @@ def register(app: typer.Typer) -> None:
       "--corrected",
       help="RUN is a finished pipeline run (mode precomputed): export its corrected policy (base "
       "policy, W, lambda and tau) as OUT/corrected_policy.npz, which `--policy` takes and "
-      "`c2net_jax.corrected.load_corrected` loads; the run's chosen (lambda, tau) unless given.",
+      "`c2net_jax.training.policy.load_corrected` loads; the run's chosen (lambda, tau) unless given.",
     ),
     lam: float = typer.Option(None, "--lambda", help="With --corrected: this lambda (with --tau)."),
     tau: float = typer.Option(None, "--tau", help="With --corrected: this tau (with --lambda)."),

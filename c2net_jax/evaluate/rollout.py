@@ -149,7 +149,7 @@ def make_paired_rollout(
   trajectories. At each live step its prediction of [s_t+1, r_t] from [s_t, a_t] (a_t the action
   applied) is compared with what the env did; `state_model_sq_error` [K, n_out] is the mean squared
   error per output over every live step of every env (`summarize` turns it into NRMSE). Given the
-  linear SCM of the NCM's significant edges (`ncm_eval.significant_scm`), this is Table 1's measure on
+  linear SCM of the NCM's significant edges (`ncm.evaluation.significant_scm`), this is Table 1's measure on
   the states the (corrected) policy actually visits: how far the correction leads the policy from the
   data the causal model was fitted on.
 

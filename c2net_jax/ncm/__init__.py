@@ -57,7 +57,7 @@ the graph gets exactly 0. `weights_fn(params, obs)` evaluates it at the behaviou
 (pass `action` to evaluate elsewhere); `precomputed_weights` is the average marginal effect: W at each
 transition's own (s_t, a_t), averaged over (a random subset of `weight_samples` rows of) the training
 data. `edge_weights[j, i]` is each model's edge strength (|omega|, attention weight or gate; always >= 0)
-averaged over the same rows and the ensemble; `ncm_eval` normalises it per output. The weight
+averaged over the same rows and the ensemble; `evaluation` normalises it per output. The weight
 functions call an ungated GNN split (`GNN.__call__`): the same function, whose derivative w.r.t. the
 actions then skips every node that does not depend on them (`benchmarks/state_weight_cost.py`
 measures the saving).

@@ -40,9 +40,9 @@ class PipelineConfig:
   keeps a copy with its full sidecar (keyed by the file's bytes and the network).
   `train_overrides`: `TrainConfig` overrides of the train stage. `ncm_seeds`: NCMs fitted
   (vmapped) and averaged. `state_weights`: with eval
-  mode "state", "exact" (the NCM's W(s) at every step) or "head" (a `weight_head.WeightHead`
+  mode "state", "exact" (the NCM's W(s) at every step) or "head" (a `ncm.head.WeightHead`
   distilled from the NCM in stage `head`, about the cost of mode precomputed). `controls`: the
-  sweep also runs placebo weightings (`c2net_jax.controls`) in the same call (mode precomputed).
+  sweep also runs placebo weightings (`c2net_jax.evaluate.controls`) in the same call (mode precomputed).
   `devices`: local devices the training, the collection and the sweep are split over (0: all;
   `mesh.mesh_for`); the same numbers to float tolerance, so it does not key any stage. `env_chunk`:
   the sweep steps the envs of each arm in sequential chunks of this many (None: all at once;

@@ -5,7 +5,7 @@ From a finished pipeline run (`pipeline.RunDir`): the discovered graph, the NCM 
 linear SCM of the NCM's significant edges (if the run has one) and the (lambda, tau) it reported.
 
 - `subgraph`: the explanatory causal subgraph, the graph's edges whose NCM edge weight (normalised
-  per output, as `ncm_eval.significant_adjacency`) exceeds a threshold, grouped into state, action
+  per output, as `ncm.evaluation.significant_adjacency`) exceeds a threshold, grouped into state, action
   and reward variables; `action_paths` unrolls it over a few steps into the paths from each action
   to each reward (a_t -> s_t+1 -> ... -> r), ranked by the product of their edge weights.
 - `decision`: at one state, the raw and the corrected action, the weight of every action dimension
@@ -42,7 +42,7 @@ class Explainer:
 
   spec: Any
   fitted: Any  # ncm.FittedNCM
-  state_model: Any  # ncm_eval.LinearSCM or None
+  state_model: Any  # ncm.evaluation.LinearSCM or None
   lam: float
   tau: float
   mode: str

@@ -1,4 +1,4 @@
-"""What the train stage trains: `TrainConfig`, a preset (`train_presets`) plus overrides, resolved to
+"""What the train stage trains: `TrainConfig`, a preset (`presets`) plus overrides, resolved to
 the training loop's keyword arguments and checked once."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ class TrainConfig:
   `num_evals`: Brax's count of evaluations over the budget; training runs `num_evals - 1` epochs.
   `eval_every`: the evaluations during training (Brax's evaluator: the stochastic policy over the
   preset's `num_eval_envs` full episodes) run at step 0, after every that many epochs and after the
-  last; None takes the preset's (`train_presets.EVAL_EVERY`). Skipping evaluations changes neither
+  last; None takes the preset's (`presets.EVAL_EVERY`). Skipping evaluations changes neither
   the trained parameters nor the saved loop state. `checkpoint_every`: save a checkpoint every that
   many epochs (and always at the last one); snapshots are picked among the saved steps.
   `final_eval_episodes`: once trained, the final policy's deterministic return over that many full
@@ -63,7 +63,7 @@ class TrainConfig:
     return cls(**d)
 
   def brax_kwargs(self) -> dict[str, Any]:
-    """The resolved keyword arguments of the training loop (Brax's names; see `loop_options`)."""
+    """The resolved keyword arguments of the training loop (Brax's names; see `options`)."""
     base_env = preset_env(self.env)
     key = (base_env, self.algo, self.preset)
     if key not in PRESETS:

@@ -16,13 +16,13 @@ as they read the run itself:
                   here), `reference_return` (a short measurement that `check_reference` repeats
                   to show the committed policy still gives its recorded number), for hopper and
                   walker2d `gymnasium_return` (the same policy in Gymnasium's own env, >= 100
-                  episodes; `c2net_jax.gym_eval`) and package versions
+                  episodes; `c2net_jax.evaluate.gym`) and package versions
 It is built in a temporary sibling directory and renamed into place; an existing DIR is refused.
 
 `export_state(run_dir, out)` (`c2net export RUN_DIR --out DIR --state`) does the same for an
 unfinished PPO run: DIR is a run directory that `c2net train --resume DIR` continues, with the
 params of every checkpoint (compact, as above) and, in the newest, the portable training state
-(`loop_checkpoint`: params, optimiser state, normaliser, step counters and PRNG keys; the env states
+(`checkpoint`: params, optimiser state, normaliser, step counters and PRNG keys; the env states
 are drawn anew at resume). Megabytes where the full state of thousands of MJX envs is tens, so an
 unfinished run can travel between machines and be committed.
 

@@ -16,12 +16,12 @@ them): vision, domain randomisation, adaptive-KL learning-rate schedules, resets
 distributional critics and training-metric logging.
 
 The parts, each importable on its own:
-  loop_options     the loop's options (`PPOConfig`, `SACConfig`, `make_config`, `check_options`)
-  loop_program     `LoopState`, `Program` and the pieces PPO and SAC share
-  ppo_loop         `make_ppo`
-  sac_loop         `make_sac`
-  loop_checkpoint  checkpoints (`save_checkpoint`, `load_checkpoint`, `load_portable`,
-                   `resume_steps`)
+  options     the loop's options (`PPOConfig`, `SACConfig`, `make_config`, `check_options`)
+  program     `LoopState`, `Program` and the pieces PPO and SAC share
+  ppo         `make_ppo`
+  sac         `make_sac`
+  checkpoint  checkpoints (`save_checkpoint`, `load_checkpoint`, `load_portable`,
+              `resume_steps`)
 This module runs a `Program`: `make_program`, `run` (host-side: evaluations, callbacks) and
 `evaluate`; it re-exports the parts' public names.
 """

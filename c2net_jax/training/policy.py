@@ -1,7 +1,7 @@
 """Trained policies: loading a `c2net train` run's checkpoints, or params saved the Brax way, as
 pure, jittable policy functions. Every command's `--policy` is read here (`load_policy`).
 
-A run directory (see `c2net_jax.train`) holds `spec.json`, `config.json`, `checkpoints/{step:012d}/`
+A run directory (see `c2net_jax.training.train`) holds `spec.json`, `config.json`, `checkpoints/{step:012d}/`
 (Brax's orbax params + network config) and, once finished, `run.json`. A compact baseline
 (`c2net export`) has the same layout with only its snapshot and final checkpoints, params only, so
 everything here reads both.
@@ -209,7 +209,7 @@ def check_params(run_dir: str | Path, step: int | str | None = None) -> None:
 
 def drop_unloadable_checkpoints(run_dir: str | Path, notify: Callable[[str], None]) -> list[int]:
   """Before a resume: passes over the newest resumable checkpoints of the run whose params do not
-  load (as `c2net_jax.train` passes over a damaged loop state) by removing them, as long as an
+  load (as `c2net_jax.training.train` passes over a damaged loop state) by removing them, as long as an
   earlier resumable checkpoint remains; the run redoes them from there. `notify` gets one line for
   each. Returns the steps removed."""
   import shutil

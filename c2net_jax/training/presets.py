@@ -1,5 +1,5 @@
 """Hyperparameter presets of the train stage: for each (env, algo, preset), the training loop's
-keyword arguments (Brax's names, see `loop_options`), with the sources they follow."""
+keyword arguments (Brax's names, see `options`), with the sources they follow."""
 
 from __future__ import annotations
 

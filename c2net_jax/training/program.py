@@ -109,7 +109,7 @@ def assemble(
 
 
 def portable(state: LoopState) -> LoopState:
-  """The part of `state` that travels (`loop_checkpoint`'s portable state): everything but the env
+  """The part of `state` that travels (`checkpoint`'s portable state): everything but the env
   states and the replay buffer, i.e. params, optimiser state, normaliser, step counter, PRNG keys
   and the epoch count."""
   return state.replace(env_state=(), buffer_state=())

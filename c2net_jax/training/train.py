@@ -1,5 +1,5 @@
-"""Stage `train`: baseline policies with Brax's PPO and SAC, trained by `c2net_jax.train_loop`, into a
-run directory. What to train is a `TrainConfig` (`train_config`, presets in `train_presets`).
+"""Stage `train`: baseline policies with Brax's PPO and SAC, trained by `c2net_jax.training.loop`, into a
+run directory. What to train is a `TrainConfig` (`config`, presets in `presets`).
 
 The loop mirrors Brax's `ppo.train` / `sac.train` (same arguments, math and key splitting; on one
 device or split over several, `devices`) but checkpoints its whole state, so `resume(run_dir)` (`c2net train --resume DIR`) continues
@@ -9,7 +9,7 @@ A run directory holds:
   config.json     the resolved `TrainConfig` (preset + overrides) and the loop's keyword arguments
   spec.json       the env spec the policy was trained on (checked again at load time)
   checkpoints/    one per epoch (`{step:012d}/`, every `checkpoint_every`-th): Brax/orbax params
-                  plus the loop state (see `loop_checkpoint`); written to a temp dir and renamed
+                  plus the loop state (see `checkpoint`); written to a temp dir and renamed
   metrics.jsonl   one line at step 0 and one per epoch (Brax's namespaced metric keys; `eval/` ones
                   where that epoch was evaluated, see `TrainConfig.eval_every`)
   tensorboard/    the same scalars as tensorboard events (when tensorboardX is installed)

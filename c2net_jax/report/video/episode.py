@@ -13,7 +13,7 @@ model, `mj_forward`, and rendered offscreen from the model's tracking camera. An
 (falls) holds its last pose for the rest of the video.
 
 The offscreen OpenGL backend (MUJOCO_GL=egl, the default, or osmesa) and the renderer are
-`c2net_jax.render`'s; the MP4 and GIF files are written by `c2net_jax.video_writers`.
+`c2net_jax.report.video.render`'s; the MP4 and GIF files are written by `c2net_jax.report.video.writers`.
 """
 
 from __future__ import annotations
