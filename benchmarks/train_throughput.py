@@ -142,7 +142,7 @@ def main() -> None:
   p.add_argument("--out", default=None)
   args = p.parse_args()
   from c2net_jax.cli.common import setup_jax
-  from c2net_jax.cli.train_cmd import parse_overrides
+  from c2net_jax.cli.common import parse_overrides
 
   try:
     overrides = parse_overrides(args.set)

@@ -1,6 +1,6 @@
 """Does the correction help under-converged policies more? (the paper: gains were largest there.)
 
-For each finished pipeline run, `c2net sweep --snapshots` evaluates the baseline's under-converged
+For each finished pipeline run, `sweep_dir.resweep` (what `c2net sweep --snapshots` runs) evaluates the baseline's under-converged
 snapshots (10 %, 25 %, 50 % of its training budget) and its final policy in one compiled call, with
 the run's own NCM, eval settings and lambda x tau grid (from its summary.json). Every snapshot's
 (lambda, tau) is chosen on its own validation seeds and reported on held-out seeds. Writes
@@ -10,7 +10,7 @@ RESULTS/<run name>/ (sweep.json, summary.md, figures) and RESULTS/table.md (ever
       --results experiments/results/snapshots/cpu-smoke-mjx [--snapshots 0.1,0.25,0.5,latest] [--eval-envs N] \
       [--controls]
 
-`--controls`: every snapshot's placebo controls in the same call (`c2net sweep --controls`); the
+`--controls`: every snapshot's placebo controls in the same call (as `c2net sweep --controls`); the
 table then says per snapshot whether its gain beats every control.
 
 Resumable: a run whose RESULTS/<name>/sweep.json exists is not swept again (delete it to redo).
@@ -25,65 +25,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "experiments"))
-
-
-def sweep_argv(
-  run: Path,
-  out: Path,
-  snapshots: str | None,
-  eval_envs: int | None,
-  weighting: str | None = None,
-  controls: bool = False,
-) -> list[str]:
-  """The `c2net sweep` arguments that re-evaluate pipeline run `run` as its sweep stage did: its
-  snapshots (`snapshots`, or only its final policy when None), under its own weighting or
-  `weighting`, with placebo controls when `controls`."""
-  from c2net_jax import storage
-  from c2net_jax.run_dir import RunDir
-
-  rd = RunDir(run)
-  summary = rd.summary()
-  c = summary["config"]
-  ev, grid = c["eval"], c["sweep"]
-  if ev["mode"] != "precomputed":
-    raise SystemExit(
-      f"error: {run} was swept in mode {ev['mode']!r}; this script re-evaluates precomputed runs only"
-    )
-  argv = [
-    "sweep",
-    "--policy",
-    str(rd.policy()),
-    "--ncm",
-    str(rd.ncm()),
-    *(["--snapshots", snapshots] if snapshots else []),
-    *(["--controls"] if controls else []),
-    "--envs",
-    str(eval_envs or ev["num_envs"]),
-    "--steps",
-    str(ev["num_steps"] or storage.read_json(rd.sweep())["num_steps"]),
-    "--lambdas",
-    ",".join(f"{x:g}" for x in grid["lams"]),
-    "--taus",
-    ",".join(f"{x:g}" for x in grid["taus"]),
-    "--mode",
-    ev["mode"],
-    "--reward",
-    ev["reward"],
-    "--weighting",
-    weighting or ev["weighting"],
-    "--policy-mode",
-    ev["policy_mode"],
-    "--seed",
-    str(ev["seed"]),
-    "--out",
-    str(out),
-  ]
-  data = rd.transitions()
-  if (
-    data.exists()
-  ):  # the causal model's state prediction along each arm, as the pipeline reports it
-    argv += ["--data", str(data)]
-  return argv
 
 
 def _controls_cell(snapshot: dict) -> str:
@@ -154,20 +95,25 @@ def main(argv: list[str] | None = None) -> None:
   )
   args = p.parse_args(argv)
   from c2net_jax import storage
-  from c2net_jax.cli import app
-  from c2net_jax.cli.common import run_app
+  from c2net_jax.cli.common import setup_jax
+  from c2net_jax.evaluate import sweep_dir
 
+  setup_jax()
+  snapshots = [s.strip() for s in args.snapshots.split(",") if s.strip()]
   for run in args.runs:
     if not (run / "summary.json").exists():
       raise SystemExit(f"error: {run} is not a finished pipeline run (no summary.json)")
-    name = run.name
-    out = args.results / name
+    out = args.results / run.name
     if not (out / "sweep.json").exists():
-      code = run_app(
-        app, sweep_argv(run, out, args.snapshots, args.eval_envs, controls=args.controls)
+      summary = sweep_dir.resweep(
+        run,
+        out,
+        snapshots=snapshots,
+        controls=args.controls,
+        num_envs=args.eval_envs,
+        progress_fn=sweep_dir.print_progress,
       )
-      if code:
-        raise SystemExit(code)
+      print(summary.read_text())
     storage.write_text(args.results / "table.md", table(args.results))  # after every run
   print((args.results / "table.md").read_text())
 

@@ -32,19 +32,13 @@ def test_pipeline_summary_md_from_summary_json():
 
 def test_sweep_summary_with_controls():
   result = storage.read_json(REPO / RUN / "controls" / "sweep.json")
-  text = (
-    markdown.summary_markdown("C2-Net sweep on hopper", result)
-    + "\n"
-    + markdown.controls_markdown(result)
-  )
+  text = markdown.sweep_markdown("C2-Net sweep on hopper", result)
   assert text == (REPO / RUN / "controls" / "summary.md").read_text()
 
 
 def test_snapshot_sweep_summary_with_controls():
   result = storage.read_json(TABLES / "snapshots_sweep.json")
-  text = markdown.snapshots_markdown("C2-Net sweep over snapshots of hopper", result)
-  for s in result["snapshots"]:
-    text += "\n" + markdown.controls_markdown(s, f"Placebo controls, snapshot {s['label']}")
+  text = markdown.snapshot_sweep_markdown("C2-Net sweep over snapshots of hopper", result)
   assert text == (TABLES / "snapshots_summary.md").read_text()
 
 

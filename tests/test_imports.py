@@ -119,7 +119,7 @@ def _cycle_in(graph: dict[str, set[str]], component: set[str], start: str) -> li
 
 def test_the_graph_is_read():
   graph = import_graph()
-  assert "c2net_jax.cli" in graph and "c2net_jax.storage" in graph["c2net_jax.cli.common"]
+  assert "c2net_jax.cli" in graph and "c2net_jax.storage" in graph["c2net_jax.cli.outputs"]
   assert sum(map(len, graph.values())) > 100  # the edges are found, not an empty graph
 
 

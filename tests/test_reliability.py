@@ -17,7 +17,7 @@ from c2net_jax import storage
 from c2net_jax.training import loop as train_loop
 from c2net_jax.cli import app, main
 from c2net_jax.cli.common import run_app
-from c2net_jax.cli.train_cmd import parse_overrides
+from c2net_jax.cli.common import parse_overrides
 from c2net_jax.data import Transitions
 from c2net_jax.evaluate.rollout import EvalConfig
 from c2net_jax.training.train import PRESETS, TrainConfig

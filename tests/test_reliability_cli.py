@@ -24,7 +24,8 @@ from hypothesis import strategies as st
 from c2net_jax import storage
 from c2net_jax.cli import app
 from c2net_jax.cli.common import INT_MAX, run_app
-from c2net_jax.cli.train_cmd import parse_overrides, trained_steps
+from c2net_jax.cli.common import parse_overrides
+from c2net_jax.training.program import trained_steps
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 
 # A finished pipeline run at CPU-test budgets (about a minute: its train stage is the train run

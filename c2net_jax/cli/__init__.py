@@ -28,6 +28,7 @@ def _root() -> None:
 _COMMAND_MODULES = (
   "envs_cmd",
   "train_cmd",
+  "export_cmd",
   "collect_cmd",
   "discover_cmd",
   "fit_cmd",

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from c2net_jax.cli.evaluate_cmd import POLICY_NETWORK_HELP
+from c2net_jax.cli.common import PolicyNetworkOpt
 
 
 def register(app: typer.Typer) -> None:
@@ -43,16 +43,11 @@ def register(app: typer.Typer) -> None:
     force: bool = typer.Option(
       False, "--force", help="Overwrite --out (and its .config.json) if they exist."
     ),
-    policy_network: str = typer.Option(None, "--policy-network", help=POLICY_NETWORK_HELP),
+    policy_network: PolicyNetworkOpt = None,
   ) -> None:
     """Collect (s_t, a_t) -> (s_t+1, reward components) with Monte Carlo returns into an .npz."""
-    from c2net_jax.cli.common import (
-      check_float,
-      check_int,
-      check_output_file,
-      check_seed,
-      setup_jax,
-    )
+    from c2net_jax.cli.common import check_float, check_int, check_seed, setup_jax
+    from c2net_jax.cli.outputs import check_output_file
 
     check_seed("--seed", seed)
     check_int("--transitions", transitions)

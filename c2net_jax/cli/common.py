@@ -1,12 +1,14 @@
-"""Helpers shared by the CLI command modules: error reporting, option checks and JAX setup."""
+"""What the CLI command modules share: error reporting, option checks, the options several commands
+take (declared once, as annotated types) and JAX setup. Output directory checks are in `outputs`."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -107,6 +109,26 @@ def run_app(app: typer.Typer, argv: list[str] | None = None) -> int:
   return rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
 
 
+def parse_overrides(items: list[str]) -> dict:
+  """`key=value` pairs; values are parsed as JSON when they can be (numbers, bools, lists), else
+  kept as text. An item without "=" or a key, or a key given twice, is a ValueError."""
+  out = {}
+  for item in items or []:
+    if "=" not in item:
+      raise ValueError(f"override {item!r} is not of the form key=value")
+    key, value = item.split("=", 1)
+    key = key.strip()
+    if not key:
+      raise ValueError(f"override {item!r} has no key (key=value)")
+    if key in out:
+      raise ValueError(f"override {key} is given twice; give it once")
+    try:
+      out[key] = json.loads(value)
+    except json.JSONDecodeError:
+      out[key] = value
+  return out
+
+
 def note(message: Any) -> None:
   """One line on stderr about a value the command adjusted or a file it passed over."""
   print(f"{PROG}: note: {one_line(message)}", file=sys.stderr)
@@ -151,106 +173,87 @@ def check_float(
 
 FORCE_HELP = "Overwrite the result a previous run left in --out."
 
-# The files that mark a directory as another command's result: no other command writes into it.
-RESULT_MARKERS = {
-  "run.json": "a c2net train run",
-  "spec.json": "a c2net train run",
-  "pipeline_config.json": "a c2net pipeline run",
-  "summary.json": "a c2net pipeline run",
-  "sweep.json": "a c2net sweep result",
-  "evaluation.json": "a c2net evaluate result",
-  "head.npz": "a c2net distil head",
-  "baseline.json": "a c2net export baseline",
-}
 
+# --- options several commands take ------------------------------------------------------------------
+# Each is the option's name and help; the command gives its default. Options a command leaves out
+# take its config's default (`EvalConfig`, `SweepConfig`, `PipelineConfig`).
 
-def check_writable(flag: str, path: Path) -> None:
-  """Refuses, before any work, an output path whose nearest existing directory cannot be written
-  (read-only file system, no permission), or that lies below a file."""
-  from c2net_jax import storage
-
-  path = Path(path)
-  where = path if path.is_dir() else path.parent
-  while not where.exists() and where != where.parent:
-    where = where.parent
-  if where.exists() and not where.is_dir():
-    raise NotADirectoryError(f"{flag} {path}: {where} is a file, not a directory")
-  why = storage.write_error(where)
-  if why is not None:
-    raise PermissionError(f"{flag} {path}: {where} is not writable ({why})")
-
-
-def check_output_path(flag: str, path: Path, *subdirs: str) -> None:
-  """Refuses, before any work, an output directory that is a file or cannot be written; removes
-  the temporary files killed writes left in it (and in its `subdirs`)."""
-  from c2net_jax import storage
-
-  path = Path(path)
-  if path.exists() and not path.is_dir():
-    raise NotADirectoryError(f"{flag} {path} is a file, not a directory")
-  check_writable(flag, path)
-  for d in (path, *(path / name for name in subdirs)):
-    storage.remove_stale_temporaries(d)
-
-
-def check_output_dir(flag: str, path: Path, force: bool, *results: str) -> None:
-  """Refuses, before any work, an output directory that is a file, cannot be written, holds another
-  command's result (`RESULT_MARKERS`) or already holds one of `results` (file or directory names
-  inside it) from a previous run, unless `force`. Removes what killed writes left in it (and in
-  the directories among `results`)."""
-  path = Path(path)
-  if path.exists() and not path.is_dir():
-    raise NotADirectoryError(f"{flag} {path} is a file, not a directory")
-  others = [n for n in RESULT_MARKERS if n not in results and (path / n).is_file()]
-  if others:
-    raise FileExistsError(
-      f"{flag} {path} holds {RESULT_MARKERS[others[0]]} ({others[0]}); choose another --out"
-    )
-  found = [name for name in results if (path / name).exists()]
-  if found and not force:
-    raise FileExistsError(
-      f"{flag} {path} already holds {found[0]} from a previous run; pass --force to overwrite it"
-    )
-  check_output_path(flag, path, *results)
-
-
-def check_output_file(
-  flag: str,
-  path: Path,
-  force: bool = False,
-  *extra: Path,
-  suffixes: tuple[str, ...] = (".npz",),
-  example: str = "transitions.npz",
-) -> None:
-  """Refuses, before any work, an output file that cannot be written, does not end in one of
-  `suffixes` or would overwrite one (without --force); removes what killed writes of it left.
-
-  `extra`: files written beside `path` that get the same treatment. `example`: the file name a
-  directory given as `path` is told to hold."""
-  from c2net_jax import storage
-
-  if Path(path).suffix.lower() not in suffixes and not Path(path).is_dir():
-    raise ValueError(
-      f"{flag} {path}: give a file name ending in {' or '.join(suffixes)}"
-      + (f", not {Path(path).suffix}" if Path(path).suffix else "")
-    )
-  for p in (Path(path), *map(Path, extra)):
-    where = f"{flag} {path}" if p == Path(path) else f"{flag} {path}: {p}"
-    if p.is_dir():
-      raise IsADirectoryError(
-        f"{where} is a directory"
-        + (f"; give a file path such as {p / example}" if p == Path(path) else "")
-      )
-    if p.exists() and not force:
-      raise FileExistsError(f"{where} exists; pass --force to overwrite it")
-  parent = Path(path).parent
-  while not parent.exists() and parent != parent.parent:
-    parent = parent.parent
-  if parent.exists() and not parent.is_dir():
-    raise NotADirectoryError(f"{flag} {path}: {parent} is a file, not a directory")
-  check_writable(flag, Path(path))
-  for p in (Path(path), *map(Path, extra)):
-    storage.remove_stale_temporaries(p.parent, p.name)
+POLICY_NETWORK_HELP = (
+  "A Brax-saved --policy's network, over its sidecar <file>.json: key=value pairs, e.g. "
+  "env=hopper,algo=sac,hidden=256x256,activation=relu,normalize=true (other keys: Brax's "
+  "network_factory_kwargs; hidden sizes default to the params' own), or a JSON file of that form."
+)
+PolicyNetworkOpt = Annotated[
+  Optional[str], typer.Option("--policy-network", help=POLICY_NETWORK_HELP)
+]
+PresetOpt = Annotated[
+  str,
+  typer.Option(
+    "--preset",
+    help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or "
+    "paper (GPU budget).",
+  ),
+]
+ModeOpt = Annotated[
+  Optional[str], typer.Option("--mode", help="Correction mode: precomputed (the default) or state.")
+]
+RewardOpt = Annotated[
+  Optional[str],
+  typer.Option(
+    "--reward", help="Reward variable to correct for: total (the default) or a component."
+  ),
+]
+WeightingOpt = Annotated[
+  Optional[str],
+  typer.Option(
+    "--weighting",
+    help="effect (c = W m, the paper's reading; the default), aligned (sign(a) W m) or gain "
+    "(a W m: the derivative of the predicted return w.r.t. each log-gain).",
+  ),
+]
+PolicyModeOpt = Annotated[
+  Optional[str],
+  typer.Option(
+    "--policy-mode",
+    help="deterministic (tanh of the Gaussian mean, the default) or stochastic (actions sampled "
+    "from the policy distribution, as Brax's training evaluation does; all arms share the noise).",
+  ),
+]
+StateRefreshOpt = Annotated[
+  Optional[int],
+  typer.Option(
+    "--state-refresh",
+    help="Mode state: recompute the NCM weights every N steps and hold them in between "
+    "(1: every step, the paper's; N divides the NCM's per-step cost by N).",
+  ),
+]
+TestOpt = Annotated[
+  str, typer.Option("--test", help="CI test: fisherz (linear) or rff (nonlinear, RCIT-style).")
+]
+ActionSquaresOpt = Annotated[
+  bool,
+  typer.Option(
+    "--action-squares",
+    help="fisherz: also test each action's squared deviation from its mean (finds effects "
+    "symmetric in an action, e.g. a quadratic control cost).",
+  ),
+]
+DevicesOpt = Annotated[
+  int,
+  typer.Option(
+    "--devices",
+    help="Local devices to split the envs over (0: all; the same numbers to float tolerance).",
+  ),
+]
+EnvChunkOpt = Annotated[
+  Optional[int],
+  typer.Option(
+    "--env-chunk",
+    help="Step the envs of each arm in sequential chunks of this many (a divisor of the envs), "
+    "for batches too large for device memory at once; the same episodes up to float rounding.",
+  ),
+]
+ForceOpt = Annotated[bool, typer.Option("--force", help=FORCE_HELP)]
 
 
 def setup_jax(cache_dir: str | None = None) -> None:

@@ -6,16 +6,14 @@ from pathlib import Path
 
 import typer
 
-from c2net_jax.cli.common import FORCE_HELP
+from c2net_jax.cli.common import ActionSquaresOpt, ForceOpt, TestOpt
 
 
 def register(app: typer.Typer) -> None:
   @app.command("discover")
   def discover_command(
     data: Path = typer.Option(..., "--data", help="Transitions .npz written by `c2net collect`."),
-    test: str = typer.Option(
-      "fisherz", "--test", help="CI test: fisherz (linear) or rff (nonlinear, RCIT-style)."
-    ),
+    test: TestOpt = "fisherz",
     alpha: float = typer.Option(0.01, "--alpha", help="Significance level of each CI test."),
     threshold: float = typer.Option(
       0.1, "--threshold", help="Minimum influence score in [0, 1] of a kept edge."
@@ -23,19 +21,15 @@ def register(app: typer.Typer) -> None:
     conditioning: str = typer.Option(
       "all", "--conditioning", help="all, or backward (PC-style pruning)."
     ),
-    action_squares: bool = typer.Option(
-      False,
-      "--action-squares",
-      help="fisherz: also test each action's squared deviation from its mean (finds effects "
-      "symmetric in an action, e.g. a quadratic control cost).",
-    ),
+    action_squares: ActionSquaresOpt = False,
     seed: int = typer.Option(0, "--seed", help="Seed of the rff random features."),
     out: Path = typer.Option(None, "--out", help="Output folder (default: beside --data)."),
-    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    force: ForceOpt = False,
   ) -> None:
     """Discover which inputs (s_t, a_t) drive which outputs (s_t+1, reward components)."""
     from c2net_jax import storage
-    from c2net_jax.cli.common import check_output_dir, check_seed, setup_jax
+    from c2net_jax.cli.outputs import check_output_dir
+    from c2net_jax.cli.common import check_seed, setup_jax
     from c2net_jax.data import Transitions
     from c2net_jax.discover import DiscoverConfig, discover_graph
     from c2net_jax.report.figures import draw_graph

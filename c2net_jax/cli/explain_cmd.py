@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from c2net_jax.cli.common import FORCE_HELP
+from c2net_jax.cli.common import ForceOpt
 
 
 def _floats(text: str, size: int, what: str) -> list[float]:
@@ -66,12 +66,13 @@ def register(app: typer.Typer) -> None:
     out: Annotated[
       Optional[Path], typer.Option("--out", help="Output directory (default RUN/explain).")
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help=FORCE_HELP)] = False,
+    force: ForceOpt = False,
   ) -> None:
     """The explanatory causal subgraph (PNG/SVG/DOT/JSON) and one decision explained: raw vs
     corrected action, each dimension's causal weights, why this action and not another, and a
     counterfactual."""
-    from c2net_jax.cli.common import check_int, check_output_dir, check_seed, setup_jax
+    from c2net_jax.cli.common import check_int, check_seed, setup_jax
+    from c2net_jax.cli.outputs import check_output_dir
 
     check_seed("--seed", seed)
     check_int("--episode", episode, 0)

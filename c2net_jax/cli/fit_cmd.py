@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from c2net_jax.cli.common import FORCE_HELP
+from c2net_jax.cli.common import ForceOpt
 
 
 def _check_fits(dataset, data: Path, graph, graph_path: Path) -> None:
@@ -59,7 +59,7 @@ def register(app: typer.Typer) -> None:
     model: str = typer.Option("gnn", "--model", help="gnn | attention | mlp | all"),
     seeds: int = typer.Option(1, "--seeds", help="Ensemble members, trained together (vmapped)."),
     out: Path = typer.Option(Path("runs/fit"), "--out", help="Output directory."),
-    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    force: ForceOpt = False,
     hidden: int = typer.Option(128, "--hidden"),
     layers: int = typer.Option(3, "--layers"),
     horizon: int = typer.Option(
@@ -89,14 +89,8 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """Fit GNN-NCM (and/or the baselines) on the training split; write each model, its causal weights
     W (JSON), its learning curve, and the held-out linear-RMSE table (JSON + markdown)."""
-    from c2net_jax.cli.common import (
-      check_float,
-      check_int,
-      check_output_dir,
-      check_seed,
-      note,
-      setup_jax,
-    )
+    from c2net_jax.cli.common import check_float, check_int, check_seed, note, setup_jax
+    from c2net_jax.cli.outputs import check_output_dir
     from c2net_jax.ncm import MODELS, NCMConfig
 
     check_seed("--seed", seed)
@@ -198,7 +192,7 @@ def register(app: typer.Typer) -> None:
       ..., "--data", help="Transitions .npz whose states are the regression inputs."
     ),
     out: Path = typer.Option(Path("runs/head"), "--out", help="Output directory."),
-    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    force: ForceOpt = False,
     hidden: str = typer.Option(
       "256,256", "--hidden", help="Comma-separated layer widths of the MLP."
     ),
@@ -213,7 +207,8 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """Distil the NCM's state-dependent weights W(s) into a small MLP for mode state (`--head` of
     `c2net evaluate`/`sweep`); prints its held-out fidelity."""
-    from c2net_jax.cli.common import check_int, check_output_dir, check_seed, note, setup_jax
+    from c2net_jax.cli.common import check_int, check_seed, note, setup_jax
+    from c2net_jax.cli.outputs import check_output_dir
 
     check_seed("--seed", seed)
     check_int("--steps", steps)

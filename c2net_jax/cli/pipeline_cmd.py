@@ -6,7 +6,17 @@ from pathlib import Path
 
 import typer
 
-from c2net_jax.cli.evaluate_cmd import POLICY_NETWORK_HELP
+from c2net_jax.cli.common import (
+  ActionSquaresOpt,
+  EnvChunkOpt,
+  ModeOpt,
+  PolicyNetworkOpt,
+  PresetOpt,
+  RewardOpt,
+  StateRefreshOpt,
+  TestOpt,
+  WeightingOpt,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -27,27 +37,15 @@ def register(app: typer.Typer) -> None:
       "(`c2net export`), or Brax-saved params file (see --policy-network), instead of training "
       "one; the train stage is skipped.",
     ),
-    policy_network: str = typer.Option(None, "--policy-network", help=POLICY_NETWORK_HELP),
-    preset: str = typer.Option(
-      "smoke",
-      "--preset",
-      help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or paper (GPU budget).",
-    ),
+    policy_network: PolicyNetworkOpt = None,
+    preset: PresetOpt = "smoke",
     out: Path = typer.Option(
       None, "--out", help="Output directory (default runs/pipeline-<env>-<algo>-<preset>)."
     ),
     seed: int = typer.Option(0, "--seed"),
-    mode: str = typer.Option(
-      "precomputed", "--mode", help="Correction mode: precomputed or state."
-    ),
-    reward: str = typer.Option(
-      "total", "--reward", help="Reward variable to correct for: total or a component."
-    ),
-    weighting: str = typer.Option(
-      "effect",
-      "--weighting",
-      help="effect (c = W m, the paper's reading), aligned (sign(a) W m) or gain (a W m).",
-    ),
+    mode: ModeOpt = "precomputed",
+    reward: RewardOpt = "total",
+    weighting: WeightingOpt = "effect",
     policy_mode: str = typer.Option(
       "deterministic",
       "--policy-mode",
@@ -55,26 +53,15 @@ def register(app: typer.Typer) -> None:
       "the default) or stochastic (sampled, as Brax's training evaluation does; "
       "all arms share the noise). Changing it reruns only sweep and report.",
     ),
-    state_refresh: int = typer.Option(
-      1,
-      "--state-refresh",
-      help="Mode state: recompute the NCM weights every N steps (1: every step).",
-    ),
+    state_refresh: StateRefreshOpt = 1,
     state_weights: str = typer.Option(
       "exact",
       "--state-weights",
       help="Mode state: exact (the NCM's W(s), a reverse pass per state and step) or "
       "head (a small MLP distilled from the NCM in stage `head`; about precomputed's cost).",
     ),
-    test: str = typer.Option(
-      "fisherz", "--test", help="Conditional-independence test: fisherz or rff."
-    ),
-    action_squares: bool = typer.Option(
-      False,
-      "--action-squares",
-      help="fisherz: also test each action's squared deviation from its mean (finds effects "
-      "symmetric in an action, e.g. a quadratic control cost).",
-    ),
+    test: TestOpt = "fisherz",
+    action_squares: ActionSquaresOpt = False,
     eval_envs: int = typer.Option(
       None, "--eval-envs", help="Parallel envs per arm in the sweep (default: the preset's)."
     ),
@@ -93,12 +80,7 @@ def register(app: typer.Typer) -> None:
       help="Local devices the training, collection and sweep are split over (0: all; the same "
       "numbers to float tolerance).",
     ),
-    env_chunk: int = typer.Option(
-      None,
-      "--env-chunk",
-      help="The sweep steps each arm's envs in sequential chunks of this many (a divisor of the "
-      "eval envs), for batches too large for device memory.",
-    ),
+    env_chunk: EnvChunkOpt = None,
     force: bool = typer.Option(
       False,
       "--force",
@@ -166,7 +148,7 @@ def register(app: typer.Typer) -> None:
       else f"pipeline-{policy.name}"
     )
     from c2net_jax import storage
-    from c2net_jax.cli.common import check_output_path
+    from c2net_jax.cli.outputs import check_output_path
     from c2net_jax.pipeline import check_out
 
     check_out(out)  # before any work: a file, a train run or another program's directory

@@ -118,7 +118,8 @@ def register(app: typer.Typer) -> None:
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
   ) -> None:
     """Render an AzureLoong env: its standing pose, then a zero- or random-action rollout."""
-    from c2net_jax.cli.common import check_int, check_output_file, check_seed
+    from c2net_jax.cli.common import check_int, check_seed
+    from c2net_jax.cli.outputs import check_output_file
     from c2net_jax.report.video.render import gl_backend
 
     check_seed("--seed", seed)

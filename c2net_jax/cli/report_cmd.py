@@ -44,7 +44,8 @@ def register(app: typer.Typer) -> None:
     """Summary table with CIs, figures, the causal graph (hover an edge for its weight), an
     explained decision and the run's videos (from `c2net video`), in one HTML file that needs no
     network."""
-    from c2net_jax.cli.common import check_float, check_int, check_output_file, setup_jax
+    from c2net_jax.cli.common import check_float, check_int, setup_jax
+    from c2net_jax.cli.outputs import check_output_file
 
     check_int("--episode", episode, 0)
     check_int("--step", step, 0)

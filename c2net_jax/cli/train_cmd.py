@@ -1,35 +1,14 @@
-"""`c2net train`: a Brax PPO/SAC baseline with checkpoints, metrics and a progress bar; `--resume DIR`.
-`c2net export`: a finished run as a compact baseline (`c2net_jax.training.export`), or a finished pipeline
-run's corrected policy as one file (`--corrected`, `c2net_jax.corrected`)."""
+"""`c2net train`: a Brax PPO/SAC baseline with checkpoints, metrics and a progress bar; `--resume DIR`."""
 
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
 import typer
 
-
-def parse_overrides(items: list[str]) -> dict:
-  """`key=value` pairs; values are parsed as JSON when they can be (numbers, bools, lists), else
-  kept as text. An item without "=" or a key, or a key given twice, is a ValueError."""
-  out = {}
-  for item in items or []:
-    if "=" not in item:
-      raise ValueError(f"override {item!r} is not of the form key=value")
-    key, value = item.split("=", 1)
-    key = key.strip()
-    if not key:
-      raise ValueError(f"override {item!r} has no key (key=value)")
-    if key in out:
-      raise ValueError(f"override {key} is given twice; give it once")
-    try:
-      out[key] = json.loads(value)
-    except json.JSONDecodeError:
-      out[key] = value
-  return out
+from c2net_jax.cli.common import PresetOpt
 
 
 # Overrides that an option of `c2net train` sets (and would replace silently).
@@ -42,6 +21,7 @@ def check_sizes(algo: str, c) -> None:
   import dataclasses
 
   from c2net_jax.cli.common import INT_MAX
+  from c2net_jax.training.program import trained_steps
 
   for f in dataclasses.fields(c):
     v = getattr(c, f.name)
@@ -54,40 +34,6 @@ def check_sizes(algo: str, c) -> None:
       f"num_timesteps {c.num_timesteps:,} makes epochs of more than {INT_MAX:,} training steps; "
       "lower it (or raise num_evals)"
     )
-
-
-def trained_steps(algo: str, c) -> tuple[int, int]:
-  """(env steps a run of loop config `c` trains, its epochs): `num_timesteps` rounded up to whole
-  epochs as the training loops count them (SAC: after its replay prefill)."""
-  from c2net_jax.training.program import num_iterations
-
-  n = num_iterations(c)
-  if algo == "ppo":
-    per_step = c.batch_size * c.unroll_length * c.num_minibatches * c.action_repeat
-    return n * -(-c.num_timesteps // (n * per_step)) * per_step, n
-  per_step = c.action_repeat * c.num_envs
-  prefill = -(-c.min_replay_size // c.num_envs) * per_step
-  return prefill + n * -(-(c.num_timesteps - prefill) // (n * per_step)) * per_step, n
-
-
-def _remove_partial(out: Path, before: set[str] | None) -> None:
-  """After a run failed (disk full, I/O error) before its first checkpoint: removes what it wrote
-  into `out` (`before`: the names there before it started; None: `out` did not exist), so no
-  half-made run directory is left. A run with a checkpoint is kept to resume."""
-  import shutil
-
-  from c2net_jax.training.policy import checkpoint_steps
-
-  if not out.is_dir() or checkpoint_steps(out):
-    return
-  for p in out.iterdir():
-    if before is None or p.name not in before:
-      shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
-  if before is None:
-    try:
-      out.rmdir()
-    except OSError:
-      pass
 
 
 def _seed_list(seeds: str, seed: int, devices: int, resume, out) -> list[int]:
@@ -121,48 +67,9 @@ def _bar_total(algo: str, kwargs: dict, env: str, num_timesteps: int) -> int:
     c = loop_options.make_config(algo, {"episode_length": envs.spec(env).episode_length, **kwargs})
   except (ValueError, TypeError):
     return num_timesteps
+  from c2net_jax.training.program import trained_steps
+
   return trained_steps(algo, c)[0]
-
-
-def _remove_killed_exports(out: Path) -> None:
-  """Removes the staging directories (`.tmp-<name>-<pid>` beside `out`) that killed exports into
-  `out` left; one whose process still runs is kept."""
-  import re
-  import shutil
-
-  if not out.parent.is_dir():
-    return
-  pattern = re.compile(rf"^\.tmp-{re.escape(out.name)}-(\d+)$")
-  for p in out.parent.iterdir():
-    m = pattern.match(p.name)
-    if not m or not p.is_dir():
-      continue
-    try:
-      os.kill(int(m.group(1)), 0)
-    except ProcessLookupError:
-      shutil.rmtree(p, ignore_errors=True)
-    except OSError:
-      pass
-
-
-def _check_export_params(run: Path, state: bool) -> None:
-  """Before any work: the params of every checkpoint `c2net export` copies load (a damaged one is
-  named in one line, not met halfway through the export)."""
-  from c2net_jax.training import checkpoint as loop_checkpoint
-  from c2net_jax import storage
-  from c2net_jax.training.policy import checkpoint_steps, load_params
-
-  if state:
-    portable = loop_checkpoint.portable_steps(run / "checkpoints")
-    steps = [s for s in checkpoint_steps(run) if portable and s <= portable[-1]]
-  elif (run / "run.json").is_file():
-    info = storage.read_json(run / "run.json")
-    snaps = [s for s in info.get("snapshots", {}).values() if s is not None]
-    steps = sorted({int(info["final_step"]), *map(int, snaps)})
-  else:
-    return  # refused by the export itself
-  for step in steps:
-    load_params(run / "checkpoints" / f"{step:012d}")
 
 
 def register(app: typer.Typer) -> None:
@@ -170,11 +77,7 @@ def register(app: typer.Typer) -> None:
   def train_command(
     env: str = typer.Option(None, "--env", help="Registered env name (see `c2net envs`)."),
     algo: str = typer.Option("ppo", "--algo", help="ppo or sac (Brax's implementations)."),
-    preset: str = typer.Option(
-      "smoke",
-      "--preset",
-      help="smoke (CPU minutes), sb3 (the zoo's MuJoCo budgets and settings, trained baselines) or paper (GPU budget).",
-    ),
+    preset: PresetOpt = "smoke",
     seed: int = typer.Option(0, "--seed"),
     out: Path = typer.Option(
       None, "--out", help="Run directory (default runs/<env>-<algo>-<preset>-s<seed>)."
@@ -228,7 +131,7 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """Train a baseline policy; writes config, spec, checkpoints, metrics (JSONL, tensorboard) and run.json."""
     t_command = time.perf_counter()
-    from c2net_jax.cli.common import setup_jax
+    from c2net_jax.cli.common import check_int, check_seed, note, parse_overrides, setup_jax
 
     seed_list = _seed_list(seeds, seed, devices, resume, out) if seeds is not None else None
     if resume is not None:
@@ -240,10 +143,9 @@ def register(app: typer.Typer) -> None:
       from c2net_jax import storage
       from c2net_jax.training.train import resume_point
 
-      start = resume_point(
-        resume
-      )  # a finished run or one without checkpoints: a clear error before anything else
-      from c2net_jax.cli.common import check_output_path, note
+      # A finished run or one without checkpoints: a clear error before anything else.
+      start = resume_point(resume)
+      from c2net_jax.cli.outputs import check_output_path
       from c2net_jax.training.policy import drop_unloadable_checkpoints
 
       check_output_path("--resume", resume, "checkpoints")
@@ -251,20 +153,13 @@ def register(app: typer.Typer) -> None:
         if drop_unloadable_checkpoints(resume, note):  # a damaged newest one is redone
           start = resume_point(resume)
       saved = storage.read_json(resume / "config.json")
-      env, algo, total = (
-        saved["train"]["env"],
-        saved["train"]["algo"],
-        saved["brax_kwargs"]["num_timesteps"],
-      )
+      env, algo = saved["train"]["env"], saved["train"]["algo"]
+      total = saved["brax_kwargs"]["num_timesteps"]
     elif env is None:
       raise ValueError("give --env ENV to start a run, or --resume DIR to continue one")
     else:
       start = 0
-    from c2net_jax.cli.common import check_int
-
     check_int("--devices", devices, 0)
-    from c2net_jax.cli.common import check_seed
-
     check_seed("--seed", seed)
     if time_limit is not None and not time_limit > 0:  # NaN too
       raise ValueError(f"--time-limit must be a number of seconds > 0, got {time_limit}")
@@ -299,8 +194,7 @@ def register(app: typer.Typer) -> None:
       )
       kwargs = config.brax_kwargs()
       from c2net_jax.training import options as loop_options
-
-      from c2net_jax.training.program import check_mesh
+      from c2net_jax.training.program import check_mesh, trained_steps
 
       loop_config = loop_options.make_config(
         algo, {"episode_length": envs.spec(env).episode_length, **kwargs}
@@ -308,7 +202,7 @@ def register(app: typer.Typer) -> None:
       check_mesh(loop_config, mesh, loop_config.batch_size)
       check_sizes(algo, loop_config)
       total = kwargs["num_timesteps"]
-      from c2net_jax.cli.common import check_output_path, note
+      from c2net_jax.cli.outputs import check_output_path
 
       if seed_list is None:
         out = out or Path("runs") / f"{env.replace(':', '-')}-{algo}-{preset}-s{seed}"
@@ -345,13 +239,7 @@ def register(app: typer.Typer) -> None:
     ) as bar:
       name = f"{env}/{algo}" + ("" if seed_list is None else f" seeds {seeds} (first shown)")
       total = _bar_total(algo, saved if resume is not None else kwargs, env, total)
-      task = bar.add_task(
-        name,
-        total=total,
-        completed=start,
-        sps="",
-        ret="-",
-      )
+      task = bar.add_task(name, total=total, completed=start, sps="", ret="-")
 
       def progress(step, record):
         sps = record.get("training/sps")
@@ -382,8 +270,10 @@ def register(app: typer.Typer) -> None:
           from c2net_jax import storage
 
           if not isinstance(e, (FileExistsError, storage.LockedError)):  # not ours to tidy
+            from c2net_jax.training.train import remove_partial_run
+
             for o in outs:
-              _remove_partial(o, before[o])
+              remove_partial_run(o, before[o])
           raise
     for run_dir in run_dirs:
       if not (run_dir / "run.json").exists():
@@ -406,92 +296,3 @@ def register(app: typer.Typer) -> None:
         f"trained {env}/{algo} seed {run['seed']} to step {run['final_step']}: final training eval "
         f"return {run['final_eval_return']:.2f}{det} -> {run_dir}"
       )
-
-  @app.command("export")
-  def export_command(
-    run: Path = typer.Argument(
-      ...,
-      help="A finished `c2net train` run directory (an unfinished one with --state; a finished "
-      "pipeline run with --corrected).",
-    ),
-    out: Path = typer.Option(
-      ..., "--out", help="The compact baseline's directory (must not exist)."
-    ),
-    state: bool = typer.Option(
-      False,
-      "--state",
-      help="Export an unfinished PPO run as a portable training state: every checkpoint's params "
-      "and the newest's optimiser state, normaliser, counters and keys (no env states), a run "
-      "directory that `c2net train --resume` continues.",
-    ),
-    episodes: int = typer.Option(
-      64,
-      "--episodes",
-      help="Deterministic episodes for the final return "
-      "(the run's own final_return is kept when it has at least as many).",
-    ),
-    reference_episodes: int = typer.Option(
-      16, "--reference-episodes", help="Episodes of the reference return that tests repeat."
-    ),
-    corrected: bool = typer.Option(
-      False,
-      "--corrected",
-      help="RUN is a finished pipeline run (mode precomputed): export its corrected policy (base "
-      "policy, W, lambda and tau) as OUT/corrected_policy.npz, which `--policy` takes and "
-      "`c2net_jax.training.policy.load_corrected` loads; the run's chosen (lambda, tau) unless given.",
-    ),
-    lam: float = typer.Option(None, "--lambda", help="With --corrected: this lambda (with --tau)."),
-    tau: float = typer.Option(None, "--tau", help="With --corrected: this tau (with --lambda)."),
-  ) -> None:
-    """Write a finished run's final and snapshot policies (params only) with its config, curve and returns."""
-    from c2net_jax.cli.common import setup_jax
-
-    if (lam is not None or tau is not None) and not corrected:
-      raise ValueError("--lambda and --tau choose the setting of --corrected")
-    if corrected:
-      if state:
-        raise ValueError("--corrected and --state export different things; give one")
-      from c2net_jax.cli.common import check_writable
-
-      check_writable("--out", out)
-      setup_jax()
-      from c2net_jax.training import export, policy
-
-      path = export.export_corrected(run, out, lam, tau)
-      c = policy.read_meta(path)["correction"]
-      print(
-        f"corrected policy (lambda={c['lam']:g}, tau={c['tau']:g}"
-        + (", the policy itself: lambda = 0 was chosen" if c["lam"] == 0 else "")
-        + f") -> {path}"
-      )
-      return
-    from c2net_jax.cli.common import check_writable
-
-    check_writable("--out", out)
-    _remove_killed_exports(out)
-    _check_export_params(run, state)
-    setup_jax()
-    from c2net_jax.training import export as baseline
-
-    if state:
-      path = baseline.export_state(run, out)
-      size = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-      from c2net_jax.training import checkpoint as loop_checkpoint
-
-      step = loop_checkpoint.portable_steps(path / "checkpoints")[-1]
-      print(
-        f"portable training state at step {step:,} ({size / 2**20:.1f} MiB): continue with "
-        f"`c2net train --resume {path}` -> {path}"
-      )
-      return
-
-    path = baseline.export_baseline(
-      run, out, final_episodes=episodes, reference_episodes=reference_episodes
-    )
-    info = baseline.read_baseline(path)
-    f = info["final_return"]
-    print(
-      f"{info['env']}/{info['algo']} ({info['preset']}, step {info['final_step']}): deterministic return "
-      f"{f['return_mean']:.2f} +- {f['return_std']:.2f} over {f['episodes']} episodes, fall rate "
-      f"{f['fall_rate']:.2f} -> {path}"
-    )

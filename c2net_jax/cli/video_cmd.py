@@ -37,7 +37,8 @@ def register(app: typer.Typer) -> None:
     """Render the uncorrected and the corrected policy (the run's reported lambda, tau) from the
     same initial state side by side: OUT/episodeE.mp4, .gif and .json (returns, fall steps, timings).
     Offscreen OpenGL: MUJOCO_GL=egl (default) or osmesa."""
-    from c2net_jax.cli.common import check_int, check_output_dir, check_seed, setup_jax
+    from c2net_jax.cli.common import check_int, check_seed, setup_jax
+    from c2net_jax.cli.outputs import check_output_dir
 
     check_seed("--seed", seed)
     for flag, value, low in (

@@ -280,7 +280,8 @@ def sweep(
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (sweep.json)."""
   from c2net_jax.evaluate.rollout import rollout_for
   from c2net_jax.mesh import mesh_for
-  from c2net_jax.evaluate.sweep import sweep_and_select, write_result
+  from c2net_jax.evaluate import sweep_dir
+  from c2net_jax.evaluate.sweep import write_result
   from c2net_jax.training.policy import load_policy
 
   c = ctx.config
@@ -309,49 +310,22 @@ def sweep(
     rollout = rollout_for(
       ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm, mesh, c.env_chunk
     )
-    W = fitted.precomputed_weights
     progress = lambda ev, i: ctx.emit("sweep", ev, i)  # noqa: E731
+    weightings = None
     if c.controls:
-      from c2net_jax.evaluate import controls
-
-      weightings = controls.control_weights(W, seed=c.seed)
-      if (s_collect.dir / "transitions.npz").is_file():
-        weightings += controls.data_controls(
-          fitted,
-          ctx.data(s_collect),
-          seed=c.seed,
-          progress_fn=progress,
-        )
-      else:
+      has_data = (s_collect.dir / "transitions.npz").is_file()
+      if not has_data:
         ctx.emit(
           "sweep",
           "note",
           {"message": "no transitions: regression and random-graph controls not run"},
         )
-      result = controls.as_sweep_result(
-        controls.sweep_with_controls(
-          rollout,
-          ctx.env.spec,
-          policy_params,
-          W,
-          c.sweep,
-          weightings,
-          state_model=scm,
-          progress_fn=progress,
-        )
-      )
-    else:
-      ncm_params = state_source.params if c.eval.mode == "state" else None
-      result = sweep_and_select(
-        rollout,
-        ctx.env.spec,
-        policy_params,
-        W,
-        ncm_params,
-        c.sweep,
-        state_model=scm,
-        progress_fn=progress,
-      )
+      data = ctx.data(s_collect) if has_data else None
+      weightings = sweep_dir.control_weightings(fitted, c.seed, data, progress)
+    ncm_params = state_source.params if c.eval.mode == "state" else None
+    result = sweep_dir.run_sweep(
+      rollout, ctx.env.spec, policy_params, fitted, c.sweep, ncm_params, weightings, scm, progress
+    )
     result["num_steps"] = rollout.num_steps
     write_result(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)})
     return {

@@ -124,6 +124,25 @@ def pipeline_summary_markdown(summary: dict[str, Any]) -> str:
   return text
 
 
+def sweep_markdown(title: str, result: dict[str, Any]) -> str:
+  """summary.md of a sweep (`c2net sweep`): its held-out result and, when it ran placebo controls,
+  their section."""
+  text = summary_markdown(title, result)
+  if "controls" in result:
+    text += "\n" + controls_markdown(result)
+  return text
+
+
+def snapshot_sweep_markdown(title: str, result: dict[str, Any]) -> str:
+  """summary.md of a sweep over snapshots (`c2net sweep --snapshots`): the table and each
+  snapshot's summary, then each snapshot's controls section when it ran placebo controls."""
+  text = snapshots_markdown(title, result)
+  for s in result["snapshots"]:
+    if "controls" in s:
+      text += "\n" + controls_markdown(s, f"Placebo controls, snapshot {s['label']}")
+  return text
+
+
 def choice_cells(chosen: dict[str, Any], arm: dict[str, Any]) -> tuple[str, str]:
   """Table cells of a sweep's choice and reported arm: '(0.5, 2)' or 'lambda = 0 (no gain)', and the arm
   with ' not chosen' when it is the best corrected arm shown in place of a lambda = 0 choice."""

@@ -262,3 +262,15 @@ def initial_keys(key: jax.Array) -> tuple[jax.Array, jax.Array]:
   """Brax's first split of `key`: (global_key, local_key) of process 0."""
   global_key, local_key = jax.random.split(key)
   return global_key, jax.random.fold_in(local_key, 0)
+
+
+def trained_steps(algo: str, c) -> tuple[int, int]:
+  """(env steps a run of loop config `c` trains, its epochs): `num_timesteps` rounded up to whole
+  epochs as the training loops count them (SAC: after its replay prefill)."""
+  n = num_iterations(c)
+  if algo == "ppo":
+    per_step = c.batch_size * c.unroll_length * c.num_minibatches * c.action_repeat
+    return n * -(-c.num_timesteps // (n * per_step)) * per_step, n
+  per_step = c.action_repeat * c.num_envs
+  prefill = -(-c.min_replay_size // c.num_envs) * per_step
+  return prefill + n * -(-(c.num_timesteps - prefill) // (n * per_step)) * per_step, n

@@ -454,3 +454,23 @@ def train_seeds(
 
 def _nearest(steps: list[int], target: float) -> int | None:
   return min(steps, key=lambda s: abs(s - target)) if steps else None
+
+
+def remove_partial_run(out: Path, before: set[str] | None) -> None:
+  """After a run failed (disk full, I/O error) before its first checkpoint: removes what it wrote
+  into `out` (`before`: the names there before it started; None: `out` did not exist), so no
+  half-made run directory is left. A run with a checkpoint is kept to resume."""
+  import shutil
+
+  from c2net_jax.training.policy import checkpoint_steps
+
+  if not out.is_dir() or checkpoint_steps(out):
+    return
+  for p in out.iterdir():
+    if before is None or p.name not in before:
+      shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+  if before is None:
+    try:
+      out.rmdir()
+    except OSError:
+      pass
