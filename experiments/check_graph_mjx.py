@@ -28,9 +28,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from c2net_jax.discover import edge_metrics  # noqa: E402
 
 RESULTS = ROOT / "experiments" / "results" / "graphs"
 
@@ -93,15 +96,10 @@ def local_effects(env, num_states: int, steps: int, seed: int) -> tuple[np.ndarr
   }
 
 
-def spearman(x: np.ndarray, y: np.ndarray) -> float:
-  rx, ry = np.argsort(np.argsort(x)), np.argsort(np.argsort(y))
-  return float(np.corrcoef(rx, ry)[0, 1])
-
-
 def compare(graph, effect: np.ndarray, spec, threshold: float) -> dict:
   """Discovered action -> next-state edges vs the Jacobian effects."""
   actions = list(spec.action_names)
-  rows, pairs_score, pairs_effect, tp, fp, fn = [], [], [], 0, 0, 0
+  rows, pairs_score, pairs_effect, pairs_kept, pairs_true = [], [], [], [], []
   for i, s in enumerate(spec.state_names):
     out = f"next_{s}"
     if out not in graph.output_names:
@@ -121,9 +119,8 @@ def compare(graph, effect: np.ndarray, spec, threshold: float) -> dict:
     )
     eff = effect[:, i]
     true = eff > threshold
-    tp += int((kept & true).sum())
-    fp += int((kept & ~true).sum())
-    fn += int((~kept & true).sum())
+    pairs_kept += list(kept)
+    pairs_true += list(true)
     pairs_score += list(np.where(kept, scores, 0.0))
     pairs_effect += list(eff)
     if true.any() or kept.any():
@@ -144,17 +141,18 @@ def compare(graph, effect: np.ndarray, spec, threshold: float) -> dict:
     for r in rows
     if r["discovered_top"] is not None and r["effects"][r["jacobian_top"]] > threshold
   ]
+  m = edge_metrics(np.asarray(pairs_kept, bool), np.asarray(pairs_true, bool))
   return {
     "rows": rows,
-    "precision": tp / max(tp + fp, 1),
-    "recall": tp / max(tp + fn, 1),
-    "true_positive": tp,
-    "false_positive": fp,
-    "false_negative": fn,
+    "precision": m["precision"],
+    "recall": m["recall"],
+    "true_positive": m["true_positives"],
+    "false_positive": m["false_positives"],
+    "false_negative": m["false_negatives"],
     "top_parent_agreement": sum(r["discovered_top"] == r["jacobian_top"] for r in agree)
     / max(len(agree), 1),
     "top_parent_outputs": len(agree),
-    "spearman_score_vs_effect": spearman(np.asarray(pairs_score), np.asarray(pairs_effect)),
+    "spearman_score_vs_effect": float(spearmanr(pairs_score, pairs_effect).statistic),
   }
 
 

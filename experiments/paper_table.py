@@ -38,18 +38,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from c2net_jax import storage  # noqa: E402
+from c2net_jax.evaluate.replication import (  # noqa: E402
+  PAPER,
+  controls_verdict,
+  verdict,
+  verdict_words,
+)
 from c2net_jax.report.markdown import choice_cells  # noqa: E402
 
-# The paper's reported improvements of the corrected policy's return (%), and the quality bar a
-# baseline must reach here (deterministic, >= 64 episodes of 1000 steps).
-PAPER = {
-  ("hopper", "ppo"): 14.6,
-  ("hopper", "sac"): 20.2,
-  ("walker2d", "ppo"): 18.5,
-  ("walker2d", "sac"): 44.9,
-  ("humanoid", "ppo"): 22.3,
-  ("humanoid", "sac"): 9.92,
-}
+# The quality bar a baseline must reach here (deterministic, >= 64 episodes of 1000 steps), and the
+# table's row order.
 BAR = {"hopper": 2500.0, "walker2d": 3000.0, "humanoid": 4500.0}
 ORDER = [
   ("hopper", "ppo"),
@@ -68,30 +66,6 @@ def preset_budget(env: str, algo: str, preset: str) -> int:
   return TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()["num_timesteps"]
 
 
-def verdict(summary: dict, paper_pct: float | None) -> str:
-  """The rule's category of the reported arm (see the module docstring)."""
-  lo, hi = summary["heldout"]["return"]["diff_ci"]
-  if not summary["chosen"]["correction_helps_on_validation"]:
-    return "not deployed"
-  if lo > 0:
-    pct = summary["heldout"]["return"]["pct_change"]
-    return "confirmed" if paper_pct is None or pct >= paper_pct / 2 else "direction only"
-  return "reversed" if hi < 0 else "not confirmed"
-
-
-def verdict_words(summary: dict, paper_pct: float | None) -> str:
-  """What happened, in the tables' words: the category of a chosen setting, or that none was chosen."""
-  h = summary["heldout"]["return"]
-  category = verdict(summary, paper_pct)
-  if category == "not deployed":
-    return f"no setting chosen (lambda = 0); best validation arm {h['pct_change']:+.1f} % held out"
-  if category == "reversed":
-    return "reversed (the chosen setting loses held out)"
-  if category == "not confirmed":
-    return "not confirmed (the chosen setting's held-out CI spans 0)"
-  return category
-
-
 def bar_label(mean: float, ci: list[float] | None, bar: float) -> str:
   """'meets' / 'below' where the 95 % CI is above / below `bar`, else where the mean lies, 'CI spans'."""
   if ci is None:
@@ -100,34 +74,6 @@ def bar_label(mean: float, ci: list[float] | None, bar: float) -> str:
   if lo >= bar or hi < bar:
     return "meets" if lo >= bar else "below"
   return f"mean {'meets' if mean >= bar else 'below'}, CI spans"
-
-
-def _controls_verdict(pipeline_dir: Path, summary: dict) -> dict | None:
-  """The placebo controls' verdict: the pipeline's own (`--controls`), or that of a separate
-  `c2net sweep --controls` on the same policy and NCM written to PIPELINE_DIR/controls/ (its episodes
-  and the causal arm's result in that call are recorded beside the verdict)."""
-  from c2net_jax.evaluate.controls import screen
-
-  if summary.get("controls"):
-    part = screen(summary)["controls"]
-    return {
-      **part["verdict"],
-      "episodes": summary["heldout"]["return"]["n"],
-      "excluded": part.get("excluded", {}),
-    }
-  path = pipeline_dir / "controls" / "sweep.json"
-  if not path.is_file():
-    return None
-  sweep = screen(storage.read_json(path))
-  h = sweep["heldout"]["return"]
-  return {
-    **sweep["controls"]["verdict"],
-    "excluded": sweep["controls"].get("excluded", {}),
-    "episodes": h["n"],
-    "causal_pct_change": h["pct_change"],
-    "causal_diff_ci": h["diff_ci"],
-    "sweep": str(path),
-  }
 
 
 def _weighting(result: dict, paper_pct: float | None) -> dict:
@@ -202,7 +148,7 @@ def row(pipeline_dir: Path) -> dict:
     "paper_pct": PAPER.get((env, algo)),
     "verdict": verdict(summary, PAPER.get((env, algo))),
     "verdict_words": verdict_words(summary, PAPER.get((env, algo))),
-    "controls": _controls_verdict(pipeline_dir, summary),
+    "controls": controls_verdict(pipeline_dir, summary),
     "weighting": summary["config"]["eval"]["weighting"],
     "weightings": _weightings(pipeline_dir, summary, PAPER.get((env, algo))),
     "device": summary["device"],

@@ -60,11 +60,21 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results" / "seeds"
 sys.path.insert(0, str(ROOT))
+
+from c2net_jax.evaluate.replication import (  # noqa: E402
+  ENV_ORDER,
+  PAPER,
+  ci_text,
+  collapsed_text,
+  count_text,
+  seed_row,
+  seeds_text,
+  summarize,
+)
 
 
 # Each discovery variant: its settings key, the suffix of its row's name and the pipeline's flags.
@@ -86,81 +96,6 @@ def label(settings: dict) -> str:
   return settings["preset"] + (f" ({', '.join(flags)})" if flags else "")
 
 
-COLLAPSED = 0.25  # a seed whose uncorrected return is below this fraction (a quarter) of the median
-
-
-def seed_row(seed: int, sweep: dict, device: str, train_device: str | None = None) -> dict:
-  """One seed's figures from its sweep stage's sweep.json (a sweep run with controls), the device
-  its pipeline ran on (summary.json's) and, where another, the one its policy was trained on
-  (trained policies differ between machines)."""
-  from c2net_jax.evaluate.controls import screen
-
-  sweep = screen(sweep)
-  chosen, h = sweep["chosen"], sweep["heldout"]["return"]
-  helps = bool(chosen["correction_helps_on_validation"])
-  part = sweep["controls"]
-  versus = part["causal_vs_control"]
-  arm = sweep["heldout_arm"]
-  grid = next(g for g in sweep["grid"][1:] if (g["lam"], g["tau"]) == (arm["lam"], arm["tau"]))
-  return {
-    "seed": seed,
-    "device": device,
-    **({"train_device": train_device} if train_device and train_device != device else {}),
-    "chosen": [chosen["lam"], chosen["tau"]],
-    "chosen_on_validation": helps,
-    "baseline_return": h["baseline_mean"],
-    # lambda = 0 chosen: the corrected policy is the uncorrected one, so the change is 0.
-    "chosen_change": h["diff_mean"] if helps else 0.0,
-    "chosen_pct": h["pct_change"] if helps else 0.0,
-    "helped": helps and h["diff_ci"][0] > 0,
-    "reported_arm": [sweep["heldout_arm"]["lam"], sweep["heldout_arm"]["tau"]],
-    "reported_change": h["diff_mean"],
-    "reported_ci": h["diff_ci"],
-    "episodes": h["n"],
-    "reported_validation": {"pct_change": grid["val_pct_change"], "paired_p": grid["val_paired_p"]},
-    "fall_rate": sweep["heldout"]["fall_rate"],
-    "causal_minus_control": {c: v["diff_mean"] for c, v in versus.items()},
-    "causal_minus_control_ci": {c: list(v["diff_ci"]) for c, v in versus.items()},
-    "controls_chosen": {
-      c: [r["chosen"]["lam"], r["chosen"]["tau"]]
-      for c, r in part["controls"].items()
-      if r["chosen"]["correction_helps_on_validation"]
-    },
-    "excluded_controls": part.get("excluded", {}),
-    "within_seed_verdict": part["verdict"]["sentence"],
-  }
-
-
-def across(values: list[float]) -> dict:
-  from c2net_jax.evaluate.stats import mean_ci
-
-  x = np.asarray(values, np.float64)
-  lo, hi = mean_ci(x)
-  return {"mean": float(x.mean()), "ci": [lo, hi], "n": int(x.size)}
-
-
-POWER = 0.8  # the minimum detectable effect's power (two-sided, 5 %)
-
-
-def detectable(values: list[float]) -> float | None:
-  """The smallest mean a seed-level t-test over this many seeds with this spread detects with
-  `POWER` (two-sided 5 %): (t_0.975 + t_POWER) x the standard error; None under two seeds."""
-  from scipy import stats as st
-
-  x = np.asarray(values, np.float64)
-  if x.size < 2 or not x.std() > 0:  # no spread (e.g. every seed chose lambda = 0): none to scale
-    return None
-  se = float(x.std(ddof=1)) / np.sqrt(x.size)
-  return float((st.t.ppf(0.975, x.size - 1) + st.t.ppf(POWER, x.size - 1)) * se)
-
-
-def paper_place(paper_pct: float | None, ci: list[float]) -> str | None:
-  """Where the paper's figure lies against the CI over seeds of the change in %."""
-  if paper_pct is None or not all(np.isfinite(ci)):
-    return None
-  return "below" if paper_pct < ci[0] else "above" if paper_pct > ci[1] else "inside"
-
-
 def stopped_row(seed: int, rc: int, error: str | None) -> dict:
   """A seed whose pipeline exited with `rc` before its sweep, with the CLI's one-line error."""
   return {"seed": seed, "rc": rc, "error": error or f"exit code {rc}"}
@@ -176,123 +111,6 @@ def run_pipeline(cmd: list[str]) -> tuple[int, str | None]:
     if line.startswith("c2net: error:"):
       error = line[len("c2net: error:") :].strip()
   return proc.wait(), error
-
-
-def control_slots(rows: list[dict]) -> list[dict[str, float]]:
-  """Each row's causal-minus-control figures keyed so that the seeds line up. Where the action
-  dimension is too large for every permutation of W's rows, each seed samples its own, so the
-  permuted controls of different seeds differ: they are then matched by their order,
-  `permuted-sample-<k>` (each an independent random permutation per seed); every other control, and
-  the permutations of a small action space (the same on every seed), by name."""
-  perms = [[c for c in r["causal_minus_control"] if c.startswith("permuted-")] for r in rows]
-  if all(p == perms[0] for p in perms):
-    return [r["causal_minus_control"] for r in rows]
-  out = []
-  for r, p in zip(rows, perms):
-    slot = {c: f"permuted-sample-{k}" for k, c in enumerate(p)}
-    out.append({slot.get(c, c): v for c, v in r["causal_minus_control"].items()})
-  return out
-
-
-def collapsed(rows: list[dict]) -> list[int]:
-  """The seeds whose uncorrected return is below `COLLAPSED` x the median over `rows` (none where a
-  row does not record its return)."""
-  if not rows or any("baseline_return" not in r for r in rows):
-    return []
-  median = float(np.median([r["baseline_return"] for r in rows]))
-  return [r["seed"] for r in rows if r["baseline_return"] < COLLAPSED * median]
-
-
-def summarize(rows: list[dict], stopped: list[dict] = (), paper_pct: float | None = None) -> dict:
-  """The across-seed figures and the verdict sentence; `stopped` seeds count among the seeds tried
-  (the fractions chosen and helped), not in the change or the controls. Each control is compared
-  over the seeds where it ran (a control left out as inert on a seed is not in that seed's row); one
-  that ran on a single seed has no CI, so it is not beaten. With the paper's figure (`paper_pct`),
-  where it lies against the CI of the change in %; `mde_pct`: the minimum detectable effect in %."""
-  change = across([r["chosen_change"] for r in rows])
-  pct = across([r["chosen_pct"] for r in rows])
-  diffs = control_slots(rows)
-  names = sorted(set.union(*(set(d) for d in diffs))) if diffs else []
-  versus = {c: across([d[c] for d in diffs if c in d]) for c in names}
-  n = len(rows)
-  tried = n + len(stopped)
-  if n < 2:
-    sentence = "One seed only: no spread across seeds, no verdict."
-  elif not names:
-    sentence = "No controls were run."
-  else:
-    strongest = min(versus, key=lambda c: versus[c]["mean"])
-    gap = versus[strongest]
-    beaten = [c for c in names if versus[c]["ci"][0] > 0]
-    if change["ci"][0] > 0 and len(beaten) == len(names):
-      sentence = (
-        f"Attributable to the causal weights: across {n} training seeds the change is above zero and "
-        f"the causal arm beats every one of {len(names)} controls (strongest: {strongest}, causal "
-        f"minus control {gap['mean']:+.2f} [{_ci(gap['ci'])}])."
-      )
-    else:
-      parts = []
-      if change["ci"][0] <= 0:
-        parts.append(
-          f"the mean change over {n} training seeds, {change['mean']:+.2f} "
-          f"[{_ci(change['ci'])}], is not above zero"
-        )
-      matched = [c for c in names if c not in beaten]
-      if matched:
-        parts.append(
-          f"{len(matched)} of {len(names)} controls are not beaten across seeds (strongest: "
-          f"{strongest}, causal minus control {gap['mean']:+.2f} [{_ci(gap['ci'])}])"
-        )
-      sentence = "Not attributable to the causal weights: " + "; ".join(parts) + "."
-  if stopped:
-    reasons = "; ".join(f"seed {r['seed']}: {_short(r['error'])}" for r in stopped)
-    sentence += f" {len(stopped)} of {_count(tried, 'seed')} stopped before the sweep ({reasons})."
-  failed = collapsed(rows)
-  if failed:
-    median = float(np.median([r["baseline_return"] for r in rows]))
-    returns = ", ".join(f"{r['baseline_return']:.1f}" for r in rows if r["seed"] in failed)
-    sentence += (
-      f" {_seeds(failed).capitalize()} {_policy(failed)} (uncorrected return {returns}, below a "
-      f"quarter of the median over the seeds, {median:.1f})."
-    )
-  return {
-    "seeds": [r["seed"] for r in rows],
-    "stopped": [r["seed"] for r in stopped],
-    "collapsed": failed,
-    "change": change,
-    "pct_change": pct,
-    "fraction_helped": sum(r["helped"] for r in rows) / tried,
-    "fraction_chosen": sum(r["chosen_on_validation"] for r in rows) / tried,
-    "causal_minus_control": versus,
-    "mde_pct": detectable([r["chosen_pct"] for r in rows]),
-    "power": POWER,
-    "paper_pct": paper_pct,
-    "paper_vs_ci": paper_place(paper_pct, pct["ci"]),
-    "sentence": sentence,
-  }
-
-
-def _seeds(seeds: list[int]) -> str:
-  """'seed 2', 'seeds 1 and 2', 'seeds 0, 1 and 3'."""
-  if len(seeds) == 1:
-    return f"seed {seeds[0]}"
-  return "seeds " + ", ".join(map(str, seeds[:-1])) + f" and {seeds[-1]}"
-
-
-def _count(n: int, noun: str) -> str:
-  """'1 seed', '3 seeds'."""
-  return f"{n} {noun}{'' if n == 1 else 's'}"
-
-
-def _short(error: str) -> str:
-  """An error's first clause (the CLI's messages go on with details in parentheses or after ':')."""
-  return error.split(" (")[0].split(": ")[0]
-
-
-def _ci(ci: list[float]) -> str:
-  """A CI over seeds as 'lo, hi', or 'n/a' where one seed gives none (NaN, "nan" once in JSON)."""
-  lo, hi = (float("nan") if v is None else float(v) for v in ci)
-  return f"{lo:.2f}, {hi:.2f}" if np.isfinite(lo) and np.isfinite(hi) else "n/a"
 
 
 def _device(row: dict) -> str:
@@ -316,7 +134,7 @@ def markdown(
   )
   tried = len(rows) + len(stopped)
   lines = [
-    f"# {env}/{algo} ({preset}): {_count(tried, 'training seed')}",
+    f"# {env}/{algo} ({preset}): {count_text(tried, 'training seed')}",
     "",
     f"Reproduce: `{command}`",
     "",
@@ -333,10 +151,10 @@ def markdown(
     f"**{s['sentence']}**",
     "",
     f"- Held-out change of the chosen setting (0 where lambda = 0 was chosen): {s['change']['mean']:+.2f} "
-    f"[{_ci(s['change']['ci'])}] ({s['pct_change']['mean']:+.2f} %), "
-    f"over the {_count(len(rows), 'seed')} that reached the sweep.",
+    f"[{ci_text(s['change']['ci'])}] ({s['pct_change']['mean']:+.2f} %), "
+    f"over the {count_text(len(rows), 'seed')} that reached the sweep.",
     f"- Seeds where a setting was chosen on validation: {s['fraction_chosen']:.0%}; where it also "
-    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%} (of {_count(tried, 'seed')} "
+    f"helped on held-out episodes (CI above 0): {s['fraction_helped']:.0%} (of {count_text(tried, 'seed')} "
     f"tried{_collapsed_note(rows, s)}).",
     *([_detectable_line(s)] if s.get("mde_pct") is not None or s.get("paper_vs_ci") else []),
     *[
@@ -370,7 +188,7 @@ def markdown(
     "|---|---|---|",
   ]
   for c, v in sorted(s["causal_minus_control"].items(), key=lambda kv: kv[1]["mean"]):
-    lines.append(f"| {c} | {v['mean']:+.2f} [{_ci(v['ci'])}] | {v['n']} |")
+    lines.append(f"| {c} | {v['mean']:+.2f} [{ci_text(v['ci'])}] | {v['n']} |")
   return "\n".join(lines) + "\n"
 
 
@@ -383,8 +201,8 @@ def _collapsed_note(rows: list[dict], s: dict) -> str:
     return ""
   helped = [r["seed"] for r in rows if r["seed"] in failed and r["helped"]]
   rest = [k for k in failed if k not in helped]
-  parts = [f"{_seeds(helped)}, counted as helped, {_policy(helped)}"] if helped else []
-  parts += [f"{_seeds(rest)} {_policy(rest)}"] if rest else []
+  parts = [f"{seeds_text(helped)}, counted as helped, {collapsed_text(helped)}"] if helped else []
+  parts += [f"{seeds_text(rest)} {collapsed_text(rest)}"] if rest else []
   return "; " + "; ".join(parts)
 
 
@@ -392,10 +210,6 @@ def _helped_collapsed(rows: list[dict], s: dict) -> str:
   """' (1 of them collapsed)' where helped seeds include collapsed policies."""
   k = sum(r["helped"] for r in rows if r["seed"] in s.get("collapsed", []))
   return f" ({k} of them collapsed)" if k else ""
-
-
-def _policy(seeds: list[int]) -> str:
-  return "is a collapsed policy" if len(seeds) == 1 else "are collapsed policies"
 
 
 def _validation(r: dict) -> str:
@@ -636,8 +450,6 @@ def write_table(
 
   rows = [by_seed[k] for k in sorted(by_seed)]
   stopped = [stopped_by_seed[k] for k in sorted(stopped_by_seed or {})]
-  from paper_table import PAPER
-
   s = summarize(rows, stopped, PAPER.get((env, algo)))
   tried = sorted([r["seed"] for r in rows + stopped])
   command = (
@@ -661,14 +473,15 @@ def write_table(
 def write_index(results: Path) -> None:
   """RESULTS/README.md: one line per tabulated (env, algo, preset), from every RESULTS/*/seeds.json."""
   from c2net_jax import storage
-  from smoke_matrix import ORDER
 
   tables = []
   for path in results.glob("*/seeds.json"):
     t = storage.read_json(path)
     env, algo = path.parent.name.split("-")[:2]
     preset = t["settings"]["preset"]
-    tables.append(((ORDER.get(env, len(ORDER)), preset != "smoke", path.parent.name), env, algo, t))
+    tables.append(
+      ((ENV_ORDER.get(env, len(ENV_ORDER)), preset != "smoke", path.parent.name), env, algo, t)
+    )
   lines = [
     "# Across training seeds",
     "",
@@ -688,7 +501,7 @@ def write_index(results: Path) -> None:
     s, rows, stops = t["summary"], t["rows"], t.get("stopped", [])
     c, pct = s["change"], s["pct_change"]
     episodes = sorted({r["episodes"] for r in rows})
-    ci = _ci(c["ci"])
+    ci = ci_text(c["ci"])
     lines.append(
       f"| {env} | {algo} | {label(t['settings'])} | "
       f"{len(rows)}{f' (+{len(stops)} stopped)' if stops else ''} | "

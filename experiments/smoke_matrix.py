@@ -23,8 +23,7 @@ once discovery and fitting are done.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import fcntl
+import math
 import shutil
 import sys
 import time
@@ -32,6 +31,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from c2net_jax.evaluate.replication import ENV_ORDER  # noqa: E402
 
 FIGURES = (
   "causal_graph.png",
@@ -71,11 +72,8 @@ def row(env: str, algo: str, summary: dict) -> dict:
   }
 
 
-ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
-
-
 def _order(r: dict) -> tuple:
-  return ORDER.get(r["env"], len(ORDER)), r["env"], r["algo"]
+  return ENV_ORDER.get(r["env"], len(ENV_ORDER)), r["env"], r["algo"]
 
 
 def _p(p: float) -> str:
@@ -122,24 +120,12 @@ def markdown(rows: list[dict], label: str) -> str:
   return "\n".join(lines) + "\n"
 
 
-@contextlib.contextmanager
-def _locked(path: Path):
-  """An exclusive lock on `path` (created if missing) for the duration of the block."""
-  path.parent.mkdir(parents=True, exist_ok=True)
-  with open(path, "a") as f:
-    fcntl.flock(f, fcntl.LOCK_EX)
-    try:
-      yield
-    finally:
-      fcntl.flock(f, fcntl.LOCK_UN)
-
-
 def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
   """Replaces the (env, algo) row of out_dir/table.{json,md} with `new`, re-reading the table under a
   lock, so that matrices of other (env, algo) subsets writing the same label keep their rows."""
   from c2net_jax import storage
 
-  with _locked(out_dir / ".table.lock"):
+  with storage.locked(out_dir, "matrix merging its row", wait=math.inf):
     table = out_dir / "table.json"
     rows = storage.read_json(table) if table.exists() else []
     rows = sorted(

@@ -24,7 +24,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "experiments"))
 
 
 def _controls_cell(snapshot: dict) -> str:
@@ -45,11 +44,11 @@ def table(results: Path) -> str:
   """Every run swept into `results` so far, one row per snapshot."""
   from c2net_jax import storage
   from c2net_jax.report.markdown import choice_cells
-  from smoke_matrix import ORDER  # the tables' env order
+  from c2net_jax.evaluate.replication import ENV_ORDER
 
   names = sorted(
     (d.name for d in results.iterdir() if (d / "sweep.json").exists()),
-    key=lambda n: (ORDER.get(n.split("-")[0], len(ORDER)), n),
+    key=lambda n: (ENV_ORDER.get(n.split("-")[0], len(ENV_ORDER)), n),
   )
   lines = [
     "# Correction of under-converged snapshots vs the final policy",

@@ -37,7 +37,8 @@ import envs  # noqa: E402
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.data import Transitions  # noqa: E402
-from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
+from c2net_jax.discover import DiscoverConfig, discover_graph, edge_metrics  # noqa: E402
+from c2net_jax.evaluate.replication import across, ci_text  # noqa: E402
 from c2net_jax.ncm import MODELS, NCMConfig, fit_ncm  # noqa: E402
 from c2net_jax.ncm.evaluation import (
   MODEL_LABELS,
@@ -68,21 +69,6 @@ def dataset(name: str, cache_dir: Path | None) -> Transitions:
   if path is not None:
     data.save(path)
   return data
-
-
-def _ci(values) -> dict:
-  """Mean and 95 % t-interval across seeds."""
-  v = np.asarray(values, np.float64)
-  half = (
-    float(scipy.stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
-    if len(v) > 1
-    else 0.0
-  )
-  return {
-    "mean": float(v.mean()),
-    "ci": [float(v.mean() - half), float(v.mean() + half)],
-    "n": len(v),
-  }
 
 
 def equal_edges(
@@ -116,8 +102,8 @@ def equal_edges(
   def score(adj):
     row = {"nrmse_all": linear_rmse(train, test, adj, graph.n_state)["nrmse_all"]}
     if truth is not None:
-      hit = int((adj & truth).sum())
-      row.update(precision=hit / max(int(adj.sum()), 1), recall=hit / max(int(truth.sum()), 1))
+      m = edge_metrics(adj, truth)
+      row.update(precision=m["precision"], recall=m["recall"])
     return row
 
   rows = []
@@ -125,10 +111,10 @@ def equal_edges(
     per_k = []
     for k in ks:
       scores = [score(top_k(w, k)) for w in ws]
-      per_k.append({"k": k, **{m: _ci([r[m] for r in scores]) for m in scores[0]}})
+      per_k.append({"k": k, **{m: across([r[m] for r in scores]) for m in scores[0]}})
     rows.append({"model": MODEL_LABELS.get(configs[name].model, name), "key": name, "per_k": per_k})
   reference = [
-    {"k": k, **{m: _ci([v]) for m, v in score(top_k(graph.score, k)).items()}} for k in ks
+    {"k": k, **{m: across([v]) for m, v in score(top_k(graph.score, k)).items()}} for k in ks
   ]
   rows.append({"model": "discovery score (no NCM)", "key": "score", "per_k": reference})
   return {"ks": ks, "graph_edges": total, "kept_at_cut": kept, "seeds": seeds, "rows": rows}
@@ -147,10 +133,7 @@ def equal_edges_markdown(env: str, eq: dict) -> str:
     "|---|" + "---:|" * len(ks),
   ]
   for r in eq["rows"]:
-    cells = [
-      f"{c['nrmse_all']['mean']:.4f} [{c['nrmse_all']['ci'][0]:.4f}, {c['nrmse_all']['ci'][1]:.4f}]"
-      for c in r["per_k"]
-    ]
+    cells = [_cell(c) for c in r["per_k"]]
     lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
   if has_truth:
     lines += [
@@ -167,7 +150,7 @@ def equal_edges_markdown(env: str, eq: dict) -> str:
   for i, k in enumerate(ks):
     ranked = sorted(models, key=lambda r: r["per_k"][i]["nrmse_all"]["mean"])
     best, second = ranked[0]["per_k"][i]["nrmse_all"], ranked[1]["per_k"][i]["nrmse_all"]
-    overlap = best["ci"][1] >= second["ci"][0]
+    overlap = not best["ci"][1] < second["ci"][0]  # no CI (one seed): nothing is told apart
     apart = [
       f"{lo['model']} {_cell(lo['per_k'][i])} below {hi['model']} {_cell(hi['per_k'][i])}"
       for j, lo in enumerate(ranked)
@@ -196,7 +179,7 @@ def equal_edges_markdown(env: str, eq: dict) -> str:
 def _cell(c: dict) -> str:
   """One model's nRMSE at one k: mean [95 % CI]."""
   v = c["nrmse_all"]
-  return f"{v['mean']:.4f} [{v['ci'][0]:.4f}, {v['ci'][1]:.4f}]"
+  return f"{v['mean']:.4f} [{ci_text(v['ci'], '.4f')}]"
 
 
 def main() -> None:

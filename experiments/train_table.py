@@ -35,18 +35,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from c2net_jax import storage  # noqa: E402
+from c2net_jax.evaluate import stats  # noqa: E402
 
 REFERENCE = {("hopper", "ppo"): 2500.0, ("humanoid", "ppo"): 6000.0}
-
-
-def final_ci(mean: float, std: float | None, n: int | None) -> list[float] | None:
-  """The 95 % Student-t CI of the final eval mean, from its episodes' std (None without them)."""
-  if std is None or not n or n < 2:
-    return None
-  from scipy import stats as sps
-
-  half = float(sps.t.ppf(0.975, n - 1)) * float(std) / n**0.5
-  return [mean - half, mean + half]
 
 
 def within_label(mean: float, ci: list[float] | None, target: float) -> str:
@@ -78,7 +69,8 @@ def row(run_dir: Path) -> dict:
   ref = REFERENCE.get((env_name, algo))
   final = float(run["final_eval_return"])
   brax = config.get("brax") or config.get("brax_kwargs") or {}
-  ci = final_ci(final, last.get("eval/episode_reward_std"), brax.get("num_eval_envs"))
+  std, n = last.get("eval/episode_reward_std"), brax.get("num_eval_envs")
+  ci = None if std is None or not n or n < 2 else list(stats.t_interval(final, std, n))
   steady = [m["training/sps"] for m in epochs[1:]]
   return {
     "run": run_dir.name,

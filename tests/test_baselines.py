@@ -17,6 +17,7 @@ from c2net_jax import storage
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 from c2net_jax.training.policy import load_policy
 from c2net_jax.training.train import PRESETS, TrainConfig, train_baseline
+from c2net_jax.evaluate import replication
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
@@ -136,7 +137,6 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
     PipelineConfig.for_preset("causal_chain", "sac", "smoke", policy=str(base))
   # The reproduction table's row is that summary's, with the verdict its rule gives.
   import paper_table
-  import seed_replication
 
   # Two training seeds of this baseline, as seed_replication.py tabulates them.
   seeds = [
@@ -147,7 +147,7 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   seeds_dir = tmp_path / "seeds"
   storage.write_json(
     seeds_dir / "causal_chain-ppo-smoke" / "seeds.json",
-    {"rows": seeds, "summary": seed_replication.summarize(seeds)},
+    {"rows": seeds, "summary": replication.summarize(seeds)},
   )
   # The same run under the `gain` weighting: the same policy on the same episodes.
   import weighting_sweeps

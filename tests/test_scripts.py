@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from c2net_jax.evaluate import replication, stats
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -275,28 +277,25 @@ def test_seed_replication_verdict_needs_every_control_beaten_across_seeds():
   seeds are above zero; a control that matches the causal arm on one seed in three is enough to
   leave a CI spanning zero, and lambda = 0 seeds count as no change."""
   sys.path.insert(0, str(ROOT / "experiments"))
-  import seed_replication
 
   beaten = [
     _seed(s, 10.0 + s, {"negated": 5.0 + s, "permuted-10": 3.0 + 0.5 * s}) for s in range(3)
   ]
-  s = seed_replication.summarize(beaten)
+  s = replication.summarize(beaten)
   assert s["sentence"].startswith("Attributable to the causal weights")
   assert s["change"]["mean"] == 11.0 and s["change"]["ci"][0] > 0
   assert "strongest: permuted-10" in s["sentence"]
   matched = beaten[:2] + [_seed(2, 12.0, {"negated": -9.0, "permuted-10": 4.0})]
-  s = seed_replication.summarize(matched)
+  s = replication.summarize(matched)
   assert s["sentence"].startswith("Not attributable") and "1 of 2 controls" in s["sentence"]
   none = [_seed(i, 5.0, {"negated": 1.0}, chosen=i == 0) for i in range(3)]
-  s = seed_replication.summarize(none)
+  s = replication.summarize(none)
   assert s["change"]["mean"] == 5.0 / 3 and s["fraction_chosen"] == 1 / 3
   assert "is not above zero" in s["sentence"]
-  assert seed_replication.summarize(beaten[:1])["sentence"].startswith("One seed only")
+  assert replication.summarize(beaten[:1])["sentence"].startswith("One seed only")
   # Sampled permutations differ between seeds: they line up by their order, the rest by name.
   sampled = [_seed(s, 10.0, {f"permuted-{s}{s + 1}": 1.0 + s, "negated": 2.0}) for s in range(2)]
-  assert (
-    seed_replication.summarize(sampled)["causal_minus_control"]["permuted-sample-0"]["mean"] == 1.5
-  )
+  assert replication.summarize(sampled)["causal_minus_control"]["permuted-sample-0"]["mean"] == 1.5
 
 
 def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
@@ -359,7 +358,7 @@ def test_seed_replication_keeps_recorded_seeds_whose_runs_are_gone(tmp_path):
   )
   again = json.loads(path.read_text())
   assert again["rows"] == rows
-  assert again["summary"] == seed_replication.summarize(rows, paper_pct=14.6)  # hopper PPO's
+  assert again["summary"] == replication.summarize(rows, paper_pct=14.6)  # hopper PPO's
   # The recorded command names the results folder it was written to (not the default one).
   assert again["command"].endswith(
     f"--seeds 0 1 --policy dir0 dir1 --eval-envs 16 --results {tmp_path / 'results'}"
@@ -404,7 +403,7 @@ def test_seed_replication_lists_stopped_seeds_among_those_tried(tmp_path):
   assert (rc, error) == (1, "no path from any action (here)")
   stop = seed_replication.stopped_row(2, rc, error)
   rows = [_seed(s, 10.0 + s, {"negated": 5.0 + s}) for s in range(2)]
-  s = seed_replication.summarize(rows, [stop])
+  s = replication.summarize(rows, [stop])
   assert s["stopped"] == [2] and s["fraction_chosen"] == 2 / 3 and s["change"]["mean"] == 10.5
   assert s["sentence"].endswith(
     "1 of 3 seeds stopped before the sweep (seed 2: no path from any action)."
@@ -533,12 +532,11 @@ def test_seed_rows_leave_out_inert_controls_and_flag_collapsed_policies(tmp_path
   seeds a control is compared over the seeds where it ran, and a seed far below the others is
   flagged as a collapsed policy. `--sweep SEED=PATH` rebuilds a gone seed's row from such a file."""
   sys.path.insert(0, str(ROOT / "experiments"))
-  import seed_replication
   from c2net_jax.evaluate import controls
 
   path = "experiments/results/paper/humanoid-ppo-sb3/controls/sweep.json"
   sweep = json.loads((ROOT / path).read_text())
-  row = seed_replication.seed_row(0, sweep, "cpu")
+  row = replication.seed_row(0, sweep, "cpu")
   assert row["excluded_controls"] == {"random-graph": controls.ZERO_WEIGHTS}
   assert (
     "random-graph" not in row["causal_minus_control"] and len(row["causal_minus_control"]) == 12
@@ -557,7 +555,7 @@ def test_seed_rows_leave_out_inert_controls_and_flag_collapsed_policies(tmp_path
     for s, b in enumerate((1000.0, 900.0, 200.0))
   ]
   del rows[0]["causal_minus_control"]["random-graph"]  # left out on seed 0
-  s = seed_replication.summarize(rows)
+  s = replication.summarize(rows)
   assert s["causal_minus_control"]["random-graph"]["n"] == 2
   assert s["causal_minus_control"]["negated"]["n"] == 3 and s["collapsed"] == [2]
   assert "Seed 2 is a collapsed policy (uncorrected return 200.0" in s["sentence"]
@@ -591,13 +589,13 @@ def test_paper_table_words_say_what_happened():
     }
 
   lost = summary(False, -53.9, (-2223.5, -1472.2))
-  assert paper_table.verdict(lost, 18.5) == "not deployed"
-  assert paper_table.verdict_words(lost, 18.5) == (
+  assert replication.verdict(lost, 18.5) == "not deployed"
+  assert replication.verdict_words(lost, 18.5) == (
     "no setting chosen (lambda = 0); best validation arm -53.9 % held out"
   )
-  assert paper_table.verdict_words(summary(True, 7.0, (193.2, 201.4)), 14.6) == "direction only"
-  assert paper_table.verdict_words(summary(True, -3.0, (-9.0, -1.0)), 14.6).startswith("reversed")
-  assert paper_table.verdict_words(summary(True, 1.0, (-1.0, 3.0)), 14.6).startswith(
+  assert replication.verdict_words(summary(True, 7.0, (193.2, 201.4)), 14.6) == "direction only"
+  assert replication.verdict_words(summary(True, -3.0, (-9.0, -1.0)), 14.6).startswith("reversed")
+  assert replication.verdict_words(summary(True, 1.0, (-1.0, 3.0)), 14.6).startswith(
     "not confirmed"
   )
   assert paper_table.bar_label(3187.7, [2690.6, 3684.8], 3000.0) == "mean meets, CI spans"
@@ -612,8 +610,8 @@ def test_train_table_says_where_the_ci_spans_the_reference():
   sys.path.insert(0, str(ROOT / "experiments"))
   import train_table
 
-  ci = train_table.final_ci(2200.0, 300.0, 16)
-  assert ci[0] < 2200.0 < ci[1] and train_table.final_ci(2200.0, None, 16) is None
+  ci = stats.t_interval(2200.0, 300.0, 16)
+  assert ci[0] < 2200.0 < ci[1]
   assert train_table.within_label(2200.0, ci, 2125.0) == "mean within, CI spans"
   assert train_table.within_label(2500.0, [2400.0, 2600.0], 2125.0) == "yes"
   assert train_table.within_label(1000.0, [900.0, 1100.0], 2125.0) == "**no**"
@@ -630,18 +628,17 @@ def test_minimum_detectable_effect_has_its_power():
   from scipy import stats
 
   sys.path.insert(0, str(ROOT / "experiments"))
-  import seed_replication as sr
 
   for n in (3, 5, 10, 30):
     x = np.random.default_rng(n).normal(5.0, 2.0, n)
-    mde, se, df = sr.detectable(list(x)), x.std(ddof=1) / np.sqrt(n), n - 1
+    mde, se, df = replication.detectable(list(x)), x.std(ddof=1) / np.sqrt(n), n - 1
     tc = stats.t.ppf(0.975, df)
     power = 1 - stats.nct.cdf(tc, df, mde / se) + stats.nct.cdf(-tc, df, mde / se)
     assert 0.765 < power <= 0.801, (n, power)
-  assert sr.detectable([0.0, 0.0, 0.0]) is None and sr.detectable([1.0]) is None
-  assert [sr.paper_place(p, [-6.4, 28.0]) for p in (14.6, 30.0, -10.0)] == [
+  assert replication.detectable([0.0, 0.0, 0.0]) is None and replication.detectable([1.0]) is None
+  assert [replication.paper_place(p, [-6.4, 28.0]) for p in (14.6, 30.0, -10.0)] == [
     "inside",
     "above",
     "below",
   ]
-  assert sr.paper_place(None, [0.0, 1.0]) is None
+  assert replication.paper_place(None, [0.0, 1.0]) is None

@@ -90,3 +90,20 @@ def test_selection_chooses_a_noise_free_gain_on_validation():
   inert = select_and_report(results([0, 0, 0]), results([0, 0, 0]), SPEC, sweep, Rollout, None)
   assert not inert["chosen"]["correction_helps_on_validation"] and inert["chosen"]["lam"] == 0.0
   assert [g["val_paired_p"] for g in inert["grid"][1:]] == [1.0, 1.0]
+
+
+def test_one_confidence_interval_function():
+  """Every CI over samples is `stats.t_interval` (scipy's Student-t interval): the textbook
+  mean +- t_0.975 s / sqrt(n) to rounding, none (NaN, shown as n/a) from one sample, zero width
+  where every sample is equal."""
+  from c2net_jax.evaluate import replication
+
+  x = np.array([1.0, 4.0, 2.5, 3.0, 7.0])
+  half = sps.t.ppf(0.975, 4) * x.std(ddof=1) / np.sqrt(5)
+  np.testing.assert_allclose(stats.mean_ci(x), (x.mean() - half, x.mean() + half), rtol=1e-12)
+  assert all(np.isnan(stats.mean_ci(np.array([3.0]))))
+  assert stats.t_interval(2.0, 0.0, 4) == (2.0, 2.0)
+  one = replication.across([3.0])
+  assert one["mean"] == 3.0 and one["n"] == 1 and replication.ci_text(one["ci"]) == "n/a"
+  assert replication.ci_text(["nan", "nan"]) == "n/a"  # as JSON stores it
+  assert replication.ci_text(replication.across([1.0, 2.0])["ci"]) == "-4.85, 7.85"

@@ -8,13 +8,24 @@ import numpy as np
 from scipy import stats as sps
 
 
+def t_interval(mean: float, std: float, n: int, confidence: float = 0.95) -> tuple[float, float]:
+  """The Student-t confidence interval of a mean from its sample's mean, standard deviation (ddof 1)
+  and size (`scipy.stats.t.interval`): NaN under two samples, where there is no spread to scale it
+  (tables show it as n/a); (mean, mean) where the samples are all equal."""
+  if n < 2:
+    return (float("nan"), float("nan"))
+  if std == 0:
+    return (float(mean), float(mean))
+  lo, hi = sps.t.interval(confidence, n - 1, loc=mean, scale=std / np.sqrt(n))
+  return (float(lo), float(hi))
+
+
 def mean_ci(x: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
-  """Student-t confidence interval of the mean."""
+  """Student-t confidence interval of the mean of `x` (`t_interval`; NaN under two values)."""
   x = np.asarray(x, np.float64)
   if x.size < 2:
     return (float("nan"), float("nan"))
-  half = sps.t.ppf(0.5 + confidence / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size)
-  return (float(x.mean() - half), float(x.mean() + half))
+  return t_interval(x.mean(), x.std(ddof=1), x.size, confidence)
 
 
 def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
