@@ -1,5 +1,5 @@
 """HTML text for the report page: escaping, number and confidence-interval formatting, Wilson
-intervals, data URIs and the small markdown subset the pipeline writes."""
+intervals (scipy's), data URIs and the small markdown subset the pipeline writes."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import math
 import re
 from pathlib import Path
 from typing import Any, Sequence
+
+from scipy.stats import binomtest
 
 
 def esc(x: Any) -> str:
@@ -37,14 +39,13 @@ def fmt_ci(ci: Sequence[Any] | None, spec: str = ".2f") -> str:
   return f"[{fmt(ci[0], spec)}, {fmt(ci[1], spec)}]"
 
 
-def wilson_ci(rate: float, n: int, z: float = 1.959964) -> tuple[float, float]:
-  """The Wilson score interval of a binomial proportion (95 % by default)."""
+def wilson_ci(rate: float, n: int, confidence: float = 0.95) -> tuple[float, float]:
+  """The Wilson score interval of a proportion `rate` of `n` trials (`scipy.stats.binomtest`)."""
   if n <= 0:
     return (math.nan, math.nan)
-  p = min(max(float(rate), 0.0), 1.0)
-  centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-  half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-  return (max(0.0, centre - half), min(1.0, centre + half))
+  k = round(min(max(float(rate), 0.0), 1.0) * n)
+  ci = binomtest(k, n).proportion_ci(confidence, method="wilson")
+  return (float(ci.low), float(ci.high))
 
 
 def data_uri(path: Path, mime: str) -> str:

@@ -1,5 +1,5 @@
-"""The causal graph of the report page as inline SVG, and the page script that highlights a
-variable's edges on hover."""
+"""The causal graph of the report page as inline SVG (the page's script, templates/graph.js,
+highlights a variable's edges on hover)."""
 
 from __future__ import annotations
 
@@ -73,26 +73,3 @@ def graph_svg(sub: dict[str, Any], run_id: str = "run") -> str:
     )
   parts.append("</svg>")
   return "\n".join(parts)
-
-
-# Hovering a variable of a `graph_svg` highlights its edges and fades the others.
-GRAPH_SCRIPT = """
-document.querySelectorAll('svg.causal-graph').forEach(function (svg) {
-  var edges = svg.querySelectorAll('.edge');
-  svg.querySelectorAll('.node').forEach(function (node) {
-    var name = node.getAttribute('data-name');
-    node.addEventListener('mouseenter', function () {
-      edges.forEach(function (e) {
-        if (e.getAttribute('data-source') === name || e.getAttribute('data-target') === name) {
-          e.classList.add('hl');
-        }
-      });
-      svg.classList.add('focus');
-    });
-    node.addEventListener('mouseleave', function () {
-      edges.forEach(function (e) { e.classList.remove('hl'); });
-      svg.classList.remove('focus');
-    });
-  });
-});
-"""

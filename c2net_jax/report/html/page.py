@@ -23,11 +23,11 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
+import jinja2
 
 from c2net_jax.report import explain
 from c2net_jax.report.html.format import data_uri, esc, fmt, markdown_html
-from c2net_jax.report.html.format import wilson_ci as wilson_ci
-from c2net_jax.report.html.graph import GRAPH_SCRIPT, graph_svg
+from c2net_jax.report.html.graph import graph_svg
 from c2net_jax.report.markdown import controls_markdown
 from c2net_jax.report.html.tables import (
   choice_sentence,
@@ -36,6 +36,16 @@ from c2net_jax.report.html.tables import (
   summary_table,
   weights_table,
 )
+
+# The page's templates (templates/, package data): the page, one run's section, its style and script.
+_TEMPLATES = jinja2.Environment(
+  loader=jinja2.FileSystemLoader(Path(__file__).parent / "templates"),
+  autoescape=False,  # every value is escaped where it is used, with `format.esc`
+  trim_blocks=True,
+  keep_trailing_newline=True,
+  undefined=jinja2.StrictUndefined,
+)
+_TEMPLATES.filters["esc"] = esc
 
 # The figures the pipeline's report stage writes, in page order.
 FIGURES = (
@@ -92,9 +102,21 @@ def _videos(run, out_dir: Path, config: ReportConfig) -> list[dict[str, Any]]:
           src = data_uri(path, mime)
         else:
           src = Path(os.path.relpath(path.resolve(), out_dir.resolve())).as_posix()
-        found.append({"kind": kind, "src": src, "record": rec, "file": path.name})
+        found.append({"kind": kind, "src": src, "caption": _caption(rec, path.name)})
         break  # one element per video: the MP4, else the GIF
   return found
+
+
+def _caption(rec: dict[str, Any], file: str) -> str:
+  """A video's caption: its episode, steps, both returns and the falls, from its record."""
+  ret, fell = rec.get("return", {}), rec.get("fall_step", {})
+  falls = ", ".join(f"{k} fell at step {s}" for k, s in fell.items() if s is not None)
+  return (
+    f"Episode {rec.get('episode')}, {rec.get('steps')} steps: return "
+    f"{fmt(ret.get('uncorrected'))} uncorrected, {fmt(ret.get('corrected'))} corrected"
+    + (f"; {falls}" if falls else "")
+    + f" ({file})."
+  )
 
 
 def _controls(run, summary: dict[str, Any]) -> str:
@@ -112,29 +134,6 @@ def _controls(run, summary: dict[str, Any]) -> str:
         "(its own episodes; see its command).</p>"
       )
   return ""
-
-
-def _video_html(videos: list[dict[str, Any]]) -> str:
-  parts = []
-  for v in videos:
-    rec = v["record"]
-    ret, fell = rec.get("return", {}), rec.get("fall_step", {})
-    falls = ", ".join(f"{k} fell at step {s}" for k, s in fell.items() if s is not None)
-    cap = (
-      f"Episode {rec.get('episode')}, {rec.get('steps')} steps: return "
-      f"{fmt(ret.get('uncorrected'))} uncorrected, {fmt(ret.get('corrected'))} corrected"
-      + (f"; {falls}" if falls else "")
-      + f" ({v['file']})."
-    )
-    if v["kind"] == "mp4":
-      media = (
-        f'<video class="run-video" controls loop muted playsinline preload="auto" '
-        f'src="{esc(v["src"])}"></video>'
-      )
-    else:
-      media = f'<img class="run-video" alt="{esc(cap)}" src="{esc(v["src"])}">'
-    parts.append(f"<figure>{media}<figcaption>{esc(cap)}</figcaption></figure>")
-  return "\n".join(parts)
 
 
 def run_section(
@@ -168,80 +167,37 @@ def run_section(
   }
   sub = _load_subgraph(run, config.threshold)
   ex = explain.written(run.root) or explanation
-  videos = _videos(run, out_dir, config)
-  parts = [
-    f'<section class="run" id="run-{index}">',
-    f"<h2>{esc(title)}</h2>",
-    f'<p class="headline">{esc(choice_sentence(summary))}</p>',
-    summary_table(summary),
-    weights_table(summary),
-    "<dl class='facts'>"
-    + "".join(f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in facts.items())
-    + "</dl>",
-  ]
-  if videos:
-    parts += ["<h3>Uncorrected vs corrected, same initial state</h3>", _video_html(videos)]
-  parts += [
-    "<h3>Explanatory causal subgraph</h3>",
-    f"<p class='note'>{len(sub['edges'])} edges with normalised NCM edge weight above "
-    f"{config.threshold:g}; hover an edge for its variables and weight, a variable for its edges.</p>",
-    graph_svg(sub, str(index)),
-  ]
   if ex is not None:
-    parts += [
-      "<h3>One decision explained</h3>",
-      f"<p class='note'>Source: {esc(ex['source'])}.</p>",
-      f'<div class="explanation">{markdown_html(ex["text"])}</div>',
-    ]
     svg = ex["paths_svg"]
-    if svg is not None:
-      raw = svg if isinstance(svg, bytes) else Path(svg).read_bytes()
-      uri = "data:image/svg+xml;base64," + base64.b64encode(raw).decode("ascii")
-      parts.append(
-        f'<figure><img class="figure paths" alt="causal paths" src="{uri}">'
-        "<figcaption>Strongest causal paths from actions to rewards</figcaption></figure>"
-      )
-  figures = [
-    f'<figure><img class="figure" data-name="{name}" alt="{esc(caption)}" '
-    f'src="{data_uri(run.root / name, "image/png")}"><figcaption>{esc(caption)}</figcaption></figure>'
-    for name, caption in FIGURES
-    if (run.root / name).is_file()
-  ]
-  if figures:
-    parts += ["<h3>Figures</h3>", '<div class="figures">' + "\n".join(figures) + "</div>"]
-  controls_html = _controls(run, summary)
-  if controls_html:
-    parts.append(f'<div class="controls">{controls_html}</div>')
-  parts.append(grid_table(summary))
-  parts.append("</section>")
-  return {"title": title, "summary": summary, "html": "\n".join(parts)}
-
-
-_CSS = """
-body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",sans-serif;margin:0 auto;padding:16px 24px;
-max-width:1400px;color:#222;background:#fff}
-h1{font-size:22px;margin:4px 0 8px}h2{font-size:19px;border-bottom:1px solid #ddd;padding-bottom:3px}
-h3{font-size:16px;margin-top:22px}
-.runs{display:grid;gap:28px}.run{min-width:0}
-table{border-collapse:collapse;margin:8px 0;font-size:13px}
-th,td{border:1px solid #ddd;padding:3px 7px;text-align:right;vertical-align:top}
-th:first-child,td:first-child{text-align:left}thead th{background:#f3f3f3}
-caption{caption-side:top;text-align:left;color:#555;padding:2px 0}
-.ci{color:#777;font-size:12px;white-space:nowrap}.note{color:#555;font-size:13px}
-.headline{font-size:15px;background:#f6f8fa;border-left:4px solid #4c72b0;padding:6px 10px}
-dl.facts{display:grid;grid-template-columns:max-content 1fr;gap:2px 12px;font-size:13px}
-dl.facts dt{color:#555}dl.facts dd{margin:0;overflow-wrap:anywhere}
-figure{margin:10px 0}figure img,figure video{max-width:100%;height:auto;border:1px solid #eee}
-figcaption{color:#555;font-size:12px}
-.figures{display:grid;grid-template-columns:repeat(auto-fill,minmax(380px,1fr));gap:4px 14px}
-svg.causal-graph{max-width:900px;font-size:11px;border:1px solid #eee;background:#fcfcfc}
-svg.causal-graph .head{font-weight:bold;font-size:12px}svg.causal-graph .legend{font-size:11px}
-.edge .line{fill:none}.edge .hit{fill:none;stroke:transparent;stroke-width:8px}
-.edge:hover .line,.edge.hl .line{stroke:#d62728;stroke-opacity:1}
-svg.focus .edge:not(.hl){opacity:.12}.node{cursor:default}.node:hover text{font-weight:bold}
-.explanation{font-size:13px;background:#fafafa;border:1px solid #eee;padding:4px 12px}
-code{font-size:12px;background:#f3f3f3;padding:0 3px}
-"""
+    raw = svg if svg is None or isinstance(svg, bytes) else Path(svg).read_bytes()
+    ex = {
+      "source": ex["source"],
+      "html": markdown_html(ex["text"]),
+      "paths_uri": None
+      if raw is None
+      else "data:image/svg+xml;base64," + base64.b64encode(raw).decode("ascii"),
+    }
+  html = _TEMPLATES.get_template("run.html").render(
+    index=index,
+    title=title,
+    headline=choice_sentence(summary),
+    summary_table=summary_table(summary),
+    weights_table=weights_table(summary),
+    facts=facts,
+    videos=_videos(run, out_dir, config),
+    edges=len(sub["edges"]),
+    threshold=f"{config.threshold:g}",
+    graph=graph_svg(sub, str(index)),
+    explanation=ex,
+    figures=[
+      {"name": name, "caption": caption, "src": data_uri(run.root / name, "image/png")}
+      for name, caption in FIGURES
+      if (run.root / name).is_file()
+    ],
+    controls=_controls(run, summary),
+    grid_table=grid_table(summary),
+  )
+  return {"title": title, "summary": summary, "html": html.rstrip("\n")}
 
 
 def build(
@@ -262,25 +218,9 @@ def build(
     run_section(r, out_dir, config, k, ex) for k, (r, ex) in enumerate(zip(run_dirs, explanations))
   ]
   title = config.title or "C2-Net report: " + ", ".join(s["title"] for s in sections)
-  cols = len(sections)
-  body = [
-    f"<h1>{esc(title)}</h1>",
-    "<p class='note'>Corrected vs uncorrected policy on paired episodes: (lambda, tau) chosen on "
-    "validation seeds, reported on held-out seeds.</p>",
-  ]
-  if cols > 1:
-    body.append(comparison_table(sections))
-  body.append(
-    f'<div class="runs" style="grid-template-columns:repeat({cols},minmax(0,1fr))">'
-    + "\n".join(s["html"] for s in sections)
-    + "</div>"
-  )
-  return (
-    "<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
-    "<meta name='viewport' content='width=device-width,initial-scale=1'>"
-    f"<title>{esc(title)}</title><style>{_CSS}</style></head><body>\n"
-    + "\n".join(body)
-    + f"\n<script>{GRAPH_SCRIPT}</script>\n</body></html>\n"
+  comparison = comparison_table(sections) if len(sections) > 1 else None
+  return _TEMPLATES.get_template("page.html").render(
+    title=title, comparison=comparison, sections=sections
   )
 
 
