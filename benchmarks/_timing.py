@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import time
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import jax
@@ -19,6 +20,14 @@ import jax
 def device_name() -> str:
   """The first device's kind, e.g. 'NVIDIA H100 80GB HBM3' or 'cpu'."""
   return jax.devices()[0].device_kind
+
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def results_path(given: Any, name: str) -> Path:
+  """The benchmark's results file: `given` (its --out) when set, else RESULTS/<name>.json."""
+  return Path(given or RESULTS / f"{name}.json")
 
 
 def compile_one(fn: Callable[..., Any], args: Sequence[Any]) -> tuple[Any, float]:
@@ -80,9 +89,24 @@ def write_results(out: Any, rows: list[dict], **meta: Any) -> None:
   storage.write_json(out, record)
 
 
-def print_table(rows: list[dict], columns: Sequence[tuple[str, str, str]]) -> None:
-  """A markdown table of `rows`; columns are (header, row key, format spec), e.g. ("env steps/s", "sps", ",.0f").
+def add_aggregation_argument(parser) -> None:
+  """The benchmarks' `--aggregation` option: how the GNN sums its messages (`GNN.aggregation`)."""
+  parser.add_argument(
+    "--aggregation",
+    choices=("auto", "segment", "dense"),
+    default="auto",
+    help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU).",
+  )
+
+
+def print_table(rows: list[dict], columns: str | Sequence[tuple[str, str, str]]) -> None:
+  """A markdown table of `rows`; columns are (header, row key, format spec), e.g. ("env steps/s", "sps", ",.0f"),
+  or one string of `header=key[:spec]` items separated by "; " ("envs=num_envs; env steps/s=sps:,.0f").
   A row without the key shows an empty cell."""
+  if isinstance(columns, str):
+    columns = [
+      (h, *(k.split(":", 1) + [""])[:2]) for h, k in (c.split("=", 1) for c in columns.split("; "))
+    ]
   print("\n| " + " | ".join(h for h, _, _ in columns) + " |\n|" + "---|" * len(columns))
   for r in rows:
     print("| " + " | ".join(format(r[k], f) if k in r else "" for _, k, f in columns) + " |")

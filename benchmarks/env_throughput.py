@@ -196,14 +196,9 @@ def main(
   )
   print_table(
     rows,
-    [
-      ("env", "env", ""),
-      ("envs", "num_envs", ""),
-      ("env steps/s", "env_steps_per_s", ",.0f"),
-      ("x Brax", "ratio_vs_brax", ".3f"),
-      ("x default", "ratio_vs_default", ".3f"),
-      ("compile s", "compile_s", ".1f"),
-    ],
+    "env=env; envs=num_envs; env steps/s=env_steps_per_s:,.0f; "
+    "x Brax=ratio_vs_brax:.3f; x default=ratio_vs_default:.3f; "
+    "compile s=compile_s:.1f",
   )
   print(f"\ndevice: {device}; written {out}")
 

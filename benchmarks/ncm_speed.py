@@ -47,7 +47,7 @@ from c2net_jax.ncm import (
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of, xla_cost  # noqa: E402
+from _timing import add_aggregation_argument, best_of, xla_cost  # noqa: E402
 
 
 def timed(fn, *args, reps: int = 1) -> float:
@@ -90,12 +90,7 @@ def main() -> None:
   ap.add_argument("--seeds", default="1,8")
   ap.add_argument("--states", type=int, default=4096)
   ap.add_argument("--state-conditioned", action="store_true")
-  ap.add_argument(
-    "--aggregation",
-    choices=("auto", "segment", "dense"),
-    default="auto",
-    help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU).",
-  )
+  add_aggregation_argument(ap)
   ap.add_argument(
     "--matmul-precision",
     choices=("default", "high", "highest"),

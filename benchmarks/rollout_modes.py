@@ -20,16 +20,8 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import (
-  best_of,
-  compile_all,
-  device_name,
-  fresh_head,
-  fresh_ncm,
-  load_edge_list_graph,
-  print_table,
-  write_results,
-)  # noqa: E402
+from _timing import best_of, compile_all, device_name, fresh_head, fresh_ncm  # noqa: E402
+from _timing import load_edge_list_graph, print_table, write_results  # noqa: E402
 
 
 def main() -> None:
@@ -232,14 +224,9 @@ def main() -> None:
     rows += group
   print_table(
     rows,
-    [
-      ("envs", "num_envs", ""),
-      ("mode", "mode", ""),
-      ("NCM hidden", "ncm_hidden", ""),
-      ("env steps/s", "env_steps_per_s", ",.0f"),
-      ("x none", "ratio_vs_none", ".3f"),
-      ("compile s", "compile_s", ".1f"),
-    ],
+    "envs=num_envs; mode=mode; NCM hidden=ncm_hidden; "
+    "env steps/s=env_steps_per_s:,.0f; x none=ratio_vs_none:.3f; "
+    "compile s=compile_s:.1f",
   )
   print(f"device: {device}; written {out}")
 

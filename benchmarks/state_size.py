@@ -61,13 +61,7 @@ def main() -> None:
   rows = [measure(env, args.preset) for env in args.envs]
   write_results(out, rows, preset=args.preset, note="bytes from the loop state's shapes")
   print_table(
-    rows,
-    [
-      ("env", "env", ""),
-      ("envs", "num_envs", ","),
-      ("full MiB", "full_mib", ".1f"),
-      ("portable MiB", "portable_mib", ".2f"),
-    ],
+    rows, "env=env; envs=num_envs:,; full MiB=full_mib:.1f; portable MiB=portable_mib:.2f"
   )
   print(f"written {out}")
 

@@ -31,16 +31,8 @@ from c2net_jax.cli.common import setup_jax  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from _timing import (
-  best_of,
-  device_name,
-  fresh_head,
-  fresh_ncm,
-  load_edge_list_graph,
-  print_table,
-  write_results,
-  xla_cost,
-)  # noqa: E402
+from _timing import best_of, device_name, fresh_head, fresh_ncm, load_edge_list_graph  # noqa: E402
+from _timing import add_aggregation_argument, print_table, results_path, write_results, xla_cost  # noqa: E402
 from c2net_jax.ncm import NCMConfig, make_batch_weight_vector_fn, make_weight_vector_fn  # noqa: E402
 
 
@@ -59,12 +51,7 @@ def main() -> None:
   )
   ap.add_argument("--states", type=int, default=4096)
   ap.add_argument("--repeats", type=int, default=5)
-  ap.add_argument(
-    "--aggregation",
-    choices=("auto", "segment", "dense"),
-    default="auto",
-    help="GNN message sums (GNN.aggregation; auto: dense off-CPU, segment on CPU)",
-  )
+  add_aggregation_argument(ap)
   ap.add_argument(
     "--paths",
     nargs="+",
@@ -88,13 +75,7 @@ def main() -> None:
   obs = jax.random.normal(jax.random.PRNGKey(0), (args.states, ns))
   mix = jnp.ones(n_out)
   device = device_name()
-  out = (
-    args.out
-    or ROOT
-    / "benchmarks"
-    / "results"
-    / f"state_weight_cost_{device.replace(' ', '_').lower()}.json"
-  )
+  out = results_path(args.out, f"state_weight_cost_{device.replace(' ', '_').lower()}")
   meta = dict(
     graph=args.graph.name,
     aggregation=args.aggregation,

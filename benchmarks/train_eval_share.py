@@ -30,6 +30,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _timing import results_path  # noqa: E402
+
 
 def measure(
   code_root: Path, env: str, algo: str, preset: str, extra: list[str], work: Path
@@ -105,13 +107,7 @@ def main() -> None:
         print(json.dumps(row), flush=True)
         rows.append(row)
   device = (rows[-1]["device"] or "unknown").replace(" ", "_").lower()
-  out = (
-    args.out
-    or ROOT
-    / "benchmarks"
-    / "results"
-    / f"train_eval_share_{args.env}_{args.algo}_{args.preset}_{device}.json"
-  )
+  out = results_path(args.out, f"train_eval_share_{args.env}_{args.algo}_{args.preset}_{device}")
   from c2net_jax import storage
 
   storage.write_json(

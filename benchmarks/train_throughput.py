@@ -31,7 +31,7 @@ import jax
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import device_name, print_table, write_results  # noqa: E402
+from _timing import device_name, print_table, results_path, write_results  # noqa: E402
 
 
 NOTE = "training epochs only (no evaluation); best of the timed epochs; env steps of all seeds"
@@ -151,13 +151,7 @@ def main() -> None:
 
   setup_jax()
   device = device_name()
-  out = Path(
-    args.out
-    or ROOT
-    / "benchmarks"
-    / "results"
-    / f"train_throughput_{args.preset}_{device.replace(' ', '_')}.json"
-  )
+  out = results_path(args.out, f"train_throughput_{args.preset}_{device.replace(' ', '_')}")
   out.parent.mkdir(parents=True, exist_ok=True)
   rows = []
   for env in args.envs:
@@ -197,14 +191,8 @@ def main() -> None:
         )
   print_table(
     rows,
-    [
-      ("env", "env", ""),
-      ("algo", "algo", ""),
-      ("envs", "num_envs", ""),
-      ("seeds", "seeds", ""),
-      ("env steps/s", "env_steps_per_s", ",.0f"),
-      ("compile s", "compile_s", ".1f"),
-    ],
+    "env=env; algo=algo; envs=num_envs; seeds=seeds; env steps/s=env_steps_per_s:,.0f; "
+    "compile s=compile_s:.1f",
   )
   print(f"device: {device}; written {out}")
 

@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import device_name, print_table, write_results  # noqa: E402
+from _timing import device_name, print_table, results_path, write_results  # noqa: E402
 from train_throughput import preset_kwargs  # noqa: E402
 
 
@@ -67,13 +67,7 @@ def main() -> None:
 
   setup_jax()
   device = device_name()
-  out = Path(
-    args.out
-    or ROOT
-    / "benchmarks"
-    / "results"
-    / f"train_vs_brax_{args.preset}_{device.replace(' ', '_')}.json"
-  )
+  out = results_path(args.out, f"train_vs_brax_{args.preset}_{device.replace(' ', '_')}")
   rows = []
   for env in args.envs:
     for algo in args.algos:
@@ -107,13 +101,7 @@ def main() -> None:
       write_results(out, rows, preset=args.preset, note="training/sps, best epoch after the first")
   print_table(
     rows,
-    [
-      ("env", "env", ""),
-      ("algo", "algo", ""),
-      ("ours sps", "ours_best_sps", ",.0f"),
-      ("Brax sps", "brax_best_sps", ",.0f"),
-      ("ratio", "ratio", ".3f"),
-    ],
+    "env=env; algo=algo; ours sps=ours_best_sps:,.0f; Brax sps=brax_best_sps:,.0f; ratio=ratio:.3f",
   )
   print(f"device: {device}; written {out}")
 

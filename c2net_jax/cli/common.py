@@ -254,6 +254,8 @@ EnvChunkOpt = Annotated[
   ),
 ]
 ForceOpt = Annotated[bool, typer.Option("--force", help=FORCE_HELP)]
+RunOpt = Annotated[Path, typer.Option("--run", help="A finished `c2net pipeline` run directory.")]
+EpisodeOpt = Annotated[int, typer.Option("--episode", help="Episode (its reset seed).")]
 
 
 def setup_jax(cache_dir: str | None = None) -> None:

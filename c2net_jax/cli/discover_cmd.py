@@ -35,14 +35,8 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.report.figures import draw_graph
 
     check_seed("--seed", seed)
-    config = DiscoverConfig(
-      test=test,
-      alpha=alpha,
-      threshold=threshold,
-      conditioning=conditioning,
-      action_squares=action_squares,
-      seed=seed,
-    )
+    tests = dict(test=test, alpha=alpha, threshold=threshold, conditioning=conditioning)
+    config = DiscoverConfig(**tests, action_squares=action_squares, seed=seed)
     out = Path(out) if out is not None else Path(data).parent
     check_output_dir("--out", out, force, "graph.json")
     setup_jax()

@@ -118,18 +118,9 @@ def _layout(devices: int, env_chunk: int | None, num_envs: int) -> dict:
 def _eval_config(num_envs, num_steps, mode, reward, weighting, seed, policy_mode, state_refresh):
   """`EvalConfig` of the shared rollout options (None: its default); validates before anything is
   loaded."""
+  options = dict(locals())  # the options, by name
   from c2net_jax.evaluate.rollout import EvalConfig
 
-  options = dict(
-    num_envs=num_envs,
-    num_steps=num_steps,
-    mode=mode,
-    reward=reward,
-    weighting=weighting,
-    seed=seed,
-    policy_mode=policy_mode,
-    state_refresh=state_refresh,
-  )
   return EvalConfig(**{k: v for k, v in options.items() if v is not None})
 
 

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from c2net_jax.cli.common import ForceOpt
+from c2net_jax.cli.common import EpisodeOpt, ForceOpt, RunOpt
 
 
 def _floats(text: str, size: int, what: str) -> list[float]:
@@ -40,8 +40,8 @@ def _in_range(values: list[float], dims: list[int], what: str, spec) -> None:
 def register(app: typer.Typer) -> None:
   @app.command("explain")
   def explain_command(
-    run: Annotated[Path, typer.Option("--run", help="A finished `c2net pipeline` run directory.")],
-    episode: Annotated[int, typer.Option("--episode", help="Episode (its reset seed).")] = 0,
+    run: RunOpt,
+    episode: EpisodeOpt = 0,
     step: Annotated[int, typer.Option("--step", help="Step of that episode to explain.")] = 100,
     alternative: Annotated[
       Optional[str],

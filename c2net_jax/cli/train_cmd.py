@@ -182,16 +182,8 @@ def register(app: typer.Typer) -> None:
         raise ValueError(
           f"{key}={given[key]} is set with {_SET_BY_OPTIONS[key]}; give that instead"
         )
-      config = TrainConfig(
-        env=env,
-        algo=algo,
-        preset=preset,
-        seed=seed,
-        num_evals=num_evals,
-        eval_every=eval_every,
-        checkpoint_every=checkpoint_every,
-        overrides=given,
-      )
+      every = dict(num_evals=num_evals, eval_every=eval_every, checkpoint_every=checkpoint_every)
+      config = TrainConfig(env=env, algo=algo, preset=preset, seed=seed, overrides=given, **every)
       kwargs = config.brax_kwargs()
       from c2net_jax.training import options as loop_options
       from c2net_jax.training.program import check_mesh, trained_steps

@@ -7,12 +7,14 @@ from typing import Annotated, Optional
 
 import typer
 
+from c2net_jax.cli.common import EpisodeOpt, RunOpt
+
 
 def register(app: typer.Typer) -> None:
   @app.command("video")
   def video_command(
-    run: Annotated[Path, typer.Option("--run", help="A finished `c2net pipeline` run directory.")],
-    episode: Annotated[int, typer.Option("--episode", help="Episode (its reset seed).")] = 0,
+    run: RunOpt,
+    episode: EpisodeOpt = 0,
     steps: Annotated[int, typer.Option("--steps", help="Env steps to roll out.")] = 300,
     out: Annotated[
       Optional[Path], typer.Option("--out", help="Output directory (default RUN/video).")

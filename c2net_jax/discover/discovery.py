@@ -66,28 +66,12 @@ from c2net_jax.data import Transitions
 from c2net_jax.discover.citests import (
   collinear_columns,
   fisherz_all,
-  fisherz_all_pairs,
   fisherz_masked,
-  fisherz_pvalue,
   moments_blocks,
-  rff_all_pairs,
   rff_core,
 )
-from c2net_jax.discover.config import CONDITIONINGS, TESTS, DiscoverConfig
+from c2net_jax.discover.config import DiscoverConfig
 from c2net_jax.graph import CausalGraph
-
-__all__ = [
-  "CONDITIONINGS",
-  "TESTS",
-  "DiscoverConfig",
-  "discover_arrays",
-  "discover_graph",
-  "edge_metrics",
-  "fisherz_all_pairs",
-  "fisherz_pvalue",
-  "moments_blocks",
-  "rff_all_pairs",
-]
 
 _DETERMINISTIC = 1e-8  # below this residual fraction an output is reported as deterministic
 
