@@ -1,7 +1,7 @@
 """Explanations of a corrected policy: which variables carry its actions' effect on the return, and
 why the corrected policy chose its action rather than another.
 
-From a finished pipeline run (`pipeline.RunDir`): the discovered graph, the NCM fitted on it, the
+From a finished pipeline run (`run_dir.RunDir`): the discovered graph, the NCM fitted on it, the
 linear SCM of the NCM's significant edges (if the run has one) and the (lambda, tau) it reported.
 
 - `subgraph`: the explanatory causal subgraph, the graph's edges whose NCM edge weight (normalised
