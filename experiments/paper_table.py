@@ -40,11 +40,12 @@ sys.path.insert(0, str(ROOT))
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.evaluate.replication import (  # noqa: E402
   PAPER,
+  ci_text,
   controls_verdict,
   verdict,
   verdict_words,
 )
-from c2net_jax.report.markdown import choice_cells  # noqa: E402
+from c2net_jax.report.markdown import choice_cells, table  # noqa: E402
 
 # The quality bar a baseline must reach here (deterministic, >= 64 episodes of 1000 steps), and the
 # table's row order.
@@ -206,11 +207,8 @@ def markdown(rows: list[dict]) -> str:
     "least half the paper's, *direction only* when the CI is above 0 but the change less than half the "
     "paper's, *reversed* when the CI is below 0, *not confirmed* when it spans 0.",
     "",
-    "| env | algo | baseline return (bar) | Gymnasium return | chosen (lambda, tau) | reported arm | episodes | "
-    "uncorrected -> corrected | change [95 % CI of diff] | paired p | d | falls unc. / corr. | paper | verdict | "
-    "beats every placebo control |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for r in rows:
     h, fr = r["heldout"], r["fall_rate"]
     chosen, arm = choice_cells(r["chosen"], r["heldout_arm"])
@@ -221,12 +219,45 @@ def markdown(rows: list[dict]) -> str:
       else f"{r['gymnasium_return']:.0f}"
       + (" (below the bar)" if r["bar"] and r["gymnasium_return"] < r["bar"] else "")
     )
-    lines.append(
-      f"| {r['env']} | {r['algo']} | {bar} | {gym} | {chosen} | {arm} | {r['episodes']} | {h['baseline_mean']:.1f} -> "
-      f"{h['treated_mean']:.1f} | {h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}] | "
-      f"{h['paired_p']:.2g} | {h['cohens_d']:.2f} | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
-      f"{_pct(r['paper_pct'])} | {_words(r)} | {_controls(r.get('controls'))} |"
+    cells.append(
+      (
+        r["env"],
+        r["algo"],
+        bar,
+        gym,
+        chosen,
+        arm,
+        r["episodes"],
+        f"{h['baseline_mean']:.1f} -> {h['treated_mean']:.1f}",
+        f"{h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}]",
+        f"{h['paired_p']:.2g}",
+        f"{h['cohens_d']:.2f}",
+        f"{fr['baseline']:.2f} / {fr['treated']:.2f}",
+        _pct(r["paper_pct"]),
+        _words(r),
+        _controls(r.get("controls")),
+      )
     )
+  lines += table(
+    (
+      "env",
+      "algo",
+      "baseline return (bar)",
+      "Gymnasium return",
+      "chosen (lambda, tau)",
+      "reported arm",
+      "episodes",
+      "uncorrected -> corrected",
+      "change [95 % CI of diff]",
+      "paired p",
+      "d",
+      "falls unc. / corr.",
+      "paper",
+      "verdict",
+      "beats every placebo control",
+    ),
+    cells,
+  )
   short = [r for r in rows if r["num_timesteps"] < r.get("preset_num_timesteps", 0)]
   if short:
     lines += [""] + [
@@ -272,20 +303,18 @@ def markdown(rows: list[dict]) -> str:
       "construction where the NCM is right). Each chooses its own setting on validation seeds and is "
       "reported on held-out seeds, with the verdict rule above.",
       "",
-      "| env | algo | weighting | chosen (lambda, tau) | reported arm | change [95 % CI of diff] | "
-      "falls unc. / corr. | verdict |",
-      "|---|---|---|---|---|---|---|---|",
     ]
+    cells = []
     for r in weighted:
       for w, v in r["weightings"].items():
         h, fr = v["heldout"], v["fall_rate"]
         chosen, arm = choice_cells(v["chosen"], v["heldout_arm"])
         own = " (the table's)" if w == r["weighting"] else ""
-        lines.append(
-          f"| {r['env']} | {r['algo']} | {w}{own} | {chosen} | {arm} | {h['pct_change']:+.1f} % "
-          f"[{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}] | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
-          f"{_words(v)} |"
-        )
+        change = f"{h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}]"
+        falls = f"{fr['baseline']:.2f} / {fr['treated']:.2f}"
+        cells.append((r["env"], r["algo"], f"{w}{own}", chosen, arm, change, falls, _words(v)))
+    header = ("env", "algo", "weighting", "chosen (lambda, tau)", "reported arm")
+    lines += table((*header, "change [95 % CI of diff]", "falls unc. / corr.", "verdict"), cells)
   seeded = [r for r in rows if r.get("seeds")]
   if seeded:
     lines += [
@@ -296,30 +325,37 @@ def markdown(rows: list[dict]) -> str:
       "`experiments/seed_replication.py`, fewer paired episodes per arm than the table above). The CI is "
       "Student-t over seeds; the change is 0 for a seed where lambda = 0 was chosen.",
       "",
-      "| env | algo | seeds | mean change [95 % CI over seeds] | seeds helped | verdict across seeds |",
-      "|---|---|---|---|---|---|",
     ]
+    cells = []
     for r in seeded:
       v = r["seeds"]
       c, pct = v["change"], v["pct_change"]
-      lines.append(
-        f"| {r['env']} | {r['algo']} | {len(v['seeds'])} | {c['mean']:+.1f} [{c['ci'][0]:.1f}, {c['ci'][1]:.1f}] "
-        f"({pct['mean']:+.1f} %) | {v['fraction_helped']:.0%}"
-        + (f" ({v['helped_collapsed']} of them collapsed)" if v.get("helped_collapsed") else "")
-        + f" | {v['sentence']} (`{v['path']}`) |"
+      change = f"{c['mean']:+.1f} [{ci_text(c['ci'], '.1f')}] ({pct['mean']:+.1f} %)"
+      helped = f"{v['fraction_helped']:.0%}" + (
+        f" ({v['helped_collapsed']} of them collapsed)" if v.get("helped_collapsed") else ""
       )
+      verdict_seeds = f"{v['sentence']} (`{v['path']}`)"
+      cells.append((r["env"], r["algo"], len(v["seeds"]), change, helped, verdict_seeds))
+    header = ("env", "algo", "seeds", "mean change [95 % CI over seeds]", "seeds helped")
+    lines += table((*header, "verdict across seeds"), cells)
   lines += [
     "",
     "## Reward components (held-out, reported arm)",
     "",
-    "| env | algo | component | uncorrected | corrected | change |",
-    "|---|---|---|---|---|---|",
   ]
-  for r in rows:
-    for name, c in r["components"].items():
-      lines.append(
-        f"| {r['env']} | {r['algo']} | {name} | {c['baseline']:.1f} | {c['treated']:.1f} | {c['pct_change']:+.1f} % |"
-      )
+  cells = [
+    (
+      r["env"],
+      r["algo"],
+      name,
+      f"{c['baseline']:.1f}",
+      f"{c['treated']:.1f}",
+      f"{c['pct_change']:+.1f} %",
+    )
+    for r in rows
+    for name, c in r["components"].items()
+  ]
+  lines += table(("env", "algo", "component", "uncorrected", "corrected", "change"), cells)
   return "\n".join(lines) + "\n"
 
 

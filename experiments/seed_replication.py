@@ -75,6 +75,7 @@ from c2net_jax.evaluate.replication import (  # noqa: E402
   seeds_text,
   summarize,
 )
+from c2net_jax.report.markdown import table  # noqa: E402
 
 
 # Each discovery variant: its settings key, the suffix of its row's name and the pipeline's flags.
@@ -162,33 +163,56 @@ def markdown(
       for r in stopped
     ],
     "",
-    "| seed | device | baseline return | chosen (lambda, tau) | chosen change | best validation arm | its change [within-seed CI] | strongest control (causal minus it) | its validation change (paired p) | its falls unc. / corr. | controls that chose a setting on validation |",
-    "|---|---|---|---|---|---|---|---|---|---|---|",
   ]
   failed = set(s.get("collapsed", []))
+  cells = []
   for r in rows:
     worst = min(r["causal_minus_control"], key=r["causal_minus_control"].get)
-    lines.append(
-      f"| {r['seed']}{' (collapsed)' if r['seed'] in failed else ''} | {_device(r)} | "
-      f"{r['baseline_return']:.1f} | ({r['chosen'][0]:g}, {r['chosen'][1]:g}) | "
-      f"{r['chosen_change']:+.2f} | ({r['reported_arm'][0]:g}, {r['reported_arm'][1]:g}) | "
-      f"{r['reported_change']:+.2f} [{r['reported_ci'][0]:.2f}, {r['reported_ci'][1]:.2f}] | "
-      f"{worst} ({r['causal_minus_control'][worst]:+.2f}) | {_validation(r)} | {_falls(r)} | "
-      f"{_chosen_controls(r)} |"
+    cells.append(
+      (
+        f"{r['seed']}{' (collapsed)' if r['seed'] in failed else ''}",
+        _device(r),
+        f"{r['baseline_return']:.1f}",
+        f"({r['chosen'][0]:g}, {r['chosen'][1]:g})",
+        f"{r['chosen_change']:+.2f}",
+        f"({r['reported_arm'][0]:g}, {r['reported_arm'][1]:g})",
+        f"{r['reported_change']:+.2f} [{r['reported_ci'][0]:.2f}, {r['reported_ci'][1]:.2f}]",
+        f"{worst} ({r['causal_minus_control'][worst]:+.2f})",
+        _validation(r),
+        _falls(r),
+        _chosen_controls(r),
+      )
     )
+  lines += table(
+    (
+      "seed",
+      "device",
+      "baseline return",
+      "chosen (lambda, tau)",
+      "chosen change",
+      "best validation arm",
+      "its change [within-seed CI]",
+      "strongest control (causal minus it)",
+      "its validation change (paired p)",
+      "its falls unc. / corr.",
+      "controls that chose a setting on validation",
+    ),
+    cells,
+  )
   left_out = [
     f"- Seed {r['seed']}: left out as no placebo: {label} ({why})."
     for r in rows
     for label, why in r.get("excluded_controls", {}).items()
   ]
   lines += ([""] + left_out) if left_out else []
+  versus = sorted(s["causal_minus_control"].items(), key=lambda kv: kv[1]["mean"])
   lines += [
     "",
-    "| control | causal minus control, mean over seeds [95 % CI] | seeds |",
-    "|---|---|---|",
+    *table(
+      ("control", "causal minus control, mean over seeds [95 % CI]", "seeds"),
+      [(c, f"{v['mean']:+.2f} [{ci_text(v['ci'])}]", v["n"]) for c, v in versus],
+    ),
   ]
-  for c, v in sorted(s["causal_minus_control"].items(), key=lambda kv: kv[1]["mean"]):
-    lines.append(f"| {c} | {v['mean']:+.2f} [{ci_text(v['ci'])}] | {v['n']} |")
   return "\n".join(lines) + "\n"
 
 
@@ -493,22 +517,36 @@ def write_index(results: Path) -> None:
     "t-test over these seeds would detect with 80 % power (two-sided 5 %), from their spread; the "
     "paper's figure is placed against the CI over seeds of the change in %.",
     "",
-    "| env | algo | preset | seeds | episodes per arm | mean change [95 % CI over seeds] | seeds helped | "
-    "minimum detectable effect; the paper's figure against the CI | verdict |",
-    "|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for (*_, name), env, algo, t in sorted(tables, key=lambda x: x[0]):
     s, rows, stops = t["summary"], t["rows"], t.get("stopped", [])
     c, pct = s["change"], s["pct_change"]
     episodes = sorted({r["episodes"] for r in rows})
     ci = ci_text(c["ci"])
-    lines.append(
-      f"| {env} | {algo} | {label(t['settings'])} | "
-      f"{len(rows)}{f' (+{len(stops)} stopped)' if stops else ''} | "
-      f"{', '.join(str(e) for e in episodes)} | {c['mean']:+.2f} [{ci}] "
-      f"({pct['mean']:+.1f} %) | {s['fraction_helped']:.0%}{_helped_collapsed(rows, s)} | "
-      f"{_paper_cell(s)} | [{s['sentence']}]({name}/README.md) |"
+    cells.append(
+      (
+        env,
+        algo,
+        label(t["settings"]),
+        f"{len(rows)}{f' (+{len(stops)} stopped)' if stops else ''}",
+        ", ".join(str(e) for e in episodes),
+        f"{c['mean']:+.2f} [{ci}] ({pct['mean']:+.1f} %)",
+        f"{s['fraction_helped']:.0%}{_helped_collapsed(rows, s)}",
+        _paper_cell(s),
+        f"[{s['sentence']}]({name}/README.md)",
+      )
     )
+  header = (
+    "env",
+    "algo",
+    "preset",
+    "seeds",
+    "episodes per arm",
+    "mean change [95 % CI over seeds]",
+  )
+  against = "minimum detectable effect; the paper's figure against the CI"
+  lines += table((*header, "seeds helped", against, "verdict"), cells)
   storage.write_text(results / "README.md", "\n".join(lines) + "\n")
 
 

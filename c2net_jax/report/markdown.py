@@ -4,13 +4,29 @@ run's summary.md, a snapshot sweep's table and the placebo controls' section."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable, Sequence
 
 
 POLICY_LABELS = {
   "deterministic": "deterministic (the mode of the policy distribution, tanh of the Gaussian mean)",
   "stochastic": "stochastic (actions sampled from the policy distribution; all arms share the noise)",
 }
+
+
+def table(
+  header: Sequence[str | None], rows: Iterable[Sequence[Any]], align: str = ""
+) -> list[str]:
+  """A markdown pipe table as lines: the header, its rule and one line a row. `align`: a letter a
+  column, "l" (the default) or "r" (right-aligned). A cell None is left blank (`| |`); any other
+  is written between two spaces (an empty string as `|  |`)."""
+  align = align or "l" * len(header)
+  rule = "|" + "|".join("---:" if a == "r" else "---" for a in align) + "|"
+  return [table_row(header), rule, *(table_row(r) for r in rows)]
+
+
+def table_row(cells: Sequence[Any]) -> str:
+  """One line of a markdown pipe table (see `table`)."""
+  return "|" + "|".join(" " if c is None else f" {c} " for c in cells) + "|"
 
 
 def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | None = None) -> str:
@@ -44,26 +60,28 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
     "",
   ]
   fr = sweep["heldout"]["fall_rate"]
-  lines += [
-    "| metric | uncorrected | corrected |",
-    "|---|---|---|",
-    f"| mean return | {h['baseline_mean']:.2f} | {h['treated_mean']:.2f} |",
-    f"| return std | {h['baseline_std']:.2f} | {h['treated_std']:.2f} |",
-    f"| fall rate | {fr['baseline']:.3f} | {fr['treated']:.3f} |",
+  rows = [
+    ("mean return", f"{h['baseline_mean']:.2f}", f"{h['treated_mean']:.2f}"),
+    ("return std", f"{h['baseline_std']:.2f}", f"{h['treated_std']:.2f}"),
+    ("fall rate", f"{fr['baseline']:.3f}", f"{fr['treated']:.3f}"),
   ]
   for w, c in sweep["heldout"]["windows"].items():
-    lines.append(
-      f"| return, first {w} steps | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |"
+    rows.append(
+      (f"return, first {w} steps", f"{c['baseline_mean']:.2f}", f"{c['treated_mean']:.2f}")
     )
   for name, c in sweep["heldout"]["components"].items():
-    lines.append(f"| component `{name}` | {c['baseline_mean']:.2f} | {c['treated_mean']:.2f} |")
+    rows.append((f"component `{name}`", f"{c['baseline_mean']:.2f}", f"{c['treated_mean']:.2f}"))
   sp = sweep["heldout"].get("state_prediction")
   if sp:  # the causal model's linear SCM scored along each arm's own trajectories (NRMSE: 1 = predicting the mean)
     for part, label in (("nrmse_state", "next state"), ("nrmse_reward", "reward")):
-      lines.append(
-        f"| causal model's {label} NRMSE ({sp['edges']} significant edges) | {sp['baseline'][part]:.3f} | "
-        f"{sp['treated'][part]:.3f} |"
+      rows.append(
+        (
+          f"causal model's {label} NRMSE ({sp['edges']} significant edges)",
+          f"{sp['baseline'][part]:.3f}",
+          f"{sp['treated'][part]:.3f}",
+        )
       )
+  lines += table(("metric", "uncorrected", "corrected"), rows)
   lines += [
     "",
     f"Policy entropy change implied by the correction: {sweep['heldout']['policy_entropy_change']:+.3f} nats/step.",
@@ -72,7 +90,7 @@ def summary_markdown(title: str, sweep: dict[str, Any], extra: dict[str, Any] | 
   gains = sweep["heldout"]["actions"]["mean_gain"]
   lines.append("Mean action gains: " + ", ".join(f"`{k}` {v:.2f}" for k, v in gains.items()))
   if extra:
-    lines += ["", "| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in extra.items()]
+    lines += ["", *table((None, None), extra.items())]
   return "\n".join(lines) + "\n"
 
 
@@ -166,18 +184,42 @@ def snapshots_markdown(title: str, result: dict[str, Any]) -> str:
     "`lambda = 0 (no gain)`: no setting beat the uncorrected snapshot there (paired p < 0.05); the row then "
     "shows its best corrected arm, not chosen.",
     "",
-    "| snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | change | "
-    "95 % CI of diff | paired p | falls unc. / corr. |",
-    "|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  rows = []
   for s in result["snapshots"]:
     h, fr = s["heldout"]["return"], s["heldout"]["fall_rate"]
     chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
-    lines.append(
-      f"| {s['label']} | {s.get('step', '')} | {chosen} | {arm} | {h['n']} | {h['baseline_mean']:.2f} | "
-      f"{h['treated_mean']:.2f} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | "
-      f"{h['paired_p']:.3g} | {fr['baseline']:.3f} / {fr['treated']:.3f} |"
+    rows.append(
+      (
+        s["label"],
+        s.get("step", ""),
+        chosen,
+        arm,
+        h["n"],
+        f"{h['baseline_mean']:.2f}",
+        f"{h['treated_mean']:.2f}",
+        f"{h['pct_change']:+.1f} %",
+        f"[{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}]",
+        f"{h['paired_p']:.3g}",
+        f"{fr['baseline']:.3f} / {fr['treated']:.3f}",
+      )
     )
+  lines += table(
+    (
+      "snapshot",
+      "step",
+      "chosen (lambda, tau)",
+      "reported arm",
+      "episodes",
+      "uncorrected",
+      "corrected",
+      "change",
+      "95 % CI of diff",
+      "paired p",
+      "falls unc. / corr.",
+    ),
+    rows,
+  )
   for s in result["snapshots"]:
     section = summary_markdown(
       f"Snapshot {s['label']}" + (f" (step {s['step']})" if "step" in s else ""), s
@@ -197,14 +239,13 @@ def controls_markdown(sweep: dict[str, Any], title: str = "Placebo controls") ->
     "with the uncorrected arm and with the causal arm (same initial states and policy noise; within-policy "
     "95 % CIs).",
     "",
-    "| weighting | chosen | reported arm | held-out change | 95 % CI of diff vs uncorrected | causal minus this |",
-    "|---|---|---|---|---|---|",
   ]
   result = sweep["controls"]
-  rows = [("causal", sweep, None)] + [
+  weightings = [("causal", sweep, None)] + [
     (k, v, result["causal_vs_control"][k]) for k, v in result["controls"].items()
   ]
-  for label, r, vs in rows:
+  rows = []
+  for label, r, vs in weightings:
     h = r["heldout"]["return"]
     chosen, arm = choice_cells(r["chosen"], r["heldout_arm"])
     gap = (
@@ -212,11 +253,12 @@ def controls_markdown(sweep: dict[str, Any], title: str = "Placebo controls") ->
       if vs is None
       else f"{vs['diff_mean']:+.2f} [{vs['diff_ci'][0]:.2f}, {vs['diff_ci'][1]:.2f}]"
     )
-    lines.append(
-      f"| {label} | {chosen} | {arm} | {h['pct_change']:+.1f} % | [{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}] | {gap} |"
-    )
+    ci = f"[{h['diff_ci'][0]:.2f}, {h['diff_ci'][1]:.2f}]"
+    rows.append((label, chosen, arm, f"{h['pct_change']:+.1f} %", ci, gap))
   for label, why in result.get("excluded", {}).items():
-    lines.append(f"| {label} | excluded: {why} | | | | |")
+    rows.append((label, f"excluded: {why}", None, None, None, None))
+  header = ("weighting", "chosen", "reported arm", "held-out change")
+  lines += table((*header, "95 % CI of diff vs uncorrected", "causal minus this"), rows)
   notes = [f"- {label}: {note}" for label, note in result.get("notes", {}).items()]
   lines += ["", *notes, *([""] if notes else []), result["verdict"]["sentence"]]
   return "\n".join(lines) + "\n"
