@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from c2net_jax import storage
+from c2net_jax.report.markdown import table
 
 STATE = Path("experiments/gpu/state")
 STATUS = "status.json"
@@ -495,15 +496,14 @@ def status_table(
 ) -> str:
   """A markdown table of every job: done or how far it got, attempts and device seconds spent."""
   root = Path(root)
-  rows = ["| job | done | progress | attempts | device s | devices |", "|---|---|---|---|---|---|"]
+  rows = []
   for job in read_jobs(root / jobs_file):
     s = read_status(root, Path(state), job)
     progress = "-"
     if job.train is not None and s.get("num_timesteps"):
       progress = f"{s.get('step', 0):,} / {s['num_timesteps']:,} steps"
     devices = sorted({a.get("device", "?") for a in s.get("attempts", [])})
-    rows.append(
-      f"| {job.id} | {'yes' if s.get('done') else ('held' if job.hold else 'no')} | {progress} | {len(s.get('attempts', []))} "
-      f"| {s.get('device_s', 0):.0f} | {', '.join(devices) or '-'} |"
-    )
-  return "\n".join(rows)
+    done = "yes" if s.get("done") else ("held" if job.hold else "no")
+    attempts, device_s = len(s.get("attempts", [])), f"{s.get('device_s', 0):.0f}"
+    rows.append((job.id, done, progress, attempts, device_s, ", ".join(devices) or "-"))
+  return "\n".join(table("job | done | progress | attempts | device s | devices", rows))

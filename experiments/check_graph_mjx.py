@@ -34,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from c2net_jax.discover import edge_metrics  # noqa: E402
+from c2net_jax.report.markdown import table  # noqa: E402
 
 RESULTS = ROOT / "experiments" / "results" / "graphs"
 
@@ -184,9 +185,8 @@ def markdown(env_name: str, res: dict, info: dict, threshold: float) -> str:
     f"- Spearman(discovered score, effect) over all action -> next-state pairs: "
     f"{res['spearman_score_vs_effect']:.2f}",
     "",
-    "| output | Jacobian's top action (effect) | discovered top | discovered parents (score) |",
-    "|---|---|---|---|",
   ]
+  cells = []
   for r in res["rows"]:
     disc = (
       ", ".join(
@@ -195,20 +195,20 @@ def markdown(env_name: str, res: dict, info: dict, threshold: float) -> str:
       )
       or "(none)"
     )
-    lines.append(
-      f"| {r['output']} | {r['jacobian_top']} ({r['jacobian_top_effect']:.2f}) | {r['discovered_top']} | {disc} |"
-    )
+    top = f"{r['jacobian_top']} ({r['jacobian_top_effect']:.2f})"
+    cells.append((r["output"], top, r["discovered_top"], disc))
+  header = "output | Jacobian's top action (effect) | discovered top | discovered parents (score)"
+  lines += table(header, cells)
   legs = res.get("cross_leg")
   if legs:
     lines += [
       "",
       "Discovered edges between the legs (the torso couples them):",
       "",
-      "| action | output | discovered score | Jacobian effect |",
-      "|---|---|---|---|",
-    ]
-    lines += [
-      f"| {e['action']} | {e['output']} | {e['score']:.2f} | {e['effect']:.3f} |" for e in legs
+      *table(
+        "action | output | discovered score | Jacobian effect",
+        [(e["action"], e["output"], f"{e['score']:.2f}", f"{e['effect']:.3f}") for e in legs],
+      ),
     ]
   return "\n".join(lines) + "\n"
 

@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.run_dir import RunDir  # noqa: E402
 from c2net_jax.ncm.head import WeightHead  # noqa: E402
+from c2net_jax.report.markdown import table  # noqa: E402
 
 
 def _source(stage: Path) -> str:
@@ -99,15 +100,18 @@ def main() -> None:
   lines = [
     "# Held-out return per arm, by the source of the correction's weights",
     "",
-    "| lambda | tau | " + " | ".join(f"{s}: return (change)" for s in sources) + " |",
-    "|---|---|" + "---|" * len(sources),
+    *table(
+      ["lambda", "tau", *(f"{s}: return (change)" for s in sources)],
+      [
+        (
+          f"{r['lam']:g}",
+          f"{r['tau']:g}",
+          *(f"{r[f'{s} heldout']:.1f} ({r[f'{s} change %']:+.1f} %)" for s in sources),
+        )
+        for r in rows
+      ],
+    ),
   ]
-  for r in rows:
-    lines.append(
-      f"| {r['lam']:g} | {r['tau']:g} | "
-      + " | ".join(f"{r[f'{s} heldout']:.1f} ({r[f'{s} change %']:+.1f} %)" for s in sources)
-      + " |"
-    )
   lines += [
     "",
     "Held-out env steps/s of the sweep: "

@@ -32,6 +32,7 @@ from c2net_jax.collect import CollectConfig, collect_transitions, random_policy 
 from c2net_jax.data import Transitions  # noqa: E402
 from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
 from c2net_jax.report.figures import draw_graph  # noqa: E402
+from c2net_jax.report.markdown import table  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
 
 FORWARD_VELOCITY = {"hopper": "torso_x_vel", "walker2d": "torso_x_vel", "humanoid": "torso_vx"}
@@ -117,7 +118,7 @@ def summary_markdown(
         + ", ".join(f"`{k}`" for k in m["deterministic_outputs"]),
         "",
       ]
-    lines += ["| output | top parents (score) |", "|---|---|"]
+    cells = []
     outputs = list(g.reward_names) + [
       f"next_{a.removesuffix('_torque')}_vel"
       for a in g.action_names
@@ -127,10 +128,10 @@ def summary_markdown(
       parents = _ranked_parents(g, out)
       cell = ", ".join(f"{p} ({s:.2f})" for p, s, _ in parents[:top]) or "(none)"
       more = f" ... +{len(parents) - top}" if len(parents) > top else ""
-      lines.append(f"| {out} | {cell}{more} |")
-    lines += ["", "| check | result | detail |", "|---|---|---|"]
-    for name, ok, detail in checks(g, env_name):
-      lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {detail} |")
+      cells.append((out, f"{cell}{more}"))
+    lines += table("output | top parents (score)", cells)
+    found = [(name, "pass" if ok else "FAIL", detail) for name, ok, detail in checks(g, env_name)]
+    lines += ["", *table("check | result | detail", found)]
     lines.append("")
   return "\n".join(lines)
 

@@ -46,6 +46,7 @@ from c2net_jax.discover import DiscoverConfig, discover_graph
 from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout
 from c2net_jax.evaluate.sweep import SweepConfig, sweep_and_select
 from c2net_jax.ncm import NCMConfig, fit_ncm
+from c2net_jax.report.markdown import table
 
 GAMMA = 0.99  # the Monte Carlo returns the NCM is fitted on (CollectConfig's default)
 SWEEP = SweepConfig(lams=(0.25, 0.5, 1.0), taus=(0.5, 1.0, 2.0))
@@ -185,15 +186,22 @@ def markdown(result: dict) -> str:
     "pipeline's weights make the return oracle's choice (a setting or lambda = 0) and, when a setting is "
     "chosen, a held-out change of the same sign. Reproduce with `python experiments/known_answer.py`.",
     "",
-    "| policy | weighting | immediate oracle | return oracle | pipeline | recovers | beats every control |",
-    "|---|---|---|---|---|---|---|",
+    *table(
+      "policy | weighting | immediate oracle | return oracle | pipeline | recovers | beats every control",
+      [
+        (
+          r["policy"],
+          r["weighting"],
+          _cell(r["oracle_immediate"]),
+          _cell(r["oracle_return"]),
+          _cell(r["pipeline"]),
+          "yes" if r["recovers_oracle"] else "no",
+          "yes" if r["controls"]["attributable"] else "no",
+        )
+        for r in result["rows"]
+      ],
+    ),
   ]
-  for r in result["rows"]:
-    lines.append(
-      f"| {r['policy']} | {r['weighting']} | {_cell(r['oracle_immediate'])} | "
-      f"{_cell(r['oracle_return'])} | {_cell(r['pipeline'])} | "
-      f"{'yes' if r['recovers_oracle'] else 'no'} | {'yes' if r['controls']['attributable'] else 'no'} |"
-    )
   lines += ["", "Controls (pipeline weights):", ""]
   lines += [
     f"- {r['policy']}, {r['weighting']}: {r['controls']['sentence']}" for r in result["rows"]

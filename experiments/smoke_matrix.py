@@ -82,7 +82,7 @@ def _p(p: float) -> str:
 
 
 def markdown(rows: list[dict], label: str) -> str:
-  from c2net_jax.report.markdown import choice_cells
+  from c2net_jax.report.markdown import choice_cells, table
 
   lines = [
     f"# Corrected vs uncorrected ({label})",
@@ -98,11 +98,8 @@ def markdown(rows: list[dict], label: str) -> str:
     "model's state prediction along each arm's own episodes: the linear SCM of the NCM's significant edges "
     "(Table 1's measure), next-state NRMSE, 1 = no better than the mean.",
     "",
-    "| env | algo | device | training eval return (stochastic) | chosen (lambda, tau) | reported arm | episodes | "
-    "uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | falls unc. / corr. | "
-    "causal model's next-state NRMSE unc. / corr. |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for r in sorted(rows, key=_order):
     sp = r.get("state_prediction")
     nrmse = (
@@ -111,12 +108,32 @@ def markdown(rows: list[dict], label: str) -> str:
     chosen, arm = choice_cells(r["chosen"], r["reported_arm"])
     lo, hi = r["diff_ci"]
     over = ", ".join(f"{k}={v}" for k, v in (r.get("overrides") or {}).items())
-    lines.append(
-      f"| {r['env']}{f' ({over})' if over else ''} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
-      f"{r['n_episodes']} | {r['baseline_mean']:.1f} | {r['treated_mean']:.1f} | {r['pct_change']:+.2f} % | "
-      f"[{lo:.2f}, {hi:.2f}] | {_p(r['paired_p'])} | {_p(r['welch_p'])} | {r['cohens_d']:+.3f} | "
-      f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} | {nrmse} |"
+    cells.append(
+      (
+        f"{r['env']}{f' ({over})' if over else ''}",
+        r["algo"],
+        r["device"],
+        f"{r['baseline_final_eval_return']:.1f}",
+        chosen,
+        arm,
+        r["n_episodes"],
+        f"{r['baseline_mean']:.1f}",
+        f"{r['treated_mean']:.1f}",
+        f"{r['pct_change']:+.2f} %",
+        f"[{lo:.2f}, {hi:.2f}]",
+        _p(r["paired_p"]),
+        _p(r["welch_p"]),
+        f"{r['cohens_d']:+.3f}",
+        f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f}",
+        nrmse,
+      )
     )
+  lines += table(
+    "env | algo | device | training eval return (stochastic) | chosen (lambda, tau) | reported arm | "
+    "episodes | uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | "
+    "falls unc. / corr. | causal model's next-state NRMSE unc. / corr.",
+    cells,
+  )
   return "\n".join(lines) + "\n"
 
 

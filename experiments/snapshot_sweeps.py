@@ -43,7 +43,7 @@ def _controls_cell(snapshot: dict) -> str:
 def table(results: Path) -> str:
   """Every run swept into `results` so far, one row per snapshot."""
   from c2net_jax import storage
-  from c2net_jax.report.markdown import choice_cells
+  from c2net_jax.report.markdown import choice_cells, table
   from c2net_jax.evaluate.replication import ENV_ORDER
 
   names = sorted(
@@ -60,10 +60,8 @@ def table(results: Path) -> str:
     "placebo control on the same episodes (within-policy 95 % CIs; the strongest control named), `no gain chosen` "
     "when lambda = 0 was chosen.",
     "",
-    "| run | snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | change | paired p | "
-    "falls unc. / corr. | next-state NRMSE unc. / corr. | beats every placebo control |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for name in names:
     result = storage.read_json(results / name / "sweep.json")
     for s in result["snapshots"]:
@@ -73,11 +71,28 @@ def table(results: Path) -> str:
         f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
       )
       chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
-      lines.append(
-        f"| {name} | {s['label']} | {s['step']} | {chosen} | {arm} | {h['n']} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
-        f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} | "
-        f"{_controls_cell(s)} |"
+      cells.append(
+        (
+          name,
+          s["label"],
+          s["step"],
+          chosen,
+          arm,
+          h["n"],
+          f"{h['baseline_mean']:.1f}",
+          f"{h['treated_mean']:.1f}",
+          f"{h['pct_change']:+.1f} %",
+          f"{h['paired_p']:.2g}",
+          f"{fr['baseline']:.3f} / {fr['treated']:.3f}",
+          nrmse,
+          _controls_cell(s),
+        )
       )
+  lines += table(
+    "run | snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | "
+    "change | paired p | falls unc. / corr. | next-state NRMSE unc. / corr. | beats every placebo control",
+    cells,
+  )
   return "\n".join(lines) + "\n"
 
 

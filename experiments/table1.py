@@ -39,6 +39,7 @@ from c2net_jax.collect import CollectConfig, collect_transitions, random_policy 
 from c2net_jax.data import Transitions  # noqa: E402
 from c2net_jax.discover import DiscoverConfig, discover_graph, edge_metrics  # noqa: E402
 from c2net_jax.evaluate.replication import across, ci_text  # noqa: E402
+from c2net_jax.report.markdown import table  # noqa: E402
 from c2net_jax.ncm import MODELS, NCMConfig, fit_ncm  # noqa: E402
 from c2net_jax.ncm.evaluation import (
   MODEL_LABELS,
@@ -129,22 +130,23 @@ def equal_edges_markdown(env: str, eq: dict) -> str:
     f"#### {env}: held-out nRMSE (all outputs) of each model's top-k edges, mean [95 % CI] over "
     f"{eq['seeds']} NCM seeds ({eq['graph_edges']} discovered edges)",
     "",
-    "| model | " + " | ".join(f"k = {k}" for k in ks) + " |",
-    "|---|" + "---:|" * len(ks),
   ]
-  for r in eq["rows"]:
-    cells = [_cell(c) for c in r["per_k"]]
-    lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+  header, align = ["model", *(f"k = {k}" for k in ks)], "l" + "r" * len(ks)
+  lines += table(header, [(r["model"], *map(_cell, r["per_k"])) for r in eq["rows"]], align)
   if has_truth:
     lines += [
       "",
       "Edge recovery against the true graph, precision / recall (means over seeds):",
       "",
     ]
-    lines += ["| model | " + " | ".join(f"k = {k}" for k in ks) + " |", "|---|" + "---:|" * len(ks)]
-    for r in eq["rows"]:
-      cells = [f"{c['precision']['mean']:.2f} / {c['recall']['mean']:.2f}" for c in r["per_k"]]
-      lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+    recovery = [
+      (
+        r["model"],
+        *(f"{c['precision']['mean']:.2f} / {c['recall']['mean']:.2f}" for c in r["per_k"]),
+      )
+      for r in eq["rows"]
+    ]
+    lines += table(header, recovery, align)
   lines += [""]
   models = [r for r in eq["rows"] if r["key"] != "score"]
   for i, k in enumerate(ks):

@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.evaluate import stats  # noqa: E402
+from c2net_jax.report.markdown import table  # noqa: E402
 
 REFERENCE = {("hopper", "ppo"): 2500.0, ("humanoid", "ppo"): 6000.0}
 
@@ -114,23 +115,37 @@ def markdown(rows: list[dict]) -> str:
     "Steady env steps/s: median over the epochs after the first (the first includes "
     "compiling). Written by `experiments/train_table.py`.",
     "",
-    "| env | algo | preset | device | env steps | final eval return | reference | within 15 % | "
-    "episode length | forward m/s | steady env steps/s | first-epoch env steps/s | training s | wall s |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for r in rows:
     within = (
       ""
       if r["within_15pct"] is None
       else r.get("within_15pct_label") or ("yes" if r["within_15pct"] else "**no**")
     )
-    lines.append(
-      f"| {r['env']} | {r['algo']} | {r['preset']} | {r['device']} | {r['final_step']:,} | "
-      f"{r['final_eval_return']:.1f} | {_f(r['reference_return'], '.0f')} | {within} | "
-      f"{_f(r['eval_episode_length'], '.0f')} | {_f(r['forward_velocity_m_s'], '.2f')} | "
-      f"{_f(r['steady_env_steps_per_s'], ',.0f')} | {_f(r['first_epoch_env_steps_per_s'], ',.0f')} | "
-      f"{_f(r['training_walltime_s'], '.0f')} | {_f(r['wall_s'], '.0f')} |"
+    cells.append(
+      (
+        r["env"],
+        r["algo"],
+        r["preset"],
+        r["device"],
+        f"{r['final_step']:,}",
+        f"{r['final_eval_return']:.1f}",
+        _f(r["reference_return"], ".0f"),
+        within,
+        _f(r["eval_episode_length"], ".0f"),
+        _f(r["forward_velocity_m_s"], ".2f"),
+        _f(r["steady_env_steps_per_s"], ",.0f"),
+        _f(r["first_epoch_env_steps_per_s"], ",.0f"),
+        _f(r["training_walltime_s"], ".0f"),
+        _f(r["wall_s"], ".0f"),
+      )
     )
+  lines += table(
+    "env | algo | preset | device | env steps | final eval return | reference | within 15 % | "
+    "episode length | forward m/s | steady env steps/s | first-epoch env steps/s | training s | wall s",
+    cells,
+  )
   return "\n".join(lines) + "\n"
 
 

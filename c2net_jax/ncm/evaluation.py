@@ -32,6 +32,7 @@ from c2net_jax import artifact, identity
 from c2net_jax.data import Transitions
 from c2net_jax.graph import CausalGraph
 from c2net_jax.ncm import FittedNCM, NCMConfig, check_compatible, fit_ncm
+from c2net_jax.report.markdown import table
 
 SCM_KIND = "linear_scm"
 MODEL_LABELS = {"gnn": "GNN-NCM", "attention": "Attention (Yu et al. 2023)", "mlp": "MLP-scored"}
@@ -201,14 +202,20 @@ def block_markdown(block: dict[str, Any]) -> str:
     f"### {block['env']} (train {block['n_train']}, held-out {block['n_test']} transitions; "
     f"discovered graph: {block['graph_edges']} edges)",
     "",
-    "| model | edges kept | nRMSE next state | nRMSE reward | nRMSE all | held-out return MSE (std.) |",
-    "|---|---:|---:|---:|---:|---:|",
   ]
-  for r in block["rows"]:
-    val = f"{r['final_val_mse']:.3f}" if "final_val_mse" in r else "-"
-    lines.append(
-      f"| {r['model']} | {r['edges']} | {r['nrmse_state']:.4f} | {r['nrmse_reward']:.4f} | {r['nrmse_all']:.4f} | {val} |"
+  cells = [
+    (
+      r["model"],
+      r["edges"],
+      f"{r['nrmse_state']:.4f}",
+      f"{r['nrmse_reward']:.4f}",
+      f"{r['nrmse_all']:.4f}",
+      f"{r['final_val_mse']:.3f}" if "final_val_mse" in r else "-",
     )
+    for r in block["rows"]
+  ]
+  header = "model | edges kept | nRMSE next state | nRMSE reward | nRMSE all"
+  lines += table(f"{header} | held-out return MSE (std.)", cells, "lrrrrr")
   return "\n".join(lines) + "\n"
 
 

@@ -14,11 +14,14 @@ POLICY_LABELS = {
 
 
 def table(
-  header: Sequence[str | None], rows: Iterable[Sequence[Any]], align: str = ""
+  header: str | Sequence[str | None], rows: Iterable[Sequence[Any]], align: str = ""
 ) -> list[str]:
-  """A markdown pipe table as lines: the header, its rule and one line a row. `align`: a letter a
-  column, "l" (the default) or "r" (right-aligned). A cell None is left blank (`| |`); any other
-  is written between two spaces (an empty string as `|  |`)."""
+  """A markdown pipe table as lines: the header (its cells, or one string of them separated by
+  " | "), its rule and one line a row. `align`: a letter a column, "l" (the default) or "r"
+  (right-aligned). A cell None is left blank (`| |`); any other is written between two spaces (an
+  empty string as `|  |`)."""
+  if isinstance(header, str):
+    header = header.split(" | ")
   align = align or "l" * len(header)
   rule = "|" + "|".join("---:" if a == "r" else "---" for a in align) + "|"
   return [table_row(header), rule, *(table_row(r) for r in rows)]
