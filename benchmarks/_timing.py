@@ -107,9 +107,10 @@ def print_table(rows: list[dict], columns: str | Sequence[tuple[str, str, str]])
     columns = [
       (h, *(k.split(":", 1) + [""])[:2]) for h, k in (c.split("=", 1) for c in columns.split("; "))
     ]
-  print("\n| " + " | ".join(h for h, _, _ in columns) + " |\n|" + "---|" * len(columns))
-  for r in rows:
-    print("| " + " | ".join(format(r[k], f) if k in r else "" for _, k, f in columns) + " |")
+  from c2net_jax.report.markdown import table
+
+  cells = [[format(r[k], f) if k in r else "" for _, k, f in columns] for r in rows]
+  print("\n" + "\n".join(table([h for h, _, _ in columns], cells)))
 
 
 def load_edge_list_graph(path: Any):
