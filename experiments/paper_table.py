@@ -42,8 +42,7 @@ from c2net_jax.evaluate.replication import (  # noqa: E402
   PAPER,
   ci_text,
   controls_verdict,
-  verdict,
-  verdict_words,
+  heldout_result,
 )
 from c2net_jax.report.markdown import choice_cells, table  # noqa: E402
 
@@ -77,18 +76,6 @@ def bar_label(mean: float, ci: list[float] | None, bar: float) -> str:
   return f"mean {'meets' if mean >= bar else 'below'}, CI spans"
 
 
-def _weighting(result: dict, paper_pct: float | None) -> dict:
-  """One weighting's choice and held-out result (from a summary.json or a sweep.json)."""
-  return {
-    "chosen": result["chosen"],
-    "heldout_arm": result["heldout_arm"],
-    "heldout": result["heldout"]["return"],
-    "fall_rate": result["heldout"]["fall_rate"],
-    "verdict": verdict(result, paper_pct),
-    "verdict_words": verdict_words(result, paper_pct),
-  }
-
-
 def _weightings(pipeline_dir: Path, summary: dict, paper_pct: float | None) -> dict:
   """The pipeline's own weighting and those `experiments/weighting_sweeps.py` swept on the same
   policy, NCM and episodes (PIPELINE_DIR/weightings/<weighting>/sweep.json), in WEIGHTINGS order."""
@@ -99,9 +86,9 @@ def _weightings(pipeline_dir: Path, summary: dict, paper_pct: float | None) -> d
   for w in WEIGHTINGS:
     path = pipeline_dir / "weightings" / w / "sweep.json"
     if w == own:
-      found[w] = _weighting(summary, paper_pct)
+      found[w] = heldout_result(summary, paper_pct)
     elif path.is_file():
-      found[w] = _weighting(storage.read_json(path), paper_pct)
+      found[w] = heldout_result(storage.read_json(path), paper_pct)
   return found
 
 
@@ -139,16 +126,11 @@ def row(pipeline_dir: Path) -> dict:
     if env in BAR
     else None,
     "gymnasium_return": (base.get("gymnasium_return") or {}).get("return_mean"),
-    "chosen": summary["chosen"],
-    "heldout_arm": summary["heldout_arm"],
+    **heldout_result(summary, PAPER.get((env, algo))),
     "episodes": h["return"]["n"],
     "num_steps": summary["config"]["eval"]["num_steps"] or 1000,
-    "heldout": h["return"],
-    "fall_rate": h["fall_rate"],
     "components": comps,
     "paper_pct": PAPER.get((env, algo)),
-    "verdict": verdict(summary, PAPER.get((env, algo))),
-    "verdict_words": verdict_words(summary, PAPER.get((env, algo))),
     "controls": controls_verdict(pipeline_dir, summary),
     "weighting": summary["config"]["eval"]["weighting"],
     "weightings": _weightings(pipeline_dir, summary, PAPER.get((env, algo))),

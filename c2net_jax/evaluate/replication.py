@@ -5,6 +5,8 @@ trains its own policy and collects, discovers and fits with it) and against the 
   figures of several, with the verdict sentence ("attributable to the causal weights" only when the
   change's CI over seeds is above zero and the causal arm beats every control with a CI over seeds
   above zero); `across`: a mean with its Student-t CI over seeds (`stats.mean_ci`; none under two).
+- `heldout_result`: a sweep's choice and held-out result, as tables read it from a summary.json or
+  a sweep.json;
 - `verdict`, `verdict_words`: a reported arm's category against the paper's improvement (`PAPER`);
   `controls_verdict`: whether a pipeline run's gain beats its placebo controls, from its own sweep
   or from a separate sweep with controls kept in RUN/controls/.
@@ -224,6 +226,20 @@ def ci_text(ci: list[float], spec: str = ".2f") -> str:
 
 def collapsed_text(seeds: list[int]) -> str:
   return "is a collapsed policy" if len(seeds) == 1 else "are collapsed policies"
+
+
+def heldout_result(result: dict, paper_pct: float | None = None) -> dict:
+  """A sweep's choice and held-out result, from a summary.json or a sweep.json: the chosen setting,
+  the reported arm, its return statistics and fall rates, and its verdict against the paper's
+  improvement `paper_pct`."""
+  return {
+    "chosen": result["chosen"],
+    "heldout_arm": result["heldout_arm"],
+    "heldout": result["heldout"]["return"],
+    "fall_rate": result["heldout"]["fall_rate"],
+    "verdict": verdict(result, paper_pct),
+    "verdict_words": verdict_words(result, paper_pct),
+  }
 
 
 def verdict(summary: dict, paper_pct: float | None) -> str:
