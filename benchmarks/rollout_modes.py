@@ -20,16 +20,8 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import (
-  best_of,
-  compile_all,
-  device_name,
-  fresh_head,
-  fresh_ncm,
-  load_edge_list_graph,
-  print_table,
-  write_results,
-)  # noqa: E402
+from _timing import best_of, compile_all, device_name, fresh_head, fresh_ncm  # noqa: E402
+from _timing import load_edge_list_graph, print_table, write_results  # noqa: E402
 
 
 def main() -> None:
@@ -73,7 +65,7 @@ def main() -> None:
     nargs="*",
     type=int,
     default=[],
-    help="also time mode state with a distilled weight head (c2net_jax.weight_head) of two layers of "
+    help="also time mode state with a distilled weight head (c2net_jax.ncm.head) of two layers of "
     "this width ('state[head]'); its params are freshly initialised, since cost does not depend on them",
   )
   p.add_argument(
@@ -93,7 +85,7 @@ def main() -> None:
   from brax.training.agents.ppo import networks as ppo_networks
   from c2net_jax.collect import CollectConfig, collect_transitions, random_policy
   from c2net_jax.discover import DiscoverConfig, discover_graph
-  from c2net_jax.evaluate import EvalConfig, make_paired_rollout, rollout_for
+  from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout, rollout_for
   from c2net_jax.mesh import env_mesh
   from c2net_jax.ncm import NCMConfig, fit_ncm
 
@@ -232,14 +224,9 @@ def main() -> None:
     rows += group
   print_table(
     rows,
-    [
-      ("envs", "num_envs", ""),
-      ("mode", "mode", ""),
-      ("NCM hidden", "ncm_hidden", ""),
-      ("env steps/s", "env_steps_per_s", ",.0f"),
-      ("x none", "ratio_vs_none", ".3f"),
-      ("compile s", "compile_s", ".1f"),
-    ],
+    "envs=num_envs; mode=mode; NCM hidden=ncm_hidden; "
+    "env steps/s=env_steps_per_s:,.0f; x none=ratio_vs_none:.3f; "
+    "compile s=compile_s:.1f",
   )
   print(f"device: {device}; written {out}")
 

@@ -33,8 +33,8 @@ def measure(env: str, preset: str) -> dict:
   import jax
 
   import envs
-  from c2net_jax import train_loop
-  from c2net_jax.train import TrainConfig
+  from c2net_jax.training import loop as train_loop
+  from c2net_jax.training.train import TrainConfig
 
   config = TrainConfig(env=env, algo="ppo", preset=preset)
   kwargs = {"episode_length": envs.spec(env).episode_length, **config.brax_kwargs()}
@@ -61,13 +61,7 @@ def main() -> None:
   rows = [measure(env, args.preset) for env in args.envs]
   write_results(out, rows, preset=args.preset, note="bytes from the loop state's shapes")
   print_table(
-    rows,
-    [
-      ("env", "env", ""),
-      ("envs", "num_envs", ","),
-      ("full MiB", "full_mib", ".1f"),
-      ("portable MiB", "portable_mib", ".2f"),
-    ],
+    rows, "env=env; envs=num_envs:,; full MiB=full_mib:.1f; portable MiB=portable_mib:.2f"
   )
   print(f"written {out}")
 

@@ -1,4 +1,4 @@
-"""Training env steps/s of the baselines (Brax PPO / SAC through `c2net_jax.train_loop`), compile apart.
+"""Training env steps/s of the baselines (Brax PPO / SAC through `c2net_jax.training.loop`), compile apart.
 
 For every (env, algo) it builds the training program of a preset, compiles one training epoch
 ahead of time (`lower().compile()`, timed as compile), then times `--epochs` epochs of about
@@ -31,7 +31,7 @@ import jax
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import device_name, print_table, write_results  # noqa: E402
+from _timing import device_name, print_table, results_path, write_results  # noqa: E402
 
 
 NOTE = "training epochs only (no evaluation); best of the timed epochs; env steps of all seeds"
@@ -42,7 +42,7 @@ def preset_kwargs(
 ) -> dict:
   """The preset's Brax keyword arguments (with `overrides`, as `c2net train key=value`) with `epochs`
   training epochs of about `epoch_steps` env steps (the other hyperparameters kept)."""
-  from c2net_jax import train
+  from c2net_jax.training import train
   import envs
 
   config = train.TrainConfig(env=env, algo=algo, preset=preset, overrides=overrides or {})
@@ -64,7 +64,7 @@ def measure(
   seeds: int = 1,
   overrides: dict | None = None,
 ) -> dict:
-  from c2net_jax import train_loop
+  from c2net_jax.training import loop as train_loop
   import envs
 
   kwargs = preset_kwargs(env, algo, preset, epoch_steps, epochs, overrides)
@@ -142,7 +142,7 @@ def main() -> None:
   p.add_argument("--out", default=None)
   args = p.parse_args()
   from c2net_jax.cli.common import setup_jax
-  from c2net_jax.cli.train_cmd import parse_overrides
+  from c2net_jax.cli.common import parse_overrides
 
   try:
     overrides = parse_overrides(args.set)
@@ -151,13 +151,7 @@ def main() -> None:
 
   setup_jax()
   device = device_name()
-  out = Path(
-    args.out
-    or ROOT
-    / "benchmarks"
-    / "results"
-    / f"train_throughput_{args.preset}_{device.replace(' ', '_')}.json"
-  )
+  out = results_path(args.out, f"train_throughput_{args.preset}_{device.replace(' ', '_')}")
   out.parent.mkdir(parents=True, exist_ok=True)
   rows = []
   for env in args.envs:
@@ -197,14 +191,8 @@ def main() -> None:
         )
   print_table(
     rows,
-    [
-      ("env", "env", ""),
-      ("algo", "algo", ""),
-      ("envs", "num_envs", ""),
-      ("seeds", "seeds", ""),
-      ("env steps/s", "env_steps_per_s", ",.0f"),
-      ("compile s", "compile_s", ".1f"),
-    ],
+    "env=env; algo=algo; envs=num_envs; seeds=seeds; env steps/s=env_steps_per_s:,.0f; "
+    "compile s=compile_s:.1f",
   )
   print(f"device: {device}; written {out}")
 

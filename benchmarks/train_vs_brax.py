@@ -1,4 +1,4 @@
-"""Our training loop (`c2net_jax.train_loop`) against Brax's own `ppo.train` / `sac.train`: the same
+"""Our training loop (`c2net_jax.training.loop`) against Brax's own `ppo.train` / `sac.train`: the same
 env, hyperparameters (a preset's) and device, in one process, one after the other.
 
 Both report `training/sps` after every epoch (env steps of the epoch / its training wall time,
@@ -20,14 +20,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import device_name, print_table, write_results  # noqa: E402
+from _timing import device_name, print_table, results_path, write_results  # noqa: E402
 from train_throughput import preset_kwargs  # noqa: E402
 
 
 def ours(env: str, algo: str, kwargs: dict) -> list[float]:
   """training/sps of every epoch of our loop."""
   import envs
-  from c2net_jax import train_loop
+  from c2net_jax.training import loop as train_loop
 
   sps: list[float] = []
   program = train_loop.make_program(envs.make(env), algo, kwargs)
@@ -67,13 +67,7 @@ def main() -> None:
 
   setup_jax()
   device = device_name()
-  out = Path(
-    args.out
-    or ROOT
-    / "benchmarks"
-    / "results"
-    / f"train_vs_brax_{args.preset}_{device.replace(' ', '_')}.json"
-  )
+  out = results_path(args.out, f"train_vs_brax_{args.preset}_{device.replace(' ', '_')}")
   rows = []
   for env in args.envs:
     for algo in args.algos:
@@ -107,13 +101,7 @@ def main() -> None:
       write_results(out, rows, preset=args.preset, note="training/sps, best epoch after the first")
   print_table(
     rows,
-    [
-      ("env", "env", ""),
-      ("algo", "algo", ""),
-      ("ours sps", "ours_best_sps", ",.0f"),
-      ("Brax sps", "brax_best_sps", ",.0f"),
-      ("ratio", "ratio", ".3f"),
-    ],
+    "env=env; algo=algo; ours sps=ours_best_sps:,.0f; Brax sps=brax_best_sps:,.0f; ratio=ratio:.3f",
   )
   print(f"device: {device}; written {out}")
 

@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from c2net_jax import storage
+from c2net_jax.report.markdown import table
 
 STATE = Path("experiments/gpu/state")
 STATUS = "status.json"
@@ -265,7 +266,7 @@ def _train_job(job: Job, root: Path, state: Path, work: Path, deadline: float, l
 def _keep_finished(run: Path, dest: Path) -> None:
   """The finished `run` as the next attempt needs it to export its baseline: its records and its
   final and snapshot checkpoints, params only (`baseline.compact_checkpoint`)."""
-  from c2net_jax import baseline
+  from c2net_jax.training import export as baseline
 
   info = storage.read_json(run / "run.json")
   keep = {int(info["final_step"])} | {int(s) for s in info["snapshots"].values() if s is not None}
@@ -296,7 +297,7 @@ def _export_finished(job: Job, root: Path, state: Path, deadline: float, log: _L
 
 
 def _resume_steps(run: Path) -> list[int]:
-  from c2net_jax import loop_checkpoint
+  from c2net_jax.training import checkpoint as loop_checkpoint
 
   return loop_checkpoint.resume_steps(run / "checkpoints")
 
@@ -322,7 +323,7 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
   attempt: dict[str, Any] = {"resumed": resumed, "rc": rc, "stages_done": done}
   # What later stages no longer need: the transitions once the NCM is fitted, a trained policy's
   # loop states once its training is done.
-  from c2net_jax import loop_checkpoint
+  from c2net_jax.training import checkpoint as loop_checkpoint
 
   spent = ["transitions.npz"] if any(run.glob("stages/fit-*/done.json")) else []
   if any(run.glob("stages/train-*/done.json")):
@@ -495,15 +496,14 @@ def status_table(
 ) -> str:
   """A markdown table of every job: done or how far it got, attempts and device seconds spent."""
   root = Path(root)
-  rows = ["| job | done | progress | attempts | device s | devices |", "|---|---|---|---|---|---|"]
+  rows = []
   for job in read_jobs(root / jobs_file):
     s = read_status(root, Path(state), job)
     progress = "-"
     if job.train is not None and s.get("num_timesteps"):
       progress = f"{s.get('step', 0):,} / {s['num_timesteps']:,} steps"
     devices = sorted({a.get("device", "?") for a in s.get("attempts", [])})
-    rows.append(
-      f"| {job.id} | {'yes' if s.get('done') else ('held' if job.hold else 'no')} | {progress} | {len(s.get('attempts', []))} "
-      f"| {s.get('device_s', 0):.0f} | {', '.join(devices) or '-'} |"
-    )
-  return "\n".join(rows)
+    done = "yes" if s.get("done") else ("held" if job.hold else "no")
+    attempts, device_s = len(s.get("attempts", [])), f"{s.get('device_s', 0):.0f}"
+    rows.append((job.id, done, progress, attempts, device_s, ", ".join(devices) or "-"))
+  return "\n".join(table("job | done | progress | attempts | device s | devices", rows))

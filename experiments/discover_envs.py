@@ -31,7 +31,8 @@ from c2net_jax.cli.common import setup_jax  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.data import Transitions  # noqa: E402
 from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
-from c2net_jax.report import draw_graph  # noqa: E402
+from c2net_jax.report.figures import draw_graph  # noqa: E402
+from c2net_jax.report.markdown import table  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
 
 FORWARD_VELOCITY = {"hopper": "torso_x_vel", "walker2d": "torso_x_vel", "humanoid": "torso_vx"}
@@ -41,7 +42,7 @@ def make_policy(env, run_dir: str | None):
   """(policy, description): the random policy, or the deterministic policy of a `c2net train` run."""
   if run_dir is None:
     return random_policy(env.action_size), "random uniform"
-  from c2net_jax.policy import load_policy
+  from c2net_jax.training.policy import load_policy
 
   policy_fn, params, _ = load_policy(run_dir, expect_spec=env.spec)
   return (lambda obs, key: policy_fn(params, obs, key)), f"trained ({Path(run_dir).name})"
@@ -117,7 +118,7 @@ def summary_markdown(
         + ", ".join(f"`{k}`" for k in m["deterministic_outputs"]),
         "",
       ]
-    lines += ["| output | top parents (score) |", "|---|---|"]
+    cells = []
     outputs = list(g.reward_names) + [
       f"next_{a.removesuffix('_torque')}_vel"
       for a in g.action_names
@@ -127,10 +128,10 @@ def summary_markdown(
       parents = _ranked_parents(g, out)
       cell = ", ".join(f"{p} ({s:.2f})" for p, s, _ in parents[:top]) or "(none)"
       more = f" ... +{len(parents) - top}" if len(parents) > top else ""
-      lines.append(f"| {out} | {cell}{more} |")
-    lines += ["", "| check | result | detail |", "|---|---|---|"]
-    for name, ok, detail in checks(g, env_name):
-      lines.append(f"| {name} | {'pass' if ok else 'FAIL'} | {detail} |")
+      cells.append((out, f"{cell}{more}"))
+    lines += table("output | top parents (score)", cells)
+    found = [(name, "pass" if ok else "FAIL", detail) for name, ok, detail in checks(g, env_name)]
+    lines += ["", *table("check | result | detail", found)]
     lines.append("")
   return "\n".join(lines)
 

@@ -15,7 +15,7 @@ and `verdict_words`, which the tables show, says the same in words; where nothin
 "no setting chosen (lambda = 0); best validation arm -X % held out" (the arm the row reports). The bar column says "meets" / "below" where the baseline's 95 % CI over its
 episodes is above / below the bar, and "mean meets, CI spans" / "mean below, CI spans" where the CI
 holds it; the Gymnasium return is marked where it is below the bar. Placebo controls are read through
-`c2net_jax.controls.screen`, so an inert control recorded before that rule is named as left out, not
+`c2net_jax.evaluate.controls.screen`, so an inert control recorded before that rule is named as left out, not
 as the strongest. The CIs are over episodes of one trained policy (within-policy), not over training seeds. Where
 `experiments/seed_replication.py` has tabulated several training seeds of a row's baseline (SEEDS_DIR/
 <env>-<algo>-<preset>/seeds.json, `--seeds-dir`), a second table gives the mean change across seeds
@@ -38,18 +38,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from c2net_jax import storage  # noqa: E402
-from c2net_jax.report import choice_cells  # noqa: E402
+from c2net_jax.evaluate.replication import (  # noqa: E402
+  PAPER,
+  ci_text,
+  controls_verdict,
+  heldout_result,
+)
+from c2net_jax.report.markdown import choice_cells, table  # noqa: E402
 
-# The paper's reported improvements of the corrected policy's return (%), and the quality bar a
-# baseline must reach here (deterministic, >= 64 episodes of 1000 steps).
-PAPER = {
-  ("hopper", "ppo"): 14.6,
-  ("hopper", "sac"): 20.2,
-  ("walker2d", "ppo"): 18.5,
-  ("walker2d", "sac"): 44.9,
-  ("humanoid", "ppo"): 22.3,
-  ("humanoid", "sac"): 9.92,
-}
+# The quality bar a baseline must reach here (deterministic, >= 64 episodes of 1000 steps), and the
+# table's row order.
 BAR = {"hopper": 2500.0, "walker2d": 3000.0, "humanoid": 4500.0}
 ORDER = [
   ("hopper", "ppo"),
@@ -63,33 +61,9 @@ ORDER = [
 
 def preset_budget(env: str, algo: str, preset: str) -> int:
   """The env steps a baseline of that preset trains (a row trained for fewer says so)."""
-  from c2net_jax.train import TrainConfig
+  from c2net_jax.training.train import TrainConfig
 
   return TrainConfig(env=env, algo=algo, preset=preset).brax_kwargs()["num_timesteps"]
-
-
-def verdict(summary: dict, paper_pct: float | None) -> str:
-  """The rule's category of the reported arm (see the module docstring)."""
-  lo, hi = summary["heldout"]["return"]["diff_ci"]
-  if not summary["chosen"]["correction_helps_on_validation"]:
-    return "not deployed"
-  if lo > 0:
-    pct = summary["heldout"]["return"]["pct_change"]
-    return "confirmed" if paper_pct is None or pct >= paper_pct / 2 else "direction only"
-  return "reversed" if hi < 0 else "not confirmed"
-
-
-def verdict_words(summary: dict, paper_pct: float | None) -> str:
-  """What happened, in the tables' words: the category of a chosen setting, or that none was chosen."""
-  h = summary["heldout"]["return"]
-  category = verdict(summary, paper_pct)
-  if category == "not deployed":
-    return f"no setting chosen (lambda = 0); best validation arm {h['pct_change']:+.1f} % held out"
-  if category == "reversed":
-    return "reversed (the chosen setting loses held out)"
-  if category == "not confirmed":
-    return "not confirmed (the chosen setting's held-out CI spans 0)"
-  return category
 
 
 def bar_label(mean: float, ci: list[float] | None, bar: float) -> str:
@@ -102,59 +76,19 @@ def bar_label(mean: float, ci: list[float] | None, bar: float) -> str:
   return f"mean {'meets' if mean >= bar else 'below'}, CI spans"
 
 
-def _controls_verdict(pipeline_dir: Path, summary: dict) -> dict | None:
-  """The placebo controls' verdict: the pipeline's own (`--controls`), or that of a separate
-  `c2net sweep --controls` on the same policy and NCM written to PIPELINE_DIR/controls/ (its episodes
-  and the causal arm's result in that call are recorded beside the verdict)."""
-  from c2net_jax.controls import screen
-
-  if summary.get("controls"):
-    part = screen(summary)["controls"]
-    return {
-      **part["verdict"],
-      "episodes": summary["heldout"]["return"]["n"],
-      "excluded": part.get("excluded", {}),
-    }
-  path = pipeline_dir / "controls" / "sweep.json"
-  if not path.is_file():
-    return None
-  sweep = screen(storage.read_json(path))
-  h = sweep["heldout"]["return"]
-  return {
-    **sweep["controls"]["verdict"],
-    "excluded": sweep["controls"].get("excluded", {}),
-    "episodes": h["n"],
-    "causal_pct_change": h["pct_change"],
-    "causal_diff_ci": h["diff_ci"],
-    "sweep": str(path),
-  }
-
-
-def _weighting(result: dict, paper_pct: float | None) -> dict:
-  """One weighting's choice and held-out result (from a summary.json or a sweep.json)."""
-  return {
-    "chosen": result["chosen"],
-    "heldout_arm": result["heldout_arm"],
-    "heldout": result["heldout"]["return"],
-    "fall_rate": result["heldout"]["fall_rate"],
-    "verdict": verdict(result, paper_pct),
-    "verdict_words": verdict_words(result, paper_pct),
-  }
-
-
 def _weightings(pipeline_dir: Path, summary: dict, paper_pct: float | None) -> dict:
   """The pipeline's own weighting and those `experiments/weighting_sweeps.py` swept on the same
   policy, NCM and episodes (PIPELINE_DIR/weightings/<weighting>/sweep.json), in WEIGHTINGS order."""
-  from c2net_jax.correct import WEIGHTINGS
+  from c2net_jax.evaluate.correct import WEIGHTINGS
 
   own = summary["config"]["eval"]["weighting"]
   found = {}
   for w in WEIGHTINGS:
     path = pipeline_dir / "weightings" / w / "sweep.json"
     if w == own:
-      found[w] = _weighting(summary, paper_pct)
+      found[w] = heldout_result(summary, paper_pct)
     elif path.is_file():
-      found[w] = _weighting(storage.read_json(path), paper_pct)
+      found[w] = heldout_result(storage.read_json(path), paper_pct)
   return found
 
 
@@ -192,17 +126,12 @@ def row(pipeline_dir: Path) -> dict:
     if env in BAR
     else None,
     "gymnasium_return": (base.get("gymnasium_return") or {}).get("return_mean"),
-    "chosen": summary["chosen"],
-    "heldout_arm": summary["heldout_arm"],
+    **heldout_result(summary, PAPER.get((env, algo))),
     "episodes": h["return"]["n"],
     "num_steps": summary["config"]["eval"]["num_steps"] or 1000,
-    "heldout": h["return"],
-    "fall_rate": h["fall_rate"],
     "components": comps,
     "paper_pct": PAPER.get((env, algo)),
-    "verdict": verdict(summary, PAPER.get((env, algo))),
-    "verdict_words": verdict_words(summary, PAPER.get((env, algo))),
-    "controls": _controls_verdict(pipeline_dir, summary),
+    "controls": controls_verdict(pipeline_dir, summary),
     "weighting": summary["config"]["eval"]["weighting"],
     "weightings": _weightings(pipeline_dir, summary, PAPER.get((env, algo))),
     "device": summary["device"],
@@ -260,11 +189,8 @@ def markdown(rows: list[dict]) -> str:
     "least half the paper's, *direction only* when the CI is above 0 but the change less than half the "
     "paper's, *reversed* when the CI is below 0, *not confirmed* when it spans 0.",
     "",
-    "| env | algo | baseline return (bar) | Gymnasium return | chosen (lambda, tau) | reported arm | episodes | "
-    "uncorrected -> corrected | change [95 % CI of diff] | paired p | d | falls unc. / corr. | paper | verdict | "
-    "beats every placebo control |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for r in rows:
     h, fr = r["heldout"], r["fall_rate"]
     chosen, arm = choice_cells(r["chosen"], r["heldout_arm"])
@@ -275,12 +201,45 @@ def markdown(rows: list[dict]) -> str:
       else f"{r['gymnasium_return']:.0f}"
       + (" (below the bar)" if r["bar"] and r["gymnasium_return"] < r["bar"] else "")
     )
-    lines.append(
-      f"| {r['env']} | {r['algo']} | {bar} | {gym} | {chosen} | {arm} | {r['episodes']} | {h['baseline_mean']:.1f} -> "
-      f"{h['treated_mean']:.1f} | {h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}] | "
-      f"{h['paired_p']:.2g} | {h['cohens_d']:.2f} | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
-      f"{_pct(r['paper_pct'])} | {_words(r)} | {_controls(r.get('controls'))} |"
+    cells.append(
+      (
+        r["env"],
+        r["algo"],
+        bar,
+        gym,
+        chosen,
+        arm,
+        r["episodes"],
+        f"{h['baseline_mean']:.1f} -> {h['treated_mean']:.1f}",
+        f"{h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}]",
+        f"{h['paired_p']:.2g}",
+        f"{h['cohens_d']:.2f}",
+        f"{fr['baseline']:.2f} / {fr['treated']:.2f}",
+        _pct(r["paper_pct"]),
+        _words(r),
+        _controls(r.get("controls")),
+      )
     )
+  lines += table(
+    (
+      "env",
+      "algo",
+      "baseline return (bar)",
+      "Gymnasium return",
+      "chosen (lambda, tau)",
+      "reported arm",
+      "episodes",
+      "uncorrected -> corrected",
+      "change [95 % CI of diff]",
+      "paired p",
+      "d",
+      "falls unc. / corr.",
+      "paper",
+      "verdict",
+      "beats every placebo control",
+    ),
+    cells,
+  )
   short = [r for r in rows if r["num_timesteps"] < r.get("preset_num_timesteps", 0)]
   if short:
     lines += [""] + [
@@ -326,20 +285,18 @@ def markdown(rows: list[dict]) -> str:
       "construction where the NCM is right). Each chooses its own setting on validation seeds and is "
       "reported on held-out seeds, with the verdict rule above.",
       "",
-      "| env | algo | weighting | chosen (lambda, tau) | reported arm | change [95 % CI of diff] | "
-      "falls unc. / corr. | verdict |",
-      "|---|---|---|---|---|---|---|---|",
     ]
+    cells = []
     for r in weighted:
       for w, v in r["weightings"].items():
         h, fr = v["heldout"], v["fall_rate"]
         chosen, arm = choice_cells(v["chosen"], v["heldout_arm"])
         own = " (the table's)" if w == r["weighting"] else ""
-        lines.append(
-          f"| {r['env']} | {r['algo']} | {w}{own} | {chosen} | {arm} | {h['pct_change']:+.1f} % "
-          f"[{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}] | {fr['baseline']:.2f} / {fr['treated']:.2f} | "
-          f"{_words(v)} |"
-        )
+        change = f"{h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}]"
+        falls = f"{fr['baseline']:.2f} / {fr['treated']:.2f}"
+        cells.append((r["env"], r["algo"], f"{w}{own}", chosen, arm, change, falls, _words(v)))
+    header = ("env", "algo", "weighting", "chosen (lambda, tau)", "reported arm")
+    lines += table((*header, "change [95 % CI of diff]", "falls unc. / corr.", "verdict"), cells)
   seeded = [r for r in rows if r.get("seeds")]
   if seeded:
     lines += [
@@ -350,30 +307,37 @@ def markdown(rows: list[dict]) -> str:
       "`experiments/seed_replication.py`, fewer paired episodes per arm than the table above). The CI is "
       "Student-t over seeds; the change is 0 for a seed where lambda = 0 was chosen.",
       "",
-      "| env | algo | seeds | mean change [95 % CI over seeds] | seeds helped | verdict across seeds |",
-      "|---|---|---|---|---|---|",
     ]
+    cells = []
     for r in seeded:
       v = r["seeds"]
       c, pct = v["change"], v["pct_change"]
-      lines.append(
-        f"| {r['env']} | {r['algo']} | {len(v['seeds'])} | {c['mean']:+.1f} [{c['ci'][0]:.1f}, {c['ci'][1]:.1f}] "
-        f"({pct['mean']:+.1f} %) | {v['fraction_helped']:.0%}"
-        + (f" ({v['helped_collapsed']} of them collapsed)" if v.get("helped_collapsed") else "")
-        + f" | {v['sentence']} (`{v['path']}`) |"
+      change = f"{c['mean']:+.1f} [{ci_text(c['ci'], '.1f')}] ({pct['mean']:+.1f} %)"
+      helped = f"{v['fraction_helped']:.0%}" + (
+        f" ({v['helped_collapsed']} of them collapsed)" if v.get("helped_collapsed") else ""
       )
+      verdict_seeds = f"{v['sentence']} (`{v['path']}`)"
+      cells.append((r["env"], r["algo"], len(v["seeds"]), change, helped, verdict_seeds))
+    header = ("env", "algo", "seeds", "mean change [95 % CI over seeds]", "seeds helped")
+    lines += table((*header, "verdict across seeds"), cells)
   lines += [
     "",
     "## Reward components (held-out, reported arm)",
     "",
-    "| env | algo | component | uncorrected | corrected | change |",
-    "|---|---|---|---|---|---|",
   ]
-  for r in rows:
-    for name, c in r["components"].items():
-      lines.append(
-        f"| {r['env']} | {r['algo']} | {name} | {c['baseline']:.1f} | {c['treated']:.1f} | {c['pct_change']:+.1f} % |"
-      )
+  cells = [
+    (
+      r["env"],
+      r["algo"],
+      name,
+      f"{c['baseline']:.1f}",
+      f"{c['treated']:.1f}",
+      f"{c['pct_change']:+.1f} %",
+    )
+    for r in rows
+    for name, c in r["components"].items()
+  ]
+  lines += table(("env", "algo", "component", "uncorrected", "corrected", "change"), cells)
   return "\n".join(lines) + "\n"
 
 

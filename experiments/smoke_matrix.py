@@ -23,8 +23,7 @@ once discovery and fitting are done.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import fcntl
+import math
 import shutil
 import sys
 import time
@@ -32,6 +31,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from c2net_jax.evaluate.replication import ENV_ORDER  # noqa: E402
 
 FIGURES = (
   "causal_graph.png",
@@ -71,11 +72,8 @@ def row(env: str, algo: str, summary: dict) -> dict:
   }
 
 
-ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
-
-
 def _order(r: dict) -> tuple:
-  return ORDER.get(r["env"], len(ORDER)), r["env"], r["algo"]
+  return ENV_ORDER.get(r["env"], len(ENV_ORDER)), r["env"], r["algo"]
 
 
 def _p(p: float) -> str:
@@ -84,7 +82,7 @@ def _p(p: float) -> str:
 
 
 def markdown(rows: list[dict], label: str) -> str:
-  from c2net_jax.report import choice_cells
+  from c2net_jax.report.markdown import choice_cells, table
 
   lines = [
     f"# Corrected vs uncorrected ({label})",
@@ -100,11 +98,8 @@ def markdown(rows: list[dict], label: str) -> str:
     "model's state prediction along each arm's own episodes: the linear SCM of the NCM's significant edges "
     "(Table 1's measure), next-state NRMSE, 1 = no better than the mean.",
     "",
-    "| env | algo | device | training eval return (stochastic) | chosen (lambda, tau) | reported arm | episodes | "
-    "uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | falls unc. / corr. | "
-    "causal model's next-state NRMSE unc. / corr. |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for r in sorted(rows, key=_order):
     sp = r.get("state_prediction")
     nrmse = (
@@ -113,25 +108,33 @@ def markdown(rows: list[dict], label: str) -> str:
     chosen, arm = choice_cells(r["chosen"], r["reported_arm"])
     lo, hi = r["diff_ci"]
     over = ", ".join(f"{k}={v}" for k, v in (r.get("overrides") or {}).items())
-    lines.append(
-      f"| {r['env']}{f' ({over})' if over else ''} | {r['algo']} | {r['device']} | {r['baseline_final_eval_return']:.1f} | {chosen} | {arm} | "
-      f"{r['n_episodes']} | {r['baseline_mean']:.1f} | {r['treated_mean']:.1f} | {r['pct_change']:+.2f} % | "
-      f"[{lo:.2f}, {hi:.2f}] | {_p(r['paired_p'])} | {_p(r['welch_p'])} | {r['cohens_d']:+.3f} | "
-      f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f} | {nrmse} |"
+    cells.append(
+      (
+        f"{r['env']}{f' ({over})' if over else ''}",
+        r["algo"],
+        r["device"],
+        f"{r['baseline_final_eval_return']:.1f}",
+        chosen,
+        arm,
+        r["n_episodes"],
+        f"{r['baseline_mean']:.1f}",
+        f"{r['treated_mean']:.1f}",
+        f"{r['pct_change']:+.2f} %",
+        f"[{lo:.2f}, {hi:.2f}]",
+        _p(r["paired_p"]),
+        _p(r["welch_p"]),
+        f"{r['cohens_d']:+.3f}",
+        f"{r['fall_rate']['baseline']:.3f} / {r['fall_rate']['treated']:.3f}",
+        nrmse,
+      )
     )
+  lines += table(
+    "env | algo | device | training eval return (stochastic) | chosen (lambda, tau) | reported arm | "
+    "episodes | uncorrected | corrected | change | 95 % CI of diff | paired p | Welch p | Cohen's d | "
+    "falls unc. / corr. | causal model's next-state NRMSE unc. / corr.",
+    cells,
+  )
   return "\n".join(lines) + "\n"
-
-
-@contextlib.contextmanager
-def _locked(path: Path):
-  """An exclusive lock on `path` (created if missing) for the duration of the block."""
-  path.parent.mkdir(parents=True, exist_ok=True)
-  with open(path, "a") as f:
-    fcntl.flock(f, fcntl.LOCK_EX)
-    try:
-      yield
-    finally:
-      fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
@@ -139,7 +142,7 @@ def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
   lock, so that matrices of other (env, algo) subsets writing the same label keep their rows."""
   from c2net_jax import storage
 
-  with _locked(out_dir / ".table.lock"):
+  with storage.locked(out_dir, "matrix merging its row", wait=math.inf):
     table = out_dir / "table.json"
     rows = storage.read_json(table) if table.exists() else []
     rows = sorted(

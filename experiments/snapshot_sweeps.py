@@ -1,6 +1,6 @@
 """Does the correction help under-converged policies more? (the paper: gains were largest there.)
 
-For each finished pipeline run, `c2net sweep --snapshots` evaluates the baseline's under-converged
+For each finished pipeline run, `sweep_dir.resweep` (what `c2net sweep --snapshots` runs) evaluates the baseline's under-converged
 snapshots (10 %, 25 %, 50 % of its training budget) and its final policy in one compiled call, with
 the run's own NCM, eval settings and lambda x tau grid (from its summary.json). Every snapshot's
 (lambda, tau) is chosen on its own validation seeds and reported on held-out seeds. Writes
@@ -10,7 +10,7 @@ RESULTS/<run name>/ (sweep.json, summary.md, figures) and RESULTS/table.md (ever
       --results experiments/results/snapshots/cpu-smoke-mjx [--snapshots 0.1,0.25,0.5,latest] [--eval-envs N] \
       [--controls]
 
-`--controls`: every snapshot's placebo controls in the same call (`c2net sweep --controls`); the
+`--controls`: every snapshot's placebo controls in the same call (as `c2net sweep --controls`); the
 table then says per snapshot whether its gain beats every control.
 
 Resumable: a run whose RESULTS/<name>/sweep.json exists is not swept again (delete it to redo).
@@ -24,66 +24,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "experiments"))
-
-
-def sweep_argv(
-  run: Path,
-  out: Path,
-  snapshots: str | None,
-  eval_envs: int | None,
-  weighting: str | None = None,
-  controls: bool = False,
-) -> list[str]:
-  """The `c2net sweep` arguments that re-evaluate pipeline run `run` as its sweep stage did: its
-  snapshots (`snapshots`, or only its final policy when None), under its own weighting or
-  `weighting`, with placebo controls when `controls`."""
-  from c2net_jax import storage
-  from c2net_jax.pipeline import RunDir
-
-  rd = RunDir(run)
-  summary = rd.summary()
-  c = summary["config"]
-  ev, grid = c["eval"], c["sweep"]
-  if ev["mode"] != "precomputed":
-    raise SystemExit(
-      f"error: {run} was swept in mode {ev['mode']!r}; this script re-evaluates precomputed runs only"
-    )
-  argv = [
-    "sweep",
-    "--policy",
-    str(rd.policy()),
-    "--ncm",
-    str(rd.ncm()),
-    *(["--snapshots", snapshots] if snapshots else []),
-    *(["--controls"] if controls else []),
-    "--envs",
-    str(eval_envs or ev["num_envs"]),
-    "--steps",
-    str(ev["num_steps"] or storage.read_json(rd.sweep())["num_steps"]),
-    "--lambdas",
-    ",".join(f"{x:g}" for x in grid["lams"]),
-    "--taus",
-    ",".join(f"{x:g}" for x in grid["taus"]),
-    "--mode",
-    ev["mode"],
-    "--reward",
-    ev["reward"],
-    "--weighting",
-    weighting or ev["weighting"],
-    "--policy-mode",
-    ev["policy_mode"],
-    "--seed",
-    str(ev["seed"]),
-    "--out",
-    str(out),
-  ]
-  data = rd.transitions()
-  if (
-    data.exists()
-  ):  # the causal model's state prediction along each arm, as the pipeline reports it
-    argv += ["--data", str(data)]
-  return argv
 
 
 def _controls_cell(snapshot: dict) -> str:
@@ -103,12 +43,12 @@ def _controls_cell(snapshot: dict) -> str:
 def table(results: Path) -> str:
   """Every run swept into `results` so far, one row per snapshot."""
   from c2net_jax import storage
-  from c2net_jax.report import choice_cells
-  from smoke_matrix import ORDER  # the tables' env order
+  from c2net_jax.report.markdown import choice_cells, table
+  from c2net_jax.evaluate.replication import ENV_ORDER
 
   names = sorted(
     (d.name for d in results.iterdir() if (d / "sweep.json").exists()),
-    key=lambda n: (ORDER.get(n.split("-")[0], len(ORDER)), n),
+    key=lambda n: (ENV_ORDER.get(n.split("-")[0], len(ENV_ORDER)), n),
   )
   lines = [
     "# Correction of under-converged snapshots vs the final policy",
@@ -120,10 +60,8 @@ def table(results: Path) -> str:
     "placebo control on the same episodes (within-policy 95 % CIs; the strongest control named), `no gain chosen` "
     "when lambda = 0 was chosen.",
     "",
-    "| run | snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | change | paired p | "
-    "falls unc. / corr. | next-state NRMSE unc. / corr. | beats every placebo control |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for name in names:
     result = storage.read_json(results / name / "sweep.json")
     for s in result["snapshots"]:
@@ -133,11 +71,28 @@ def table(results: Path) -> str:
         f"{sp['baseline']['nrmse_state']:.3f} / {sp['treated']['nrmse_state']:.3f}" if sp else "n/a"
       )
       chosen, arm = choice_cells(s["chosen"], s["heldout_arm"])
-      lines.append(
-        f"| {name} | {s['label']} | {s['step']} | {chosen} | {arm} | {h['n']} | {h['baseline_mean']:.1f} | {h['treated_mean']:.1f} | "
-        f"{h['pct_change']:+.1f} % | {h['paired_p']:.2g} | {fr['baseline']:.3f} / {fr['treated']:.3f} | {nrmse} | "
-        f"{_controls_cell(s)} |"
+      cells.append(
+        (
+          name,
+          s["label"],
+          s["step"],
+          chosen,
+          arm,
+          h["n"],
+          f"{h['baseline_mean']:.1f}",
+          f"{h['treated_mean']:.1f}",
+          f"{h['pct_change']:+.1f} %",
+          f"{h['paired_p']:.2g}",
+          f"{fr['baseline']:.3f} / {fr['treated']:.3f}",
+          nrmse,
+          _controls_cell(s),
+        )
       )
+  lines += table(
+    "run | snapshot | step | chosen (lambda, tau) | reported arm | episodes | uncorrected | corrected | "
+    "change | paired p | falls unc. / corr. | next-state NRMSE unc. / corr. | beats every placebo control",
+    cells,
+  )
   return "\n".join(lines) + "\n"
 
 
@@ -154,20 +109,25 @@ def main(argv: list[str] | None = None) -> None:
   )
   args = p.parse_args(argv)
   from c2net_jax import storage
-  from c2net_jax.cli import app
-  from c2net_jax.cli.common import run_app
+  from c2net_jax.cli.common import setup_jax
+  from c2net_jax.evaluate import sweep_dir
 
+  setup_jax()
+  snapshots = [s.strip() for s in args.snapshots.split(",") if s.strip()]
   for run in args.runs:
     if not (run / "summary.json").exists():
       raise SystemExit(f"error: {run} is not a finished pipeline run (no summary.json)")
-    name = run.name
-    out = args.results / name
+    out = args.results / run.name
     if not (out / "sweep.json").exists():
-      code = run_app(
-        app, sweep_argv(run, out, args.snapshots, args.eval_envs, controls=args.controls)
+      summary = sweep_dir.resweep(
+        run,
+        out,
+        snapshots=snapshots,
+        controls=args.controls,
+        num_envs=args.eval_envs,
+        progress_fn=sweep_dir.print_progress,
       )
-      if code:
-        raise SystemExit(code)
+      print(summary.read_text())
     storage.write_text(args.results / "table.md", table(args.results))  # after every run
   print((args.results / "table.md").read_text())
 

@@ -1,5 +1,5 @@
 """Table 1 reproduction: GNN-NCM vs the attention and MLP-scored baselines on lunar_lander, hopper and
-causal_chain (significant edges -> held-out linear-regression RMSE; see `c2net_jax.ncm_eval`).
+causal_chain (significant edges -> held-out linear-regression RMSE; see `c2net_jax.ncm.evaluation`).
 
     python experiments/table1.py [--cache-dir DIR] [--envs lunar_lander,hopper,causal_chain]
 
@@ -37,9 +37,11 @@ import envs  # noqa: E402
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.collect import CollectConfig, collect_transitions, random_policy  # noqa: E402
 from c2net_jax.data import Transitions  # noqa: E402
-from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
+from c2net_jax.discover import DiscoverConfig, discover_graph, edge_metrics  # noqa: E402
+from c2net_jax.evaluate.replication import across, ci_text  # noqa: E402
+from c2net_jax.report.markdown import table  # noqa: E402
 from c2net_jax.ncm import MODELS, NCMConfig, fit_ncm  # noqa: E402
-from c2net_jax.ncm_eval import (  # noqa: E402
+from c2net_jax.ncm.evaluation import (
   MODEL_LABELS,
   block_markdown,
   evaluate_models,
@@ -68,21 +70,6 @@ def dataset(name: str, cache_dir: Path | None) -> Transitions:
   if path is not None:
     data.save(path)
   return data
-
-
-def _ci(values) -> dict:
-  """Mean and 95 % t-interval across seeds."""
-  v = np.asarray(values, np.float64)
-  half = (
-    float(scipy.stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
-    if len(v) > 1
-    else 0.0
-  )
-  return {
-    "mean": float(v.mean()),
-    "ci": [float(v.mean() - half), float(v.mean() + half)],
-    "n": len(v),
-  }
 
 
 def equal_edges(
@@ -116,8 +103,8 @@ def equal_edges(
   def score(adj):
     row = {"nrmse_all": linear_rmse(train, test, adj, graph.n_state)["nrmse_all"]}
     if truth is not None:
-      hit = int((adj & truth).sum())
-      row.update(precision=hit / max(int(adj.sum()), 1), recall=hit / max(int(truth.sum()), 1))
+      m = edge_metrics(adj, truth)
+      row.update(precision=m["precision"], recall=m["recall"])
     return row
 
   rows = []
@@ -125,10 +112,10 @@ def equal_edges(
     per_k = []
     for k in ks:
       scores = [score(top_k(w, k)) for w in ws]
-      per_k.append({"k": k, **{m: _ci([r[m] for r in scores]) for m in scores[0]}})
+      per_k.append({"k": k, **{m: across([r[m] for r in scores]) for m in scores[0]}})
     rows.append({"model": MODEL_LABELS.get(configs[name].model, name), "key": name, "per_k": per_k})
   reference = [
-    {"k": k, **{m: _ci([v]) for m, v in score(top_k(graph.score, k)).items()}} for k in ks
+    {"k": k, **{m: across([v]) for m, v in score(top_k(graph.score, k)).items()}} for k in ks
   ]
   rows.append({"model": "discovery score (no NCM)", "key": "score", "per_k": reference})
   return {"ks": ks, "graph_edges": total, "kept_at_cut": kept, "seeds": seeds, "rows": rows}
@@ -143,31 +130,29 @@ def equal_edges_markdown(env: str, eq: dict) -> str:
     f"#### {env}: held-out nRMSE (all outputs) of each model's top-k edges, mean [95 % CI] over "
     f"{eq['seeds']} NCM seeds ({eq['graph_edges']} discovered edges)",
     "",
-    "| model | " + " | ".join(f"k = {k}" for k in ks) + " |",
-    "|---|" + "---:|" * len(ks),
   ]
-  for r in eq["rows"]:
-    cells = [
-      f"{c['nrmse_all']['mean']:.4f} [{c['nrmse_all']['ci'][0]:.4f}, {c['nrmse_all']['ci'][1]:.4f}]"
-      for c in r["per_k"]
-    ]
-    lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+  header, align = ["model", *(f"k = {k}" for k in ks)], "l" + "r" * len(ks)
+  lines += table(header, [(r["model"], *map(_cell, r["per_k"])) for r in eq["rows"]], align)
   if has_truth:
     lines += [
       "",
       "Edge recovery against the true graph, precision / recall (means over seeds):",
       "",
     ]
-    lines += ["| model | " + " | ".join(f"k = {k}" for k in ks) + " |", "|---|" + "---:|" * len(ks)]
-    for r in eq["rows"]:
-      cells = [f"{c['precision']['mean']:.2f} / {c['recall']['mean']:.2f}" for c in r["per_k"]]
-      lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
+    recovery = [
+      (
+        r["model"],
+        *(f"{c['precision']['mean']:.2f} / {c['recall']['mean']:.2f}" for c in r["per_k"]),
+      )
+      for r in eq["rows"]
+    ]
+    lines += table(header, recovery, align)
   lines += [""]
   models = [r for r in eq["rows"] if r["key"] != "score"]
   for i, k in enumerate(ks):
     ranked = sorted(models, key=lambda r: r["per_k"][i]["nrmse_all"]["mean"])
     best, second = ranked[0]["per_k"][i]["nrmse_all"], ranked[1]["per_k"][i]["nrmse_all"]
-    overlap = best["ci"][1] >= second["ci"][0]
+    overlap = not best["ci"][1] < second["ci"][0]  # no CI (one seed): nothing is told apart
     apart = [
       f"{lo['model']} {_cell(lo['per_k'][i])} below {hi['model']} {_cell(hi['per_k'][i])}"
       for j, lo in enumerate(ranked)
@@ -196,7 +181,7 @@ def equal_edges_markdown(env: str, eq: dict) -> str:
 def _cell(c: dict) -> str:
   """One model's nRMSE at one k: mean [95 % CI]."""
   v = c["nrmse_all"]
-  return f"{v['mean']:.4f} [{v['ci'][0]:.4f}, {v['ci'][1]:.4f}]"
+  return f"{v['mean']:.4f} [{ci_text(v['ci'], '.4f')}]"
 
 
 def main() -> None:

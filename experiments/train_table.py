@@ -35,18 +35,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from c2net_jax import storage  # noqa: E402
+from c2net_jax.evaluate import stats  # noqa: E402
+from c2net_jax.report.markdown import table  # noqa: E402
 
 REFERENCE = {("hopper", "ppo"): 2500.0, ("humanoid", "ppo"): 6000.0}
-
-
-def final_ci(mean: float, std: float | None, n: int | None) -> list[float] | None:
-  """The 95 % Student-t CI of the final eval mean, from its episodes' std (None without them)."""
-  if std is None or not n or n < 2:
-    return None
-  from scipy import stats as sps
-
-  half = float(sps.t.ppf(0.975, n - 1)) * float(std) / n**0.5
-  return [mean - half, mean + half]
 
 
 def within_label(mean: float, ci: list[float] | None, target: float) -> str:
@@ -78,7 +70,8 @@ def row(run_dir: Path) -> dict:
   ref = REFERENCE.get((env_name, algo))
   final = float(run["final_eval_return"])
   brax = config.get("brax") or config.get("brax_kwargs") or {}
-  ci = final_ci(final, last.get("eval/episode_reward_std"), brax.get("num_eval_envs"))
+  std, n = last.get("eval/episode_reward_std"), brax.get("num_eval_envs")
+  ci = None if std is None or not n or n < 2 else list(stats.t_interval(final, std, n))
   steady = [m["training/sps"] for m in epochs[1:]]
   return {
     "run": run_dir.name,
@@ -122,23 +115,37 @@ def markdown(rows: list[dict]) -> str:
     "Steady env steps/s: median over the epochs after the first (the first includes "
     "compiling). Written by `experiments/train_table.py`.",
     "",
-    "| env | algo | preset | device | env steps | final eval return | reference | within 15 % | "
-    "episode length | forward m/s | steady env steps/s | first-epoch env steps/s | training s | wall s |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
   ]
+  cells = []
   for r in rows:
     within = (
       ""
       if r["within_15pct"] is None
       else r.get("within_15pct_label") or ("yes" if r["within_15pct"] else "**no**")
     )
-    lines.append(
-      f"| {r['env']} | {r['algo']} | {r['preset']} | {r['device']} | {r['final_step']:,} | "
-      f"{r['final_eval_return']:.1f} | {_f(r['reference_return'], '.0f')} | {within} | "
-      f"{_f(r['eval_episode_length'], '.0f')} | {_f(r['forward_velocity_m_s'], '.2f')} | "
-      f"{_f(r['steady_env_steps_per_s'], ',.0f')} | {_f(r['first_epoch_env_steps_per_s'], ',.0f')} | "
-      f"{_f(r['training_walltime_s'], '.0f')} | {_f(r['wall_s'], '.0f')} |"
+    cells.append(
+      (
+        r["env"],
+        r["algo"],
+        r["preset"],
+        r["device"],
+        f"{r['final_step']:,}",
+        f"{r['final_eval_return']:.1f}",
+        _f(r["reference_return"], ".0f"),
+        within,
+        _f(r["eval_episode_length"], ".0f"),
+        _f(r["forward_velocity_m_s"], ".2f"),
+        _f(r["steady_env_steps_per_s"], ",.0f"),
+        _f(r["first_epoch_env_steps_per_s"], ",.0f"),
+        _f(r["training_walltime_s"], ".0f"),
+        _f(r["wall_s"], ".0f"),
+      )
     )
+  lines += table(
+    "env | algo | preset | device | env steps | final eval return | reference | within 15 % | "
+    "episode length | forward m/s | steady env steps/s | first-epoch env steps/s | training s | wall s",
+    cells,
+  )
   return "\n".join(lines) + "\n"
 
 

@@ -1,4 +1,4 @@
-"""Placebo controls (`c2net_jax.controls`): the control weightings, that they run paired with the causal
+"""Placebo controls (`c2net_jax.evaluate.controls`): the control weightings, that they run paired with the causal
 arm in one call, that none is chosen on held-out seeds, and the verdict's rule. A linear policy on
 causal_chain stands in for a trained one (no training, no MJX)."""
 
@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 
 import envs
-from c2net_jax import controls
-from c2net_jax.evaluate import EvalConfig, make_paired_rollout
-from c2net_jax.sweep import SweepConfig, sweep_and_select
+from c2net_jax.evaluate import controls
+from c2net_jax.evaluate.rollout import EvalConfig, make_paired_rollout
+from c2net_jax.evaluate.sweep import SweepConfig, sweep_and_select
+from c2net_jax.report.markdown import controls_markdown
 
 SWEEP = SweepConfig(lams=(0.5, 1.0), taus=(0.5, 2.0))
 
@@ -291,7 +292,7 @@ def test_inert_controls_are_left_out_and_named(setup):
   )
   assert res["verdict"]["strongest_control"] == "negated"
   assert "Excluded as no placebo: zero (" in res["verdict"]["sentence"]
-  text = controls.markdown(controls.as_sweep_result(res))
+  text = controls_markdown(controls.as_sweep_result(res))
   assert "| zero | excluded: " in text and "| uniform | excluded: " in text
   assert "- negated: drawn twice" in text
   # A sweep recorded before the rule (the inert control kept, and the strongest by construction

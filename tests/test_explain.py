@@ -1,4 +1,4 @@
-"""`c2net explain` on the committed hopper run: the text names the env's variables and its numbers are
+"""`c2net explain` on the frozen hopper run (tests/data/hopper-ppo-sb3): the text names the env's variables and its numbers are
 those of the W the correction used; the contrast's first-order shares agree with the NCM's own
 predictions; causal paths on a graph of known structure."""
 
@@ -11,10 +11,10 @@ import jax
 import numpy as np
 import pytest
 
-from c2net_jax import explain
+from c2net_jax.report import explain
 from c2net_jax.graph import CausalGraph
 
-RUN = Path(__file__).resolve().parents[1] / "experiments" / "results" / "paper" / "hopper-ppo-sb3"
+RUN = Path(__file__).resolve().parents[1] / "tests" / "data" / "hopper-ppo-sb3"  # a frozen run
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def hopper():
   import mujoco
 
   import envs
-  from c2net_jax.policy import load_policy
+  from c2net_jax.training.policy import load_policy
 
   ex, policy_dir = explain.load(RUN)
   env = envs.make("hopper")

@@ -24,7 +24,8 @@ from hypothesis import strategies as st
 from c2net_jax import storage
 from c2net_jax.cli import app
 from c2net_jax.cli.common import INT_MAX, run_app
-from c2net_jax.cli.train_cmd import parse_overrides, trained_steps
+from c2net_jax.cli.common import parse_overrides
+from c2net_jax.training.program import trained_steps
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 
 # A finished pipeline run at CPU-test budgets (about a minute: its train stage is the train run
@@ -328,7 +329,7 @@ def test_a_read_only_out_is_refused_before_any_work(capsys, finished, monkeypatc
 
 def test_no_opengl_is_one_line_before_any_work(capsys, finished, monkeypatch):
   """`render` where no offscreen OpenGL works: one line naming both backends, no MuJoCo error."""
-  from c2net_jax import render
+  from c2net_jax.report.video import render
 
   monkeypatch.delenv("MUJOCO_GL", raising=False)
   monkeypatch.delitem(sys.modules, "OpenGL", raising=False)
@@ -362,9 +363,9 @@ def _stop(*args, **kwargs):
 
 
 def test_num_timesteps_rounding_is_said_before_training(capsys, monkeypatch):
-  import c2net_jax.train
+  import c2net_jax.training.train
 
-  monkeypatch.setattr(c2net_jax.train, "train_baseline", _stop)
+  monkeypatch.setattr(c2net_jax.training.train, "train_baseline", _stop)
   argv = ["train", "--env", "causal_chain", "--out", "r", "num_timesteps=5000"]
   assert run_app(app, argv) == 2
   err = capsys.readouterr().err.splitlines()
@@ -382,8 +383,8 @@ def test_num_timesteps_rounding_is_said_before_training(capsys, monkeypatch):
 def test_trained_steps_is_what_the_loop_trains(algo, overrides):
   """`trained_steps` counts as the loop's program does (epochs of `env_steps_per_epoch`)."""
   import envs
-  from c2net_jax import loop_options, train_loop
-  from c2net_jax.train import TrainConfig
+  from c2net_jax.training import options as loop_options, loop as train_loop
+  from c2net_jax.training.train import TrainConfig
 
   kwargs = {
     "episode_length": envs.spec("causal_chain").episode_length,
@@ -399,11 +400,11 @@ def test_trained_steps_is_what_the_loop_trains(algo, overrides):
 
 
 def test_clamped_sizes_are_said(capsys, finished, monkeypatch):
-  import c2net_jax.ncm_eval
-  import c2net_jax.weight_head
+  import c2net_jax.ncm.evaluation
+  import c2net_jax.ncm.head
 
-  monkeypatch.setattr(c2net_jax.ncm_eval, "evaluate_models", _stop)
-  monkeypatch.setattr(c2net_jax.weight_head, "distill_weight_head", _stop)
+  monkeypatch.setattr(c2net_jax.ncm.evaluation, "evaluate_models", _stop)
+  monkeypatch.setattr(c2net_jax.ncm.head, "distill_weight_head", _stop)
   fit = ["fit", "--data", str(finished["data"]), "--graph", str(finished["graph"]), "--out", "f"]
   assert run_app(app, fit + ["--batch-size", "1000000000"]) == 2
   err = capsys.readouterr().err
@@ -509,7 +510,7 @@ def test_a_write_in_progress_keeps_its_temporary_file(tmp_path):
 def test_a_full_disk_leaves_no_half_made_run(capsys, monkeypatch, tmp_path, existed):
   """Training that fails for want of space before its first checkpoint removes what it wrote; an
   --out that existed is left as it was."""
-  import c2net_jax.train
+  import c2net_jax.training.train
 
   out = tmp_path / "run"
   if existed:
@@ -521,7 +522,7 @@ def test_a_full_disk_leaves_no_half_made_run(capsys, monkeypatch, tmp_path, exis
     (out_dir / "tensorboard").mkdir()
     raise OSError(28, "No space left on device", str(out_dir / "checkpoints"))
 
-  monkeypatch.setattr(c2net_jax.train, "train_baseline", no_space)
+  monkeypatch.setattr(c2net_jax.training.train, "train_baseline", no_space)
   assert run_app(app, ["train", "--env", "causal_chain", "--out", str(out)]) == 2
   err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("c2net: error")]
   assert err and "No space left on device" in err[0] and "finished results are kept" in err[0]
@@ -637,17 +638,17 @@ def test_hostile_numeric_options_on_real_inputs(capsys, finished, monkeypatch, c
   """Any hostile value of any numeric option, the other inputs real: one line and exit 2, never a
   traceback, nothing written, nothing of the finished runs changed."""
   import c2net_jax.collect
-  import c2net_jax.explain
-  import c2net_jax.ncm_eval
-  import c2net_jax.policy
-  import c2net_jax.train
+  import c2net_jax.report.explain
+  import c2net_jax.ncm.evaluation
+  import c2net_jax.training.policy
+  import c2net_jax.training.train
 
   for module, name in (
-    (c2net_jax.policy, "load_policy"),
+    (c2net_jax.training.policy, "load_policy"),
     (c2net_jax.collect, "collect_transitions"),
-    (c2net_jax.ncm_eval, "evaluate_models"),
-    (c2net_jax.explain, "state_at"),
-    (c2net_jax.train, "train_baseline"),
+    (c2net_jax.ncm.evaluation, "evaluate_models"),
+    (c2net_jax.report.explain, "state_at"),
+    (c2net_jax.training.train, "train_baseline"),
   ):
     monkeypatch.setattr(module, name, _stop)
   prefix, options = _COMMANDS[command]
@@ -662,7 +663,7 @@ def test_a_truncated_checkpoint_is_named_without_orbax_noise(finished):
   restore's orphaned callbacks, orbax's warnings and logging) in a fresh interpreter."""
   newest = sorted((finished["trunc"] / "checkpoints").iterdir())[-1]
   code = (
-    "import gc, sys, time\nfrom c2net_jax.policy import load_params\n"
+    "import gc, sys, time\nfrom c2net_jax.training.policy import load_params\n"
     f"try:\n  load_params({str(newest)!r})\nexcept ValueError as e:\n  print(e, file=sys.stderr)\n"
     "gc.collect(); time.sleep(1)\n"
   )

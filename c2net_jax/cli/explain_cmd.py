@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from c2net_jax.cli.common import FORCE_HELP
+from c2net_jax.cli.common import EpisodeOpt, ForceOpt, RunOpt
 
 
 def _floats(text: str, size: int, what: str) -> list[float]:
@@ -40,8 +40,8 @@ def _in_range(values: list[float], dims: list[int], what: str, spec) -> None:
 def register(app: typer.Typer) -> None:
   @app.command("explain")
   def explain_command(
-    run: Annotated[Path, typer.Option("--run", help="A finished `c2net pipeline` run directory.")],
-    episode: Annotated[int, typer.Option("--episode", help="Episode (its reset seed).")] = 0,
+    run: RunOpt,
+    episode: EpisodeOpt = 0,
     step: Annotated[int, typer.Option("--step", help="Step of that episode to explain.")] = 100,
     alternative: Annotated[
       Optional[str],
@@ -66,12 +66,13 @@ def register(app: typer.Typer) -> None:
     out: Annotated[
       Optional[Path], typer.Option("--out", help="Output directory (default RUN/explain).")
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help=FORCE_HELP)] = False,
+    force: ForceOpt = False,
   ) -> None:
     """The explanatory causal subgraph (PNG/SVG/DOT/JSON) and one decision explained: raw vs
     corrected action, each dimension's causal weights, why this action and not another, and a
     counterfactual."""
-    from c2net_jax.cli.common import check_int, check_output_dir, check_seed, setup_jax
+    from c2net_jax.cli.common import check_int, check_seed, setup_jax
+    from c2net_jax.cli.outputs import check_output_dir
 
     check_seed("--seed", seed)
     check_int("--episode", episode, 0)
@@ -83,8 +84,9 @@ def register(app: typer.Typer) -> None:
     check_output_dir("--out", out, force, "explanation.json")
     setup_jax()
     import envs
-    from c2net_jax import explain, storage
-    from c2net_jax.policy import load_policy
+    from c2net_jax.report import explain
+    from c2net_jax import storage
+    from c2net_jax.training.policy import load_policy
 
     ex, policy_dir = explain.load(run)
     if unroll > ex.spec.episode_length:

@@ -7,12 +7,14 @@ from typing import Annotated, Optional
 
 import typer
 
+from c2net_jax.cli.common import EpisodeOpt, RunOpt
+
 
 def register(app: typer.Typer) -> None:
   @app.command("video")
   def video_command(
-    run: Annotated[Path, typer.Option("--run", help="A finished `c2net pipeline` run directory.")],
-    episode: Annotated[int, typer.Option("--episode", help="Episode (its reset seed).")] = 0,
+    run: RunOpt,
+    episode: EpisodeOpt = 0,
     steps: Annotated[int, typer.Option("--steps", help="Env steps to roll out.")] = 300,
     out: Annotated[
       Optional[Path], typer.Option("--out", help="Output directory (default RUN/video).")
@@ -37,7 +39,8 @@ def register(app: typer.Typer) -> None:
     """Render the uncorrected and the corrected policy (the run's reported lambda, tau) from the
     same initial state side by side: OUT/episodeE.mp4, .gif and .json (returns, fall steps, timings).
     Offscreen OpenGL: MUJOCO_GL=egl (default) or osmesa."""
-    from c2net_jax.cli.common import check_int, check_output_dir, check_seed, setup_jax
+    from c2net_jax.cli.common import check_int, check_seed, setup_jax
+    from c2net_jax.cli.outputs import check_output_dir
 
     check_seed("--seed", seed)
     for flag, value, low in (
@@ -51,7 +54,7 @@ def register(app: typer.Typer) -> None:
       check_int(flag, value, low)
     if not (run / "summary.json").is_file():
       raise ValueError(f"--run {run}: not a finished c2net pipeline run (no summary.json)")
-    from c2net_jax import video
+    from c2net_jax.report.video import episode as video
 
     config = video.VideoConfig(
       episode=episode,

@@ -9,11 +9,11 @@ from typing import Any
 from c2net_jax import storage
 from c2net_jax.collect import CollectConfig
 from c2net_jax.discover import DiscoverConfig
-from c2net_jax.evaluate import EvalConfig
-from c2net_jax.sweep import SweepConfig
+from c2net_jax.evaluate.rollout import EvalConfig
+from c2net_jax.evaluate.sweep import SweepConfig
 from c2net_jax.ncm import NCMConfig
 from c2net_jax.pipeline import presets
-from c2net_jax.weight_head import HeadConfig, check_state_weights
+from c2net_jax.ncm.head import HeadConfig, check_state_weights
 
 # The sub-configs, by field name.
 SECTIONS = {
@@ -40,9 +40,9 @@ class PipelineConfig:
   keeps a copy with its full sidecar (keyed by the file's bytes and the network).
   `train_overrides`: `TrainConfig` overrides of the train stage. `ncm_seeds`: NCMs fitted
   (vmapped) and averaged. `state_weights`: with eval
-  mode "state", "exact" (the NCM's W(s) at every step) or "head" (a `weight_head.WeightHead`
+  mode "state", "exact" (the NCM's W(s) at every step) or "head" (a `ncm.head.WeightHead`
   distilled from the NCM in stage `head`, about the cost of mode precomputed). `controls`: the
-  sweep also runs placebo weightings (`c2net_jax.controls`) in the same call (mode precomputed).
+  sweep also runs placebo weightings (`c2net_jax.evaluate.controls`) in the same call (mode precomputed).
   `devices`: local devices the training, the collection and the sweep are split over (0: all;
   `mesh.mesh_for`); the same numbers to float tolerance, so it does not key any stage. `env_chunk`:
   the sweep steps the envs of each arm in sequential chunks of this many (None: all at once;
@@ -85,7 +85,7 @@ class PipelineConfig:
       raise ValueError(
         f"devices must be an integer >= 0 (0: all local devices), got {self.devices!r}"
       )
-    from c2net_jax.evaluate import check_env_chunk
+    from c2net_jax.evaluate.rollout import check_env_chunk
 
     check_env_chunk(self.env_chunk, self.eval.num_envs)
     if self.policy is not None:
@@ -165,7 +165,7 @@ def check_policy_dir(
   network (its sidecar and `network`, env and algo defaulting to `env` and `algo`) is one of `algo`
   for `env` that its params fit."""
   import envs
-  from c2net_jax import policy as policy_lib
+  from c2net_jax.training import policy as policy_lib
 
   if policy_lib.policy_format(path) == "brax":
     config = policy_lib.brax_policy_config(path, network, defaults={"env": env, "algo": algo})

@@ -15,7 +15,7 @@ import numpy as np
 
 from c2net_jax import identity, storage
 from c2net_jax.pipeline.config import PipelineConfig
-from c2net_jax.pipeline.run_dir import StageProgressFn, RunDir, Stage
+from c2net_jax.run_dir import StageProgressFn, RunDir, Stage
 
 # The controls a sweep with controls runs (its stage key names them).
 CONTROLS = ("permuted", "negated", "random", "regression", "random-graph")
@@ -44,7 +44,7 @@ class Context:
 def _train_resume_step(run: Path) -> int | None:
   """The step a killed train stage's run continues from: its latest complete checkpoint when it has
   one and no run.json; else None (the stage starts over, or it is done)."""
-  from c2net_jax import loop_checkpoint
+  from c2net_jax.training import checkpoint as loop_checkpoint
 
   if (
     (run / "run.json").exists()
@@ -66,7 +66,7 @@ def _returns(run_json: dict[str, Any]) -> dict[str, Any]:
 
 def train_config(c) -> Any:
   """The `TrainConfig` of the pipeline's train stage."""
-  from c2net_jax.train import TrainConfig
+  from c2net_jax.training.train import TrainConfig
 
   return TrainConfig(
     env=c.env, algo=c.algo, preset=c.preset, seed=c.seed, overrides=dict(c.train_overrides)
@@ -78,7 +78,7 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
   directory and the stage's info. The env's resolved options key the stage too: a run trained on
   another version of the env is not reused."""
   import envs
-  from c2net_jax.train import resume, train_baseline
+  from c2net_jax.training.train import resume, train_baseline
 
   c = ctx.config
   if c.policy is not None and _is_brax_file(c.policy):
@@ -111,7 +111,7 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
     if resume_step is not None:
       import sys
 
-      from c2net_jax.policy import drop_unloadable_checkpoints
+      from c2net_jax.training.policy import drop_unloadable_checkpoints
 
       drop_unloadable_checkpoints(run, lambda m: print(f"c2net: note: {m}", file=sys.stderr))
       ctx.emit("train", "resume", {"dir": str(run), "step": _train_resume_step(run)})
@@ -125,7 +125,7 @@ def train(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
 
 
 def _is_brax_file(path: str) -> bool:
-  from c2net_jax.policy import policy_format
+  from c2net_jax.training.policy import policy_format
 
   return policy_format(path) == "brax"
 
@@ -135,8 +135,8 @@ def _given_brax_policy(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
   resolved network, hidden sizes read off the params), so that the run's later readers (sweep,
   export, explain, video) load it with no options. Keyed by the file's bytes and the network."""
   import envs
-  from c2net_jax import policy as policy_lib
-  from c2net_jax.pipeline.run_dir import BRAX_POLICY
+  from c2net_jax.training import policy as policy_lib
+  from c2net_jax.run_dir import BRAX_POLICY
 
   c = ctx.config
   given = Path(c.policy)
@@ -188,7 +188,7 @@ def collect(ctx: Context, s_train: Stage, policy: Callable, policy_dir: Path) ->
 def discover(ctx: Context, s_collect: Stage):
   """The causal graph over the transitions (graph.json, graph.dot, graph.png)."""
   from c2net_jax.discover import discover_graph
-  from c2net_jax.report import draw_graph
+  from c2net_jax.report.figures import draw_graph
   from c2net_jax.graph import CausalGraph
 
   cfg = ctx.config.discover
@@ -229,7 +229,7 @@ def fit(ctx: Context, s_collect: Stage, s_disc: Stage, graph):
 
 def head(ctx: Context, s_collect: Stage, s_fit: Stage, fitted):
   """The NCM's W(s) distilled into a small MLP for the rollout (state_weights="head")."""
-  from c2net_jax.weight_head import WeightHead, distill_weight_head
+  from c2net_jax.ncm.head import WeightHead, distill_weight_head
 
   cfg = ctx.config.head
   stage = ctx.run.stage("head", {"head": cfg, "fit": s_fit.key, "collect": s_collect.key})
@@ -249,7 +249,7 @@ def _state_model(ctx: Context, s_collect: Stage, s_fit: Stage, fitted):
   """The linear SCM of the NCM's significant edges (Table 1's world model), fitted on the collected
   transitions and kept beside the NCM (fit/scm.npz, derived from that stage's output), so that a run
   carried without its transitions still scores state prediction; None when neither is there."""
-  from c2net_jax.ncm_eval import LinearSCM, significant_scm
+  from c2net_jax.ncm.evaluation import LinearSCM, significant_scm
 
   path = s_fit.dir / "scm.npz"
   if path.is_file():
@@ -278,10 +278,11 @@ def sweep(
   policy_dir: Path,
 ):
   """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (sweep.json)."""
-  from c2net_jax.evaluate import rollout_for
+  from c2net_jax.evaluate.rollout import rollout_for
   from c2net_jax.mesh import mesh_for
-  from c2net_jax.sweep import sweep_and_select, write_result
-  from c2net_jax.policy import load_policy
+  from c2net_jax.evaluate import sweep_dir
+  from c2net_jax.evaluate.sweep import write_result
+  from c2net_jax.training.policy import load_policy
 
   c = ctx.config
   payload = {
@@ -309,49 +310,22 @@ def sweep(
     rollout = rollout_for(
       ctx.env, eval_policy_fn, ctx.env.spec, c.eval, state_source, scm, mesh, c.env_chunk
     )
-    W = fitted.precomputed_weights
     progress = lambda ev, i: ctx.emit("sweep", ev, i)  # noqa: E731
+    weightings = None
     if c.controls:
-      from c2net_jax import controls
-
-      weightings = controls.control_weights(W, seed=c.seed)
-      if (s_collect.dir / "transitions.npz").is_file():
-        weightings += controls.data_controls(
-          fitted,
-          ctx.data(s_collect),
-          seed=c.seed,
-          progress_fn=progress,
-        )
-      else:
+      has_data = (s_collect.dir / "transitions.npz").is_file()
+      if not has_data:
         ctx.emit(
           "sweep",
           "note",
           {"message": "no transitions: regression and random-graph controls not run"},
         )
-      result = controls.as_sweep_result(
-        controls.sweep_with_controls(
-          rollout,
-          ctx.env.spec,
-          policy_params,
-          W,
-          c.sweep,
-          weightings,
-          state_model=scm,
-          progress_fn=progress,
-        )
-      )
-    else:
-      ncm_params = state_source.params if c.eval.mode == "state" else None
-      result = sweep_and_select(
-        rollout,
-        ctx.env.spec,
-        policy_params,
-        W,
-        ncm_params,
-        c.sweep,
-        state_model=scm,
-        progress_fn=progress,
-      )
+      data = ctx.data(s_collect) if has_data else None
+      weightings = sweep_dir.control_weightings(fitted, c.seed, data, progress)
+    ncm_params = state_source.params if c.eval.mode == "state" else None
+    result = sweep_dir.run_sweep(
+      rollout, ctx.env.spec, policy_params, fitted, c.sweep, ncm_params, weightings, scm, progress
+    )
     result["num_steps"] = rollout.num_steps
     write_result(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)})
     return {
@@ -375,7 +349,7 @@ def report(
   policy_dir: Path,
 ) -> dict[str, Any]:
   """The run's figures, summary.md and summary.json; returns the summary."""
-  from c2net_jax import report as report_lib
+  from c2net_jax.report import figures, markdown
 
   c, out = ctx.config, ctx.run.root
   s_sweep = stages[-1]
@@ -385,54 +359,18 @@ def report(
 
   def body(d: Path) -> dict[str, Any]:
     title = f"C2-Net on {c.env} ({c.algo}, {c.preset})"
-    report_lib.plot_reward_curves(sweep, out / "reward_curves.png", title)
-    report_lib.plot_heatmap(sweep["grid"], out / "lambda_tau_heatmap.png")
-    report_lib.plot_forward(sweep, out / "forward_displacement.png")
-    report_lib.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
-    report_lib.plot_bars(
+    figures.plot_reward_curves(sweep, out / "reward_curves.png", title)
+    figures.plot_heatmap(sweep["grid"], out / "lambda_tau_heatmap.png")
+    figures.plot_forward(sweep, out / "forward_displacement.png")
+    figures.plot_fall_hist(sweep, out / "fall_times.png", sweep["num_steps"])
+    figures.plot_bars(
       [{"label": f"{c.env}/{c.algo}", **sweep["heldout"]}], out / "raw_vs_corrected.png"
     )
     if (s_disc.dir / "graph.png").is_file():
       shutil.copyfile(s_disc.dir / "graph.png", out / "causal_graph.png")
     else:  # a run carried without its figures draws it again
-      report_lib.draw_graph(graph, out / "causal_graph.png")
+      figures.draw_graph(graph, out / "causal_graph.png")
     stage_times = {s.name: s.info().get("wall_s") for s in stages}
-    final = train_info.get("final_return")
-    extra = {
-      "device": jax.devices()[0].device_kind,
-      **({"policy": str(train_info.get("policy", policy_dir))} if c.policy else {}),
-      **(
-        {
-          "baseline final eval return (training eval: Brax default, stochastic policy)": (
-            f"{train_info['final_eval_return']:.2f}"
-          )
-        }
-        if train_info.get("final_eval_return") is not None
-        else {}
-      ),
-      **(
-        {"baseline deterministic return (run.json final_return)": f"{final:.2f}"}
-        if final is not None
-        else {}
-      ),
-      "graph edges": graph.num_edges,
-      **(
-        {
-          "state weights": (
-            "distilled head, held-out r2_state {r2_state:.3f}, rel. error {rel_error:.3f}"
-          ).format(**head_model.fidelity)
-        }
-        if head_model is not None
-        else {}
-      ),
-      **{f"wall time, {k}": f"{v:.1f} s" for k, v in stage_times.items() if v is not None},
-    }
-    text = report_lib.summary_markdown(title, sweep, extra)
-    if "controls" in sweep:
-      from c2net_jax import controls
-
-      text += "\n" + controls.markdown(sweep)
-    storage.write_text(ctx.run.summary_md, text)
     summary = {
       "config": c,
       "policy_mode": sweep.get("policy_mode", "deterministic"),
@@ -460,10 +398,15 @@ def report(
       "sweep_timing": sweep["timing"],
       **({"controls": sweep["controls"]} if "controls" in sweep else {}),
     }
+    storage.write_text(
+      ctx.run.summary_md, markdown.pipeline_summary_markdown(storage.jsonable(summary))
+    )
     storage.write_json(ctx.run.summary_json, summary)
-    from c2net_jax import html_report
+    from c2net_jax.report import explain
+    from c2net_jax.report.html import page
 
-    html_report.write([out])  # RUN/report.html, from the files just written
+    explanation = None if explain.written(out) else explain.page_explanation(out)
+    page.write([out], explanations=[explanation])  # RUN/report.html, from the files just written
     return {"summary": str(ctx.run.summary_json)}
 
   stage.run(body, ctx.emit)
