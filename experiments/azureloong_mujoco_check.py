@@ -18,11 +18,11 @@ median horizontal speed of the sole spheres (the geoms that collide) while they 
 (slip; 0 for a planted foot) and how deep they are then in the floor (MuJoCo's soft contact: the
 median, and the episode's largest). The two engines' trajectories agree until the first step at
 which the base positions differ by more than `--tolerance` m. 95 % CIs are Student-t over the
-episodes (`c2net_jax.stats.mean_ci`).
+episodes (`c2net_jax.evaluate.stats.mean_ci`).
 
 A GIF of the first `--gif-seconds` of the seed-0 MuJoCo episode (tracking camera, offscreen
 `MUJOCO_GL=egl` or `osmesa`, every `--gif-stride`-th policy step) is written with
-`c2net_jax.video_writers.write_gif`. Writes experiments/results/azureloong/mujoco_check.json and
+`c2net_jax.report.video.writers.write_gif`. Writes experiments/results/azureloong/mujoco_check.json and
 walk.gif there, and prints a table.
 """
 
@@ -44,8 +44,9 @@ import mujoco
 import numpy as np
 
 import envs
-from c2net_jax import stats, storage
-from c2net_jax.policy import load_policy
+from c2net_jax import storage
+from c2net_jax.evaluate import stats
+from c2net_jax.training.policy import load_policy
 from envs import azureloong as al
 
 POLICY = "experiments/results/baselines/azureloong_forward-ppo-paper"
@@ -209,8 +210,8 @@ def standing(env, seconds: float = 2.0) -> dict:
 
 
 def render_gif(env, qpos: np.ndarray, path: Path, seconds: float, stride: int, size) -> dict:
-  from c2net_jax.render import OffscreenRenderer, gl_backend
-  from c2net_jax.video_writers import write_gif
+  from c2net_jax.report.video.render import OffscreenRenderer, gl_backend
+  from c2net_jax.report.video.writers import write_gif
 
   backend = gl_backend()
   idx = range(0, min(len(qpos), int(round(seconds / env.spec.dt)) + 1), stride)
@@ -290,7 +291,7 @@ def main() -> None:
       "pushes": "off (env default; both engines)",
       "divergence_tolerance_m": args.tolerance,
       "contact_test": "sole below 0.01 m, at the 50 Hz policy rate",
-      "ci": "95 % Student-t over episodes (c2net_jax.stats.mean_ci)",
+      "ci": "95 % Student-t over episodes (c2net_jax.evaluate.stats.mean_ci)",
     },
     "mjx": {
       **summary(rows["mjx"]),
