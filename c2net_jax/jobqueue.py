@@ -9,8 +9,9 @@ from there. A run taken back loses only its own progress.
 
 The job list (JSON, a list of objects, run in order):
   {"id": "humanoid-ppo-paper",                      a training job: `c2net train` with these
-   "train": {"env": "humanoid", "algo": "ppo",      options (`overrides` as key=value), stopped
-             "preset": "paper", "num_evals": 11},   with `--time-limit` and carried between runs as
+   "train": {"env": "humanoid", "algo": "ppo",      options (`overrides` as key=value, the env's
+             "preset": "paper", "num_evals": 11},   `env_overrides` as env.key=value), stopped
+                                                    with `--time-limit` and carried between runs as
    "baseline": "experiments/results/baselines/..."} a portable state (`c2net export --state`, PPO);
                                                     once finished, exported as a compact baseline
   {"id": "humanoid-ppo-paper-pipeline",              a pipeline job: `c2net pipeline ARGS --out
@@ -99,8 +100,12 @@ class Job:
       if not isinstance(t, dict) or not {"env", "algo", "preset"} <= set(t):
         raise ValueError(f"{where}: job {jid}: 'train' needs env, algo and preset")
       allowed = {"env", "algo", "preset", "seed", "num_evals", "eval_every", "overrides"}
+      allowed |= {"env_overrides"}
       if unknown := sorted(set(t) - allowed):
         raise ValueError(f"{where}: job {jid}: unknown train options {unknown}")
+      for key in ("overrides", "env_overrides"):
+        if key in t and not (isinstance(t[key], dict) and all(t[key])):
+          raise ValueError(f"{where}: job {jid}: '{key}' is an object of option names and values")
       if not isinstance(d.get("baseline"), str):
         raise ValueError(f"{where}: job {jid}: a training job names its 'baseline' directory")
     else:
@@ -216,7 +221,8 @@ def _train_argv(job: Job, run: Path) -> list[str]:
   argv += ["--seed", str(t.get("seed", 0)), "--num-evals", str(t.get("num_evals", 11))]
   if t.get("eval_every") is not None:
     argv += ["--eval-every", str(t["eval_every"])]
-  overrides = t.get("overrides") or {}
+  overrides = dict(t.get("overrides") or {})
+  overrides |= {f"env.{k}": v for k, v in (t.get("env_overrides") or {}).items()}
   return _cli(*argv, "--out", str(run), *(f"{k}={json.dumps(v)}" for k, v in overrides.items()))
 
 

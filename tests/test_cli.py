@@ -78,6 +78,9 @@ def test_envs_lists_the_registry(capsys):
     (["train", "--env", "causal_chain", "--seeds", "0,1", "--devices", "2"], "one device"),
     (["train", "--env", "causal_chain", "--seeds", "0,1", "--out", "r"], "--out must hold {seed}"),
     (["train", "--env", "causal_chain", "--seeds", "0,1", "--resume", "r"], "--resume continues"),
+    (["train", "--env", "causal_chain", "env.colour=1"], "unknown env option 'colour'"),
+    (["train", "--env", "causal_chain", "env.noise_std=x"], "noise_std takes a float"),
+    (["train", "--env", "causal_chain", "env.nonlinear=1"], "nonlinear takes a bool"),
   ],
 )
 def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -22,6 +23,7 @@ JOBS = [
       "preset": "smoke",
       "num_evals": 3,
       "overrides": {"num_timesteps": 40_000},
+      "env_overrides": {"noise_std": 0.05},
     },
     "baseline": "baselines/cc-ppo",
     "min_s": 30,
@@ -81,6 +83,9 @@ def test_queue_resumes_from_landed_state_and_finishes(tmp_path, monkeypatch):
   baseline = repo / "baselines" / "cc-ppo"
   run = storage.read_json(baseline / "run.json")
   assert run["env_states_drawn_at"] == [step] and run["final_step"] >= 40_000
+  assert storage.read_json(baseline / "config.json")["train"]["env_overrides"] == {
+    "noise_std": 0.05
+  }
   load_policy(baseline)
   table = jobqueue.status_table("jobs.json", root=repo)
   assert "| cc-ppo | yes |" in table and "| held | held |" in table and "| hello | yes |" in table
@@ -99,6 +104,7 @@ def test_queue_resumes_from_landed_state_and_finishes(tmp_path, monkeypatch):
     ([{"id": "a", "pipeline": ["--env", "hopper"]}], "names its 'results_dir'"),
     ([{"id": "a", "command": ["x"], "after": ["b"]}, {"id": "b", "command": ["x"]}], "not earlier"),
     ([{"id": "a", "pipeline": ["--out", "x"], "results_dir": "r"}], "no --out of its own"),
+    ([dict(JOBS[0], train={**JOBS[0]["train"], "env_overrides": [1]})], "'env_overrides' is an"),
   ],
 )
 def test_bad_job_lists_are_refused(tmp_path, jobs, message):
@@ -106,3 +112,12 @@ def test_bad_job_lists_are_refused(tmp_path, jobs, message):
   path.write_text(json.dumps(jobs))
   with pytest.raises(ValueError, match=message):
     jobqueue.read_jobs(path)
+
+
+def test_train_argv_passes_env_overrides_as_env_keys():
+  """A train job's `overrides` and `env_overrides` reach `c2net train` as key=value and
+  env.key=value (JSON values)."""
+  job = jobqueue.Job.from_dict(JOBS[0], "jobs.json")
+  argv = jobqueue._train_argv(job, Path("r"))
+  assert argv[-2:] == ["num_timesteps=40000", "env.noise_std=0.05"]
+  assert argv[argv.index("--out") + 1] == "r"

@@ -126,7 +126,10 @@ def register(app: typer.Typer) -> None:
       "stopped seed continues alone with --resume.",
     ),
     overrides: list[str] = typer.Argument(
-      None, help="Training options as key=value, e.g. num_timesteps=50000."
+      None,
+      help="Training options as key=value, e.g. num_timesteps=50000; env.KEY=VALUE sets an option "
+      "of the env's config instead (e.g. env.w_forward=5.0; the options: `c2net envs ENV`), saved "
+      "in config.json.",
     ),
   ) -> None:
     """Train a baseline policy; writes config, spec, checkpoints, metrics (JSONL, tensorboard) and run.json."""
@@ -182,14 +185,28 @@ def register(app: typer.Typer) -> None:
         raise ValueError(
           f"{key}={given[key]} is set with {_SET_BY_OPTIONS[key]}; give that instead"
         )
+      from c2net_jax.training.config import check_env_overrides
+
+      env_given = {k[len("env.") :]: v for k, v in given.items() if k.startswith("env.")}
+      given = {k: v for k, v in given.items() if not k.startswith("env.")}
+      env_given = check_env_overrides(env, env_given)
       every = dict(num_evals=num_evals, eval_every=eval_every, checkpoint_every=checkpoint_every)
-      config = TrainConfig(env=env, algo=algo, preset=preset, seed=seed, overrides=given, **every)
+      config = TrainConfig(
+        env=env,
+        algo=algo,
+        preset=preset,
+        seed=seed,
+        overrides=given,
+        env_overrides=env_given,
+        **every,
+      )
       kwargs = config.brax_kwargs()
       from c2net_jax.training import options as loop_options
       from c2net_jax.training.program import check_mesh, trained_steps
 
+      episode_length = envs.spec(env, **env_given).episode_length
       loop_config = loop_options.make_config(
-        algo, {"episode_length": envs.spec(env).episode_length, **kwargs}
+        algo, {"episode_length": episode_length, **kwargs}
       )  # every check, before any work
       check_mesh(loop_config, mesh, loop_config.batch_size)
       check_sizes(algo, loop_config)

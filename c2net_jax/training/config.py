@@ -97,3 +97,43 @@ def check_seeds(seeds: Sequence[int]) -> None:
   different seeds."""
   if len(seeds) < 2 or len(set(seeds)) != len(seeds):
     raise ValueError(f"--seeds needs two or more different seeds, got {list(seeds)}")
+
+
+def _fits(value: Any, default: Any) -> bool:
+  """Whether `value` can stand for an env option whose default is `default` (None: any value)."""
+  if default is None:
+    return True
+  if isinstance(default, bool) or isinstance(value, bool):
+    return isinstance(value, bool) and isinstance(default, bool)
+  if isinstance(default, float):
+    return isinstance(value, (int, float))
+  if isinstance(default, (list, tuple)):
+    return isinstance(value, list)
+  return isinstance(value, type(default))
+
+
+def check_env_overrides(env: str, overrides: dict[str, Any]) -> dict[str, Any]:
+  """`overrides` of env `env`'s options (`TrainConfig.env_overrides`), checked before any work: a
+  ValueError for an unknown option or a value of another type than its default. An integer given
+  for a float option comes back as a float, the value config.json then records."""
+  import envs
+
+  defaults = envs.spec(env).config
+  out = {}
+  for key, value in overrides.items():
+    if key not in defaults:
+      raise ValueError(f"{env}: unknown env option {key!r}; known options: {sorted(defaults)}")
+    default = defaults[key]
+    if not _fits(value, default):
+      kind = type(default).__name__
+      raise ValueError(
+        f"{env}: env option {key} takes a {kind} (default {default!r}), got {value!r}"
+      )
+    out[key] = float(value) if isinstance(default, float) else value
+    if isinstance(default, tuple):
+      out[key] = tuple(value)
+  try:
+    envs.spec(env, **out)  # the env's own checks
+  except TypeError as e:
+    raise ValueError(f"{env}: env options {out}: {e}") from None
+  return out
