@@ -25,12 +25,17 @@ The job list (JSON, a list of objects, run in order):
   {"id": "bench", "command": ["python3", "b.py"],   a command job: run once to its end (at most
    "results": ["benchmarks/results/b_*.json"],      `timeout_s`), started only with `min_s` left;
    "min_s": 300, "timeout_s": 500}                  its result files are packed
+A training job with "seeds": [1, 2, ...] in place of "seed" (its "baseline" holding {seed}) trains
+them side by side in one program (`c2net train --seeds`, resumed with `--resume DIR1 DIR2 ...`),
+each seed carried and exported as a single-seed job is.
 A job with "hold": "<reason>" is skipped (with its reason in the log) until the key is removed; one
 with "after": [ids] waits until those jobs are done.
 Each job's state lives in `STATE/<id>/` (default `experiments/gpu/state/`): `status.json` (done or
 not, the step reached, every attempt with its device, wall time and outcome, the device seconds
-spent) and, for a training job between runs, `run/` (the portable state). A job is done when its
-status says so; `c2net queue status JOBS` lists how far each got.
+spent) and, for a training job between runs, `run/` (the portable state; `s<seed>/run/` per seed of
+a job of stacked seeds, whose status.json also keeps each seed's step and whether it is done, the
+job's step being the least of them). A job is done when its status says so; `c2net queue status
+JOBS` lists how far each got.
 """
 
 from __future__ import annotations
@@ -100,9 +105,19 @@ class Job:
       if not isinstance(t, dict) or not {"env", "algo", "preset"} <= set(t):
         raise ValueError(f"{where}: job {jid}: 'train' needs env, algo and preset")
       allowed = {"env", "algo", "preset", "seed", "num_evals", "eval_every", "overrides"}
-      allowed |= {"env_overrides"}
+      allowed |= {"env_overrides", "seeds"}
       if unknown := sorted(set(t) - allowed):
         raise ValueError(f"{where}: job {jid}: unknown train options {unknown}")
+      if "seeds" in t:
+        seeds = t["seeds"]
+        ints = isinstance(seeds, list) and all(type(x) is int and x >= 0 for x in seeds)
+        if "seed" in t or not ints or len(seeds) < 2 or len(set(seeds)) != len(seeds):
+          raise ValueError(
+            f"{where}: job {jid}: 'seeds' is a list of two or more different seeds, in place of "
+            "'seed'"
+          )
+        if "{seed}" not in str(d.get("baseline")):
+          raise ValueError(f"{where}: job {jid}: with 'seeds', 'baseline' holds {{seed}}")
       for key in ("overrides", "env_overrides"):
         if key in t and not (isinstance(t[key], dict) and all(t[key])):
           raise ValueError(f"{where}: job {jid}: '{key}' is an object of option names and values")
@@ -214,11 +229,16 @@ def _call(argv: list[str], timeout: float, log: _Log, cwd: Path) -> int:
       return 124
 
 
-def _train_argv(job: Job, run: Path) -> list[str]:
-  """`c2net train` for a fresh start of `job` into `run`."""
+def _train_argv(job: Job, run: Path, seeds: list[int] | None = None) -> list[str]:
+  """`c2net train` for a fresh start of `job` into `run`; of `seeds` side by side (two or more),
+  `run` holding {seed}, or of one seed in place of the job's."""
   t = job.train
   argv = ["train", "--env", t["env"], "--algo", t["algo"], "--preset", t["preset"]]
-  argv += ["--seed", str(t.get("seed", 0)), "--num-evals", str(t.get("num_evals", 11))]
+  if seeds is not None and len(seeds) > 1:
+    argv += ["--seeds", ",".join(map(str, seeds))]
+  else:
+    argv += ["--seed", str(seeds[0] if seeds else t.get("seed", 0))]
+  argv += ["--num-evals", str(t.get("num_evals", 11))]
   if t.get("eval_every") is not None:
     argv += ["--eval-every", str(t["eval_every"])]
   overrides = dict(t.get("overrides") or {})
@@ -267,6 +287,124 @@ def _train_job(job: Job, root: Path, state: Path, work: Path, deadline: float, l
   else:  # trained but not exported: keep the finished run (params only) for the next attempt
     _keep_finished(run, jdir / "run")
   return attempt
+
+
+@dataclasses.dataclass(frozen=True)
+class _Seed:
+  """One seed of a job of stacked seeds: its carried state, its run directory while it trains and
+  its baseline."""
+
+  seed: int
+  keep: Path  # STATE/<id>/s<seed>/run
+  run: Path  # <work>/<id>/s<seed>
+  baseline: Path
+
+
+def _seeds(job: Job, root: Path, state: Path, work: Path) -> list[_Seed]:
+  return [
+    _Seed(
+      s,
+      root / state / job.id / f"s{s}" / "run",
+      work / job.id / f"s{s}",
+      root / job.baseline.replace("{seed}", str(s)),
+    )
+    for s in job.train["seeds"]
+  ]
+
+
+def _train_seeds_job(
+  job: Job, root: Path, state: Path, work: Path, deadline: float, log: _Log
+) -> dict:
+  """One attempt at a training job of stacked seeds (`"seeds"`), ending by `deadline`: seeds
+  trained but not exported get their baselines; the others train side by side (`c2net train
+  --seeds`, or `--resume DIR1 DIR2 ...` from their carried states), to `EXPORT_S` before the
+  deadline; then each seed is carried as a single-seed job is: its portable state in
+  STATE/<id>/s<seed>/run, or, finished, its baseline. Its record: every seed's steps and outcome
+  (`seeds`), their least step (`from_step`, `to_step`), finished once every seed is."""
+  status = read_status(root, state, job)
+  done = {int(s) for s, v in status.get("seeds", {}).items() if v.get("done")}
+  todo = [u for u in _seeds(job, root, state, work) if u.seed not in done]
+  per_seed: dict[str, dict[str, Any]] = {}
+  for u in todo:  # trained, not yet exported
+    if (u.keep / "run.json").is_file():
+      per_seed[str(u.seed)] = _export_seed(u, root, deadline, log)
+  going = [u for u in todo if str(u.seed) not in per_seed and u.keep.is_dir()]
+  fresh = [u for u in todo if str(u.seed) not in per_seed and not u.keep.is_dir()]
+  if going:  # seeds started together stay together; one left behind (a failed export) goes alone
+    steps = [_step(u.keep) for u in going]
+    going = [u for u, s in zip(going, steps) if s == max(set(steps), key=steps.count)]
+  group = going or fresh
+  attempt: dict[str, Any] = {}
+  train_s = deadline - time.perf_counter() - EXPORT_S
+  if group and train_s > 0:
+    for u in group:
+      shutil.rmtree(u.run, ignore_errors=True)
+    if going:
+      for u in group:
+        shutil.copytree(u.keep, u.run)
+      argv = _cli("train", "--resume", *(str(u.run) for u in group))
+    else:
+      pattern = work / job.id / "s{seed}"
+      argv = _train_argv(job, pattern, [u.seed for u in group])
+      if len(group) == 1:
+        argv[argv.index(str(pattern))] = str(group[0].run)
+    from_steps = {u.seed: _step(u.run) if going else 0 for u in group}
+    limit = f"{max(train_s, 1.0):.0f}"  # the first epoch of a fresh start always runs
+    attempt["train_rc"] = _call([*argv, "--time-limit", limit], train_s + 60.0, log, root)
+    for u in group:
+      rec: dict[str, Any] = {"from_step": from_steps[u.seed]}
+      if not (u.run / "run.json").is_file():  # stopped at its time limit, or killed
+        if _resume_steps(u.run):
+          new = u.keep.with_name("run.new")
+          shutil.rmtree(new, ignore_errors=True)
+          new.parent.mkdir(parents=True, exist_ok=True)
+          try:
+            from c2net_jax.training.export import export_state
+
+            export_state(u.run, new)
+          except (OSError, ValueError) as e:  # the state carried before stays
+            log(f"seed {u.seed}: its portable state was not exported ({e})")
+          else:
+            shutil.rmtree(u.keep, ignore_errors=True)
+            os.replace(new, u.keep)
+        rec["to_step"] = _step(u.keep) if u.keep.is_dir() else rec["from_step"]
+      else:
+        rec["to_step"] = storage.read_json(u.run / "run.json")["final_step"]
+        _keep_finished(u.run, u.keep)
+        exported = _export_seed(u, root, deadline, log)
+        rec.update({k: v for k, v in exported.items() if k in ("export_rc", "finished")})
+      per_seed[str(u.seed)] = rec
+  seeds = {**status.get("seeds", {})}
+  for s, rec in per_seed.items():
+    seeds[s] = {"step": rec["to_step"], "done": bool(rec.get("finished"))}
+  steps = [seeds.get(str(s), {}).get("step", 0) for s in job.train["seeds"]]
+  from_steps = [per_seed[s]["from_step"] for s in per_seed] or [min(steps)]
+  return {
+    **attempt,
+    "seeds": per_seed,
+    "from_step": min(from_steps),
+    "to_step": min(steps),
+    "seed_status": seeds,
+    "finished": all(v.get("done") for v in seeds.values()) and len(seeds) == len(steps),
+  }
+
+
+def _export_seed(u: _Seed, root: Path, deadline: float, log: _Log) -> dict[str, Any]:
+  """The finished run of seed `u`, kept in its state, exported as its baseline when `BASELINE_S`
+  are left (its state then dropped); else left for the next attempt."""
+  step = storage.read_json(u.keep / "run.json")["final_step"]
+  rec: dict[str, Any] = {"from_step": step, "to_step": step}
+  left = deadline - time.perf_counter()
+  if left < BASELINE_S:
+    log(f"seed {u.seed}: trained; {left:.0f} s left, too little to export its baseline (next run)")
+    return rec
+  shutil.rmtree(u.baseline, ignore_errors=True)
+  rc = _call(_cli("export", str(u.keep), "--out", str(u.baseline)), left, log, root)
+  rec["export_rc"] = rc
+  if rc == 0:
+    shutil.rmtree(u.keep.parent)
+    rec["finished"] = True
+  return rec
 
 
 def _keep_finished(run: Path, dest: Path) -> None:
@@ -358,15 +496,21 @@ def _command_job(job: Job, root: Path, deadline: float, log: _Log) -> dict:
   return {"rc": rc, "finished": rc == 0}
 
 
-def _pack(job: Job, root: Path, state: Path, out: Path, log: _Log) -> Path | None:
+def _pack(
+  job: Job, root: Path, state: Path, out: Path, log: _Log, exported: tuple[str, ...] = ()
+) -> Path | None:
   """`out/<id>.tgz`: the job's state directory, its results and (once finished) its baseline, as
-  paths relative to the repository root."""
+  paths relative to the repository root; for stacked seeds, the baselines of the seeds `exported`
+  by this attempt."""
   paths = [state / job.id]
   for pattern in job.results:
     paths += [Path(p).relative_to(root) for p in sorted(glob.glob(str(root / pattern)))]
   status = storage.read_json(root / state / job.id / STATUS)
-  for done_dir in (job.baseline, job.results_dir):
-    if done_dir and status.get("done") and (root / done_dir).is_dir():
+  done_dirs = [job.baseline, job.results_dir] if status.get("done") else []
+  if job.train is not None and "seeds" in job.train:  # the baselines exported by this attempt
+    done_dirs = [job.baseline.replace("{seed}", s) for s in exported]
+  for done_dir in done_dirs:
+    if done_dir and (root / done_dir).is_dir():
       paths.append(Path(done_dir))
   tgz = out / f"{job.id}.tgz"
   tmp = (
@@ -428,7 +572,9 @@ def run(
     log(f"{job.id}: starting with {left:.0f} s left")
     t0, started = time.perf_counter(), _now()
     (root / state / job.id).mkdir(parents=True, exist_ok=True)
-    if job.train is not None:
+    if job.train is not None and "seeds" in job.train:
+      attempt = _train_seeds_job(job, root, state, work, t0 + left, log)
+    elif job.train is not None:
       if (root / state / job.id / "run" / "run.json").is_file():  # trained, not yet exported
         attempt = _export_finished(job, root, state, t0 + left, log)
       else:
@@ -448,10 +594,13 @@ def run(
     status["done"] = bool(attempt.get("finished"))
     if job.train is not None:
       status["step"] = attempt.get("to_step", status.get("step", 0))
-      status["num_timesteps"] = _budget(root, state, job, work)
+      status["num_timesteps"] = _budget(root, state, job, work) or status.get("num_timesteps")
+      if "seed_status" in attempt:  # per seed; `step` is the least of them
+        status["seeds"] = attempt.pop("seed_status")
     storage.write_json(root / state / job.id / STATUS, status)
     log(f"{job.id}: {'done' if status['done'] else 'not done'} after {attempt['wall_s']:.0f} s")
-    _pack(job, root, state, out, log)
+    exported = tuple(k for k, v in attempt.get("seeds", {}).items() if v.get("finished"))
+    _pack(job, root, state, out, log, exported)
     record["attempts"].append({"id": job.id, **attempt})
   record["wall_s"] = round(time.perf_counter() - t_run, 1)
   storage.write_json(out / "queue.json", record)
@@ -459,7 +608,10 @@ def run(
 
 
 def _budget(root: Path, state: Path, job: Job, work: Path) -> int | None:
-  for d in (work / job.id, root / state / job.id / "run"):
+  dirs = [work / job.id, root / state / job.id / "run"]
+  if "seeds" in job.train:
+    dirs = [d for u in _seeds(job, root, state, work) for d in (u.run, u.keep)]
+  for d in dirs:
     if (d / "config.json").is_file():
       return int(storage.read_json(d / "config.json")["brax_kwargs"]["num_timesteps"])
   return None
@@ -508,6 +660,10 @@ def status_table(
     progress = "-"
     if job.train is not None and s.get("num_timesteps"):
       progress = f"{s.get('step', 0):,} / {s['num_timesteps']:,} steps"
+      if "seeds" in job.train:  # the least step of its seeds
+        finished = sum(bool(v.get("done")) for v in s.get("seeds", {}).values())
+        n = len(job.train["seeds"])
+        progress += f" (least of {n} seeds; {finished} done)"
     devices = sorted({a.get("device", "?") for a in s.get("attempts", [])})
     done = "yes" if s.get("done") else ("held" if job.hold else "no")
     attempts, device_s = len(s.get("attempts", [])), f"{s.get('device_s', 0):.0f}"

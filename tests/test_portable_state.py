@@ -85,3 +85,46 @@ def test_export_state_refuses_what_it_cannot_carry(tmp_path):
   storage.write_json(run / "run.json", {})
   with pytest.raises(FileExistsError, match="finished run"):
     export_state(run, tmp_path / "out")
+
+
+def test_seeds_resume_side_by_side_as_each_alone(tmp_path, capsys):
+  """`resume_seeds`: runs of seeds 0 and 1 (trained side by side, stopped after one epoch and
+  carried as portable states) continue side by side, first from their portable states (env states
+  drawn anew) and, stopped again, from their full states, to what each seed's own `resume` gives
+  (up to float rounding). Runs of other configs are refused (exit 2, one line)."""
+  from c2net_jax.cli import app
+  from c2net_jax.cli.common import run_app
+  from c2net_jax.training.train import resume_seeds, train_seeds
+
+  config = TrainConfig(
+    env="causal_chain", algo="ppo", num_evals=4, overrides={"num_timesteps": 60_000}
+  )
+  stopped = train_seeds(config, [0, 1], [tmp_path / "s0", tmp_path / "s1"], time_limit_s=1e-6)
+  (step,) = train_loop.resume_steps(stopped[0] / "checkpoints")
+  carried = [export_state(d, tmp_path / f"carried{i}") for i, d in enumerate(stopped)]
+  alone = [shutil.copytree(d, tmp_path / f"alone{i}") for i, d in enumerate(carried)]
+
+  other = shutil.copytree(carried[1], tmp_path / "other")
+  saved = storage.read_json(other / "config.json")
+  saved["brax_kwargs"]["learning_rate"] = 1e-3
+  storage.write_json(other / "config.json", saved)
+  assert run_app(app, ["train", "--resume", str(carried[0]), str(other)]) == 2
+  err = capsys.readouterr().err.strip()
+  assert "are runs of different configs" in err and len(err.splitlines()) == 1, err
+
+  for d in alone:
+    resume(d)
+  resume_seeds(carried, stop_after=1)  # from the portable states
+  assert train_loop.resume_steps(carried[0] / "checkpoints")[-1] == 2 * step
+  assert run_app(app, ["train", "--resume", *map(str, carried)]) == 0  # from the full states
+  for d, ref in zip(carried, alone):
+    run, ref_run = storage.read_json(d / "run.json"), storage.read_json(ref / "run.json")
+    assert run["seeds_trained_together"] == [0, 1] and run["env_states_drawn_at"] == [step]
+    assert run["checkpoint_steps"] == ref_run["checkpoint_steps"] and run["final_step"] == 61_440
+    final = f"{run['final_step']:012d}"
+    za, zb = (storage.read_npz(x / "checkpoints" / final / train_loop.LOOP_STATE) for x in (d, ref))
+    for k in za:
+      if np.issubdtype(za[k].dtype, np.floating):
+        np.testing.assert_allclose(za[k], zb[k], rtol=1e-3, atol=1e-4)
+      else:
+        np.testing.assert_array_equal(za[k], zb[k])

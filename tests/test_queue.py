@@ -105,6 +105,9 @@ def test_queue_resumes_from_landed_state_and_finishes(tmp_path, monkeypatch):
     ([{"id": "a", "command": ["x"], "after": ["b"]}, {"id": "b", "command": ["x"]}], "not earlier"),
     ([{"id": "a", "pipeline": ["--out", "x"], "results_dir": "r"}], "no --out of its own"),
     ([dict(JOBS[0], train={**JOBS[0]["train"], "env_overrides": [1]})], "'env_overrides' is an"),
+    ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 1]})], "two or more different"),
+    ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 2], "seed": 1})], "in place of"),
+    ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 2]})], "'baseline' holds {seed}"),
   ],
 )
 def test_bad_job_lists_are_refused(tmp_path, jobs, message):
@@ -121,3 +124,59 @@ def test_train_argv_passes_env_overrides_as_env_keys():
   argv = jobqueue._train_argv(job, Path("r"))
   assert argv[-2:] == ["num_timesteps=40000", "env.noise_std=0.05"]
   assert argv[argv.index("--out") + 1] == "r"
+
+
+SEEDS_JOB = {
+  "id": "cc-ppo-seeds",
+  "train": {
+    "env": "causal_chain",
+    "algo": "ppo",
+    "preset": "smoke",
+    "num_evals": 3,
+    "seeds": [1, 2],
+    "overrides": {"num_timesteps": 40_000},
+  },
+  "baseline": "baselines/cc-ppo-s{seed}",
+  "min_s": 30,
+}
+
+
+def test_stacked_seeds_job_resumes_side_by_side_and_exports_each_seed(tmp_path, monkeypatch):
+  """A job of seeds 1 and 2 trains them side by side (`--seeds`), stops at its time limit with
+  each seed's portable state carried in STATE/<id>/s<seed>/run, resumes them side by side in the
+  checkout its archive landed in, and exports each seed's baseline; status.json keeps each seed's
+  step, the job's step is the least of them."""
+  repo = tmp_path / "repo"
+  repo.mkdir()
+  (repo / "jobs.json").write_text(json.dumps([SEEDS_JOB]))
+  argv = jobqueue._train_argv(
+    jobqueue.Job.from_dict(SEEDS_JOB, "jobs.json"), Path("w/s{seed}"), [1, 2]
+  )
+  assert argv[argv.index("--seeds") + 1] == "1,2" and "--seed" not in argv
+  monkeypatch.setattr(jobqueue, "EXPORT_S", 299.0)  # --time-limit 1: one epoch
+  (first,) = jobqueue.run("jobs.json", 330, tmp_path / "out1", root=repo)["attempts"]
+  step = first["to_step"]
+  assert 0 < step < 40_000 and not first["finished"] and first["seeds"]["1"]["to_step"] == step
+  shutil.rmtree(repo / "experiments")
+  jobqueue.land(tmp_path / "out1", root=repo)
+  state = repo / "experiments/gpu/state/cc-ppo-seeds"
+  for s in (1, 2):
+    assert (
+      state / f"s{s}" / "run" / "checkpoints" / f"{step:012d}" / "portable_state.npz"
+    ).is_file()
+  assert storage.read_json(state / "status.json")["seeds"]["2"] == {"step": step, "done": False}
+  assert "least of 2 seeds; 0 done" in jobqueue.status_table("jobs.json", root=repo)
+
+  monkeypatch.setattr(jobqueue, "EXPORT_S", 30.0)
+  (second,) = jobqueue.run("jobs.json", 400, tmp_path / "out2", root=repo)["attempts"]
+  assert second["from_step"] == step and second["finished"], second
+  shutil.rmtree(repo / "baselines", ignore_errors=True)
+  jobqueue.land(tmp_path / "out2", root=repo)
+  status = storage.read_json(state / "status.json")
+  assert status["done"] and status["step"] >= 40_000
+  assert not list(state.glob("s*/run"))
+  for s in (1, 2):
+    run = storage.read_json(repo / "baselines" / f"cc-ppo-s{s}" / "run.json")
+    assert run["seed"] == s and run["seeds_trained_together"] == [1, 2]
+    assert run["env_states_drawn_at"] == [step]
+    load_policy(repo / "baselines" / f"cc-ppo-s{s}")

@@ -108,7 +108,8 @@ def register(app: typer.Typer) -> None:
       "--resume",
       help="Continue the unfinished run in this directory "
       "(from its latest checkpoint, with its saved config; from a portable state, `c2net export "
-      "--state`, with the env states drawn anew).",
+      "--state`, with the env states drawn anew). `--resume DIR1 DIR2 ...`: the runs of one config "
+      "but the seed (e.g. of --seeds), continued side by side in one program on one device.",
     ),
     time_limit: float = typer.Option(
       None,
@@ -122,8 +123,8 @@ def register(app: typer.Typer) -> None:
       help="Train these seeds side by side in one program on one device, e.g. 0,1,2 (each seed's "
       "params as if trained alone, up to float rounding): one run directory per seed, --out with "
       "{seed} in it (default runs/<env>-<algo>-<preset>-s{seed}). Meant for small-batch presets on a "
-      "GPU (benchmarks/train_throughput.py --seeds measures the gain; on a CPU there is none); a "
-      "stopped seed continues alone with --resume.",
+      "GPU (benchmarks/train_throughput.py --seeds measures the gain; on a CPU there is none); "
+      "stopped, they continue with --resume DIR1 DIR2 ... (or one by one).",
     ),
     overrides: list[str] = typer.Argument(
       None,
@@ -137,24 +138,33 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.cli.common import check_int, check_seed, note, parse_overrides, setup_jax
 
     seed_list = _seed_list(seeds, seed, devices, resume, out) if seeds is not None else None
+    resumes = []
     if resume is not None:
-      if env is not None or overrides or out is not None or eval_every is not None:
+      # `--resume DIR1 DIR2 ...`: the run directories after the first come as arguments.
+      resumes = [resume, *(Path(o) for o in overrides or [] if "=" not in o)]
+      keyed = len(resumes) - 1 != len(overrides or [])
+      if env is not None or keyed or out is not None or eval_every is not None:
         raise ValueError(
           "--resume DIR continues a run with its saved config; drop --env, --out, --eval-every and "
           "key=value options"
         )
+      if len(resumes) > 1 and devices != 1:
+        raise ValueError("--resume DIR1 DIR2 ... trains side by side on one device; drop --devices")
       from c2net_jax import storage
-      from c2net_jax.training.train import resume_point
+      from c2net_jax.training.train import check_same_but_seed, resume_point
 
       # A finished run or one without checkpoints: a clear error before anything else.
       start = resume_point(resume)
+      if len(resumes) > 1:
+        check_same_but_seed(resumes)
       from c2net_jax.cli.outputs import check_output_path
       from c2net_jax.training.policy import drop_unloadable_checkpoints
 
-      check_output_path("--resume", resume, "checkpoints")
-      with storage.locked(resume, "training run"):
-        if drop_unloadable_checkpoints(resume, note):  # a damaged newest one is redone
-          start = resume_point(resume)
+      for r in resumes:
+        check_output_path("--resume", r, "checkpoints")
+        with storage.locked(r, "training run"):
+          if drop_unloadable_checkpoints(r, note) and r == resume:  # a damaged newest one is redone
+            start = resume_point(resume)
       saved = storage.read_json(resume / "config.json")
       env, algo = saved["train"]["env"], saved["train"]["algo"]
       total = saved["brax_kwargs"]["num_timesteps"]
@@ -246,7 +256,12 @@ def register(app: typer.Typer) -> None:
       TimeElapsedColumn(),
       TimeRemainingColumn(),
     ) as bar:
-      name = f"{env}/{algo}" + ("" if seed_list is None else f" seeds {seeds} (first shown)")
+      several = seeds if seed_list is not None else None
+      if len(resumes) > 1:
+        several = ",".join(
+          str(storage.read_json(r / "config.json")["train"]["seed"]) for r in resumes
+        )
+      name = f"{env}/{algo}" + ("" if several is None else f" seeds {several} (first shown)")
       total = _bar_total(algo, saved if resume is not None else kwargs, env, total)
       task = bar.add_task(name, total=total, completed=start, sps="", ret="-")
 
@@ -261,7 +276,11 @@ def register(app: typer.Typer) -> None:
         )
 
       limit = None if time_limit is None else time_limit - (time.perf_counter() - t_command)
-      if resume is not None:
+      if len(resumes) > 1:
+        from c2net_jax.training.train import resume_seeds
+
+        run_dirs = resume_seeds(resumes, progress_fn=progress, time_limit_s=limit)
+      elif resume is not None:
         run_dirs = [resume_run(resume, progress_fn=progress, devices=devices, time_limit_s=limit)]
       else:
         try:
@@ -284,14 +303,16 @@ def register(app: typer.Typer) -> None:
             for o in outs:
               remove_partial_run(o, before[o])
           raise
+    stopped = [str(r) for r in run_dirs if not (r / "run.json").exists()]
+    if stopped:
+      from c2net_jax.training.train import resume_point
+
+      print(
+        f"stopped at the time limit after step {resume_point(stopped[0]):,} of {total:,}: continue "
+        f"with `c2net train --resume {' '.join(stopped)}`"
+      )
     for run_dir in run_dirs:
       if not (run_dir / "run.json").exists():
-        from c2net_jax.training.train import resume_point
-
-        print(
-          f"stopped at the time limit after step {resume_point(run_dir):,} of {total:,}: continue "
-          f"with `c2net train --resume {run_dir}`"
-        )
         continue
       run = json.loads((run_dir / "run.json").read_text())
       final = run.get("final_return")

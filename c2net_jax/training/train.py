@@ -22,7 +22,8 @@ params, optimiser state, normaliser, counters and keys, and each env starting a 
 run directory's exact resume is unchanged where the full state is at hand.
 
 Several seeds of one config can train side by side (`train_seeds`, `c2net train --seeds`): one
-program vmapped over their stacked loop states, one ordinary run directory per seed.
+program vmapped over their stacked loop states, one ordinary run directory per seed; stopped, they
+continue side by side (`resume_seeds`, `c2net train --resume DIR1 DIR2 ...`) or one by one.
 
 Under-converged snapshots: `run.json` maps each fraction in `TrainConfig.snapshot_fractions` of the
 budget to the checkpoint step nearest to it.
@@ -59,9 +60,11 @@ __all__ = [
   "TrainProgressFn",
   "TrainConfig",
   "check_new_run_dir",
+  "check_same_but_seed",
   "check_seeds",
   "resume",
   "resume_point",
+  "resume_seeds",
   "train_baseline",
   "train_seeds",
 ]
@@ -187,9 +190,22 @@ def resume(
 
 
 def _resume(run_dir: Path, progress_fn, stop_after, time_limit_s, devices) -> Path:
-  resume_point(run_dir)
+  config, kwargs, program, state, meta = _load_newest(run_dir, devices)
+  return _train(
+    config, kwargs, run_dir, program, state, meta, progress_fn, stop_after, time_limit_s
+  )
+
+
+def _saved_config(run_dir: Path) -> tuple[TrainConfig, dict[str, Any]]:
   saved = storage.read_json(run_dir / "config.json")
-  config, kwargs = TrainConfig.from_dict(saved["train"]), saved["brax_kwargs"]
+  return TrainConfig.from_dict(saved["train"]), saved["brax_kwargs"]
+
+
+def _load_newest(run_dir: Path, devices: int):
+  """(config, kwargs, program, loop state, meta) of the unfinished run `run_dir` at its newest
+  intact checkpoint (`_newest_intact`); params-only checkpoints past it are removed (redone)."""
+  resume_point(run_dir)
+  config, kwargs = _saved_config(run_dir)
   policy.run_spec(
     run_dir, envs.spec(config.env, **config.env_overrides)
   )  # e.g. a run begun on another physics backend
@@ -197,14 +213,107 @@ def _resume(run_dir: Path, progress_fn, stop_after, time_limit_s, devices) -> Pa
   train_loop.clear_partial(ckpt)
   program = _program(config, kwargs, devices)
   step, state, meta = _newest_intact(ckpt, program)
-  for later in policy.checkpoint_steps(
-    run_dir
-  ):  # params-only checkpoints past the resumed one are redone
+  for later in policy.checkpoint_steps(run_dir):
     if later > step:
       shutil.rmtree(ckpt / f"{later:012d}")
-  return _train(
-    config, kwargs, run_dir, program, state, meta, progress_fn, stop_after, time_limit_s
-  )
+  return config, kwargs, program, state, meta
+
+
+def check_same_but_seed(run_dirs: Sequence[str | Path]) -> list[int]:
+  """The seeds of the unfinished runs `run_dirs` (`resume_point` checks each); a ValueError unless
+  they are two or more runs of one config (`TrainConfig` and loop options) but the seed."""
+  dirs = [Path(d) for d in run_dirs]
+  for d in dirs:
+    resume_point(d)
+  saved = [_saved_config(d) for d in dirs]
+
+  def but_seed(config: TrainConfig, kwargs: dict[str, Any]):
+    return dataclasses.replace(config, seed=0), {**kwargs, "seed": 0}
+
+  for d, other in zip(dirs[1:], saved[1:]):
+    if but_seed(*other) != but_seed(*saved[0]):
+      raise ValueError(
+        f"{d} and {dirs[0]} are runs of different configs (not only another seed); resume them "
+        "one by one"
+      )
+  seeds = [config.seed for config, _ in saved]
+  if len(dirs) < 2 or len(set(seeds)) != len(seeds):
+    raise ValueError(
+      f"resuming side by side needs two or more runs of different seeds, got {seeds}"
+    )
+  return seeds
+
+
+def resume_seeds(
+  run_dirs: Sequence[str | Path],
+  progress_fn: TrainProgressFn | None = None,
+  *,
+  stop_after: int | None = None,
+  time_limit_s: float | None = None,
+) -> list[Path]:
+  """Continues the unfinished runs `run_dirs` of one config but the seed side by side, as
+  `train_seeds` trains them: each seed's newest state (full loop state, else portable with its env
+  states drawn anew, as `resume` loads it), stacked, trained on in one program, each run directory
+  written as `resume` writes it. Each seed gets the params its own `resume` would give, up to float
+  rounding. The runs must stand at one step (as `train_seeds` leaves them). On one device."""
+  dirs = [Path(d) for d in run_dirs]
+  seeds = check_same_but_seed(dirs)
+  if len(set(dirs)) != len(dirs):
+    raise ValueError("resume_seeds needs each run directory once")
+  with contextlib.ExitStack() as stack:
+    for d in dirs:
+      stack.enter_context(storage.locked(d, "training run"))
+    loaded = [_load_newest(d, 1) for d in dirs]
+    steps = [train_loop.env_steps(state) for _, _, _, state, _ in loaded]
+    if len(set(steps)) != 1:
+      at = ", ".join(f"{d} at step {s:,}" for d, s in zip(dirs, steps))
+      raise ValueError(
+        f"runs resumed side by side must stand at one step ({at}); resume them alone"
+      )
+    programs = [program for _, _, program, _, _ in loaded]
+    recs = [
+      _Recorder(c, kwargs, d, program, steps[0], meta, progress_fn if i == 0 else None)
+      for i, (d, (c, kwargs, program, _, meta)) in enumerate(zip(dirs, loaded))
+    ]
+    state = jax.tree.map(lambda *xs: jax.numpy.stack(xs), *[s for _, _, _, s, _ in loaded])
+    config, meta = loaded[0][0], loaded[0][4]
+    del loaded
+    return _run_stacked(
+      config, programs, state, meta.get("clock"), recs, seeds, stop_after, time_limit_s
+    )
+
+
+def _run_stacked(config, programs, state, clock, recs, seeds, stop_after, time_limit_s):
+  """Runs the stacked program of `programs` from `state` (None: a fresh start), each seed's
+  metrics and checkpoints to its `_Recorder`; each run's directory."""
+
+  def on_eval(step: int, metrics: dict[str, Any]) -> None:
+    for i, rec in enumerate(recs):
+      rec.on_eval(step, {k: (v[i] if np.ndim(v) else v) for k, v in metrics.items()})
+
+  def on_checkpoint(step: int, state: train_loop.LoopState, clock: dict[str, float]) -> None:
+    for i, rec in enumerate(recs):
+      rec.on_checkpoint(step, jax.tree.map(lambda x: x[i], state), clock)
+
+  try:
+    state = train_loop.run(
+      train_loop.stack_seeds(programs),
+      state,
+      clock=clock,
+      on_eval=on_eval,
+      on_checkpoint=on_checkpoint,
+      checkpoint_every=config.checkpoint_every,
+      eval_every=config.eval_every,
+      stop_after=stop_after,
+      time_limit_s=time_limit_s,
+    )
+  finally:
+    for rec in recs:
+      rec.close()
+  return [
+    rec.finish(jax.tree.map(lambda x: x[i], state), seeds_trained_together=seeds)
+    for i, rec in enumerate(recs)
+  ]
 
 
 def _newest_intact(ckpt: Path, program) -> tuple[int, Any, dict[str, Any]]:
@@ -406,8 +515,8 @@ def train_seeds(
   and networks in one vmapped epoch), one ordinary run directory per seed (`out_dirs`, in the order
   of `seeds`; config.json holds that seed). Each seed gets the params its own `train_baseline` would
   give, up to float rounding; a stopped one (`stop_after`, `time_limit_s`) continues alone with
-  `resume(dir)`. run.json records the
-  seeds trained together. `progress_fn` follows the first seed. On one device."""
+  `resume(dir)`, or side by side with `resume_seeds`. run.json records the seeds trained together.
+  `progress_fn` follows the first seed. On one device."""
   seeds, outs = [int(s) for s in seeds], [Path(o) for o in out_dirs]
   check_seeds(seeds)
   if len(outs) != len(seeds) or len(set(outs)) != len(outs):
@@ -423,33 +532,7 @@ def train_seeds(
       _Recorder(c, kwargs, out, program, None, {}, progress_fn if i == 0 else None)
       for i, (c, out, (kwargs, program)) in enumerate(zip(configs, outs, prepared))
     ]
-
-    def on_eval(step: int, metrics: dict[str, Any]) -> None:
-      for i, rec in enumerate(recs):
-        rec.on_eval(step, {k: (v[i] if np.ndim(v) else v) for k, v in metrics.items()})
-
-    def on_checkpoint(step: int, state: train_loop.LoopState, clock: dict[str, float]) -> None:
-      for i, rec in enumerate(recs):
-        rec.on_checkpoint(step, jax.tree.map(lambda x: x[i], state), clock)
-
-    try:
-      state = train_loop.run(
-        train_loop.stack_seeds(programs),
-        None,
-        on_eval=on_eval,
-        on_checkpoint=on_checkpoint,
-        checkpoint_every=config.checkpoint_every,
-        eval_every=config.eval_every,
-        stop_after=stop_after,
-        time_limit_s=time_limit_s,
-      )
-    finally:
-      for rec in recs:
-        rec.close()
-    return [
-      rec.finish(jax.tree.map(lambda x: x[i], state), seeds_trained_together=seeds)
-      for i, rec in enumerate(recs)
-    ]
+    return _run_stacked(config, programs, None, None, recs, seeds, stop_after, time_limit_s)
 
 
 def _nearest(steps: list[int], target: float) -> int | None:
