@@ -81,6 +81,7 @@ def test_envs_lists_the_registry(capsys):
     (["train", "--env", "causal_chain", "env.colour=1"], "unknown env option 'colour'"),
     (["train", "--env", "causal_chain", "env.noise_std=x"], "noise_std takes a float"),
     (["train", "--env", "causal_chain", "env.nonlinear=1"], "nonlinear takes a bool"),
+    (["train", "--env", "causal_chain", "env.episode_length=50"], "give episode_length=50 too"),
   ],
 )
 def test_user_errors_are_one_line_and_exit_2(capsys, argv, message):

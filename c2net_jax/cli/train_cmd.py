@@ -211,6 +211,12 @@ def register(app: typer.Typer) -> None:
         **every,
       )
       kwargs = config.brax_kwargs()
+      env_length = env_given.get("episode_length", kwargs.get("episode_length"))
+      if kwargs.get("episode_length", env_length) != env_length:  # the loop's, preset's or given
+        raise ValueError(
+          f"env.episode_length={env_length} differs from the training episode_length "
+          f"{kwargs['episode_length']}; give episode_length={env_length} too"
+        )
       from c2net_jax.training import options as loop_options
       from c2net_jax.training.program import check_mesh, trained_steps
 
@@ -262,7 +268,8 @@ def register(app: typer.Typer) -> None:
           str(storage.read_json(r / "config.json")["train"]["seed"]) for r in resumes
         )
       name = f"{env}/{algo}" + ("" if several is None else f" seeds {several} (first shown)")
-      total = _bar_total(algo, saved if resume is not None else kwargs, env, total)
+      given_kwargs = saved if resume is not None else {"episode_length": episode_length, **kwargs}
+      total = _bar_total(algo, given_kwargs, env, total)
       task = bar.add_task(name, total=total, completed=start, sps="", ret="-")
 
       def progress(step, record):
