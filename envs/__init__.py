@@ -58,9 +58,15 @@ def _factory(name: str) -> Callable[..., Any]:
   raise ValueError(f"unknown env {name!r}; known envs: {', '.join(names())}{spaces}")
 
 
+def _hashable(overrides: dict[str, Any]) -> dict[str, Any]:
+  """Lists as tuples: a tuple option read back from JSON (a run's config.json) is a list, and env
+  configs are frozen, hashable dataclasses (the spec cache and jit's static arguments hash them)."""
+  return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+
+
 def make(name: str, **overrides: Any):
   """Builds env `name`; `overrides` set its options (an unknown option is a ValueError)."""
-  return _factory(name)(**overrides)
+  return _factory(name)(**_hashable(overrides))
 
 
 @functools.lru_cache(maxsize=None)
@@ -70,7 +76,7 @@ def _spec_cached(name: str, frozen_overrides: tuple) -> EnvSpec:
 
 def spec(name: str, **overrides: Any) -> EnvSpec:
   """The `EnvSpec` of env `name` (built once and cached)."""
-  return _spec_cached(name, tuple(sorted(overrides.items())))
+  return _spec_cached(name, tuple(sorted(_hashable(overrides).items())))
 
 
 def _lazy(module: str, fn: str) -> Callable[..., Any]:

@@ -178,3 +178,12 @@ class TestCausalChainGroundTruth:
     assert (total[roles == "help"] > 0).all()
     assert (total[roles == "harm"] < 0).all()
     assert (total[roles == "idle"] == 0).all()
+
+
+def test_a_tuple_option_read_back_from_json_builds_the_same_env():
+  """config.json stores a tuple option as a list; the env and its cached spec take it as the tuple."""
+  as_list = envs.spec("azureloong_forward", friction_range=[0.5, 1.5])
+  assert as_list is envs.spec("azureloong_forward", friction_range=(0.5, 1.5))
+  env = envs.make("azureloong_forward", friction_range=[0.5, 1.5])
+  assert env.config.friction_range == (0.5, 1.5)
+  hash(env.config)  # frozen and hashable, as jit's static arguments need
