@@ -53,17 +53,11 @@ DEFAULT_BASELINES = [
 
 
 def cpuinfo() -> dict:
-  """The first core's model name and x86 vector extensions, from /proc/cpuinfo ({} where absent)."""
-  try:
-    lines = Path("/proc/cpuinfo").read_text().splitlines()
-  except OSError:
-    return {}
-  field = lambda key: next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith(key)), "")
-  vector = ("avx", "sse4", "fma")
-  return {
-    "model": field("model name"),
-    "flags": [f for f in field("flags").split() if f.startswith(vector)],
-  }
+  """The first core's model name and x86 vector extensions (`storage.host_cpu`)."""
+  from c2net_jax import storage
+
+  cpu = storage.host_cpu()
+  return {"model": cpu["model"], "flags": cpu["flags"]}
 
 
 def child(baseline_dir: str, repeats: int) -> dict:

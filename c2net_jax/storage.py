@@ -66,6 +66,23 @@ def package_versions() -> dict[str, str | None]:
   return versions
 
 
+def host_cpu() -> dict[str, Any]:
+  """This machine's CPU, recorded beside CPU results: the first core's model name, the core count and
+  its x86 vector extensions (avx*, sse4*, fma*; XLA:CPU compiles for them), from /proc/cpuinfo
+  (where it is absent: the platform's processor name and no flags)."""
+  try:
+    lines = Path("/proc/cpuinfo").read_text().splitlines()
+  except OSError:
+    lines = []
+  field = lambda key: next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith(key)), "")  # noqa: E731
+  vector = ("avx", "sse4", "fma")
+  return {
+    "model": field("model name") or platform.processor(),
+    "cores": os.cpu_count(),
+    "flags": [f for f in field("flags").split() if f.startswith(vector)],
+  }
+
+
 def _umask() -> int:
   mask = os.umask(0)
   os.umask(mask)

@@ -284,6 +284,16 @@ class AzureLoongEnv(PipelineEnv):
   def action_size(self) -> int:
     return self._n * 12
 
+  @property
+  def settled_qpos(self) -> np.ndarray:
+    """The start pose `reset` perturbs: the model's keyframe settled under the PD controller (a copy)."""
+    return self._home.copy()
+
+  @property
+  def model_layout(self) -> Layout:
+    """Each robot's addresses in the model: base, leg joints and actuators, feet, torque limits."""
+    return self._lay
+
   # -- reset ------------------------------------------------------------------------------------
 
   def reset(self, rng: jax.Array) -> State:

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -51,16 +50,6 @@ from envs import azureloong as al
 
 POLICY = "experiments/results/baselines/azureloong_forward-ppo-paper"
 OUT = "experiments/results/azureloong"
-
-
-def cpu() -> dict:
-  """The CPU's model name (from /proc/cpuinfo) and core count."""
-  try:
-    lines = Path("/proc/cpuinfo").read_text().splitlines()
-  except OSError:
-    lines = []
-  model = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), "")
-  return {"model": model or platform.processor(), "cores": os.cpu_count()}
 
 
 def mjx_rollouts(env, policy_fn, params, seeds, steps: int, chunk: int = 100):
@@ -94,7 +83,7 @@ def feet(env, qpos: np.ndarray, qvel: np.ndarray):
   (its bottom within 1 mm of it), and its bottom's height (negative: into the floor) [T+1, 8]."""
   model = env.sys.mj_model
   data = mujoco.MjData(model)
-  geoms = env._lay.foot_geom[0]
+  geoms = env.model_layout.foot_geom[0]
   soles = [model.geom(f"{s}_sole{i}").id for s in "lr" for i in range(4)]
   bottom, speed, height, vel = [], [], [], np.zeros(6)
   for q, v in zip(qpos, qvel):
@@ -199,7 +188,9 @@ def standing(env, seconds: float = 2.0) -> dict:
   """The sole figures of the zero action standing from the settled start pose (MuJoCo C): for
   scale."""
   steps = int(round(seconds / env.spec.dt))
-  q, v = al.mujoco_rollout(env, env._home, np.zeros(env.sys.nv), np.zeros((steps, env.action_size)))
+  q, v = al.mujoco_rollout(
+    env, env.settled_qpos, np.zeros(env.sys.nv), np.zeros((steps, env.action_size))
+  )
   _, speed, touch, z = feet(env, q[1:], v[1:])
   return {
     "seconds": seconds,
@@ -316,7 +307,7 @@ def main() -> None:
       + ["python", "experiments/azureloong_mujoco_check.py"]
       + sys.argv[1:]
     ),
-    "cpu": cpu(),
+    "cpu": {k: v for k, v in storage.host_cpu().items() if k != "flags"},
     "jax_backend": jax.default_backend(),
     "packages": {**storage.package_versions(), "pillow": _version("pillow")},
   }

@@ -47,9 +47,9 @@ def render_frames(
   while (
     len(qs) < steps + 1
   ):  # episodes until `steps` are shown; a fallen robot restarts, as in training
-    qpos = env._home.copy()
-    qpos[env._lay.leg_qadr] += (
-      rng.uniform(-1, 1, env._lay.leg_qadr.shape) * env.config.init_joint_noise
+    qpos = env.settled_qpos
+    qpos[env.model_layout.leg_qadr] += (
+      rng.uniform(-1, 1, env.model_layout.leg_qadr.shape) * env.config.init_joint_noise
     )
     n = steps + 1 - len(qs)
     actions = (
