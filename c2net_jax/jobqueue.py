@@ -262,13 +262,7 @@ def _train_job(job: Job, root: Path, state: Path, work: Path, deadline: float, l
   rc = _call([*argv, "--time-limit", f"{train_s:.0f}"], train_s + 60.0, log, root)
   attempt: dict[str, Any] = {"from_step": from_step, "train_rc": rc}
   if not (run / "run.json").is_file():  # stopped at its time limit, or killed
-    if _resume_steps(run):
-      new = jdir / "run.new"
-      shutil.rmtree(new, ignore_errors=True)
-      rc = _call(_cli("export", str(run), "--out", str(new), "--state"), 120.0, log, root)
-      if rc == 0:
-        shutil.rmtree(jdir / "run", ignore_errors=True)
-        os.replace(new, jdir / "run")
+    _carry_state(run, jdir / "run", root, log)
     attempt["to_step"] = _step(jdir / "run") if (jdir / "run").is_dir() else from_step
     return attempt
   attempt["to_step"] = storage.read_json(run / "run.json")["final_step"]
@@ -287,6 +281,21 @@ def _train_job(job: Job, root: Path, state: Path, work: Path, deadline: float, l
   else:  # trained but not exported: keep the finished run (params only) for the next attempt
     _keep_finished(run, jdir / "run")
   return attempt
+
+
+def _carry_state(run: Path, keep: Path, root: Path, log: _Log) -> None:
+  """The portable state of the stopped `run` (`c2net export --state`) into `keep`, in place of the
+  state carried before, which stays where the export fails (or `run` has no checkpoint). The export
+  runs in its own process, as training does: loading checkpoints here would start JAX on the device
+  in the queue's process and hold its memory while the next job trains."""
+  if not _resume_steps(run):
+    return
+  new = keep.with_name("run.new")
+  shutil.rmtree(new, ignore_errors=True)
+  new.parent.mkdir(parents=True, exist_ok=True)
+  if _call(_cli("export", str(run), "--out", str(new), "--state"), 120.0, log, root) == 0:
+    shutil.rmtree(keep, ignore_errors=True)
+    os.replace(new, keep)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -354,19 +363,7 @@ def _train_seeds_job(
     for u in group:
       rec: dict[str, Any] = {"from_step": from_steps[u.seed]}
       if not (u.run / "run.json").is_file():  # stopped at its time limit, or killed
-        if _resume_steps(u.run):
-          new = u.keep.with_name("run.new")
-          shutil.rmtree(new, ignore_errors=True)
-          new.parent.mkdir(parents=True, exist_ok=True)
-          try:
-            from c2net_jax.training.export import export_state
-
-            export_state(u.run, new)
-          except (OSError, ValueError) as e:  # the state carried before stays
-            log(f"seed {u.seed}: its portable state was not exported ({e})")
-          else:
-            shutil.rmtree(u.keep, ignore_errors=True)
-            os.replace(new, u.keep)
+        _carry_state(u.run, u.keep, root, log)
         rec["to_step"] = _step(u.keep) if u.keep.is_dir() else rec["from_step"]
       else:
         rec["to_step"] = storage.read_json(u.run / "run.json")["final_step"]

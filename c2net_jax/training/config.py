@@ -130,8 +130,6 @@ def check_env_overrides(env: str, overrides: dict[str, Any]) -> dict[str, Any]:
         f"{env}: env option {key} takes a {kind} (default {default!r}), got {value!r}"
       )
     out[key] = float(value) if isinstance(default, float) else value
-    if isinstance(default, tuple):
-      out[key] = tuple(value)
   try:
     envs.spec(env, **out)  # the env's own checks
   except TypeError as e:

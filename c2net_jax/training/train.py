@@ -257,9 +257,7 @@ def resume_seeds(
   written as `resume` writes it. Each seed gets the params its own `resume` would give, up to float
   rounding. The runs must stand at one step (as `train_seeds` leaves them). On one device."""
   dirs = [Path(d) for d in run_dirs]
-  seeds = check_same_but_seed(dirs)
-  if len(set(dirs)) != len(dirs):
-    raise ValueError("resume_seeds needs each run directory once")
+  seeds = check_same_but_seed(dirs)  # a directory given twice is a seed given twice: refused
   with contextlib.ExitStack() as stack:
     for d in dirs:
       stack.enter_context(storage.locked(d, "training run"))
