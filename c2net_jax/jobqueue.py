@@ -17,8 +17,8 @@ The job list (JSON, a list of objects, run in order):
   {"id": "humanoid-ppo-paper-pipeline",              a pipeline job: `c2net pipeline ARGS --out
    "pipeline": ["--policy", "DIR", "--preset",       RUN` (stage-resumable), killed at its share of
                 "paper", "--controls"],             the time and carried between runs as its run
-   "results_dir": "experiments/results/paper/..."}  directory (no transitions once the NCM is
-                                                    fitted); once finished, copied to `results_dir`
+   "results_dir": "experiments/results/paper/..."}  directory (without its transitions); once
+                                                    finished, copied to `results_dir`
                                                     (only the files matching its "keep" globs,
                                                     e.g. ["summary.json", "stages/sweep-*/*.json"],
                                                     where it has them)
@@ -43,6 +43,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import glob
+import io
 import json
 import os
 import shutil
@@ -66,7 +67,11 @@ MARGIN_S = 30.0
 TRAIN_MIN_S = 120.0
 EXPORT_S = 45.0
 BASELINE_S = 90.0
+# The largest file a run brings back (a larger archive comes back in parts of this size), and the
+# most a job's packed state should hold: it travels again, with the repository and the wheels, in
+# the tree the next run is sent (64 MiB in all).
 MAX_FILE_BYTES = 16 * 2**20
+CARRY_BYTES = 24 * 2**20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -451,7 +456,8 @@ def _step(run: Path) -> int:
 def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float, log: _Log):
   """One attempt at a pipeline job by `deadline`: the run continues from its carried directory (its
   finished stages are skipped), is killed at the deadline less `EXPORT_S` if still running, and is
-  carried on without its transitions once the NCM is fitted; finished, it goes to `results_dir`."""
+  carried on without its transitions (nor, before the NCM is fitted, its collect and discover
+  stages); finished, it goes to `results_dir`."""
   jdir = root / state / job.id
   run = work / job.id
   shutil.rmtree(run, ignore_errors=True)
@@ -462,11 +468,14 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
   rc = _call(_cli("pipeline", *job.pipeline, "--out", str(run)), seconds, log, root)
   done = sorted(p.parent.name.split("-")[0] for p in run.glob("stages/*/done.json"))
   attempt: dict[str, Any] = {"resumed": resumed, "rc": rc, "stages_done": done}
-  # What later stages no longer need: the transitions once the NCM is fitted, a trained policy's
-  # loop states once its training is done.
+  # Not carried: the transitions (too large to travel: 41 MB for humanoid's 20,000), so before the
+  # NCM is fitted the collect and discover stages are run again (about a minute on a GPU); a
+  # trained policy's loop states once its training is done.
   from c2net_jax.training import checkpoint as loop_checkpoint
 
-  spent = ["transitions.npz"] if any(run.glob("stages/fit-*/done.json")) else []
+  spent = ["transitions.npz"]
+  if not any(run.glob("stages/fit-*/done.json")):
+    spent += ["collect-*", "discover-*"]
   if any(run.glob("stages/train-*/done.json")):
     spent += [loop_checkpoint.LOOP_STATE, loop_checkpoint.PORTABLE_STATE]
   ignore = shutil.ignore_patterns(*spent)
@@ -495,10 +504,10 @@ def _command_job(job: Job, root: Path, deadline: float, log: _Log) -> dict:
 
 def _pack(
   job: Job, root: Path, state: Path, out: Path, log: _Log, exported: tuple[str, ...] = ()
-) -> Path | None:
-  """`out/<id>.tgz`: the job's state directory, its results and (once finished) its baseline, as
-  paths relative to the repository root; for stacked seeds, the baselines of the seeds `exported`
-  by this attempt."""
+) -> list[Path]:
+  """`out/<id>.tgz` (or, over `MAX_FILE_BYTES`, its parts `out/<id>.tgz.partNN`): the job's state
+  directory, its results and (once finished) its baseline, as paths relative to the repository
+  root; for stacked seeds, the baselines of the seeds `exported` by this attempt."""
   paths = [state / job.id]
   for pattern in job.results:
     paths += [Path(p).relative_to(root) for p in sorted(glob.glob(str(root / pattern)))]
@@ -510,18 +519,33 @@ def _pack(
     if done_dir and (root / done_dir).is_dir():
       paths.append(Path(done_dir))
   tgz = out / f"{job.id}.tgz"
-  tmp = (
-    out / f".{job.id}.tgz.tmp"
-  )  # a run killed while packing leaves it; the next pack replaces it
+  # A run killed while packing leaves the temporary file; the next pack replaces it.
+  tmp = out / f".{job.id}.tgz.tmp"
   with tarfile.open(tmp, "w:gz") as tar:
     for p in paths:
       tar.add(root / p, arcname=str(p))
-  os.replace(tmp, tgz)
-  size = tgz.stat().st_size
-  log(f"{job.id}: packed {tgz.name} ({size / 2**20:.1f} MiB: {', '.join(map(str, paths))})")
-  if size > MAX_FILE_BYTES:
-    log(f"{job.id}: warning: {tgz.name} is over {MAX_FILE_BYTES // 2**20} MiB")
-  return tgz
+  for old in [tgz, *out.glob(f"{job.id}.tgz.part*")]:
+    old.unlink(missing_ok=True)
+  size = tmp.stat().st_size
+  if size <= MAX_FILE_BYTES:
+    os.replace(tmp, tgz)
+    parts = [tgz]
+  else:  # files come back at most MAX_FILE_BYTES each: `land` joins the parts
+    parts = []
+    with open(tmp, "rb") as f:
+      while chunk := f.read(MAX_FILE_BYTES):
+        part = out / f"{job.id}.tgz.part{len(parts):02d}"
+        storage.atomic_write_bytes(part, chunk)
+        parts.append(part)
+    tmp.unlink()
+  names = ", ".join(p.name for p in parts)
+  log(f"{job.id}: packed {names} ({size / 2**20:.1f} MiB: {', '.join(map(str, paths))})")
+  if size > CARRY_BYTES:
+    log(
+      f"{job.id}: warning: {size / 2**20:.1f} MiB is more than the {CARRY_BYTES // 2**20} MiB a"
+      " job's state may take in the tree the next run is sent"
+    )
+  return parts
 
 
 def run(
@@ -619,12 +643,14 @@ def land(out: str | Path, *, root: str | Path = ".") -> list[str]:
   archive holds whole (a job's state, a baseline) replaces the one there, and its result files are
   written in place. Returns the paths written."""
   root, out = Path(root).resolve(), Path(out)
-  archives = sorted(out.glob("*.tgz"))
+  archives = sorted(out.glob("*.tgz")) + sorted(
+    {p.with_suffix("") for p in out.glob("*.tgz.part*")}
+  )
   if not archives:
     raise FileNotFoundError(f"{out}: no job archives (*.tgz) to land")
   written: list[str] = []
   for tgz in archives:
-    with tarfile.open(tgz) as tar:
+    with _open_archive(tgz) as tar:
       members = tar.getmembers()
       for m in members:
         p = Path(m.name)
@@ -638,6 +664,18 @@ def land(out: str | Path, *, root: str | Path = ".") -> list[str]:
       tar.extractall(root, filter="data")
       written += [str(p) for p in (*tops, *files)]
   return written
+
+
+def _open_archive(tgz: Path) -> tarfile.TarFile:
+  """`tgz`, or the archive its parts `tgz.part00`, `tgz.part01`, ... make, joined in order (a
+  missing part is an error: the joined stream would not end where gzip expects)."""
+  if tgz.is_file():
+    return tarfile.open(tgz)
+  parts = sorted(tgz.parent.glob(f"{tgz.name}.part*"))
+  numbers = [p.name.rsplit(".part", 1)[1] for p in parts]
+  if numbers != [f"{i:02d}" for i in range(len(parts))]:
+    raise ValueError(f"{tgz}: parts {', '.join(numbers)}; expected 00 to {len(parts) - 1:02d}")
+  return tarfile.open(fileobj=io.BytesIO(b"".join(p.read_bytes() for p in parts)))
 
 
 def _top_dirs(members: list[tarfile.TarInfo]) -> list[Path]:

@@ -9,6 +9,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from c2net_jax import jobqueue, storage
@@ -180,3 +181,30 @@ def test_stacked_seeds_job_resumes_side_by_side_and_exports_each_seed(tmp_path, 
     assert run["seed"] == s and run["seeds_trained_together"] == [1, 2]
     assert run["env_states_drawn_at"] == [step]
     load_policy(repo / "baselines" / f"cc-ppo-s{s}")
+
+
+def test_an_archive_over_the_file_limit_comes_back_in_parts_and_lands_whole(tmp_path, monkeypatch):
+  host, repo = tmp_path / "host", tmp_path / "repo"
+  (host / "res").mkdir(parents=True)
+  (repo / "res").mkdir(parents=True)
+  payload = np.random.default_rng(0).bytes(300_000)  # incompressible: the archive is as large
+  (host / "payload.bin").write_bytes(payload)
+  jobs = [
+    {
+      "id": "big",
+      "command": ["python3", "-c", "import shutil; shutil.copy('payload.bin', 'res/big.bin')"],
+      "results": ["res/*.bin"],
+      "min_s": 1,
+    }
+  ]
+  (host / "jobs.json").write_text(json.dumps(jobs))
+  monkeypatch.setattr(jobqueue, "MAX_FILE_BYTES", 128 * 1024)
+  jobqueue.run("jobs.json", 60, tmp_path / "out", root=host)
+  parts = sorted(p.name for p in (tmp_path / "out").glob("big.tgz*"))
+  assert parts == ["big.tgz.part00", "big.tgz.part01", "big.tgz.part02"]
+  assert all((tmp_path / "out" / p).stat().st_size <= 128 * 1024 for p in parts)
+  assert "res/big.bin" in jobqueue.land(tmp_path / "out", root=repo)
+  assert (repo / "res" / "big.bin").read_bytes() == payload
+  (tmp_path / "out" / "big.tgz.part01").unlink()
+  with pytest.raises(ValueError, match="parts 00, 02; expected 00 to 01"):
+    jobqueue.land(tmp_path / "out", root=repo)

@@ -22,7 +22,7 @@ _GRID_3X2 = {"lams": (0.25, 0.5, 1.0), "taus": (0.5, 2.0)}
 
 
 def _large_graph(env: str) -> bool:
-  """Graphs of hundreds of nodes and thousands of edges, fitted at hidden 32 on a CPU."""
+  """Graphs of hundreds of nodes and thousands of edges: fitted at hidden 32 on a CPU, 64 on a GPU."""
   return env == "humanoid" or env.startswith("azureloong")
 
 
@@ -30,9 +30,12 @@ def preset(name: str, env: str) -> dict[str, Any]:
   """The overrides preset `name` applies for `env` (ValueError for an unknown preset)."""
   if name == "paper":
     # GPU budget: 4096 envs per arm over full episodes; a 3 x 3 grid (10 arms with lambda = 0).
+    # Large graphs at hidden 64: the GNN's readout reads every node's embedding (nodes x hidden x
+    # hidden weights), 16 MiB per member at 128 for humanoid's 247 nodes, so four members at 128
+    # (65 MiB) are more than a fitted run can carry between two short GPU runs.
     return {
       "collect": {"num_transitions": 20_000, "num_envs": 1024},
-      "ncm": {"epochs": 50, "hidden": 128},
+      "ncm": {"epochs": 50, "hidden": 64 if _large_graph(env) else 128},
       "ncm_seeds": 4,
       "eval": {"num_envs": 4096},
       "sweep": {"lams": (0.25, 0.5, 1.0), "taus": (0.5, 1.0, 2.0)},
