@@ -18,6 +18,7 @@ from c2net_jax.report.html import page, tables
 REPO = Path(__file__).resolve().parents[1]
 RUN = Path("tests") / "data" / "hopper-ppo-sb3"  # relative: the page names the run as given
 TABLES = REPO / "tests" / "data" / "tables"
+ASSETS = REPO / "c2net_jax" / "report" / "html" / "templates"
 
 
 @pytest.fixture
@@ -42,9 +43,22 @@ def test_snapshot_sweep_summary_with_controls():
   assert text == (TABLES / "snapshots_summary.md").read_text()
 
 
+def with_assets(text):
+  """The golden page with its inlined style and script put back: the stored page holds the marker
+  `/* c2net: NAME */` (exactly once) where the page inlines templates/NAME, so those files are not
+  stored twice."""
+  for name in ("page.css", "graph.js"):
+    marker = f"/* c2net: {name} */"
+    assert text.count(marker) == 1, marker
+    text = text.replace(marker, (ASSETS / name).read_text())
+  return text
+
+
 def test_report_page(monkeypatch):
+  """The whole page, byte for byte, against report.html with its style and script spliced back in."""
   monkeypatch.chdir(REPO)
-  assert page.build([RUN], RUN / "report.html") == (RUN / "report.html").read_text()
+  expected = with_assets((RUN / "report.html").read_text())
+  assert page.build([RUN], RUN / "report.html") == expected
 
 
 def test_comparison_table(monkeypatch):
