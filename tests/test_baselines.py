@@ -18,6 +18,7 @@ from c2net_jax.pipeline import PipelineConfig, run_pipeline
 from c2net_jax.training.policy import load_policy
 from c2net_jax.training.train import PRESETS, TrainConfig, train_baseline
 from c2net_jax.evaluate import replication
+from helpers import PIPELINE_STAGES
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
@@ -125,14 +126,7 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   assert (
     summary["baseline_final_return"] == baseline.read_baseline(base)["final_return"]["return_mean"]
   )
-  assert [s for s, e in events if e == "done"] == [
-    "train",
-    "collect",
-    "discover",
-    "fit",
-    "sweep",
-    "report",
-  ]
+  assert [s for s, e in events if e == "done"] == PIPELINE_STAGES
   with pytest.raises(ValueError, match="holds a causal_chain/ppo policy, not causal_chain/sac"):
     PipelineConfig.for_preset("causal_chain", "sac", "smoke", policy=str(base))
   # The reproduction table's row is that summary's, with the verdict its rule gives.

@@ -17,18 +17,7 @@ from c2net_jax import storage
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
 from c2net_jax.run_dir import RunDir
 from c2net_jax.run_dir import SCHEMA
-
-# CPU-test budgets: small training, short fit, a 2 x 2 grid.
-SMALL = {
-  "train_overrides": {"num_timesteps": 20_000},
-  "collect.num_transitions": 4096,
-  "ncm.epochs": 3,
-  "ncm.hidden": 16,
-  "eval.num_envs": 16,
-  "eval.num_steps": 100,
-  "sweep.lams": (0.5, 1.0),
-  "sweep.taus": (0.5, 2.0),
-}
+from helpers import PIPELINE_STAGES, SMALL_PIPELINE as SMALL
 
 
 @pytest.fixture(scope="module")
@@ -57,14 +46,7 @@ def test_pipeline_end_to_end(finished):
     "pipeline_config.json",
   ):
     assert (out / name).stat().st_size > 0, name
-  assert [s for s, e in events if e == "done"] == [
-    "train",
-    "collect",
-    "discover",
-    "fit",
-    "sweep",
-    "report",
-  ]
+  assert [s for s, e in events if e == "done"] == PIPELINE_STAGES
   # The sweep stage reports each of its two seed sets as it ends.
   assert [e for s, e in events if s == "sweep" and e.endswith("_done")] == [
     "validation_done",

@@ -21,6 +21,7 @@ from c2net_jax.cli.common import parse_overrides
 from c2net_jax.data import Transitions
 from c2net_jax.evaluate.rollout import EvalConfig
 from c2net_jax.training.train import PRESETS, TrainConfig
+from helpers import collect_random
 
 TRANSITIONS, ENVS = 2048, 16
 
@@ -42,19 +43,7 @@ def chain(tmp_path_factory):
   assert (
     run_app(
       app,
-      [
-        "collect",
-        "--policy",
-        "random",
-        "--env",
-        "causal_chain",
-        "--transitions",
-        str(TRANSITIONS),
-        "--envs",
-        str(ENVS),
-        "--out",
-        str(data),
-      ],
+      collect_random("--transitions", str(TRANSITIONS), "--envs", str(ENVS), "--out", str(data)),
     )
     == 0
   )
@@ -268,33 +257,7 @@ def test_eval_config_refuses_zero_steps():
 
 # --- collect ----------------------------------------------------------------------------------------
 
-COLLECT = [
-  "collect",
-  "--policy",
-  "random",
-  "--env",
-  "causal_chain",
-  "--transitions",
-  "64",
-  "--envs",
-  "4",
-]
-
-
-@pytest.mark.parametrize(
-  "extra, message",
-  [
-    (["--noise", "nan"], "--noise must be a finite number >= 0, got nan"),
-    (["--noise", "-0.5"], "--noise must be a finite number >= 0, got -0.5"),
-    (["--noise", "inf"], "--noise must be a finite number >= 0, got inf"),
-    (["--transitions", "0"], "--transitions must be an integer >= 1, got 0"),
-    (["--envs", "0"], "--envs must be an integer >= 1, got 0"),
-    (["--envs", "-2"], "--envs must be an integer >= 1, got -2"),
-    (["--gamma", "1.5"], "--gamma must be in [0, 1], got 1.5"),
-  ],
-)
-def test_bad_collect_options(capsys, extra, message):
-  fails(capsys, COLLECT + extra + ["--out", "t.npz"], message)
+COLLECT = collect_random("--transitions", "64", "--envs", "4")
 
 
 def test_collect_refuses_a_directory_as_output(capsys, tmp_path):
@@ -314,21 +277,9 @@ def test_collect_refuses_an_output_below_a_file(capsys, tmp_path):
 def test_collect_keeps_an_existing_file_unless_forced(capsys, tmp_path, chain):
   out = tmp_path / "t.npz"
   shutil.copy(chain["data"], out)
-  argv = [
-    "collect",
-    "--policy",
-    "random",
-    "--env",
-    "causal_chain",
-    "--transitions",
-    str(TRANSITIONS),
-    "--envs",
-    str(ENVS),
-    "--seed",
-    "1",
-    "--out",
-    str(out),
-  ]
+  argv = collect_random(
+    "--transitions", str(TRANSITIONS), "--envs", str(ENVS), "--seed", "1", "--out", str(out)
+  )
   fails(capsys, argv, f"--out {out} exists; pass --force to overwrite it")
   (tmp_path / "u.npz.config.json").write_text("{}")
   fails(capsys, COLLECT + ["--out", "u.npz"], "--out u.npz: u.npz.config.json exists; pass --force")
@@ -355,22 +306,31 @@ def _fit(chain, *extra: str, data: Path | None = None) -> list[str]:
 
 
 @pytest.mark.parametrize(
-  "extra, message",
+  "command, extra, message",
   [
-    (["--lr", "nan"], "--lr must be a finite number > 0, got nan"),
-    (["--lr", "inf"], "--lr must be a finite number > 0, got inf"),
-    (["--lr", "0"], "--lr must be a finite number > 0, got 0.0"),
-    (["--lr", "-1e-3"], "--lr must be a finite number > 0, got -0.001"),
-    (["--epochs", "0"], "--epochs must be an integer >= 1, got 0"),
-    (["--seeds", "0"], "--seeds must be an integer >= 1, got 0"),
-    (["--hidden", "-4"], "--hidden must be an integer >= 1, got -4"),
-    (["--lambda-sparse", "nan"], "--lambda-sparse must be a finite number >= 0, got nan"),
-    (["--holdout", "nan"], "--holdout must be in (0, 1), got nan"),
-    (["--train-dtype", "float8"], "train_dtype must be one of"),
+    ("collect", ["--noise", "nan"], "--noise must be a finite number >= 0, got nan"),
+    ("collect", ["--noise", "-0.5"], "--noise must be a finite number >= 0, got -0.5"),
+    ("collect", ["--noise", "inf"], "--noise must be a finite number >= 0, got inf"),
+    ("collect", ["--transitions", "0"], "--transitions must be an integer >= 1, got 0"),
+    ("collect", ["--envs", "0"], "--envs must be an integer >= 1, got 0"),
+    ("collect", ["--envs", "-2"], "--envs must be an integer >= 1, got -2"),
+    ("collect", ["--gamma", "1.5"], "--gamma must be in [0, 1], got 1.5"),
+    ("fit", ["--lr", "nan"], "--lr must be a finite number > 0, got nan"),
+    ("fit", ["--lr", "inf"], "--lr must be a finite number > 0, got inf"),
+    ("fit", ["--lr", "0"], "--lr must be a finite number > 0, got 0.0"),
+    ("fit", ["--lr", "-1e-3"], "--lr must be a finite number > 0, got -0.001"),
+    ("fit", ["--epochs", "0"], "--epochs must be an integer >= 1, got 0"),
+    ("fit", ["--seeds", "0"], "--seeds must be an integer >= 1, got 0"),
+    ("fit", ["--hidden", "-4"], "--hidden must be an integer >= 1, got -4"),
+    ("fit", ["--lambda-sparse", "nan"], "--lambda-sparse must be a finite number >= 0, got nan"),
+    ("fit", ["--holdout", "nan"], "--holdout must be in (0, 1), got nan"),
+    ("fit", ["--train-dtype", "float8"], "train_dtype must be one of"),
   ],
 )
-def test_bad_fit_options(capsys, chain, extra, message):
-  fails(capsys, _fit(chain, *extra), message, chain["dir"])
+def test_bad_collect_and_fit_options(capsys, chain, command, extra, message):
+  """Each bad value of a collect or fit option (fit reads the chain's data and graph)."""
+  argv = COLLECT + extra + ["--out", "t.npz"] if command == "collect" else _fit(chain, *extra)
+  fails(capsys, argv, message, chain["dir"])
 
 
 def test_fit_refuses_data_of_another_state_size(capsys, tmp_path, chain):

@@ -27,19 +27,11 @@ from c2net_jax.cli.common import INT_MAX, run_app
 from c2net_jax.cli.common import parse_overrides
 from c2net_jax.training.program import trained_steps
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
+from helpers import SMALL_PIPELINE, collect_random
 
 # A finished pipeline run at CPU-test budgets (about a minute: its train stage is the train run
 # the checkpoint cases copy).
-SMALL = {
-  "train_overrides": {"num_timesteps": 20_000},
-  "collect.num_transitions": 4096,
-  "ncm.epochs": 2,
-  "ncm.hidden": 16,
-  "eval.num_envs": 16,
-  "eval.num_steps": 50,
-  "sweep.lams": (0.5, 1.0),
-  "sweep.taus": (0.5, 2.0),
-}
+SMALL = {**SMALL_PIPELINE, "ncm.epochs": 2, "eval.num_steps": 50}
 LOOP_FILES = ("loop_state.npz", "loop_state.json", "portable_state.npz")
 
 
@@ -197,15 +189,7 @@ CASES = [
   ),
   (
     "collect-huge",
-    lambda f: [
-      "collect",
-      "--policy",
-      "random",
-      "--env",
-      "causal_chain",
-      "--transitions",
-      "100000000000",
-    ],
+    lambda f: collect_random("--transitions", "100000000000"),
     "--transitions must be an integer <= 2,147,483,647, got 100,000,000,000",
   ),
   (
@@ -227,7 +211,7 @@ CASES = [
   ),
   (
     "seed-huge",
-    lambda f: ["collect", "--policy", "random", "--env", "causal_chain", "--seed", str(2**64)],
+    lambda f: collect_random("--seed", str(2**64)),
     "--seed must be an integer <= 9,223,372,036,854,775,807",
   ),
   (
@@ -279,7 +263,7 @@ CASES = [
   ),
   (
     "collect-txt",
-    lambda f: ["collect", "--policy", "random", "--env", "causal_chain", "--out", "x.txt"],
+    lambda f: collect_random("--out", "x.txt"),
     "give a file name ending in .npz, not .txt",
   ),
   # messages
