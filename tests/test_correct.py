@@ -143,6 +143,20 @@ def test_mode_none_matches_plain_rollout():
   np.testing.assert_allclose(res["returns"][0], total, rtol=1e-5, atol=1e-4)
 
 
+def _uniform_policy(spec):
+  """A policy drawing each action uniformly from [-1, 1]."""
+  return lambda params, obs, key: jax.random.uniform(
+    key, (spec.action_size,), minval=-1.0, maxval=1.0
+  )
+
+
+def _uncorrected_arm(env, policy, cfg, state_model, key):
+  """The host results of one uncorrected arm (lambda 0) of `policy`, scoring `state_model` along it."""
+  rollout = make_paired_rollout(env, policy, env.spec, cfg, state_model=state_model)
+  res, _ = run_arms(rollout, None, np.zeros((4, 2)), None, [0.0], [1.0], key)
+  return res
+
+
 def test_state_model_error_is_scored_along_each_arm():
   """The rollout's state-prediction error equals the one computed step by step from the same episodes."""
   env = envs.make("causal_chain")
@@ -154,19 +168,9 @@ def test_state_model_error_is_scored_along_each_arm():
     n_state=spec.obs_size,
     edges=n_in * n_out,
   )
-  policy = lambda params, obs, key: jax.random.uniform(
-    key, (spec.action_size,), minval=-1.0, maxval=1.0
-  )  # noqa: E731
+  policy = _uniform_policy(spec)
   cfg = EvalConfig(num_envs=8, num_steps=30, mode="none")
-  res, _ = run_arms(
-    make_paired_rollout(env, policy, spec, cfg, state_model=scm),
-    None,
-    np.zeros((4, 2)),
-    None,
-    [0.0],
-    [1.0],
-    jax.random.PRNGKey(0),
-  )
+  res = _uncorrected_arm(env, policy, cfg, scm, jax.random.PRNGKey(0))
   k_reset, k_steps = jax.random.split(jax.random.PRNGKey(0))
   state = jax.vmap(env.reset)(jax.random.split(k_reset, 8))
   sq = np.zeros(n_out)
@@ -195,21 +199,11 @@ def test_state_prediction_of_the_true_graph_on_fresh_trajectories(chain_data):
   true_scm = fit_linear_scm(train, env.true_adjacency(), spec.obs_size)
   mean_scm = fit_linear_scm(train, np.zeros_like(env.true_adjacency()), spec.obs_size)
   held_out = linear_rmse(train, test, env.true_adjacency(), spec.obs_size)
-  policy = lambda params, obs, key: jax.random.uniform(
-    key, (spec.action_size,), minval=-1.0, maxval=1.0
-  )  # noqa: E731
+  policy = _uniform_policy(spec)
   cfg = EvalConfig(num_envs=64, num_steps=200, mode="none")
   out = {}
   for name, scm in (("true", true_scm), ("mean", mean_scm)):
-    res, _ = run_arms(
-      make_paired_rollout(env, policy, spec, cfg, state_model=scm),
-      None,
-      np.zeros((4, 2)),
-      None,
-      [0.0],
-      [1.0],
-      jax.random.PRNGKey(5),
-    )
+    res = _uncorrected_arm(env, policy, cfg, scm, jax.random.PRNGKey(5))
     out[name] = summarize(res, spec, 0, 0, (200,), scm)["state_prediction"]["baseline"]
   assert abs(out["true"]["nrmse_state"] - held_out["nrmse_state"]) < 0.05, (out, held_out)
   assert out["true"]["nrmse_state"] < 0.5 * out["mean"]["nrmse_state"]
