@@ -19,21 +19,11 @@ from envs.spec import EnvSpec
 REWARD_COMPONENTS = "reward_components"
 
 
-class ComponentEnv(Wrapper):
-  """Wraps a Brax env whose `metrics` hold the reward terms, exposing them as one vector.
+class SpecSized:
+  """Mixin for a Brax env built from an `EnvSpec`: `spec`, and the sizes Brax asks for, come from it."""
 
-  Args:
-    env: the Brax env.
-    spec: its spec; `spec.reward_names[k]` is read from `metrics[metric_keys[k]]`.
-    metric_keys: the metric key of each reward component.
-  """
-
-  def __init__(self, env: Env, spec: EnvSpec, metric_keys: Sequence[str]):
-    super().__init__(env)
-    if len(metric_keys) != spec.num_rewards:
-      raise ValueError("one metric key per reward component is needed")
+  def __init__(self, spec: EnvSpec):
     self._spec = spec
-    self._metric_keys = tuple(metric_keys)
 
   @property
   def spec(self) -> EnvSpec:
@@ -43,6 +33,27 @@ class ComponentEnv(Wrapper):
   def observation_size(self) -> int:
     """From the spec: Brax's own property runs a reset op by op (about a minute for humanoid on MJX)."""
     return self._spec.obs_size
+
+  @property
+  def action_size(self) -> int:
+    return self._spec.action_size
+
+
+class ComponentEnv(SpecSized, Wrapper):
+  """Wraps a Brax env whose `metrics` hold the reward terms, exposing them as one vector.
+
+  Args:
+    env: the Brax env.
+    spec: its spec; `spec.reward_names[k]` is read from `metrics[metric_keys[k]]`.
+    metric_keys: the metric key of each reward component.
+  """
+
+  def __init__(self, env: Env, spec: EnvSpec, metric_keys: Sequence[str]):
+    Wrapper.__init__(self, env)
+    if len(metric_keys) != spec.num_rewards:
+      raise ValueError("one metric key per reward component is needed")
+    SpecSized.__init__(self, spec)
+    self._metric_keys = tuple(metric_keys)
 
   def _with_components(self, state: State) -> State:
     comps = jnp.stack([jnp.asarray(state.metrics[k], jnp.float32) for k in self._metric_keys])

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from envs.base import REWARD_COMPONENTS
+from envs.base import REWARD_COMPONENTS, SpecSized
 from envs.spec import EnvSpec, check_options
 
 
@@ -54,7 +54,7 @@ class CausalChainConfig:
       raise ValueError("causal_chain needs 0 <= decay < 1 so states stay bounded")
 
 
-class CausalChain(Env):
+class CausalChain(SpecSized, Env):
   """The causal_chain env; see the module docstring for its structural equations."""
 
   def __init__(self, config: CausalChainConfig = CausalChainConfig(), name: str = "causal_chain"):
@@ -76,7 +76,7 @@ class CausalChain(Env):
       action_names.append(f"{r}_{counts.get(r, 0)}")
       counts[r] = counts.get(r, 0) + 1
     self.action_roles = tuple(roles)
-    self._spec = EnvSpec(
+    spec = EnvSpec(
       name=name,
       obs_size=c.n_state,
       action_size=self._n_act,
@@ -87,20 +87,9 @@ class CausalChain(Env):
       episode_length=c.episode_length,
       config=dataclasses.asdict(c),
     )
+    super().__init__(spec)
 
-  # --- Brax Env interface -------------------------------------------------------------------------
-  @property
-  def spec(self) -> EnvSpec:
-    return self._spec
-
-  @property
-  def observation_size(self) -> int:
-    return self.config.n_state
-
-  @property
-  def action_size(self) -> int:
-    return self._n_act
-
+  # --- Brax Env interface (spec, observation_size, action_size: SpecSized) ------------------------
   @property
   def backend(self) -> str:
     return "jax"

@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 from brax.envs.base import Env, State
 
-from envs.base import REWARD_COMPONENTS
+from envs.base import REWARD_COMPONENTS, SpecSized
 from envs.spec import EnvSpec, check_options
 
 PREFIX = "playground"
@@ -284,17 +284,13 @@ def _strong(tree):
   return jax.tree.map(lambda x: jnp.asarray(x).astype(jnp.result_type(x)), tree)
 
 
-class PlaygroundEnv(Env):
+class PlaygroundEnv(SpecSized, Env):
   """A Playground `MjxEnv` as a Brax `Env` with a spec and a reward split (see the module docstring)."""
 
   def __init__(self, env, spec: EnvSpec, split: tuple[tuple[str, str, float], ...] | None):
+    super().__init__(spec)
     self._env = env
-    self._spec = spec
     self._split = split
-
-  @property
-  def spec(self) -> EnvSpec:
-    return self._spec
 
   @property
   def playground_env(self):
@@ -302,20 +298,12 @@ class PlaygroundEnv(Env):
     return self._env
 
   @property
-  def observation_size(self) -> int:
-    return self._spec.obs_size
-
-  @property
-  def action_size(self) -> int:
-    return self._spec.action_size
-
-  @property
   def backend(self) -> str:
     return "mjx"
 
   @property
   def dt(self) -> float:
-    return self._spec.dt
+    return self.spec.dt
 
   def _components(self, reward, metrics) -> jax.Array:
     if self._split is None:
