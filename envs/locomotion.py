@@ -115,7 +115,20 @@ def _gymnasium_system(name: str):
     return brax_mjcf.load_model(model)
 
 
-def _make(name: str, cls, metric_keys, reward_names, names_fn, **overrides) -> ComponentEnv:
+# The reward split of every task here, and per task: Brax's env class, the metric key of each
+# component of _REWARD_NAMES, and the names of its observation dimensions.
+_REWARD_NAMES = ("forward", "healthy", "ctrl")
+_PLANAR_KEYS = ("reward_forward", "reward_healthy", "reward_ctrl")
+_HUMANOID_KEYS = ("reward_linvel", "reward_alive", "reward_quadctrl")
+_TASKS = {
+  "hopper": (brax_hopper.Hopper, _PLANAR_KEYS, planar_names),
+  "walker2d": (brax_walker2d.Walker2d, _PLANAR_KEYS, planar_names),
+  "humanoid": (brax_humanoid.Humanoid, _HUMANOID_KEYS, humanoid_names),
+}
+
+
+def _make(name: str, **overrides) -> ComponentEnv:
+  cls, metric_keys, names_fn = _TASKS[name]
   model_source = overrides.pop("model", "brax")
   if model_source not in MODELS or (
     model_source == "gymnasium" and name not in ("hopper", "walker2d")
@@ -140,7 +153,7 @@ def _make(name: str, cls, metric_keys, reward_names, names_fn, **overrides) -> C
     dt=float(env.dt),
     state_names=names_fn(model),
     action_names=_actuator_names(model),
-    reward_names=reward_names,
+    reward_names=_REWARD_NAMES,
     episode_length=1000,
     config={
       k: v
@@ -151,37 +164,22 @@ def _make(name: str, cls, metric_keys, reward_names, names_fn, **overrides) -> C
   return ComponentEnv(env, spec, metric_keys)
 
 
-def make_hopper(**overrides) -> ComponentEnv:
-  """Hopper-v4 on MJX: reward = forward + healthy + ctrl (ctrl is the negative control cost)."""
-  return _make(
-    "hopper",
-    brax_hopper.Hopper,
-    ("reward_forward", "reward_healthy", "reward_ctrl"),
-    ("forward", "healthy", "ctrl"),
-    planar_names,
-    **overrides,
-  )
+def _factory(name: str, doc: str):
+  """The registry's factory of task `name`: `make_<name>(**overrides)`, documented by `doc`."""
+
+  def make(**overrides) -> ComponentEnv:
+    return _make(name, **overrides)
+
+  make.__name__ = make.__qualname__ = f"make_{name}"
+  make.__doc__ = doc
+  return make
 
 
-def make_walker2d(**overrides) -> ComponentEnv:
-  """Walker2d-v4 on MJX: reward = forward + healthy + ctrl."""
-  return _make(
-    "walker2d",
-    brax_walker2d.Walker2d,
-    ("reward_forward", "reward_healthy", "reward_ctrl"),
-    ("forward", "healthy", "ctrl"),
-    planar_names,
-    **overrides,
-  )
-
-
-def make_humanoid(**overrides) -> ComponentEnv:
-  """Humanoid-v4 on MJX (Brax's 244-dim observation): reward = forward + healthy + ctrl."""
-  return _make(
-    "humanoid",
-    brax_humanoid.Humanoid,
-    ("reward_linvel", "reward_alive", "reward_quadctrl"),
-    ("forward", "healthy", "ctrl"),
-    humanoid_names,
-    **overrides,
-  )
+make_hopper = _factory(
+  "hopper",
+  "Hopper-v4 on MJX: reward = forward + healthy + ctrl (ctrl is the negative control cost).",
+)
+make_walker2d = _factory("walker2d", "Walker2d-v4 on MJX: reward = forward + healthy + ctrl.")
+make_humanoid = _factory(
+  "humanoid", "Humanoid-v4 on MJX (Brax's 244-dim observation): reward = forward + healthy + ctrl."
+)
