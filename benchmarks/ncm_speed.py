@@ -47,15 +47,26 @@ from c2net_jax.ncm import (
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import add_aggregation_argument, best_of, xla_cost  # noqa: E402
+from _timing import add_aggregation_argument, best_of, compile_one, xla_cost  # noqa: E402
 
 
-def timed(fn, *args, reps: int = 1) -> float:
-  jax.block_until_ready(fn(*args))  # warm-up (also the first-call transfer)
+def per_state_timing(fn, args: tuple, reps: int = 5) -> dict[str, float]:
+  """Compile time of jitted `fn` at `args` (whose second is the batch of states) and its mean time
+  per call over `reps` calls after a warm-up (also the first-call transfer)."""
+  compiled, compile_s = compile_one(fn, args)
+  jax.block_until_ready(compiled(*args))
   t0 = time.perf_counter()
   for _ in range(reps):
-    jax.block_until_ready(fn(*args))
-  return (time.perf_counter() - t0) / reps
+    jax.block_until_ready(compiled(*args))
+  call_s = (time.perf_counter() - t0) / reps
+  states = int(args[1].shape[0])
+  return {
+    "states": states,
+    "compile_s": compile_s,
+    "call_s": call_s,
+    "us_per_state": 1e6 * call_s / states,
+    "ensemble_members": 1,
+  }
 
 
 def step_cost(model, cfg: NCMConfig, seeds: int, x: jax.Array, y: jax.Array) -> dict[str, float]:
@@ -165,9 +176,7 @@ def main() -> None:
   params = None
   for s in (int(v) for v in args.seeds.split(",")):
     call = (member_keys(0, s), jnp.full(s, cfg.lambda_sparse), jnp.full(s, cfg.lr), x, y, xv, yv)
-    t0 = time.perf_counter()
-    compiled = train.lower(*call).compile()
-    compile_s = time.perf_counter() - t0
+    compiled, compile_s = compile_one(train, call)
     run_s, out = best_of(compiled, lambda r: call, args.repeats)
     cost = step_cost(model, cfg, s, x, y)
     results["training"][str(s)] = {
@@ -190,35 +199,17 @@ def main() -> None:
     results["target_met"] = results["ratio_train_s"] <= 2.0
   obs = jnp.asarray(data.obs[: args.states])
   wfn = jax.jit(jax.vmap(make_weights_fn(model, nz, graph.n_state), in_axes=(None, 0)))
-  t0 = time.perf_counter()
-  wfn_c = wfn.lower(params, obs).compile()
-  w_compile = time.perf_counter() - t0
-  w_s = timed(wfn_c, params, obs, reps=5)
-  results["state_weights"] = {
-    "states": int(obs.shape[0]),
-    "compile_s": w_compile,
-    "call_s": w_s,
-    "us_per_state": 1e6 * w_s / obs.shape[0],
-    "ensemble_members": 1,
-  }
+  results["state_weights"] = per_state_timing(wfn, (params, obs))
+  w_s = results["state_weights"]["call_s"]
   print(
     f"W(s) for {obs.shape[0]} states: {1e3 * w_s:.2f} ms per call ({1e6 * w_s / obs.shape[0]:.2f} us/state)"
   )
   # What the state-mode rollout evaluates each step: c(s) = W(s) @ mix in one VJP.
   mix = jnp.ones(len(graph.reward_names))
   vfn = jax.jit(jax.vmap(make_weight_vector_fn(model, nz, graph.n_state), in_axes=(None, 0, None)))
-  t0 = time.perf_counter()
-  vfn_c = vfn.lower(params, obs, mix).compile()
-  v_compile = time.perf_counter() - t0
-  v_s = timed(vfn_c, params, obs, mix, reps=5)
-  results["state_weight_vector"] = {
-    "states": int(obs.shape[0]),
-    "compile_s": v_compile,
-    "call_s": v_s,
-    "us_per_state": 1e6 * v_s / obs.shape[0],
-    "ensemble_members": 1,
-    "speedup_vs_full_W": w_s / v_s,
-  }
+  vector = per_state_timing(vfn, (params, obs, mix))
+  v_s = vector["call_s"]
+  results["state_weight_vector"] = {**vector, "speedup_vs_full_W": w_s / v_s}
   print(
     f"W(s) @ mix (one VJP) for {obs.shape[0]} states: {1e3 * v_s:.2f} ms per call ({w_s / v_s:.1f}x faster than full W)"
   )
