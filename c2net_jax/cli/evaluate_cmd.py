@@ -78,12 +78,18 @@ def _floats(text: str) -> tuple[float, ...]:
   return values
 
 
-def _check_rollout_flags(num_envs: int, steps: int, seed: int) -> None:
+def _check_rollout_flags(
+  num_envs: int, steps: int, seed: int, out: Path, force: bool, result: str
+) -> None:
+  """The checks `evaluate` and `sweep` make first: the rollout's sizes and seed, and that --out may
+  take `result`."""
   from c2net_jax.cli.common import check_int, check_seed
+  from c2net_jax.cli.outputs import check_output_dir
 
   check_int("--envs", num_envs, 2)
   check_int("--steps", steps)
   check_seed("--seed", seed)
+  check_output_dir("--out", out, force, result)
 
 
 def _snapshot_labels(snapshots: str | None, step: str | None) -> list[str] | None:
@@ -101,11 +107,13 @@ def _snapshot_labels(snapshots: str | None, step: str | None) -> list[str] | Non
 
 
 def _layout(devices: int, env_chunk: int | None, num_envs: int) -> dict:
-  """`rollout_for`'s mesh (`mesh.mesh_for` of `--devices`) and env chunk, checked as CLI options."""
-  from c2net_jax.cli.common import check_int
+  """Sets JAX up (`setup_jax`), then `rollout_for`'s mesh (`mesh.mesh_for` of `--devices`) and env
+  chunk, checked as CLI options."""
+  from c2net_jax.cli.common import check_int, setup_jax
   from c2net_jax.evaluate.rollout import check_env_chunk
   from c2net_jax.mesh import check_split, mesh_for
 
+  setup_jax()
   check_int("--devices", devices, 0)
   check_env_chunk(env_chunk, num_envs)
   mesh = mesh_for(devices)
@@ -149,14 +157,11 @@ def register(app: typer.Typer) -> None:
     policy_network: PolicyNetworkOpt = None,
   ) -> None:
     """One (lambda, tau) against the uncorrected policy on identical initial states."""
-    from c2net_jax.cli.common import check_float, setup_jax
-    from c2net_jax.cli.outputs import check_output_dir
+    from c2net_jax.cli.common import check_float
 
-    _check_rollout_flags(num_envs, steps, seed)
-    check_output_dir("--out", out, force, "evaluation.json")
+    _check_rollout_flags(num_envs, steps, seed, out, force, "evaluation.json")
     check_float("--lambda", lam)
     check_float("--tau", tau)
-    setup_jax()
     layout = _layout(devices, env_chunk, num_envs)
     import jax
     from c2net_jax import distributed, identity, storage
@@ -245,13 +250,9 @@ def register(app: typer.Typer) -> None:
     policy_network: PolicyNetworkOpt = None,
   ) -> None:
     """lambda x tau grid in one compiled call; chosen on validation seeds, reported on held-out seeds."""
-    from c2net_jax.cli.common import setup_jax
     from c2net_jax.cli.fit_cmd import check_fit_model
-    from c2net_jax.cli.outputs import check_output_dir
 
-    _check_rollout_flags(num_envs, steps, seed)
-    check_output_dir("--out", out, force, "sweep.json")
-    setup_jax()
+    _check_rollout_flags(num_envs, steps, seed, out, force, "sweep.json")
     layout = _layout(devices, env_chunk, num_envs)
     from c2net_jax.evaluate import sweep_dir
     from c2net_jax.evaluate.sweep import SweepConfig
