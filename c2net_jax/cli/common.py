@@ -256,6 +256,7 @@ EnvChunkOpt = Annotated[
 ForceOpt = Annotated[bool, typer.Option("--force", help=FORCE_HELP)]
 RunOpt = Annotated[Path, typer.Option("--run", help="A finished `c2net pipeline` run directory.")]
 EpisodeOpt = Annotated[int, typer.Option("--episode", help="Episode (its reset seed).")]
+EpisodeSeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the episodes' reset keys.")]
 
 
 def setup_jax(cache_dir: str | None = None) -> None:

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from c2net_jax.cli.common import EpisodeOpt, ForceOpt, RunOpt
+from c2net_jax.cli.common import EpisodeOpt, EpisodeSeedOpt, ForceOpt, RunOpt
 
 
 def _floats(text: str, size: int, what: str) -> list[float]:
@@ -62,7 +62,7 @@ def register(app: typer.Typer) -> None:
       float, typer.Option("--threshold", help="Edges kept above this normalised NCM edge weight.")
     ] = 0.1,
     unroll: Annotated[int, typer.Option("--unroll", help="Steps the causal paths span.")] = 2,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the episodes' reset keys.")] = 0,
+    seed: EpisodeSeedOpt = 0,
     out: Annotated[
       Optional[Path], typer.Option("--out", help="Output directory (default RUN/explain).")
     ] = None,

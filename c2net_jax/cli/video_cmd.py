@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from c2net_jax.cli.common import EpisodeOpt, RunOpt
+from c2net_jax.cli.common import EpisodeOpt, EpisodeSeedOpt, RunOpt
 
 
 def register(app: typer.Typer) -> None:
@@ -30,7 +30,7 @@ def register(app: typer.Typer) -> None:
     formats: Annotated[
       str, typer.Option("--formats", help="Comma-separated: mp4, gif or both.")
     ] = "mp4,gif",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the episodes' reset keys.")] = 0,
+    seed: EpisodeSeedOpt = 0,
     force: Annotated[
       bool,
       typer.Option("--force", help="Overwrite the episode's video a previous run left in --out."),
