@@ -99,6 +99,13 @@ def add_aggregation_argument(parser) -> None:
   )
 
 
+def add_parallel_compile_argument(parser) -> None:
+  """The benchmarks' `--parallel-compile` option: how many programs `compile_all` compiles at once."""
+  parser.add_argument(
+    "--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)"
+  )
+
+
 def print_table(rows: list[dict], columns: str | Sequence[tuple[str, str, str]]) -> None:
   """A markdown table of `rows`; columns are (header, row key, format spec), e.g. ("env steps/s", "sps", ",.0f"),
   or one string of `header=key[:spec]` items separated by "; " ("envs=num_envs; env steps/s=sps:,.0f").

@@ -22,7 +22,8 @@ from pathlib import Path
 import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best_of, compile_all, device_name, print_table, write_results  # noqa: E402
+from _timing import add_parallel_compile_argument, best_of, compile_all  # noqa: E402
+from _timing import device_name, print_table, write_results  # noqa: E402
 
 
 PEER = "brax:"  # `--peer`: rows named brax:ENV time Brax's env of that name (backend mjx)
@@ -144,9 +145,7 @@ def main(
     default=1.0,
     help="actions uniform in +-this (of the [-1, 1] range)",
   )
-  p.add_argument(
-    "--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)"
-  )
+  add_parallel_compile_argument(p)
   p.add_argument(
     "--peer",
     action="store_true",

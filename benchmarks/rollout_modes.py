@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import best_of, compile_all, device_name, fresh_head, fresh_ncm  # noqa: E402
-from _timing import load_edge_list_graph, print_table, write_results  # noqa: E402
+from _timing import add_parallel_compile_argument, load_edge_list_graph, print_table, write_results  # noqa: E402
 
 
 def main() -> None:
@@ -75,9 +75,7 @@ def main() -> None:
     "axis constrained over a mesh of all local devices; 'none[mesh]', 'precomputed[mesh]'); on one "
     "device its cost against the plain path is the sharding overhead",
   )
-  p.add_argument(
-    "--parallel-compile", type=int, default=1, help="compile this many programs at once (threads)"
-  )
+  add_parallel_compile_argument(p)
   p.add_argument("--out", default=None)
   args = p.parse_args()
   import envs
