@@ -17,6 +17,10 @@ SMALL_PIPELINE = {
   "sweep.taus": (0.5, 2.0),
 }
 
+# A policy and an NCM that do not exist: `evaluate` and `sweep` given them fail on their other
+# options, before loading anything.
+NO_SUCH_MODELS = ["--policy", "no/such/run", "--ncm", "no/such/ncm"]
+
 
 def collect_random(*extra: str, env: str = "causal_chain") -> list[str]:
   """The argv of `c2net collect` under the uniform random policy on `env`, then `extra`."""

@@ -5,6 +5,7 @@ import pytest
 import envs
 from c2net_jax.cli import app
 from c2net_jax.cli.common import run_app
+from helpers import NO_SUCH_MODELS
 
 COMMANDS = (
   "envs",
@@ -48,14 +49,8 @@ def test_envs_lists_the_registry(capsys):
       ["pipeline", "--env", "causal_chain", "--policy-mode", "greedy"],
       "unknown policy mode 'greedy'; policy modes: deterministic, stochastic",
     ),
-    (
-      ["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"],
-      "unknown policy mode",
-    ),
-    (
-      ["sweep", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--policy-mode", "greedy"],
-      "unknown policy mode",
-    ),
+    (["evaluate", *NO_SUCH_MODELS, "--policy-mode", "greedy"], "unknown policy mode"),
+    (["sweep", *NO_SUCH_MODELS, "--policy-mode", "greedy"], "unknown policy mode"),
     (
       ["pipeline", "--env", "causal_chain", "--state-weights", "head"],
       "state_weights='head' applies to mode 'state' only",
@@ -64,10 +59,7 @@ def test_envs_lists_the_registry(capsys):
       ["pipeline", "--env", "causal_chain", "--mode", "state", "--state-weights", "mlp"],
       "unknown state_weights 'mlp'",
     ),
-    (
-      ["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm", "--head", "h"],
-      "--head applies to mode state only",
-    ),
+    (["evaluate", *NO_SUCH_MODELS, "--head", "h"], "--head applies to mode state only"),
     (
       ["distil", "--ncm", "no/such/ncm", "--data", "d.npz", "--hidden", "a,b"],
       "--hidden expects comma-separated integers",

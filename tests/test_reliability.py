@@ -21,7 +21,7 @@ from c2net_jax.cli.common import parse_overrides
 from c2net_jax.data import Transitions
 from c2net_jax.evaluate.rollout import EvalConfig
 from c2net_jax.training.train import PRESETS, TrainConfig
-from helpers import collect_random
+from helpers import NO_SUCH_MODELS, collect_random
 
 TRANSITIONS, ENVS = 2048, 16
 
@@ -244,7 +244,7 @@ def test_fuzzed_overrides_parse_or_fail_with_value_error(algo, items):
   ],
 )
 def test_bad_rollout_options(capsys, argv, message):
-  fails(capsys, argv + ["--policy", "no/such/run", "--ncm", "no/such/ncm"], message)
+  fails(capsys, argv + NO_SUCH_MODELS, message)
 
 
 def test_eval_config_refuses_zero_steps():
@@ -551,11 +551,11 @@ _NUMBERS = st.one_of(
 )
 _NUMERIC = {  # command prefix (whose inputs do not exist), and its numeric options
   "evaluate": (
-    ["evaluate", "--policy", "no/such/run", "--ncm", "no/such/ncm"],
+    ["evaluate", *NO_SUCH_MODELS],
     ["--envs", "--steps", "--lambda", "--tau", "--seed", "--state-refresh", "--devices"],
   ),
   "sweep": (
-    ["sweep", "--policy", "no/such/run", "--ncm", "no/such/ncm"],
+    ["sweep", *NO_SUCH_MODELS],
     ["--envs", "--steps", "--lambdas", "--taus", "--devices", "--env-chunk"],
   ),
   "fit": (

@@ -132,6 +132,10 @@ def _rollout(f, *extra: str) -> list[str]:
   ]
 
 
+def _explain(f, *extra: str) -> list[str]:
+  return ["explain", "--run", str(f["run"]), *extra, "--out", "x"]
+
+
 # Each case: (name, argv of the finished runs `f`, the message).
 CASES = [
   # a finished result replaced or written into
@@ -223,22 +227,22 @@ CASES = [
   # formerly accepted silently
   (
     "explain-intervene-nan",
-    lambda f: ["explain", "--run", str(f["run"]), "--intervene", "help_0=nan", "--out", "x"],
+    lambda f: _explain(f, "--intervene", "help_0=nan"),
     "--intervene: expected finite numbers",
   ),
   (
     "explain-intervene-range",
-    lambda f: ["explain", "--run", str(f["run"]), "--intervene", "help_0=3", "--out", "x"],
+    lambda f: _explain(f, "--intervene", "help_0=3"),
     "outside the action range [-1, 1]",
   ),
   (
     "explain-alternative-nan",
-    lambda f: ["explain", "--run", str(f["run"]), "--alternative", "nan,0,0,0", "--out", "x"],
+    lambda f: _explain(f, "--alternative", "nan,0,0,0"),
     "--alternative: expected finite numbers",
   ),
   (
     "explain-step-past-the-episode",
-    lambda f: ["explain", "--run", str(f["run"]), "--step", "99999", "--out", "x"],
+    lambda f: _explain(f, "--step", "99999"),
     "causal_chain's episodes last 200 steps; give a step in [0, 199]",
   ),
   (
@@ -599,7 +603,7 @@ _COMMANDS = {
     ["--lr", "--epochs", "--seeds", "--hidden", "--batch-size", "--holdout", "--seed", "--layers"],
   ),
   "explain": (
-    lambda f: ["explain", "--run", str(f["run"]), "--out", "x"],
+    _explain,
     ["--episode", "--step", "--unroll", "--seed", "--threshold"],
   ),
   "train": (
