@@ -27,19 +27,11 @@ from c2net_jax.cli.common import INT_MAX, run_app
 from c2net_jax.cli.common import parse_overrides
 from c2net_jax.training.program import trained_steps
 from c2net_jax.pipeline import PipelineConfig, run_pipeline
+from helpers import SMALL_PIPELINE, collect_random
 
 # A finished pipeline run at CPU-test budgets (about a minute: its train stage is the train run
 # the checkpoint cases copy).
-SMALL = {
-  "train_overrides": {"num_timesteps": 20_000},
-  "collect.num_transitions": 4096,
-  "ncm.epochs": 2,
-  "ncm.hidden": 16,
-  "eval.num_envs": 16,
-  "eval.num_steps": 50,
-  "sweep.lams": (0.5, 1.0),
-  "sweep.taus": (0.5, 2.0),
-}
+SMALL = {**SMALL_PIPELINE, "ncm.epochs": 2, "eval.num_steps": 50}
 LOOP_FILES = ("loop_state.npz", "loop_state.json", "portable_state.npz")
 
 
@@ -140,6 +132,10 @@ def _rollout(f, *extra: str) -> list[str]:
   ]
 
 
+def _explain(f, *extra: str) -> list[str]:
+  return ["explain", "--run", str(f["run"]), *extra, "--out", "x"]
+
+
 # Each case: (name, argv of the finished runs `f`, the message).
 CASES = [
   # a finished result replaced or written into
@@ -197,15 +193,7 @@ CASES = [
   ),
   (
     "collect-huge",
-    lambda f: [
-      "collect",
-      "--policy",
-      "random",
-      "--env",
-      "causal_chain",
-      "--transitions",
-      "100000000000",
-    ],
+    lambda f: collect_random("--transitions", "100000000000"),
     "--transitions must be an integer <= 2,147,483,647, got 100,000,000,000",
   ),
   (
@@ -227,7 +215,7 @@ CASES = [
   ),
   (
     "seed-huge",
-    lambda f: ["collect", "--policy", "random", "--env", "causal_chain", "--seed", str(2**64)],
+    lambda f: collect_random("--seed", str(2**64)),
     "--seed must be an integer <= 9,223,372,036,854,775,807",
   ),
   (
@@ -239,22 +227,22 @@ CASES = [
   # formerly accepted silently
   (
     "explain-intervene-nan",
-    lambda f: ["explain", "--run", str(f["run"]), "--intervene", "help_0=nan", "--out", "x"],
+    lambda f: _explain(f, "--intervene", "help_0=nan"),
     "--intervene: expected finite numbers",
   ),
   (
     "explain-intervene-range",
-    lambda f: ["explain", "--run", str(f["run"]), "--intervene", "help_0=3", "--out", "x"],
+    lambda f: _explain(f, "--intervene", "help_0=3"),
     "outside the action range [-1, 1]",
   ),
   (
     "explain-alternative-nan",
-    lambda f: ["explain", "--run", str(f["run"]), "--alternative", "nan,0,0,0", "--out", "x"],
+    lambda f: _explain(f, "--alternative", "nan,0,0,0"),
     "--alternative: expected finite numbers",
   ),
   (
     "explain-step-past-the-episode",
-    lambda f: ["explain", "--run", str(f["run"]), "--step", "99999", "--out", "x"],
+    lambda f: _explain(f, "--step", "99999"),
     "causal_chain's episodes last 200 steps; give a step in [0, 199]",
   ),
   (
@@ -279,7 +267,7 @@ CASES = [
   ),
   (
     "collect-txt",
-    lambda f: ["collect", "--policy", "random", "--env", "causal_chain", "--out", "x.txt"],
+    lambda f: collect_random("--out", "x.txt"),
     "give a file name ending in .npz, not .txt",
   ),
   # messages
@@ -615,7 +603,7 @@ _COMMANDS = {
     ["--lr", "--epochs", "--seeds", "--hidden", "--batch-size", "--holdout", "--seed", "--layers"],
   ),
   "explain": (
-    lambda f: ["explain", "--run", str(f["run"]), "--out", "x"],
+    _explain,
     ["--episode", "--step", "--unroll", "--seed", "--threshold"],
   ),
   "train": (
