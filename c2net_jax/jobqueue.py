@@ -556,10 +556,11 @@ def run(
   root: str | Path = ".",
   state: str | Path = STATE,
   work: str | Path = "runs/queue",
+  only: tuple[str, ...] = (),
 ) -> dict[str, Any]:
   """One run of the queue (see the module docstring): the first unfinished jobs, in order, each
-  started only when its minimum time is left, until `limit_s` seconds (less `MARGIN_S`) are spent.
-  Writes `out/<job>.tgz` for every job it touched, `out/queue.json` (what each attempt did) and
+  started only when its minimum time is left, until `limit_s` seconds (less `MARGIN_S`) are spent;
+  with `only`, just the jobs of those ids (for a run too short for the job at the head). Writes `out/<job>.tgz` for every job it touched, `out/queue.json` (what each attempt did) and
   `out/queue.log`; returns the record."""
   t_run = time.perf_counter()
   root, state, out = Path(root).resolve(), Path(state), Path(out)
@@ -567,6 +568,8 @@ def run(
   if state.is_absolute():
     raise ValueError(f"--state {state}: a path relative to the repository root")
   jobs = read_jobs(root / jobs_file if not Path(jobs_file).is_absolute() else jobs_file)
+  if unknown := sorted(set(only) - {j.id for j in jobs}):
+    raise ValueError(f"{jobs_file}: no job {', '.join(unknown)} (--only)")
   if not limit_s > MARGIN_S:
     raise ValueError(f"--limit must be more than {MARGIN_S:.0f} s, got {limit_s}")
   out.mkdir(parents=True, exist_ok=True)
@@ -578,7 +581,7 @@ def run(
   record: dict[str, Any] = {"device": device, "limit_s": limit_s, "started": _now(), "attempts": []}
   for job in jobs:
     status = read_status(root, state, job)
-    if status.get("done"):
+    if status.get("done") or (only and job.id not in only):
       continue
     if job.hold:
       log(f"{job.id}: held ({job.hold})")

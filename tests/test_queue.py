@@ -208,3 +208,11 @@ def test_an_archive_over_the_file_limit_comes_back_in_parts_and_lands_whole(tmp_
   (tmp_path / "out" / "big.tgz.part01").unlink()
   with pytest.raises(ValueError, match="parts 00, 02; expected 00 to 01"):
     jobqueue.land(tmp_path / "out", root=repo)
+
+
+def test_only_runs_the_named_jobs_and_refuses_an_unknown_id(tmp_path):
+  host = _checkout(tmp_path / "host")
+  record = jobqueue.run("jobs.json", 60, tmp_path / "out", root=host, only=("hello",))
+  assert [a["id"] for a in record["attempts"]] == ["hello"]  # cc-ppo, first in the list, waits
+  with pytest.raises(ValueError, match="no job nope"):
+    jobqueue.run("jobs.json", 60, tmp_path / "out", root=host, only=("nope",))

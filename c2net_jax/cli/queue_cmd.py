@@ -29,13 +29,19 @@ def run_command(
   state: Path = typer.Option(
     Path("experiments/gpu/state"), "--state", help="The jobs' state, relative to the repository."
   ),
+  only: str = typer.Option(
+    None, "--only", help="Comma-separated job ids: work on these alone (in the list's order)."
+  ),
 ) -> None:
   """Take the first unfinished jobs in order, resume each from its state, work until --limit."""
   from c2net_jax import jobqueue
 
   if not limit > 0:  # NaN too
     raise ValueError(f"--limit must be a number of seconds > 0, got {limit}")
-  record = jobqueue.run(jobs, limit, out, state=state)
+  ids = tuple(i.strip() for i in only.split(",") if i.strip()) if only is not None else ()
+  if only is not None and not ids:
+    raise ValueError("--only needs one or more job ids")
+  record = jobqueue.run(jobs, limit, out, state=state, only=ids)
   for a in record["attempts"]:
     what = "done" if a.get("finished") else f"step {a.get('to_step', '-')}"
     print(f"{a['id']}: {what} after {a['wall_s']:.0f} s")

@@ -3,7 +3,8 @@
 #   experiments/gpu/queue.sh LIMIT_S      (run from the repository root; writes under $OUT)
 # Installs the wheels the host lacks (carried in .whl/, see docs/gpu.md), then works through the
 # first unfinished jobs of experiments/gpu/queue.json until LIMIT_S seconds, each resumed from its
-# committed state under experiments/gpu/state/. What comes back is landed and committed here with
+# committed state under experiments/gpu/state/ (ONLY=id1,id2 in the environment: those jobs alone,
+# for a run too short for the job at the head). What comes back is landed and committed here with
 #   c2net queue land OUT_DIR && git add experiments/gpu/state experiments/results benchmarks/results
 set -u
 cd "$(dirname "$0")/../.."
@@ -18,6 +19,6 @@ export PYTHONUNBUFFERED=1 JAX_DEFAULT_MATMUL_PRECISION=highest MPLBACKEND=Agg
 OUT=${OUT:-runs/queue-out}
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total --format=csv 2>/dev/null | tee "$OUT/gpu.txt"
-python3 -m c2net_jax.cli queue run experiments/gpu/queue.json --limit $((LIMIT - (SECONDS - T0))) --out "$OUT" 2>&1 \
+python3 -m c2net_jax.cli queue run experiments/gpu/queue.json --limit $((LIMIT - (SECONDS - T0))) --out "$OUT" ${ONLY:+--only "$ONLY"} 2>&1 \
   | grep --line-buffered -v "Failed to import"
 python3 -m c2net_jax.cli queue status experiments/gpu/queue.json
