@@ -266,6 +266,47 @@ def test_correction_helps_on_causal_chain():
   np.testing.assert_array_equal(res["returns"][0], res2["returns"][0])
 
 
+def test_arms_run_in_groups_match_one_call_and_a_killed_sweep_resumes_from_its_groups(tmp_path):
+  """`run_arms(arm_chunk=...)` gives every arm's episodes as one call does (to float rounding), per-arm
+  weightings included; with `cache`, a second call reads the groups the first wrote and runs none."""
+  env = envs.make("causal_chain")
+  spec = env.spec
+  rollout = make_paired_rollout(
+    env, _timid_policy(spec), spec, EvalConfig(num_envs=16, num_steps=40)
+  )
+  W = env.true_action_influence()
+  per_arm = np.stack([W * s for s in (0.0, 1.0, -1.0, 0.5, 2.0)])  # [K, action, reward]
+  lams, taus = [0.0, 0.5, 0.5, 1.0, 0.25], [1.0, 0.2, 1.0, 2.0, 0.5]
+  key = jax.random.PRNGKey(3)
+  whole, _ = run_arms(rollout, None, per_arm, None, lams, taus, key)
+  grouped, timing = run_arms(
+    rollout, None, per_arm, None, lams, taus, key, arm_chunk=2, cache=tmp_path
+  )
+  assert sorted(p.name for p in tmp_path.iterdir()) == [
+    "arms-0000-0002.npz",
+    "arms-0002-0004.npz",
+    "arms-0004-0005.npz",  # the last group, padded to 2 arms when run, keeps its own arm
+  ]
+  assert set(grouped) == set(whole) and "arms_reused" not in timing
+  for k in whole:
+    assert grouped[k].shape == whole[k].shape, k
+    np.testing.assert_allclose(grouped[k], whole[k], rtol=1e-5, atol=1e-5, err_msg=k)
+  assert not np.allclose(whole["returns"][1], whole["returns"][2])  # the arms do differ
+
+  class NoRun:  # a resumed call with every group on disk compiles and runs nothing
+    num_steps = rollout.num_steps
+
+    def lower(self, *a):
+      raise AssertionError("a cached group was run again")
+
+  again, timing = run_arms(
+    NoRun(), None, per_arm, None, lams, taus, key, arm_chunk=2, cache=tmp_path
+  )
+  assert timing["arms_reused"] == 5
+  for k in whole:
+    np.testing.assert_array_equal(again[k], grouped[k])
+
+
 def test_sweep_selects_on_validation_and_reports_heldout():
   env = envs.make("causal_chain")
   spec = env.spec

@@ -195,6 +195,52 @@ def test_policy_mode_reruns_only_sweep_and_report(finished):
   assert storage.read_json(sweep_dir / "config.json")["eval"]["policy_mode"] == "stochastic"
 
 
+def test_a_sweep_stopped_after_its_validation_groups_resumes_without_transitions(
+  finished, tmp_path
+):
+  """With controls and `arm_chunk`, a sweep stopped after its validation seeds, then resumed with its
+  transitions gone (as the GPU queue carries a run), reuses the validation groups and the control
+  weightings it drew, and reports what an uninterrupted run reports."""
+  import shutil
+
+  src, _, _ = finished
+  config = PipelineConfig.for_preset(
+    "causal_chain", "ppo", "smoke", **{**SMALL, "controls": True, "arm_chunk": 8}
+  )
+  runs = {}
+  for name in ("whole", "resumed"):
+    runs[name] = tmp_path / name
+    shutil.copytree(
+      src, runs[name], ignore=shutil.ignore_patterns("sweep-*", "report-*", "summary*")
+    )
+  whole = run_pipeline(config, runs["whole"])
+
+  def stop_after_validation(stage, event, info):
+    if (stage, event) == ("sweep", "validation_done"):
+      raise _Killed
+
+  with pytest.raises(_Killed):
+    run_pipeline(config, runs["resumed"], progress_fn=stop_after_validation)
+  sweep = next((runs["resumed"] / "stages").glob("sweep-*"))
+  groups = sorted(p.name for p in (sweep / "arms" / "validation").iterdir())
+  assert len(groups) >= 2 and (sweep / "weightings.json").is_file()
+  assert not (sweep / "arms" / "heldout").exists()
+  next((runs["resumed"] / "stages").glob("collect-*/transitions.npz")).unlink()
+  heard = []
+  resumed = run_pipeline(
+    config, runs["resumed"], progress_fn=lambda s, e, i: heard.append((s, e, i))
+  )
+  (validation,) = [i for s, e, i in heard if (s, e) == ("sweep", "validation_done")]
+  assert validation["arms_reused"] == validation["arms"] > 8  # every group, read back
+  assert not (sweep / "arms").exists()  # finished: the groups are gone, sweep.json holds the result
+  assert resumed["heldout"] == whole["heldout"] and resumed["chosen"] == whole["chosen"]
+  a = storage.read_json(sweep / "sweep.json")
+  b = storage.read_json(next((runs["whole"] / "stages").glob("sweep-*/sweep.json")))
+  assert a["controls"] == b["controls"] and a["grid"] == b["grid"]
+  # drawn from the transitions by the first attempt, run again by the second without them
+  assert {"regression", "random-graph"} <= set(a["controls"]["controls"])
+
+
 _CHILD = """
 import sys, json
 from c2net_jax.pipeline import PipelineConfig, run_pipeline

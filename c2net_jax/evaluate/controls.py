@@ -381,8 +381,11 @@ def sweep_with_controls(
   controls: Sequence[tuple[str, np.ndarray]] | None = None,
   state_model=None,
   progress_fn=None,
+  arm_chunk: int | None = None,
+  cache=None,
 ) -> dict[str, Any]:
-  """The sweep of W and of every control weighting in one compiled call per seed set (validation, held-out).
+  """The sweep of W and of every control weighting in one compiled call per seed set (validation, held-out;
+  `arm_chunk`, `cache`: `rollout.run_arms`').
   `controls`: (label, W') pairs, or (label, W', note) as `data_controls` gives; default
   `control_weights(W)`. A W' that is None or all zero is left out (see the module docstring).
 
@@ -394,7 +397,7 @@ def sweep_with_controls(
   """
   labels, run, extra, W_arms, lams, taus = _weighting_arms(W, controls, sweep)
   val, test, timing = run_validation_and_heldout(
-    rollout, policy_params, W_arms, None, lams, taus, sweep, progress_fn
+    rollout, policy_params, W_arms, None, lams, taus, sweep, progress_fn, arm_chunk, cache
   )
   out = choose_and_report(
     val, test, spec, sweep, rollout, labels, state_model, extra.get("excluded")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import jax
@@ -26,7 +27,7 @@ import numpy as np
 from jax.sharding import Mesh
 
 from c2net_jax.evaluate import correct as correct_lib
-from c2net_jax import distributed
+from c2net_jax import distributed, storage
 from c2net_jax import mesh as mesh_lib
 from c2net_jax.evaluate import stats
 from c2net_jax.ncm.evaluation import LinearSCM
@@ -455,25 +456,59 @@ def run_arms(
   lams: Sequence[float],
   taus: Sequence[float],
   key: jax.Array,
+  arm_chunk: int | None = None,
+  cache: Path | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-  """Runs the compiled paired rollout; returns host arrays and timing (compile apart from run)."""
-  lams = jnp.asarray(lams, jnp.float32)
-  taus = jnp.asarray(taus, jnp.float32)
-  W = jnp.asarray(W, jnp.float32)
-  t0 = time.perf_counter()
-  compiled = rollout.lower(policy_params, W, ncm_params, lams, taus, key).compile()
-  compile_s = time.perf_counter() - t0
-  t0 = time.perf_counter()
-  out = jax.block_until_ready(compiled(policy_params, W, ncm_params, lams, taus, key))
-  run_s = time.perf_counter() - t0
-  host = distributed.gather(out)
-  env_steps = float(np.sum(host["length"]))
-  return host, {
-    "compile_s": compile_s,
-    "run_s": run_s,
-    "env_steps": env_steps,
-    "env_steps_per_s": env_steps / max(run_s, 1e-9),
-  }
+  """Runs the compiled paired rollout; returns host arrays [K, ...] and timing (compile apart from
+  run).
+
+  `arm_chunk`: the arms run in groups of this many (the last padded with copies of its final arm,
+  so one executable serves every group), for grids too large to run, or to finish, at once.
+  `cache`: each group's host results are written there (`arms-<first>-<end>.npz`) as it finishes,
+  and a later call with the same arguments reads them instead of running them again, so a killed
+  sweep resumes at its first unfinished group. Arms are independent (each starts from the same
+  reset keys and draws the same policy keys), so grouped episodes are the ungrouped ones up to float
+  rounding."""
+  lams = np.asarray(lams, np.float32)
+  taus = np.asarray(taus, np.float32)
+  W = np.asarray(W, np.float32)
+  K = len(lams)
+  size = min(arm_chunk or K, K)
+  compiled, parts = None, []
+  timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0.0, "arms_reused": 0}
+  for k0 in range(0, K, size):
+    k1 = min(k0 + size, K)
+    path = None if cache is None else Path(cache) / f"arms-{k0:04d}-{k1:04d}.npz"
+    if path is not None and path.is_file():
+      parts.append(storage.read_npz(path))
+      timing["arms_reused"] += k1 - k0
+      continue
+    arms = np.minimum(np.arange(k0, k0 + size), k1 - 1)
+    args = (
+      policy_params,
+      jnp.asarray(W[arms] if W.ndim == 3 else W),
+      ncm_params,
+      jnp.asarray(lams[arms]),
+      jnp.asarray(taus[arms]),
+      key,
+    )
+    if compiled is None:
+      t0 = time.perf_counter()
+      compiled = rollout.lower(*args).compile()
+      timing["compile_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    timing["run_s"] += time.perf_counter() - t0
+    host = {k: v[: k1 - k0] for k, v in distributed.gather(out).items()}
+    timing["env_steps"] += float(np.sum(host["length"]))
+    if path is not None:
+      storage.write_npz(path, compress=True, **host)
+    parts.append(host)
+  host = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+  timing["env_steps_per_s"] = timing["env_steps"] / max(timing["run_s"], 1e-9)
+  if not timing["arms_reused"]:
+    del timing["arms_reused"]
+  return host, timing
 
 
 def policy_returns(

@@ -5,6 +5,7 @@ of an arm against the uncorrected one (`summarize`)."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any, Sequence
 
 import jax
@@ -110,12 +111,22 @@ class SweepConfig:
 
 
 def run_validation_and_heldout(
-  rollout, policy_params, W, ncm_params, lams, taus, sweep: SweepConfig, progress_fn=None
+  rollout,
+  policy_params,
+  W,
+  ncm_params,
+  lams,
+  taus,
+  sweep: SweepConfig,
+  progress_fn=None,
+  arm_chunk: int | None = None,
+  cache: Path | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, dict[str, float]]]:
   """Every arm on the validation seeds, then on the held-out seeds: one executable, only the key
   differs. Returns (validation results, held-out results, {"validation": timing, "heldout": timing});
   `progress_fn(event, info)` hears "validation_done" and "heldout_done", info holding the seed set's
-  name for people ("seeds": "validation" / "held-out"), the arm count and the run's timing."""
+  name for people ("seeds": "validation" / "held-out"), the arm count and the run's timing.
+  `arm_chunk`, `cache`: `run_arms`' (each seed set's groups under `cache/<validation|heldout>`)."""
   runs, timing = {}, {}
   seed_sets = (
     ("validation", "validation", sweep.validation_seed),
@@ -123,7 +134,15 @@ def run_validation_and_heldout(
   )
   for name, label, seed in seed_sets:
     runs[name], timing[name] = run_arms(
-      rollout, policy_params, W, ncm_params, lams, taus, jax.random.PRNGKey(seed)
+      rollout,
+      policy_params,
+      W,
+      ncm_params,
+      lams,
+      taus,
+      jax.random.PRNGKey(seed),
+      arm_chunk,
+      None if cache is None else Path(cache) / name,
     )
     if progress_fn:
       progress_fn(f"{name}_done", {"seeds": label, "arms": len(lams), **timing[name]})
@@ -139,8 +158,11 @@ def sweep_and_select(
   sweep: SweepConfig,
   state_model: LinearSCM | None = None,
   progress_fn=None,
+  arm_chunk: int | None = None,
+  cache: Path | None = None,
 ) -> dict[str, Any]:
-  """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds.
+  """Chooses (lambda, tau) on validation seeds and reports it on held-out seeds (`arm_chunk`,
+  `cache`: `run_arms`').
 
   Both runs evaluate the whole grid in one compiled call (`run_validation_and_heldout`). The chosen
   arm is the best validation mean *if* it beats lambda = 0 with paired p < `min_validation_gain_p`;
@@ -149,7 +171,7 @@ def sweep_and_select(
   """
   lams, taus = sweep.arms()
   val, test, timing = run_validation_and_heldout(
-    rollout, policy_params, W, ncm_params, lams, taus, sweep, progress_fn
+    rollout, policy_params, W, ncm_params, lams, taus, sweep, progress_fn, arm_chunk, cache
   )
   return {**select_and_report(val, test, spec, sweep, rollout, state_model), "timing": timing}
 

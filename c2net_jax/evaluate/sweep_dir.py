@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import numpy as np
+
 from c2net_jax import distributed, identity, storage
 from c2net_jax.evaluate import controls as controls_lib
 from c2net_jax.evaluate.rollout import EvalConfig, rollout_for
@@ -93,12 +95,24 @@ def state_model(fitted, data: Path | None, env, policy: str | Path):
   return significant_scm(fitted, transitions)
 
 
-def control_weightings(fitted, seed: int, data=None, progress_fn=None) -> list[tuple]:
+def control_weightings(
+  fitted, seed: int, data=None, progress_fn=None, keep: Path | None = None
+) -> list[tuple]:
   """The placebo weightings of the NCM's W (`controls.control_weights`) and, given the transitions
-  `data`, the regression and random-graph controls fitted on them (`controls.data_controls`)."""
+  `data`, the regression and random-graph controls fitted on them (`controls.data_controls`).
+
+  `keep`: a JSON file the weightings are written to, and read from when it exists, so a sweep
+  resumed without its transitions runs the same controls as the attempt that drew them."""
+  if keep is not None and Path(keep).is_file():
+    return [
+      (label, None if w is None else np.asarray(w, np.float32), *rest)
+      for label, w, *rest in storage.read_json(keep)
+    ]
   weightings = controls_lib.control_weights(fitted.precomputed_weights, seed=seed)
   if data is not None:
     weightings += controls_lib.data_controls(fitted, data, seed=seed, progress_fn=progress_fn)
+  if keep is not None:
+    storage.write_json(keep, [[label, w, *rest] for label, w, *rest in weightings])
   return weightings
 
 
@@ -112,11 +126,14 @@ def run_sweep(
   weightings: Sequence[tuple] | None = None,
   state_model=None,
   progress_fn: ProgressFn | None = None,
+  arm_chunk: int | None = None,
+  cache: Path | None = None,
 ) -> dict[str, Any]:
   """The sweep of the NCM's W over `sweep_config`'s grid, chosen on validation seeds and reported on
   held-out seeds (`sweep.sweep_and_select`); with `weightings`, every control weighting beside it
   in the same call, the result shaped as a plain sweep's with the controls under "controls"
-  (`controls.as_sweep_result`). `ncm_params`: mode state's W(s) source's params."""
+  (`controls.as_sweep_result`). `ncm_params`: mode state's W(s) source's params. `arm_chunk`,
+  `cache`: `rollout.run_arms`'."""
   W = fitted.precomputed_weights
   if weightings is not None:
     return controls_lib.as_sweep_result(
@@ -129,6 +146,8 @@ def run_sweep(
         weightings,
         state_model=state_model,
         progress_fn=progress_fn,
+        arm_chunk=arm_chunk,
+        cache=cache,
       )
     )
   return sweep_and_select(
@@ -140,6 +159,8 @@ def run_sweep(
     sweep_config,
     state_model=state_model,
     progress_fn=progress_fn,
+    arm_chunk=arm_chunk,
+    cache=cache,
   )
 
 

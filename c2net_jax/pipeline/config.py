@@ -47,6 +47,8 @@ class PipelineConfig:
   `mesh.mesh_for`); the same numbers to float tolerance, so it does not key any stage. `env_chunk`:
   the sweep steps the envs of each arm in sequential chunks of this many (None: all at once;
   `evaluate.make_paired_rollout`), for batches too large for device memory; it keys no stage either.
+  `arm_chunk`: the sweep runs its arms in groups of this many, each written as it finishes, so a
+  killed sweep resumes at its first unfinished group (`evaluate.rollout.run_arms`); it keys no stage.
   The sweep's policy is `eval.policy_mode` ("deterministic" or "stochastic"; collect always uses
   the deterministic policy plus its own exploration noise).
   """
@@ -69,6 +71,7 @@ class PipelineConfig:
   controls: bool = False
   devices: int = 1
   env_chunk: int | None = None
+  arm_chunk: int | None = None
 
   def __post_init__(self):
     for name in SECTIONS:  # every stage runs with the run's seed
@@ -88,6 +91,10 @@ class PipelineConfig:
     from c2net_jax.evaluate.rollout import check_env_chunk
 
     check_env_chunk(self.env_chunk, self.eval.num_envs)
+    if self.arm_chunk is not None and (
+      isinstance(self.arm_chunk, bool) or not isinstance(self.arm_chunk, int) or self.arm_chunk < 1
+    ):
+      raise ValueError(f"arm_chunk must be an integer >= 1 or null, got {self.arm_chunk!r}")
     if self.policy is not None:
       check_policy_dir(self.policy, self.env, self.algo, self.policy_network)
     elif self.policy_network:

@@ -39,6 +39,9 @@ def preset(name: str, env: str) -> dict[str, Any]:
       "ncm_seeds": 4,
       "eval": {"num_envs": 4096},
       "sweep": {"lams": (0.25, 0.5, 1.0), "taus": (0.5, 1.0, 2.0)},
+      # 127 arms with controls, over 1B env steps for humanoid: groups of 16 arms (about a minute
+      # each on an H100) that a time-limited run keeps as they finish.
+      "arm_chunk": 16,
     }
   if name == "smoke":
     out = merge(_CPU_BASE, {})

@@ -313,27 +313,40 @@ def sweep(
     progress = lambda ev, i: ctx.emit("sweep", ev, i)  # noqa: E731
     weightings = None
     if c.controls:
+      keep = d / "weightings.json"  # drawn by an earlier attempt: the same controls again
       has_data = (s_collect.dir / "transitions.npz").is_file()
-      if not has_data:
+      if not has_data and not keep.is_file():
         ctx.emit(
           "sweep",
           "note",
           {"message": "no transitions: regression and random-graph controls not run"},
         )
-      data = ctx.data(s_collect) if has_data else None
-      weightings = sweep_dir.control_weightings(fitted, c.seed, data, progress)
+      data = ctx.data(s_collect) if has_data and not keep.is_file() else None
+      weightings = sweep_dir.control_weightings(fitted, c.seed, data, progress, keep)
     ncm_params = state_source.params if c.eval.mode == "state" else None
     result = sweep_dir.run_sweep(
-      rollout, ctx.env.spec, policy_params, fitted, c.sweep, ncm_params, weightings, scm, progress
+      rollout,
+      ctx.env.spec,
+      policy_params,
+      fitted,
+      c.sweep,
+      ncm_params,
+      weightings,
+      scm,
+      progress,
+      arm_chunk=c.arm_chunk,
+      cache=d / "arms",
     )
     result["num_steps"] = rollout.num_steps
     write_result(d / "sweep.json", {**result, **identity.of_spec(ctx.env.spec)})
+    shutil.rmtree(d / "arms", ignore_errors=True)  # the groups a killed attempt would reuse
     return {
       "chosen": result["chosen"],
       "heldout_pct_change": result["heldout"]["return"]["pct_change"],
     }
 
-  stage.run(body, ctx.emit)
+  # keep: what a killed attempt finished (its arm groups, its control weightings) is reused.
+  stage.run(body, ctx.emit, keep=True)
   return stage, storage.read_json(stage.dir / "sweep.json")
 
 
