@@ -601,6 +601,7 @@ def test_fuzzed_numeric_options_fail_in_one_line(capsys, tmp_path, command, pick
     (["--preset", "huge"], "unknown preset 'huge'"),
     (["--algo", "dqn"], "unknown algo 'dqn'"),
     (["--env-chunk", "7"], "divides the envs per arm (64), got 7"),
+    (["--arm-chunk", "0"], "arm_chunk must be an integer >= 1 or null, got 0"),
   ],
 )
 def test_pipeline_refuses_bad_options_before_training(capsys, extra, message):

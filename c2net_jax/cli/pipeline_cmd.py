@@ -81,6 +81,12 @@ def register(app: typer.Typer) -> None:
       "numbers to float tolerance).",
     ),
     env_chunk: EnvChunkOpt = None,
+    arm_chunk: int = typer.Option(
+      None,
+      "--arm-chunk",
+      help="Sweep the arms in groups of this many, each kept as it finishes, so a killed sweep "
+      "resumes at its first unfinished group (default: the preset's; paper 16, else all at once).",
+    ),
     force: bool = typer.Option(
       False,
       "--force",
@@ -97,6 +103,7 @@ def register(app: typer.Typer) -> None:
       ("--eval-steps", eval_steps),
       ("--state-refresh", state_refresh),
       ("--env-chunk", env_chunk),
+      ("--arm-chunk", arm_chunk),
       ("--devices", devices),
     ):
       if value is not None:
@@ -138,6 +145,7 @@ def register(app: typer.Typer) -> None:
       controls=controls,
       devices=devices,
       env_chunk=env_chunk,
+      **({} if arm_chunk is None else {"arm_chunk": arm_chunk}),
     )
     from c2net_jax.evaluate.correct import reward_mix
 
