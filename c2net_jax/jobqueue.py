@@ -456,8 +456,8 @@ def _step(run: Path) -> int:
 def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float, log: _Log):
   """One attempt at a pipeline job by `deadline`: the run continues from its carried directory (its
   finished stages are skipped), is killed at the deadline less `EXPORT_S` if still running, and is
-  carried on without its transitions (nor, before the NCM is fitted, its collect and discover
-  stages); finished, it goes to `results_dir`."""
+  carried on without its transitions (nor, before the NCM is fitted, its collect, discover and
+  fit stages); finished, it goes to `results_dir`."""
   jdir = root / state / job.id
   run = work / job.id
   shutil.rmtree(run, ignore_errors=True)
@@ -469,13 +469,13 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
   done = sorted(p.parent.name.split("-")[0] for p in run.glob("stages/*/done.json"))
   attempt: dict[str, Any] = {"resumed": resumed, "rc": rc, "stages_done": done}
   # Not carried: the transitions (too large to travel: 41 MB for humanoid's 20,000), so before the
-  # NCM is fitted the collect and discover stages are run again (about a minute on a GPU); a
-  # trained policy's loop states once its training is done.
+  # NCM is fitted the collect and discover stages are run again (about a minute on a GPU), and an
+  # unfinished fit starts over; a trained policy's loop states once its training is done.
   from c2net_jax.training import checkpoint as loop_checkpoint
 
   spent = ["transitions.npz"]
   if not any(run.glob("stages/fit-*/done.json")):
-    spent += ["collect-*", "discover-*"]
+    spent += ["collect-*", "discover-*", "fit-*"]
   if any(run.glob("stages/train-*/done.json")):
     spent += [loop_checkpoint.LOOP_STATE, loop_checkpoint.PORTABLE_STATE]
   ignore = shutil.ignore_patterns(*spent)

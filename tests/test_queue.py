@@ -216,3 +216,48 @@ def test_only_runs_the_named_jobs_and_refuses_an_unknown_id(tmp_path):
   assert [a["id"] for a in record["attempts"]] == ["hello"]  # cc-ppo, first in the list, waits
   with pytest.raises(ValueError, match="no job nope"):
     jobqueue.run("jobs.json", 60, tmp_path / "out", root=host, only=("nope",))
+
+
+@pytest.mark.parametrize("fitted", [False, True])
+def test_a_stopped_pipeline_job_is_carried_without_its_transitions(tmp_path, monkeypatch, fitted):
+  """What a pipeline job stopped at its time limit carries to the next run: never the transitions;
+  before the NCM is fitted, not the collect, discover and unfinished fit stages either (rerun);
+  a sweep's finished arm groups and control weightings always."""
+  root = tmp_path / "repo"
+  root.mkdir()
+  jobs = [{"id": "p", "pipeline": ["--env", "causal_chain"], "results_dir": "res/p", "min_s": 1}]
+  (root / "jobs.json").write_text(json.dumps(jobs))
+
+  def stopped_pipeline(argv, seconds, log, cwd):
+    run = Path(argv[argv.index("--out") + 1])
+    stages = {
+      "collect-a": ["transitions.npz", "done.json"],
+      "discover-b": ["graph.json", "done.json"],
+    }
+    stages["fit-c"] = ["ncm/ncm.npz"] + (["done.json"] if fitted else [])
+    if fitted:
+      stages["sweep-d"] = ["weightings.json", "arms/validation/arms-0000-0016.npz"]
+    for stage, files in stages.items():
+      for f in files:
+        (run / "stages" / stage / f).parent.mkdir(parents=True, exist_ok=True)
+        (run / "stages" / stage / f).write_text("x")
+    return 124
+
+  monkeypatch.setattr(jobqueue, "_call", stopped_pipeline)
+  jobqueue.run("jobs.json", 100, tmp_path / "out", root=root)
+  carried = root / "experiments/gpu/state/p/run/stages"
+  kept = sorted(str(p.relative_to(carried)) for p in carried.rglob("*") if p.is_file())
+  if fitted:
+    assert kept == [
+      "collect-a/done.json",
+      "discover-b/done.json",
+      "discover-b/graph.json",
+      "fit-c/done.json",
+      "fit-c/ncm/ncm.npz",
+      "sweep-d/arms/validation/arms-0000-0016.npz",
+      "sweep-d/weightings.json",
+    ]
+  else:
+    assert kept == []  # the fit starts over, after collect and discover
+  status = storage.read_json(root / "experiments/gpu/state/p/status.json")
+  assert not status["done"] and status["attempts"][0]["rc"] == 124
