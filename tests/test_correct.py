@@ -307,6 +307,30 @@ def test_arms_run_in_groups_match_one_call_and_a_killed_sweep_resumes_from_its_g
     np.testing.assert_array_equal(again[k], grouped[k])
 
 
+def test_arm_groups_follow_the_arm_axis_of_stacked_policies():
+  """Over stacked policies (`over_policies`, results [P, K, ...]) the arms are grouped, unpadded
+  and joined on axis 1, not on the policies' axis."""
+
+  class Stacked:  # returns [P=3, K] arrays that name each (policy, arm)
+    arm_axis = 1
+
+    def lower(self, params, W, ncm_params, lams, taus, key):
+      class Compiled:
+        def compile(self):
+          return lambda *a: {
+            "length": np.ones((3, len(a[3]))),
+            "returns": np.arange(3)[:, None] * 100 + np.asarray(a[3])[None, :] * 10,
+          }
+
+      return Compiled()
+
+  lams = [0.0, 1.0, 2.0, 3.0, 4.0]
+  whole, _ = run_arms(Stacked(), None, np.zeros((2, 1)), None, lams, lams, None)
+  grouped, _ = run_arms(Stacked(), None, np.zeros((2, 1)), None, lams, lams, None, arm_chunk=2)
+  assert whole["returns"].shape == grouped["returns"].shape == (3, 5)
+  np.testing.assert_array_equal(grouped["returns"], whole["returns"])
+
+
 def test_sweep_selects_on_validation_and_reports_heldout():
   env = envs.make("causal_chain")
   spec = env.spec

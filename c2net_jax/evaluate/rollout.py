@@ -473,6 +473,7 @@ def run_arms(
   taus = np.asarray(taus, np.float32)
   W = np.asarray(W, np.float32)
   K = len(lams)
+  axis = getattr(rollout, "arm_axis", 0)  # 1 over stacked policies (`sweep.over_policies`)
   size = min(arm_chunk or K, K)
   compiled, parts = None, []
   timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0.0, "arms_reused": 0}
@@ -499,12 +500,18 @@ def run_arms(
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     timing["run_s"] += time.perf_counter() - t0
-    host = {k: v[: k1 - k0] for k, v in distributed.gather(out).items()}
+    host = distributed.gather(out)
+    if k1 - k0 < size:  # drop the padding
+      host = {k: np.take(v, np.arange(k1 - k0), axis=axis) for k, v in host.items()}
     timing["env_steps"] += float(np.sum(host["length"]))
     if path is not None:
       storage.write_npz(path, compress=True, **host)
     parts.append(host)
-  host = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+  host = (
+    parts[0]
+    if len(parts) == 1
+    else {k: np.concatenate([p[k] for p in parts], axis=axis) for k in parts[0]}
+  )
   timing["env_steps_per_s"] = timing["env_steps"] / max(timing["run_s"], 1e-9)
   if not timing["arms_reused"]:
     del timing["arms_reused"]

@@ -247,6 +247,7 @@ def over_policies(rollout):
   vmapped = jax.jit(jax.vmap(rollout, in_axes=(0, None, None, None, None, None)))
   for attr in ("windows", "num_steps", "policy_mode"):
     setattr(vmapped, attr, getattr(rollout, attr))
+  vmapped.arm_axis = 1  # results [P, K, ...]: `run_arms` groups arms on this axis
   return vmapped
 
 
