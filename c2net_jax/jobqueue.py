@@ -560,8 +560,9 @@ def run(
 ) -> dict[str, Any]:
   """One run of the queue (see the module docstring): the first unfinished jobs, in order, each
   started only when its minimum time is left, until `limit_s` seconds (less `MARGIN_S`) are spent;
-  with `only`, just the jobs of those ids (for a run too short for the job at the head). Writes `out/<job>.tgz` for every job it touched, `out/queue.json` (what each attempt did) and
-  `out/queue.log`; returns the record."""
+  with `only`, just the jobs of those ids (for a run too short for the job at the head). Writes
+  `out/<job>.tgz` (or its parts) for every job it touched, `out/queue.json` (what each attempt did)
+  and `out/queue.log`; returns the record."""
   t_run = time.perf_counter()
   root, state, out = Path(root).resolve(), Path(state), Path(out)
   work = (root / work) if not Path(work).is_absolute() else Path(work)

@@ -475,14 +475,14 @@ def run_arms(
   K = len(lams)
   axis = getattr(rollout, "arm_axis", 0)  # 1 over stacked policies (`sweep.over_policies`)
   size = min(arm_chunk or K, K)
-  compiled, parts = None, []
-  timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0.0, "arms_reused": 0}
+  compiled, parts, reused = None, [], 0
+  timing = {"compile_s": 0.0, "run_s": 0.0, "env_steps": 0.0}
   for k0 in range(0, K, size):
     k1 = min(k0 + size, K)
     path = None if cache is None else Path(cache) / f"arms-{k0:04d}-{k1:04d}.npz"
     if path is not None and path.is_file():
       parts.append(storage.read_npz(path))
-      timing["arms_reused"] += k1 - k0
+      reused += k1 - k0
       continue
     arms = np.minimum(np.arange(k0, k0 + size), k1 - 1)
     args = (
@@ -513,8 +513,8 @@ def run_arms(
     else {k: np.concatenate([p[k] for p in parts], axis=axis) for k in parts[0]}
   )
   timing["env_steps_per_s"] = timing["env_steps"] / max(timing["run_s"], 1e-9)
-  if not timing["arms_reused"]:
-    del timing["arms_reused"]
+  if reused:
+    timing["arms_reused"] = reused
   return host, timing
 
 

@@ -314,14 +314,16 @@ def sweep(
     weightings = None
     if c.controls:
       keep = d / "weightings.json"  # drawn by an earlier attempt: the same controls again
-      has_data = (s_collect.dir / "transitions.npz").is_file()
-      if not has_data and not keep.is_file():
-        ctx.emit(
-          "sweep",
-          "note",
-          {"message": "no transitions: regression and random-graph controls not run"},
-        )
-      data = ctx.data(s_collect) if has_data and not keep.is_file() else None
+      data = None
+      if not keep.is_file():
+        if (s_collect.dir / "transitions.npz").is_file():
+          data = ctx.data(s_collect)
+        else:
+          ctx.emit(
+            "sweep",
+            "note",
+            {"message": "no transitions: regression and random-graph controls not run"},
+          )
       weightings = sweep_dir.control_weightings(fitted, c.seed, data, progress, keep)
     ncm_params = state_source.params if c.eval.mode == "state" else None
     result = sweep_dir.run_sweep(
