@@ -26,7 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from c2net_jax.cli.common import setup_jax  # noqa: E402
+from c2net_jax.cli.common import config_from, setup_jax  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -136,14 +136,7 @@ def main() -> None:
   )
   adj = env.true_adjacency()
   graph = CausalGraph.for_spec(env.spec, adj, adj.astype(np.float32), np.where(adj, 0.0, 1.0))
-  cfg = NCMConfig(
-    model=args.model,
-    hidden=args.hidden,
-    epochs=args.epochs,
-    batch_size=args.batch_size,
-    state_conditioned=args.state_conditioned,
-    train_dtype=args.train_dtype,
-  )
+  cfg = config_from(NCMConfig, vars(args))  # the flags named after NCMConfig's fields
   model = build_model(graph, cfg)
   if args.model == "gnn":
     model = model.clone(aggregation=args.aggregation)

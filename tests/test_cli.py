@@ -110,3 +110,50 @@ def test_finished_results_are_not_overwritten_without_force(tmp_path, chain_data
     assert run_app(app, command + ["--out", str(out)]) == 2
     assert f"already holds {marker}" in capsys.readouterr().err
     assert (out / marker).read_text() == "{}"
+
+
+def test_config_from_takes_the_options_named_after_fields():
+  import dataclasses
+
+  from c2net_jax.cli.common import config_from
+
+  @dataclasses.dataclass(frozen=True)
+  class C:
+    a: int = 1
+    b: int = 2
+
+  assert config_from(C, {"a": 5, "out": "x"}) == C(a=5)  # other options are not fields
+  assert config_from(C, {"a": 5, "b": 6}, b=7) == C(a=5, b=7)  # given replaces
+
+
+@pytest.mark.parametrize(
+  "command, config, fields",
+  [
+    ("video", "c2net_jax.report.video.episode:VideoConfig", None),
+    (
+      "fit",
+      "c2net_jax.ncm:NCMConfig",
+      ("hidden", "layers", "horizon", "epochs", "batch_size", "lr", "lambda_sparse", "seed"),
+    ),
+    (
+      "train",
+      "c2net_jax.training.config:TrainConfig",
+      ("env", "algo", "preset", "seed", "num_evals", "eval_every", "checkpoint_every"),
+    ),
+  ],
+)
+def test_commands_name_their_options_after_the_config_fields(command, config, fields):
+  """The commands build their config with `config_from`: an option renamed away from its field
+  would be dropped silently, so each field the command sets must still be one of its parameters."""
+  import dataclasses
+  import importlib
+
+  import typer.main
+
+  module, name = config.split(":")
+  cls = getattr(importlib.import_module(module), name)
+  click_command = typer.main.get_command(app).commands[command]
+  params = {p.name for p in click_command.params}
+  wanted = set(fields or (f.name for f in dataclasses.fields(cls)))
+  assert wanted <= {f.name for f in dataclasses.fields(cls)}
+  assert wanted <= params, wanted - params

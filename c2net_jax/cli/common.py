@@ -3,6 +3,7 @@ take (declared once, as annotated types) and JAX setup. Output directory checks 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -127,6 +128,13 @@ def parse_overrides(items: list[str]) -> dict:
     except json.JSONDecodeError:
       out[key] = value
   return out
+
+
+def config_from(cls: type, options: dict[str, Any], **given: Any) -> Any:
+  """The frozen config `cls` from a command's options that share its field names (the options are
+  named after the config's fields, so each is passed once), `given` setting or replacing fields."""
+  names = {f.name for f in dataclasses.fields(cls)}
+  return cls(**{k: v for k, v in options.items() if k in names and k not in given}, **given)
 
 
 def note(message: Any) -> None:

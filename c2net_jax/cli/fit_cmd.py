@@ -89,7 +89,14 @@ def register(app: typer.Typer) -> None:
   ) -> None:
     """Fit GNN-NCM (and/or the baselines) on the training split; write each model, its causal weights
     W (JSON), its learning curve, and the held-out linear-RMSE table (JSON + markdown)."""
-    from c2net_jax.cli.common import check_float, check_int, check_seed, note, setup_jax
+    from c2net_jax.cli.common import (
+      check_float,
+      check_int,
+      check_seed,
+      config_from,
+      note,
+      setup_jax,
+    )
     from c2net_jax.cli.outputs import check_output_dir
     from c2net_jax.ncm import MODELS, NCMConfig
 
@@ -114,18 +121,13 @@ def register(app: typer.Typer) -> None:
     check_float("--threshold", threshold)
     if out.exists() and not out.is_dir():
       raise NotADirectoryError(f"--out {out} is a file, not a directory")
+    options = locals()  # bound here: a comprehension has locals of its own
     configs = {
-      m: NCMConfig(
+      m: config_from(
+        NCMConfig,
+        options,
         model=m,
-        hidden=hidden,
-        layers=layers,
         horizon=horizon if m == "gnn" else 1,
-        epochs=epochs,
-        batch_size=batch_size,
-        lr=lr,
-        lambda_sparse=lambda_sparse,
-        state_conditioned=state_conditioned,
-        seed=seed,
         train_dtype=train_dtype if m == "gnn" else "float32",
       )
       for m in names

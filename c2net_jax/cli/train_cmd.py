@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from c2net_jax.cli.common import PresetOpt
+from c2net_jax.cli.common import PresetOpt, config_from
 
 
 # Overrides that an option of `c2net train` sets (and would replace silently).
@@ -200,16 +200,7 @@ def register(app: typer.Typer) -> None:
       env_given = {k[len("env.") :]: v for k, v in given.items() if k.startswith("env.")}
       given = {k: v for k, v in given.items() if not k.startswith("env.")}
       env_given = check_env_overrides(env, env_given)
-      every = dict(num_evals=num_evals, eval_every=eval_every, checkpoint_every=checkpoint_every)
-      config = TrainConfig(
-        env=env,
-        algo=algo,
-        preset=preset,
-        seed=seed,
-        overrides=given,
-        env_overrides=env_given,
-        **every,
-      )
+      config = config_from(TrainConfig, locals(), overrides=given, env_overrides=env_given)
       kwargs = config.brax_kwargs()
       env_length = env_given.get("episode_length", kwargs.get("episode_length"))
       if kwargs.get("episode_length", env_length) != env_length:  # the loop's, preset's or given

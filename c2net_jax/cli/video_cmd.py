@@ -39,7 +39,7 @@ def register(app: typer.Typer) -> None:
     """Render the uncorrected and the corrected policy (the run's reported lambda, tau) from the
     same initial state side by side: OUT/episodeE.mp4, .gif and .json (returns, fall steps, timings).
     Offscreen OpenGL: MUJOCO_GL=egl (default) or osmesa."""
-    from c2net_jax.cli.common import check_int, check_seed, setup_jax
+    from c2net_jax.cli.common import check_int, check_seed, config_from, setup_jax
     from c2net_jax.cli.outputs import check_output_dir
 
     check_seed("--seed", seed)
@@ -56,15 +56,9 @@ def register(app: typer.Typer) -> None:
       raise ValueError(f"--run {run}: not a finished c2net pipeline run (no summary.json)")
     from c2net_jax.report.video import episode as video
 
-    config = video.VideoConfig(
-      episode=episode,
-      steps=steps,
-      seed=seed,
-      fps=fps,
-      stride=stride,
-      width=width,
-      height=height,
-      camera=camera,
+    config = config_from(
+      video.VideoConfig,
+      locals(),
       formats=tuple(f.strip().lower() for f in formats.split(",") if f.strip()),
     )
     where = Path(out) if out is not None else run / "video"
