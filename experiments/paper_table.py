@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from c2net_jax import storage  # noqa: E402
+from c2net_jax.evaluate import stats  # noqa: E402
 from c2net_jax.evaluate.replication import (  # noqa: E402
   PAPER,
   ci_text,
@@ -67,13 +68,10 @@ def preset_budget(env: str, algo: str, preset: str) -> int:
 
 
 def bar_label(mean: float, ci: list[float] | None, bar: float) -> str:
-  """'meets' / 'below' where the 95 % CI is above / below `bar`, else where the mean lies, 'CI spans'."""
-  if ci is None:
-    return "meets" if mean >= bar else "below"
-  lo, hi = ci
-  if lo >= bar or hi < bar:
-    return "meets" if lo >= bar else "below"
-  return f"mean {'meets' if mean >= bar else 'below'}, CI spans"
+  """The baseline against its bar (`stats.versus_target`) in the table's words."""
+  side, reaches = stats.versus_target(mean, ci, bar)
+  words = {"above": "meets", "below": "below"}
+  return words.get(side) or f"mean {'meets' if reaches else 'below'}, CI spans"
 
 
 def _weightings(pipeline_dir: Path, summary: dict, paper_pct: float | None) -> dict:

@@ -42,10 +42,10 @@ REFERENCE = {("hopper", "ppo"): 2500.0, ("humanoid", "ppo"): 6000.0}
 
 
 def within_label(mean: float, ci: list[float] | None, target: float) -> str:
-  """'yes' / '**no**' where the CI (else the mean) is above / below `target`, else 'CI spans'."""
-  if ci is None or ci[0] >= target or ci[1] < target:
-    return "yes" if (ci[0] if ci else mean) >= target else "**no**"
-  return f"mean {'within' if mean >= target else 'short'}, CI spans"
+  """A final return against `target` (`stats.versus_target`) in the table's words."""
+  side, reaches = stats.versus_target(mean, ci, target)
+  words = {"above": "yes", "below": "**no**"}
+  return words.get(side) or f"mean {'within' if reaches else 'short'}, CI spans"
 
 
 def forward_velocity(env_name: str, env_overrides: dict, last: dict) -> float | None:

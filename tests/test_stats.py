@@ -107,3 +107,18 @@ def test_one_confidence_interval_function():
   assert one["mean"] == 3.0 and one["n"] == 1 and replication.ci_text(one["ci"]) == "n/a"
   assert replication.ci_text(["nan", "nan"]) == "n/a"  # as JSON stores it
   assert replication.ci_text(replication.across([1.0, 2.0])["ci"]) == "-4.85, 7.85"
+
+
+@pytest.mark.parametrize(
+  "mean, ci, side, reaches",
+  [
+    (3187.7, [2690.6, 3684.8], "spans", True),
+    (2900.0, [2690.6, 3100.0], "spans", False),
+    (3000.0, [3000.0, 3100.0], "above", True),  # a CI ending on the target reaches it
+    (1300.0, [1198.0, 1402.0], "below", False),
+    (2999.0, None, "below", False),  # no CI: the mean alone
+    (3000.0, None, "above", True),
+  ],
+)
+def test_versus_target_places_the_ci(mean, ci, side, reaches):
+  assert stats.versus_target(mean, ci, 3000.0 if mean > 2000 else 2000.0) == (side, reaches)

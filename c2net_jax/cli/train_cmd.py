@@ -15,27 +15,6 @@ from c2net_jax.cli.common import PresetOpt, config_from
 _SET_BY_OPTIONS = {"seed": "--seed", "num_evals": "--num-evals"}
 
 
-def check_sizes(algo: str, c) -> None:
-  """ValueError unless every count of loop config `c` fits the 32-bit integers JAX runs it with,
-  and its budget makes an epoch of at most that many training steps."""
-  import dataclasses
-
-  from c2net_jax.cli.common import INT_MAX
-  from c2net_jax.training.program import trained_steps
-
-  for f in dataclasses.fields(c):
-    v = getattr(c, f.name)
-    if f.name not in ("num_timesteps", "seed") and isinstance(v, int) and v > INT_MAX:
-      raise ValueError(f"{f.name} must be an integer <= {INT_MAX:,}, got {v:,}")
-  total, epochs = trained_steps(algo, c)
-  per_step = c.batch_size * c.unroll_length * c.num_minibatches if algo == "ppo" else c.num_envs
-  if total // epochs // (per_step * c.action_repeat) > INT_MAX:
-    raise ValueError(
-      f"num_timesteps {c.num_timesteps:,} makes epochs of more than {INT_MAX:,} training steps; "
-      "lower it (or raise num_evals)"
-    )
-
-
 def _seed_list(seeds: str, seed: int, devices: int, resume, out) -> list[int]:
   """`--seeds 0,1,2` as a list, with every option it cannot go with refused."""
   try:
@@ -54,22 +33,6 @@ def _seed_list(seeds: str, seed: int, devices: int, resume, out) -> list[int]:
   if out is not None and "{seed}" not in str(out):
     raise ValueError("with --seeds, --out must hold {seed} (one run directory per seed)")
   return seed_list
-
-
-def _bar_total(algo: str, kwargs: dict, env: str, num_timesteps: int) -> int:
-  """The steps the progress bar counts to: what the run trains (`trained_steps`), or
-  `num_timesteps` where a saved config no longer validates."""
-  import envs
-  from c2net_jax.training import options as loop_options
-
-  kwargs = kwargs.get("brax_kwargs", kwargs)
-  try:
-    c = loop_options.make_config(algo, {"episode_length": envs.spec(env).episode_length, **kwargs})
-  except (ValueError, TypeError):
-    return num_timesteps
-  from c2net_jax.training.program import trained_steps
-
-  return trained_steps(algo, c)[0]
 
 
 def register(app: typer.Typer) -> None:
@@ -209,7 +172,7 @@ def register(app: typer.Typer) -> None:
           f"{kwargs['episode_length']}; give episode_length={env_length} too"
         )
       from c2net_jax.training import options as loop_options
-      from c2net_jax.training.program import check_mesh, trained_steps
+      from c2net_jax.training.program import check_mesh, check_sizes, trained_steps
 
       episode_length = envs.spec(env, **env_given).episode_length
       loop_config = loop_options.make_config(
@@ -260,7 +223,9 @@ def register(app: typer.Typer) -> None:
         )
       name = f"{env}/{algo}" + ("" if several is None else f" seeds {several} (first shown)")
       given_kwargs = saved if resume is not None else {"episode_length": episode_length, **kwargs}
-      total = _bar_total(algo, given_kwargs, env, total)
+      from c2net_jax.training.program import planned_steps
+
+      total = planned_steps(algo, given_kwargs, env, total)
       task = bar.add_task(name, total=total, completed=start, sps="", ret="-")
 
       def progress(step, record):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from scipy import stats as sps
@@ -26,6 +26,17 @@ def mean_ci(x: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
   if x.size < 2:
     return (float("nan"), float("nan"))
   return t_interval(x.mean(), x.std(ddof=1), x.size, confidence)
+
+
+def versus_target(mean: float, ci: Sequence[float] | None, target: float) -> tuple[str, bool]:
+  """Where an estimate lies against `target`: "above" where its 95 % CI's low end is at or above it,
+  "below" where the high end is under it, else "spans" (without a CI, the mean alone decides); and
+  whether the mean reaches `target`."""
+  reaches = bool(mean >= target)
+  if ci is None:
+    return ("above" if reaches else "below"), reaches
+  lo, hi = ci
+  return ("above" if lo >= target else "below" if hi < target else "spans"), reaches
 
 
 def cohens_d(a: np.ndarray, b: np.ndarray) -> float:

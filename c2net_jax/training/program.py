@@ -183,6 +183,23 @@ def check_mesh(c: PPOConfig | SACConfig, mesh: Any, batch: int) -> None:
   mesh_lib.check_split(batch, mesh, "minibatch samples (batch_size)")
 
 
+def check_sizes(algo: str, c: PPOConfig | SACConfig) -> None:
+  """ValueError unless every count of loop config `c` fits the 32-bit integers JAX runs it with,
+  and its budget makes an epoch of at most that many training steps."""
+  int_max = int(jnp.iinfo(jnp.int32).max)
+  for f in dataclasses.fields(c):
+    v = getattr(c, f.name)
+    if f.name not in ("num_timesteps", "seed") and isinstance(v, int) and v > int_max:
+      raise ValueError(f"{f.name} must be an integer <= {int_max:,}, got {v:,}")
+  total, epochs = trained_steps(algo, c)
+  per_step = c.batch_size * c.unroll_length * c.num_minibatches if algo == "ppo" else c.num_envs
+  if total // epochs // (per_step * c.action_repeat) > int_max:
+    raise ValueError(
+      f"num_timesteps {c.num_timesteps:,} makes epochs of more than {int_max:,} training steps; "
+      "lower it (or raise num_evals)"
+    )
+
+
 def num_iterations(c: PPOConfig | SACConfig) -> int:
   """Training epochs: one per evaluation after the initial one, as Brax counts them."""
   return max(c.num_evals - 1, 1)
@@ -274,3 +291,18 @@ def trained_steps(algo: str, c) -> tuple[int, int]:
   per_step = c.action_repeat * c.num_envs
   prefill = -(-c.min_replay_size // c.num_envs) * per_step
   return prefill + n * -(-(c.num_timesteps - prefill) // (n * per_step)) * per_step, n
+
+
+def planned_steps(algo: str, kwargs: dict[str, Any], env: str, num_timesteps: int) -> int:
+  """The env steps a run of these Brax-style `kwargs` (or a saved config holding them under
+  "brax_kwargs") trains on `env` (`trained_steps`), or `num_timesteps` where they no longer
+  validate: what a progress bar counts to."""
+  import envs
+  from c2net_jax.training.options import make_config
+
+  kwargs = kwargs.get("brax_kwargs", kwargs)
+  try:
+    c = make_config(algo, {"episode_length": envs.spec(env).episode_length, **kwargs})
+  except (ValueError, TypeError):
+    return num_timesteps
+  return trained_steps(algo, c)[0]
