@@ -165,6 +165,21 @@ def _controls(v: dict | None) -> str:
   return "not run" if not v else ("yes" if v["attributable"] else "no")
 
 
+def _key(r: dict) -> tuple[str, str, str]:
+  """A row's identity: one row per committed baseline (env, algo, preset)."""
+  return r["env"], r["algo"], r["preset"]
+
+
+def _name(r: dict) -> str:
+  return "/".join(_key(r))
+
+
+def _order(r: dict) -> tuple:
+  """ORDER's rows first, then other envs by name; within an (env, algo), presets by name."""
+  pair = (r["env"], r["algo"])
+  return (ORDER.index(pair) if pair in ORDER else len(ORDER), *_key(r))
+
+
 def _pct(x: float | None) -> str:
   return "-" if x is None else f"{x:+.1f} %"
 
@@ -173,9 +188,10 @@ def markdown(rows: list[dict]) -> str:
   lines = [
     "# C2-Net on trained baselines (Brax-MJX versions of the Gym-v4 tasks)",
     "",
-    "Each row corrects one committed baseline (`experiments/results/baselines/`) with `c2net pipeline --policy DIR "
-    "--preset sb3`: collect 20k transitions, discover the graph (Fisher-z), fit the GNN-NCM, sweep lambda x tau "
-    "(7 arms) on validation seeds and report the chosen arm on held-out seeds, paired episodes of 1000 steps. "
+    "Each row corrects one committed baseline (`experiments/results/baselines/<env>-<algo>-<preset>/`) with "
+    "`c2net pipeline --policy DIR --preset PRESET`, the row's preset: collect 20k transitions, discover the "
+    "graph (Fisher-z), fit the GNN-NCM, sweep lambda x tau (`sb3`: 7 arms; `paper`: 10 arms) on validation "
+    "seeds and report the chosen arm on held-out seeds, paired episodes of 1000 steps (the episodes column). "
     "Regenerate with `python experiments/paper_table.py PIPELINE_DIR... --out experiments/results/paper`.",
     "",
     "Returns are deterministic (the mode of the policy). The CI and p-value are over episodes of one trained "
@@ -203,6 +219,7 @@ def markdown(rows: list[dict]) -> str:
       (
         r["env"],
         r["algo"],
+        r["preset"],
         bar,
         gym,
         chosen,
@@ -222,6 +239,7 @@ def markdown(rows: list[dict]) -> str:
     (
       "env",
       "algo",
+      "preset",
       "baseline return (bar)",
       "Gymnasium return",
       "chosen (lambda, tau)",
@@ -241,7 +259,7 @@ def markdown(rows: list[dict]) -> str:
   short = [r for r in rows if r["num_timesteps"] < r.get("preset_num_timesteps", 0)]
   if short:
     lines += [""] + [
-      f"- {r['env']}/{r['algo']}: trained {r['num_timesteps']:,} env steps, fewer than the "
+      f"- {_name(r)}: trained {r['num_timesteps']:,} env steps, fewer than the "
       f"`{r['preset']}` preset's {r['preset_num_timesteps']:,}."
       for r in short
     ]
@@ -262,14 +280,14 @@ def markdown(rows: list[dict]) -> str:
   for r in rows:
     c = r.get("controls")
     if not c:
-      lines.append(f"- {r['env']}/{r['algo']}: not run.")
+      lines.append(f"- {_name(r)}: not run.")
       continue
     where = f" ({c['episodes']} paired episodes per arm" + (
       f"; the causal arm gave {c['causal_pct_change']:+.1f} % there)"
       if "causal_pct_change" in c
       else ")"
     )
-    lines.append(f"- {r['env']}/{r['algo']}{where}: {c['sentence']}")
+    lines.append(f"- {_name(r)}{where}: {c['sentence']}")
   weighted = [r for r in rows if len(r.get("weightings", {})) > 1]
   if weighted:
     lines += [
@@ -292,8 +310,8 @@ def markdown(rows: list[dict]) -> str:
         own = " (the table's)" if w == r["weighting"] else ""
         change = f"{h['pct_change']:+.1f} % [{h['diff_ci'][0]:.1f}, {h['diff_ci'][1]:.1f}]"
         falls = f"{fr['baseline']:.2f} / {fr['treated']:.2f}"
-        cells.append((r["env"], r["algo"], f"{w}{own}", chosen, arm, change, falls, _words(v)))
-    header = ("env", "algo", "weighting", "chosen (lambda, tau)", "reported arm")
+        cells.append((*_key(r), f"{w}{own}", chosen, arm, change, falls, _words(v)))
+    header = ("env", "algo", "preset", "weighting", "chosen (lambda, tau)", "reported arm")
     lines += table((*header, "change [95 % CI of diff]", "falls unc. / corr.", "verdict"), cells)
   seeded = [r for r in rows if r.get("seeds")]
   if seeded:
@@ -315,8 +333,8 @@ def markdown(rows: list[dict]) -> str:
         f" ({v['helped_collapsed']} of them collapsed)" if v.get("helped_collapsed") else ""
       )
       verdict_seeds = f"{v['sentence']} (`{v['path']}`)"
-      cells.append((r["env"], r["algo"], len(v["seeds"]), change, helped, verdict_seeds))
-    header = ("env", "algo", "seeds", "mean change [95 % CI over seeds]", "seeds helped")
+      cells.append((*_key(r), len(v["seeds"]), change, helped, verdict_seeds))
+    header = ("env", "algo", "preset", "seeds", "mean change [95 % CI over seeds]", "seeds helped")
     lines += table((*header, "verdict across seeds"), cells)
   lines += [
     "",
@@ -325,8 +343,7 @@ def markdown(rows: list[dict]) -> str:
   ]
   cells = [
     (
-      r["env"],
-      r["algo"],
+      *_key(r),
       name,
       f"{c['baseline']:.1f}",
       f"{c['treated']:.1f}",
@@ -335,7 +352,9 @@ def markdown(rows: list[dict]) -> str:
     for r in rows
     for name, c in r["components"].items()
   ]
-  lines += table(("env", "algo", "component", "uncorrected", "corrected", "change"), cells)
+  lines += table(
+    ("env", "algo", "preset", "component", "uncorrected", "corrected", "change"), cells
+  )
   return "\n".join(lines) + "\n"
 
 
@@ -353,13 +372,11 @@ def main(argv: list[str] | None = None) -> int:
   )
   args = parser.parse_args(argv)
   table = args.out / "table.json"
-  rows = {
-    (r["env"], r["algo"]): r for r in (storage.read_json(table)["rows"] if table.is_file() else [])
-  }
+  rows = {_key(r): r for r in (storage.read_json(table)["rows"] if table.is_file() else [])}
   for d in args.pipelines:
     r = row(d)
-    rows[(r["env"], r["algo"])] = r
-  ordered = [rows[k] for k in ORDER if k in rows] + [v for k, v in rows.items() if k not in ORDER]
+    rows[_key(r)] = r
+  ordered = sorted(rows.values(), key=_order)
   for r in ordered:
     r["seeds"] = across_seeds(args.seeds_dir, r["env"], r["algo"], r["preset"])
   storage.write_json(table, {"rows": ordered})
