@@ -158,9 +158,11 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   (r,) = storage.read_json(tmp_path / "paper" / "table.json")["rows"]
   assert list(r["weightings"]) == ["effect", "gain"]
   assert r["weightings"]["gain"]["heldout"] == gain["heldout"]["return"]
-  assert "| causal_chain | ppo | gain | " in (tmp_path / "paper" / "README.md").read_text()
+  assert "| causal_chain | ppo | smoke | gain | " in (tmp_path / "paper" / "README.md").read_text()
   assert r["seeds"]["seeds"] == [0, 1] and r["seeds"]["change"]["mean"] == 5.0
-  assert "| causal_chain | ppo | 2 | +5.0 [" in (tmp_path / "paper" / "README.md").read_text()
+  assert (
+    "| causal_chain | ppo | smoke | 2 | +5.0 [" in (tmp_path / "paper" / "README.md").read_text()
+  )
   assert (
     r["heldout"] == summary["heldout"]["return"]
     and r["baseline_return"] == summary["baseline_final_return"]
@@ -180,7 +182,7 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   # The baseline trained 20k of its preset's 100k env steps, and the table says so.
   assert (r["num_timesteps"], r["preset_num_timesteps"]) == (20_000, 100_000)
   assert (
-    "- causal_chain/ppo: trained 20,000 env steps, fewer than the `smoke` preset's 100,000."
+    "- causal_chain/ppo/smoke: trained 20,000 env steps, fewer than the `smoke` preset's 100,000."
     in (tmp_path / "paper" / "README.md").read_text()
   )
 
@@ -245,14 +247,26 @@ def test_committed_hopper_baseline_reproduces_its_return(path):
 
 def test_constraints_pin_the_committed_baselines_packages():
   """constraints.txt (the README's install) pins every package at the version the committed hopper
-  baselines, which the test above reproduces, were made with."""
-  text = (Path(__file__).resolve().parents[1] / "constraints.txt").read_text()
+  baselines trained on the CPU, which the test above reproduces, were made with; one trained on a GPU
+  host (its own JAX, from wheels) was made within pyproject.toml's supported ranges."""
+  import tomllib
+
+  from packaging.requirements import Requirement
+
+  root = Path(__file__).resolve().parents[1]
+  text = (root / "constraints.txt").read_text()
   pins = dict(
     line.split("==", 1) for line in text.splitlines() if line and not line.startswith("#")
   )
   pins = {re.sub(r"[-_.]+", "-", k).lower(): v for k, v in pins.items()}
+  deps = tomllib.loads((root / "pyproject.toml").read_text())["project"]["dependencies"]
+  ranges = {r.name: r.specifier for r in map(Requirement, deps)}
+  ranges["jaxlib"] = ranges["jax"]  # jax's own release
   for path in COMMITTED:
-    packages = baseline.read_baseline(path)["packages"]
+    made = baseline.read_baseline(path)
+    packages = {k: v for k, v in made["packages"].items() if k != "python"}
     for name, version in packages.items():
-      if name != "python":
+      if made.get("train_device", "cpu") == "cpu":
         assert pins.get(name) == version, (path.name, name, version, pins.get(name))
+      elif name in ranges:
+        assert ranges[name].contains(version, prereleases=True), (path.name, name, version)

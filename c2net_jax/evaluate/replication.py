@@ -28,7 +28,8 @@ PAPER = {
   ("walker2d", "sac"): 44.9,
   ("humanoid", "ppo"): 22.3,
   ("humanoid", "sac"): 9.92,
-  ("azureloong_forward", "ppo"): 3.6,  # its Isaac Gym AzureLoong experiment, which this env stands in for
+  # its Isaac Gym experiment, which azureloong_forward stands in for
+  ("azureloong_forward", "ppo"): 3.6,
 }
 # The order tables list envs in.
 ENV_ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
