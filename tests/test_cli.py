@@ -51,6 +51,11 @@ def test_envs_lists_the_registry(capsys):
     ),
     (["evaluate", *NO_SUCH_MODELS, "--policy-mode", "greedy"], "unknown policy mode"),
     (["sweep", *NO_SUCH_MODELS, "--policy-mode", "greedy"], "unknown policy mode"),
+    (["sweep", *NO_SUCH_MODELS, "--arm-chunk", "0"], "--arm-chunk must be"),
+    (
+      ["sweep", *NO_SUCH_MODELS, "--arm-chunk", "2", "--snapshots", "0.5,latest"],
+      "--arm-chunk sweeps one policy",
+    ),
     (
       ["pipeline", "--env", "causal_chain", "--state-weights", "head"],
       "state_weights='head' applies to mode 'state' only",

@@ -209,6 +209,48 @@ def test_evaluate_and_sweep_pass_on_a_matching_set(made, tmp_path, capsys):
   assert sweep["env"] == LINEAR and sweep["spec_fingerprint"] == envs.spec(LINEAR).fingerprint()
 
 
+def _means(sweep: dict) -> list[float]:
+  return [v for g in sweep["grid"] for v in (g["val_mean"], g["heldout_mean"])]
+
+
+def test_sweep_in_arm_groups_resumes_after_a_kill(made, tmp_path):
+  """`c2net sweep --arm-chunk 1`: the result of one call (to float rounding), nothing left under
+  OUT/arms/; killed after its validation seeds, the same command again reads those groups and runs
+  only the held-out ones. (Tested here for the fixture's policy and NCM.)"""
+  from c2net_jax.evaluate import sweep_dir
+  from c2net_jax.evaluate.rollout import EvalConfig
+  from c2net_jax.evaluate.sweep import SweepConfig
+
+  f = made[1][LINEAR]
+  common = ["--policy", str(f["policy"]), "--ncm", str(f["ncm"]), *EVAL, "--lambdas", "0.5,1"]
+  common += ["--taus", "1"]
+  _ok(["sweep", *common, "--out", str(tmp_path / "whole")])
+  _ok(["sweep", *common, "--arm-chunk", "1", "--out", str(tmp_path / "grouped")])
+  whole, grouped = (storage.read_json(tmp_path / d / "sweep.json") for d in ("whole", "grouped"))
+  assert _means(grouped) == pytest.approx(_means(whole), rel=1e-5)
+  assert not (tmp_path / "grouped" / "arms").exists()
+
+  class Killed(Exception):
+    pass
+
+  def kill(event, info):
+    if event == "validation_done":
+      raise Killed
+
+  cfg, grid = EvalConfig(num_envs=4, num_steps=20), SweepConfig(lams=(0.5, 1.0), taus=(1.0,))
+  with pytest.raises(Killed):
+    sweep_dir.sweep(
+      tmp_path / "resumed", f["policy"], f["ncm"], cfg, grid, progress_fn=kill, arm_chunk=1
+    )
+  (key,) = (tmp_path / "resumed" / "arms").iterdir()
+  assert len(list((key / "validation").glob("arms-*.npz"))) == 3
+  _ok(["sweep", *common, "--arm-chunk", "1", "--out", str(tmp_path / "resumed")])
+  resumed = storage.read_json(tmp_path / "resumed" / "sweep.json")
+  assert resumed["timing"]["validation"]["arms_reused"] == 3
+  assert "arms_reused" not in resumed["timing"]["heldout"]
+  assert _means(resumed) == pytest.approx(_means(grouped), rel=1e-5)
+
+
 def _pipeline_run(root: Path, policy: Path, ncm: Path) -> Path:
   """A finished pipeline run directory of causal_chain as `c2net explain` reads it, correcting
   `policy` with the NCM `ncm`."""

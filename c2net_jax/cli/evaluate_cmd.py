@@ -58,6 +58,11 @@ SNAPSHOTS_HELP = (
   "fractions and `latest`, e.g. 0.1,0.25,0.5,latest (the run's under-converged snapshots); each is "
   "chosen on its own validation seeds. Instead of --step."
 )
+ARM_CHUNK_HELP = (
+  "Run the arms in groups of this many, each kept under OUT/arms/ as it finishes, so the same "
+  "command run again after a kill resumes at its first unfinished group (default: all at once). "
+  "Not with --snapshots."
+)
 CONTROLS_HELP = (
   "Also sweep placebo weightings (permuted W, -W, random W with W's spread) in the same call, each "
   "choosing its own setting on validation seeds; with --data also a least-squares regression on W's "
@@ -245,6 +250,7 @@ def register(app: typer.Typer) -> None:
     env_chunk: EnvChunkOpt = None,
     snapshots: Annotated[Optional[str], typer.Option("--snapshots", help=SNAPSHOTS_HELP)] = None,
     controls: Annotated[bool, typer.Option("--controls", help=CONTROLS_HELP)] = False,
+    arm_chunk: Annotated[Optional[int], typer.Option("--arm-chunk", help=ARM_CHUNK_HELP)] = None,
     out: OutOpt = Path("sweep"),
     force: ForceOpt = False,
     policy_network: PolicyNetworkOpt = None,
@@ -253,6 +259,10 @@ def register(app: typer.Typer) -> None:
     from c2net_jax.cli.fit_cmd import check_fit_model
 
     _check_rollout_flags(num_envs, steps, seed, out, force, "sweep.json")
+    if arm_chunk is not None:
+      from c2net_jax.cli.common import check_int
+
+      check_int("--arm-chunk", arm_chunk)
     layout = _layout(devices, env_chunk, num_envs)
     from c2net_jax.evaluate import sweep_dir
     from c2net_jax.evaluate.sweep import SweepConfig
@@ -277,6 +287,7 @@ def register(app: typer.Typer) -> None:
       controls=controls,
       network=policy_network,
       progress_fn=sweep_dir.print_progress,
+      arm_chunk=arm_chunk,
       **layout,
     )
     if summary_md is not None:

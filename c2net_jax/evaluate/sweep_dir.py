@@ -10,10 +10,14 @@ of W, or its placebo controls.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import shutil
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import jax
 import numpy as np
 
 from c2net_jax import distributed, identity, storage
@@ -164,6 +168,25 @@ def run_sweep(
   )
 
 
+def arm_cache(out: Path, arrays: Any, settings: dict[str, Any]) -> Path:
+  """OUT/arms/<key>: where a sweep run in arm groups keeps each finished group (`run_arms`' cache),
+  keyed by the SHA-256 of everything its episodes depend on (the bytes of `arrays`' leaves: policy
+  params, W, the NCM's; the JSON of `settings`), so a rerun of the same sweep resumes where it
+  stopped and any other one starts afresh; groups of other keys are removed."""
+  h = hashlib.sha256(json.dumps(storage.jsonable(settings), sort_keys=True).encode())
+  for leaf in jax.tree.leaves(arrays):
+    a = np.asarray(leaf)
+    h.update(f"{a.dtype}{a.shape}".encode())
+    h.update(np.ascontiguousarray(a).tobytes())
+  root, key = Path(out) / "arms", h.hexdigest()[:12]
+  if root.is_dir():
+    for old in root.iterdir():
+      if old.name != key:
+        shutil.rmtree(old) if old.is_dir() else old.unlink()
+  (root / key).mkdir(parents=True, exist_ok=True)
+  return root / key
+
+
 def _step_of(label: str) -> str | None:
   return None if label == "latest" else label
 
@@ -264,16 +287,22 @@ def sweep(
   mesh=None,
   env_chunk: int | None = None,
   progress_fn: ProgressFn | None = None,
+  arm_chunk: int | None = None,
 ) -> Path | None:
   """`c2net sweep`: the lambda x tau grid of `policy` corrected with `ncm`'s W, written into `out`
   (`write`). `snapshots`: several checkpoints of the run (steps, fractions or "latest"), each chosen
   on its own validation seeds, instead of `step`. `controls`: placebo weightings beside W (mode
   precomputed; with `data`, also the regression and random-graph controls). `data`: transitions
   that the linear SCM of the NCM's significant edges is fitted on, to score each arm's state
-  prediction. Returns summary.md's path (None on a process that does not write)."""
+  prediction. `arm_chunk`: the arms run in groups of this many, each kept under OUT/arms/
+  (`arm_cache`) as it finishes, so the same sweep run again after a kill resumes at its first
+  unfinished group; removed once the result is written. Returns summary.md's path (None on a
+  process that does not write)."""
   mode, policy_mode = eval_config.mode, eval_config.policy_mode
   if controls and mode != "precomputed":
     raise ValueError("--controls runs with --mode precomputed")
+  if arm_chunk is not None and snapshots:
+    raise ValueError("--arm-chunk sweeps one policy; --snapshots runs every snapshot in one call")
   first = _step_of(snapshots[0]) if snapshots else step
   env, policy_fn, params, fitted, source = load_models(
     policy, ncm, first, policy_mode, head, mode, network
@@ -282,13 +311,21 @@ def sweep(
   rollout = rollout_for(
     env, policy_fn, env.spec, eval_config, source, scm, mesh=mesh, env_chunk=env_chunk
   )
+  ncm_params = source.params if mode == "state" else None
+  cache = None
+  if arm_chunk is not None:
+    from c2net_jax.training.policy import params_digest
+
+    settings = {"eval": eval_config, "sweep": sweep_config, "controls": controls}
+    settings["data"] = None if data is None else params_digest(data)
+    cache = arm_cache(out, (params, fitted.precomputed_weights, ncm_params), settings)
   weightings = None
   if controls:
     from c2net_jax.data import Transitions
 
     transitions = Transitions.load(data) if data is not None else None
-    weightings = control_weightings(fitted, eval_config.seed, transitions)
-  ncm_params = source.params if mode == "state" else None
+    keep = None if cache is None else cache / "weightings.json"  # a resumed sweep's same controls
+    weightings = control_weightings(fitted, eval_config.seed, transitions, keep=keep)
   if snapshots:
     result = _run_snapshots(
       policy,
@@ -306,10 +343,23 @@ def sweep(
     )
   else:
     result = run_sweep(
-      rollout, env.spec, params, fitted, sweep_config, ncm_params, weightings, scm, progress_fn
+      rollout,
+      env.spec,
+      params,
+      fitted,
+      sweep_config,
+      ncm_params,
+      weightings,
+      scm,
+      progress_fn,
+      arm_chunk=arm_chunk,
+      cache=cache,
     )
   recorded = {"config": eval_config, "sweep_config": sweep_config, "head": head}
-  return write(out, result, env.spec, rollout.num_steps, **recorded)
+  written = write(out, result, env.spec, rollout.num_steps, **recorded)
+  if cache is not None and distributed.is_writer():
+    shutil.rmtree(cache.parent)
+  return written
 
 
 def resweep(
