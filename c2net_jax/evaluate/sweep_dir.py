@@ -370,12 +370,14 @@ def resweep(
   controls: bool = False,
   num_envs: int | None = None,
   progress_fn: ProgressFn | None = None,
+  arm_chunk: int | None = None,
 ) -> Path | None:
   """Sweeps finished pipeline run `run` again into `out` as its sweep stage did: its policy, NCM,
   eval settings, seed and grid, with the causal model's state prediction when the run kept its
   transitions. `snapshots`: the policy's under-converged snapshots (else its final policy);
   `weighting`: another weighting of W than the run's; `controls`: placebo controls beside it;
-  `num_envs`: other paired episodes per arm than the run's. Mode precomputed runs only."""
+  `num_envs`: other paired episodes per arm than the run's; `arm_chunk`: `sweep`'s (resumable arm
+  groups under OUT/arms/). Mode precomputed runs only."""
   from c2net_jax.run_dir import RunDir
 
   rd = RunDir(run)
@@ -405,4 +407,5 @@ def resweep(
     data=data if data.exists() else None,
     controls=controls,
     progress_fn=progress_fn,
+    arm_chunk=arm_chunk,
   )
