@@ -1,4 +1,5 @@
-"""The correction under each weighting of the causal weights, on finished pipeline runs.
+"""Finished pipeline runs swept again: under the other weightings of the causal weights, or with
+placebo controls.
 
 The pipeline sweeps one weighting (`effect`, c = W m, unless it was run with another). For each
 finished pipeline run, `sweep_dir.resweep(run, out, weighting=W)` (what `c2net sweep --weighting W`
@@ -8,9 +9,17 @@ own NCM, eval settings, seed and lambda x tau grid, so the three see the same ep
 reported on held-out seeds. Writes RUN/weightings/<weighting>/ (sweep.json, summary.md, figures),
 which `experiments/paper_table.py` tabulates beside the run's own sweep.
 
-  python experiments/weighting_sweeps.py experiments/results/paper/hopper-ppo-sb3 ... [--weightings aligned,gain]
+With `--controls`, each run is swept instead with its own weighting and, beside it, the placebo
+weightings (permuted W, -W, random W with W's spread; with the run's transitions still in place, also
+the regression and random-graph controls), each choosing its own setting on validation seeds, into
+RUN/controls/, which the paper table reads for the row's controls column (for a run swept without
+them). `--envs` sets the paired episodes per arm (default: the run's); `--arm-chunk` runs the arms in
+groups kept under OUT/arms/ as they finish, so a killed sweep resumes where it stopped.
 
-Resumable: a weighting whose sweep.json exists is not swept again (delete it to redo).
+  python experiments/weighting_sweeps.py experiments/results/paper/hopper-ppo-sb3 ... [--weightings aligned,gain]
+  python experiments/weighting_sweeps.py experiments/results/paper/azureloong_forward-ppo-paper --controls --envs 1024 --arm-chunk 16
+
+Resumable: a sweep whose sweep.json exists is not run again (delete it to redo).
 """
 
 from __future__ import annotations
@@ -36,21 +45,36 @@ def main(argv: list[str] | None = None) -> None:
     default=None,
     help="comma-separated weightings to sweep (default: every one the run's own sweep did not use)",
   )
+  p.add_argument("--controls", action="store_true", help="placebo controls into RUN/controls/")
+  p.add_argument(
+    "--envs", type=int, default=None, help="paired episodes per arm (default: the run's)"
+  )
+  p.add_argument(
+    "--arm-chunk", type=int, default=None, help="arms per resumable group (default: all)"
+  )
   args = p.parse_args(argv)
   wanted = args.weightings.split(",") if args.weightings else None
   if wanted and (bad := sorted(set(wanted) - set(WEIGHTINGS))):
     raise SystemExit(f"error: unknown weighting {bad[0]!r} (one of {', '.join(WEIGHTINGS)})")
+  if wanted and args.controls:
+    p.error("--controls sweeps the run's own weighting; drop --weightings")
+  for flag, value, low in (("--envs", args.envs, 2), ("--arm-chunk", args.arm_chunk, 1)):
+    if value is not None and value < low:
+      p.error(f"{flag} must be at least {low}, got {value}")
+  options = dict(controls=args.controls, num_envs=args.envs, arm_chunk=args.arm_chunk)
+  options["progress_fn"] = sweep_dir.print_progress
   setup_jax()
   for run in args.runs:
     if not (run / "summary.json").exists():
       raise SystemExit(f"error: {run} is not a finished pipeline run (no summary.json)")
     own = storage.read_json(run / "summary.json")["config"]["eval"]["weighting"]
-    for weighting in [w for w in wanted or WEIGHTINGS if w != own]:
-      out = run / "weightings" / weighting
+    others = [(w, run / "weightings" / w) for w in wanted or WEIGHTINGS if w != own]
+    sweeps = [(None, run / "controls")] if args.controls else others
+    for weighting, out in sweeps:
       if (out / "sweep.json").exists():
         continue
-      print(f"{run}: weighting {weighting}", flush=True)
-      sweep_dir.resweep(run, out, weighting=weighting, progress_fn=sweep_dir.print_progress)
+      print(f"{run}: {'controls' if args.controls else f'weighting {weighting}'}", flush=True)
+      sweep_dir.resweep(run, out, weighting=weighting, **options)
 
 
 if __name__ == "__main__":

@@ -153,13 +153,11 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   with pytest.raises(SystemExit, match="unknown weighting 'gian'"):
     weighting_sweeps.main([str(tmp_path / "pipe"), "--weightings", "gian"])
   # Its placebo controls swept afterwards, at other paired episodes per arm, in resumable arm groups.
-  import controls_sweeps
-
-  controls_sweeps.main([str(tmp_path / "pipe"), "--envs", "4", "--arm-chunk", "5"])
+  weighting_sweeps.main([str(tmp_path / "pipe"), "--controls", "--envs", "4", "--arm-chunk", "5"])
   assert (tmp_path / "pipe" / "controls" / "sweep.json").is_file()
   assert not (tmp_path / "pipe" / "controls" / "arms").exists()
   with pytest.raises(SystemExit):
-    controls_sweeps.main([str(tmp_path / "pipe"), "--arm-chunk", "0"])
+    weighting_sweeps.main([str(tmp_path / "pipe"), "--controls", "--arm-chunk", "0"])
   paper_table.main(
     [str(tmp_path / "pipe"), "--out", str(tmp_path / "paper"), "--seeds-dir", str(seeds_dir)]
   )
