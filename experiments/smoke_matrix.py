@@ -154,14 +154,14 @@ def merge_row(out_dir: Path, new: dict, label: str) -> list[dict]:
 
 
 def parse_overrides(items: list[str]) -> dict:
-  """["ncm.hidden=32", "sweep.lams=[0.5,1]"] -> {"ncm.hidden": 32, "sweep.lams": (0.5, 1)}; a bad item exits with a one-line error."""
+  """["ncm.hidden=32", "sweep.lams=[0.5,1]"] -> {"ncm.hidden": 32, "sweep.lams": (0.5, 1)}; a bad item is a ValueError."""
   import json
 
   out = {}
   for item in items:
     key, sep, value = item.partition("=")
     if not sep or not key:
-      raise SystemExit(f"error: --set expects KEY=VALUE, got {item!r}")
+      raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
     try:
       parsed = json.loads(value)
     except json.JSONDecodeError:
@@ -192,18 +192,21 @@ def main(argv: list[str] | None = None) -> None:
     help="a PipelineConfig field for every run of this call (repeatable)",
   )
   args = p.parse_args(argv)
-  extra = parse_overrides(args.overrides)
+  try:
+    extra = parse_overrides(args.overrides)
+  except ValueError as e:
+    p.exit(2, f"{p.prog}: error: {e}\n")
   from c2net_jax.cli.common import setup_jax
 
   setup_jax()
   from c2net_jax.pipeline import PipelineConfig, run_pipeline
 
   if {"env", "algo", "preset"} & set(extra):
-    raise SystemExit("error: --set cannot change env, algo or preset (use --envs / --algos)")
+    p.exit(2, f"{p.prog}: error: --set cannot change env, algo or preset (use --envs / --algos)\n")
   try:  # unknown fields fail before anything runs
     PipelineConfig.for_preset(args.envs[0], args.algos[0], "smoke", **extra)
   except ValueError as e:
-    raise SystemExit(f"error: --set: {e}") from None
+    p.exit(2, f"{p.prog}: error: --set: {e}\n")
 
   out_dir = args.results / args.label
   for env in args.envs:

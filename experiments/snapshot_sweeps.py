@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
   snapshots = [s.strip() for s in args.snapshots.split(",") if s.strip()]
   for run in args.runs:
     if not (run / "summary.json").exists():
-      raise SystemExit(f"error: {run} is not a finished pipeline run (no summary.json)")
+      p.exit(2, f"{p.prog}: error: {run} is not a finished pipeline run (no summary.json)\n")
     out = args.results / run.name
     if not (out / "sweep.json").exists():
       summary = sweep_dir.resweep(

@@ -55,18 +55,19 @@ def main(argv: list[str] | None = None) -> None:
   args = p.parse_args(argv)
   wanted = args.weightings.split(",") if args.weightings else None
   if wanted and (bad := sorted(set(wanted) - set(WEIGHTINGS))):
-    raise SystemExit(f"error: unknown weighting {bad[0]!r} (one of {', '.join(WEIGHTINGS)})")
+    p.exit(2, f"{p.prog}: error: unknown weighting {bad[0]!r} (one of {', '.join(WEIGHTINGS)})\n")
   if wanted and args.controls:
-    p.error("--controls sweeps the run's own weighting; drop --weightings")
+    p.exit(2, f"{p.prog}: error: --controls sweeps the run's own weighting; drop --weightings\n")
   for flag, value, low in (("--envs", args.envs, 2), ("--arm-chunk", args.arm_chunk, 1)):
     if value is not None and value < low:
-      p.error(f"{flag} must be at least {low}, got {value}")
+      p.exit(2, f"{p.prog}: error: {flag} must be at least {low}, got {value}\n")
   options = dict(controls=args.controls, num_envs=args.envs, arm_chunk=args.arm_chunk)
   options["progress_fn"] = sweep_dir.print_progress
-  setup_jax()
   for run in args.runs:
     if not (run / "summary.json").exists():
-      raise SystemExit(f"error: {run} is not a finished pipeline run (no summary.json)")
+      p.exit(2, f"{p.prog}: error: {run} is not a finished pipeline run (no summary.json)\n")
+  setup_jax()
+  for run in args.runs:
     own = storage.read_json(run / "summary.json")["config"]["eval"]["weighting"]
     others = [(w, run / "weightings" / w) for w in wanted or WEIGHTINGS if w != own]
     sweeps = [(None, run / "controls")] if args.controls else others

@@ -150,8 +150,9 @@ def test_pipeline_corrects_a_given_policy_without_training(exported, tmp_path):
   gain = storage.read_json(tmp_path / "pipe" / "weightings" / "gain" / "sweep.json")
   assert gain["config"]["weighting"] == "gain" and gain["config"]["num_steps"] == 50
   assert gain["heldout"]["return"]["baseline_mean"] == summary["heldout"]["return"]["baseline_mean"]
-  with pytest.raises(SystemExit, match="unknown weighting 'gian'"):
+  with pytest.raises(SystemExit) as e:
     weighting_sweeps.main([str(tmp_path / "pipe"), "--weightings", "gian"])
+  assert e.value.code == 2
   # Its placebo controls swept afterwards, at other paired episodes per arm, in resumable arm groups.
   weighting_sweeps.main([str(tmp_path / "pipe"), "--controls", "--envs", "4", "--arm-chunk", "5"])
   assert (tmp_path / "pipe" / "controls" / "sweep.json").is_file()

@@ -642,3 +642,29 @@ def test_minimum_detectable_effect_has_its_power():
     "below",
   ]
   assert replication.paper_place(None, [0.0, 1.0]) is None
+
+
+@pytest.mark.parametrize(
+  "script, args, message",
+  [
+    ("weighting_sweeps.py", ["no/such/run"], "no/such/run is not a finished pipeline run"),
+    ("weighting_sweeps.py", ["r", "--weightings", "gian"], "unknown weighting 'gian'"),
+    ("weighting_sweeps.py", ["r", "--controls", "--envs", "1"], "--envs must be at least 2"),
+    ("snapshot_sweeps.py", ["no/such/run"], "no/such/run is not a finished pipeline run"),
+    ("smoke_matrix.py", ["--set", "ncm.hidden"], "--set expects KEY=VALUE"),
+  ],
+)
+def test_sweep_scripts_refuse_bad_input_in_one_line(script, args, message):
+  """Exit code 2 and one `<script>: error:` line, before any JAX work."""
+  env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+  proc = subprocess.run(
+    [sys.executable, f"experiments/{script}", *args],
+    cwd=ROOT,
+    env=env,
+    capture_output=True,
+    text=True,
+    timeout=120,
+  )
+  assert proc.returncode == 2, proc.stderr
+  (line,) = proc.stderr.splitlines()
+  assert line.startswith(f"{script}: error: ") and message in line
