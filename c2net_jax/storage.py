@@ -8,6 +8,7 @@ import fcntl
 import importlib.metadata
 import json
 import glob
+import hashlib
 import os
 import platform
 import re
@@ -295,3 +296,8 @@ def check_unlocked(directory: str | os.PathLike, what: str = "run") -> None:
 def is_temporary(name: str) -> bool:
   """Whether `name` is a temporary file of an atomic write in progress (or killed) in its directory."""
   return name.startswith(".") and name.endswith(".tmp")
+
+
+def file_digest(path: str | Path) -> str:
+  """The SHA-256 of a file's bytes, in hex (what keys a result on a given input file)."""
+  return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -314,10 +314,8 @@ def sweep(
   ncm_params = source.params if mode == "state" else None
   cache = None
   if arm_chunk is not None:
-    from c2net_jax.training.policy import params_digest
-
     settings = {"eval": eval_config, "sweep": sweep_config, "controls": controls}
-    settings["data"] = None if data is None else params_digest(data)
+    settings["data"] = None if data is None else storage.file_digest(data)
     cache = arm_cache(out, (params, fitted.precomputed_weights, ncm_params), settings)
   weightings = None
   if controls:

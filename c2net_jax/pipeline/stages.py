@@ -143,7 +143,7 @@ def _given_brax_policy(ctx: Context) -> tuple[Stage, Path, dict[str, Any]]:
   config = policy_lib.brax_policy_config(
     given, c.policy_network, defaults={"env": c.env, "algo": c.algo}
   )
-  payload = {"format": "brax", "sha256": policy_lib.params_digest(given), **config.to_dict()}
+  payload = {"format": "brax", "sha256": storage.file_digest(given), **config.to_dict()}
   stage = ctx.run.stage("train", {"policy": payload, "env": envs.spec(c.env).config})
 
   def body(d: Path) -> dict[str, Any]:

@@ -23,7 +23,6 @@ arm it was exported from.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import inspect
 import json
 import logging
@@ -628,11 +627,6 @@ def load_brax_params(path: str | Path, config: BraxPolicyConfig, spec: EnvSpec) 
       f"with --policy-network (e.g. hidden=64x64) or in {sidecar_path(path)}"
     )
   return params
-
-
-def params_digest(path: str | Path) -> str:
-  """The SHA-256 of a policy file's bytes (what keys a pipeline's train stage)."""
-  return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def save_brax_policy(path: str | Path, params: Any, config: BraxPolicyConfig) -> Path:
