@@ -273,8 +273,9 @@ def markdown(rows: list[dict]) -> str:
     "Permuted W, -W, random W with W's spread and, where the transitions were given, weights from a "
     "least-squares regression on W's graph and from an NCM fitted on a random graph of the same edge "
     "counts; each chooses its own setting on validation seeds, in the same compiled call as the causal "
-    "arms (`c2net pipeline --controls`, or a separate `c2net sweep --controls --data` on the same policy "
-    "and NCM kept in PIPELINE_DIR/controls/):",
+    "arms (`c2net pipeline --controls`, or a separate sweep of the same policy and NCM kept in "
+    "PIPELINE_DIR/controls/: `c2net sweep --controls --data`, or `experiments/weighting_sweeps.py "
+    "PIPELINE_DIR --controls` with the run's own seeds and grid):",
     "",
   ]
   for r in rows:
