@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from c2net_jax.collect import CollectConfig
 from envs.spec import EnvSpec
 
 STATE_NAMES = (
@@ -65,14 +66,6 @@ def lunar_lander_spec(episode_length: int = 1000) -> EnvSpec:
   )
 
 
-@dataclasses.dataclass(frozen=True)
-class LunarCollectConfig:
-  num_transitions: int = 20_000
-  noise_std: float = 0.3
-  gamma: float = 0.99
-  seed: int = 0
-
-
 def _shaping_parts(s: np.ndarray) -> np.ndarray:
   """[..., 3]: the distance+speed, angle and leg-contact parts of Gymnasium's shaping potential."""
   s = np.asarray(s, np.float64)
@@ -103,14 +96,16 @@ def split_reward(
   return comps, residual
 
 
-def collect_lunar_lander(config: LunarCollectConfig = LunarCollectConfig()):
-  """Rolls heuristic + noise in LunarLander-v3 until `num_transitions` steps; returns `Transitions`."""
+def collect_lunar_lander(config: CollectConfig = CollectConfig(noise_std=0.3)):
+  """Rolls heuristic + noise in LunarLander-v3 until `num_transitions` steps; returns `Transitions`.
+  `config` is the library's `CollectConfig`: its `episode_length` (None: the spec's) is the time
+  limit; `num_envs` does not apply (one Gymnasium env, stepped serially)."""
   import gymnasium as gym
   from gymnasium.envs.box2d.lunar_lander import heuristic
 
   from c2net_jax.data import Transitions, discounted_returns
 
-  spec = lunar_lander_spec()
+  spec = lunar_lander_spec(*(() if config.episode_length is None else (config.episode_length,)))
   env = gym.make("LunarLander-v3", continuous=True, max_episode_steps=spec.episode_length)
   rng = np.random.default_rng(config.seed)
   cols: dict[str, list] = {

@@ -57,9 +57,9 @@ def dataset(name: str, cache_dir: Path | None) -> Transitions:
   if path is not None and path.exists():
     return Transitions.load(path)
   if name == "lunar_lander":
-    from lunar_lander import LunarCollectConfig, collect_lunar_lander
+    from lunar_lander import collect_lunar_lander
 
-    data = collect_lunar_lander(LunarCollectConfig(num_transitions=20_000, noise_std=0.3, seed=0))
+    data = collect_lunar_lander(CollectConfig(num_transitions=20_000, noise_std=0.3, seed=0))
   else:
     env = envs.make(name)
     data = collect_transitions(

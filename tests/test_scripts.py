@@ -668,3 +668,22 @@ def test_sweep_scripts_refuse_bad_input_in_one_line(script, args, message):
   assert proc.returncode == 2, proc.stderr
   (line,) = proc.stderr.splitlines()
   assert line.startswith(f"{script}: error: ") and message in line
+
+
+def test_lunar_lander_collects_with_the_library_collect_config(monkeypatch):
+  """LunarLander transitions (Table 1's env) from `CollectConfig`: its size, seed and noise, and its
+  `episode_length` as Gymnasium's time limit."""
+  import numpy as np
+
+  from c2net_jax.collect import CollectConfig
+
+  monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+  from lunar_lander import collect_lunar_lander
+
+  config = CollectConfig(num_transitions=300, noise_std=0.3, episode_length=50, seed=1)
+  data = collect_lunar_lander(config)
+  assert data.obs.shape == (300, 8) and data.action.shape == (300, 2)
+  assert np.bincount(data.episode_id).max() <= 50
+  assert data.meta["collect"]["episode_length"] == 50 and data.meta["episodes"] >= 6
+  again = collect_lunar_lander(config)
+  np.testing.assert_array_equal(again.action, data.action)  # the same seed, the same episodes
