@@ -105,7 +105,8 @@ def collect_lunar_lander(config: CollectConfig = CollectConfig(noise_std=0.3)):
 
   from c2net_jax.data import Transitions, discounted_returns
 
-  spec = lunar_lander_spec(*(() if config.episode_length is None else (config.episode_length,)))
+  given = config.episode_length
+  spec = lunar_lander_spec() if given is None else lunar_lander_spec(given)
   env = gym.make("LunarLander-v3", continuous=True, max_episode_steps=spec.episode_length)
   rng = np.random.default_rng(config.seed)
   cols: dict[str, list] = {

@@ -110,15 +110,15 @@ def test_one_confidence_interval_function():
 
 
 @pytest.mark.parametrize(
-  "mean, ci, side, reaches",
+  "mean, ci, target, side, reaches",
   [
-    (3187.7, [2690.6, 3684.8], "spans", True),
-    (2900.0, [2690.6, 3100.0], "spans", False),
-    (3000.0, [3000.0, 3100.0], "above", True),  # a CI ending on the target reaches it
-    (1300.0, [1198.0, 1402.0], "below", False),
-    (2999.0, None, "below", False),  # no CI: the mean alone
-    (3000.0, None, "above", True),
+    (3187.7, [2690.6, 3684.8], 3000.0, "spans", True),
+    (2900.0, [2690.6, 3100.0], 3000.0, "spans", False),
+    (3000.0, [3000.0, 3100.0], 3000.0, "above", True),  # a CI ending on the target reaches it
+    (1300.0, [1198.0, 1402.0], 2000.0, "below", False),
+    (2999.0, None, 3000.0, "below", False),  # no CI: the mean alone
+    (3000.0, None, 3000.0, "above", True),
   ],
 )
-def test_versus_target_places_the_ci(mean, ci, side, reaches):
-  assert stats.versus_target(mean, ci, 3000.0 if mean > 2000 else 2000.0) == (side, reaches)
+def test_versus_target_places_the_ci(mean, ci, target, side, reaches):
+  assert stats.versus_target(mean, ci, target) == (side, reaches)
