@@ -261,3 +261,25 @@ def test_a_stopped_pipeline_job_is_carried_without_its_transitions(tmp_path, mon
     assert kept == []  # the fit starts over, after collect and discover
   status = storage.read_json(root / "experiments/gpu/state/p/status.json")
   assert not status["done"] and status["attempts"][0]["rc"] == 124
+
+
+def test_committed_queue_pipelines_wait_for_the_training_of_their_policy():
+  """experiments/gpu/queue.json: each training job writes baselines no other job writes, and each
+  pipeline job correcting a policy the queue trains waits (`after`) for the job that trains it."""
+  root = Path(__file__).resolve().parents[1]
+  jobs = jobqueue.read_jobs(root / "experiments/gpu/queue.json")
+  trained: dict[str, str] = {}
+  for j in jobs:
+    if j.train is None:
+      continue
+    seeds = j.train.get("seeds", [j.train.get("seed", 0)])
+    for s in seeds:
+      baseline = j.baseline.replace("{seed}", str(s))
+      assert baseline not in trained, f"{j.id} and {trained.get(baseline)} both write {baseline}"
+      trained[baseline] = j.id
+  for j in jobs:
+    if j.pipeline is None or "--policy" not in j.pipeline:
+      continue
+    policy = j.pipeline[j.pipeline.index("--policy") + 1]
+    if policy in trained:
+      assert trained[policy] in j.after, f"{j.id} corrects {policy} but does not wait for {trained[policy]}"
