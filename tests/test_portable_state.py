@@ -128,3 +128,14 @@ def test_seeds_resume_side_by_side_as_each_alone(tmp_path, capsys):
         np.testing.assert_allclose(za[k], zb[k], rtol=1e-3, atol=1e-4)
       else:
         np.testing.assert_array_equal(za[k], zb[k])
+
+
+def test_time_limit_estimate_drops_the_compiling_epoch():
+  """The next epoch's expected seconds for `--time-limit`: the first epoch of a call compiles, so
+  once a later one is timed the estimate is the longest of those (on a GPU, hopper `paper` compiles
+  for about 45 s against 22 s epochs: counting the first would stop a short run epochs early)."""
+  assert train_loop.epoch_estimate([], 0.0) == 0.0  # fresh: the first epoch always runs
+  assert train_loop.epoch_estimate([], 30.0) == 30.0  # resumed: the clock's mean epoch
+  assert train_loop.epoch_estimate([67.0], 0.0) == 67.0  # only the compiling epoch is known
+  assert train_loop.epoch_estimate([67.0], 80.0) == 80.0
+  assert train_loop.epoch_estimate([67.0, 22.0, 24.0], 30.0) == 24.0

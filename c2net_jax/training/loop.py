@@ -73,6 +73,7 @@ __all__ = [
   "check_options",
   "clear_partial",
   "env_steps",
+  "epoch_estimate",
   "evaluate",
   "evaluates",
   "iteration",
@@ -187,9 +188,7 @@ def run(
   holds the host-side wall-time counters to save with it and pass back as `clock` on resume.
   `stop_after` returns after that many epochs of this call (a test's simulated kill);
   `time_limit_s` returns before an epoch that would end more than that many seconds after this call
-  began, by the longest epoch (with its evaluation) of this call so far, or before the first one by
-  the mean epoch that `clock` records (a time-limited job; the first epoch of a fresh run always
-  runs). Host-side only; the loop state depends on neither, nor on `eval_every`.
+  began, by `epoch_estimate` (the first epoch of a fresh run always runs). Host-side only; the loop state depends on neither, nor on `eval_every`.
   With stacked seeds (`loop_program.stack_seeds`) the state and every metric but the timings hold
   one entry per seed.
   """
@@ -197,11 +196,12 @@ def run(
     raise ValueError(f"eval_every must be an integer >= 1, got {eval_every!r}")
   t_call, resumed = time.perf_counter(), state is not None
   clock = dict(clock or {"training_walltime": 0.0, "eval_walltime": 0.0})
-  longest = (
+  prior = (
     (clock["training_walltime"] + clock["eval_walltime"]) / max(iteration(state), 1)
     if (state is not None)
     else 0.0
   )
+  took: list[float] = []  # this call's epochs, each with its evaluation
   if state is None:
     state = program.init()
     if program.config.num_evals > 1:
@@ -212,7 +212,8 @@ def run(
   done = 0
   while iteration(state) < program.num_iterations and (stop_after is None or done < stop_after):
     t = time.perf_counter()
-    if time_limit_s is not None and (done or resumed) and t - t_call + longest > time_limit_s:
+    ahead = epoch_estimate(took, prior)
+    if time_limit_s is not None and (done or resumed) and t - t_call + ahead > time_limit_s:
       break
     state, loss_metrics = program.epoch(state)
     stacked = _stacked(state)
@@ -237,5 +238,17 @@ def run(
     if it % checkpoint_every == 0 or it == program.num_iterations:
       on_checkpoint(step, state, dict(clock))
     done += 1
-    longest = max(longest, time.perf_counter() - t)
+    took.append(time.perf_counter() - t)
   return state
+
+
+def epoch_estimate(took: list[float], prior: float) -> float:
+  """Seconds the next epoch (with its evaluation) is expected to take, for `run`'s time limit:
+  the longest of this call's epochs after its first, once there is one; before that the longer of
+  its first and `prior` (the mean epoch a resumed run's clock records; 0 for a fresh run). The first
+  epoch of a call compiles the epoch program, which on a GPU can take longer than several epochs
+  (hopper `paper`: about 45 s of compile against 22 s per epoch), so it only counts until an epoch
+  without compilation is timed."""
+  if len(took) > 1:
+    return max(took[1:])
+  return max([prior, *took])
