@@ -78,7 +78,8 @@ def register(app: typer.Typer) -> None:
       None,
       "--time-limit",
       help="Stop, resumable, before an epoch that would end more than this many seconds after the "
-      "command started (estimated from the longest epoch so far); continue with --resume.",
+      "command started (estimated from the longest epoch so far, leaving out the first, which "
+      "compiles, once a later one is timed); continue with --resume.",
     ),
     seeds: str = typer.Option(
       None,
