@@ -282,4 +282,6 @@ def test_committed_queue_pipelines_wait_for_the_training_of_their_policy():
       continue
     policy = j.pipeline[j.pipeline.index("--policy") + 1]
     if policy in trained:
-      assert trained[policy] in j.after, f"{j.id} corrects {policy} but does not wait for {trained[policy]}"
+      assert trained[policy] in j.after, (
+        f"{j.id} corrects {policy} but does not wait for {trained[policy]}"
+      )
