@@ -4,8 +4,8 @@
 # Installs the wheels the host lacks (carried in .whl/, see docs/gpu.md), then works through the
 # first unfinished jobs of experiments/gpu/queue.json until LIMIT_S seconds, each resumed from its
 # committed state under experiments/gpu/state/ (ONLY=id1,id2 in the environment: those jobs alone,
-# for a run too short for the job at the head). What comes back is landed and committed here with
-#   c2net queue land OUT_DIR && git add experiments/gpu/state experiments/results benchmarks/results
+# for a run too short for the job at the head). What comes back is landed (and the `paper` seed rows
+# retabulated) here with experiments/gpu/land.sh OUT_DIR, then committed.
 set -u
 cd "$(dirname "$0")/../.."
 LIMIT=${1:?limit seconds}

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Lands what GPU queue runs brought back and retabulates the `paper` seed rows from them:
+#   experiments/gpu/land.sh [OUT_DIR ...]     (from the repository root; OUT_DIRs in run order)
+# Restores the full checkout (after `git sparse-checkout set ... < experiments/gpu/sparse-checkout`),
+# lands each OUT_DIR (`c2net queue land`), then, for hopper, walker2d and humanoid PPO `paper`, the
+# deterministic and the stochastic policy, tabulates every seed whose pipeline has landed in
+# experiments/results/seeds-paper-runs/ (`experiments/seed_replication.py --tabulate-only`, seed 0
+# correcting <env>-ppo-paper, seed S <env>-ppo-paper-sS) and stages the results for a commit.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+git sparse-checkout disable
+for out in "$@"; do
+  python3 -m c2net_jax.cli queue land "$out"
+done
+runs=experiments/results/seeds-paper-runs
+for mode in deterministic stochastic; do
+  suffix=""
+  [ "$mode" = stochastic ] && suffix="-stochastic"
+  for env in hopper walker2d humanoid; do
+    seeds=()
+    policies=()
+    for s in 0 1 2 3 4 5 6 7 8 9; do
+      [ -f "$runs/$env-ppo-paper$suffix-s$s/summary.json" ] || continue
+      seeds+=("$s")
+      if [ "$s" = 0 ]; then
+        policies+=("experiments/results/baselines/$env-ppo-paper")
+      else
+        policies+=("experiments/results/baselines/$env-ppo-paper-s$s")
+      fi
+    done
+    [ "${#seeds[@]}" -gt 0 ] || continue
+    python3 experiments/seed_replication.py --envs "$env" --algos ppo --preset paper \
+      --seeds "${seeds[@]}" --policy "${policies[@]}" --eval-envs 256 --runs "$runs" \
+      --policy-mode "$mode" --tabulate-only
+  done
+done
+git add -A experiments/gpu/state experiments/results benchmarks/results
+git status --short
