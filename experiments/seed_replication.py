@@ -27,7 +27,8 @@ is nothing to correct) is listed as stopped, with the error: it counts among the
 fractions of seeds chosen and helped are over every seed, and the change and controls are over the
 seeds that reached the sweep.
 
-The table is rewritten after every seed. A seed whose run directory is gone keeps the row recorded in
+The table is rewritten after every seed. `--jobs N` runs N seeds' pipelines at once, each in its own
+process (a pipeline on the CPU keeps about one core busy). A seed whose run directory is gone keeps the row recorded in
 seeds.json when that row was made with the same preset, `--eval-envs` and policy, so seeds run on
 different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3 4` later).
 RESULTS/README.md indexes every tabulated (env, algo, preset) with its verdict.
@@ -54,6 +55,7 @@ A seed whose run directory is gone but whose sweep.json is kept elsewhere (a com
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import glob
 import subprocess
 import sys
@@ -102,13 +104,13 @@ def stopped_row(seed: int, rc: int, error: str | None) -> dict:
   return {"seed": seed, "rc": rc, "error": error or f"exit code {rc}"}
 
 
-def run_pipeline(cmd: list[str]) -> tuple[int, str | None]:
-  """Run one seed's `c2net pipeline`, passing its stderr through; its exit code and the text of its
-  `c2net: error:` line, if any."""
+def run_pipeline(cmd: list[str], prefix: str = "") -> tuple[int, str | None]:
+  """Run one seed's `c2net pipeline`, passing its stderr through (each line after `prefix`); its
+  exit code and the text of its `c2net: error:` line, if any."""
   proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
   error = None
   for line in proc.stderr:
-    sys.stderr.write(line)
+    sys.stderr.write(prefix + line)
     if line.startswith("c2net: error:"):
       error = line[len("c2net: error:") :].strip()
   return proc.wait(), error
@@ -291,6 +293,13 @@ def main() -> None:
     "--tabulate-only", action="store_true", help="tabulate the finished seeds, run nothing"
   )
   p.add_argument(
+    "--jobs",
+    type=int,
+    default=1,
+    help="seeds whose pipelines run at once, each in its own process (a pipeline on the CPU keeps "
+    "about one core busy, so 2 on a 2-core machine); the table is rewritten as each one finishes",
+  )
+  p.add_argument(
     "--sweep",
     nargs="+",
     default=[],
@@ -298,6 +307,8 @@ def main() -> None:
     help="rebuild a seed whose run directory is gone from a kept sweep.json of it (one env and algo)",
   )
   args = p.parse_args()
+  if args.jobs < 1:
+    p.exit(2, f"{p.prog}: error: --jobs must be at least 1, got {args.jobs}\n")
   kept = {}
   for item in args.sweep:
     seed, sep, path = item.partition("=")
@@ -346,25 +357,21 @@ def main() -> None:
         sys.exit(2)
       rows = {seed: recorded[seed] for seed in args.seeds if seed in recorded}
       stops = {seed: recorded_stops[seed] for seed in args.seeds if seed in recorded_stops}
-      for seed in args.seeds:
-        out = args.runs / f"{env}-{algo}-{name}-s{seed}"
-        done = seed in rows or seed in stops
-        if not args.tabulate_only and not (out / "summary.json").is_file() and not done:
-          if rows:  # the seeds so far, so a run stopped during this one keeps them
-            write_table(
-              dest, env, algo, args.preset, rows, settings, policies, recorded_args, stops
-            )
-          t0 = time.time()
-          cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
-          cmd += (
-            ["--env", env, "--algo", algo] if policies is None else ["--policy", policies[seed]]
-          )
-          cmd += ["--preset", args.preset, "--seed", str(seed), "--controls", "--out", str(out)]
-          cmd += extra
-          rc, error = run_pipeline(cmd)
-          print(f"{env}/{algo} seed {seed}: rc {rc} after {time.time() - t0:.0f} s", flush=True)
-          if rc != 0:
-            stops[seed] = stopped_row(seed, rc, error)
+
+      def out_of(seed: int) -> Path:
+        return args.runs / f"{env}-{algo}-{name}-s{seed}"
+
+      def pipeline(seed: int) -> tuple[int, int, str | None, float]:
+        t0 = time.time()
+        cmd = [sys.executable, "-m", "c2net_jax.cli", "pipeline"]
+        cmd += ["--env", env, "--algo", algo] if policies is None else ["--policy", policies[seed]]
+        cmd += ["--preset", args.preset, "--seed", str(seed), "--controls"]
+        cmd += ["--out", str(out_of(seed)), *extra]
+        rc, error = run_pipeline(cmd, f"[seed {seed}] " if args.jobs > 1 else "")
+        return seed, rc, error, time.time() - t0
+
+      def tabulate(seed: int) -> None:
+        out = out_of(seed)
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
         if (out / "summary.json").is_file() and sweeps:
           device = storage.read_json(out / "summary.json")["device"]
@@ -378,6 +385,31 @@ def main() -> None:
           stops.pop(seed, None)
         elif seed in kept:
           rows[seed] = kept_row(seed, kept[seed], rows.get(seed), settings)
+
+      todo = [
+        seed
+        for seed in args.seeds
+        if not args.tabulate_only
+        and not (out_of(seed) / "summary.json").is_file()
+        and seed not in rows
+        and seed not in stops
+      ]
+      if todo and rows:  # the seeds so far, so a run stopped during this one keeps them
+        write_table(dest, env, algo, args.preset, rows, settings, policies, recorded_args, stops)
+      with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
+        for done in concurrent.futures.as_completed([pool.submit(pipeline, s) for s in todo]):
+          seed, rc, error, seconds = done.result()
+          print(f"{env}/{algo} seed {seed}: rc {rc} after {seconds:.0f} s", flush=True)
+          if rc != 0:
+            stops[seed] = stopped_row(seed, rc, error)
+          tabulate(seed)
+          if rows:  # rewritten as each seed finishes
+            write_table(
+              dest, env, algo, args.preset, rows, settings, policies, recorded_args, stops
+            )
+      for seed in args.seeds:
+        if seed not in todo:
+          tabulate(seed)
       if rows:
         write_table(dest, env, algo, args.preset, rows, settings, policies, recorded_args, stops)
         s = summarize(list(rows.values()), [stops[k] for k in sorted(stops)])

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from c2net_jax import storage
 from c2net_jax.evaluate import replication, stats
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -189,8 +192,6 @@ def test_background_jobs_outlive_their_call_and_export(tmp_path):
     with tarfile.open(tmp_path / "out" / "bundle-0.tar") as t:
       assert f"{name}-out-r.tgz" in t.getnames()
   finally:
-    import shutil
-
     for p in (ROOT / "runs" / "bg").glob(f"{name}*"):
       shutil.rmtree(p) if p.is_dir() else p.unlink()
 
@@ -687,3 +688,45 @@ def test_lunar_lander_collects_with_the_library_collect_config(monkeypatch):
   assert data.meta["collect"]["episode_length"] == 50 and data.meta["episodes"] >= 6
   again = collect_lunar_lander(config)
   np.testing.assert_array_equal(again.action, data.action)  # the same seed, the same episodes
+
+
+def test_seed_replication_runs_seeds_side_by_side_with_jobs(tmp_path, monkeypatch, capsys):
+  """`--jobs 2` runs two seeds' pipelines at once and tabulates each as it finishes: both seeds of
+  a stand-in pipeline (it writes a committed run's summary and controls sweep) overlap in time, and
+  the table holds both rows, as with one job."""
+  import threading
+
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import seed_replication
+
+  frozen = ROOT / "tests/data/hopper-ppo-sb3"
+  spans, lock = {}, threading.Lock()
+
+  def pipeline(cmd, prefix=""):
+    t0 = time.perf_counter()
+    out = Path(cmd[cmd.index("--out") + 1])
+    (out / "stages/sweep-0").mkdir(parents=True)
+    shutil.copy(frozen / "controls/sweep.json", out / "stages/sweep-0/sweep.json")
+    time.sleep(1.0)
+    shutil.copy(frozen / "summary.json", out / "summary.json")
+    with lock:
+      spans[int(cmd[cmd.index("--seed") + 1])] = (t0, time.perf_counter(), prefix)
+    return 0, None
+
+  monkeypatch.setattr(seed_replication, "run_pipeline", pipeline)
+  tables = {}
+  for jobs in (1, 2):
+    results = tmp_path / f"results-{jobs}"
+    argv = ["seed_replication.py", "--seeds", "0", "1", "--jobs", str(jobs)]
+    argv += ["--runs", str(tmp_path / f"runs-{jobs}"), "--results", str(results)]
+    monkeypatch.setattr(sys, "argv", argv)
+    spans.clear()
+    seed_replication.main()
+    (a0, a1, prefix), (b0, b1, _) = spans[0], spans[1]
+    assert (max(a0, b0) < min(a1, b1)) == (jobs == 2)  # overlapping only with two jobs
+    assert prefix == ("[seed 0] " if jobs == 2 else "")
+    table = storage.read_json(results / "hopper-ppo-smoke/seeds.json")
+    assert [r["seed"] for r in table["rows"]] == [0, 1]
+    tables[jobs] = table["rows"]
+  assert tables[1] == tables[2]
+  assert "hopper/ppo seed 1: rc 0" in capsys.readouterr().out
