@@ -653,9 +653,11 @@ def test_minimum_detectable_effect_has_its_power():
     ("weighting_sweeps.py", ["r", "--controls", "--envs", "1"], "--envs must be at least 2"),
     ("snapshot_sweeps.py", ["no/such/run"], "no/such/run is not a finished pipeline run"),
     ("smoke_matrix.py", ["--set", "ncm.hidden"], "--set expects KEY=VALUE"),
+    ("seed_replication.py", ["--jobs", "0"], "--jobs must be at least 1"),
+    ("../benchmarks/seed_jobs.py", ["--jobs", "0"], "--jobs values must be at least 1"),
   ],
 )
-def test_sweep_scripts_refuse_bad_input_in_one_line(script, args, message):
+def test_scripts_refuse_bad_input_in_one_line(script, args, message):
   """Exit code 2 and one `<script>: error:` line, before any JAX work."""
   env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
   proc = subprocess.run(
@@ -668,7 +670,7 @@ def test_sweep_scripts_refuse_bad_input_in_one_line(script, args, message):
   )
   assert proc.returncode == 2, proc.stderr
   (line,) = proc.stderr.splitlines()
-  assert line.startswith(f"{script}: error: ") and message in line
+  assert line.startswith(f"{Path(script).name}: error: ") and message in line
 
 
 def test_lunar_lander_collects_with_the_library_collect_config(monkeypatch):
