@@ -28,9 +28,10 @@ fractions of seeds chosen and helped are over every seed, and the change and con
 seeds that reached the sweep.
 
 The table is rewritten after every seed. `--jobs N` runs N seeds' pipelines at once, each in its own
-process (a pipeline on the CPU keeps about one core busy). A seed whose run directory is gone keeps the row recorded in
-seeds.json when that row was made with the same preset, `--eval-envs` and policy, so seeds run on
-different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3 4` later).
+process (a pipeline on the CPU keeps about one core busy). A seed whose run directory is gone keeps
+the row recorded in seeds.json when that row was made with the same preset, `--eval-envs` and
+policy, so seeds run on different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3
+4` later).
 RESULTS/README.md indexes every tabulated (env, algo, preset) with its verdict.
 
 Trained baselines, one per seed (e.g. `c2net train --preset sb3 --seed S` then `c2net export`): with

@@ -188,7 +188,8 @@ def run(
   holds the host-side wall-time counters to save with it and pass back as `clock` on resume.
   `stop_after` returns after that many epochs of this call (a test's simulated kill);
   `time_limit_s` returns before an epoch that would end more than that many seconds after this call
-  began, by `epoch_estimate` (the first epoch of a fresh run always runs). Host-side only; the loop state depends on neither, nor on `eval_every`.
+  began, by `epoch_estimate` (the first epoch of a fresh run always runs). Host-side only; the loop
+  state depends on neither, nor on `eval_every`.
   With stacked seeds (`loop_program.stack_seeds`) the state and every metric but the timings hold
   one entry per seed.
   """
