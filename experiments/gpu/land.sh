@@ -12,26 +12,13 @@ git sparse-checkout disable
 for out in "$@"; do
   python3 -m c2net_jax.cli queue land "$out"
 done
-runs=experiments/results/seeds-paper-runs
+# --tabulate-only tabulates the seeds whose pipelines have landed and skips the others.
 for mode in deterministic stochastic; do
-  suffix=""
-  [ "$mode" = stochastic ] && suffix="-stochastic"
   for env in hopper walker2d humanoid; do
-    seeds=()
-    policies=()
-    for s in 0 1 2 3 4 5 6 7 8 9; do
-      [ -f "$runs/$env-ppo-paper$suffix-s$s/summary.json" ] || continue
-      seeds+=("$s")
-      if [ "$s" = 0 ]; then
-        policies+=("experiments/results/baselines/$env-ppo-paper")
-      else
-        policies+=("experiments/results/baselines/$env-ppo-paper-s$s")
-      fi
-    done
-    [ "${#seeds[@]}" -gt 0 ] || continue
+    base=experiments/results/baselines/$env-ppo-paper
     python3 experiments/seed_replication.py --envs "$env" --algos ppo --preset paper \
-      --seeds "${seeds[@]}" --policy "${policies[@]}" --eval-envs 256 --runs "$runs" \
-      --policy-mode "$mode" --tabulate-only
+      --seeds 0 1 2 3 4 5 6 7 8 9 --policy "$base" "$base"-s{1..9} --eval-envs 256 \
+      --runs experiments/results/seeds-paper-runs --policy-mode "$mode" --tabulate-only
   done
 done
 git add -A experiments/gpu/state experiments/results benchmarks/results
