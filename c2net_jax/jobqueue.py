@@ -34,8 +34,9 @@ Each job's state lives in `STATE/<id>/` (default `experiments/gpu/state/`): `sta
 not, the step reached, every attempt with its device, wall time and outcome, the device seconds
 spent) and, for a training job between runs, `run/` (the portable state; `s<seed>/run/` per seed of
 a job of stacked seeds, whose status.json also keeps each seed's step and whether it is done, the
-job's step being the least of them). A job is done when its status says so; `c2net queue status
-JOBS` lists how far each got.
+job's step being the least of them). A job is done when its status says so (a pipeline that
+stopped for good, its graph leaving nothing to correct, is done with the reason as `stopped`);
+`c2net queue status JOBS` lists how far each got.
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ from typing import Any
 
 from c2net_jax import storage
 from c2net_jax.report.markdown import table
+from c2net_jax.run_dir import RunDir
 
 STATE = Path("experiments/gpu/state")
 STATUS = "status.json"
@@ -457,7 +459,9 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
   """One attempt at a pipeline job by `deadline`: the run continues from its carried directory (its
   finished stages are skipped), is killed at the deadline less `EXPORT_S` if still running, and is
   carried on without its transitions (nor, before the NCM is fitted, its collect, discover and
-  fit stages); finished, it goes to `results_dir`."""
+  fit stages); finished, it goes to `results_dir`. A run that stopped for good (its graph leaves
+  nothing to correct: `RunDir.stopped_json`) is finished too, its `stopped.json` in `results_dir`,
+  so that seed is tabulated as stopped and never retried."""
   jdir = root / state / job.id
   run = work / job.id
   shutil.rmtree(run, ignore_errors=True)
@@ -479,11 +483,16 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
   if any(run.glob("stages/train-*/done.json")):
     spent += [loop_checkpoint.LOOP_STATE, loop_checkpoint.PORTABLE_STATE]
   ignore = shutil.ignore_patterns(*spent)
-  if (run / "summary.json").is_file() and rc == 0:
+  stopped = RunDir(run).stopped_json
+  if rc != 0 and stopped.is_file():  # nothing to correct: a result, which a rerun would repeat
+    attempt["stopped"] = storage.read_json(stopped)["error"]
+    log(f"{job.id}: stopped for good: {attempt['stopped']}")
+  if ((run / "summary.json").is_file() and rc == 0) or "stopped" in attempt:
     dest = root / job.results_dir
     shutil.rmtree(dest, ignore_errors=True)
     if job.keep:
-      for f in sorted({p for pattern in job.keep for p in run.glob(pattern) if p.is_file()}):
+      keep = (*job.keep, stopped.name)
+      for f in sorted({p for pattern in keep for p in run.glob(pattern) if p.is_file()}):
         (dest / f.relative_to(run)).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(f, dest / f.relative_to(run))
     else:
@@ -617,6 +626,8 @@ def run(
     status["attempts"] = [*status.get("attempts", []), attempt]
     status["device_s"] = round(sum(a["wall_s"] for a in status["attempts"]), 1)
     status["done"] = bool(attempt.get("finished"))
+    if "stopped" in attempt:
+      status["stopped"] = attempt["stopped"]
     if job.train is not None:
       status["step"] = attempt.get("to_step", status.get("step", 0))
       status["num_timesteps"] = _budget(root, state, job, work) or status.get("num_timesteps")
@@ -704,7 +715,11 @@ def status_table(
         n = len(job.train["seeds"])
         progress += f" (least of {n} seeds; {finished} done)"
     devices = sorted({a.get("device", "?") for a in s.get("attempts", [])})
-    done = "yes" if s.get("done") else ("held" if job.hold else "no")
+    done = (
+      ("stopped" if s.get("stopped") else "yes")
+      if s.get("done")
+      else ("held" if job.hold else "no")
+    )
     attempts, device_s = len(s.get("attempts", [])), f"{s.get('device_s', 0):.0f}"
     rows.append((job.id, done, progress, attempts, device_s, ", ".join(devices) or "-"))
   return "\n".join(table("job | done | progress | attempts | device s | devices", rows))

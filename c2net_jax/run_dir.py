@@ -94,6 +94,9 @@ class RunDir:
 
   config_json = property(lambda self: self.root / "pipeline_config.json")
   summary_json = property(lambda self: self.root / "summary.json")
+  # Written when the run stopped for good before its sweep ({"stage", "error"}): its graph leaves
+  # nothing to correct (`ncm.topology.NoActionRewardPath`). A later run of the directory clears it.
+  stopped_json = property(lambda self: self.root / "stopped.json")
   summary_md = property(lambda self: self.root / "summary.md")
 
   def stage(self, name: str, payload: dict[str, Any]) -> Stage:

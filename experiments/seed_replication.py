@@ -25,7 +25,8 @@ RESULTS/<env>-<algo>-<preset>/{seeds.json,README.md}:
 A seed whose pipeline stops with an error (say, discovery finds no action->reward path, so there
 is nothing to correct) is listed as stopped, with the error: it counts among the seeds tried, so the
 fractions of seeds chosen and helped are over every seed, and the change and controls are over the
-seeds that reached the sweep.
+seeds that reached the sweep. A run directory holding the pipeline's `stopped.json` (its graph left
+nothing to correct; a run landed from a GPU job, say) is tabulated as stopped, and not rerun.
 
 The table is rewritten after every seed. `--jobs N` runs N seeds' pipelines at once, each in its own
 process (a pipeline on the CPU keeps about one core busy). A seed whose run directory is gone keeps
@@ -79,6 +80,7 @@ from c2net_jax.evaluate.replication import (  # noqa: E402
   summarize,
 )
 from c2net_jax.report.markdown import table  # noqa: E402
+from c2net_jax.run_dir import RunDir  # noqa: E402
 
 
 # Each discovery variant: its settings key, the suffix of its row's name and the pipeline's flags.
@@ -384,6 +386,8 @@ def main() -> None:
           )
           rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device, train_device)
           stops.pop(seed, None)
+        elif RunDir(out).stopped_json.is_file():  # stopped for good (a run landed from elsewhere)
+          stops[seed] = stopped_row(seed, 2, storage.read_json(RunDir(out).stopped_json)["error"])
         elif seed in kept:
           rows[seed] = kept_row(seed, kept[seed], rows.get(seed), settings)
 
@@ -392,6 +396,7 @@ def main() -> None:
         for seed in args.seeds
         if not args.tabulate_only
         and not (out_of(seed) / "summary.json").is_file()
+        and not RunDir(out_of(seed)).stopped_json.is_file()
         and seed not in rows
         and seed not in stops
       ]

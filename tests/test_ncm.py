@@ -409,7 +409,11 @@ def test_graph_without_action_reward_path_is_rejected(chain, short_data):
   adj = chain.true_adjacency().copy()
   n = chain.spec.obs_size
   adj[n:, n:] = False  # no action -> reward edge; actions still drive next states
-  with pytest.raises(ValueError, match="no path from any action to any reward within horizon 1"):
+  from c2net_jax.ncm import NoActionRewardPath
+
+  with pytest.raises(
+    NoActionRewardPath, match="no path from any action to any reward within horizon 1"
+  ):
     fit_ncm(short_data, _graph(chain.spec, adj), SMALL)
   adj[n:, :] = False
   with pytest.raises(ValueError, match="no path from any action"):

@@ -195,6 +195,38 @@ def test_policy_mode_reruns_only_sweep_and_report(finished):
   assert storage.read_json(sweep_dir / "config.json")["eval"]["policy_mode"] == "stochastic"
 
 
+def test_a_graph_with_nothing_to_correct_stops_the_run_for_good(finished, tmp_path, monkeypatch):
+  """A fit refused because no action reaches a reward writes `stopped.json` (the reason, a result of
+  the data) and the error still reaches the caller; a later run of the directory that gets through
+  clears it."""
+  from c2net_jax.ncm import NoActionRewardPath
+  from c2net_jax.pipeline import stages
+
+  src, _, _ = finished
+  out = tmp_path / "stopped"
+  (out / "stages").mkdir(parents=True)
+  for d in (src / "stages").iterdir():
+    if d.name.split("-")[0] in ("train", "collect", "discover"):
+      os.symlink(d, out / "stages" / d.name)
+  reason = "the causal graph has no path from any action to any reward within horizon 1 (here)"
+
+  def refuse(*args, **kwargs):
+    raise NoActionRewardPath(reason)
+
+  config = PipelineConfig.for_preset("causal_chain", "ppo", "smoke", **SMALL)
+  with monkeypatch.context() as m:
+    m.setattr(stages, "fit", refuse)
+    with pytest.raises(NoActionRewardPath):
+      run_pipeline(config, out)
+  assert storage.read_json(RunDir(out).stopped_json) == {"stage": "fit", "error": reason}
+  assert not RunDir(out).summary_json.exists()
+  for d in (src / "stages").iterdir():  # the fit and sweep a real fit gives; the report reruns
+    if not (out / "stages" / d.name).exists() and not d.name.startswith("report-"):
+      os.symlink(d, out / "stages" / d.name)
+  run_pipeline(config, out)
+  assert RunDir(out).summary_json.is_file() and not RunDir(out).stopped_json.exists()
+
+
 def test_a_sweep_stopped_after_its_validation_groups_resumes_without_transitions(
   finished, tmp_path
 ):

@@ -263,6 +263,52 @@ def test_a_stopped_pipeline_job_is_carried_without_its_transitions(tmp_path, mon
   assert not status["done"] and status["attempts"][0]["rc"] == 124
 
 
+def test_a_pipeline_with_nothing_to_correct_is_done_as_stopped_and_not_retried(
+  tmp_path, monkeypatch
+):
+  """A pipeline job whose run stops for good (exit code 2 with the run's `stopped.json`: its graph
+  leaves no action a path to a reward) is done, its reason in the status and `stopped.json` among
+  its results; the next run does not try it again. An exit code 2 without `stopped.json` (say, a
+  policy not landed yet) is an ordinary failure, tried again."""
+  root = tmp_path / "repo"
+  root.mkdir()
+  keep = ["summary.json", "stages/*/done.json"]
+  jobs = [
+    {"id": "p", "pipeline": ["--env", "causal_chain"], "results_dir": "res/p", "keep": keep},
+    {"id": "q", "pipeline": ["--env", "causal_chain"], "results_dir": "res/q", "keep": keep},
+  ]
+  (root / "jobs.json").write_text(json.dumps(jobs))
+  calls = []
+
+  def pipeline(argv, seconds, log, cwd):
+    run = Path(argv[argv.index("--out") + 1])
+    calls.append(run.name)
+    for stage in ("collect-a", "discover-b"):
+      (run / "stages" / stage).mkdir(parents=True)
+      (run / "stages" / stage / "done.json").write_text("{}")
+    if run.name == "p":
+      storage.write_json(run / "stopped.json", {"stage": "fit", "error": "no path (here)"})
+    return 2
+
+  monkeypatch.setattr(jobqueue, "_call", pipeline)
+  for out in ("out1", "out2"):
+    jobqueue.run("jobs.json", 1000, tmp_path / out, root=root)
+  assert calls == ["p", "q", "q"]
+  p = storage.read_json(root / "experiments/gpu/state/p/status.json")
+  assert p["done"] and p["stopped"] == "no path (here)" and len(p["attempts"]) == 1
+  kept = sorted(
+    str(f.relative_to(root / "res/p")) for f in (root / "res/p").rglob("*") if f.is_file()
+  )
+  assert kept == ["stages/collect-a/done.json", "stages/discover-b/done.json", "stopped.json"]
+  q = storage.read_json(root / "experiments/gpu/state/q/status.json")
+  assert not q["done"] and "stopped" not in q and not (root / "res/q").exists()
+  rows = {
+    line.split("|")[1].strip(): line.split("|")[2].strip()
+    for line in jobqueue.status_table("jobs.json", root=root).splitlines()[2:]
+  }
+  assert rows == {"p": "stopped", "q": "no"}
+
+
 def test_committed_queue_pipelines_wait_for_the_training_of_their_policy():
   """experiments/gpu/queue.json: each training job writes baselines no other job writes, and each
   pipeline job correcting a policy the queue trains waits (`after`) for the job that trains it."""

@@ -692,6 +692,35 @@ def test_lunar_lander_collects_with_the_library_collect_config(monkeypatch):
   np.testing.assert_array_equal(again.action, data.action)  # the same seed, the same episodes
 
 
+def test_seed_replication_tabulates_a_landed_stopped_run_as_stopped(tmp_path, monkeypatch):
+  """`--tabulate-only` over run directories landed from elsewhere: a seed whose run holds the
+  pipeline's `stopped.json` is listed as stopped with its reason, among the seeds tried."""
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import seed_replication
+
+  frozen = ROOT / "tests/data/hopper-ppo-sb3"
+  runs, results = tmp_path / "runs", tmp_path / "results"
+  for seed in (0, 1):
+    (runs / f"hopper-ppo-smoke-s{seed}/stages/sweep-0").mkdir(parents=True)
+    shutil.copy(frozen / "controls/sweep.json", runs / f"hopper-ppo-smoke-s{seed}/stages/sweep-0")
+    shutil.copy(frozen / "summary.json", runs / f"hopper-ppo-smoke-s{seed}/summary.json")
+  stopped = {"stage": "fit", "error": "the causal graph has no path from any action (here)"}
+  storage.write_json(runs / "hopper-ppo-smoke-s2/stopped.json", stopped)
+  monkeypatch.setattr(seed_replication, "run_pipeline", lambda *a: pytest.fail("nothing to run"))
+  argv = ["seed_replication.py", "--seeds", "0", "1", "2", "--tabulate-only"]
+  monkeypatch.setattr(sys, "argv", [*argv, "--runs", str(runs), "--results", str(results)])
+  seed_replication.main()
+  table = storage.read_json(results / "hopper-ppo-smoke/seeds.json")
+  assert [r["seed"] for r in table["rows"]] == [0, 1]
+  assert table["summary"]["stopped"] == [2]
+  text = (results / "hopper-ppo-smoke/README.md").read_text()
+  assert "Seed 2 stopped before the sweep (exit code 2): the causal graph has no path" in text
+  # Without --tabulate-only the stopped seed is not run again either.
+  monkeypatch.setattr(sys, "argv", [*argv[:-1], "--runs", str(runs), "--results", str(results)])
+  seed_replication.main()
+  assert storage.read_json(results / "hopper-ppo-smoke/seeds.json")["summary"]["stopped"] == [2]
+
+
 def test_seed_replication_runs_seeds_side_by_side_with_jobs(tmp_path, monkeypatch, capsys):
   """`--jobs 2` runs two seeds' pipelines at once and tabulates each as it finishes: both seeds of
   a stand-in pipeline (it writes a committed run's summary and controls sweep) overlap in time, and

@@ -130,13 +130,13 @@ def random_graph_with_path(graph, seed: int = 0, horizon: int = 1, tries: int = 
   reward within `horizon` steps (recorded as `random_graph_seed`). A graph without such a path
   attributes no return to any action, so it would be no placebo: with few parents per reward among
   many inputs (humanoid: 244 state dims, 17 actions) most draws have none."""
-  from c2net_jax.ncm import build_topology
+  from c2net_jax.ncm import NoActionRewardPath, build_topology
 
   for s in range(seed, seed + tries):
     shuffled = random_graph(graph, s)
     try:
       build_topology(shuffled, horizon)
-    except ValueError:
+    except NoActionRewardPath:
       continue
     return shuffled
   raise ValueError(

@@ -78,7 +78,7 @@ from c2net_jax.ncm.gnn import GNN
 from c2net_jax.ncm.layers import Readout
 from c2net_jax.ncm.models import Attention, MLPScored, build_model
 from c2net_jax.ncm.normalizer import Normalizer
-from c2net_jax.ncm.topology import Topology, build_topology, graphs_tuple
+from c2net_jax.ncm.topology import NoActionRewardPath, Topology, build_topology, graphs_tuple
 from c2net_jax.ncm.training import make_step_fn, make_train_fn, member_keys
 from c2net_jax.ncm.weights import (
   make_batch_weight_vector_fn,
@@ -96,6 +96,7 @@ __all__ = [
   "FittedNCM",
   "MLPScored",
   "NCMConfig",
+  "NoActionRewardPath",
   "Normalizer",
   "Readout",
   "Topology",

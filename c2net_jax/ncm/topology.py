@@ -11,6 +11,12 @@ import numpy as np
 from c2net_jax.graph import CausalGraph
 
 
+class NoActionRewardPath(ValueError):
+  """The discovered graph gives the NCM no path from any action to any reward within its horizon:
+  there is nothing to correct. A property of the data and the graph, not of the machine, so a
+  pipeline that meets it stops for good (`run_dir.RunDir.stopped_json`)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Topology:
   """The static, H-step unrolled graph (tuples so that modules holding it stay hashable).
@@ -98,7 +104,7 @@ def build_topology(graph: CausalGraph, horizon: int = 1) -> Topology:
     adjacency=tuple(tuple(bool(b) for b in row) for row in adj),
   )
   if not np.any(action_dependent(topo) & (np.asarray(topo.node_var) >= ns + na)):
-    raise ValueError(
+    raise NoActionRewardPath(
       f"the causal graph has no path from any action to any reward within horizon {horizon} "
       f"(direct action->reward edges, or action->state->...->reward chains of at most {horizon} steps): "
       f"the NCM could not attribute any return to an action. Actions: {list(graph.action_names)}, "

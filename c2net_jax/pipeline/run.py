@@ -6,7 +6,8 @@ finished stages, a killed run resumes at the stage it was in, and changing one o
 keys of that stage and everything downstream of it only (the sweep's `eval.policy_mode` reruns sweep and report only).
 A killed train stage whose run has a complete checkpoint continues from it (`train.resume`, the
 same final params as an uninterrupted run); any other partial stage directory is cleared and that
-stage starts over.
+stage starts over. A run whose discovered graph leaves no action a path to a reward stops at the fit
+with `stopped.json` (`RunDir.stopped_json`): a result of the data, which reruns would repeat.
 """
 
 from __future__ import annotations
@@ -108,9 +109,13 @@ def _run(
   config: PipelineConfig, run: RunDir, progress_fn: StageProgressFn | None
 ) -> dict[str, Any]:
   import envs
+  from c2net_jax.ncm import NoActionRewardPath
   from c2net_jax.training.policy import load_policy
 
   storage.write_json(run.config_json, config)
+  run.stopped_json.unlink(
+    missing_ok=True
+  )  # this run decides again whether there is anything to correct
   env = envs.make(config.env)
   ctx = stages.Context(config=config, run=run, emit=progress_fn or (lambda *a: None), env=env)
 
@@ -119,7 +124,11 @@ def _run(
   policy = lambda obs, key: policy_fn(policy_params, obs, key)  # noqa: E731
   s_collect = stages.collect(ctx, s_train, policy, policy_dir)
   s_disc, graph = stages.discover(ctx, s_collect)
-  s_fit, fitted = stages.fit(ctx, s_collect, s_disc, graph)
+  try:
+    s_fit, fitted = stages.fit(ctx, s_collect, s_disc, graph)
+  except NoActionRewardPath as e:  # the same data and graph stop every rerun: recorded as a result
+    storage.write_json(run.stopped_json, {"stage": "fit", "error": str(e)})
+    raise
   s_head, head_model = None, None
   if config.state_weights == "head":
     s_head, head_model = stages.head(ctx, s_collect, s_fit, fitted)
