@@ -29,7 +29,10 @@ A training job with "seeds": [1, 2, ...] in place of "seed" (its "baseline" hold
 them side by side in one program (`c2net train --seeds`, resumed with `--resume DIR1 DIR2 ...`),
 each seed carried and exported as a single-seed job is.
 A job with "hold": "<reason>" is skipped (with its reason in the log) until the key is removed; one
-with "after": [ids] waits until those jobs are done.
+with "after": [ids] waits until those jobs are done. A pipeline job with "reuse": "<id>" (an earlier
+pipeline job) starts, when that job's run directory is still on this machine from this run, from
+its stages up to the fit: the stochastic-policy pipeline of a seed, whose collect, discover and fit
+are those of the deterministic one, then runs only its sweep and report.
 Each job's state lives in `STATE/<id>/` (default `experiments/gpu/state/`): `status.json` (done or
 not, the step reached, every attempt with its device, wall time and outcome, the device seconds
 spent) and, for a training job between runs, `run/` (the portable state; `s<seed>/run/` per seed of
@@ -92,6 +95,7 @@ class Job:
   timeout_s: float | None = None
   hold: str | None = None  # why the job waits (skipped while set)
   after: tuple[str, ...] = ()  # jobs that must be done first
+  reuse: str | None = None  # a pipeline job whose finished stages up to the fit this one shares
 
   @staticmethod
   def from_dict(d: Any, where: str) -> Job:
@@ -102,7 +106,7 @@ class Job:
       raise ValueError(f"{where}: job id {jid!r} may hold only letters, digits, '-', '_' and '.'")
     known = {"id", "train", "baseline", "command", "pipeline", "results_dir", "keep", "results"}
     known |= {"min_s"}
-    known |= {"timeout_s", "hold", "after", "note"}
+    known |= {"timeout_s", "hold", "after", "note", "reuse"}
     if unknown := sorted(set(d) - known):
       raise ValueError(f"{where}: job {jid}: unknown keys {unknown} (known: {sorted(known)})")
     if sum(k in d for k in ("train", "command", "pipeline")) != 1:
@@ -139,6 +143,8 @@ class Job:
         raise ValueError(
           f"{where}: job {jid}: a pipeline job names its 'results_dir' (and no --out of its own)"
         )
+    if "reuse" in d and not ("pipeline" in d and isinstance(d["reuse"], str) and d["reuse"]):
+      raise ValueError(f"{where}: job {jid}: 'reuse' names an earlier pipeline job (a job id)")
     if "hold" in d and not (isinstance(d["hold"], str) and d["hold"]):
       raise ValueError(f"{where}: job {jid}: 'hold' is the reason it waits (a non-empty string)")
     for key in ("keep", "results", "after"):
@@ -160,6 +166,7 @@ class Job:
       timeout_s=float(d["timeout_s"]) if "timeout_s" in d else None,
       hold=d.get("hold"),
       after=tuple(d.get("after", ())),
+      reuse=d.get("reuse"),
     )
 
 
@@ -181,6 +188,10 @@ def read_jobs(path: str | Path) -> list[Job]:
   for i, j in enumerate(jobs):
     if unknown := sorted(set(j.after) - set(ids[:i])):
       raise ValueError(f"{path}: job {j.id} comes after {unknown}, which are not earlier jobs")
+    if j.reuse is not None and not any(e.id == j.reuse and e.pipeline for e in jobs[:i]):
+      raise ValueError(
+        f"{path}: job {j.id} reuses {j.reuse!r}, which is not an earlier pipeline job"
+      )
   return jobs
 
 
@@ -458,27 +469,40 @@ def _step(run: Path) -> int:
 def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float, log: _Log):
   """One attempt at a pipeline job by `deadline`: the run continues from its carried directory (its
   finished stages are skipped), is killed at the deadline less `EXPORT_S` if still running, and is
-  carried on without its transitions (nor, before the NCM is fitted, its collect, discover and
-  fit stages); finished, it goes to `results_dir`. A run that stopped for good (its graph leaves
+  carried on without its transitions (nor, before the NCM is fitted and the sweep has drawn its
+  controls, its collect, discover and fit stages); finished, it goes to `results_dir`. A run that stopped for good (its graph leaves
   nothing to correct: `RunDir.stopped_json`) is finished too, its `stopped.json` in `results_dir`,
   so that seed is tabulated as stopped and never retried."""
   jdir = root / state / job.id
   run = work / job.id
   shutil.rmtree(run, ignore_errors=True)
   resumed = (jdir / "run").is_dir()
+  reused = None
   if resumed:
     shutil.copytree(jdir / "run", run)
+  elif job.reuse and _has_transitions_and_fit(work / job.reuse):
+    # Its stages up to the fit, transitions included, as this run left them: the pipeline skips
+    # those whose keys match (the sweep's policy mode, say, keys only the sweep and the report).
+    shared = shutil.ignore_patterns("sweep-*", "report-*", "summary.*", "report.html", "*.png")
+    shutil.copytree(work / job.reuse, run, ignore=shared)
+    reused = job.reuse
+    log(f"{job.id}: starts from the stages {job.reuse} finished in this run")
   seconds = deadline - time.perf_counter() - EXPORT_S
   rc = _call(_cli("pipeline", *job.pipeline, "--out", str(run)), seconds, log, root)
   done = sorted(p.parent.name.split("-")[0] for p in run.glob("stages/*/done.json"))
   attempt: dict[str, Any] = {"resumed": resumed, "rc": rc, "stages_done": done}
+  if reused:
+    attempt["reused"] = reused
   # Not carried: the transitions (too large to travel: 41 MB for humanoid's 20,000), so before the
   # NCM is fitted the collect and discover stages are run again (about a minute on a GPU), and an
-  # unfinished fit starts over; a trained policy's loop states once its training is done.
+  # unfinished fit starts over; so too before the sweep has drawn its placebo controls, two of
+  # which (regression, random-graph) are fitted on the transitions; a trained policy's loop states
+  # once its training is done.
   from c2net_jax.training import checkpoint as loop_checkpoint
 
   spent = ["transitions.npz"]
-  if not any(run.glob("stages/fit-*/done.json")):
+  drawn = "--controls" not in job.pipeline or any(run.glob("stages/sweep-*/weightings.json"))
+  if not any(run.glob("stages/fit-*/done.json")) or not drawn:
     spent += ["collect-*", "discover-*", "fit-*"]
   if any(run.glob("stages/train-*/done.json")):
     spent += [loop_checkpoint.LOOP_STATE, loop_checkpoint.PORTABLE_STATE]
@@ -503,6 +527,13 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
     shutil.rmtree(jdir / "run", ignore_errors=True)
     shutil.copytree(run, jdir / "run", ignore=ignore)
   return attempt
+
+
+def _has_transitions_and_fit(run: Path) -> bool:
+  """Whether the pipeline run at `run` has fitted its NCM and still holds its transitions."""
+  return any(run.glob("stages/fit-*/done.json")) and any(
+    run.glob("stages/collect-*/transitions.npz")
+  )
 
 
 def _command_job(job: Job, root: Path, deadline: float, log: _Log) -> dict:

@@ -109,6 +109,14 @@ def test_queue_resumes_from_landed_state_and_finishes(tmp_path, monkeypatch):
     ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 1]})], "two or more different"),
     ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 2], "seed": 1})], "in place of"),
     ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 2]})], "'baseline' holds {seed}"),
+    ([{"id": "a", "command": ["x"], "reuse": "b"}], "'reuse' names an earlier pipeline job"),
+    (
+      [
+        {"id": "a", "command": ["x"]},
+        {"id": "b", "pipeline": ["--env", "x"], "results_dir": "r", "reuse": "a"},
+      ],
+      "not an earlier pipeline job",
+    ),
   ],
 )
 def test_bad_job_lists_are_refused(tmp_path, jobs, message):
@@ -218,14 +226,18 @@ def test_only_runs_the_named_jobs_and_refuses_an_unknown_id(tmp_path):
     jobqueue.run("jobs.json", 60, tmp_path / "out", root=host, only=("nope",))
 
 
-@pytest.mark.parametrize("fitted", [False, True])
-def test_a_stopped_pipeline_job_is_carried_without_its_transitions(tmp_path, monkeypatch, fitted):
+@pytest.mark.parametrize("fitted,drawn", [(False, False), (True, False), (True, True)])
+def test_a_stopped_pipeline_job_is_carried_without_its_transitions(
+  tmp_path, monkeypatch, fitted, drawn
+):
   """What a pipeline job stopped at its time limit carries to the next run: never the transitions;
-  before the NCM is fitted, not the collect, discover and unfinished fit stages either (rerun);
-  a sweep's finished arm groups and control weightings always."""
+  before the NCM is fitted, or before the sweep has drawn its controls (two are fitted on the
+  transitions), not the collect, discover and fit stages either (rerun); once drawn, the sweep's
+  finished arm groups and control weightings."""
   root = tmp_path / "repo"
   root.mkdir()
-  jobs = [{"id": "p", "pipeline": ["--env", "causal_chain"], "results_dir": "res/p", "min_s": 1}]
+  args = ["--env", "causal_chain", "--controls"]
+  jobs = [{"id": "p", "pipeline": args, "results_dir": "res/p", "min_s": 1}]
   (root / "jobs.json").write_text(json.dumps(jobs))
 
   def stopped_pipeline(argv, seconds, log, cwd):
@@ -235,7 +247,7 @@ def test_a_stopped_pipeline_job_is_carried_without_its_transitions(tmp_path, mon
       "discover-b": ["graph.json", "done.json"],
     }
     stages["fit-c"] = ["ncm/ncm.npz"] + (["done.json"] if fitted else [])
-    if fitted:
+    if drawn:
       stages["sweep-d"] = ["weightings.json", "arms/validation/arms-0000-0016.npz"]
     for stage, files in stages.items():
       for f in files:
@@ -247,7 +259,7 @@ def test_a_stopped_pipeline_job_is_carried_without_its_transitions(tmp_path, mon
   jobqueue.run("jobs.json", 100, tmp_path / "out", root=root)
   carried = root / "experiments/gpu/state/p/run/stages"
   kept = sorted(str(p.relative_to(carried)) for p in carried.rglob("*") if p.is_file())
-  if fitted:
+  if drawn:
     assert kept == [
       "collect-a/done.json",
       "discover-b/done.json",
@@ -258,7 +270,7 @@ def test_a_stopped_pipeline_job_is_carried_without_its_transitions(tmp_path, mon
       "sweep-d/weightings.json",
     ]
   else:
-    assert kept == []  # the fit starts over, after collect and discover
+    assert kept == []  # collect, discover and the fit run again
   status = storage.read_json(root / "experiments/gpu/state/p/status.json")
   assert not status["done"] and status["attempts"][0]["rc"] == 124
 
@@ -307,6 +319,56 @@ def test_a_pipeline_with_nothing_to_correct_is_done_as_stopped_and_not_retried(
     for line in jobqueue.status_table("jobs.json", root=root).splitlines()[2:]
   }
   assert rows == {"p": "stopped", "q": "no"}
+
+
+def test_a_pipeline_job_reuses_the_stages_another_finished_in_this_run(tmp_path, monkeypatch):
+  """A pipeline job with "reuse" starts from the run directory the named job left on this machine
+  (its train, collect, discover and fit stages, transitions included; not its sweep, report or
+  summary); with no such directory (another machine, or one without its transitions) it starts
+  from nothing."""
+  root = tmp_path / "repo"
+  root.mkdir()
+  keep = ["summary.json"]
+  jobs = [
+    {"id": "det", "pipeline": ["--env", "causal_chain"], "results_dir": "res/det", "keep": keep},
+    {
+      "id": "sto",
+      "pipeline": ["--env", "causal_chain", "--policy-mode", "stochastic"],
+      "results_dir": "res/sto",
+      "keep": keep,
+      "reuse": "det",
+    },
+  ]
+  (root / "jobs.json").write_text(json.dumps(jobs))
+  seen = {}
+
+  def pipeline(argv, seconds, log, cwd):
+    run = Path(argv[argv.index("--out") + 1])
+    seen[run.name] = sorted(str(p.relative_to(run)) for p in run.rglob("*") if p.is_file())
+    files = ["collect-a/transitions.npz", "collect-a/done.json", "fit-b/done.json"]
+    files += [f"sweep-{run.name}/done.json", "report-c/done.json"]
+    for f in files:
+      (run / "stages" / f).parent.mkdir(parents=True, exist_ok=True)
+      (run / "stages" / f).write_text("x")
+    (run / "summary.json").write_text("{}")
+    return 0
+
+  monkeypatch.setattr(jobqueue, "_call", pipeline)
+  record = jobqueue.run("jobs.json", 1000, tmp_path / "out", root=root)
+  assert seen == {
+    "det": [],
+    "sto": [
+      "stages/collect-a/done.json",
+      "stages/collect-a/transitions.npz",
+      "stages/fit-b/done.json",
+    ],
+  }
+  assert [a.get("reused") for a in record["attempts"]] == [None, "det"]
+  # Another machine: the stochastic job alone, without the deterministic run's directory.
+  shutil.rmtree(root / "runs/queue")
+  (root / "experiments/gpu/state/sto/status.json").unlink()
+  record = jobqueue.run("jobs.json", 1000, tmp_path / "out2", root=root)
+  assert seen["sto"] == [] and "reused" not in record["attempts"][0]
 
 
 def test_committed_queue_pipelines_wait_for_the_training_of_their_policy():
