@@ -29,7 +29,8 @@ A training job with "seeds": [1, 2, ...] in place of "seed" (its "baseline" hold
 them side by side in one program (`c2net train --seeds`, resumed with `--resume DIR1 DIR2 ...`),
 each seed carried and exported as a single-seed job is.
 A job with "hold": "<reason>" is skipped (with its reason in the log) until the key is removed; one
-with "after": [ids] waits until those jobs are done. A pipeline job with "reuse": "<id>" (an earlier
+with "after": [ids] waits until those jobs are done. A job whose last three attempts failed (an exit
+code other than 0, or 124 at its time limit) is skipped until a run with `--retry`. A pipeline job with "reuse": "<id>" (an earlier
 pipeline job) starts, when that job's run directory is still on this machine from this run, from
 its stages up to the fit: the stochastic-policy pipeline of a seed, whose collect, discover and fit
 are those of the deterministic one, then runs only its sweep and report.
@@ -77,6 +78,10 @@ BASELINE_S = 90.0
 # the tree the next run is sent (64 MiB in all).
 MAX_FILE_BYTES = 16 * 2**20
 CARRY_BYTES = 24 * 2**20
+# A job whose last this many attempts failed (an exit code other than 0, or 124 at its time limit)
+# is skipped, so that a job failing where it stands does not take a share of every run; a run with
+# `retry` tries it again.
+MAX_FAILURES = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,6 +205,18 @@ def read_status(root: Path, state: Path, job: Job) -> dict[str, Any]:
   if not path.is_file():
     return {"id": job.id, "done": False, "attempts": [], "device_s": 0.0}
   return storage.read_json(path)
+
+
+def failures(status: dict[str, Any]) -> tuple[int, int | None]:
+  """How many of a job's latest attempts failed in a row (`MAX_FAILURES`), and the exit code of
+  the last."""
+  n, code = 0, None
+  for a in reversed(status.get("attempts", [])):
+    codes = [a[k] for k in ("rc", "train_rc", "export_rc") if a.get(k) not in (None, 0, 124)]
+    if a.get("finished") or not codes:
+      break
+    n, code = n + 1, codes[0] if code is None else code
+  return n, code
 
 
 def _device() -> str:
@@ -597,10 +614,12 @@ def run(
   state: str | Path = STATE,
   work: str | Path = "runs/queue",
   only: tuple[str, ...] = (),
+  retry: bool = False,
 ) -> dict[str, Any]:
   """One run of the queue (see the module docstring): the first unfinished jobs, in order, each
   started only when its minimum time is left, until `limit_s` seconds (less `MARGIN_S`) are spent;
-  with `only`, just the jobs of those ids (for a run too short for the job at the head). Writes
+  with `only`, just the jobs of those ids (for a run too short for the job at the head). A job whose
+  last `MAX_FAILURES` attempts failed is skipped unless `retry`. Writes
   `out/<job>.tgz` (or its parts) for every job it touched, `out/queue.json` (what each attempt did)
   and `out/queue.log`; returns the record."""
   t_run = time.perf_counter()
@@ -629,6 +648,13 @@ def run(
       continue
     if waiting := [a for a in job.after if not read_status(root, state, by_id[a]).get("done")]:
       log(f"{job.id}: waits for {', '.join(waiting)}")
+      continue
+    failed, code = failures(status)
+    if failed >= MAX_FAILURES and not retry:
+      log(
+        f"{job.id}: its last {failed} attempts failed (exit code {code}; their output is in the "
+        "queue.log they came back with): skipped until a run with --retry"
+      )
       continue
     left = limit_s - MARGIN_S - (time.perf_counter() - t_run)
     if left < job.min_s:
@@ -746,11 +772,11 @@ def status_table(
         n = len(job.train["seeds"])
         progress += f" (least of {n} seeds; {finished} done)"
     devices = sorted({a.get("device", "?") for a in s.get("attempts", [])})
-    done = (
-      ("stopped" if s.get("stopped") else "yes")
-      if s.get("done")
-      else ("held" if job.hold else "no")
-    )
+    done = "held" if job.hold else "no"
+    if s.get("done"):
+      done = "stopped" if s.get("stopped") else "yes"
+    elif failures(s)[0] >= MAX_FAILURES:
+      done = f"failed {failures(s)[0]} times"
     attempts, device_s = len(s.get("attempts", [])), f"{s.get('device_s', 0):.0f}"
     rows.append((job.id, done, progress, attempts, device_s, ", ".join(devices) or "-"))
   return "\n".join(table("job | done | progress | attempts | device s | devices", rows))

@@ -371,6 +371,28 @@ def test_a_pipeline_job_reuses_the_stages_another_finished_in_this_run(tmp_path,
   assert seen["sto"] == [] and "reused" not in record["attempts"][0]
 
 
+def test_a_job_failing_three_times_in_a_row_is_skipped_until_retried(tmp_path):
+  """A job whose last three attempts failed (an exit code other than 0 or a time limit's 124) is
+  skipped, with its exit code in the log and "failed" in the status table; `retry` tries it again.
+  A failure's count starts over after an attempt that did not fail."""
+  root = tmp_path / "repo"
+  root.mkdir()
+  jobs = [{"id": "bad", "command": ["python3", "-c", "raise SystemExit(3)"], "min_s": 1}]
+  (root / "jobs.json").write_text(json.dumps(jobs))
+  for i in range(4):
+    jobqueue.run("jobs.json", 100, tmp_path / f"out{i}", root=root)
+  status = storage.read_json(root / "experiments/gpu/state/bad/status.json")
+  assert [a["rc"] for a in status["attempts"]] == [3, 3, 3]
+  assert jobqueue.failures(status) == (3, 3)
+  assert "its last 3 attempts failed (exit code 3" in (tmp_path / "out3/queue.log").read_text()
+  assert "| bad | failed 3 times |" in jobqueue.status_table("jobs.json", root=root)
+  jobqueue.run("jobs.json", 100, tmp_path / "out4", root=root, retry=True)
+  status = storage.read_json(root / "experiments/gpu/state/bad/status.json")
+  assert len(status["attempts"]) == 4
+  timed_out = {"attempts": [{"rc": 3}, {"rc": 124}, {"rc": 3}, {"train_rc": 1}]}
+  assert jobqueue.failures(timed_out) == (2, 1)
+
+
 def test_committed_queue_pipelines_wait_for_the_training_of_their_policy():
   """experiments/gpu/queue.json: each training job writes baselines no other job writes, and each
   pipeline job correcting a policy the queue trains waits (`after`) for the job that trains it."""

@@ -32,6 +32,11 @@ def run_command(
   only: str = typer.Option(
     None, "--only", help="Comma-separated job ids: work on these alone (in the list's order)."
   ),
+  retry: bool = typer.Option(
+    False,
+    "--retry",
+    help="Try again the jobs whose last three attempts failed (skipped otherwise).",
+  ),
 ) -> None:
   """Take the first unfinished jobs in order, resume each from its state, work until --limit."""
   from c2net_jax import jobqueue
@@ -41,7 +46,7 @@ def run_command(
   ids = tuple(i.strip() for i in only.split(",") if i.strip()) if only is not None else ()
   if only is not None and not ids:
     raise ValueError("--only needs one or more job ids")
-  record = jobqueue.run(jobs, limit, out, state=state, only=ids)
+  record = jobqueue.run(jobs, limit, out, state=state, only=ids, retry=retry)
   for a in record["attempts"]:
     what = "done" if a.get("finished") else f"step {a.get('to_step', '-')}"
     print(f"{a['id']}: {what} after {a['wall_s']:.0f} s")
