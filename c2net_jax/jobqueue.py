@@ -30,10 +30,11 @@ them side by side in one program (`c2net train --seeds`, resumed with `--resume 
 each seed carried and exported as a single-seed job is.
 A job with "hold": "<reason>" is skipped (with its reason in the log) until the key is removed; one
 with "after": [ids] waits until those jobs are done. A job whose last three attempts failed (an exit
-code other than 0, or 124 at its time limit) is skipped until a run with `--retry`. A pipeline job with "reuse": "<id>" (an earlier
-pipeline job) starts, when that job's run directory is still on this machine from this run, from
-its stages up to the fit: the stochastic-policy pipeline of a seed, whose collect, discover and fit
-are those of the deterministic one, then runs only its sweep and report.
+code other than 0, or 124 at its time limit) is skipped until a run with `--retry`. A pipeline job
+with "reuse": "<id>" (an earlier pipeline job) starts, when that job's run directory is still on
+this machine from this run, from its stages up to the fit: the stochastic-policy pipeline of a
+seed, whose collect, discover and fit are those of the deterministic one, then runs only its sweep
+and report.
 Each job's state lives in `STATE/<id>/` (default `experiments/gpu/state/`): `status.json` (done or
 not, the step reached, every attempt with its device, wall time and outcome, the device seconds
 spent) and, for a training job between runs, `run/` (the portable state; `s<seed>/run/` per seed of
@@ -486,10 +487,10 @@ def _step(run: Path) -> int:
 def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float, log: _Log):
   """One attempt at a pipeline job by `deadline`: the run continues from its carried directory (its
   finished stages are skipped), is killed at the deadline less `EXPORT_S` if still running, and is
-  carried on without its transitions (nor, before the NCM is fitted and the sweep has drawn its
-  controls, its collect, discover and fit stages); finished, it goes to `results_dir`. A run that stopped for good (its graph leaves
-  nothing to correct: `RunDir.stopped_json`) is finished too, its `stopped.json` in `results_dir`,
-  so that seed is tabulated as stopped and never retried."""
+  carried on without its transitions (nor, until the NCM is fitted and the sweep has drawn its
+  controls, its collect, discover and fit stages); finished, it goes to `results_dir`. A run that
+  stopped for good (its graph leaves nothing to correct: `RunDir.stopped_json`) is finished too,
+  its `stopped.json` in `results_dir`, so that seed is tabulated as stopped and never retried."""
   jdir = root / state / job.id
   run = work / job.id
   shutil.rmtree(run, ignore_errors=True)
@@ -772,11 +773,11 @@ def status_table(
         n = len(job.train["seeds"])
         progress += f" (least of {n} seeds; {finished} done)"
     devices = sorted({a.get("device", "?") for a in s.get("attempts", [])})
-    done = "held" if job.hold else "no"
+    done, failed = ("held" if job.hold else "no"), failures(s)[0]
     if s.get("done"):
       done = "stopped" if s.get("stopped") else "yes"
-    elif failures(s)[0] >= MAX_FAILURES:
-      done = f"failed {failures(s)[0]} times"
+    elif failed >= MAX_FAILURES:
+      done = f"failed {failed} times"
     attempts, device_s = len(s.get("attempts", [])), f"{s.get('device_s', 0):.0f}"
     rows.append((job.id, done, progress, attempts, device_s, ", ".join(devices) or "-"))
   return "\n".join(table("job | done | progress | attempts | device s | devices", rows))

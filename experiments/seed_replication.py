@@ -386,8 +386,8 @@ def main() -> None:
           )
           rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device, train_device)
           stops.pop(seed, None)
-        elif RunDir(out).stopped_json.is_file():  # stopped for good (a run landed from elsewhere)
-          stops[seed] = stopped_row(seed, 2, storage.read_json(RunDir(out).stopped_json)["error"])
+        elif (stopped := RunDir(out).stopped_json).is_file():  # for good (landed from elsewhere)
+          stops[seed] = stopped_row(seed, 2, storage.read_json(stopped)["error"])
         elif seed in kept:
           rows[seed] = kept_row(seed, kept[seed], rows.get(seed), settings)
 

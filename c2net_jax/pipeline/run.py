@@ -113,9 +113,8 @@ def _run(
   from c2net_jax.training.policy import load_policy
 
   storage.write_json(run.config_json, config)
-  run.stopped_json.unlink(
-    missing_ok=True
-  )  # this run decides again whether there is anything to correct
+  # This run decides again whether there is anything to correct.
+  run.stopped_json.unlink(missing_ok=True)
   env = envs.make(config.env)
   ctx = stages.Context(config=config, run=run, emit=progress_fn or (lambda *a: None), env=env)
 
