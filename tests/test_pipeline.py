@@ -62,6 +62,7 @@ def test_pipeline_end_to_end(finished):
     and "next state NRMSE" in (out / "summary.md").read_text()
   )
   assert "held-out" in (out / "summary.md").read_text().lower()
+  assert 'class="explanation"' in (out / "report.html").read_text()  # one decision explained
   # The versions that produced the numbers travel with them (the run's and the summary's).
   import jax
 
@@ -140,9 +141,16 @@ def test_another_config_is_refused_without_force_and_a_second_writer_is_locked_o
   assert len(code.stderr.strip().splitlines()) == 1, code.stderr
 
 
-def test_changed_option_reruns_only_downstream(finished):
+def test_changed_option_reruns_only_downstream(finished, monkeypatch):
   """A changed sweep option reruns sweep and report only; a run packed without figures
-  (experiments/gpu/pack_runs.py) gets its graph figure drawn again."""
+  (experiments/gpu/pack_runs.py) gets its graph figure drawn again; `explain=False` (which keys no
+  stage) leaves the page's explanation out without computing it."""
+  from c2net_jax.report import explain
+
+  def no_explanation(*args, **kwargs):
+    raise AssertionError("explain=False computed an explanation")
+
+  monkeypatch.setattr(explain, "page_explanation", no_explanation)
   out, _, _ = finished
   events = []
   for png in out.glob("stages/discover-*/graph.png"):
@@ -150,7 +158,7 @@ def test_changed_option_reruns_only_downstream(finished):
   (out / "causal_graph.png").unlink()
   run_pipeline(
     PipelineConfig.for_preset(
-      "causal_chain", "ppo", "smoke", **{**SMALL, "sweep.taus": (0.5, 3.0)}
+      "causal_chain", "ppo", "smoke", **{**SMALL, "sweep.taus": (0.5, 3.0), "explain": False}
     ),
     out,
     progress_fn=lambda stage, event, info: events.append((stage, event)),
@@ -160,6 +168,8 @@ def test_changed_option_reruns_only_downstream(finished):
   skipped = [s for s, e in events if e == "skipped"]
   assert skipped == ["train", "collect", "discover", "fit"] and done == ["sweep", "report"]
   assert (out / "causal_graph.png").stat().st_size > 0
+  page = (out / "report.html").read_text()
+  assert 'class="explanation"' not in page and "<svg" in page  # the graph, not the explanation
   # A stage records its whole resolved config (every field, defaults too) with the schema version.
   (fit_config,) = [storage.read_json(p) for p in out.glob("stages/fit-*/config.json")]
   assert fit_config["schema"] == SCHEMA and fit_config["ncm"]["train_dtype"] == "float32"
@@ -516,3 +526,8 @@ def test_summary_matches_recorded_fixture(finished):
   assert len(got["grid"]) == len(want["grid"])
   for g, w in zip(got["grid"], want["grid"]):
     assert g == pytest.approx(w, rel=REL, abs=1e-6)
+
+
+def test_config_refuses_a_non_boolean_explain():
+  with pytest.raises(ValueError, match="explain must be true or false, got 'no'"):
+    PipelineConfig.for_preset("causal_chain", "ppo", "smoke", explain="no")

@@ -87,6 +87,12 @@ def register(app: typer.Typer) -> None:
       help="Sweep the arms in groups of this many, each kept as it finishes, so a killed sweep "
       "resumes at its first unfinished group (default: the preset's; paper 16, else all at once).",
     ),
+    explain: bool = typer.Option(
+      True,
+      "--explain/--no-explain",
+      help="Explain one decision on the report page (a policy rollout and an NCM Jacobian: two "
+      "compiles, most of the report's time); --no-explain leaves it out.",
+    ),
     force: bool = typer.Option(
       False,
       "--force",
@@ -145,6 +151,7 @@ def register(app: typer.Typer) -> None:
       controls=controls,
       devices=devices,
       env_chunk=env_chunk,
+      explain=explain,
       **({} if arm_chunk is None else {"arm_chunk": arm_chunk}),
     )
     from c2net_jax.evaluate.correct import reward_mix

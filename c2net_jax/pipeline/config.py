@@ -50,7 +50,9 @@ class PipelineConfig:
   `arm_chunk`: the sweep runs its arms in groups of this many, each written as it finishes, so a
   killed sweep resumes at its first unfinished group (`evaluate.rollout.run_arms`); it keys no stage.
   The sweep's policy is `eval.policy_mode` ("deterministic" or "stochastic"; collect always uses
-  the deterministic policy plus its own exploration noise).
+  the deterministic policy plus its own exploration noise). `explain`: the report page explains one
+  decision (a policy rollout and a Jacobian of the NCM: two compiles, most of the report's time);
+  False leaves it out (`c2net report RUN --force` adds it later). It keys no stage.
   """
 
   env: str = "hopper"
@@ -72,6 +74,7 @@ class PipelineConfig:
   devices: int = 1
   env_chunk: int | None = None
   arm_chunk: int | None = None
+  explain: bool = True
 
   def __post_init__(self):
     for name in SECTIONS:  # every stage runs with the run's seed
@@ -95,6 +98,8 @@ class PipelineConfig:
       isinstance(self.arm_chunk, bool) or not isinstance(self.arm_chunk, int) or self.arm_chunk < 1
     ):
       raise ValueError(f"arm_chunk must be an integer >= 1 or null, got {self.arm_chunk!r}")
+    if not isinstance(self.explain, bool):
+      raise ValueError(f"explain must be true or false, got {self.explain!r}")
     if self.policy is not None:
       check_policy_dir(self.policy, self.env, self.algo, self.policy_network)
     elif self.policy_network:

@@ -420,7 +420,8 @@ def report(
     from c2net_jax.report import explain
     from c2net_jax.report.html import page
 
-    explanation = None if explain.written(out) else explain.page_explanation(out)
+    wanted = c.explain and explain.written(out) is None
+    explanation = explain.page_explanation(out) if wanted else None
     page.write([out], explanations=[explanation])  # RUN/report.html, from the files just written
     return {"summary": str(ctx.run.summary_json)}
 
