@@ -29,7 +29,8 @@ seeds that reached the sweep. A run directory holding the pipeline's `stopped.js
 nothing to correct; a run landed from a GPU job, say) is tabulated as stopped, and not rerun.
 
 The table is rewritten after every seed. `--jobs N` runs N seeds' pipelines at once, each in its own
-process (a pipeline on the CPU keeps about one core busy). A seed whose run directory is gone keeps
+process (a pipeline on the CPU keeps about one core busy). `--arm-chunk K` makes each seed's sweep
+resumable (groups of K arms kept as they finish); a CPU sweep of humanoid takes hours. A seed whose run directory is gone keeps
 the row recorded in seeds.json when that row was made with the same preset, `--eval-envs` and
 policy, so seeds run on different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3
 4` later).
@@ -293,6 +294,14 @@ def main() -> None:
     "one initial state) is a row of its own",
   )
   p.add_argument(
+    "--arm-chunk",
+    type=int,
+    default=None,
+    help="the pipeline's --arm-chunk: each seed's sweep runs its arms in groups of this many, kept "
+    "as they finish, so a killed seed resumes its sweep at its first unfinished group (default: "
+    "the preset's); it changes no result beyond float rounding, so it is not a setting of the row",
+  )
+  p.add_argument(
     "--tabulate-only", action="store_true", help="tabulate the finished seeds, run nothing"
   )
   p.add_argument(
@@ -312,6 +321,8 @@ def main() -> None:
   args = p.parse_args()
   if args.jobs < 1:
     p.exit(2, f"{p.prog}: error: --jobs must be at least 1, got {args.jobs}\n")
+  if args.arm_chunk is not None and args.arm_chunk < 1:
+    p.exit(2, f"{p.prog}: error: --arm-chunk must be at least 1, got {args.arm_chunk}\n")
   kept = {}
   for item in args.sweep:
     seed, sep, path = item.partition("=")
@@ -370,6 +381,7 @@ def main() -> None:
         cmd += ["--env", env, "--algo", algo] if policies is None else ["--policy", policies[seed]]
         cmd += ["--preset", args.preset, "--seed", str(seed), "--controls"]
         cmd += ["--out", str(out_of(seed)), *extra]
+        cmd += [] if args.arm_chunk is None else ["--arm-chunk", str(args.arm_chunk)]
         rc, error = run_pipeline(cmd, f"[seed {seed}] " if args.jobs > 1 else "")
         return seed, rc, error, time.time() - t0
 

@@ -654,6 +654,7 @@ def test_minimum_detectable_effect_has_its_power():
     ("snapshot_sweeps.py", ["no/such/run"], "no/such/run is not a finished pipeline run"),
     ("smoke_matrix.py", ["--set", "ncm.hidden"], "--set expects KEY=VALUE"),
     ("seed_replication.py", ["--jobs", "0"], "--jobs must be at least 1"),
+    ("seed_replication.py", ["--arm-chunk", "0"], "--arm-chunk must be at least 1"),
     ("../benchmarks/seed_jobs.py", ["--jobs", "0"], "--jobs values must be at least 1"),
   ],
 )
@@ -731,7 +732,7 @@ def test_seed_replication_runs_seeds_side_by_side_with_jobs(tmp_path, monkeypatc
   import seed_replication
 
   frozen = ROOT / "tests/data/hopper-ppo-sb3"
-  spans, lock = {}, threading.Lock()
+  spans, lock, cmds = {}, threading.Lock(), []
 
   def pipeline(cmd, prefix=""):
     t0 = time.perf_counter()
@@ -742,6 +743,7 @@ def test_seed_replication_runs_seeds_side_by_side_with_jobs(tmp_path, monkeypatc
     shutil.copy(frozen / "summary.json", out / "summary.json")
     with lock:
       spans[int(cmd[cmd.index("--seed") + 1])] = (t0, time.perf_counter(), prefix)
+      cmds.append(cmd)
     return 0, None
 
   monkeypatch.setattr(seed_replication, "run_pipeline", pipeline)
@@ -750,14 +752,19 @@ def test_seed_replication_runs_seeds_side_by_side_with_jobs(tmp_path, monkeypatc
     results = tmp_path / f"results-{jobs}"
     argv = ["seed_replication.py", "--seeds", "0", "1", "--jobs", str(jobs)]
     argv += ["--runs", str(tmp_path / f"runs-{jobs}"), "--results", str(results)]
+    argv += ["--arm-chunk", "8"] if jobs == 2 else []  # resumable sweeps: not a setting of the row
     monkeypatch.setattr(sys, "argv", argv)
     spans.clear()
+    cmds.clear()
     seed_replication.main()
+    assert all(("--arm-chunk" in c) == (jobs == 2) for c in cmds) and len(cmds) == 2
+    assert jobs == 1 or all(c[c.index("--arm-chunk") + 1] == "8" for c in cmds)
     (a0, a1, prefix), (b0, b1, _) = spans[0], spans[1]
     assert (max(a0, b0) < min(a1, b1)) == (jobs == 2)  # overlapping only with two jobs
     assert prefix == ("[seed 0] " if jobs == 2 else "")
     table = storage.read_json(results / "hopper-ppo-smoke/seeds.json")
     assert [r["seed"] for r in table["rows"]] == [0, 1]
     tables[jobs] = table["rows"]
+    assert "--arm-chunk" not in table["command"]
   assert tables[1] == tables[2]
   assert "hopper/ppo seed 1: rc 0" in capsys.readouterr().out
