@@ -656,6 +656,8 @@ def test_minimum_detectable_effect_has_its_power():
     ("seed_replication.py", ["--jobs", "0"], "--jobs must be at least 1"),
     ("seed_replication.py", ["--arm-chunk", "0"], "--arm-chunk must be at least 1"),
     ("../benchmarks/seed_jobs.py", ["--jobs", "0"], "--jobs values must be at least 1"),
+    ("../benchmarks/fit_compile.py", ["--epochs", "0"], "--epochs must be at least 1"),
+    ("../benchmarks/fit_compile.py", ["--variant", "noname"], "--variant takes NAME=FLAGS"),
   ],
 )
 def test_scripts_refuse_bad_input_in_one_line(script, args, message):
