@@ -34,7 +34,7 @@ code other than 0, or 124 at its time limit) is skipped until a run with `--retr
 with "reuse": "<id>" (an earlier pipeline job) starts, when that job's run directory is still on
 this machine from this run, from its stages up to the fit: the stochastic-policy pipeline of a
 seed, whose collect, discover and fit are those of the deterministic one, then runs only its sweep
-and report.
+and report; with "reuse_min_s" it then starts with that much time left instead of its `min_s`.
 Each job's state lives in `STATE/<id>/` (default `experiments/gpu/state/`): `status.json` (done or
 not, the step reached, every attempt with its device, wall time and outcome, the device seconds
 spent) and, for a training job between runs, `run/` (the portable state; `s<seed>/run/` per seed of
@@ -102,6 +102,7 @@ class Job:
   hold: str | None = None  # why the job waits (skipped while set)
   after: tuple[str, ...] = ()  # jobs that must be done first
   reuse: str | None = None  # a pipeline job whose finished stages up to the fit this one shares
+  reuse_min_s: float | None = None  # the min_s of a start from those stages
 
   @staticmethod
   def from_dict(d: Any, where: str) -> Job:
@@ -112,7 +113,7 @@ class Job:
       raise ValueError(f"{where}: job id {jid!r} may hold only letters, digits, '-', '_' and '.'")
     known = {"id", "train", "baseline", "command", "pipeline", "results_dir", "keep", "results"}
     known |= {"min_s"}
-    known |= {"timeout_s", "hold", "after", "note", "reuse"}
+    known |= {"timeout_s", "hold", "after", "note", "reuse", "reuse_min_s"}
     if unknown := sorted(set(d) - known):
       raise ValueError(f"{where}: job {jid}: unknown keys {unknown} (known: {sorted(known)})")
     if sum(k in d for k in ("train", "command", "pipeline")) != 1:
@@ -151,12 +152,14 @@ class Job:
         )
     if "reuse" in d and not ("pipeline" in d and isinstance(d["reuse"], str) and d["reuse"]):
       raise ValueError(f"{where}: job {jid}: 'reuse' names an earlier pipeline job (a job id)")
+    if "reuse_min_s" in d and "reuse" not in d:
+      raise ValueError(f"{where}: job {jid}: 'reuse_min_s' needs 'reuse'")
     if "hold" in d and not (isinstance(d["hold"], str) and d["hold"]):
       raise ValueError(f"{where}: job {jid}: 'hold' is the reason it waits (a non-empty string)")
     for key in ("keep", "results", "after"):
       if key in d and not (isinstance(d[key], list) and all(isinstance(g, str) for g in d[key])):
         raise ValueError(f"{where}: job {jid}: '{key}' is a list of glob patterns")
-    for key in ("min_s", "timeout_s"):
+    for key in ("min_s", "timeout_s", "reuse_min_s"):
       if key in d and not (isinstance(d[key], (int, float)) and d[key] > 0):
         raise ValueError(f"{where}: job {jid}: {key} must be a number of seconds > 0")
     return Job(
@@ -173,6 +176,7 @@ class Job:
       hold=d.get("hold"),
       after=tuple(d.get("after", ())),
       reuse=d.get("reuse"),
+      reuse_min_s=float(d["reuse_min_s"]) if "reuse_min_s" in d else None,
     )
 
 
@@ -658,8 +662,15 @@ def run(
       )
       continue
     left = limit_s - MARGIN_S - (time.perf_counter() - t_run)
-    if left < job.min_s:
-      log(f"{job.id}: {left:.0f} s left, it needs {job.min_s:.0f}: not started")
+    need = job.min_s
+    if (
+      job.reuse_min_s is not None
+      and not (root / state / job.id / "run").is_dir()
+      and _has_transitions_and_fit(work / job.reuse)
+    ):
+      need = job.reuse_min_s  # it starts from the stages its `reuse` job left here
+    if left < need:
+      log(f"{job.id}: {left:.0f} s left, it needs {need:.0f}: not started")
       continue
     log(f"{job.id}: starting with {left:.0f} s left")
     t0, started = time.perf_counter(), _now()

@@ -110,6 +110,7 @@ def test_queue_resumes_from_landed_state_and_finishes(tmp_path, monkeypatch):
     ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 2], "seed": 1})], "in place of"),
     ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 2]})], "'baseline' holds {seed}"),
     ([{"id": "a", "command": ["x"], "reuse": "b"}], "'reuse' names an earlier pipeline job"),
+    ([{"id": "a", "command": ["x"], "reuse_min_s": 60}], "'reuse_min_s' needs 'reuse'"),
     (
       [
         {"id": "a", "command": ["x"]},
@@ -369,6 +370,22 @@ def test_a_pipeline_job_reuses_the_stages_another_finished_in_this_run(tmp_path,
   (root / "experiments/gpu/state/sto/status.json").unlink()
   record = jobqueue.run("jobs.json", 1000, tmp_path / "out2", root=root)
   assert seen["sto"] == [] and "reused" not in record["attempts"][0]
+  # "reuse_min_s": the time a start from the reused stages needs, in place of min_s.
+  jobs[1] |= {"min_s": 5000, "reuse_min_s": 100}
+  (root / "jobs.json").write_text(json.dumps(jobs))
+  for name in ("det", "sto"):
+    (root / f"experiments/gpu/state/{name}/status.json").unlink()
+  shutil.rmtree(root / "runs/queue")
+  record = jobqueue.run("jobs.json", 1000, tmp_path / "out3", root=root)
+  assert [a.get("reused") for a in record["attempts"]] == [None, "det"]
+  shutil.rmtree(root / "runs/queue")
+  (root / "experiments/gpu/state/sto/status.json").unlink()
+  record = jobqueue.run("jobs.json", 1000, tmp_path / "out4", root=root)
+  assert record["attempts"] == []  # without them it needs its min_s
+  assert (
+    "sto: " in (tmp_path / "out4/queue.log").read_text()
+    and "it needs 5000" in (tmp_path / "out4/queue.log").read_text()
+  )
 
 
 def test_a_job_failing_three_times_in_a_row_is_skipped_until_retried(tmp_path):
