@@ -63,6 +63,8 @@ def test_pipeline_end_to_end(finished):
   )
   assert "held-out" in (out / "summary.md").read_text().lower()
   assert 'class="explanation"' in (out / "report.html").read_text()  # one decision explained
+  fit_done = storage.read_json(RunDir(out).stage_dir("fit") / "done.json")
+  assert 0 < fit_done["compile_s"] < fit_done["wall_s"] and fit_done["train_s"] > 0
   # The versions that produced the numbers travel with them (the run's and the summary's).
   import jax
 

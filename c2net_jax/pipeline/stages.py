@@ -221,7 +221,11 @@ def fit(ctx: Context, s_collect: Stage, s_disc: Stage, graph):
       progress_fn=lambda ev, i: ctx.emit("fit", ev, i),
     )
     fitted.save(d / "ncm")
-    return {"W": np.asarray(fitted.precomputed_weights).tolist()}
+    return {  # the training program's compile and run apart (a new graph compiles afresh)
+      "W": np.asarray(fitted.precomputed_weights).tolist(),
+      "compile_s": fitted.meta["compile_s"],
+      "train_s": fitted.meta["train_s"],
+    }
 
   stage.run(body, ctx.emit)
   return stage, FittedNCM.load(stage.dir / "ncm")
