@@ -30,10 +30,10 @@ nothing to correct; a run landed from a GPU job, say) is tabulated as stopped, a
 
 The table is rewritten after every seed. `--jobs N` runs N seeds' pipelines at once, each in its own
 process (a pipeline on the CPU keeps about one core busy). `--arm-chunk K` makes each seed's sweep
-resumable (groups of K arms kept as they finish); a CPU sweep of humanoid takes hours. A seed whose run directory is gone keeps
-the row recorded in seeds.json when that row was made with the same preset, `--eval-envs` and
-policy, so seeds run on different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3
-4` later).
+resumable, in groups of K arms kept as they finish (a walker2d SAC smoke sweep with its controls
+takes over an hour on 2 cores). A seed whose run directory is gone keeps the row recorded in
+seeds.json when that row was made with the same preset, `--eval-envs` and policy, so seeds run on
+different machines or days add up (`--seeds 0 1 2` today, `--seeds 0 1 2 3 4` later).
 RESULTS/README.md indexes every tabulated (env, algo, preset) with its verdict.
 
 Trained baselines, one per seed (e.g. `c2net train --preset sb3 --seed S` then `c2net export`): with
