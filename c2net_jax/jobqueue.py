@@ -502,7 +502,7 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
   reused = None
   if resumed:
     shutil.copytree(jdir / "run", run)
-  elif job.reuse and _has_transitions_and_fit(work / job.reuse):
+  elif _starts_from_reuse(job, root, state, work):
     # Its stages up to the fit, transitions included, as this run left them: the pipeline skips
     # those whose keys match (the sweep's policy mode, say, keys only the sweep and the report).
     shared = shutil.ignore_patterns("sweep-*", "report-*", "summary.*", "report.html", "*.png")
@@ -555,6 +555,16 @@ def _has_transitions_and_fit(run: Path) -> bool:
   """Whether the pipeline run at `run` has fitted its NCM and still holds its transitions."""
   return any(run.glob("stages/fit-*/done.json")) and any(
     run.glob("stages/collect-*/transitions.npz")
+  )
+
+
+def _starts_from_reuse(job: Job, root: Path, state: Path, work: Path) -> bool:
+  """Whether pipeline job `job`, carrying no run of its own, starts from the stages its `reuse` job
+  left on this machine (`_pipeline_job`)."""
+  return (
+    job.reuse is not None
+    and not (root / state / job.id / "run").is_dir()
+    and _has_transitions_and_fit(work / job.reuse)
   )
 
 
@@ -662,13 +672,8 @@ def run(
       )
       continue
     left = limit_s - MARGIN_S - (time.perf_counter() - t_run)
-    need = job.min_s
-    if (
-      job.reuse_min_s is not None
-      and not (root / state / job.id / "run").is_dir()
-      and _has_transitions_and_fit(work / job.reuse)
-    ):
-      need = job.reuse_min_s  # it starts from the stages its `reuse` job left here
+    reusing = job.reuse_min_s is not None and _starts_from_reuse(job, root, state, work)
+    need = job.reuse_min_s if reusing else job.min_s
     if left < need:
       log(f"{job.id}: {left:.0f} s left, it needs {need:.0f}: not started")
       continue

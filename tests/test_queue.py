@@ -382,10 +382,8 @@ def test_a_pipeline_job_reuses_the_stages_another_finished_in_this_run(tmp_path,
   (root / "experiments/gpu/state/sto/status.json").unlink()
   record = jobqueue.run("jobs.json", 1000, tmp_path / "out4", root=root)
   assert record["attempts"] == []  # without them it needs its min_s
-  assert (
-    "sto: " in (tmp_path / "out4/queue.log").read_text()
-    and "it needs 5000" in (tmp_path / "out4/queue.log").read_text()
-  )
+  log = (tmp_path / "out4/queue.log").read_text()
+  assert "sto: " in log and "it needs 5000" in log
 
 
 def test_a_job_failing_three_times_in_a_row_is_skipped_until_retried(tmp_path):
