@@ -152,7 +152,9 @@ def markdown(
     "held-out episodes. CIs across seeds are Student-t over the seeds, each control's over the seeds "
     "where it ran (a control that changes no action is left out, listed under the table); the "
     "within-seed figures are over episodes of one policy. A seed whose uncorrected return is below a "
-    "quarter of the median over the seeds is marked collapsed. *not recorded*: a row tabulated before "
+    "quarter of the median over the seeds is marked collapsed. Stage seconds are each stage's wall "
+    "time as its pipeline recorded it (a stage resumed after a kill counts its last process only; "
+    "where seeds ran side by side, they shared the machine). *not recorded*: a row tabulated before "
     "seed rows recorded that figure.",
     "",
     f"**{s['sentence']}**",
@@ -187,6 +189,7 @@ def markdown(
         _validation(r),
         _falls(r),
         _chosen_controls(r),
+        _stage_seconds(r),
       )
     )
   lines += table(
@@ -202,6 +205,7 @@ def markdown(
       "its validation change (paired p)",
       "its falls unc. / corr.",
       "controls that chose a setting on validation",
+      "stage s: train / collect / fit / sweep",
     ),
     cells,
   )
@@ -257,6 +261,15 @@ def _chosen_controls(r: dict) -> str:
   if chosen is None:
     return NOT_RECORDED
   return ", ".join(f"{c} ({lt[0]:g}, {lt[1]:g})" for c, lt in chosen.items()) or "none"
+
+
+def _stage_seconds(r: dict) -> str:
+  """Wall seconds of the seed's stages ('-' for a stage it did not run, e.g. train with --policy)."""
+  t = r.get("stage_s")
+  if t is None:
+    return NOT_RECORDED
+  cells = [f"{t[k]:.0f}" if k in t else "-" for k in ("train", "collect", "fit", "sweep")]
+  return " / ".join(cells) + (" (sweep resumed)" if r.get("sweep_resumed") else "")
 
 
 def main() -> None:
@@ -389,14 +402,21 @@ def main() -> None:
         out = out_of(seed)
         sweeps = sorted(glob.glob(str(out / "stages" / "sweep-*" / "sweep.json")))
         if (out / "summary.json").is_file() and sweeps:
-          device = storage.read_json(out / "summary.json")["device"]
+          summary = storage.read_json(out / "summary.json")
+          device = summary["device"]
           trained = policies[seed] if policies else next(iter(out.glob("stages/train-*/run")), None)
           train_device = (
             storage.read_json(Path(trained) / "run.json").get("device")
             if trained and (Path(trained) / "run.json").is_file()
             else None
           )
-          rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device, train_device)
+          # A given policy was trained elsewhere: its train stage only copied it.
+          stage_s = {
+            k: v
+            for k, v in (summary.get("stage_wall_s") or {}).items()
+            if not (policies and k == "train")
+          }
+          rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device, train_device, stage_s)
           stops.pop(seed, None)
         elif (stopped := RunDir(out).stopped_json).is_file():  # for good (landed from elsewhere)
           stops[seed] = stopped_row(seed, 2, storage.read_json(stopped)["error"])

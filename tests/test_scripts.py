@@ -546,6 +546,20 @@ def test_seed_rows_leave_out_inert_controls_and_flag_collapsed_policies(tmp_path
     row["controls_chosen"] == {}
     and "Excluded as no placebo: random-graph" in (row["within_seed_verdict"])
   )
+  assert "stage_s" not in row  # none given (a row rebuilt from a sweep.json alone)
+  # Stage seconds come from summary.json; a sweep that reused a killed process's arm groups says so.
+  resumed = {**sweep, "timing": {**sweep["timing"], "validation": {"arms_reused": 85}}}
+  timed = replication.seed_row(
+    0, resumed, "cpu", stage_s={"collect": 93.1, "fit": 477.8, "sweep": 1085.4}
+  )
+  assert timed["stage_s"]["fit"] == 477.8 and timed["sweep_resumed"]
+  assert not replication.seed_row(0, sweep, "cpu", stage_s={"fit": 1.0})["sweep_resumed"]
+  import seed_replication
+
+  text = seed_replication.markdown(
+    "humanoid", "ppo", "sb3", [timed], replication.summarize([timed]), "c"
+  )
+  assert "| - / 93 / 478 / 1085 (sweep resumed) |" in text
   arm = next(g for g in sweep["grid"][1:] if [g["lam"], g["tau"]] == row["reported_arm"])
   assert row["reported_validation"] == {
     "pct_change": arm["val_pct_change"],

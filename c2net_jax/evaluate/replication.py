@@ -37,10 +37,17 @@ ENV_ORDER = {"hopper": 0, "walker2d": 1, "humanoid": 2}
 COLLAPSED = 0.25  # a seed whose uncorrected return is below this fraction (a quarter) of the median
 
 
-def seed_row(seed: int, sweep: dict, device: str, train_device: str | None = None) -> dict:
+def seed_row(
+  seed: int,
+  sweep: dict,
+  device: str,
+  train_device: str | None = None,
+  stage_s: dict[str, float] | None = None,
+) -> dict:
   """One seed's figures from its sweep stage's sweep.json (a sweep run with controls), the device
   its pipeline ran on (summary.json's) and, where another, the one its policy was trained on
-  (trained policies differ between machines)."""
+  (trained policies differ between machines). `stage_s`: summary.json's wall seconds per stage (a
+  stage resumed after a kill records its last process only; `sweep_resumed` says so of the sweep)."""
   from c2net_jax.evaluate.controls import screen
 
   sweep = screen(sweep)
@@ -76,7 +83,15 @@ def seed_row(seed: int, sweep: dict, device: str, train_device: str | None = Non
     },
     "excluded_controls": part.get("excluded", {}),
     "within_seed_verdict": part["verdict"]["sentence"],
+    **({} if stage_s is None else {"stage_s": {k: float(v) for k, v in stage_s.items()}}),
+    **({} if stage_s is None else {"sweep_resumed": _resumed(sweep)}),
   }
+
+
+def _resumed(sweep: dict) -> bool:
+  """Whether the sweep reused arm groups an earlier, killed process had finished."""
+  timing = sweep.get("timing") or {}
+  return any(isinstance(t, dict) and t.get("arms_reused") for t in timing.values())
 
 
 def across(values: list[float]) -> dict:
