@@ -35,6 +35,8 @@ with "reuse": "<id>" (an earlier pipeline job) starts, when that job's run direc
 this machine from this run, from its stages up to the fit: the stochastic-policy pipeline of a
 seed, whose collect, discover and fit are those of the deterministic one, then runs only its sweep
 and report; with "reuse_min_s" it then starts with that much time left instead of its `min_s`.
+A job with "xla_flags": "--xla_... --xla_..." runs its processes with those flags added to
+XLA_FLAGS (e.g. flags that cut XLA's GPU compile time where compiling dominates a job).
 Each job's state lives in `STATE/<id>/` (default `experiments/gpu/state/`): `status.json` (done or
 not, the step reached, every attempt with its device, wall time and outcome, the device seconds
 spent) and, for a training job between runs, `run/` (the portable state; `s<seed>/run/` per seed of
@@ -103,6 +105,7 @@ class Job:
   after: tuple[str, ...] = ()  # jobs that must be done first
   reuse: str | None = None  # a pipeline job whose finished stages up to the fit this one shares
   reuse_min_s: float | None = None  # the min_s of a start from those stages
+  xla_flags: str | None = None  # added to XLA_FLAGS for the job's processes
 
   @staticmethod
   def from_dict(d: Any, where: str) -> Job:
@@ -113,7 +116,7 @@ class Job:
       raise ValueError(f"{where}: job id {jid!r} may hold only letters, digits, '-', '_' and '.'")
     known = {"id", "train", "baseline", "command", "pipeline", "results_dir", "keep", "results"}
     known |= {"min_s"}
-    known |= {"timeout_s", "hold", "after", "note", "reuse", "reuse_min_s"}
+    known |= {"timeout_s", "hold", "after", "note", "reuse", "reuse_min_s", "xla_flags"}
     if unknown := sorted(set(d) - known):
       raise ValueError(f"{where}: job {jid}: unknown keys {unknown} (known: {sorted(known)})")
     if sum(k in d for k in ("train", "command", "pipeline")) != 1:
@@ -154,6 +157,15 @@ class Job:
       raise ValueError(f"{where}: job {jid}: 'reuse' names an earlier pipeline job (a job id)")
     if "reuse_min_s" in d and "reuse" not in d:
       raise ValueError(f"{where}: job {jid}: 'reuse_min_s' needs 'reuse'")
+    flags = d.get("xla_flags")
+    if "xla_flags" in d and not (
+      isinstance(flags, str)
+      and flags.split()
+      and all(f.startswith("--xla_") for f in flags.split())
+    ):
+      raise ValueError(
+        f"{where}: job {jid}: 'xla_flags' is a string of XLA flags, each starting with --xla_"
+      )
     if "hold" in d and not (isinstance(d["hold"], str) and d["hold"]):
       raise ValueError(f"{where}: job {jid}: 'hold' is the reason it waits (a non-empty string)")
     for key in ("keep", "results", "after"):
@@ -177,6 +189,7 @@ class Job:
       after=tuple(d.get("after", ())),
       reuse=d.get("reuse"),
       reuse_min_s=float(d["reuse_min_s"]) if "reuse_min_s" in d else None,
+      xla_flags=flags,
     )
 
 
@@ -252,11 +265,19 @@ def _cli(*args: str) -> list[str]:
   return [sys.executable, "-m", "c2net_jax.cli", *args]
 
 
-def _call(argv: list[str], timeout: float, log: _Log, cwd: Path) -> int:
-  """Runs `argv` with its output in the log; its exit code (124 if it ran past `timeout`)."""
-  log(f"$ {' '.join(argv)}  (at most {timeout:.0f} s)")
+def _call(
+  argv: list[str], timeout: float, log: _Log, cwd: Path, xla_flags: str | None = None
+) -> int:
+  """Runs `argv` with its output in the log; its exit code (124 if it ran past `timeout`).
+  `xla_flags`: added to XLA_FLAGS for this process."""
+  env = None
+  if xla_flags:
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} {xla_flags}".strip())
+  log(
+    f"$ {'XLA_FLAGS+=' + repr(xla_flags) + ' ' if xla_flags else ''}{' '.join(argv)}  (at most {timeout:.0f} s)"
+  )
   with open(log.path, "a") as out:
-    proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=cwd)
+    proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=cwd, env=env)
     try:
       return proc.wait(timeout=max(timeout, 1.0))
     except subprocess.TimeoutExpired:
@@ -299,7 +320,7 @@ def _train_job(job: Job, root: Path, state: Path, work: Path, deadline: float, l
   else:
     from_step, argv = 0, _train_argv(job, run)
   train_s = deadline - time.perf_counter() - EXPORT_S
-  rc = _call([*argv, "--time-limit", f"{train_s:.0f}"], train_s + 60.0, log, root)
+  rc = _call([*argv, "--time-limit", f"{train_s:.0f}"], train_s + 60.0, log, root, job.xla_flags)
   attempt: dict[str, Any] = {"from_step": from_step, "train_rc": rc}
   if not (run / "run.json").is_file():  # stopped at its time limit, or killed
     _carry_state(run, jdir / "run", root, log)
@@ -399,7 +420,9 @@ def _train_seeds_job(
         argv[argv.index(str(pattern))] = str(group[0].run)
     from_steps = {u.seed: _step(u.run) if going else 0 for u in group}
     limit = f"{max(train_s, 1.0):.0f}"  # the first epoch of a fresh start always runs
-    attempt["train_rc"] = _call([*argv, "--time-limit", limit], train_s + 60.0, log, root)
+    attempt["train_rc"] = _call(
+      [*argv, "--time-limit", limit], train_s + 60.0, log, root, job.xla_flags
+    )
     for u in group:
       rec: dict[str, Any] = {"from_step": from_steps[u.seed]}
       if not (u.run / "run.json").is_file():  # stopped at its time limit, or killed
@@ -510,7 +533,7 @@ def _pipeline_job(job: Job, root: Path, state: Path, work: Path, deadline: float
     reused = job.reuse
     log(f"{job.id}: starts from the stages {job.reuse} finished in this run")
   seconds = deadline - time.perf_counter() - EXPORT_S
-  rc = _call(_cli("pipeline", *job.pipeline, "--out", str(run)), seconds, log, root)
+  rc = _call(_cli("pipeline", *job.pipeline, "--out", str(run)), seconds, log, root, job.xla_flags)
   done = sorted(p.parent.name.split("-")[0] for p in run.glob("stages/*/done.json"))
   attempt: dict[str, Any] = {"resumed": resumed, "rc": rc, "stages_done": done}
   if reused:
@@ -570,7 +593,7 @@ def _starts_from_reuse(job: Job, root: Path, state: Path, work: Path) -> bool:
 
 def _command_job(job: Job, root: Path, deadline: float, log: _Log) -> dict:
   seconds = deadline - time.perf_counter()
-  rc = _call(list(job.command), min(seconds, job.timeout_s or seconds), log, root)
+  rc = _call(list(job.command), min(seconds, job.timeout_s or seconds), log, root, job.xla_flags)
   return {"rc": rc, "finished": rc == 0}
 
 
@@ -695,6 +718,7 @@ def run(
       "started": started,
       "device": device,
       "wall_s": round(time.perf_counter() - t0, 1),
+      **({"xla_flags": job.xla_flags} if job.xla_flags else {}),
       **attempt,
     }
     status["attempts"] = [*status.get("attempts", []), attempt]

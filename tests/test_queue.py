@@ -111,6 +111,8 @@ def test_queue_resumes_from_landed_state_and_finishes(tmp_path, monkeypatch):
     ([dict(JOBS[0], train={**JOBS[0]["train"], "seeds": [1, 2]})], "'baseline' holds {seed}"),
     ([{"id": "a", "command": ["x"], "reuse": "b"}], "'reuse' names an earlier pipeline job"),
     ([{"id": "a", "command": ["x"], "reuse_min_s": 60}], "'reuse_min_s' needs 'reuse'"),
+    ([{"id": "a", "command": ["x"], "xla_flags": "-O2"}], "'xla_flags' is a string of XLA flags"),
+    ([{"id": "a", "command": ["x"], "xla_flags": ""}], "'xla_flags' is a string of XLA flags"),
     (
       [
         {"id": "a", "command": ["x"]},
@@ -430,3 +432,35 @@ def test_committed_queue_pipelines_wait_for_the_training_of_their_policy():
       assert trained[policy] in j.after, (
         f"{j.id} corrects {policy} but does not wait for {trained[policy]}"
       )
+
+
+def test_a_job_runs_with_its_xla_flags_added_to_xla_flags(tmp_path, monkeypatch):
+  """ "xla_flags" reaches the job's process added to the XLA_FLAGS it was started with, and its
+  attempt records them; a job without them sees XLA_FLAGS unchanged."""
+  root = tmp_path / "repo"
+  (root / "res").mkdir(parents=True)
+  show = (
+    "import os, sys; open(f'res/{sys.argv[1]}.txt', 'w').write(os.environ.get('XLA_FLAGS', ''))"
+  )
+  jobs = [
+    {
+      "id": "flagged",
+      "command": ["python3", "-c", show, "flagged"],
+      "xla_flags": "--xla_gpu_autotune_level=0",
+      "min_s": 1,
+    },
+    {"id": "plain", "command": ["python3", "-c", show, "plain"], "min_s": 1},
+  ]
+  (root / "jobs.json").write_text(json.dumps(jobs))
+  monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+  jobqueue.run("jobs.json", 100, tmp_path / "out", root=root)
+  assert (root / "res/flagged.txt").read_text() == (
+    "--xla_cpu_enable_fast_math=false --xla_gpu_autotune_level=0"
+  )
+  assert (root / "res/plain.txt").read_text() == "--xla_cpu_enable_fast_math=false"
+  status = storage.read_json(root / "experiments/gpu/state/flagged/status.json")
+  assert status["attempts"][0]["xla_flags"] == "--xla_gpu_autotune_level=0"
+  assert (
+    "xla_flags"
+    not in storage.read_json(root / "experiments/gpu/state/plain/status.json")["attempts"][0]
+  )
