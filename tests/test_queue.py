@@ -243,7 +243,7 @@ def test_a_stopped_pipeline_job_is_carried_without_its_transitions(
   jobs = [{"id": "p", "pipeline": args, "results_dir": "res/p", "min_s": 1}]
   (root / "jobs.json").write_text(json.dumps(jobs))
 
-  def stopped_pipeline(argv, seconds, log, cwd):
+  def stopped_pipeline(argv, seconds, log, cwd, xla_flags=None):
     run = Path(argv[argv.index("--out") + 1])
     stages = {
       "collect-a": ["transitions.npz", "done.json"],
@@ -295,7 +295,7 @@ def test_a_pipeline_with_nothing_to_correct_is_done_as_stopped_and_not_retried(
   (root / "jobs.json").write_text(json.dumps(jobs))
   calls = []
 
-  def pipeline(argv, seconds, log, cwd):
+  def pipeline(argv, seconds, log, cwd, xla_flags=None):
     run = Path(argv[argv.index("--out") + 1])
     calls.append(run.name)
     for stage in ("collect-a", "discover-b"):
@@ -345,7 +345,7 @@ def test_a_pipeline_job_reuses_the_stages_another_finished_in_this_run(tmp_path,
   (root / "jobs.json").write_text(json.dumps(jobs))
   seen = {}
 
-  def pipeline(argv, seconds, log, cwd):
+  def pipeline(argv, seconds, log, cwd, xla_flags=None):
     run = Path(argv[argv.index("--out") + 1])
     seen[run.name] = sorted(str(p.relative_to(run)) for p in run.rglob("*") if p.is_file())
     files = ["collect-a/transitions.npz", "collect-a/done.json", "fit-b/done.json"]
