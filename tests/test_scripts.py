@@ -784,3 +784,56 @@ def test_seed_replication_runs_seeds_side_by_side_with_jobs(tmp_path, monkeypatc
     assert "--arm-chunk" not in table["command"]
   assert tables[1] == tables[2]
   assert "hopper/ppo seed 1: rc 0" in capsys.readouterr().out
+
+
+def _discovered_run(path: Path, data, settings: dict) -> Path:
+  """A finished pipeline run as far as discovery: its transitions, its graph and its summary."""
+  from c2net_jax.discover import DiscoverConfig, discover_graph
+
+  data.save(path / "stages" / "collect-c" / "transitions.npz")
+  discover_graph(data, DiscoverConfig(**settings)).save(
+    path / "stages" / "discover-d" / "graph.json"
+  )
+  config = {"env": "causal_chain", "seed": 0, "discover": settings, "ncm": {"horizon": 1}}
+  summary = {"config": config, "stage_keys": {"collect": "c", "discover": "d"}}
+  (path / "summary.json").write_text(json.dumps(summary))
+  return path
+
+
+def test_action_squares_rediscovers_a_run_with_and_without_squares(tmp_path, chain_data, capsys):
+  """experiments/action_squares.py reads a run's transitions and discover settings: its plain row is
+  the run's own graph, and on the linear causal_chain (no quadratic term) both variants find the
+  true action -> reward edges and a path. A run discovered another way is refused in one line."""
+  import dataclasses
+
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import action_squares
+
+  from c2net_jax.discover import DiscoverConfig
+  from c2net_jax.graph import CausalGraph
+  from c2net_jax.run_dir import RunDir
+
+  settings = dataclasses.asdict(DiscoverConfig())
+  run = _discovered_run(tmp_path / "run", chain_data, settings)
+  out = tmp_path / "out"
+  action_squares.main([str(run), "--out", str(out)])
+  (row,) = json.loads((out / "action_squares.json").read_text())["rows"]
+  assert row["plain"] == action_squares.graph_figures(CausalGraph.load(RunDir(run).graph()), 1)
+  import envs
+
+  n = chain_data.spec.obs_size
+  truth = envs.make("causal_chain").true_adjacency()[n:, n:]  # actions -> rewards
+  names = chain_data.spec.action_names
+  for variant in ("plain", "squares"):
+    found = row[variant]["action_reward_edges"]
+    for k, reward in enumerate(chain_data.spec.reward_names):
+      assert found[reward] == sorted(n for n, t in zip(names, truth[:, k]) if t), (variant, reward)
+    assert row[variant]["path"]
+  assert "| run | 0 | squares |" in (out / "README.md").read_text()
+
+  rff = _discovered_run(tmp_path / "rff", chain_data, {**settings, "test": "rff"})
+  with pytest.raises(SystemExit) as e:
+    action_squares.main([str(rff), "--out", str(tmp_path / "out2")])
+  assert e.value.code == 2
+  err = capsys.readouterr().err.strip()
+  assert err.startswith("action_squares.py: error:") and "\n" not in err
