@@ -837,3 +837,22 @@ def test_action_squares_rediscovers_a_run_with_and_without_squares(tmp_path, cha
   assert e.value.code == 2
   err = capsys.readouterr().err.strip()
   assert err.startswith("action_squares.py: error:") and "\n" not in err
+
+
+def test_land_sh_without_the_project_environment_is_one_line_and_changes_nothing(tmp_path):
+  """experiments/gpu/land.sh under a python3 that cannot import the package stops with exit code 2
+  and one line on stderr, before it touches the checkout (no sparse-checkout change, no landing)."""
+  fake = tmp_path / "bin" / "python3"
+  fake.parent.mkdir()
+  fake.write_text("#!/bin/sh\nexit 1\n")
+  fake.chmod(0o755)
+  env = {"PATH": f"{fake.parent}:/usr/bin:/bin", "HOME": str(tmp_path)}
+  proc = subprocess.run(
+    ["bash", str(ROOT / "experiments" / "gpu" / "land.sh"), str(tmp_path / "out")],
+    env=env,
+    capture_output=True,
+    text=True,
+    timeout=60,
+  )
+  assert proc.returncode == 2 and proc.stdout == ""
+  assert proc.stderr.count("\n") == 1 and "cannot import c2net_jax" in proc.stderr

@@ -8,6 +8,11 @@
 # correcting <env>-ppo-paper, seed S <env>-ppo-paper-sS) and stages the results for a commit.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
+# Run with the project's environment active (its python3 has the package's dependencies).
+if ! python3 -c "import c2net_jax" >/dev/null 2>&1; then
+  echo "land.sh: $(command -v python3) cannot import c2net_jax; activate the project's environment" >&2
+  exit 2
+fi
 git sparse-checkout disable
 for out in "$@"; do
   python3 -m c2net_jax.cli queue land "$out"
