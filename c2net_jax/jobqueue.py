@@ -270,12 +270,11 @@ def _call(
 ) -> int:
   """Runs `argv` with its output in the log; its exit code (124 if it ran past `timeout`).
   `xla_flags`: added to XLA_FLAGS for this process."""
-  env = None
+  env, shown = None, " ".join(argv)
   if xla_flags:
     env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} {xla_flags}".strip())
-  log(
-    f"$ {'XLA_FLAGS+=' + repr(xla_flags) + ' ' if xla_flags else ''}{' '.join(argv)}  (at most {timeout:.0f} s)"
-  )
+    shown = f"XLA_FLAGS+={xla_flags!r} {shown}"
+  log(f"$ {shown}  (at most {timeout:.0f} s)")
   with open(log.path, "a") as out:
     proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=cwd, env=env)
     try:

@@ -23,9 +23,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from c2net_jax import storage  # noqa: E402
 from c2net_jax.data import Transitions  # noqa: E402
-from c2net_jax.discover import DiscoverConfig, discover_graph  # noqa: E402
+from c2net_jax.discover import discover_graph  # noqa: E402
 from c2net_jax.graph import CausalGraph  # noqa: E402
 from c2net_jax.ncm.topology import NoActionRewardPath, build_topology  # noqa: E402
+from c2net_jax.pipeline.config import PipelineConfig  # noqa: E402
 from c2net_jax.report.markdown import table  # noqa: E402
 from c2net_jax.run_dir import RunDir  # noqa: E402
 
@@ -47,24 +48,22 @@ def graph_figures(graph: CausalGraph, horizon: int) -> dict:
 def compare_run(run: Path) -> dict:
   """The run's graph (as it discovered it) against its transitions discovered with action squares."""
   rd = RunDir(run)
-  summary = rd.summary()
-  settings = summary["config"]["discover"]
-  if settings["test"] != "fisherz" or settings.get("action_squares"):
+  config = PipelineConfig.from_dict(rd.summary()["config"])
+  settings = config.discover
+  if settings.test != "fisherz" or settings.action_squares:
     raise ValueError(
-      f"{run}: discovered with {settings['test']}, action squares "
-      f"{settings.get('action_squares')}: nothing to compare (fisherz without squares)"
+      f"{run}: discovered with {settings.test}, action squares {settings.action_squares}: "
+      "nothing to compare (fisherz without squares)"
     )
-  horizon = int(summary["config"]["ncm"]["horizon"])
+  horizon = config.ncm.horizon
   data = Transitions.load(rd.transitions())
   t0 = time.perf_counter()
-  squares = discover_graph(
-    data, dataclasses.replace(DiscoverConfig(**settings), action_squares=True)
-  )
+  squares = discover_graph(data, dataclasses.replace(settings, action_squares=True))
   seconds = time.perf_counter() - t0
   return {
     "run": str(run),
-    "env": summary["config"]["env"],
-    "seed": summary["config"]["seed"],
+    "env": config.env,
+    "seed": config.seed,
     "transitions": len(data),
     "horizon": horizon,
     "plain": graph_figures(CausalGraph.load(rd.graph()), horizon),

@@ -411,11 +411,9 @@ def main() -> None:
             else None
           )
           # A given policy was trained elsewhere: its train stage only copied it.
-          stage_s = {
-            k: v
-            for k, v in (summary.get("stage_wall_s") or {}).items()
-            if not (policies and k == "train")
-          }
+          stage_s = summary.get("stage_wall_s")
+          if stage_s is not None and policies:
+            stage_s = {k: v for k, v in stage_s.items() if k != "train"}
           rows[seed] = seed_row(seed, storage.read_json(sweeps[-1]), device, train_device, stage_s)
           stops.pop(seed, None)
         elif (stopped := RunDir(out).stopped_json).is_file():  # for good (landed from elsewhere)

@@ -794,7 +794,8 @@ def _discovered_run(path: Path, data, settings: dict) -> Path:
   discover_graph(data, DiscoverConfig(**settings)).save(
     path / "stages" / "discover-d" / "graph.json"
   )
-  config = {"env": "causal_chain", "seed": 0, "discover": settings, "ncm": {"horizon": 1}}
+  config = {"env": "causal_chain", "algo": "ppo", "preset": "smoke", "seed": 0}
+  config |= {"discover": settings, "ncm": {"horizon": 1}}
   summary = {"config": config, "stage_keys": {"collect": "c", "discover": "d"}}
   (path / "summary.json").write_text(json.dumps(summary))
   return path

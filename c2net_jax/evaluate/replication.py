@@ -83,8 +83,11 @@ def seed_row(
     },
     "excluded_controls": part.get("excluded", {}),
     "within_seed_verdict": part["verdict"]["sentence"],
-    **({} if stage_s is None else {"stage_s": {k: float(v) for k, v in stage_s.items()}}),
-    **({} if stage_s is None else {"sweep_resumed": _resumed(sweep)}),
+    **(
+      {}
+      if stage_s is None
+      else {"stage_s": {k: float(v) for k, v in stage_s.items()}, "sweep_resumed": _resumed(sweep)}
+    ),
   }
 
 
